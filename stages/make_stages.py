@@ -1,0 +1,216 @@
+"""Write the bundled stages. Run from anywhere: ``python stages/make_stages.py``.
+
+* ``cornell_box.usda`` - the Cornell box (``shared/reference/cornell_box.json`` data, copied
+  into ``cornell_box.json`` here), lit by its emissive light quad, with the classic camera.
+* ``cornell_box_rectlight.usda`` - the same box lit by a UsdLux RectLight of equal radiance.
+* ``furnace.usda`` - a closed cube, uniform albedo 0.75 and emission E = 1: B = 4 everywhere.
+* ``shadow_edge.usda`` - a square occluder over a floor under a small area light.
+* ``instanced.usda`` - transforms, instanceable references, per-face material subsets, an
+  n-gon, a left-handed mesh, a DiskLight and a SphereLight.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _material(stage, path, diffuse, emissive=(0.0, 0.0, 0.0)):
+    mat = UsdShade.Material.Define(stage, path)
+    sh = UsdShade.Shader.Define(stage, path + "/Surface")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*diffuse))
+    if any(emissive):
+        sh.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*emissive))
+    sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    return mat
+
+
+def _mesh(stage, path, quads, material=None):
+    """A mesh of quads given as lists of 4 corner points (counter-clockwise from the front)."""
+    pts, idx = [], []
+    for q in quads:
+        for p in q:
+            idx.append(len(pts))
+            pts.append(Gf.Vec3f(*p))
+    m = UsdGeom.Mesh.Define(stage, path)
+    m.CreatePointsAttr(Vt.Vec3fArray(pts))
+    m.CreateFaceVertexCountsAttr(Vt.IntArray([len(q) for q in quads]))
+    m.CreateFaceVertexIndicesAttr(Vt.IntArray(idx))
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    lo = [min(p[i] for p in pts) for i in range(3)]
+    hi = [max(p[i] for p in pts) for i in range(3)]
+    m.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*lo), Gf.Vec3f(*hi)]))
+    if material is not None:
+        UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(material)
+    return m
+
+
+def _new_stage(name, up="Y", mpu=1.0):
+    path = os.path.join(HERE, name)
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, up)
+    UsdGeom.SetStageMetersPerUnit(stage, mpu)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    return stage
+
+
+def _camera(stage, path, position, look_at, vfov_deg, aperture=24.0):
+    cam = UsdGeom.Camera.Define(stage, path)
+    cam.CreateVerticalApertureAttr(aperture)
+    cam.CreateHorizontalApertureAttr(aperture)
+    cam.CreateFocalLengthAttr(aperture / 2 / math.tan(math.radians(vfov_deg) / 2))
+    cam.CreateClippingRangeAttr(Gf.Vec2f(1.0, 1e5))
+    eye, target = Gf.Vec3d(*position), Gf.Vec3d(*look_at)
+    view = Gf.Matrix4d().SetLookAt(eye, target, Gf.Vec3d(0, 1, 0))
+    cam.AddTransformOp().Set(view.GetInverse())
+    return cam
+
+
+def cornell(rect_light: bool) -> None:
+    with open(os.path.join(HERE, "cornell_box.json")) as f:
+        data = json.load(f)
+    name = "cornell_box_rectlight.usda" if rect_light else "cornell_box.usda"
+    stage = _new_stage(name, "Y", 0.001)
+    stage.GetRootLayer().documentation = (
+        "Cornell box (Cornell Program of Computer Graphics data, mm, +y up), written by "
+        "stages/make_stages.py" + (", lit by a RectLight" if rect_light else ""))
+    mats = {}
+    for key, surf in data["surfaces"].items():
+        is_light = any(surf["emitted_radiance_rgb"])
+        if is_light and rect_light:
+            surf = dict(surf, emitted_radiance_rgb=[0, 0, 0])
+        tag = tuple(surf["reflectance_rgb"]) + tuple(surf["emitted_radiance_rgb"])
+        if tag not in mats:
+            mname = {"light": "Light", "left_wall": "Red", "right_wall": "Green"}.get(key, "White")
+            if rect_light and key == "light":
+                mname = "White"
+            mats[tag] = _material(stage, f"/World/Looks/{mname}", surf["reflectance_rgb"],
+                                  surf["emitted_radiance_rgb"])
+        prim_name = "lamp_housing" if (rect_light and key == "light") else key
+        _mesh(stage, f"/World/Geom/{prim_name}", surf["quads"], mats[tag])
+    if rect_light:
+        light = data["surfaces"]["light"]["quads"][0]
+        xs = [p[0] for p in light]
+        zs = [p[2] for p in light]
+        y = light[0][1]
+        rl = UsdLux.RectLight.Define(stage, "/World/Lights/ceiling_light")
+        lrad = data["surfaces"]["light"]["emitted_radiance_rgb"]
+        rl.CreateWidthAttr(max(xs) - min(xs))
+        rl.CreateHeightAttr(max(zs) - min(zs))
+        rl.CreateIntensityAttr(lrad[0])
+        rl.CreateColorAttr(Gf.Vec3f(1.0, lrad[1] / lrad[0], lrad[2] / lrad[0]))
+        rl.CreateNormalizeAttr(False)
+        xf = UsdGeom.Xformable(rl)
+        xf.AddTranslateOp().Set(Gf.Vec3d((max(xs) + min(xs)) / 2, y - 0.01, (max(zs) + min(zs)) / 2))
+        xf.AddRotateXOp().Set(-90.0)  # local -Z (the emitting side) to world -Y
+    c = data["camera"]
+    _camera(stage, "/World/Camera", c["position"], c["look_at"], c["vertical_fov_deg"])
+    stage.GetRootLayer().Save()
+
+
+def furnace() -> None:
+    stage = _new_stage("furnace.usda", "Y", 1.0)
+    stage.GetRootLayer().documentation = (
+        "White furnace: a closed unit cube, albedo 0.75, emitted radiance 1/pi (E = 1), so "
+        "B = E / (1 - rho) = 4 everywhere. Written by stages/make_stages.py")
+    mat = _material(stage, "/World/Looks/Furnace", (0.75, 0.75, 0.75), (1 / math.pi,) * 3)
+    p = [(x, y, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
+    # faces listed counter-clockwise as seen from inside the cube (inward normals)
+    faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    _mesh(stage, "/World/Geom/box", [[p[i] for i in f] for f in faces], mat)
+    _camera(stage, "/World/Camera", (0.5, 0.5, 0.05), (0.5, 0.5, 1.0), 90.0)
+    stage.GetRootLayer().Save()
+
+
+def shadow_edge() -> None:
+    stage = _new_stage("shadow_edge.usda", "Y", 1.0)
+    stage.GetRootLayer().documentation = (
+        "Shadow boundary: a 0.6 m square occluder 0.5 m over a 2 m floor, lit by a 0.1 m "
+        "emissive square 2 m up (penumbra about 3 cm wide). Written by stages/make_stages.py")
+    white = _material(stage, "/World/Looks/White", (0.7, 0.7, 0.7))
+    grey = _material(stage, "/World/Looks/Grey", (0.5, 0.5, 0.5))
+    lamp = _material(stage, "/World/Looks/Lamp", (0.0, 0.0, 0.0), (50.0, 50.0, 50.0))
+    _mesh(stage, "/World/Geom/floor", [[(-1, 0, 1), (1, 0, 1), (1, 0, -1), (-1, 0, -1)]], white)
+    s = 0.3
+    _mesh(stage, "/World/Geom/occluder", [
+        [(-s, 0.5, s), (s, 0.5, s), (s, 0.5, -s), (-s, 0.5, -s)],       # top, facing up
+        [(-s, 0.5, -s), (s, 0.5, -s), (s, 0.5, s), (-s, 0.5, s)],       # bottom, facing down
+    ], grey)
+    h = 0.05
+    _mesh(stage, "/World/Geom/lamp", [[(-h, 2, -h), (h, 2, -h), (h, 2, h), (-h, 2, h)]], lamp)
+    _camera(stage, "/World/Camera", (0, 3.2, 2.2), (0, 0, 0), 40.0)
+    stage.GetRootLayer().Save()
+
+
+def instanced() -> None:
+    stage = _new_stage("instanced.usda", "Z", 1.0)
+    stage.GetRootLayer().documentation = (
+        "Pipeline features: transforms, instanceable references to one asset, per-face "
+        "material GeomSubsets, an n-gon, a left-handed mesh, Disk and Sphere lights. Written by "
+        "stages/make_stages.py")
+    white = _material(stage, "/World/Looks/White", (0.75, 0.75, 0.75))
+    red = _material(stage, "/World/Looks/Red", (0.7, 0.1, 0.1))
+    blue = _material(stage, "/World/Looks/Blue", (0.1, 0.2, 0.7))
+    _mesh(stage, "/World/Geom/ground", [[(-3, -3, 0), (3, -3, 0), (3, 3, 0), (-3, 3, 0)]], white)
+    # hexagonal pad, one 6-gon
+    hexagon = [(1.5 + 0.6 * math.cos(a), -1.5 + 0.6 * math.sin(a), 0.01)
+               for a in (k * math.pi / 3 for k in range(6))]
+    _mesh(stage, "/World/Geom/pad", [hexagon], white)
+    # a wall authored left-handed: clockwise winding, front still facing +x
+    wall = _mesh(stage, "/World/Geom/wall", [[(-2.5, -2, 0), (-2.5, -2, 1.5), (-2.5, 2, 1.5),
+                                              (-2.5, 2, 0)]], white)
+    wall.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
+    # the asset: a unit crate with red sides and a blue top/bottom, bound per face
+    proto = UsdGeom.Xform.Define(stage, "/Prototypes/Crate")
+    p = [(x - 0.5, y - 0.5, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
+    faces = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
+    crate = _mesh(stage, "/Prototypes/Crate/box", [[p[i] for i in f] for f in faces])
+    api = UsdShade.MaterialBindingAPI.Apply(crate.GetPrim())
+    api.Bind(red)
+    sides = api.CreateMaterialBindSubset("caps", Vt.IntArray([0, 1]), UsdGeom.Tokens.face)
+    UsdShade.MaterialBindingAPI.Apply(sides.GetPrim()).Bind(blue)
+    stage.GetPrimAtPath("/Prototypes").SetSpecifier(Sdf.SpecifierClass)
+    for i, (pos, rot, scale) in enumerate([((0, 0, 0), 0, 1.0), ((1.2, 0.8, 0), 30, 0.6),
+                                           ((-1.0, 1.2, 0), 60, 0.8)]):
+        inst = UsdGeom.Xform.Define(stage, f"/World/Crates/crate_{i}")
+        inst.GetPrim().GetReferences().AddInternalReference("/Prototypes/Crate")
+        inst.GetPrim().SetInstanceable(True)
+        inst.AddTranslateOp().Set(Gf.Vec3d(*pos))
+        inst.AddRotateZOp().Set(float(rot))
+        inst.AddScaleOp().Set(Gf.Vec3f(scale, scale, scale))
+    disk = UsdLux.DiskLight.Define(stage, "/World/Lights/key")
+    disk.CreateRadiusAttr(0.4)
+    disk.CreateIntensityAttr(30.0)
+    disk.CreateColorAttr(Gf.Vec3f(1.0, 0.95, 0.85))
+    UsdGeom.Xformable(disk).AddTranslateOp().Set(Gf.Vec3d(0.5, -0.5, 3.0))  # -Z faces down
+    sph = UsdLux.SphereLight.Define(stage, "/World/Lights/fill")
+    sph.CreateRadiusAttr(0.15)
+    sph.CreateIntensityAttr(40.0)
+    sph.CreateEnableColorTemperatureAttr(True)
+    sph.CreateColorTemperatureAttr(4000.0)
+    UsdGeom.Xformable(sph).AddTranslateOp().Set(Gf.Vec3d(-1.5, -1.5, 1.2))
+    cam = _camera(stage, "/World/Camera", (4.5, -4.5, 3.5), (0, 0, 0.3), 45.0)
+    cam.GetPrim().GetAttribute("xformOp:transform").Set(
+        Gf.Matrix4d().SetLookAt(Gf.Vec3d(4.5, -4.5, 3.5), Gf.Vec3d(0, 0, 0.3),
+                                Gf.Vec3d(0, 0, 1)).GetInverse())
+    stage.GetRootLayer().Save()
+
+
+def main() -> None:
+    cornell(False)
+    cornell(True)
+    furnace()
+    shadow_edge()
+    instanced()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,246 @@
+"""The bake: stage -> scene -> elements -> radiosity samples -> projection -> delta layer."""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import __version__, mesh, project
+from .errors import UsdradError
+from .estimate import Engine, element_streams, radiosity_at, sample_streams
+from .lights import LUMA
+from .sampling import combine, stratified_square
+from .scene import Scene
+
+#: Paths traced per chunk of elements (bounded memory whatever the mesh size).
+PATHS_PER_CHUNK = 1 << 17
+#: Working memory a bake needs per element, all buffers together (measured, rounded up).
+BYTES_PER_ELEMENT = 1400
+
+
+@dataclass
+class BakeResult:
+    """Everything a bake produced.
+
+    Attributes
+    ----------
+    output : str or None
+        The layer written (None when ``write=False``).
+    scene, elements, vertices : the inputs to the projection
+    field : project.Field
+        Coefficients and standard errors.
+    rays : int
+    seconds : float
+    settings : dict
+    """
+
+    output: str | None
+    scene: Scene
+    elements: mesh.Elements
+    vertices: mesh.VertexTable
+    field: project.Field
+    rays: int
+    seconds: float
+    settings: dict
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def n_elements(self) -> int:
+        return len(self.elements)
+
+    @property
+    def rays_per_second(self) -> float:
+        return self.rays / max(self.seconds, 1e-9)
+
+    @property
+    def mean_relative_stderr(self) -> float:
+        """Mean of stderr / value over coefficients with a positive luminance value."""
+        lum = self.field.values @ LUMA
+        err = self.field.stderr @ LUMA
+        ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
+        return float(np.mean(err[ok] / lum[ok])) if np.any(ok) else float("nan")
+
+    def summary(self) -> str:
+        return (f"{self.n_elements} elements, {self.rays:,} rays, "
+                f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
+                f"mean relative stderr {100 * self.mean_relative_stderr:.2f} %")
+
+
+def default_output(stage_path: str, ext: str = ".usda") -> str:
+    stem = os.path.splitext(stage_path)[0]
+    return stem + ".radiosity" + ext
+
+
+def _available_memory() -> int:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 8 << 30
+
+
+def check_memory(n_elements: int, samples: int, stage_path: str) -> None:
+    """Refuse, before allocating, a mesh whose buffers would not fit in memory."""
+    need = n_elements * BYTES_PER_ELEMENT + PATHS_PER_CHUNK * 600
+    have = _available_memory()
+    if need > 0.8 * have:
+        raise UsdradError(
+            f"{n_elements:,} elements would need about {need / 2**30:.1f} GiB but only "
+            f"{have / 2**30:.1f} GiB is available; lower --level", file=stage_path)
+
+
+def _progress_bar(total: int, enabled: bool | None, desc: str):
+    from tqdm import tqdm
+
+    # disable=None lets tqdm decide (on when stderr is a terminal)
+    return tqdm(total=total, unit="path", unit_scale=True, desc=desc,
+                disable=None if enabled is None else not enabled, leave=False)
+
+
+def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: str,
+                   samples: int, seed: int, bar=None) -> project.Field:
+    """Monte Carlo estimate of the radiosity projected onto ``basis``."""
+    scene = engine.scene
+    if basis == "bilinear-nodal":
+        x, nrm, patch = project.nodal_targets(scene, el, vt)
+        keys = vt.keys
+        vs = combine(combine(combine(np.full(vt.n, seed, np.uint64), keys["group"]),
+                             keys["type"] * 7919 + keys["a"]), keys["b"] * 104729 + keys["c"])
+        vals = np.zeros((vt.n, samples, 3))
+        step = max(1, PATHS_PER_CHUNK // samples)
+        for lo in range(0, vt.n, step):
+            hi = min(vt.n, lo + step)
+            streams = sample_streams(vs[lo:hi], samples).ravel()
+            b = radiosity_at(engine, np.repeat(x[lo:hi], samples, 0),
+                             np.repeat(nrm[lo:hi], samples, 0), np.repeat(patch[lo:hi], samples),
+                             streams, progress=bar.update if bar else None)
+            vals[lo:hi] = b.reshape(hi - lo, samples, 3)
+        f = project.field_from_nodal(vals)
+        if vt.hanging.size:
+            c = vt.constraint_matrix()
+            free = np.setdiff1d(np.arange(vt.n), vt.hanging)
+            f = project.Field(c @ f.values[free], np.sqrt(c @ f.stderr[free] ** 2), "vertex")
+        return f
+    if basis == "constant":
+        proj = project.ConstantProjector(scene, el)
+    elif basis == "bilinear":
+        proj = project.BilinearProjector(scene, el, vt)
+    else:
+        raise UsdradError(f"unknown basis {basis!r}")
+    streams = element_streams(seed, el.patch, el.code)
+    ref_area = mesh.reference_area(scene, el)
+    step = max(1, PATHS_PER_CHUNK // samples)
+    for lo in range(0, len(el), step):
+        rows = np.arange(lo, min(len(el), lo + step))
+        sub = el.take(rows)
+        st = mesh.reference_samples(scene, sub, stratified_square(streams[rows], samples))
+        pts = mesh.evaluate(scene, sub, st)
+        w = ref_area[rows, None] * pts.jac / samples
+        paths = sample_streams(streams[rows], samples).ravel()
+        b = radiosity_at(engine, pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3),
+                         np.repeat(sub.patch, samples), paths,
+                         progress=bar.update if bar else None)
+        proj.add(rows, st, w, b.reshape(len(rows), samples, 3))
+    return proj.finish()
+
+
+def bake(stage_path: str, output: str | None = None, *, basis: str = "constant", level: int = 3,
+         samples: int = 64, seed: int = 0, threads: int | None = None, time: float | None = None,
+         progress: bool | None = None, write: bool = True, validate: bool = True,
+         preview: bool = False) -> BakeResult:
+    """Bake diffuse global illumination into a delta layer over ``stage_path``.
+
+    Parameters
+    ----------
+    stage_path : str
+        Input stage (never modified).
+    output : str, optional
+        Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside the input.
+    basis : {"constant", "bilinear", "bilinear-nodal"}
+    level : int
+        Uniform quadtree depth: 4**level elements per patch.
+    samples : int
+        Samples per element (per vertex for ``bilinear-nodal``).
+    seed : int
+        Random seed; the same seed gives bit-identical results for any ``threads``.
+    threads : int, optional
+        Worker threads (default: all cores).
+    time : float, optional
+        Time code to bake at (default: the stage's default time).
+    progress : bool, optional
+        Progress bar on stderr (default: when stderr is a terminal).
+    write, validate, preview : bool
+        Write the layer; run UsdValidation on ``[bake, input]``; add a preview-material variant.
+    """
+    from . import usdread, usdwrite
+
+    t0 = _time.perf_counter()
+    if basis not in ("constant", "bilinear", "bilinear-nodal"):
+        raise UsdradError(f"unknown basis {basis!r} (constant, bilinear, bilinear-nodal)")
+    if samples < 1:
+        raise UsdradError("--samples must be at least 1")
+    if not 0 <= level <= mesh.MAX_LEVEL:
+        raise UsdradError(f"--level must lie in 0..{mesh.MAX_LEVEL}")
+    output = output or default_output(stage_path)
+    if write:
+        if os.path.splitext(output)[1] not in (".usda", ".usdc", ".usd"):
+            raise UsdradError("output must end in .usda, .usdc or .usd", file=output)
+        if os.path.exists(stage_path) and os.path.exists(output) and \
+                os.path.samefile(stage_path, output):
+            raise UsdradError("output would overwrite the input stage", file=output)
+    scene = usdread.read_stage(stage_path, time=time)
+    n_el = int(scene.n_patches * 4**level)
+    check_memory(n_el, samples, stage_path)
+    threads = threads or os.cpu_count() or 1
+    el = mesh.uniform(scene, level)
+    vt = mesh.vertices(scene, el)
+    engine = Engine.build(scene, threads)
+    total = len(el) * samples if basis != "bilinear-nodal" else vt.n * samples
+    bar = _progress_bar(total, progress, "bake")
+    try:
+        fld = estimate_field(engine, el, vt, basis, samples, seed, bar)
+    finally:
+        bar.close()
+        engine.close()
+    seconds = _time.perf_counter() - t0
+    settings = dict(version=__version__, source=os.path.abspath(stage_path), basis=basis,
+                    level=level, samples=samples, seed=seed, timeCode=time if time is not None
+                    else "default", method="pathtrace", elements=len(el), vertices=vt.n,
+                    rays=engine.tracer.rays, threads=threads)
+    result = BakeResult(output if write else None, scene, el, vt, fld, engine.tracer.rays,
+                        seconds, settings, list(scene.warnings))
+    if write:
+        settings["wallSeconds"] = round(seconds, 3)
+        settings["meanRelativeStderr"] = result.mean_relative_stderr
+        settings["sourceHash"] = file_hash(stage_path)
+        outs = usdwrite.prim_outputs(scene, el, vt, fld.values, fld.stderr, fld.interpolation)
+        check = (lambda tmp: _check_valid(tmp, stage_path, output)) if validate else None
+        usdwrite.write_bake(stage_path, output, scene, outs, settings, time, preview=preview,
+                            check=check)
+        result.seconds = _time.perf_counter() - t0
+    return result
+
+
+def _check_valid(tmp: str, source: str, output: str) -> None:
+    from . import usdwrite
+
+    errors = usdwrite.validate(tmp, source)
+    if errors:
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        raise UsdradError(f"UsdValidation failed on the bake: {errors[0]}{more}", file=output)
+
+
+def file_hash(path: str) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -1,0 +1,109 @@
+"""Command line: parses arguments and calls the importable API, nothing more.
+
+Exit codes: 0 ok, 2 user error (one line, no traceback), 1 internal error,
+130 / 143 interrupted by SIGINT / SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+
+from . import __version__
+from .errors import BakeInterrupted, UsdradError
+
+
+def _bake_parser(sub):
+    p = sub.add_parser("bake", help="bake radiosity into a delta layer over STAGE",
+                       description="Bake diffuse global illumination of STAGE into a layer of "
+                       "primvars:radiosity that composes over it (subLayers = [bake, STAGE]). "
+                       "The input is never modified.")
+    p.add_argument("stage", help="input USD stage (.usda, .usdc, .usd)")
+    p.add_argument("-o", "--output", help="bake layer to write (default: "
+                   "<stem>.radiosity.usda beside the input; .usdc accepted)")
+    p.add_argument("--basis", default="constant",
+                   choices=["constant", "bilinear", "bilinear-nodal"],
+                   help="constant: one value per element (uniform primvar); bilinear: "
+                   "continuous L2 projection (vertex primvar); bilinear-nodal: B evaluated at "
+                   "the vertices (vertex primvar). Default: %(default)s")
+    p.add_argument("--level", type=int, default=3,
+                   help="uniform quadtree depth, 4^L elements per patch (default: %(default)s)")
+    p.add_argument("--samples", type=int, default=64,
+                   help="Monte Carlo samples per element (per vertex for bilinear-nodal; "
+                   "default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="worker threads (default: all cores); results do not depend on it")
+    p.add_argument("--time", type=float, default=None,
+                   help="time code to bake at (default: the stage's default time)")
+    p.add_argument("--no-validate", action="store_true",
+                   help="skip UsdValidation of the composed result")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: when stderr is a terminal)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
+    p.set_defaults(func=_cmd_bake)
+
+
+def _cmd_bake(args) -> int:
+    from .baker import bake
+
+    res = bake(args.stage, args.output, basis=args.basis, level=args.level,
+               samples=args.samples, seed=args.seed, threads=args.threads, time=args.time,
+               progress=args.progress, validate=not args.no_validate)
+    if not args.quiet:
+        for w in res.warnings:
+            print(f"usdrad: warning: {w}", file=sys.stderr)
+        print(f"usdrad: wrote {res.output}", file=sys.stderr)
+        print(f"usdrad: {res.summary()}", file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="usdrad", description="USD-native Monte Carlo radiosity baker.")
+    parser.add_argument("--version", action="version", version=f"usdrad {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    _bake_parser(sub)
+    for name in ("render", "report", "inspect"):
+        try:
+            mod = __import__(f"usdrad.cli_{name}", fromlist=["register"])
+        except ImportError:
+            continue
+        mod.register(sub)
+    return parser
+
+
+def _on_signal(signum, frame):
+    raise BakeInterrupted(signum)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    try:
+        return int(args.func(args) or 0)
+    except UsdradError as exc:
+        print(f"usdrad: error: {exc}", file=sys.stderr)
+        return 2
+    except BakeInterrupted as exc:
+        name = "SIGINT" if exc.signum == signal.SIGINT else "SIGTERM"
+        print(f"usdrad: interrupted by {name}; nothing written, previous output left intact",
+              file=sys.stderr)
+        return 128 + exc.signum
+    except BrokenPipeError:
+        return 1
+    except Exception as exc:  # noqa: BLE001 - an internal error, not the user's
+        if os.environ.get("USDRAD_DEBUG"):
+            raise
+        print(f"usdrad: internal error: {type(exc).__name__}: {exc} "
+              "(set USDRAD_DEBUG=1 for a traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

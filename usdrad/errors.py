@@ -1,0 +1,35 @@
+"""User-facing errors: one line naming the file and prim, no traceback."""
+
+from __future__ import annotations
+
+
+class UsdradError(Exception):
+    """A problem with the user's input or request (exit code 2).
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, in a phrase a user can act on.
+    file : str, optional
+        The file the problem is in.
+    prim : str, optional
+        The prim path the problem is at.
+    """
+
+    def __init__(self, message: str, file: str | None = None, prim: str | None = None):
+        super().__init__(message)
+        self.message = message
+        self.file = file
+        self.prim = prim
+
+    def __str__(self) -> str:
+        where = ":".join(str(p) for p in (self.file, self.prim) if p)
+        return f"{where}: {self.message}" if where else self.message
+
+
+class BakeInterrupted(Exception):
+    """Raised when a bake is stopped by a signal; carries the exit status."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"interrupted by signal {signum}")
+        self.signum = signum

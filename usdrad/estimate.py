@@ -1,0 +1,162 @@
+"""Radiosity at surface points by path tracing.
+
+``B(x) = E(x) + rho(x) * Int B(y(x, w)) / pi * cos(theta) dw``. Each path starts at a sample
+point and, at every vertex, adds next-event estimation on all emitters and follows one
+cosine-distributed bounce. Emissive patches are reached both ways and combined by the balance
+heuristic (so a receiver touching an emitter has bounded variance); UsdLux lights are
+reached by next-event estimation only. Russian roulette ends paths without bias, so nothing
+is lost at high albedo. All arrays are RGB.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .lights import Emitters
+from .sampling import combine, cosine_hemisphere, uniform
+from .scene import Scene
+from .trace import Tracer
+
+#: Path random dimensions per bounce (light pick, light u, light v, bounce u, bounce v, roulette).
+DIMS_PER_BOUNCE = 8
+#: Hard stop for pathological inputs; Russian roulette ends paths long before this.
+MAX_BOUNCES = 4096
+
+
+@dataclass
+class Engine:
+    """A scene ready for queries: the BVH and the emitter distribution, built once."""
+
+    scene: Scene
+    tracer: Tracer
+    emitters: Emitters
+    threads: int = 1
+    chunk: int = 1 << 15
+
+    @classmethod
+    def build(cls, scene: Scene, threads: int = 1) -> Engine:
+        tracer = Tracer(scene, threads=1)
+        emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
+                            tracer.offset)
+        return cls(scene, tracer, emitters, max(1, int(threads)))
+
+    def close(self) -> None:
+        self.tracer.close()
+
+
+def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
+                stream: np.ndarray, max_bounces: int | None = None) -> np.ndarray:
+    """Path-traced radiosity estimates, one path per point.
+
+    Parameters
+    ----------
+    x : (n, 3) float64
+        Points on surfaces.
+    normal : (n, 3) float64
+        Unit front normals there.
+    patch : (n,) int64
+        Patch each point lies on (its albedo and emission).
+    stream : (n,) uint64
+        Random stream of each path.
+    max_bounces : int, optional
+        Truncate after this many bounces (biased; for tests of the truncation formula).
+
+    Returns
+    -------
+    (n, 3) float64
+        One-sample estimates of B at each point.
+    """
+    scene, tracer, em = engine.scene, engine.tracer, engine.emitters
+    n = x.shape[0]
+    out = scene.emission[patch].copy()
+    thr = scene.albedo[patch].copy()
+    pos = x + tracer.offset * normal
+    nrm = normal.copy()
+    live = np.flatnonzero(thr.max(axis=1) > 0)
+    thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
+    limit = MAX_BOUNCES if max_bounces is None else max_bounces
+    has_area_emitters = em.tri.size > 0
+    for depth in range(limit):
+        if live.size == 0:
+            break
+        base = 16 + DIMS_PER_BOUNCE * depth
+        # next-event estimation
+        ls = em.sample(pos, nrm, uniform(keys, base), uniform(keys, base + 1),
+                       uniform(keys, base + 2))
+        v = np.flatnonzero(ls.valid)
+        if v.size:
+            blocked = tracer.occluded(pos[v], ls.direction[v], ls.dist[v])
+            vis = v[~blocked]
+            out[live[vis]] += thr[vis] * ls.weight[vis]
+        # one cosine-distributed bounce
+        d, cos_x = cosine_hemisphere(nrm, uniform(keys, base + 3), uniform(keys, base + 4))
+        tri, t = tracer.intersect(pos, d)
+        hit = tri >= 0
+        tri_h = np.where(hit, tri, 0)
+        ng = tracer.normal[tri_h]
+        cos_y = -np.einsum("ij,ij->i", ng, d)
+        front = hit & (cos_y > 0)
+        hp = tracer.patch[tri_h]
+        if has_area_emitters:
+            e_hit = scene.emission[hp]
+            glow = front & (e_hit.max(axis=1) > 0)
+            if np.any(glow):
+                g = np.flatnonzero(glow)
+                p_b = cos_x[g] / np.pi
+                p_l = em.bounce_pdf(tri[g], t[g], cos_y[g])
+                w_b = p_b / (p_b + p_l)
+                out[live[g]] += thr[g] * e_hit[g] * w_b[:, None]
+        if max_bounces is not None and depth == limit - 1:
+            break
+        thr = thr * scene.albedo[hp]
+        q = np.minimum(1.0, thr.max(axis=1))
+        go = front & (uniform(keys, base + 5) < q)
+        keep = np.flatnonzero(go)
+        live = live[keep]
+        thr = thr[keep] / q[keep, None]
+        nrm = ng[keep]
+        pos = pos[keep] + d[keep] * t[keep, None] + tracer.offset * nrm
+        keys = keys[keep]
+    return out
+
+
+def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
+                 stream: np.ndarray, progress=None, max_bounces: int | None = None) -> np.ndarray:
+    """:func:`trace_paths` over large point sets, in chunks, on ``engine.threads`` threads.
+
+    The result does not depend on the chunking or the thread count: randomness comes from
+    ``stream`` alone. ``progress(k)`` is called with the number of points done per chunk.
+    """
+    n = x.shape[0]
+    out = np.zeros((n, 3))
+    bounds = [(i, min(n, i + engine.chunk)) for i in range(0, n, engine.chunk)]
+
+    def job(b):
+        s = slice(*b)
+        out[s] = trace_paths(engine, x[s], normal[s], patch[s], stream[s], max_bounces)
+        if progress is not None:
+            progress(b[1] - b[0])
+
+    if engine.threads > 1 and len(bounds) > 1:
+        with ThreadPoolExecutor(engine.threads) as pool:
+            list(pool.map(job, bounds))
+    else:
+        for b in bounds:
+            job(b)
+    return out
+
+
+def element_streams(seed: int, patch: np.ndarray, code: np.ndarray) -> np.ndarray:
+    """One random stream per quadtree node: (E,) uint64, stable under refinement order."""
+    return combine(combine(np.full(patch.shape, seed, np.uint64), patch.astype(np.uint64)),
+                   code.astype(np.uint64))
+
+
+def sample_streams(streams: np.ndarray, n: int) -> np.ndarray:
+    """Per-sample path streams: (E,) -> (E, n) uint64."""
+    e = streams.shape[0]
+    idx = np.tile(np.arange(n, dtype=np.uint64), e)
+    return combine(np.repeat(streams, n), idx + np.uint64(0x5A5A)).reshape(e, n)

@@ -1,0 +1,241 @@
+"""Emitters: UsdLux radiance conversions and sampling of every emitter for next-event estimation.
+
+Emissive patches are sampled by area over their BVH triangles (so the pdf of a point that a
+bounce ray hits is known exactly, for multiple importance sampling); rect and disk lights by
+area; sphere lights by the solid angle of their visible cone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .sampling import concentric_disk, orthonormal_frame
+from .scene import DiskLight, RectLight, Scene, SphereLight
+
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+
+# XYZ (CIE 1931) -> linear Rec.709 / sRGB primaries, D65 white.
+_XYZ_TO_RGB = np.array([
+    [3.2404542, -1.5371385, -0.4985314],
+    [-0.9692660, 1.8760108, 0.0415560],
+    [0.0556434, -0.2040259, 1.0572252],
+])
+
+
+def _cie_xyz(lam_nm: np.ndarray) -> np.ndarray:
+    """CIE 1931 colour matching functions, multi-lobe Gaussian fit (Wyman, Sloan, Shirley 2013)."""
+    def g(x, mu, s1, s2):
+        return np.exp(-0.5 * ((x - mu) / np.where(x < mu, s1, s2)) ** 2)
+
+    x = (1.056 * g(lam_nm, 599.8, 37.9, 31.0) + 0.362 * g(lam_nm, 442.0, 16.0, 26.7)
+         - 0.065 * g(lam_nm, 501.1, 20.4, 26.2))
+    y = 0.821 * g(lam_nm, 568.8, 46.9, 40.5) + 0.286 * g(lam_nm, 530.9, 16.3, 31.1)
+    z = 1.217 * g(lam_nm, 437.0, 11.8, 36.0) + 0.681 * g(lam_nm, 459.0, 26.0, 13.8)
+    return np.stack([x, y, z], -1)
+
+
+def blackbody_rgb(kelvin: float) -> np.ndarray:
+    """Linear-sRGB colour of a black body at ``kelvin``, scaled to unit luminance: (3,)."""
+    lam = np.linspace(360.0, 830.0, 471)
+    m = lam * 1e-9
+    h, c, k = 6.62607015e-34, 2.99792458e8, 1.380649e-23
+    planck = 1.0 / (m**5 * (np.exp(h * c / (m * k * max(kelvin, 1.0))) - 1.0))
+    xyz = (planck[:, None] * _cie_xyz(lam)).sum(0)
+    rgb = _XYZ_TO_RGB @ (xyz / xyz[1])
+    rgb = np.maximum(rgb, 0.0)
+    return rgb / float(LUMA @ rgb)
+
+
+def usdlux_radiance(intensity: float, exposure: float, color, normalize: bool, area: float,
+                    temperature: float | None = None, diffuse: float = 1.0) -> np.ndarray:
+    """Radiance (3,) of a UsdLux area light: ``intensity * 2^exposure * color [* blackbody]``.
+
+    With ``normalize`` the radiance is divided by the light's world-space ``area``, so its power
+    does not change with its size. ``diffuse`` is UsdLux's multiplier for diffuse response.
+    """
+    rad = float(intensity) * 2.0 ** float(exposure) * np.asarray(color, dtype=np.float64)
+    if temperature is not None:
+        rad = rad * blackbody_rgb(temperature)
+    if normalize:
+        rad = rad / max(area, 1e-300)
+    return rad * float(diffuse)
+
+
+@dataclass
+class LightSample:
+    """Next-event samples from points.
+
+    Attributes
+    ----------
+    direction : (n, 3)   unit direction to the emitter point
+    dist : (n,)   distance for the shadow ray (already shortened)
+    weight : (n, 3)   radiosity contribution per unit throughput if unoccluded
+    valid : (n,) bool   whether a shadow ray is needed at all
+    """
+
+    direction: np.ndarray
+    dist: np.ndarray
+    weight: np.ndarray
+    valid: np.ndarray
+
+
+class Emitters:
+    """All emitters of a scene as one power-weighted distribution.
+
+    Parameters
+    ----------
+    scene : Scene
+    tri_vertices : (T, 3, 3), tri_patch : (T,), tri_normal : (T, 3), tri_area : (T,)
+        The tracer's triangles; those of emissive patches become area emitters.
+    offset : float
+        Ray offset, to keep shadow rays off the emitter itself.
+    """
+
+    def __init__(self, scene: Scene, tri_vertices, tri_patch, tri_normal, tri_area, offset):
+        self.offset = offset
+        e = scene.emission[tri_patch]
+        emissive = np.flatnonzero((e.max(axis=1) > 0) & (tri_area > 0))
+        self.tri = emissive
+        self.tri_v = tri_vertices[emissive]
+        self.tri_n = tri_normal[emissive]
+        self.tri_area = tri_area[emissive]
+        self.tri_rad = e[emissive] / np.pi
+        lights = scene.lights
+        self.rect = [lt for lt in lights if isinstance(lt, RectLight)]
+        self.disk = [lt for lt in lights if isinstance(lt, DiskLight)]
+        self.sphere = [lt for lt in lights if isinstance(lt, SphereLight)]
+        power = [LUMA @ self.tri_rad.T * self.tri_area if emissive.size else np.zeros(0)]
+        for group in (self.rect, self.disk, self.sphere):
+            power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.area for lt in group]))
+        self.type_count = [emissive.size, len(self.rect), len(self.disk), len(self.sphere)]
+        p = np.concatenate(power)
+        self.count = int(p.size)
+        total = p.sum()
+        self.prob = p / total if total > 0 else p
+        self.cdf = np.cumsum(self.prob)
+        if self.count:
+            self.cdf[-1] = 1.0
+        # Selection probability over area of every BVH triangle, for MIS at bounce hits.
+        self.sel_over_area = np.zeros(tri_patch.shape[0])
+        if emissive.size:
+            self.sel_over_area[emissive] = self.prob[: emissive.size] / self.tri_area
+        self._stack()
+
+    def _stack(self):
+        def arr(group, attr):
+            return np.array([getattr(lt, attr) for lt in group], dtype=np.float64).reshape(
+                len(group), 3)
+
+        self.rect_c, self.rect_a, self.rect_b = (arr(self.rect, k) for k in ("center", "axis_u", "axis_v"))
+        self.rect_n, self.rect_l = arr(self.rect, "normal"), arr(self.rect, "radiance")
+        self.rect_area = np.array([lt.area for lt in self.rect], dtype=np.float64)
+        self.disk_c, self.disk_a, self.disk_b = (arr(self.disk, k) for k in ("center", "axis_u", "axis_v"))
+        self.disk_n, self.disk_l = arr(self.disk, "normal"), arr(self.disk, "radiance")
+        self.disk_area = np.array([lt.area for lt in self.disk], dtype=np.float64)
+        self.sph_c, self.sph_l = arr(self.sphere, "center"), arr(self.sphere, "radiance")
+        self.sph_r = np.array([lt.radius for lt in self.sphere], dtype=np.float64)
+
+    @property
+    def empty(self) -> bool:
+        return self.count == 0 or not np.any(self.prob > 0)
+
+    def sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2) -> LightSample:
+        """One emitter sample for each point ``x`` (m, 3) with normal ``n`` (m, 3).
+
+        Emissive-triangle samples carry the balance-heuristic weight against cosine sampling,
+        so that bounce rays hitting the same triangles count the rest; analytic lights are not
+        in the BVH and take the full estimate here.
+        """
+        m = x.shape[0]
+        direction = np.zeros((m, 3))
+        dist = np.zeros(m)
+        weight = np.zeros((m, 3))
+        valid = np.zeros(m, bool)
+        if self.empty or m == 0:
+            return LightSample(direction, dist, weight, valid)
+        pick = np.minimum(np.searchsorted(self.cdf, u0, side="right"), self.count - 1)
+        psel = self.prob[pick]
+        bounds = np.cumsum([0] + self.type_count)
+
+        def finish(rows, y, ny, p_area, rad, mis):
+            d = y - x[rows]
+            r2 = np.einsum("ij,ij->i", d, d)
+            r = np.sqrt(r2)
+            w = d / np.maximum(r, 1e-300)[:, None]
+            cos_x = np.einsum("ij,ij->i", w, n[rows])
+            cos_y = -np.einsum("ij,ij->i", w, ny)
+            ok = (cos_x > 0) & (cos_y > 0) & (r > 2 * self.offset)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                p_w = psel[rows] * p_area * r2 / cos_y
+                denom = p_w + (cos_x / np.pi if mis else 0.0)
+                wt = rad * (cos_x / denom)[:, None]
+            rows_ok = rows[ok]
+            direction[rows_ok] = w[ok]
+            dist[rows_ok] = r[ok] - self.offset
+            weight[rows_ok] = wt[ok]
+            valid[rows_ok] = True
+
+        sel = (pick >= bounds[0]) & (pick < bounds[1])
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[0]
+            su = np.sqrt(u1[rows])
+            b0 = 1.0 - su
+            b1 = u2[rows] * su
+            v = self.tri_v[k]
+            y = b0[:, None] * v[:, 0] + b1[:, None] * v[:, 1] + (1 - b0 - b1)[:, None] * v[:, 2]
+            finish(rows, y, self.tri_n[k], 1.0 / self.tri_area[k], self.tri_rad[k], True)
+        sel = (pick >= bounds[1]) & (pick < bounds[2])
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[1]
+            y = (self.rect_c[k] + (2 * u1[rows] - 1)[:, None] * self.rect_a[k]
+                 + (2 * u2[rows] - 1)[:, None] * self.rect_b[k])
+            finish(rows, y, self.rect_n[k], 1.0 / self.rect_area[k], self.rect_l[k], False)
+        sel = (pick >= bounds[2]) & (pick < bounds[3])
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[2]
+            dx, dy = concentric_disk(u1[rows], u2[rows])
+            y = self.disk_c[k] + dx[:, None] * self.disk_a[k] + dy[:, None] * self.disk_b[k]
+            finish(rows, y, self.disk_n[k], 1.0 / self.disk_area[k], self.disk_l[k], False)
+        sel = pick >= bounds[3]
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[3]
+            self._sample_spheres(rows, k, x, n, u1[rows], u2[rows], psel[rows],
+                                 direction, dist, weight, valid)
+        return LightSample(direction, dist, weight, valid)
+
+    def _sample_spheres(self, rows, k, x, n, u1, u2, psel, direction, dist, weight, valid):
+        to_c = self.sph_c[k] - x[rows]
+        dc = np.linalg.norm(to_c, axis=1)
+        rad = self.sph_r[k]
+        outside = dc > rad * (1 + 1e-9)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            axis = to_c / dc[:, None]
+            sin2 = np.clip((rad / dc) ** 2, 0.0, 1.0)
+            cos_max = np.sqrt(1.0 - sin2)
+            cos_t = 1.0 - u1 * (1.0 - cos_max)
+            sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
+            phi = 2 * np.pi * u2
+            t, b = orthonormal_frame(np.nan_to_num(axis))
+            w = (t * (sin_t * np.cos(phi))[:, None] + b * (sin_t * np.sin(phi))[:, None]
+                 + axis * cos_t[:, None])
+            hit = dc * cos_t - np.sqrt(np.maximum(0.0, rad**2 - (dc * sin_t) ** 2))
+            pdf = psel / (2 * np.pi * (1.0 - cos_max))
+            cos_x = np.einsum("ij,ij->i", w, n[rows])
+            ok = outside & (cos_x > 0) & (1.0 - cos_max > 0)
+            wt = self.sph_l[k] * (cos_x / pdf)[:, None]
+        r = rows[ok]
+        direction[r] = w[ok]
+        dist[r] = hit[ok] - self.offset
+        weight[r] = wt[ok]
+        valid[r] = True
+
+    def bounce_pdf(self, tri: np.ndarray, t: np.ndarray, cos_y: np.ndarray) -> np.ndarray:
+        """Solid-angle pdf with which next-event estimation picks the hit point: (n,)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(cos_y > 0, self.sel_over_area[tri] * t * t / cos_y, 0.0)

@@ -1,0 +1,157 @@
+"""Projection of sampled radiosity onto a basis: coefficients ``c_i = <~B_i, B>``.
+
+Projectors consume samples chunk by chunk (reference points, area weights, values), so a
+bake never holds every sample in memory:
+
+* ``constant``: ``c_e = (1/A_e) int_e B dA``; the standard error comes from the samples.
+* ``bilinear``: continuous piecewise (bi)linear, the true L2 projection ``G c = b`` with the
+  exact |J|-weighted sparse Gram matrix, hanging nodes constrained to their edge's mean.
+  Standard errors come from K independent batches of the samples (each solved exactly), so
+  they include the Gram inverse's amplification of noise.
+* ``bilinear-nodal``: B estimated at each vertex (interpolation instead of projection).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from . import basis, mesh
+from .scene import QUAD, Scene
+
+BATCHES = 8
+
+
+@dataclass
+class Field:
+    """A projected radiosity field.
+
+    Attributes
+    ----------
+    values : (M, 3) float64
+        Per element (``uniform``) or per vertex (``vertex``) coefficients.
+    stderr : (M, 3) float64
+        Monte Carlo standard error of each coefficient.
+    interpolation : str
+        ``"uniform"`` or ``"vertex"``.
+    """
+
+    values: np.ndarray
+    stderr: np.ndarray
+    interpolation: str
+
+    def evaluate(self, scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
+                 rows: np.ndarray, st: np.ndarray) -> np.ndarray:
+        """Field at reference points ``st`` (n, 2) of elements ``rows`` (n,): (n, 3)."""
+        if self.interpolation == "uniform":
+            return self.values[rows]
+        is_quad = scene.kind[el.patch[rows]] == QUAD
+        n = basis.shape(is_quad, st[:, None, :])[:, 0, :]
+        ids = vt.corner_ids[rows]
+        vals = self.values[np.maximum(ids, 0)] * (ids >= 0)[..., None]
+        return np.einsum("na,nac->nc", n, vals)
+
+
+class ConstantProjector:
+    """Element means ``(1/A) int B dA`` from area-weighted samples."""
+
+    def __init__(self, scene: Scene, el: mesh.Elements):
+        self.area = mesh.areas(scene, el)
+        e = len(el)
+        self.s1 = np.zeros((e, 3))
+        self.s2 = np.zeros((e, 3))
+        self.count = np.zeros(e)
+
+    def add(self, rows: np.ndarray, st: np.ndarray, w: np.ndarray, values: np.ndarray) -> None:
+        """Samples of elements ``rows`` (e,): ``st`` (e, n, 2), ``w`` (e, n) area weights
+        (summing to about the element area), ``values`` (e, n, 3)."""
+        n = w.shape[1]
+        y = values * (w * n / self.area[rows, None])[..., None]
+        self.s1[rows] += y.sum(axis=1)
+        self.s2[rows] += (y * y).sum(axis=1)
+        self.count[rows] += n
+
+    def finish(self) -> Field:
+        n = np.maximum(self.count, 1)[:, None]
+        mean = self.s1 / n
+        var = np.maximum(self.s2 / n - mean**2, 0.0) * n / np.maximum(n - 1, 1)
+        return Field(mean, np.sqrt(var / n), "uniform")
+
+
+def assemble_gram(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable) -> sp.csr_matrix:
+    """Global Gram matrix over all vertices (hanging ones included): (V, V) sparse."""
+    m = basis.element_mass(scene, el)
+    ids = vt.corner_ids
+    ok = ids >= 0
+    rows = np.broadcast_to(ids[:, :, None], m.shape)
+    cols = np.broadcast_to(ids[:, None, :], m.shape)
+    keep = ok[:, :, None] & ok[:, None, :]
+    return sp.csr_matrix((m[keep], (rows[keep], cols[keep])), shape=(vt.n, vt.n))
+
+
+class BilinearProjector:
+    """Continuous (bi)linear L2 projection, ``(C^T G C) c = C^T b``."""
+
+    def __init__(self, scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
+                 batches: int = BATCHES):
+        self.scene, self.el, self.vt = scene, el, vt
+        self.k = batches
+        self.b = np.zeros((vt.n + 1, batches, 3))  # last row absorbs absent triangle corners
+
+    def add(self, rows: np.ndarray, st: np.ndarray, w: np.ndarray, values: np.ndarray) -> None:
+        n = w.shape[1]
+        is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
+        shp = basis.shape(is_quad, st)
+        onehot = np.zeros((n, self.k))
+        onehot[np.arange(n), np.arange(n) % self.k] = 1.0
+        per = np.bincount(np.arange(n) % self.k, minlength=self.k).astype(float)
+        # batch j alone estimates b with weight n / n_j
+        scale = np.where(per > 0, n / np.maximum(per, 1), 0.0)
+        be = np.einsum("ena,enc,nk->eakc", shp, values * w[..., None], onehot * scale[None])
+        ids = self.vt.corner_ids[rows]
+        ids = np.where(ids >= 0, ids, self.vt.n)
+        np.add.at(self.b, ids.reshape(-1), be.reshape(-1, self.k, 3))
+
+    def finish(self) -> Field:
+        c = self.vt.constraint_matrix()
+        g = assemble_gram(self.scene, self.el, self.vt)
+        gc = (c.T @ g @ c).tocsc()
+        rhs = c.T @ self.b[:-1].reshape(self.vt.n, -1)
+        lu = spla.splu(gc)
+        sol = lu.solve(np.asarray(rhs))
+        free = sol.reshape(-1, self.k, 3)
+        allv = (c @ free.reshape(free.shape[0], -1)).reshape(-1, self.k, 3)
+        valid = self.k > 1
+        mean = allv.mean(axis=1)
+        err = allv.std(axis=1, ddof=1) / np.sqrt(self.k) if valid else np.full_like(mean, np.inf)
+        return Field(mean, err, "vertex")
+
+
+def nodal_targets(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable):
+    """Where ``bilinear-nodal`` evaluates B: every vertex, nudged a hair into its home element.
+
+    The nudge keeps rays from a corner point from starting exactly on the adjacent surface.
+
+    Returns
+    -------
+    x : (V, 3), normal : (V, 3), patch : (V,)
+    """
+    pts = mesh.vertex_points(scene, el, vt)
+    cen = mesh.centroids(scene, el.take(vt.home_element)).x[:, 0]
+    x = pts.x[:, 0]
+    d = cen - x
+    dn = np.linalg.norm(d, axis=1, keepdims=True)
+    nudge = 1e-4 * scene.diagonal
+    x = x + d / np.maximum(dn, 1e-300) * np.minimum(dn, nudge)
+    return x, pts.normal[:, 0], el.patch[vt.home_element]
+
+
+def field_from_nodal(samples: np.ndarray) -> Field:
+    """Per-vertex field from point samples (V, n, 3)."""
+    n = samples.shape[1]
+    mean = samples.mean(axis=1)
+    err = samples.std(axis=1, ddof=1) / np.sqrt(n) if n > 1 else np.full_like(mean, np.inf)
+    return Field(mean, err, "vertex")

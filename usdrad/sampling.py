@@ -1,0 +1,106 @@
+"""Counter-based random numbers and the sample warps the estimators use.
+
+Random numbers are a pure function of (seed, element key, sample index, dimension), so a
+bake is bit-identical whatever the batching or thread count: every element owns its stream.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+
+def mix64(x: np.ndarray) -> np.ndarray:
+    """splitmix64 finaliser, elementwise on uint64 arrays (wrapping arithmetic)."""
+    x = np.asarray(x, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        x = (x ^ (x >> np.uint64(30))) * _M1
+        x = (x ^ (x >> np.uint64(27))) * _M2
+    return x ^ (x >> np.uint64(31))
+
+
+def combine(a: np.ndarray, b) -> np.ndarray:
+    """Hash two uint64 streams into one: (n,) x (n,) or scalar -> (n,)."""
+    a = np.asarray(a, dtype=np.uint64)
+    b = np.asarray(b, dtype=np.uint64)
+    with np.errstate(over="ignore"):
+        return mix64(a * _GOLDEN + mix64(b + _GOLDEN))
+
+
+def uniform(stream: np.ndarray, dim: int) -> np.ndarray:
+    """Uniform floats in [0, 1) for each stream key at dimension ``dim``: (n,) -> (n,)."""
+    bits = combine(stream, np.uint64(dim) + np.uint64(0x632BE59BD9B4E019))
+    return (bits >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+def stratified_square(stream: np.ndarray, n: int) -> np.ndarray:
+    """``n`` stratified points in [0,1)^2 for each of ``m`` streams: (m,) -> (m, n, 2).
+
+    A jittered ``k x k`` grid when ``n = k^2``, else Latin-hypercube strata (one sample in
+    every 1/n slab along each axis, pairing shuffled per stream).
+    """
+    stream = np.asarray(stream, dtype=np.uint64)
+    m = stream.shape[0]
+    idx = np.arange(n, dtype=np.uint64)
+    keys = combine(np.repeat(stream, n), np.tile(idx, m)).reshape(m, n)
+    ju = uniform(keys.ravel(), 0).reshape(m, n)
+    jv = uniform(keys.ravel(), 1).reshape(m, n)
+    k = int(round(np.sqrt(n)))
+    if k * k == n:
+        i = np.arange(n) % k
+        j = np.arange(n) // k
+        return np.stack([(i + ju) / k, (j + jv) / k], axis=-1)
+    perm = np.argsort(uniform(keys.ravel(), 2).reshape(m, n), axis=1)
+    strata = np.arange(n)
+    return np.stack([(strata + ju) / n, (perm + jv) / n], axis=-1)
+
+
+def square_to_triangle(st: np.ndarray) -> np.ndarray:
+    """Fold [0,1)^2 onto the reference triangle {s, t >= 0, s + t <= 1}, uniformly: (..., 2)."""
+    s, t = st[..., 0], st[..., 1]
+    flip = s + t > 1.0
+    return np.stack([np.where(flip, 1.0 - s, s), np.where(flip, 1.0 - t, t)], axis=-1)
+
+
+def orthonormal_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Tangents (t, b) completing unit normals ``n`` (m, 3) to right-handed frames (Duff et al.)."""
+    sign = np.where(n[:, 2] >= 0.0, 1.0, -1.0)
+    a = -1.0 / (sign + n[:, 2])
+    b = n[:, 0] * n[:, 1] * a
+    t = np.stack([1.0 + sign * n[:, 0] ** 2 * a, sign * b, -sign * n[:, 0]], axis=1)
+    bt = np.stack([b, sign + n[:, 1] ** 2 * a, -n[:, 1]], axis=1)
+    return t, bt
+
+
+def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cosine-distributed directions about unit normals ``n`` (m, 3).
+
+    Returns
+    -------
+    d : (m, 3) float64
+        Unit directions.
+    cos : (m,) float64
+        Cosine to the normal (the pdf is cos / pi).
+    """
+    r = np.sqrt(u1)
+    phi = 2.0 * np.pi * u2
+    x, y = r * np.cos(phi), r * np.sin(phi)
+    z = np.sqrt(np.maximum(0.0, 1.0 - u1))
+    t, b = orthonormal_frame(n)
+    d = t * x[:, None] + b * y[:, None] + n * z[:, None]
+    return d, z
+
+
+def concentric_disk(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Shirley-Chiu map of [0,1)^2 to the unit disk, area-preserving: returns (x, y)."""
+    a = 2.0 * u1 - 1.0
+    b = 2.0 * u2 - 1.0
+    big = np.abs(a) > np.abs(b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(big, a, b)
+        phi = np.where(big, (np.pi / 4) * (b / a), np.pi / 2 - (np.pi / 4) * (a / b))
+    phi = np.where((a == 0) & (b == 0), 0.0, phi)
+    return r * np.cos(phi), r * np.sin(phi)

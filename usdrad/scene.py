@@ -1,0 +1,165 @@
+"""The neutral scene description: plain numpy, no pxr.
+
+A :class:`Scene` is what the reader hands to the numerics. Every surface is split into
+*patches*: quads (bilinear (u,v) map, so non-planar quads are exact) or triangles
+(barycentric map). Emitted radiosity ``E`` is exitance (pi times radiance); UsdLux lights are
+kept separately as analytic emitters that light the scene but do not occlude or reflect.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+QUAD = 4
+TRI = 3
+
+
+@dataclass
+class PrimInfo:
+    """One baked (or occluding) mesh prim.
+
+    Attributes
+    ----------
+    path : str
+        Prim path on the composed stage (instance proxies included).
+    face_count : int
+        Faces in the source topology (holes included), for ``sourceFace`` maps.
+    bake : bool
+        False for occluder-only prims: traced, never written.
+    instance_root : str or None
+        Path of the instanceable ancestor to de-instance in the bake layer.
+    double_sided : bool
+        Source ``doubleSided``; only the front side is baked.
+    """
+
+    path: str
+    face_count: int
+    bake: bool = True
+    instance_root: str | None = None
+    double_sided: bool = False
+    settings: dict = field(default_factory=dict)
+
+
+@dataclass
+class RectLight:
+    """Parallelogram emitter: ``y = center + s*axis_u + t*axis_v``, s, t in [-1, 1].
+
+    ``normal`` is the emitting direction (local -Z), ``radiance`` (3,) linear RGB.
+    """
+
+    path: str
+    center: np.ndarray
+    axis_u: np.ndarray
+    axis_v: np.ndarray
+    normal: np.ndarray
+    radiance: np.ndarray
+
+    @property
+    def area(self) -> float:
+        return float(4.0 * np.linalg.norm(np.cross(self.axis_u, self.axis_v)))
+
+
+@dataclass
+class DiskLight:
+    """Elliptic disk ``y = center + r*cos(p)*axis_u + r*sin(p)*axis_v``, r in [0, 1]."""
+
+    path: str
+    center: np.ndarray
+    axis_u: np.ndarray
+    axis_v: np.ndarray
+    normal: np.ndarray
+    radiance: np.ndarray
+
+    @property
+    def area(self) -> float:
+        return float(np.pi * np.linalg.norm(np.cross(self.axis_u, self.axis_v)))
+
+
+@dataclass
+class SphereLight:
+    """Sphere emitting outward with uniform radiance."""
+
+    path: str
+    center: np.ndarray
+    radius: float
+    radiance: np.ndarray
+
+    @property
+    def area(self) -> float:
+        return float(4.0 * np.pi * self.radius**2)
+
+
+@dataclass
+class Scene:
+    """All patches of a stage, in world space.
+
+    Attributes
+    ----------
+    kind : (P,) int8
+        ``QUAD`` or ``TRI``.
+    corners : (P, 4, 3) float64
+        World-space corners in face-vertex order (triangles repeat corner 2 as corner 3).
+    corners_local : (P, 4, 3) float64
+        The same corners in the prim's local space (what the writer authors).
+    sign : (P,) float64
+        +1 for right-handed faces, -1 for left-handed: front normal is sign * (x_u x x_v).
+    albedo : (P, 3) float64
+        Diffuse reflectance in [0, 1).
+    emission : (P, 3) float64
+        Emitted radiosity (exitance, pi * radiance).
+    prim : (P,) int32
+        Index into :attr:`prims`.
+    face : (P,) int32
+        Source face index within the prim.
+    points : (P, 4) int64
+        Source point indices of the corners (for topological welding); -1 where absent.
+    fvert : (P, 4) int64
+        Face-vertex (corner) offsets into the prim's faceVertexIndices, for resampling
+        faceVarying primvars; -1 where absent.
+    group : (P,) int64
+        Smoothing group: patches of one group share vertices, so continuous bases are
+        continuous across them; creases and material changes start a new group.
+    """
+
+    kind: np.ndarray
+    corners: np.ndarray
+    corners_local: np.ndarray
+    sign: np.ndarray
+    albedo: np.ndarray
+    emission: np.ndarray
+    prim: np.ndarray
+    face: np.ndarray
+    points: np.ndarray
+    fvert: np.ndarray
+    group: np.ndarray
+    prims: list[PrimInfo]
+    lights: list = field(default_factory=list)
+    source: str = ""
+    time: float | None = None
+    meters_per_unit: float = 0.01
+    up_axis: str = "Y"
+    warnings: list[str] = field(default_factory=list)
+    skipped_faces: int = 0
+
+    @property
+    def n_patches(self) -> int:
+        return int(self.kind.shape[0])
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) of all patch corners and lights, each (3,)."""
+        pts = [self.corners.reshape(-1, 3)]
+        for light in self.lights:
+            pts.append(np.atleast_2d(light.center))
+        allp = np.concatenate(pts)
+        return allp.min(axis=0), allp.max(axis=0)
+
+    @property
+    def diagonal(self) -> float:
+        lo, hi = self.bounds
+        return float(max(np.linalg.norm(hi - lo), 1e-12))
+
+    def has_emitters(self) -> bool:
+        return bool(self.lights) or bool(np.any(self.emission > 0))

@@ -1,0 +1,336 @@
+"""Writing a bake as a pure delta layer over the input (pxr stays here).
+
+Each baked mesh is overridden at its own path with the refined topology and
+``primvars:radiosity`` (+ ``:stderr``, ``usdrad:sourceFace``). Face subsets are remapped,
+stale primvars resampled onto the new topology (or blocked when they cannot be), and stage
+metadata copied. The layer is exported to a temporary file beside the output and renamed,
+so a crash never leaves a half-written layer and the input is never touched.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import mesh
+from .errors import UsdradError
+from .scene import QUAD, Scene
+
+# Attributes whose meaning is tied to the source topology and that cannot be resampled.
+_TOPOLOGY_ARRAYS = ("cornerIndices", "cornerSharpnesses", "creaseIndices", "creaseLengths",
+                    "creaseSharpnesses", "holeIndices")
+_PER_POINT = ("velocities", "accelerations")
+
+
+@dataclass
+class PrimOutput:
+    """What the writer authors for one prim (all arrays already in the prim's local space)."""
+
+    path: str
+    instance_root: str | None
+    points: np.ndarray          # (n, 3)
+    counts: np.ndarray          # (F,)
+    indices: np.ndarray         # (sum counts,)
+    radiosity: np.ndarray       # (F or n, 3)
+    stderr: np.ndarray          # (F or n, 3)
+    interpolation: str          # "uniform" | "vertex" | "faceVarying"
+    source_face: np.ndarray     # (F,)
+    point_weights: tuple        # (patch (n,), uv (n, 2)) for resampling per-point data
+    corner_weights: tuple       # (patch (sum counts,), uv (sum counts, 2)) per face corner
+    extra: dict                 # name -> (values, interpolation) further primvars
+
+
+def _weights(scene: Scene, patch: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Source face-vertex offsets (k, 4) and weights (k, 4) of patch points."""
+    u, v = uv[:, 0], uv[:, 1]
+    quad = scene.kind[patch] == QUAD
+    wq = np.stack([(1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v], 1)
+    wt = np.stack([1 - u - v, u, v, np.zeros_like(u)], 1)
+    w = np.where(quad[:, None], wq, wt)
+    fv = scene.fvert[patch]
+    return np.where(fv >= 0, fv, 0), np.where(fv >= 0, w, 0.0)
+
+
+def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: np.ndarray,
+                 stderr: np.ndarray, interpolation: str, extra: dict | None = None):
+    """Split a bake into per-prim outputs.
+
+    ``values``/``stderr`` are per element (uniform), per vertex (vertex) or per face corner
+    (faceVarying, in ``vt.face_indices`` order). ``extra`` maps primvar names to arrays laid
+    out the same way as ``values``.
+    """
+    extra = extra or {}
+    el_prim = scene.prim[el.patch]
+    order = np.argsort(el_prim, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(vt.face_counts)])
+    vpts = mesh.vertex_points(scene, el, vt, local=True)
+    v_patch = el.patch[vt.home_element]
+    v_uv = vpts.uv[:, 0]
+    bounds = np.searchsorted(el_prim[order], np.arange(len(scene.prims) + 1))
+    for p, info in enumerate(scene.prims):
+        if not info.bake:
+            continue
+        rows = order[bounds[p]:bounds[p + 1]]
+        if rows.size == 0:
+            continue
+        corner_rows = np.concatenate([np.arange(starts[r], starts[r + 1]) for r in rows]) \
+            if rows.size < 64 else _ranges(starts[rows], starts[rows + 1])
+        fidx = vt.face_indices[corner_rows]
+        used, local = np.unique(fidx, return_inverse=True)
+
+        def pick(a):
+            if interpolation == "uniform":
+                return a[rows]
+            if interpolation == "vertex":
+                return a[used]
+            return a[corner_rows]
+
+        yield PrimOutput(
+            path=info.path, instance_root=info.instance_root,
+            points=vpts.x[used, 0], counts=vt.face_counts[rows], indices=local,
+            radiosity=pick(values), stderr=pick(stderr), interpolation=interpolation,
+            source_face=scene.face[el.patch[rows]],
+            point_weights=(v_patch[used], v_uv[used]),
+            corner_weights=(np.repeat(el.patch[rows], vt.face_counts[rows]), vt.face_uv[corner_rows]),
+            extra={k: (pick(v), interp) for k, (v, interp) in extra.items()})
+
+
+def _ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Concatenation of ``arange(a[i], b[i])``, vectorised."""
+    lens = b - a
+    out = np.repeat(a - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
+    return out + np.arange(int(lens.sum()))
+
+
+def _vt_array(type_name, arr):
+    """A Vt array of the primvar's own type from numpy, or None if there is no such bridge."""
+    cls = type_name.type.pythonClass
+    if cls is None or not hasattr(cls, "FromNumpy"):
+        return None
+    try:
+        return cls.FromNumpy(np.ascontiguousarray(arr))
+    except Exception:  # noqa: BLE001 - a type without a numpy bridge is blocked instead
+        return None
+
+
+def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
+    """Re-author (or block) every source primvar and per-point attribute on the new topology."""
+    from pxr import Sdf, UsdGeom
+
+    counts = np.array(src_mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int64)
+    indices = np.array(src_mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int64)
+    pw_fv, pw_w = _weights(scene, *out.point_weights)
+    cw_fv, cw_w = _weights(scene, *out.corner_weights)
+    api = UsdGeom.PrimvarsAPI(src_mesh.GetPrim())
+    dst_api = UsdGeom.PrimvarsAPI(prim)
+    ours = {"radiosity", "radiosity:stderr", "radiosity:coeffs", "usdrad:sourceFace"}
+
+    def interp_values(val, interp):
+        """Resampled (values, interpolation) or None when not resamplable."""
+        a = np.asarray(val)
+        if a.dtype.kind not in "fiu" or a.ndim == 0:
+            return None
+        is_int = a.dtype.kind in "iu"
+
+        def mix(idx, w):
+            v = a[idx]
+            if is_int:  # integers are not blended: take the dominant corner
+                return a[np.take_along_axis(idx, np.argmax(w, 1)[:, None], 1)[:, 0]]
+            return np.einsum("kc,kc...->k...", w, v.astype(np.float64)).astype(a.dtype)
+
+        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            if len(a) <= indices.max(initial=-1):
+                return None
+            return mix(indices[pw_fv], pw_w), interp
+        if interp == UsdGeom.Tokens.faceVarying:
+            if len(a) != len(indices):
+                return None
+            return mix(cw_fv, cw_w), interp
+        if interp == UsdGeom.Tokens.uniform:
+            if len(a) != len(counts):
+                return None
+            return a[out.source_face], interp
+        return None
+
+    for pv in api.GetPrimvars():
+        name = pv.GetPrimvarName()
+        if name in ours or not pv.HasAuthoredValue():
+            continue
+        interp = pv.GetInterpolation()
+        if interp == UsdGeom.Tokens.constant:
+            continue
+        dst = dst_api.CreatePrimvar(name, pv.GetTypeName(), interp)
+        got = interp_values(pv.ComputeFlattened(time), interp)
+        arr = _vt_array(pv.GetTypeName(), got[0]) if got else None
+        if arr is None:
+            dst.GetAttr().Block()
+        else:
+            dst.GetAttr().Set(arr)
+        if pv.IsIndexed():
+            dst.BlockIndices()
+    normals = src_mesh.GetNormalsAttr()
+    if normals.HasAuthoredValue():
+        got = interp_values(normals.Get(time), src_mesh.GetNormalsInterpolation())
+        arr = _vt_array(Sdf.ValueTypeNames.Normal3fArray, got[0]) if got else None
+        dst = UsdGeom.Mesh(prim).CreateNormalsAttr()
+        if arr is None:
+            dst.Block()
+        else:
+            n = np.asarray(got[0], np.float64)
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+            dst.Set(_vt_array(Sdf.ValueTypeNames.Normal3fArray, n.astype(np.float32)))
+    for name in _PER_POINT:
+        a = src_mesh.GetPrim().GetAttribute(name)
+        if a and a.HasAuthoredValue():
+            prim.GetAttribute(name).Block()
+
+
+def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict,
+               time: float | None = None, preview: bool = False, check=None) -> list[str]:
+    """Author the delta layer and move it into place atomically.
+
+    ``check(tmp_path)`` runs on the finished temporary file before the rename and may raise
+    to abandon the write (the previous output, if any, stays). Returns the prim paths written.
+    """
+    from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
+
+    src_layer = Sdf.Layer.FindOrOpen(source)
+    src_stage = Usd.Stage.Open(src_layer)
+    bake_layer = Sdf.Layer.CreateAnonymous("bake" + os.path.splitext(output)[1])
+    stage = Usd.Stage.Open(src_layer, bake_layer)
+    stage.SetEditTarget(Usd.EditTarget(bake_layer))
+    tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
+    written = []
+    outputs = list(outputs)
+    with Sdf.ChangeBlock():
+        for root in sorted({o.instance_root for o in outputs if o.instance_root}):
+            stage.OverridePrim(root).SetInstanceable(False)
+    for out in outputs:
+        prim = stage.GetPrimAtPath(out.path)
+        if not prim:
+            prim = stage.OverridePrim(out.path)
+        src_mesh = UsdGeom.Mesh(src_stage.GetPrimAtPath(out.path)) if \
+            src_stage.GetPrimAtPath(out.path) else UsdGeom.Mesh(prim)
+        m = UsdGeom.Mesh(prim)
+        pts = out.points.astype(np.float32)
+        with Sdf.ChangeBlock():
+            m.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts))
+            m.CreateFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(out.counts.astype(np.int32)))
+            m.CreateFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(out.indices.astype(np.int32)))
+            m.CreateExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()),
+                                                    Gf.Vec3f(*pts.max(0).tolist())]))
+            m.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
+            for name in _TOPOLOGY_ARRAYS:
+                a = src_mesh.GetPrim().GetAttribute(name)
+                if a and a.HasAuthoredValue():
+                    prim.GetAttribute(name).Set(Vt.IntArray() if "Indices" in name or
+                                                "Lengths" in name else Vt.FloatArray())
+            api = UsdGeom.PrimvarsAPI(prim)
+            interp = getattr(UsdGeom.Tokens, out.interpolation)
+            pv = api.CreatePrimvar("radiosity", Sdf.ValueTypeNames.Color3fArray, interp)
+            pv.Set(Vt.Vec3fArray.FromNumpy(out.radiosity.astype(np.float32)))
+            pv = api.CreatePrimvar("radiosity:stderr", Sdf.ValueTypeNames.Color3fArray, interp)
+            pv.Set(Vt.Vec3fArray.FromNumpy(np.nan_to_num(out.stderr, posinf=3e38).astype(np.float32)))
+            pv = api.CreatePrimvar("usdrad:sourceFace", Sdf.ValueTypeNames.IntArray,
+                                   UsdGeom.Tokens.uniform)
+            pv.Set(Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)))
+            for name, (vals, vinterp) in out.extra.items():
+                pv = api.CreatePrimvar(name, Sdf.ValueTypeNames.FloatArray,
+                                       getattr(UsdGeom.Tokens, vinterp))
+                pv.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(vals, np.float32).ravel()))
+                pv.SetElementSize(int(np.prod(vals.shape[1:])) if vals.ndim > 1 else 1)
+            for subset in UsdGeom.Subset.GetAllGeomSubsets(src_mesh):
+                old = np.array(subset.GetIndicesAttr().Get(tc) or [], np.int64)
+                new = np.flatnonzero(np.isin(out.source_face, old)).astype(np.int32)
+                dst = stage.OverridePrim(subset.GetPath().ReplacePrefix(
+                    src_mesh.GetPath(), prim.GetPath()))
+                UsdGeom.Subset(dst).CreateIndicesAttr().Set(Vt.IntArray.FromNumpy(new))
+            _resample(scene, src_mesh, out, prim, tc)
+        written.append(out.path)
+    if preview:
+        from .preview import author_preview
+
+        author_preview(stage, bake_layer, written)
+    _copy_metadata(src_layer, src_stage, bake_layer)
+    data = dict(bake_layer.customLayerData)
+    data["usdrad"] = _plain(provenance)
+    bake_layer.customLayerData = data
+    _export_atomically(bake_layer, output, check)
+    return written
+
+
+def _copy_metadata(src_layer, src_stage, bake_layer):
+    from pxr import UsdGeom
+
+    bake_layer.pseudoRoot.SetInfo("upAxis", UsdGeom.GetStageUpAxis(src_stage))
+    bake_layer.pseudoRoot.SetInfo("metersPerUnit", UsdGeom.GetStageMetersPerUnit(src_stage))
+    if src_layer.defaultPrim:
+        bake_layer.defaultPrim = src_layer.defaultPrim
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "framesPerSecond"):
+        if src_layer.pseudoRoot.HasInfo(key):
+            bake_layer.pseudoRoot.SetInfo(key, src_layer.pseudoRoot.GetInfo(key))
+
+
+def _plain(d):
+    """Provenance as USD dictionary values (no numpy scalars, no None)."""
+    out = {}
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            out[k] = _plain(v)
+        elif isinstance(v, (np.integer, bool)):
+            out[k] = int(v) if not isinstance(v, bool) else v
+        elif isinstance(v, (np.floating, float)):
+            out[k] = float(v)
+        elif isinstance(v, (list, tuple)):
+            out[k] = [str(x) for x in v]
+        else:
+            out[k] = v if isinstance(v, (int, str)) else str(v)
+    return out
+
+
+def _export_atomically(layer, output: str, check=None) -> None:
+    d = os.path.dirname(os.path.abspath(output)) or "."
+    if not os.path.isdir(d):
+        raise UsdradError("output directory does not exist", file=output)
+    if not os.access(d, os.W_OK):
+        raise UsdradError("output directory is not writable", file=output)
+    ext = os.path.splitext(output)[1]
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(output) + ".", suffix=ext, dir=d)
+    os.close(fd)
+    try:
+        if not layer.Export(tmp):
+            raise UsdradError("could not write the layer", file=output)
+        if check is not None:
+            check(tmp)
+        os.replace(tmp, output)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def validate(output: str, source: str) -> list[str]:
+    """UsdValidation errors (one line each) on ``subLayers = [output, source]``."""
+    from pxr import Sdf, Usd, UsdValidation
+
+    root = Sdf.Layer.CreateAnonymous("compose.usda")
+    root.subLayerPaths = [os.path.abspath(output), os.path.abspath(source)]
+    bake_layer = Sdf.Layer.FindOrOpen(output)
+    for key in ("upAxis", "metersPerUnit"):
+        if bake_layer.pseudoRoot.HasInfo(key):
+            root.pseudoRoot.SetInfo(key, bake_layer.pseudoRoot.GetInfo(key))
+    if bake_layer.defaultPrim:
+        root.defaultPrim = bake_layer.defaultPrim
+    stage = Usd.Stage.Open(root)
+    ctx = UsdValidation.ValidationContext(
+        UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+    errors = []
+    for e in ctx.Validate(stage):
+        if e.GetType() == UsdValidation.ValidationErrorType.Error:
+            sites = ", ".join(str(s.GetPrim().GetPath()) for s in e.GetSites() if s.GetPrim())
+            errors.append(f"{e.GetName()}: {e.GetMessage()} {sites}".strip())
+    return errors
