@@ -103,10 +103,27 @@ def _progress_bar(total: int, enabled: bool | None, desc: str):
                 disable=None if enabled is None else not enabled, leave=False)
 
 
+def make_projector(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str):
+    """The projector for a basis name (anything with ``add(rows, st, w, values)`` and
+    ``finish() -> Field``)."""
+    if basis == "constant":
+        return project.ConstantProjector(scene, el)
+    if basis == "bilinear":
+        return project.BilinearProjector(scene, el, vt)
+    raise UsdradError(f"unknown basis {basis!r} (constant, bilinear, bilinear-nodal)")
+
+
 def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: str,
-                   samples: int, seed: int, bar=None) -> project.Field:
-    """Monte Carlo estimate of the radiosity projected onto ``basis``."""
+                   samples: int, seed: int, bar=None, estimator=None) -> project.Field:
+    """Monte Carlo estimate of the radiosity projected onto ``basis``.
+
+    ``estimator(engine, x, normal, patch, stream, progress)`` returns one-sample estimates of
+    B at points (default: :func:`~usdrad.estimate.radiosity_at`, full path tracing); other
+    methods (final gather) plug in here and reuse the sampling and projection unchanged.
+    """
     scene = engine.scene
+    estimator = estimator or radiosity_at
+    progress = bar.update if bar else None
     if basis == "bilinear-nodal":
         x, nrm, patch = project.nodal_targets(scene, el, vt)
         keys = vt.keys
@@ -117,9 +134,9 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basi
         for lo in range(0, vt.n, step):
             hi = min(vt.n, lo + step)
             streams = sample_streams(vs[lo:hi], samples).ravel()
-            b = radiosity_at(engine, np.repeat(x[lo:hi], samples, 0),
-                             np.repeat(nrm[lo:hi], samples, 0), np.repeat(patch[lo:hi], samples),
-                             streams, progress=bar.update if bar else None)
+            b = estimator(engine, np.repeat(x[lo:hi], samples, 0),
+                          np.repeat(nrm[lo:hi], samples, 0), np.repeat(patch[lo:hi], samples),
+                          streams, progress=progress)
             vals[lo:hi] = b.reshape(hi - lo, samples, 3)
         f = project.field_from_nodal(vals)
         if vt.hanging.size:
@@ -127,12 +144,7 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basi
             free = np.setdiff1d(np.arange(vt.n), vt.hanging)
             f = project.Field(c @ f.values[free], np.sqrt(c @ f.stderr[free] ** 2), "vertex")
         return f
-    if basis == "constant":
-        proj = project.ConstantProjector(scene, el)
-    elif basis == "bilinear":
-        proj = project.BilinearProjector(scene, el, vt)
-    else:
-        raise UsdradError(f"unknown basis {basis!r}")
+    proj = make_projector(scene, el, vt, basis)
     streams = element_streams(seed, el.patch, el.code)
     ref_area = mesh.reference_area(scene, el)
     step = max(1, PATHS_PER_CHUNK // samples)
@@ -143,17 +155,25 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basi
         pts = mesh.evaluate(scene, sub, st)
         w = ref_area[rows, None] * pts.jac / samples
         paths = sample_streams(streams[rows], samples).ravel()
-        b = radiosity_at(engine, pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3),
-                         np.repeat(sub.patch, samples), paths,
-                         progress=bar.update if bar else None)
+        b = estimator(engine, pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3),
+                      np.repeat(sub.patch, samples), paths, progress=progress)
         proj.add(rows, st, w, b.reshape(len(rows), samples, 3))
     return proj.finish()
 
 
-def bake(stage_path: str, output: str | None = None, *, basis: str = "constant", level: int = 3,
-         samples: int = 64, seed: int = 0, threads: int | None = None, time: float | None = None,
-         progress: bool | None = None, write: bool = True, validate: bool = True,
-         preview: bool = False) -> BakeResult:
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, method: str,
+             basis: str, samples: int, seed: int, bar=None, **options) -> project.Field:
+    """Dispatch on the method: ``pathtrace`` (per-sample path tracing, projected)."""
+    if method == "pathtrace":
+        return estimate_field(engine, el, vt, basis, samples, seed, bar)
+    raise UsdradError(f"unknown method {method!r}")
+
+
+def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace",
+         basis: str = "constant", level: int = 3, samples: int = 64, seed: int = 0,
+         threads: int | None = None, time: float | None = None, progress: bool | None = None,
+         write: bool = True, validate: bool = True, preview: bool = False,
+         **options) -> BakeResult:
     """Bake diffuse global illumination into a delta layer over ``stage_path``.
 
     Parameters
@@ -162,6 +182,8 @@ def bake(stage_path: str, output: str | None = None, *, basis: str = "constant",
         Input stage (never modified).
     output : str, optional
         Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside the input.
+    method : str
+        ``pathtrace``: path-traced B at stratified points, projected onto the basis.
     basis : {"constant", "bilinear", "bilinear-nodal"}
     level : int
         Uniform quadtree depth: 4**level elements per patch.
@@ -177,12 +199,12 @@ def bake(stage_path: str, output: str | None = None, *, basis: str = "constant",
         Progress bar on stderr (default: when stderr is a terminal).
     write, validate, preview : bool
         Write the layer; run UsdValidation on ``[bake, input]``; add a preview-material variant.
+    **options
+        Method-specific settings, passed through to :func:`estimate`.
     """
     from . import usdread, usdwrite
 
     t0 = _time.perf_counter()
-    if basis not in ("constant", "bilinear", "bilinear-nodal"):
-        raise UsdradError(f"unknown basis {basis!r} (constant, bilinear, bilinear-nodal)")
     if samples < 1:
         raise UsdradError("--samples must be at least 1")
     if not 0 <= level <= mesh.MAX_LEVEL:
@@ -204,14 +226,15 @@ def bake(stage_path: str, output: str | None = None, *, basis: str = "constant",
     total = len(el) * samples if basis != "bilinear-nodal" else vt.n * samples
     bar = _progress_bar(total, progress, "bake")
     try:
-        fld = estimate_field(engine, el, vt, basis, samples, seed, bar)
+        fld = estimate(engine, el, vt, method=method, basis=basis, samples=samples, seed=seed,
+                       bar=bar, **options)
     finally:
         bar.close()
         engine.close()
     seconds = _time.perf_counter() - t0
     settings = dict(version=__version__, source=os.path.abspath(stage_path), basis=basis,
                     level=level, samples=samples, seed=seed, timeCode=time if time is not None
-                    else "default", method="pathtrace", elements=len(el), vertices=vt.n,
+                    else "default", method=method, elements=len(el), vertices=vt.n,
                     rays=engine.tracer.rays, threads=threads)
     result = BakeResult(output if write else None, scene, el, vt, fld, engine.tracer.rays,
                         seconds, settings, list(scene.warnings))
