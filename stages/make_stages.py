@@ -169,7 +169,7 @@ def instanced() -> None:
                                               (-2.5, 2, 0)]], white)
     wall.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
     # the asset: a unit crate with red sides and a blue top/bottom, bound per face
-    proto = UsdGeom.Xform.Define(stage, "/Prototypes/Crate")
+    UsdGeom.Xform.Define(stage, "/Prototypes/Crate")
     p = [(x - 0.5, y - 0.5, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
     faces = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
     crate = _mesh(stage, "/Prototypes/Crate/box", [[p[i] for i in f] for f in faces])

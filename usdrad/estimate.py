@@ -70,7 +70,6 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
         One-sample estimates of B at each point.
     """
     scene, tracer, em = engine.scene, engine.tracer, engine.emitters
-    n = x.shape[0]
     out = scene.emission[patch].copy()
     thr = scene.albedo[patch].copy()
     pos = x + tracer.offset * normal

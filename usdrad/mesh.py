@@ -96,7 +96,6 @@ def children(scene: Scene, el: Elements) -> Elements:
         np.stack([m12, m20, m01, m01], 1),
     ], 1)
     kids = np.where(is_quad[:, None, None, None], quad_kids, tri_kids).reshape(-1, 4, 2)
-    n = len(el)
     return Elements(np.repeat(el.patch, 4), np.repeat(el.level + 1, 4),
                     (4 * el.code[:, None] + np.arange(4)[None]).reshape(-1), kids)
 

@@ -1,0 +1,96 @@
+"""Quadtree elements in (u,v): coverage, areas with |J|, shared vertices, hanging nodes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import UNIT, one_patch_scene
+
+from usdrad import mesh
+from usdrad.scene import QUAD, TRI
+
+FOLDED = [(0, 0, 0), (2, 0, 0), (2.3, 1.7, 0.9), (-0.2, 1.1, -0.4)]  # non-planar bilinear quad
+
+
+def fine_area(scene, order=40):
+    return mesh.areas(scene, mesh.roots(scene), order=order)[0]
+
+
+@pytest.mark.parametrize("corners,kind", [(UNIT, QUAD), (FOLDED, QUAD),
+                                          ([(0, 0, 0), (3, 0, 1), (1, 2, 0)], TRI)])
+@pytest.mark.parametrize("level", [0, 1, 3])
+def test_element_areas_sum_to_patch_area(corners, kind, level):
+    s = one_patch_scene(corners, kind)
+    el = mesh.uniform(s, level)
+    assert len(el) == 4**level
+    a = mesh.areas(s, el)
+    assert np.all(a > 0)
+    assert a.sum() == pytest.approx(fine_area(s), rel=1e-9)
+
+
+def test_folded_quad_area_differs_from_its_two_triangles():
+    s = one_patch_scene(FOLDED)
+    c = np.asarray(FOLDED, float)
+    tri = 0.5 * (np.linalg.norm(np.cross(c[1] - c[0], c[2] - c[0]))
+                 + np.linalg.norm(np.cross(c[2] - c[0], c[3] - c[0])))
+    assert abs(fine_area(s) - tri) > 1e-3  # the bilinear surface is not the triangle pair
+
+
+def test_uniform_quad_vertices_are_shared():
+    s = one_patch_scene(UNIT)
+    for level in range(4):
+        vt = mesh.vertices(s, mesh.uniform(s, level))
+        assert vt.n == (2**level + 1) ** 2
+        assert vt.hanging.size == 0
+
+
+def test_uniform_triangle_vertices_are_shared():
+    s = one_patch_scene([(0, 0, 0), (1, 0, 0), (0, 1, 0)], TRI)
+    for level in range(4):
+        k = 2**level
+        vt = mesh.vertices(s, mesh.uniform(s, level))
+        assert vt.n == (k + 1) * (k + 2) // 2
+
+
+def test_children_keep_winding_and_normal():
+    s = one_patch_scene([(0, 0, 0), (1, 0, 0), (0, 1, 0)], TRI)
+    el = mesh.uniform(s, 2)
+    n = mesh.centroids(s, el).normal[:, 0]
+    np.testing.assert_allclose(n, np.tile([0, 0, 1.0], (len(el), 1)), atol=1e-12)
+    pos = mesh.evaluate(s, el, mesh.corner_reference(s, el)[0][None].repeat(len(el), 0)).x
+    e1, e2 = pos[:, 1] - pos[:, 0], pos[:, 2] - pos[:, 0]
+    assert np.all(np.cross(e1, e2)[:, 2] > 0)
+
+
+def test_hanging_nodes_found_and_faces_closed():
+    s = one_patch_scene(UNIT)
+    el = mesh.refine(s, mesh.uniform(s, 1), np.array([True, False, False, False]))
+    vt = mesh.vertices(s, el)
+    # the refined quadrant puts one vertex on each of the two edges it shares with coarse
+    # neighbours: both hanging, constrained to the mean of their coarse edge's ends
+    assert vt.hanging.size == 2
+    pos = mesh.vertex_points(s, el, vt).x[:, 0]
+    for h, (a, b) in zip(vt.hanging, vt.hang_ends):
+        np.testing.assert_allclose(pos[h], 0.5 * (pos[a] + pos[b]), atol=1e-12)
+    # coarse neighbours get a 5th corner so the output mesh has no T-junction cracks
+    assert len(el) == 7
+    assert sorted(vt.face_counts.tolist()) == [4, 4, 4, 4, 4, 5, 5]
+    c = vt.constraint_matrix()
+    assert c.shape == (vt.n, vt.n - 2)
+    np.testing.assert_allclose(np.asarray(c.sum(axis=1)).ravel(), 1.0)
+
+
+def test_vertices_shared_across_patches_of_one_group():
+    from usdrad.scene import PrimInfo, Scene
+
+    c = np.array([[(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)],
+                  [(1, 0, 0), (2, 0, 0), (2, 1, 0), (1, 1, 0)]], float)
+    pts = np.array([[0, 1, 2, 3], [1, 4, 5, 2]])
+    s = Scene(kind=np.full(2, QUAD, np.int8), corners=c, corners_local=c, sign=np.ones(2),
+              albedo=np.full((2, 3), .5), emission=np.zeros((2, 3)), prim=np.zeros(2, np.int32),
+              face=np.arange(2, dtype=np.int32), points=pts, fvert=pts, group=np.zeros(2, np.int64),
+              prims=[PrimInfo("/p", 2)])
+    vt = mesh.vertices(s, mesh.uniform(s, 2))
+    assert vt.n == 5 * 9  # 9 x 5 grid: the shared edge's 5 vertices counted once
+    s.group[:] = [0, 1]
+    assert mesh.vertices(s, mesh.uniform(s, 2)).n == 2 * 25  # a crease duplicates them
