@@ -484,7 +484,7 @@ def _light(prim, path: str, time, warn: _Warnings, area_scale: float):
     centre = _xform_points(np.zeros((1, 3)), m)[0]
 
     def emit_normal():
-        n = np.array([0.0, 0.0, -1.0]) @ inv_t.T
+        n = np.array([0.0, 0.0, -1.0]) @ inv_t  # normals transform by M^-T
         return n / np.linalg.norm(n)
 
     if prim.IsA(UsdLux.RectLight):

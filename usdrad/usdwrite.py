@@ -195,60 +195,26 @@ def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict
     ``check(tmp_path)`` runs on the finished temporary file before the rename and may raise
     to abandon the write (the previous output, if any, stays). Returns the prim paths written.
     """
-    from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
+    from pxr import Sdf, Usd, UsdGeom
 
     src_layer = Sdf.Layer.FindOrOpen(source)
     src_stage = Usd.Stage.Open(src_layer)
     bake_layer = Sdf.Layer.CreateAnonymous("bake" + os.path.splitext(output)[1])
-    stage = Usd.Stage.Open(src_layer, bake_layer)
-    stage.SetEditTarget(Usd.EditTarget(bake_layer))
     tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
-    written = []
     outputs = list(outputs)
+    # Big arrays go in as Sdf specs in one change block: no recomposition per attribute.
     with Sdf.ChangeBlock():
         for root in sorted({o.instance_root for o in outputs if o.instance_root}):
-            stage.OverridePrim(root).SetInstanceable(False)
+            Sdf.CreatePrimInLayer(bake_layer, root).instanceable = False
+        for out in outputs:
+            _author_topology(bake_layer, src_stage, out, tc)
+    # Resampling reads the composed result through the Usd API, outside the change block.
+    stage = Usd.Stage.Open(src_layer, bake_layer)
+    stage.SetEditTarget(Usd.EditTarget(bake_layer))
+    written = []
     for out in outputs:
-        prim = stage.GetPrimAtPath(out.path)
-        if not prim:
-            prim = stage.OverridePrim(out.path)
-        src_mesh = UsdGeom.Mesh(src_stage.GetPrimAtPath(out.path)) if \
-            src_stage.GetPrimAtPath(out.path) else UsdGeom.Mesh(prim)
-        m = UsdGeom.Mesh(prim)
-        pts = out.points.astype(np.float32)
-        with Sdf.ChangeBlock():
-            m.CreatePointsAttr().Set(Vt.Vec3fArray.FromNumpy(pts))
-            m.CreateFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(out.counts.astype(np.int32)))
-            m.CreateFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(out.indices.astype(np.int32)))
-            m.CreateExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*pts.min(0).tolist()),
-                                                    Gf.Vec3f(*pts.max(0).tolist())]))
-            m.CreateSubdivisionSchemeAttr().Set(UsdGeom.Tokens.none)
-            for name in _TOPOLOGY_ARRAYS:
-                a = src_mesh.GetPrim().GetAttribute(name)
-                if a and a.HasAuthoredValue():
-                    prim.GetAttribute(name).Set(Vt.IntArray() if "Indices" in name or
-                                                "Lengths" in name else Vt.FloatArray())
-            api = UsdGeom.PrimvarsAPI(prim)
-            interp = getattr(UsdGeom.Tokens, out.interpolation)
-            pv = api.CreatePrimvar("radiosity", Sdf.ValueTypeNames.Color3fArray, interp)
-            pv.Set(Vt.Vec3fArray.FromNumpy(out.radiosity.astype(np.float32)))
-            pv = api.CreatePrimvar("radiosity:stderr", Sdf.ValueTypeNames.Color3fArray, interp)
-            pv.Set(Vt.Vec3fArray.FromNumpy(np.nan_to_num(out.stderr, posinf=3e38).astype(np.float32)))
-            pv = api.CreatePrimvar("usdrad:sourceFace", Sdf.ValueTypeNames.IntArray,
-                                   UsdGeom.Tokens.uniform)
-            pv.Set(Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)))
-            for name, (vals, vinterp) in out.extra.items():
-                pv = api.CreatePrimvar(name, Sdf.ValueTypeNames.FloatArray,
-                                       getattr(UsdGeom.Tokens, vinterp))
-                pv.Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(vals, np.float32).ravel()))
-                pv.SetElementSize(int(np.prod(vals.shape[1:])) if vals.ndim > 1 else 1)
-            for subset in UsdGeom.Subset.GetAllGeomSubsets(src_mesh):
-                old = np.array(subset.GetIndicesAttr().Get(tc) or [], np.int64)
-                new = np.flatnonzero(np.isin(out.source_face, old)).astype(np.int32)
-                dst = stage.OverridePrim(subset.GetPath().ReplacePrefix(
-                    src_mesh.GetPath(), prim.GetPath()))
-                UsdGeom.Subset(dst).CreateIndicesAttr().Set(Vt.IntArray.FromNumpy(new))
-            _resample(scene, src_mesh, out, prim, tc)
+        src_prim = src_stage.GetPrimAtPath(out.path)
+        _resample(scene, UsdGeom.Mesh(src_prim), out, stage.GetPrimAtPath(out.path), tc)
         written.append(out.path)
     if preview:
         from .preview import author_preview
@@ -260,6 +226,58 @@ def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict
     bake_layer.customLayerData = data
     _export_atomically(bake_layer, output, check)
     return written
+
+
+def _spec_attr(spec, name, type_name, value, interpolation=None, uniform=False,
+               element_size=None):
+    from pxr import Sdf
+
+    var = Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying
+    attr = spec.attributes.get(name) or Sdf.AttributeSpec(spec, name, type_name, var)
+    attr.default = value
+    if interpolation:
+        attr.SetInfo("interpolation", interpolation)
+    if element_size and element_size > 1:
+        attr.SetInfo("elementSize", int(element_size))
+    return attr
+
+
+def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
+    """Refined topology, radiosity primvars, cleared topology arrays and remapped subsets."""
+    from pxr import Gf, Sdf, UsdGeom, Vt
+
+    t = Sdf.ValueTypeNames
+    spec = Sdf.CreatePrimInLayer(layer, out.path)
+    pts = out.points.astype(np.float32)
+    _spec_attr(spec, "points", t.Point3fArray, Vt.Vec3fArray.FromNumpy(pts))
+    _spec_attr(spec, "faceVertexCounts", t.IntArray,
+               Vt.IntArray.FromNumpy(out.counts.astype(np.int32)))
+    _spec_attr(spec, "faceVertexIndices", t.IntArray,
+               Vt.IntArray.FromNumpy(out.indices.astype(np.int32)))
+    _spec_attr(spec, "extent", t.Float3Array, Vt.Vec3fArray(
+        [Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
+    _spec_attr(spec, "subdivisionScheme", t.Token, UsdGeom.Tokens.none, uniform=True)
+    src = src_stage.GetPrimAtPath(out.path)
+    for name in _TOPOLOGY_ARRAYS:
+        a = src.GetAttribute(name) if src else None
+        if a and a.HasAuthoredValue():
+            _spec_attr(spec, name, a.GetTypeName(), a.GetTypeName().type.pythonClass())
+    rad = Vt.Vec3fArray.FromNumpy(out.radiosity.astype(np.float32))
+    err = Vt.Vec3fArray.FromNumpy(np.nan_to_num(out.stderr, posinf=3e38).astype(np.float32))
+    _spec_attr(spec, "primvars:radiosity", t.Color3fArray, rad, out.interpolation)
+    _spec_attr(spec, "primvars:radiosity:stderr", t.Color3fArray, err, out.interpolation)
+    _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
+               Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
+    for name, (vals, interp) in out.extra.items():
+        vals = np.ascontiguousarray(vals, np.float32)
+        _spec_attr(spec, f"primvars:{name}", t.FloatArray, Vt.FloatArray.FromNumpy(vals.ravel()),
+                   interp, element_size=int(np.prod(vals.shape[1:])) if vals.ndim > 1 else 1)
+    if src:
+        for subset in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Mesh(src)):
+            old = np.array(subset.GetIndicesAttr().Get(tc) or [], np.int64)
+            new = np.flatnonzero(np.isin(out.source_face, old)).astype(np.int32)
+            sub = Sdf.CreatePrimInLayer(layer, subset.GetPath())
+            _spec_attr(sub, "indices", t.IntArray, Vt.IntArray.FromNumpy(new))
 
 
 def _copy_metadata(src_layer, src_stage, bake_layer):
