@@ -325,6 +325,10 @@ def _export_atomically(layer, output: str, check=None) -> None:
             raise UsdradError("could not write the layer", file=output)
         if check is not None:
             check(tmp)
+        # mkstemp creates 0600; give the layer the permissions a plain file would get
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, output)
     finally:
         if os.path.exists(tmp):
