@@ -170,7 +170,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, method:
 
 
 def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace",
-         basis: str = "constant", level: int = 3, samples: int = 64, seed: int = 0,
+         basis: str = "constant", level: int = 4, samples: int = 256, seed: int = 0,
          threads: int | None = None, time: float | None = None, progress: bool | None = None,
          write: bool = True, validate: bool = True, preview: bool = False,
          **options) -> BakeResult:

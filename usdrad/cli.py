@@ -28,9 +28,9 @@ def _bake_parser(sub):
                    help="constant: one value per element (uniform primvar); bilinear: "
                    "continuous L2 projection (vertex primvar); bilinear-nodal: B evaluated at "
                    "the vertices (vertex primvar). Default: %(default)s")
-    p.add_argument("--level", type=int, default=3,
+    p.add_argument("--level", type=int, default=4,
                    help="uniform quadtree depth, 4^L elements per patch (default: %(default)s)")
-    p.add_argument("--samples", type=int, default=64,
+    p.add_argument("--samples", type=int, default=256,
                    help="Monte Carlo samples per element (per vertex for bilinear-nodal; "
                    "default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
