@@ -173,7 +173,7 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
          basis: str = "constant", level: int = 4, samples: int = 256, seed: int = 0,
          threads: int | None = None, time: float | None = None, progress: bool | None = None,
          write: bool = True, validate: bool = True, preview: bool = False,
-         **options) -> BakeResult:
+         expand_instancers: bool = False, **options) -> BakeResult:
     """Bake diffuse global illumination into a delta layer over ``stage_path``.
 
     Parameters
@@ -199,6 +199,8 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
         Progress bar on stderr (default: when stderr is a terminal).
     write, validate, preview : bool
         Write the layer; run UsdValidation on ``[bake, input]``; add a preview-material variant.
+    expand_instancers : bool
+        Bake PointInstancer instances as geometry (default: they are occluders only).
     **options
         Method-specific settings, passed through to :func:`estimate`.
     """
@@ -216,11 +218,15 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
         if os.path.exists(stage_path) and os.path.exists(output) and \
                 os.path.samefile(stage_path, output):
             raise UsdradError("output would overwrite the input stage", file=output)
-    scene = usdread.read_stage(stage_path, time=time)
+        usdwrite.check_output_dir(output)   # fail before baking, not after
+    scene = usdread.read_stage(stage_path, time=time, expand_instancers=expand_instancers)
     n_el = int(scene.n_patches * 4**level)
     check_memory(n_el, samples, stage_path)
     threads = threads or os.cpu_count() or 1
     el = mesh.uniform(scene, level)
+    baked = np.array([p.bake for p in scene.prims], bool)[scene.prim]
+    if not baked.all():   # occluder-only patches are traced, never meshed or estimated
+        el = el.take(np.flatnonzero(baked[el.patch]))
     vt = mesh.vertices(scene, el)
     engine = Engine.build(scene, threads)
     total = len(el) * samples if basis != "bilinear-nodal" else vt.n * samples
@@ -235,7 +241,8 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
     settings = dict(version=__version__, source=os.path.abspath(stage_path), basis=basis,
                     level=level, samples=samples, seed=seed, timeCode=time if time is not None
                     else "default", method=method, elements=len(el), vertices=vt.n,
-                    rays=engine.tracer.rays, threads=threads)
+                    rays=engine.tracer.rays, threads=threads, preview=bool(preview),
+                    expandInstancers=bool(expand_instancers))
     result = BakeResult(output if write else None, scene, el, vt, fld, engine.tracer.rays,
                         seconds, settings, list(scene.warnings))
     if write:

@@ -40,6 +40,12 @@ def _bake_parser(sub):
                    help="time code to bake at (default: the stage's default time)")
     p.add_argument("--no-validate", action="store_true",
                    help="skip UsdValidation of the composed result")
+    p.add_argument("--preview", action="store_true",
+                   help="add a variant set usdradPreview (off by default) whose 'radiosity' "
+                   "variant binds a material showing the bake in any Hydra viewer")
+    p.add_argument("--expand-instancers", action="store_true",
+                   help="bake each PointInstancer instance as its own geometry (default: "
+                   "instances only occlude and reflect light)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
@@ -51,7 +57,8 @@ def _cmd_bake(args) -> int:
 
     res = bake(args.stage, args.output, basis=args.basis, level=args.level,
                samples=args.samples, seed=args.seed, threads=args.threads, time=args.time,
-               progress=args.progress, validate=not args.no_validate)
+               progress=args.progress, validate=not args.no_validate, preview=args.preview,
+               expand_instancers=args.expand_instancers)
     if not args.quiet:
         for w in res.warnings:
             print(f"usdrad: warning: {w}", file=sys.stderr)

@@ -18,6 +18,8 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import UsdradError
 from .lights import usdlux_radiance
+from .schema import prim_settings
+from .schema import register as register_schema
 from .scene import QUAD, TRI, DiskLight, PrimInfo, RectLight, Scene, SphereLight
 
 FALLBACK_ALBEDO = 0.18
@@ -27,6 +29,8 @@ CREASE_DEGREES = 30.0
 def open_stage(path: str):
     """Open a stage read-only, turning every way it can fail into one clear line."""
     from pxr import Sdf, Tf, Usd
+
+    register_schema()
 
     if not os.path.exists(path):
         raise UsdradError("no such file", file=path)
@@ -310,12 +314,46 @@ def _smoothing_groups(points: np.ndarray, kind: np.ndarray, normal: np.ndarray,
     return connected_components(adj, directed=False)[1].astype(np.int64)
 
 
+def _check_topology(counts, indices, offsets, active, warn: _Warnings, prim: str) -> None:
+    """Warn about non-manifold edges and inconsistent winding; both are baked as they are.
+
+    Each face is a patch lit on its own front side, so neither breaks the bake: a flipped
+    face is baked facing the other way (and its back is black to the rest of the scene)."""
+    f = np.flatnonzero(active & (counts >= 3))
+    if f.size == 0:
+        return
+    n = counts[f]
+    start = np.repeat(offsets[f], n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    a = indices[start + k]
+    b = indices[start + (k + 1) % np.repeat(n, n)]
+    keep = a != b
+    a, b = a[keep], b[keep]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * (int(indices.max()) + 1) + hi
+    order = np.argsort(key, kind="stable")
+    key, forward = key[order], (a < b)[order]
+    uniq, first, uses = np.unique(key, return_index=True, return_counts=True)
+    nonmanifold = int(np.sum(uses > 2))
+    pair = first[uses == 2]
+    flipped = int(np.sum(forward[pair] == forward[pair + 1]))
+    if nonmanifold:
+        warn.once("non-manifold", prim, f"{nonmanifold} edges are shared by more than two faces "
+                  "(non-manifold); baked as is, each face on its own")
+    if flipped:
+        warn.once("winding", prim, f"{flipped} edges join faces of opposite winding (inconsistent "
+                  "orientation); each face is baked on its own front side")
+
+
 def _read_mesh(b: _Builder, prim, path: str, time, warn: _Warnings, bake: bool,
-               instance_root: str | None):
+               instance_root: str | None, xform: np.ndarray | None = None,
+               out_path: str | None = None, settings: dict | None = None):
+    """Patches of one mesh. ``xform`` (4, 4) replaces its local-to-world transform and
+    ``out_path`` its path in the output (PointInstancer instances)."""
     from pxr import UsdGeom, UsdShade
 
     mesh = UsdGeom.Mesh(prim)
-    ppath = str(prim.GetPath())
+    ppath = out_path or str(prim.GetPath())
     pts = mesh.GetPointsAttr().Get(time)
     counts = mesh.GetFaceVertexCountsAttr().Get(time)
     indices = mesh.GetFaceVertexIndicesAttr().Get(time)
@@ -342,7 +380,8 @@ def _read_mesh(b: _Builder, prim, path: str, time, warn: _Warnings, bake: bool,
     holes = np.array(mesh.GetHoleIndicesAttr().Get(time) or [], dtype=np.int64)
     left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
     double_sided = bool(mesh.GetDoubleSidedAttr().Get(time))
-    m = _matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
+    m = _matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time)) if xform is None \
+        else xform
     sign = -1.0 if left else 1.0
     if np.linalg.det(m[:3, :3]) < 0:
         sign = -sign
@@ -375,6 +414,7 @@ def _read_mesh(b: _Builder, prim, path: str, time, warn: _Warnings, bake: bool,
     offsets = np.concatenate([[0], np.cumsum(counts)])
     active = np.ones(nfaces, bool)
     active[holes[(holes >= 0) & (holes < nfaces)]] = False
+    _check_topology(counts, indices, offsets, active, warn, ppath)
     prim_index = len(b.prims)
 
     kinds, corner_fv = [], []   # per patch: kind, 4 face-vertex offsets (absolute)
@@ -450,7 +490,7 @@ def _read_mesh(b: _Builder, prim, path: str, time, warn: _Warnings, bake: bool,
           group=groups + b.group_base)
     b.group_base += int(groups.max()) + 1
     b.prims.append(PrimInfo(ppath, nfaces, bake=bake, instance_root=instance_root,
-                            double_sided=double_sided))
+                            double_sided=double_sided, settings=dict(settings or {})))
     if double_sided:
         warn.once("double-sided", ppath, "mesh is doubleSided; usdrad bakes the front side only "
                   "(the back is treated as black)")
@@ -519,7 +559,100 @@ def _light(prim, path: str, time, warn: _Warnings, area_scale: float):
     return SphereLight(ppath, centre, radius, rad)
 
 
-def read_stage(path: str, time: float | None = None, stage=None) -> Scene:
+def _instance_root(prim) -> str | None:
+    """Path of the instance an instance proxy belongs to (None for ordinary prims)."""
+    if not prim.IsInstanceProxy():
+        return None
+    anc = prim.GetParent()
+    while anc and not anc.IsInstance():
+        anc = anc.GetParent()
+    return str(anc.GetPath()) if anc else None
+
+
+def _prototype_roots(stage) -> list[str]:
+    """Prototype paths of every PointInstancer: read through their instancer, not as prims."""
+    from pxr import Usd, UsdGeom
+
+    roots = []
+    for prim in Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies()):
+        if prim.IsA(UsdGeom.PointInstancer):
+            roots += [str(t) for t in UsdGeom.PointInstancer(prim).GetPrototypesRel()
+                      .GetForwardedTargets()]
+    return roots
+
+
+def _prototype_meshes(root, tc) -> list:
+    """Renderable meshes of a prototype (class and over prims included, as instancers use
+    them); visibility and purpose are taken relative to the prototype root."""
+    from pxr import Usd, UsdGeom
+
+    out = []
+    it = iter(Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimIsActive & Usd.PrimIsLoaded)))
+    for p in it:
+        img = UsdGeom.Imageable(p)
+        if img and (img.GetVisibilityAttr().Get(tc) == UsdGeom.Tokens.invisible or
+                    img.GetPurposeAttr().Get() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)):
+            it.PruneChildren()
+            continue
+        if p.IsA(UsdGeom.PointInstancer):
+            it.PruneChildren()   # nested instancers are not read
+        elif p.IsA(UsdGeom.Mesh):
+            out.append(p)
+    return out
+
+
+def _read_instancer(b: _Builder, prim, path: str, tc, warn: _Warnings, expand: bool) -> None:
+    """Every instance of a PointInstancer: occluders (traced, not written) unless ``expand``.
+
+    An expanded instance is baked at ``<instancer>_usdradExpanded/<prototype>_<index>``: the
+    writer defines that prim as a reference to the prototype with the instance's transform
+    and hides the instancer, so the baked copies replace the instances."""
+    from pxr import Sdf, UsdGeom
+
+    pi = UsdGeom.PointInstancer(prim)
+    ppath = str(prim.GetPath())
+    stage = prim.GetStage()
+    targets = [str(t) for t in pi.GetPrototypesRel().GetForwardedTargets()]
+    xfs = pi.ComputeInstanceTransformsAtTime(tc, tc, UsdGeom.PointInstancer.IncludeProtoXform,
+                                             UsdGeom.PointInstancer.IgnoreMask) or []
+    proto = np.array(pi.GetProtoIndicesAttr().Get(tc) or [], np.int64)[:len(xfs)]
+    mask = np.array(pi.ComputeMaskAtTime(tc) or [True] * len(proto), bool)
+    varying = any(a.ValueMightBeTimeVarying() for a in (
+        pi.GetPositionsAttr(), pi.GetOrientationsAttr(), pi.GetScalesAttr(),
+        pi.GetProtoIndicesAttr())) or UsdGeom.Xformable(prim).TransformMightBeTimeVarying()
+    if varying:
+        warn.once("animated", ppath, "instance transforms are time-varying; baking at one time "
+                  "code (the bake layer's values win over the animation)")
+    if not expand:
+        warn.once("pointinstancer", ppath, f"{int(mask.sum())} PointInstancer instances are "
+                  "occluders only (traced, not baked); --expand-instancers bakes them")
+    pi_world = _matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(tc))
+    container = str(Sdf.Path(ppath).GetParentPath().AppendChild(prim.GetName() + "_usdradExpanded"))
+    for k, target in enumerate(targets):
+        root = stage.GetPrimAtPath(target)
+        if not root:
+            warn.once("prototype", ppath, f"prototype {target} does not exist; skipped")
+            continue
+        meshes = _prototype_meshes(root, tc)
+        inv_root = np.linalg.inv(_matrix(UsdGeom.Xformable(root).ComputeLocalToWorldTransform(tc))) \
+            if root.IsA(UsdGeom.Xformable) else np.eye(4)
+        rel = [_matrix(UsdGeom.Xformable(m).ComputeLocalToWorldTransform(tc)) @ inv_root
+               for m in meshes]
+        for i in np.flatnonzero((proto == k) & mask):
+            mi = _matrix(xfs[int(i)])
+            inst = f"{container}/{root.GetName()}_{i}"
+            for m, r in zip(meshes, rel):
+                out = inst + str(m.GetPath())[len(target):]
+                settings = {"expand": {"instancer": ppath, "container": container,
+                                       "instancer_xform": pi_world, "instance": inst,
+                                       "prototype": target, "xform": mi}} if expand else None
+                _read_mesh(b, m, path, tc, warn, expand, _instance_root(prim) if expand else None,
+                           xform=r @ mi @ pi_world, out_path=out if expand else None,
+                           settings=settings)
+
+
+def read_stage(path: str, time: float | None = None, stage=None,
+               expand_instancers: bool = False) -> Scene:
     """Read every mesh and light of a stage.
 
     Parameters
@@ -530,6 +663,9 @@ def read_stage(path: str, time: float | None = None, stage=None) -> Scene:
         Time code to read (default: the stage's default time).
     stage : Usd.Stage, optional
         An already opened stage for ``path``.
+    expand_instancers : bool
+        Bake every PointInstancer instance as its own geometry; by default instances are
+        occluders only (they shadow and reflect light but nothing is written for them).
 
     Raises
     ------
@@ -547,16 +683,10 @@ def read_stage(path: str, time: float | None = None, stage=None) -> Scene:
     # normalize divides by area in square metres when the stage states its units
     area_scale = mpu**2 if UsdGeom.StageHasAuthoredMetersPerUnit(stage) else 1.0
     up = UsdGeom.GetStageUpAxis(stage)
-    proto_roots = []
+    proto_roots = _prototype_roots(stage)
+    instancers = []
     it = iter(Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies()))
     for prim in it:
-        if prim.IsA(UsdGeom.PointInstancer):
-            pi = UsdGeom.PointInstancer(prim)
-            proto_roots += [str(t) for t in pi.GetPrototypesRel().GetTargets()]
-            warn.once("pointinstancer", str(prim.GetPath()),
-                      "PointInstancer instances are not expanded; its prototypes are skipped")
-            it.PruneChildren()
-            continue
         if not prim.IsA(UsdGeom.Imageable):
             continue
         img = UsdGeom.Imageable(prim)
@@ -569,15 +699,15 @@ def read_stage(path: str, time: float | None = None, stage=None) -> Scene:
             continue
         spath = str(prim.GetPath())
         if any(spath == r or spath.startswith(r + "/") for r in proto_roots):
+            it.PruneChildren()
             continue
-        if prim.IsA(UsdGeom.Mesh):
-            root = None
-            if prim.IsInstanceProxy():
-                anc = prim.GetParent()
-                while anc and not anc.IsInstance():
-                    anc = anc.GetParent()
-                root = str(anc.GetPath()) if anc else None
-            _read_mesh(b, prim, path, tc, warn, True, root)
+        if prim.IsA(UsdGeom.PointInstancer):
+            instancers.append(prim)
+            it.PruneChildren()
+        elif prim.IsA(UsdGeom.Mesh):
+            settings = prim_settings(prim)
+            _read_mesh(b, prim, path, tc, warn, bool(settings.get("bake", True)),
+                       _instance_root(prim), settings=settings)
         elif prim.IsA(UsdLux.RectLight) or prim.IsA(UsdLux.DiskLight) or \
                 prim.IsA(UsdLux.SphereLight):
             lt = _light(prim, path, tc, warn, area_scale)
@@ -591,10 +721,16 @@ def read_stage(path: str, time: float | None = None, stage=None) -> Scene:
         elif prim.IsA(UsdGeom.Gprim):
             warn.once(f"gprim:{prim.GetTypeName()}", spath,
                       f"{prim.GetTypeName()} is not supported (only Mesh is baked); skipped")
+    for prim in instancers:
+        _read_instancer(b, prim, path, tc, warn, expand_instancers)
     scene = b.scene(lights=lights, source=path, time=time, meters_per_unit=mpu, up_axis=str(up))
     scene.warnings = warn.finish()
-    if not scene.prims:
-        raise UsdradError("no visible UsdGeom.Mesh prims to bake", file=path)
+    if not stage.GetPseudoRoot().GetChildren():
+        raise UsdradError("stage is empty (it defines no prims)", file=path)
+    if not any(p.bake for p in scene.prims):
+        raise UsdradError("no visible UsdGeom.Mesh prims to bake" + (
+            " (PointInstancer instances are occluders only; --expand-instancers bakes them)"
+            if scene.prims else ""), file=path)
     if not scene.has_emitters():
         raise UsdradError("no emitters: add an emissive material (emissiveColor) or a UsdLux "
                           "RectLight, DiskLight or SphereLight; nothing would be lit", file=path)

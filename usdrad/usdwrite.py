@@ -198,8 +198,12 @@ def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict
     from pxr import Sdf, Usd, UsdGeom
 
     src_layer = Sdf.Layer.FindOrOpen(source)
-    src_stage = Usd.Stage.Open(src_layer)
+    expanded = _expansion_layer(scene)
+    # expanded instancers are new prims: read them through the expansion layer too
+    src_stage = Usd.Stage.Open(src_layer, expanded) if expanded else Usd.Stage.Open(src_layer)
     bake_layer = Sdf.Layer.CreateAnonymous("bake" + os.path.splitext(output)[1])
+    if expanded:
+        bake_layer.TransferContent(expanded)
     tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
     outputs = list(outputs)
     # Big arrays go in as Sdf specs in one change block: no recomposition per attribute.
@@ -226,6 +230,42 @@ def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict
     bake_layer.customLayerData = data
     _export_atomically(bake_layer, output, check)
     return written
+
+
+def _expansion_layer(scene: Scene):
+    """Prims that replace PointInstancer instances (``--expand-instancers``), or None.
+
+    Each expanded instance is a ``def`` referencing its prototype (so materials, subsets and
+    primvars come along) with the instance transform; they sit under a sibling of the
+    instancer that carries the instancer's world transform, and the instancer is hidden."""
+    from pxr import Gf, Sdf, UsdGeom
+
+    expand = [p.settings["expand"] for p in scene.prims if p.bake and "expand" in p.settings]
+    if not expand:
+        return None
+    t = Sdf.ValueTypeNames
+    layer = Sdf.Layer.CreateAnonymous("expand.usda")
+
+    def xform(spec, m, reset=False):
+        _spec_attr(spec, "xformOp:transform", t.Matrix4d, Gf.Matrix4d(np.asarray(m).tolist()))
+        order = ["!resetXformStack!", "xformOp:transform"] if reset else ["xformOp:transform"]
+        _spec_attr(spec, "xformOpOrder", t.TokenArray, order, uniform=True)
+
+    with Sdf.ChangeBlock():
+        for e in expand:
+            if layer.GetPrimAtPath(e["instance"]):
+                continue
+            if not layer.GetPrimAtPath(e["container"]):
+                spec = Sdf.CreatePrimInLayer(layer, e["container"])
+                spec.specifier, spec.typeName = Sdf.SpecifierDef, "Xform"
+                xform(spec, e["instancer_xform"], reset=True)
+                pi = Sdf.CreatePrimInLayer(layer, e["instancer"])
+                _spec_attr(pi, "visibility", t.Token, UsdGeom.Tokens.invisible)
+            spec = Sdf.CreatePrimInLayer(layer, e["instance"])
+            spec.specifier = Sdf.SpecifierDef
+            spec.referenceList.Prepend(Sdf.Reference(primPath=e["prototype"]))
+            xform(spec, e["xform"])
+    return layer
 
 
 def _spec_attr(spec, name, type_name, value, interpolation=None, uniform=False,
@@ -311,17 +351,31 @@ def _plain(d):
     return out
 
 
-def _export_atomically(layer, output: str, check=None) -> None:
+def check_output_dir(output: str) -> str:
+    """The output's directory, or UsdradError when it is missing or not writable."""
     d = os.path.dirname(os.path.abspath(output)) or "."
     if not os.path.isdir(d):
         raise UsdradError("output directory does not exist", file=output)
     if not os.access(d, os.W_OK):
         raise UsdradError("output directory is not writable", file=output)
+    return d
+
+
+def _export_atomically(layer, output: str, check=None) -> None:
+    d = check_output_dir(output)
     ext = os.path.splitext(output)[1]
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(output) + ".", suffix=ext, dir=d)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(output) + ".", suffix=ext, dir=d)
+    except OSError as exc:
+        raise UsdradError(f"cannot write in the output directory ({exc.strerror})",
+                          file=output) from None
     os.close(fd)
     try:
-        if not layer.Export(tmp):
+        try:
+            ok = layer.Export(tmp)
+        except Exception:  # noqa: BLE001 - Tf.ErrorException from a full or read-only disk
+            ok = False
+        if not ok:
             raise UsdradError("could not write the layer", file=output)
         if check is not None:
             check(tmp)
