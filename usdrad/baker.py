@@ -113,51 +113,59 @@ def make_projector(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis:
     raise UsdradError(f"unknown basis {basis!r} (constant, bilinear, bilinear-nodal)")
 
 
-def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: str,
-                   samples: int, seed: int, bar=None, estimator=None) -> project.Field:
+def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
+                   samples, seed: int, bar=None, estimator=None) -> project.Field:
     """Monte Carlo estimate of the radiosity projected onto ``basis``.
 
-    ``estimator(engine, x, normal, patch, stream, progress)`` returns one-sample estimates of
-    B at points (default: :func:`~usdrad.estimate.radiosity_at`, full path tracing); other
-    methods (final gather) plug in here and reuse the sampling and projection unchanged.
+    ``samples`` is one count for every element or (E,) counts per element (per-prim
+    settings, area-aware budgets). ``estimator(engine, x, normal, patch, stream, progress)``
+    returns one-sample estimates of B at points (default: :func:`~usdrad.estimate.radiosity_at`,
+    full path tracing); other methods (final gather) plug in here and reuse the sampling and
+    projection unchanged.
     """
     scene = engine.scene
     estimator = estimator or radiosity_at
     progress = bar.update if bar else None
+    per_el = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),))
     if basis == "bilinear-nodal":
         x, nrm, patch = project.nodal_targets(scene, el, vt)
         keys = vt.keys
         vs = combine(combine(combine(np.full(vt.n, seed, np.uint64), keys["group"]),
                              keys["type"] * 7919 + keys["a"]), keys["b"] * 104729 + keys["c"])
-        vals = np.zeros((vt.n, samples, 3))
-        step = max(1, PATHS_PER_CHUNK // samples)
-        for lo in range(0, vt.n, step):
-            hi = min(vt.n, lo + step)
-            streams = sample_streams(vs[lo:hi], samples).ravel()
-            b = estimator(engine, np.repeat(x[lo:hi], samples, 0),
-                          np.repeat(nrm[lo:hi], samples, 0), np.repeat(patch[lo:hi], samples),
-                          streams, progress=progress)
-            vals[lo:hi] = b.reshape(hi - lo, samples, 3)
-        f = project.field_from_nodal(vals)
+        per_v = per_el[vt.home_element]
+        mean, err = np.zeros((vt.n, 3)), np.zeros((vt.n, 3))
+        for n in np.unique(per_v):
+            idx = np.flatnonzero(per_v == n)
+            step = max(1, PATHS_PER_CHUNK // int(n))
+            for lo in range(0, idx.size, step):
+                rows = idx[lo:lo + step]
+                streams = sample_streams(vs[rows], int(n)).ravel()
+                b = estimator(engine, np.repeat(x[rows], n, 0), np.repeat(nrm[rows], n, 0),
+                              np.repeat(patch[rows], n), streams, progress=progress)
+                f = project.field_from_nodal(b.reshape(rows.size, int(n), 3))
+                mean[rows], err[rows] = f.values, f.stderr
         if vt.hanging.size:
             c = vt.constraint_matrix()
             free = np.setdiff1d(np.arange(vt.n), vt.hanging)
-            f = project.Field(c @ f.values[free], np.sqrt(c @ f.stderr[free] ** 2), "vertex")
-        return f
+            mean, err = c @ mean[free], np.sqrt(c @ err[free] ** 2)
+        return project.Field(mean, err, "vertex")
     proj = make_projector(scene, el, vt, basis)
     streams = element_streams(seed, el.patch, el.code)
     ref_area = mesh.reference_area(scene, el)
-    step = max(1, PATHS_PER_CHUNK // samples)
-    for lo in range(0, len(el), step):
-        rows = np.arange(lo, min(len(el), lo + step))
-        sub = el.take(rows)
-        st = mesh.reference_samples(scene, sub, stratified_square(streams[rows], samples))
-        pts = mesh.evaluate(scene, sub, st)
-        w = ref_area[rows, None] * pts.jac / samples
-        paths = sample_streams(streams[rows], samples).ravel()
-        b = estimator(engine, pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3),
-                      np.repeat(sub.patch, samples), paths, progress=progress)
-        proj.add(rows, st, w, b.reshape(len(rows), samples, 3))
+    for n in np.unique(per_el):
+        n = int(n)
+        idx = np.flatnonzero(per_el == n)
+        step = max(1, PATHS_PER_CHUNK // n)
+        for lo in range(0, idx.size, step):
+            rows = idx[lo:lo + step]
+            sub = el.take(rows)
+            st = mesh.reference_samples(scene, sub, stratified_square(streams[rows], n))
+            pts = mesh.evaluate(scene, sub, st)
+            w = ref_area[rows, None] * pts.jac / n
+            paths = sample_streams(streams[rows], n).ravel()
+            b = estimator(engine, pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3),
+                          np.repeat(sub.patch, n), paths, progress=progress)
+            proj.add(rows, st, w, b.reshape(rows.size, n, 3))
     return proj.finish()
 
 

@@ -63,14 +63,15 @@ class Elements:
         return self.take(np.lexsort((self.code, self.patch)))
 
 
-def roots(scene: Scene) -> Elements:
-    """One element per patch, covering its whole domain."""
-    p = scene.n_patches
+def roots(scene: Scene, patches: np.ndarray | None = None) -> Elements:
+    """One element per patch (all, or the indices ``patches``), covering its whole domain."""
+    idx = np.arange(scene.n_patches, dtype=np.int64) if patches is None else \
+        np.asarray(patches, dtype=np.int64)
+    p = idx.size
     quad = np.array([[0, 0], [RES, 0], [RES, RES], [0, RES]], dtype=np.int64)
     tri = np.array([[0, 0], [RES, 0], [0, RES], [0, RES]], dtype=np.int64)
-    uvi = np.where((scene.kind == QUAD)[:, None, None], quad[None], tri[None])
-    return Elements(np.arange(p, dtype=np.int64), np.zeros(p, np.int64), np.ones(p, np.int64),
-                    uvi.astype(np.int64))
+    uvi = np.where((scene.kind[idx] == QUAD)[:, None, None], quad[None], tri[None])
+    return Elements(idx, np.zeros(p, np.int64), np.ones(p, np.int64), uvi.astype(np.int64))
 
 
 def children(scene: Scene, el: Elements) -> Elements:
@@ -109,14 +110,21 @@ def refine(scene: Scene, el: Elements, mask: np.ndarray) -> Elements:
     return Elements.concat([el.take(~mask), children(scene, el.take(mask))]).order()
 
 
-def uniform(scene: Scene, level: int) -> Elements:
-    """Every patch refined to depth ``level``: 4**level elements per patch."""
-    if not 0 <= level <= MAX_LEVEL:
+def uniform(scene: Scene, level, patches: np.ndarray | None = None) -> Elements:
+    """Patches refined to a uniform depth: 4**level elements per patch.
+
+    ``level`` is one depth for all, or (P,) depths per patch; ``patches`` selects which
+    patches get elements (default all).
+    """
+    depth = np.broadcast_to(np.asarray(level, dtype=np.int64), (scene.n_patches,))
+    if np.any(depth < 0) or np.any(depth > MAX_LEVEL):
         raise ValueError(f"level must lie in 0..{MAX_LEVEL}")
-    el = roots(scene)
-    for _ in range(level):
-        el = children(scene, el)
-    return el.order()
+    el = roots(scene, patches)
+    while True:
+        mask = el.level < depth[el.patch]
+        if not np.any(mask):
+            return el.order()
+        el = Elements.concat([el.take(~mask), children(scene, el.take(mask))])
 
 
 # --------------------------------------------------------------------------- geometry
@@ -356,6 +364,9 @@ class VertexTable:
         Vertex ids of each output face, in winding order.
     face_uv : (sum(face_counts), 2) float64
         Patch (u,v) of each face corner in the face's own patch (for faceVarying data).
+    hang_depth : (E,) int64
+        How many levels finer the finest neighbour along an edge is (0: conforming); a
+        2:1 balanced tree has no element above 1.
     """
 
     keys: np.ndarray
@@ -367,6 +378,7 @@ class VertexTable:
     face_counts: np.ndarray
     face_indices: np.ndarray
     face_uv: np.ndarray
+    hang_depth: np.ndarray
 
     @property
     def n(self) -> int:
@@ -429,6 +441,8 @@ def vertices(scene: Scene, el: Elements) -> VertexTable:
     b_id = corner_ids[e_idx, (k_idx + 1) % nv[e_idx]]
     t0 = np.zeros(e_idx.size)
     t1 = np.ones(e_idx.size)
+    hang_depth = np.zeros(ne, np.int64)
+    generation = 0
     while e_idx.size:
         summ = a_uv + b_uv
         ok = np.all(summ % 2 == 0, axis=1)
@@ -442,6 +456,8 @@ def vertices(scene: Scene, el: Elements) -> VertexTable:
         e_idx, k_idx, a_uv, b_uv, a_id, b_id, t0, t1, m_uv, m_id = (
             x[found] for x in (e_idx, k_idx, a_uv, b_uv, a_id, b_id, t0, t1, m_uv, m_id))
         tm = 0.5 * (t0 + t1)
+        generation += 1
+        hang_depth[e_idx] = generation
         hang.append(m_id)
         ends.append(np.stack([a_id, b_id], 1))
         h_el.append(e_idx)
@@ -483,7 +499,17 @@ def vertices(scene: Scene, el: Elements) -> VertexTable:
     return VertexTable(table, corner_ids, home_element.astype(np.int64),
                        home_corner.astype(np.int64), hanging.astype(np.int64),
                        hang_ends.astype(np.int64), face_counts, all_id[order].astype(np.int64),
-                       all_uv[order])
+                       all_uv[order], hang_depth)
+
+
+def balance(scene: Scene, el: Elements) -> Elements:
+    """Refine until no element has a neighbour more than one level finer (2:1 balance)."""
+    for _ in range(MAX_LEVEL):
+        bad = vertices(scene, el).hang_depth > 1
+        if not np.any(bad):
+            break
+        el = refine(scene, el, bad)
+    return el
 
 
 def corner_reference(scene: Scene, el: Elements) -> np.ndarray:
