@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import __version__, mesh, project
+from . import __version__, mesh, project, refine
 from .errors import UsdradError
 from .estimate import Engine, element_streams, radiosity_at, sample_streams
 from .lights import LUMA
@@ -46,6 +46,8 @@ class BakeResult:
     seconds: float
     settings: dict
     warnings: list[str] = field(default_factory=list)
+    parts: list = field(default_factory=list)
+    refinement: object = None
 
     @property
     def n_elements(self) -> int:
@@ -125,7 +127,7 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | Non
     """
     scene = engine.scene
     estimator = estimator or radiosity_at
-    progress = bar.update if bar else None
+    progress = bar.update if bar is not None else None
     per_el = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),))
     if basis == "bilinear-nodal":
         x, nrm, patch = project.nodal_targets(scene, el, vt)
@@ -181,6 +183,8 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
          basis: str = "constant", level: int = 4, samples: int = 256, seed: int = 0,
          threads: int | None = None, time: float | None = None, progress: bool | None = None,
          write: bool = True, validate: bool = True, preview: bool = False,
+         adaptive: bool = False, tolerance: float = 0.05, min_level: int = 1,
+         max_level: int = 6, max_elements: int | None = None, norm: str = "local",
          expand_instancers: bool = False, **options) -> BakeResult:
     """Bake diffuse global illumination into a delta layer over ``stage_path``.
 
@@ -209,6 +213,12 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
         Write the layer; run UsdValidation on ``[bake, input]``; add a preview-material variant.
     expand_instancers : bool
         Bake PointInstancer instances as geometry (default: they are occluders only).
+    adaptive : bool
+        Refine each quadtree where the radiosity asks for it (see :mod:`usdrad.refine`)
+        instead of to a uniform ``level``; ``samples`` then counts samples per probed child.
+    tolerance, min_level, max_level, max_elements, norm
+        Adaptive settings: relative error to reach (against the ``norm``: ``local`` radiosity
+        or the scene ``mean``), level bounds and a budget on elements.
     **options
         Method-specific settings, passed through to :func:`estimate`.
     """
@@ -228,41 +238,132 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
             raise UsdradError("output would overwrite the input stage", file=output)
         usdwrite.check_output_dir(output)   # fail before baking, not after
     scene = usdread.read_stage(stage_path, time=time, expand_instancers=expand_instancers)
-    n_el = int(scene.n_patches * 4**level)
-    check_memory(n_el, samples, stage_path)
+    plan = BakePlan.build(scene, basis=basis, level=level, samples=samples,
+                          adaptive=adaptive, min_level=min_level, max_level=max_level,
+                          tolerance=tolerance)
+    check_memory(plan.element_bound(max_elements), int(plan.samples.max(initial=1)), stage_path)
     threads = threads or os.cpu_count() or 1
-    el = mesh.uniform(scene, level)
-    baked = np.array([p.bake for p in scene.prims], bool)[scene.prim]
-    if not baked.all():   # occluder-only patches are traced, never meshed or estimated
-        el = el.take(np.flatnonzero(baked[el.patch]))
-    vt = mesh.vertices(scene, el)
     engine = Engine.build(scene, threads)
-    total = len(el) * samples if basis != "bilinear-nodal" else vt.n * samples
-    bar = _progress_bar(total, progress, "bake")
+    bar = _progress_bar(None if adaptive else plan.path_count(), progress, "bake")
+    report = None
+    parts = []
     try:
-        fld = estimate(engine, el, vt, method=method, basis=basis, samples=samples, seed=seed,
-                       bar=bar, **options)
+        if adaptive:
+            el, probe_field, report = refine.adaptive(
+                engine, plan.patches, samples=plan.samples, tolerance=plan.tolerance,
+                min_level=plan.min_level, max_level=plan.max_level, max_elements=max_elements,
+                seed=seed, estimate_field=estimate_field, norm=norm, bar=bar)
+        else:
+            el = mesh.uniform(scene, plan.level, plan.patches)
+        for b in plan.bases():
+            rows = np.flatnonzero(plan.basis[el.patch] == b)
+            sub = el.take(rows)
+            if adaptive and b != "constant":
+                sub = mesh.balance(scene, sub)   # continuous bases want 2:1 trees
+            vt = mesh.vertices(scene, sub)
+            if adaptive and b == "constant" and method == "pathtrace":
+                fld = project.Field(probe_field.values[rows], probe_field.stderr[rows], "uniform")
+            else:
+                n = plan.samples[sub.patch]
+                fld = estimate(engine, sub, vt, method=method, basis=b, seed=seed, bar=bar,
+                               samples=int(n[0]) if np.all(n == n[0]) else n, **options)
+            parts.append(BakePart(b, sub, vt, fld))
     finally:
         bar.close()
         engine.close()
     seconds = _time.perf_counter() - t0
+    n_el = sum(len(p.elements) for p in parts)
     settings = dict(version=__version__, source=os.path.abspath(stage_path), basis=basis,
                     level=level, samples=samples, seed=seed, timeCode=time if time is not None
-                    else "default", method=method, elements=len(el), vertices=vt.n,
+                    else "default", method=method, elements=n_el,
+                    vertices=sum(p.vertices.n for p in parts),
                     rays=engine.tracer.rays, threads=threads, preview=bool(preview),
-                    expandInstancers=bool(expand_instancers))
-    result = BakeResult(output if write else None, scene, el, vt, fld, engine.tracer.rays,
-                        seconds, settings, list(scene.warnings))
+                    expandInstancers=bool(expand_instancers), adaptive=bool(adaptive))
+    if adaptive:
+        settings.update(tolerance=tolerance, minLevel=min_level, maxLevel=max_level, norm=norm,
+                        maxElements=max_elements, refinement=report.line())
+    if len(parts) > 1:
+        settings["bases"] = ", ".join(p.basis for p in parts)
+    first = parts[0]
+    result = BakeResult(output if write else None, scene, first.elements, first.vertices,
+                        first.field, engine.tracer.rays, seconds, settings,
+                        list(scene.warnings), parts=parts, refinement=report)
     if write:
         settings["wallSeconds"] = round(seconds, 3)
         settings["meanRelativeStderr"] = result.mean_relative_stderr
         settings["sourceHash"] = file_hash(stage_path)
-        outs = usdwrite.prim_outputs(scene, el, vt, fld.values, fld.stderr, fld.interpolation)
+        outs = [o for p in parts for o in usdwrite.prim_outputs(
+            scene, p.elements, p.vertices, p.field.values, p.field.stderr, p.field.interpolation)]
         check = (lambda tmp: _check_valid(tmp, stage_path, output)) if validate else None
         usdwrite.write_bake(stage_path, output, scene, outs, settings, time, preview=preview,
                             check=check)
         result.seconds = _time.perf_counter() - t0
     return result
+
+
+@dataclass
+class BakePart:
+    """One basis' share of a bake (prims may choose their basis through RadiosityAPI)."""
+
+    basis: str
+    elements: mesh.Elements
+    vertices: mesh.VertexTable
+    field: project.Field
+
+
+@dataclass
+class BakePlan:
+    """Per-patch settings: command-line defaults overridden per prim by RadiosityAPI.
+
+    Attributes
+    ----------
+    patches : (k,) int64   patches that get elements (baked prims only)
+    basis : (P,) object   basis name per patch
+    samples, level, min_level, max_level : (P,) int64
+    tolerance : (P,) float64
+    """
+
+    patches: np.ndarray
+    basis: np.ndarray
+    samples: np.ndarray
+    level: np.ndarray
+    min_level: np.ndarray
+    max_level: np.ndarray
+    tolerance: np.ndarray
+
+    @classmethod
+    def build(cls, scene: Scene, *, basis: str, level: int, samples: int, adaptive: bool,
+              min_level: int, max_level: int, tolerance: float) -> BakePlan:
+        def per_prim(key, default):
+            return np.array([p.settings.get(key, default) for p in scene.prims], dtype=object)
+
+        prim = scene.prim
+        baked = np.array([p.bake for p in scene.prims], bool)[prim]
+        smp = per_prim("samples", samples).astype(np.int64)[prim]
+        lo = per_prim("min_level", min_level if adaptive else 0).astype(np.int64)[prim]
+        hi = per_prim("max_level", max_level if adaptive else mesh.MAX_LEVEL).astype(np.int64)[prim]
+        tol = per_prim("tolerance", tolerance).astype(np.float64)[prim]
+        bas = per_prim("basis", basis)[prim].astype(str)
+        for name, arr in (("samples", smp), ("minLevel", lo), ("maxLevel", hi)):
+            if np.any(arr < (1 if name == "samples" else 0)) or np.any(arr > (
+                    1 << 20 if name == "samples" else mesh.MAX_LEVEL)):
+                bad = scene.prims[int(prim[np.argmax((arr < 0) | (arr > mesh.MAX_LEVEL))])].path
+                raise UsdradError(f"usdrad:{name} out of range", file=scene.source, prim=bad)
+        if np.any(lo > hi):
+            bad = scene.prims[int(prim[np.argmax(lo > hi)])].path
+            raise UsdradError("minLevel exceeds maxLevel", file=scene.source, prim=bad)
+        return cls(np.flatnonzero(baked), bas, smp, np.clip(level, lo, hi), lo, hi, tol)
+
+    def bases(self) -> list[str]:
+        return sorted(set(self.basis[self.patches].tolist()))
+
+    def element_bound(self, max_elements: int | None) -> int:
+        n = int(np.sum(4 ** self.level[self.patches].astype(np.float64)))
+        return min(n, max_elements) if max_elements else n
+
+    def path_count(self) -> int:
+        lv = self.level[self.patches].astype(np.float64)
+        return int(np.sum(4**lv * self.samples[self.patches]))
 
 
 def _check_valid(tmp: str, source: str, output: str) -> None:

@@ -46,6 +46,19 @@ def _bake_parser(sub):
     p.add_argument("--expand-instancers", action="store_true",
                    help="bake each PointInstancer instance as its own geometry (default: "
                    "instances only occlude and reflect light)")
+    g = p.add_argument_group("adaptive refinement", "start at --min-level and split elements "
+                             "whose projection error exceeds --tolerance, never for noise")
+    g.add_argument("--adaptive", action="store_true",
+                   help="refine where the lighting asks for it instead of to a uniform --level")
+    g.add_argument("--tolerance", type=float, default=0.05,
+                   help="relative projection error that triggers a split (default: %(default)s)")
+    g.add_argument("--min-level", type=int, default=1, help="coarsest level (default: %(default)s)")
+    g.add_argument("--max-level", type=int, default=6, help="finest level (default: %(default)s)")
+    g.add_argument("--max-elements", type=int, default=None,
+                   help="stop refining at this many elements (default: no budget)")
+    g.add_argument("--norm", choices=["local", "mean"], default="local",
+                   help="errors relative to the local radiosity (floored at 5%% of the scene "
+                   "mean) or to the scene mean (default: %(default)s)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
@@ -58,12 +71,16 @@ def _cmd_bake(args) -> int:
     res = bake(args.stage, args.output, basis=args.basis, level=args.level,
                samples=args.samples, seed=args.seed, threads=args.threads, time=args.time,
                progress=args.progress, validate=not args.no_validate, preview=args.preview,
-               expand_instancers=args.expand_instancers)
+               expand_instancers=args.expand_instancers, adaptive=args.adaptive,
+               tolerance=args.tolerance, min_level=args.min_level, max_level=args.max_level,
+               max_elements=args.max_elements, norm=args.norm)
     if not args.quiet:
         for w in res.warnings:
             print(f"usdrad: warning: {w}", file=sys.stderr)
         print(f"usdrad: wrote {res.output}", file=sys.stderr)
         print(f"usdrad: {res.summary()}", file=sys.stderr)
+        if res.refinement is not None:
+            print(f"usdrad: {res.refinement.line()}", file=sys.stderr)
     return 0
 
 
