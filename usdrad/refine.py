@@ -91,7 +91,8 @@ def indicator(p: Probe, norm_value: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     """
     w = p.weights
     cl = p.child_value @ LUMA
-    cv = p.child_var @ (LUMA**2)
+    # channels come from the same paths: bound the luminance variance as if fully correlated
+    cv = (np.sqrt(p.child_var) @ LUMA) ** 2
     pl = np.einsum("ek,ek->e", w, cl)
     d = cl - pl[:, None]
     var_d = (1 - 2 * w) * cv + np.einsum("ek,ek->e", w**2, cv)[:, None]

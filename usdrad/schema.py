@@ -32,10 +32,12 @@ def schema_dir() -> str | None:
 
 
 def register() -> bool:
-    """Register the schema plugin once; False when it cannot be found (plain attributes work)."""
+    """Register the schema plugin once; False when it cannot be found (plain attributes work).
+
+    ``USDRAD_NO_SCHEMA=1`` skips registration (to check the unregistered path)."""
     global _registered
     if _registered is None:
-        d = schema_dir()
+        d = None if os.environ.get("USDRAD_NO_SCHEMA") else schema_dir()
         if d is None:
             _registered = False
         else:
