@@ -104,13 +104,35 @@ def _on_signal(signum, frame):
     raise BakeInterrupted(signum)
 
 
+def _run(args) -> int:
+    """Run a command with USD's own diagnostics held back, so that a failure is one line.
+
+    After a success they are shown as warnings (unless ``--quiet``); ``USDRAD_DEBUG=1``
+    lets USD print them as it goes."""
+    if os.environ.get("USDRAD_DEBUG"):
+        return int(args.func(args) or 0)
+    from pxr import Tf
+
+    with Tf.DiagnosticTrap() as trap:
+        try:
+            rc = int(args.func(args) or 0)
+        except BaseException:
+            trap.Clear()
+            raise
+        notes = [d.commentary for d in (*trap.GetErrors(), *trap.GetWarnings())]
+        trap.Clear()
+    if not getattr(args, "quiet", False):
+        for note in dict.fromkeys(notes):
+            print(f"usdrad: warning: USD: {note}", file=sys.stderr)
+    return rc
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    signal.signal(signal.SIGTERM, _on_signal)
-    signal.signal(signal.SIGINT, _on_signal)
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        return int(args.func(args) or 0)
+        return _run(args)
     except UsdradError as exc:
         print(f"usdrad: error: {exc}", file=sys.stderr)
         return 2
@@ -127,6 +149,9 @@ def main(argv=None) -> int:
         print(f"usdrad: internal error: {type(exc).__name__}: {exc} "
               "(set USDRAD_DEBUG=1 for a traceback)", file=sys.stderr)
         return 1
+    finally:
+        for s, handler in previous.items():   # main() may run inside a longer-lived process
+            signal.signal(s, handler)
 
 
 if __name__ == "__main__":

@@ -634,8 +634,7 @@ def _read_instancer(b: _Builder, prim, path: str, tc, warn: _Warnings, expand: b
             warn.once("prototype", ppath, f"prototype {target} does not exist; skipped")
             continue
         meshes = _prototype_meshes(root, tc)
-        inv_root = np.linalg.inv(_matrix(UsdGeom.Xformable(root).ComputeLocalToWorldTransform(tc))) \
-            if root.IsA(UsdGeom.Xformable) else np.eye(4)
+        inv_root = np.linalg.inv(_matrix(UsdGeom.XformCache(tc).GetLocalToWorldTransform(root)))
         rel = [_matrix(UsdGeom.Xformable(m).ComputeLocalToWorldTransform(tc)) @ inv_root
                for m in meshes]
         for i in np.flatnonzero((proto == k) & mask):
@@ -645,7 +644,9 @@ def _read_instancer(b: _Builder, prim, path: str, tc, warn: _Warnings, expand: b
                 out = inst + str(m.GetPath())[len(target):]
                 settings = {"expand": {"instancer": ppath, "container": container,
                                        "instancer_xform": pi_world, "instance": inst,
-                                       "prototype": target, "xform": mi}} if expand else None
+                                       "prototype": target, "xform": mi,
+                                       "xformable": root.IsA(UsdGeom.Xformable)}} \
+                    if expand else None
                 _read_mesh(b, m, path, tc, warn, expand, _instance_root(prim) if expand else None,
                            xform=r @ mi @ pi_world, out_path=out if expand else None,
                            settings=settings)

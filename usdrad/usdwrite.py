@@ -263,6 +263,8 @@ def _expansion_layer(scene: Scene):
                 _spec_attr(pi, "visibility", t.Token, UsdGeom.Tokens.invisible)
             spec = Sdf.CreatePrimInLayer(layer, e["instance"])
             spec.specifier = Sdf.SpecifierDef
+            if not e.get("xformable", True):   # a typeless or Scope root would drop the xform
+                spec.typeName = "Xform"
             spec.referenceList.Prepend(Sdf.Reference(primPath=e["prototype"]))
             xform(spec, e["xform"])
     return layer
