@@ -112,7 +112,9 @@ def make_projector(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis:
         return project.ConstantProjector(scene, el)
     if basis == "bilinear":
         return project.BilinearProjector(scene, el, vt)
-    raise UsdradError(f"unknown basis {basis!r} (constant, bilinear, bilinear-nodal)")
+    from . import bases
+
+    return bases.make_projector(scene, el, vt, basis)   # legendre:K, haar[:EPS]
 
 
 def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
@@ -173,10 +175,45 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | Non
 
 def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, method: str,
              basis: str, samples: int, seed: int, bar=None, **options) -> project.Field:
-    """Dispatch on the method: ``pathtrace`` (per-sample path tracing, projected)."""
+    """Dispatch on the method: ``pathtrace`` (per-sample path tracing, projected),
+    ``gather`` (:mod:`usdrad.gather`), ``galerkin`` (:mod:`usdrad.galerkin`).
+
+    Options for every method: ``clamp`` (non-negative at evaluation, :func:`bases.clamp_field`)
+    and ``allocation`` (:mod:`usdrad.allocation`); the rest go to the method.
+    """
+    from . import allocation, bases, galerkin, gather
+
+    check_method(method, basis)
+    clamp = bool(options.pop("clamp", False))
+    alloc = options.pop("allocation", "element")
+    samples = allocation.sample_counts(engine.scene, el, samples, alloc) \
+        if alloc != "element" else samples
     if method == "pathtrace":
-        return estimate_field(engine, el, vt, basis, samples, seed, bar)
-    raise UsdradError(f"unknown method {method!r}")
+        if options:
+            raise UsdradError(f"pathtrace takes no option {sorted(options)[0]!r}")
+        fld = estimate_field(engine, el, vt, basis, samples, seed, bar)
+    elif method == "gather":
+        fld = gather.estimate(engine, el, vt, basis=basis, samples=samples, seed=seed, bar=bar,
+                              clamp=clamp, **options)
+    else:
+        fld = galerkin.estimate(engine, el, vt, basis=basis, samples=samples, seed=seed,
+                                bar=bar, **options)
+    if alloc != "element":
+        fld.info = dict(getattr(fld, "info", {}), allocation=alloc,
+                        samplesMin=int(np.min(samples)), samplesMax=int(np.max(samples)))
+    return bases.clamp_field(fld) if clamp else fld
+
+
+METHODS = ("pathtrace", "gather", "galerkin")
+
+
+def check_method(method: str, basis: str) -> None:
+    """Refuse an unknown method or basis name before any work."""
+    from . import bases
+
+    if method not in METHODS:
+        raise UsdradError(f"unknown method {method!r} ({', '.join(METHODS)})")
+    bases.parse(basis)
 
 
 def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace",
@@ -194,9 +231,12 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
         Input stage (never modified).
     output : str, optional
         Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside the input.
-    method : str
-        ``pathtrace``: path-traced B at stratified points, projected onto the basis.
-    basis : {"constant", "bilinear", "bilinear-nodal"}
+    method : {"pathtrace", "gather", "galerkin"}
+        ``pathtrace``: path-traced B at stratified points, projected onto the basis;
+        ``gather``: one bounce over a coarse path-traced solution (``coarse_level=``);
+        ``galerkin``: transport matrix by cosine rays, solved iteratively (``solver=``, ``tol=``).
+    basis : str
+        ``constant``, ``bilinear``, ``bilinear-nodal``, ``legendre:K`` (K = 0..3), ``haar[:EPS]``.
     level : int
         Uniform quadtree depth: 4**level elements per patch.
     samples : int
@@ -220,13 +260,15 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
         Adaptive settings: relative error to reach (against the ``norm``: ``local`` radiosity
         or the scene ``mean``), level bounds and a budget on elements.
     **options
-        Method-specific settings, passed through to :func:`estimate`.
+        Passed through to :func:`estimate`: ``clamp`` (bool), ``allocation`` (``element``,
+        ``area``, ``area-aware``) and the method's own settings.
     """
     from . import usdread, usdwrite
 
     t0 = _time.perf_counter()
     if samples < 1:
         raise UsdradError("--samples must be at least 1")
+    check_method(method, basis)
     if not 0 <= level <= mesh.MAX_LEVEL:
         raise UsdradError(f"--level must lie in 0..{mesh.MAX_LEVEL}")
     output = output or default_output(stage_path)
@@ -284,6 +326,10 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
                         maxElements=max_elements, refinement=report.line())
     if len(parts) > 1:
         settings["bases"] = ", ".join(p.basis for p in parts)
+    for p in parts:   # method reports: solver iterations and residual, coarse pass, ...
+        settings.update(getattr(p.field, "info", {}))
+    if options.get("clamp"):
+        settings["clamp"] = True
     first = parts[0]
     result = BakeResult(output if write else None, scene, first.elements, first.vertices,
                         first.field, engine.tracer.rays, seconds, settings,
@@ -293,7 +339,8 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
         settings["meanRelativeStderr"] = result.mean_relative_stderr
         settings["sourceHash"] = file_hash(stage_path)
         outs = [o for p in parts for o in usdwrite.prim_outputs(
-            scene, p.elements, p.vertices, p.field.values, p.field.stderr, p.field.interpolation)]
+            scene, p.elements, p.vertices, p.field.values, p.field.stderr, p.field.interpolation,
+            extra=getattr(p.field, "extra", None))]
         check = (lambda tmp: _check_valid(tmp, stage_path, output)) if validate else None
         usdwrite.write_bake(stage_path, output, scene, outs, settings, time, preview=preview,
                             check=check)

@@ -23,11 +23,28 @@ def _bake_parser(sub):
     p.add_argument("stage", help="input USD stage (.usda, .usdc, .usd)")
     p.add_argument("-o", "--output", help="bake layer to write (default: "
                    "<stem>.radiosity.usda beside the input; .usdc accepted)")
-    p.add_argument("--basis", default="constant",
-                   choices=["constant", "bilinear", "bilinear-nodal"],
+    p.add_argument("--basis", default="constant", type=_basis_name, metavar="BASIS",
                    help="constant: one value per element (uniform primvar); bilinear: "
                    "continuous L2 projection (vertex primvar); bilinear-nodal: B evaluated at "
-                   "the vertices (vertex primvar). Default: %(default)s")
+                   "the vertices (vertex primvar); legendre:K (K = 0..3): per-element "
+                   "orthonormal polynomials (faceVarying primvar plus primvars:radiosity:coeffs); "
+                   "haar or haar:EPS: quadtree averages, details below EPS times the brightest "
+                   "value dropped (uniform primvar plus every level in primvars:radiosity:coeffs)."
+                   " Default: %(default)s")
+    p.add_argument("--method", default="pathtrace", choices=["pathtrace", "gather", "galerkin"],
+                   help="pathtrace: path tracing at every sample; gather: a coarse path-traced "
+                   "bake (--coarse-level), then direct light plus one bounce that looks the "
+                   "coarse solution up; galerkin: element-to-element transport by cosine rays, "
+                   "solved iteratively (bilinear-nodal: collocation). Default: %(default)s")
+    p.add_argument("--coarse-level", type=int, default=None,
+                   help="gather: depth of the coarse mesh (default: two above --level)")
+    p.add_argument("--clamp", action="store_true",
+                   help="clamp the field to non-negative values where it is evaluated (a "
+                   "remedy for the overshoot of bilinear and Legendre projections)")
+    p.add_argument("--allocation", default="element", choices=["element", "area", "area-aware"],
+                   help="share of the sample budget per element: the same for each (element), "
+                   "proportional to area (area), or by area above a floor (area-aware). "
+                   "Default: %(default)s")
     p.add_argument("--level", type=int, default=4,
                    help="uniform quadtree depth, 4^L elements per patch (default: %(default)s)")
     p.add_argument("--samples", type=int, default=256,
@@ -68,12 +85,12 @@ def _bake_parser(sub):
 def _cmd_bake(args) -> int:
     from .baker import bake
 
-    res = bake(args.stage, args.output, basis=args.basis, level=args.level,
+    res = bake(args.stage, args.output, method=args.method, basis=args.basis, level=args.level,
                samples=args.samples, seed=args.seed, threads=args.threads, time=args.time,
                progress=args.progress, validate=not args.no_validate, preview=args.preview,
                expand_instancers=args.expand_instancers, adaptive=args.adaptive,
                tolerance=args.tolerance, min_level=args.min_level, max_level=args.max_level,
-               max_elements=args.max_elements, norm=args.norm)
+               max_elements=args.max_elements, norm=args.norm, **_method_options(args))
     if not args.quiet:
         for w in res.warnings:
             print(f"usdrad: warning: {w}", file=sys.stderr)
@@ -81,7 +98,38 @@ def _cmd_bake(args) -> int:
         print(f"usdrad: {res.summary()}", file=sys.stderr)
         if res.refinement is not None:
             print(f"usdrad: {res.refinement.line()}", file=sys.stderr)
+        s = res.settings
+        if "iterations" in s:
+            print(f"usdrad: galerkin: {s['solver']}, {s['iterations']} iterations, relative "
+                  f"residual {s['residual']:.2e} (tolerance {s['tolerance']:.0e})",
+                  file=sys.stderr)
+        if "coarseLevel" in s:
+            print(f"usdrad: gather: coarse level {s['coarseLevel']} ({s['coarseBasis']}, "
+                  f"{s['coarseElements']} elements, {s['coarseRays']:,} rays)", file=sys.stderr)
     return 0
+
+
+def _basis_name(text: str) -> str:
+    from .bases import parse
+
+    try:
+        parse(text)
+    except UsdradError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def _method_options(args) -> dict:
+    opts = {}
+    if args.clamp:
+        opts["clamp"] = True
+    if args.allocation != "element":
+        opts["allocation"] = args.allocation
+    if args.coarse_level is not None:
+        if args.method != "gather":
+            raise UsdradError("--coarse-level needs --method gather")
+        opts["coarse_level"] = args.coarse_level
+    return opts
 
 
 def build_parser() -> argparse.ArgumentParser:

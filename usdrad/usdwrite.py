@@ -59,8 +59,8 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
     """Split a bake into per-prim outputs.
 
     ``values``/``stderr`` are per element (uniform), per vertex (vertex) or per face corner
-    (faceVarying, in ``vt.face_indices`` order). ``extra`` maps primvar names to arrays laid
-    out the same way as ``values``.
+    (faceVarying, in ``vt.face_indices`` order). ``extra`` maps primvar names to
+    ``(array, interpolation)``, each array laid out by its own interpolation.
     """
     extra = extra or {}
     el_prim = scene.prim[el.patch]
@@ -81,10 +81,10 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
         fidx = vt.face_indices[corner_rows]
         used, local = np.unique(fidx, return_inverse=True)
 
-        def pick(a):
-            if interpolation == "uniform":
+        def pick(a, interp=interpolation):
+            if interp == "uniform":
                 return a[rows]
-            if interpolation == "vertex":
+            if interp == "vertex":
                 return a[used]
             return a[corner_rows]
 
@@ -95,7 +95,7 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
             source_face=scene.face[el.patch[rows]],
             point_weights=(v_patch[used], v_uv[used]),
             corner_weights=(np.repeat(el.patch[rows], vt.face_counts[rows]), vt.face_uv[corner_rows]),
-            extra={k: (pick(v), interp) for k, (v, interp) in extra.items()})
+            extra={k: (pick(v, interp), interp) for k, (v, interp) in extra.items()})
 
 
 def _ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -126,7 +126,8 @@ def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
     cw_fv, cw_w = _weights(scene, *out.corner_weights)
     api = UsdGeom.PrimvarsAPI(src_mesh.GetPrim())
     dst_api = UsdGeom.PrimvarsAPI(prim)
-    ours = {"radiosity", "radiosity:stderr", "radiosity:coeffs", "usdrad:sourceFace"}
+    ours = {"radiosity", "radiosity:stderr", "radiosity:coeffs", "radiosity:coeffs:stderr",
+            "usdrad:sourceFace"}
 
     def interp_values(val, interp):
         """Resampled (values, interpolation) or None when not resamplable."""
