@@ -16,12 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .lights import Emitters
-from .sampling import combine, cosine_hemisphere, uniform
+from .sampling import combine, cosine_hemisphere, dot3, max3, uniform_pairs
 from .scene import Scene
 from .trace import Tracer
 
-#: Path random dimensions per bounce (light pick, light u, light v, bounce u, bounce v, roulette).
-DIMS_PER_BOUNCE = 8
 #: Hard stop for pathological inputs; Russian roulette ends paths long before this.
 MAX_BOUNCES = 4096
 
@@ -74,48 +72,46 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
     thr = scene.albedo[patch].copy()
     pos = x + tracer.offset * normal
     nrm = normal.copy()
-    live = np.flatnonzero(thr.max(axis=1) > 0)
+    live = np.flatnonzero(max3(thr) > 0)
     thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
     limit = MAX_BOUNCES if max_bounces is None else max_bounces
-    has_area_emitters = em.tri.size > 0
+    tri_albedo = scene.albedo[tracer.patch]
+    tri_emission = scene.emission[tracer.patch]
+    tri_glows = max3(tri_emission) > 0 if em.tri.size else None
     for depth in range(limit):
         if live.size == 0:
             break
-        base = 16 + DIMS_PER_BOUNCE * depth
+        u_pick, u_l1, u_l2, u_b1, u_b2, u_rr = uniform_pairs(keys, 16 + depth, 3)
         # next-event estimation
-        ls = em.sample(pos, nrm, uniform(keys, base), uniform(keys, base + 1),
-                       uniform(keys, base + 2))
-        v = np.flatnonzero(ls.valid)
-        if v.size:
-            blocked = tracer.occluded(pos[v], ls.direction[v], ls.dist[v])
-            vis = v[~blocked]
-            out[live[vis]] += thr[vis] * ls.weight[vis]
+        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2)
+        if ls.rows.size:
+            lit = ~tracer.occluded(pos[ls.rows], ls.direction, ls.dist)
+            vis = ls.rows[lit]
+            out[live[vis]] += thr[vis] * ls.weight[lit]
         # one cosine-distributed bounce
-        d, cos_x = cosine_hemisphere(nrm, uniform(keys, base + 3), uniform(keys, base + 4))
+        d, cos_x = cosine_hemisphere(nrm, u_b1, u_b2)
         tri, t = tracer.intersect(pos, d)
         hit = tri >= 0
         tri_h = np.where(hit, tri, 0)
         ng = tracer.normal[tri_h]
-        cos_y = -np.einsum("ij,ij->i", ng, d)
+        cos_y = -dot3(ng, d)
         front = hit & (cos_y > 0)
-        hp = tracer.patch[tri_h]
-        if has_area_emitters:
-            e_hit = scene.emission[hp]
-            glow = front & (e_hit.max(axis=1) > 0)
-            if np.any(glow):
-                g = np.flatnonzero(glow)
+        if tri_glows is not None:
+            g = np.flatnonzero(front & tri_glows[tri_h])
+            if g.size:
                 p_b = cos_x[g] / np.pi
                 p_l = em.bounce_pdf(tri[g], t[g], cos_y[g])
                 w_b = p_b / (p_b + p_l)
-                out[live[g]] += thr[g] * e_hit[g] * w_b[:, None]
+                out[live[g]] += thr[g] * tri_emission[tri[g]] * w_b[:, None]
         if max_bounces is not None and depth == limit - 1:
             break
-        thr = thr * scene.albedo[hp]
-        q = np.minimum(1.0, thr.max(axis=1))
-        go = front & (uniform(keys, base + 5) < q)
-        keep = np.flatnonzero(go)
+        keep = np.flatnonzero(front)
+        thr = thr[keep] * tri_albedo[tri[keep]]
+        q = np.minimum(1.0, max3(thr))
+        go = u_rr[keep] < q
+        keep, thr, q = keep[go], thr[go], q[go]
         live = live[keep]
-        thr = thr[keep] / q[keep, None]
+        thr /= q[:, None]
         nrm = ng[keep]
         pos = pos[keep] + d[keep] * t[keep, None] + tracer.offset * nrm
         keys = keys[keep]

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sampling import concentric_disk, orthonormal_frame
+from .sampling import concentric_disk, dot3, orthonormal_frame
 from .scene import DiskLight, RectLight, Scene, SphereLight
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -65,20 +65,24 @@ def usdlux_radiance(intensity: float, exposure: float, color, normalize: bool, a
 
 @dataclass
 class LightSample:
-    """Next-event samples from points.
+    """Next-event samples that need a shadow ray (the others contribute nothing).
 
     Attributes
     ----------
-    direction : (n, 3)   unit direction to the emitter point
-    dist : (n,)   distance for the shadow ray (already shortened)
-    weight : (n, 3)   radiosity contribution per unit throughput if unoccluded
-    valid : (n,) bool   whether a shadow ray is needed at all
+    rows : (k,) int64   which of the query points each sample belongs to
+    direction : (k, 3)   unit direction to the emitter point
+    dist : (k,)   distance for the shadow ray (already shortened)
+    weight : (k, 3)   radiosity contribution per unit throughput if unoccluded
     """
 
+    rows: np.ndarray
     direction: np.ndarray
     dist: np.ndarray
     weight: np.ndarray
-    valid: np.ndarray
+
+    @staticmethod
+    def none() -> LightSample:
+        return LightSample(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
 
 
 class Emitters:
@@ -101,6 +105,7 @@ class Emitters:
         self.tri_v = tri_vertices[emissive]
         self.tri_n = tri_normal[emissive]
         self.tri_area = tri_area[emissive]
+        self.tri_inv_area = 1.0 / np.maximum(self.tri_area, 1e-300)
         self.tri_rad = e[emissive] / np.pi
         lights = scene.lights
         self.rect = [lt for lt in lights if isinstance(lt, RectLight)]
@@ -149,44 +154,37 @@ class Emitters:
         in the BVH and take the full estimate here.
         """
         m = x.shape[0]
-        direction = np.zeros((m, 3))
-        dist = np.zeros(m)
-        weight = np.zeros((m, 3))
-        valid = np.zeros(m, bool)
         if self.empty or m == 0:
-            return LightSample(direction, dist, weight, valid)
+            return LightSample.none()
         pick = np.minimum(np.searchsorted(self.cdf, u0, side="right"), self.count - 1)
-        psel = self.prob[pick]
         bounds = np.cumsum([0] + self.type_count)
+        parts = []
 
         def finish(rows, y, ny, p_area, rad, mis):
             d = y - x[rows]
-            r2 = np.einsum("ij,ij->i", d, d)
+            r2 = dot3(d, d)
             r = np.sqrt(r2)
             w = d / np.maximum(r, 1e-300)[:, None]
-            cos_x = np.einsum("ij,ij->i", w, n[rows])
-            cos_y = -np.einsum("ij,ij->i", w, ny)
-            ok = (cos_x > 0) & (cos_y > 0) & (r > 2 * self.offset)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                p_w = psel[rows] * p_area * r2 / cos_y
-                denom = p_w + (cos_x / np.pi if mis else 0.0)
-                wt = rad * (cos_x / denom)[:, None]
-            rows_ok = rows[ok]
-            direction[rows_ok] = w[ok]
-            dist[rows_ok] = r[ok] - self.offset
-            weight[rows_ok] = wt[ok]
-            valid[rows_ok] = True
+            cos_x = dot3(w, n[rows])
+            cos_y = -dot3(w, ny)
+            ok = np.flatnonzero((cos_x > 0) & (cos_y > 0) & (r > 2 * self.offset))
+            p_w = self.prob[pick[rows[ok]]] * p_area[ok] * r2[ok] / cos_y[ok]
+            denom = p_w + cos_x[ok] / np.pi if mis else p_w
+            parts.append(LightSample(rows[ok], w[ok], r[ok] - self.offset,
+                                     rad[ok] * (cos_x[ok] / denom)[:, None]))
 
-        sel = (pick >= bounds[0]) & (pick < bounds[1])
-        if np.any(sel):
-            rows = np.flatnonzero(sel)
-            k = pick[rows] - bounds[0]
+        single = self.type_count[0] == self.count
+        if single or np.any(pick < bounds[1]):
+            rows = np.arange(m) if single else np.flatnonzero(pick < bounds[1])
+            k = pick[rows]
             su = np.sqrt(u1[rows])
             b0 = 1.0 - su
             b1 = u2[rows] * su
             v = self.tri_v[k]
             y = b0[:, None] * v[:, 0] + b1[:, None] * v[:, 1] + (1 - b0 - b1)[:, None] * v[:, 2]
-            finish(rows, y, self.tri_n[k], 1.0 / self.tri_area[k], self.tri_rad[k], True)
+            finish(rows, y, self.tri_n[k], self.tri_inv_area[k], self.tri_rad[k], True)
+        if single:
+            return parts[0]
         sel = (pick >= bounds[1]) & (pick < bounds[2])
         if np.any(sel):
             rows = np.flatnonzero(sel)
@@ -205,11 +203,17 @@ class Emitters:
         if np.any(sel):
             rows = np.flatnonzero(sel)
             k = pick[rows] - bounds[3]
-            self._sample_spheres(rows, k, x, n, u1[rows], u2[rows], psel[rows],
-                                 direction, dist, weight, valid)
-        return LightSample(direction, dist, weight, valid)
+            parts.append(self._sample_spheres(rows, k, x, n, u1[rows], u2[rows],
+                                              self.prob[pick[rows]]))
+        if not parts:
+            return LightSample.none()
+        if len(parts) == 1:
+            return parts[0]
+        return LightSample(*(np.concatenate([getattr(p, f) for p in parts])
+                             for f in ("rows", "direction", "dist", "weight")))
 
-    def _sample_spheres(self, rows, k, x, n, u1, u2, psel, direction, dist, weight, valid):
+    def _sample_spheres(self, rows, k, x, n, u1, u2, psel) -> LightSample:
+        """Uniform directions in each sphere's visible cone (exact solid-angle sampling)."""
         to_c = self.sph_c[k] - x[rows]
         dc = np.linalg.norm(to_c, axis=1)
         rad = self.sph_r[k]
@@ -226,14 +230,10 @@ class Emitters:
                  + axis * cos_t[:, None])
             hit = dc * cos_t - np.sqrt(np.maximum(0.0, rad**2 - (dc * sin_t) ** 2))
             pdf = psel / (2 * np.pi * (1.0 - cos_max))
-            cos_x = np.einsum("ij,ij->i", w, n[rows])
-            ok = outside & (cos_x > 0) & (1.0 - cos_max > 0)
-            wt = self.sph_l[k] * (cos_x / pdf)[:, None]
-        r = rows[ok]
-        direction[r] = w[ok]
-        dist[r] = hit[ok] - self.offset
-        weight[r] = wt[ok]
-        valid[r] = True
+            cos_x = dot3(w, n[rows])
+            ok = np.flatnonzero(outside & (cos_x > 0) & (1.0 - cos_max > 0))
+            wt = self.sph_l[k[ok]] * (cos_x[ok] / pdf[ok])[:, None]
+        return LightSample(rows[ok], w[ok], hit[ok] - self.offset, wt)
 
     def bounce_pdf(self, tri: np.ndarray, t: np.ndarray, cos_y: np.ndarray) -> np.ndarray:
         """Solid-angle pdf with which next-event estimation picks the hit point: (n,)."""

@@ -36,6 +36,34 @@ def uniform(stream: np.ndarray, dim: int) -> np.ndarray:
     return (bits >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
 
 
+def uniform_pairs(stream: np.ndarray, dim: int, pairs: int) -> list[np.ndarray]:
+    """``2 * pairs`` uniforms in [0, 1) per stream from ``pairs`` hashes (32 bits each).
+
+    Cheaper than :func:`uniform` per dimension where 2^-32 resolution is plenty (path
+    directions, light picks, roulette): ``stream`` (n,) -> list of (n,) arrays.
+    """
+    out = []
+    h = combine(stream, np.uint64(dim) + np.uint64(0x2545F4914F6CDD1D))
+    scale = 1.0 / 4294967296.0
+    for k in range(pairs):
+        if k:
+            with np.errstate(over="ignore"):
+                h = mix64(h + _GOLDEN)
+        out.append((h >> np.uint64(32)).astype(np.float64) * scale)
+        out.append((h & np.uint64(0xFFFFFFFF)).astype(np.float64) * scale)
+    return out
+
+
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products of (n, 3) arrays (faster than einsum for 3 columns)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
+
+
+def max3(a: np.ndarray) -> np.ndarray:
+    """Row-wise maximum of an (n, 3) array (``a.max(axis=1)`` is several times slower)."""
+    return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
+
+
 def stratified_square(stream: np.ndarray, n: int) -> np.ndarray:
     """``n`` stratified points in [0,1)^2 for each of ``m`` streams: (m,) -> (m, n, 2).
 
