@@ -31,9 +31,13 @@ def test_indicator_ignores_noise_and_sees_steps():
 
 def test_flat_radiosity_stays_coarse_at_any_sample_count():
     r = usdrad.bake(f"{STAGES}/furnace.usda", write=False, adaptive=True, min_level=1,
-                    max_level=5, samples=1024, tolerance=0.01, progress=False)
+                    max_level=5, samples=256, max_samples_factor=4, tolerance=0.01,
+                    progress=False)
     assert set(r.elements.level.tolist()) == {1}
-    assert r.refinement.splits <= 1
+    # the oracle looked closer (more samples) where it could not yet tell, and still kept
+    # the mesh coarse: any chance split was merged back
+    assert r.refinement.resampled > 0
+    assert r.refinement.splits == r.refinement.merges
     assert abs(r.field.values[:, 0].mean() / 4.0 - 1) < 0.005
 
 

@@ -117,21 +117,59 @@ def make_projector(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis:
     return bases.make_projector(scene, el, vt, basis)   # legendre:K, haar[:EPS]
 
 
+def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int,
+                 estimator=None, progress=None):
+    """Samples of one chunk of elements, a function of their streams alone.
+
+    Parameters
+    ----------
+    sub : mesh.Elements
+        ``e`` elements.
+    streams : (e,) uint64
+        Their random streams (:func:`~usdrad.estimate.element_streams`).
+    n : int
+        Samples per element.
+
+    Returns
+    -------
+    st : (e, n, 2) float64
+        Reference points.
+    w : (e, n) float64
+        Area weights.
+    b : (e, n, 3) float64
+        One-sample estimates of B (``estimator``, default path tracing).
+    """
+    scene = engine.scene
+    st = mesh.reference_samples(scene, sub, stratified_square(streams, n))
+    pts = mesh.evaluate(scene, sub, st)
+    w = mesh.reference_area(scene, sub)[:, None] * pts.jac / n
+    paths = sample_streams(streams, n).ravel()
+    b = (estimator or radiosity_at)(engine, pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3),
+                                    np.repeat(sub.patch, n), paths, progress=progress)
+    return st, w, b.reshape(len(sub), n, 3)
+
+
 def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
-                   samples, seed: int, bar=None, estimator=None) -> project.Field:
+                   samples, seed: int, bar=None, estimator=None,
+                   executor=None) -> project.Field:
     """Monte Carlo estimate of the radiosity projected onto ``basis``.
 
     ``samples`` is one count for every element or (E,) counts per element (per-prim
     settings, area-aware budgets). ``estimator(engine, x, normal, patch, stream, progress)``
     returns one-sample estimates of B at points (default: :func:`~usdrad.estimate.radiosity_at`,
     full path tracing); other methods (final gather) plug in here and reuse the sampling and
-    projection unchanged.
+    projection unchanged. ``executor(engine, chunks, estimator, progress)``, given an iterable
+    of ``(n, sub, streams)``, yields :func:`sample_chunk`'s results in the same order, computed
+    elsewhere (:mod:`usdrad.distributed`); the projection stays here, in chunk order, so the
+    result is bit-identical to the default in-process loop.
     """
     scene = engine.scene
     estimator = estimator or radiosity_at
     progress = bar.update if bar is not None else None
     per_el = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),))
     if basis == "bilinear-nodal":
+        if executor is not None:
+            raise UsdradError("bilinear-nodal bakes are not distributed; use constant or bilinear")
         x, nrm, patch = project.nodal_targets(scene, el, vt)
         keys = vt.keys
         vs = combine(combine(combine(np.full(vt.n, seed, np.uint64), keys["group"]),
@@ -155,21 +193,19 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | Non
         return project.Field(mean, err, "vertex")
     proj = make_projector(scene, el, vt, basis)
     streams = element_streams(seed, el.patch, el.code)
-    ref_area = mesh.reference_area(scene, el)
+    chunks = []
     for n in np.unique(per_el):
-        n = int(n)
         idx = np.flatnonzero(per_el == n)
-        step = max(1, PATHS_PER_CHUNK // n)
-        for lo in range(0, idx.size, step):
-            rows = idx[lo:lo + step]
-            sub = el.take(rows)
-            st = mesh.reference_samples(scene, sub, stratified_square(streams[rows], n))
-            pts = mesh.evaluate(scene, sub, st)
-            w = ref_area[rows, None] * pts.jac / n
-            paths = sample_streams(streams[rows], n).ravel()
-            b = estimator(engine, pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3),
-                          np.repeat(sub.patch, n), paths, progress=progress)
-            proj.add(rows, st, w, b.reshape(rows.size, n, 3))
+        step = max(1, PATHS_PER_CHUNK // int(n))
+        chunks += [(int(n), idx[lo:lo + step]) for lo in range(0, idx.size, step)]
+    if executor is None:
+        done = (sample_chunk(engine, el.take(rows), streams[rows], n, estimator, progress)
+                for n, rows in chunks)
+    else:
+        done = executor(engine, ((n, el.take(rows), streams[rows]) for n, rows in chunks),
+                        estimator, progress)
+    for (_, rows), (st, w, b) in zip(chunks, done):
+        proj.add(rows, st, w, b)
     return proj.finish()
 
 
@@ -179,19 +215,24 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, method:
     ``gather`` (:mod:`usdrad.gather`), ``galerkin`` (:mod:`usdrad.galerkin`).
 
     Options for every method: ``clamp`` (non-negative at evaluation, :func:`bases.clamp_field`)
-    and ``allocation`` (:mod:`usdrad.allocation`); the rest go to the method.
+    and ``allocation`` (:mod:`usdrad.allocation`); ``executor`` (``pathtrace`` only) computes
+    the samples elsewhere (:func:`estimate_field`, :mod:`usdrad.distributed`); the rest go to
+    the method.
     """
     from . import allocation, bases, galerkin, gather
 
     check_method(method, basis)
     clamp = bool(options.pop("clamp", False))
     alloc = options.pop("allocation", "element")
+    executor = options.pop("executor", None)
+    if executor is not None and method != "pathtrace":
+        raise UsdradError(f"distributed bakes run --method pathtrace, not {method!r}")
     samples = allocation.sample_counts(engine.scene, el, samples, alloc) \
         if alloc != "element" else samples
     if method == "pathtrace":
         if options:
             raise UsdradError(f"pathtrace takes no option {sorted(options)[0]!r}")
-        fld = estimate_field(engine, el, vt, basis, samples, seed, bar)
+        fld = estimate_field(engine, el, vt, basis, samples, seed, bar, executor=executor)
     elif method == "gather":
         fld = gather.estimate(engine, el, vt, basis=basis, samples=samples, seed=seed, bar=bar,
                               clamp=clamp, **options)
@@ -222,6 +263,7 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
          write: bool = True, validate: bool = True, preview: bool = False,
          adaptive: bool = False, tolerance: float = 0.05, min_level: int = 1,
          max_level: int = 6, max_elements: int | None = None, norm: str = "local",
+         max_samples_factor: int = 8,
          expand_instancers: bool = False, **options) -> BakeResult:
     """Bake diffuse global illumination into a delta layer over ``stage_path``.
 
@@ -256,9 +298,10 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
     adaptive : bool
         Refine each quadtree where the radiosity asks for it (see :mod:`usdrad.refine`)
         instead of to a uniform ``level``; ``samples`` then counts samples per probed child.
-    tolerance, min_level, max_level, max_elements, norm
+    tolerance, min_level, max_level, max_elements, norm, max_samples_factor
         Adaptive settings: relative error to reach (against the ``norm``: ``local`` radiosity
-        or the scene ``mean``), level bounds and a budget on elements.
+        or the scene ``mean``), level bounds, a budget on elements, and how many times
+        ``samples`` an undecided element may be re-probed with (doubling each time).
     **options
         Passed through to :func:`estimate`: ``clamp`` (bool), ``allocation`` (``element``,
         ``area``, ``area-aware``) and the method's own settings.
@@ -269,6 +312,9 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
     if samples < 1:
         raise UsdradError("--samples must be at least 1")
     check_method(method, basis)
+    if options.get("executor") is not None and (adaptive or method != "pathtrace"):
+        raise UsdradError("distributed bakes (--workers, --scheduler) run --method pathtrace "
+                          "on a uniform --level, without --adaptive")
     if not 0 <= level <= mesh.MAX_LEVEL:
         raise UsdradError(f"--level must lie in 0..{mesh.MAX_LEVEL}")
     output = output or default_output(stage_path)
@@ -294,7 +340,8 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
             el, probe_field, report = refine.adaptive(
                 engine, plan.patches, samples=plan.samples, tolerance=plan.tolerance,
                 min_level=plan.min_level, max_level=plan.max_level, max_elements=max_elements,
-                seed=seed, estimate_field=estimate_field, norm=norm, bar=bar)
+                seed=seed, estimate_field=estimate_field, norm=norm, bar=bar,
+                max_samples=plan.samples * max_samples_factor)
         else:
             el = mesh.uniform(scene, plan.level, plan.patches)
         for b in plan.bases():
@@ -323,7 +370,8 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
                     expandInstancers=bool(expand_instancers), adaptive=bool(adaptive))
     if adaptive:
         settings.update(tolerance=tolerance, minLevel=min_level, maxLevel=max_level, norm=norm,
-                        maxElements=max_elements, refinement=report.line())
+                        maxElements=max_elements, maxSamplesFactor=max_samples_factor,
+                        refinement=report.line())
     if len(parts) > 1:
         settings["bases"] = ", ".join(p.basis for p in parts)
     for p in parts:   # method reports: solver iterations and residual, coarse pass, ...

@@ -73,6 +73,9 @@ def _bake_parser(sub):
     g.add_argument("--max-level", type=int, default=6, help="finest level (default: %(default)s)")
     g.add_argument("--max-elements", type=int, default=None,
                    help="stop refining at this many elements (default: no budget)")
+    g.add_argument("--max-samples-factor", type=int, default=8,
+                   help="an element whose error is still uncertain is re-probed with doubled "
+                   "samples, up to this multiple of --samples (default: %(default)s)")
     g.add_argument("--norm", choices=["local", "mean"], default="local",
                    help="errors relative to the local radiosity (floored at 5%% of the scene "
                    "mean) or to the scene mean (default: %(default)s)")
@@ -90,7 +93,8 @@ def _cmd_bake(args) -> int:
                progress=args.progress, validate=not args.no_validate, preview=args.preview,
                expand_instancers=args.expand_instancers, adaptive=args.adaptive,
                tolerance=args.tolerance, min_level=args.min_level, max_level=args.max_level,
-               max_elements=args.max_elements, norm=args.norm, **_method_options(args))
+               max_elements=args.max_elements, norm=args.norm,
+               max_samples_factor=args.max_samples_factor, **_method_options(args))
     if not args.quiet:
         for w in res.warnings:
             print(f"usdrad: warning: {w}", file=sys.stderr)

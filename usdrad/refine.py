@@ -74,6 +74,7 @@ class AdaptiveReport:
 
     rounds: int = 0
     splits: int = 0
+    resampled: int = 0
     merges: int = 0
     levels: dict = field(default_factory=dict)
     stopped_by: str = "converged"
@@ -81,13 +82,16 @@ class AdaptiveReport:
     def line(self) -> str:
         lv = ", ".join(f"L{k}: {v}" for k, v in sorted(self.levels.items()))
         return (f"adaptive: {self.rounds} rounds, {self.splits} splits, {self.merges} merges, "
+                f"{self.resampled} re-probes, "
                 f"stopped: {self.stopped_by}; elements per level {lv}")
 
 
-def indicator(p: Probe, norm_value: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def indicator(p: Probe, norm_value: np.ndarray, with_bound: bool = False):
     """Relative signal error (E,) and significance (E,) bool of each probed leaf.
 
-    ``norm_value`` (E,) is the luminance the error is measured against.
+    ``norm_value`` (E,) is the luminance the error is measured against. With
+    ``with_bound`` also returns an upper bound (E,) on the relative error, signal plus two
+    noise standard deviations: what the error could still be given the samples so far.
     """
     w = p.weights
     cl = p.child_value @ LUMA
@@ -101,7 +105,10 @@ def indicator(p: Probe, norm_value: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     signal = np.sqrt(np.maximum(e2 - noise, 0.0))
     chi2 = np.sum(d * d / np.maximum(var_d, 1e-300), axis=1)
     significant = (chi2 > CHI2_3DOF_P001) & (e2 > 0)
-    return signal / np.maximum(norm_value, 1e-300), significant
+    norm_value = np.maximum(norm_value, 1e-300)
+    if with_bound:
+        return signal / norm_value, significant, (signal + 2 * np.sqrt(noise)) / norm_value
+    return signal / norm_value, significant
 
 
 def probe(engine, el: mesh.Elements, samples: np.ndarray, seed: int, estimate_field, bar=None,
@@ -125,7 +132,8 @@ def _norms(p: Probe, area: np.ndarray, norm: str) -> np.ndarray:
 
 def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.ndarray,
              min_level: np.ndarray, max_level: np.ndarray, max_elements: int | None,
-             seed: int, estimate_field, norm: str = "local", bar=None, estimator=None):
+             seed: int, estimate_field, norm: str = "local", max_samples: np.ndarray | None = None,
+             bar=None, estimator=None):
     """Refine the quadtrees of ``patches`` until the oracle is satisfied or a budget is hit.
 
     Parameters
@@ -134,6 +142,10 @@ def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.
         Patches to mesh.
     samples, tolerance, min_level, max_level : (P,) per patch
         Samples per probed child, relative tolerance, level bounds.
+    max_samples : (P,) per patch, optional
+        A leaf whose children neither differ significantly nor are known to agree within
+        the tolerance (the error bound still exceeds it) is re-probed with twice the
+        samples, up to this many per child (default: ``samples``, no re-probing).
     max_elements : int or None
         Budget on leaves.
 
@@ -148,13 +160,25 @@ def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.
     scene = engine.scene
     rep = AdaptiveReport()
     el = mesh.uniform(scene, min_level, patches)
-    pr = probe(engine, el, samples[el.patch], seed, estimate_field, bar, estimator)
+    cap = samples if max_samples is None else np.maximum(max_samples, samples)
+    ns = samples[el.patch].copy()
+    pr = probe(engine, el, ns, seed, estimate_field, bar, estimator)
     budget = max_elements or np.iinfo(np.int64).max
-    for _ in range(mesh.MAX_LEVEL):
+    for _ in range(4 * mesh.MAX_LEVEL):
         area = pr.child_area.sum(1)
-        rel, sig = indicator(pr, _norms(pr, area, norm))
-        want = sig & (rel > tolerance[el.patch]) & (el.level < max_level[el.patch])
+        rel, sig, bound = indicator(pr, _norms(pr, area, norm), with_bound=True)
+        tol = tolerance[el.patch]
+        deeper = el.level < max_level[el.patch]
+        want = sig & (rel > tol) & deeper
+        more = ~want & ~sig & (bound > tol) & deeper & (2 * ns <= cap[el.patch])
+        if np.any(more):  # undecided: look closer before deciding
+            rep.resampled += int(more.sum())
+            ns[more] *= 2
+            sub = probe(engine, el.take(more), ns[more], seed, estimate_field, bar, estimator)
+            pr.child_value[more], pr.child_var[more] = sub.child_value, sub.child_var
         if not np.any(want):
+            if np.any(more):
+                continue
             break
         room = (budget - len(el)) // 3
         if room <= 0:
@@ -168,9 +192,11 @@ def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.
         rep.rounds += 1
         rep.splits += int(want.sum())
         kids = mesh.children(scene, el.take(want))
-        kid_probe = probe(engine, kids, samples[kids.patch], seed, estimate_field, bar, estimator)
+        kid_ns = samples[kids.patch].copy()
+        kid_probe = probe(engine, kids, kid_ns, seed, estimate_field, bar, estimator)
         el = mesh.Elements.concat([el.take(~want), kids])
         pr = Probe.concat([pr.take(~want), kid_probe])
+        ns = np.concatenate([ns[~want], kid_ns])
         if rep.stopped_by == "max-elements":
             break
     el, pr, rep.merges = coarsen(scene, el, pr, tolerance, min_level, norm)
