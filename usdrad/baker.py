@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import time as _time
 from dataclasses import dataclass, field
@@ -312,9 +313,9 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
     if samples < 1:
         raise UsdradError("--samples must be at least 1")
     check_method(method, basis)
-    if options.get("executor") is not None and (adaptive or method != "pathtrace"):
-        raise UsdradError("distributed bakes (--workers, --scheduler) run --method pathtrace "
-                          "on a uniform --level, without --adaptive")
+    if options.get("executor") is not None and method != "pathtrace":
+        raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
+                          f"not {method!r}")
     if not 0 <= level <= mesh.MAX_LEVEL:
         raise UsdradError(f"--level must lie in 0..{mesh.MAX_LEVEL}")
     output = output or default_output(stage_path)
@@ -340,7 +341,9 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
             el, probe_field, report = refine.adaptive(
                 engine, plan.patches, samples=plan.samples, tolerance=plan.tolerance,
                 min_level=plan.min_level, max_level=plan.max_level, max_elements=max_elements,
-                seed=seed, estimate_field=estimate_field, norm=norm, bar=bar,
+                seed=seed, norm=norm, bar=bar, estimate_field=estimate_field if
+                options.get("executor") is None else functools.partial(
+                    estimate_field, executor=options["executor"]),
                 max_samples=plan.samples * max_samples_factor)
         else:
             el = mesh.uniform(scene, plan.level, plan.patches)
