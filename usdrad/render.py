@@ -1,0 +1,729 @@
+"""Pictures of a bake: pyvista off-screen rasterisation, exact per-pixel field, tone mapping.
+
+How a picture is made:
+
+1. Every face of the baked meshes is fanned into triangles and drawn by pyvista (VTK,
+   off-screen, no lighting, no anti-aliasing) twice from the camera: once with a flat colour
+   that encodes the triangle's number, once with red/green/blue at its three corners, which
+   the rasteriser interpolates (perspective-correct) into the pixel's barycentric
+   coordinates.
+2. From those, each pixel knows its face and its reference coordinates (s, t) in that face
+   (the face's own corners found geometrically, T-junction points placed on their edges),
+   and the field is evaluated there *as the basis defines it*: one value per face for
+   ``uniform``, bilinear (quads) or linear (triangles) in the corner values for ``vertex`` /
+   ``faceVarying``, and the basis' own evaluation for in-memory fields (higher orders).
+   No display subdivision is needed: every pixel is an exact evaluation.
+3. The linear image is radiance ``L = B / pi`` (the radiosity primvar divided by pi). The
+   EXR keeps it as float32; the PNG is tone-mapped: exposure (auto key: the log-average
+   luminance maps to 0.18, times ``2**exposure``), then either a hard clip at 1 (``clip``,
+   the default) or Reinhard's ``L / (1 + L)`` on luminance (``reinhard``), then the sRGB
+   transfer function (IEC 61966-2-1).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import UsdradError
+from .lights import LUMA
+
+#: Key value of the automatic exposure (Reinhard et al. 2002).
+KEY = 0.18
+TONEMAPS = ("clip", "reinhard")
+
+
+# --------------------------------------------------------------------------- display meshes
+
+@dataclass
+class Frames:
+    """Reference frame of every polygon of a mesh.
+
+    Attributes
+    ----------
+    start : (F,) int64
+        Offset of each face's first face-vertex.
+    corners : (F, 4) int64
+        Face-vertex slot (0-based within the face) of corners 0..3; -1 where absent.
+    n_corners : (F,) int64
+        3 (triangle), 4 (quad), anything else: no (s, t) frame.
+    st : (K, 2) float64
+        Reference coordinates of every face-vertex in its face's frame.
+    """
+
+    start: np.ndarray
+    corners: np.ndarray
+    n_corners: np.ndarray
+    st: np.ndarray
+
+
+# (start, direction) of each edge of the reference square and triangle in (s, t)
+_QUAD_EDGES = (np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float),
+               np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], float))
+_TRI_EDGES = (np.array([[0, 0], [1, 0], [0, 1]], float),
+              np.array([[1, 0], [-1, 1], [0, -1]], float))
+
+
+def face_frames(points: np.ndarray, counts: np.ndarray, indices: np.ndarray) -> Frames:
+    """Find the geometric corners of each face and place every face-vertex in (s, t).
+
+    A face-vertex is a corner where the boundary turns; the others (T-junction points of a
+    refined mesh) lie on an edge between two corners, at the fraction of its length they
+    sit at. Corner 0 is the first corner in face order, so a face written by usdrad gets
+    the element's own reference frame.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+    counts : (F,) int64
+    indices : (K,) int64
+    """
+    counts = np.asarray(counts, np.int64)
+    f = counts.size
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+    face = np.repeat(np.arange(f), counts)
+    local = np.arange(indices.size) - start[face]
+    c = counts[face]
+    prev = start[face] + (local - 1) % c
+    nxt = start[face] + (local + 1) % c
+    p = points[indices]
+    e_in = p - p[prev]
+    e_out = p[nxt] - p
+    cross = np.linalg.norm(np.cross(e_in, e_out), axis=1)
+    scale = np.linalg.norm(e_in, axis=1) * np.linalg.norm(e_out, axis=1)
+    is_corner = cross > 1e-6 * np.maximum(scale, 1e-300)
+    n_corners = np.bincount(face, weights=is_corner, minlength=f).astype(np.int64)
+    cum = np.cumsum(is_corner)
+    before = np.concatenate([[0], cum])[start]
+    rank = cum - before[face] - 1
+    framed = np.isin(n_corners, (3, 4))
+    nc = np.maximum(n_corners[face], 1)
+    edge = rank % nc
+    corners = np.full((f, 4), -1, np.int64)
+    sel = is_corner & framed[face]
+    corners[face[sel], rank[sel]] = local[sel]
+    st = np.zeros((indices.size, 2))
+    ok = framed[face]
+    a_slot = corners[face, np.minimum(edge, 3)]
+    b_slot = corners[face, np.where(edge + 1 >= nc, 0, np.minimum(edge + 1, 3))]
+    a = p[np.where(ok, start[face] + a_slot, 0)]
+    b = p[np.where(ok, start[face] + b_slot, 0)]
+    lam = np.linalg.norm(p - a, axis=1) / np.maximum(np.linalg.norm(b - a, axis=1), 1e-300)
+    lam = np.clip(lam, 0.0, 1.0)
+    quad = n_corners[face] == 4
+    e = np.minimum(edge, 3)
+    origin = np.where(quad[:, None], _QUAD_EDGES[0][e], _TRI_EDGES[0][np.minimum(e, 2)])
+    step = np.where(quad[:, None], _QUAD_EDGES[1][e], _TRI_EDGES[1][np.minimum(e, 2)])
+    st[ok] = (origin + lam[:, None] * step)[ok]
+    return Frames(start, corners, n_corners, st)
+
+
+def fan(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Fan triangulation of convex polygons.
+
+    Returns
+    -------
+    tris : (T, 3) int64
+        Global face-vertex slots of each triangle.
+    tri_face : (T,) int64
+    """
+    counts = np.asarray(counts, np.int64)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    k = np.maximum(counts - 2, 0)
+    tri_face = np.repeat(np.arange(counts.size), k)
+    i = np.arange(int(k.sum())) - np.repeat(np.cumsum(k) - k, k) + 1
+    s = start[tri_face]
+    return np.stack([s, s + i, s + i + 1], 1), tri_face
+
+
+@dataclass
+class DisplayMesh:
+    """Polygons in world space and the field to show on them.
+
+    Attributes
+    ----------
+    points : (n, 3) float64
+    counts : (F,) int64
+    indices : (K,) int64
+    evaluate : callable
+        ``evaluate(face (m,), st (m, 2), slots (m, 3), bary (m, 3)) -> (m, 3)`` radiosity:
+        ``slots``/``bary`` are the pixel's fan triangle (global face-vertex slots) and its
+        barycentric coordinates, for faces without an (s, t) frame.
+    label : str
+    settings : dict
+        What made the field (bake settings), for image metadata.
+    """
+
+    points: np.ndarray
+    counts: np.ndarray
+    indices: np.ndarray
+    evaluate: Callable
+    label: str = ""
+    settings: dict = field(default_factory=dict)
+    frames: Frames | None = None
+
+    def __post_init__(self):
+        if self.frames is None:
+            self.frames = face_frames(self.points, self.counts, self.indices)
+
+
+def _corner_evaluator(values: np.ndarray, per: str, indices: np.ndarray, frames: Frames):
+    """Bilinear/linear interpolation of per-vertex (``per='vertex'``) or per-face-corner
+    (``'faceVarying'``) values, exact in each face's (s, t) frame."""
+
+    def ev(face, st, slots, bary):
+        def at(slot):
+            return values[indices[slot]] if per == "vertex" else values[slot]
+
+        out = np.einsum("mk,mkc->mc", bary, at(slots))
+        framed = np.isin(frames.n_corners[face], (3, 4))
+        if np.any(framed):
+            f = face[framed]
+            quad = frames.n_corners[f] == 4
+            s, t = st[framed, 0], st[framed, 1]
+            w = np.where(quad[:, None],
+                         np.stack([(1 - s) * (1 - t), s * (1 - t), s * t, (1 - s) * t], 1),
+                         np.stack([1 - s - t, s, t, np.zeros_like(s)], 1))
+            cs = frames.corners[f]
+            slot = frames.start[f][:, None] + np.maximum(cs, 0)
+            vals = at(slot) * (cs >= 0)[..., None]
+            out[framed] = np.einsum("mk,mkc->mc", w, vals)
+        return out
+
+    return ev
+
+
+def _layer_values(prim) -> tuple[np.ndarray, str]:
+    """(values, interpolation) of a baked prim, checked against its topology."""
+    n, f, k = len(prim.points), len(prim.counts), len(prim.indices)
+    want = {"uniform": f, "vertex": n, "varying": n, "faceVarying": k, "constant": 1}
+    interp = prim.interpolation
+    if interp not in want or len(prim.radiosity) != want[interp]:
+        raise UsdradError(f"primvars:radiosity has {len(prim.radiosity)} values, which does not "
+                          f"fit {interp} interpolation ({f} faces, {n} points)",
+                          prim=prim.path)
+    return prim.radiosity, interp
+
+
+def _legendre_degree(basis) -> int | None:
+    name, _, arg = str(basis or "").partition(":")
+    return int(arg) if name == "legendre" and arg.isdigit() else None
+
+
+def from_layer(layer) -> DisplayMesh:
+    """Every visible mesh of a composed bake (:class:`~usdrad.bakeio.BakeLayer`) as one
+    display mesh; meshes the bake did not write show black.
+
+    ``legendre:K`` bakes are drawn from their per-face coefficients
+    (``primvars:radiosity:coeffs``), so the polynomial shows inside every face; every other
+    layout from ``primvars:radiosity`` as its interpolation says.
+    """
+    pts, counts, idx, vals, coeffs = [], [], [], [], []
+    offset = 0
+    degree = _legendre_degree(layer.settings.get("basis"))
+    for prim in layer.prims:
+        n, f, k = len(prim.points), len(prim.counts), len(prim.indices)
+        pts.append(prim.points)
+        counts.append(prim.counts)
+        idx.append(prim.indices + offset)
+        offset += n
+        c = prim.primvars.get("radiosity:coeffs") if degree is not None else None
+        if c is not None and c[1] == "uniform" and len(c[0]) == f and c[0].shape[1] % 3 == 0:
+            coeffs.append(c[0].reshape(f, -1, 3))
+        else:
+            coeffs.append(None)
+        if prim.radiosity is None:
+            vals.append(np.zeros((k, 3)))
+            continue
+        v, interp = _layer_values(prim)
+        if interp == "uniform":
+            vals.append(np.repeat(v, prim.counts, axis=0))
+        elif interp in ("vertex", "varying"):
+            vals.append(v[prim.indices])
+        elif interp == "constant":
+            vals.append(np.repeat(v, k, axis=0))
+        else:
+            vals.append(v)
+    # every layout is brought to one value per face corner; uniform faces have equal corners
+    points = np.concatenate(pts)
+    counts_all = np.concatenate(counts)
+    indices = np.concatenate(idx)
+    frames = face_frames(points, counts_all, indices)
+    ev = _corner_evaluator(np.concatenate(vals), "faceVarying", indices, frames)
+    if any(c is not None for c in coeffs):
+        ev = _legendre_evaluator(ev, coeffs, counts, frames, degree,
+                                 bool(layer.settings.get("clamp", False)))
+    return DisplayMesh(points, counts_all, indices, ev, layer.label(), dict(layer.settings),
+                       frames)
+
+
+def _legendre_evaluator(fallback, coeffs, counts, frames: Frames, degree: int, clamp: bool):
+    """Per-face polynomial evaluation where coefficients exist, ``fallback`` elsewhere."""
+    from . import legendre
+
+    m = legendre.n_functions(degree)
+    total = int(sum(len(c) for c in counts))
+    table = np.zeros((total, m, 3))
+    has = np.zeros(total, bool)
+    at = 0
+    for c, cnt in zip(coeffs, counts):
+        if c is not None and c.shape[1] == m:
+            table[at:at + len(cnt)] = c
+            has[at:at + len(cnt)] = True
+        at += len(cnt)
+    has &= np.isin(frames.n_corners, (3, 4))
+
+    def ev(face, st, slots, bary):
+        out = fallback(face, st, slots, bary)
+        sel = has[face]
+        if np.any(sel):
+            f = face[sel]
+            phi = legendre.values(frames.n_corners[f] == 4, st[sel][:, None, :], degree)[:, 0]
+            v = np.einsum("na,nac->nc", phi, table[f])
+            out[sel] = np.maximum(v, 0.0) if clamp else v
+        return out
+
+    return ev
+
+
+def from_field(scene, el, vt, fld, label: str = "", settings: dict | None = None) -> DisplayMesh:
+    """A field in memory (elements + :class:`~usdrad.project.Field`), evaluated per pixel by
+    the field's own ``evaluate`` so any basis it knows is drawn exactly."""
+    from . import mesh
+
+    points = mesh.vertex_points(scene, el, vt).x[:, 0]
+    counts, indices = vt.face_counts, vt.face_indices
+
+    def ev(face, st, slots, bary):
+        out = np.zeros((face.size, 3))
+        if face.size:
+            out[:] = fld.evaluate(scene, el, vt, face, st)
+        return out
+
+    return DisplayMesh(points, counts, indices, ev, label, dict(settings or {}))
+
+
+# --------------------------------------------------------------------------- rasterising
+
+def _offscreen():
+    """pyvista, set for off-screen drawing (EGL when there is no display)."""
+    if not os.environ.get("DISPLAY"):
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    return pv
+
+
+@dataclass
+class Raster:
+    """What the rasteriser saw at each pixel.
+
+    Attributes
+    ----------
+    tri : (H, W) int64
+        Fan triangle drawn there, -1 for background.
+    bary : (H, W, 3) float64
+        Barycentric coordinates in that triangle (sum 1).
+    """
+
+    tri: np.ndarray
+    bary: np.ndarray
+
+
+def rasterize(points: np.ndarray, tris: np.ndarray, camera, width: int, height: int) -> Raster:
+    """Draw triangles ``points[tris]`` ((T, 3) point ids) from ``camera``.
+
+    Two flat, unlit, un-antialiased passes: triangle ids as 24-bit colours, then exploded
+    triangles with unit colours at their corners.
+    """
+    pv = _offscreen()
+    t = len(tris)
+    if t >= (1 << 24) - 1:
+        raise UsdradError(f"{t:,} triangles are more than one picture can number")
+    p3 = points[tris.reshape(-1)]
+    cells = np.hstack([np.full((t, 1), 3), np.arange(3 * t).reshape(t, 3)]).ravel()
+    poly = pv.PolyData(p3, cells)
+    ids = np.arange(1, t + 1)
+    poly.cell_data["id"] = np.stack([ids & 255, (ids >> 8) & 255, (ids >> 16) & 255],
+                                    1).astype(np.uint8)
+    poly.point_data["bary"] = np.tile(np.eye(3, dtype=np.uint8) * 255, (t, 1))
+    pl = pv.Plotter(off_screen=True, window_size=(int(width), int(height)))
+    try:
+        pl.ren_win.SetMultiSamples(0)
+        pl.disable_anti_aliasing()
+        pl.set_background("black")
+        pl.camera_position = [tuple(camera.position), tuple(camera.focal_point),
+                              tuple(camera.up)]
+        pl.camera.view_angle = float(camera.vfov)
+        pl.camera.clipping_range = tuple(camera.clipping)
+        actor = pl.add_mesh(poly, scalars="id", rgb=True, lighting=False, preference="cell",
+                            show_scalar_bar=False)
+        img = pl.screenshot(return_img=True).astype(np.int64)
+        pl.remove_actor(actor)
+        pl.add_mesh(poly, scalars="bary", rgb=True, lighting=False, preference="point",
+                    show_scalar_bar=False)
+        bimg = pl.screenshot(return_img=True).astype(np.float64)
+    finally:
+        pl.close()
+    tri = (img[..., 0] | (img[..., 1] << 8) | (img[..., 2] << 16)) - 1
+    tri[tri >= t] = -1  # cannot happen with exact colours; guards a driver that dithers
+    bsum = bimg.sum(-1, keepdims=True)
+    bary = np.where(bsum > 0, bimg / np.maximum(bsum, 1e-300), 1.0 / 3.0)
+    return Raster(tri, bary)
+
+
+@dataclass
+class Image:
+    """A rendered field.
+
+    Attributes
+    ----------
+    radiance : (H, W, 3) float32
+        Linear radiance ``B / pi``; 0 on the background.
+    alpha : (H, W) float32
+        1 where a surface was drawn.
+    face : (H, W) int64
+        Face under each pixel, -1 for background.
+    """
+
+    radiance: np.ndarray
+    alpha: np.ndarray
+    face: np.ndarray
+
+
+def shade(dm: DisplayMesh, raster: Raster, tri_face: np.ndarray, tris: np.ndarray) -> Image:
+    """Evaluate the display mesh's field at every covered pixel."""
+    h, w = raster.tri.shape
+    cov = raster.tri >= 0
+    t = raster.tri[cov]
+    face = tri_face[t]
+    slots = tris[t]
+    bary = raster.bary[cov]
+    st = np.einsum("mk,mkd->md", bary, dm.frames.st[slots])
+    vals = dm.evaluate(face, st, slots, bary)
+    rad = np.zeros((h, w, 3), np.float32)
+    rad[cov] = (vals / np.pi).astype(np.float32)
+    face_img = np.full((h, w), -1, np.int64)
+    face_img[cov] = face
+    return Image(rad, cov.astype(np.float32), face_img)
+
+
+def render_mesh(dm: DisplayMesh, camera, width: int, height: int) -> Image:
+    """Rasterise and shade one display mesh."""
+    tris, tri_face = fan(dm.counts)
+    raster = rasterize(dm.points, dm.indices[tris], camera, width, height)
+    return shade(dm, raster, tri_face, tris)
+
+
+# --------------------------------------------------------------------------- tone mapping
+
+def auto_exposure(radiance: np.ndarray, alpha: np.ndarray) -> float:
+    """Scale that maps the log-average luminance of the covered pixels to :data:`KEY`."""
+    y = radiance[alpha > 0] @ LUMA
+    y = y[np.isfinite(y)]
+    if y.size == 0:
+        return 1.0
+    avg = float(np.exp(np.mean(np.log(1e-4 * max(float(y.max()), 1e-30) + np.maximum(y, 0)))))
+    return KEY / max(avg, 1e-30)
+
+
+def srgb_encode(x: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 transfer function of linear values in [0, 1]."""
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def tonemap(radiance: np.ndarray, scale: float, operator: str = "clip") -> np.ndarray:
+    """Display values in [0, 1] (sRGB-encoded) of linear radiance times ``scale``."""
+    x = np.maximum(np.nan_to_num(radiance.astype(np.float64)), 0.0) * scale
+    if operator == "reinhard":
+        y = x @ LUMA
+        x = x * (1.0 / (1.0 + y))[..., None]
+    elif operator != "clip":
+        raise UsdradError(f"unknown tone map {operator!r} ({', '.join(TONEMAPS)})")
+    return srgb_encode(x)
+
+
+def edge_mask(face: np.ndarray) -> np.ndarray:
+    """Pixels where the face changes to the right or below: (H, W) bool."""
+    m = np.zeros(face.shape, bool)
+    m[:, :-1] |= face[:, :-1] != face[:, 1:]
+    m[:-1, :] |= face[:-1, :] != face[1:, :]
+    return m & ((face >= 0) | np.roll(face >= 0, -1, 1) | np.roll(face >= 0, -1, 0))
+
+
+def overlay_edges(rgb: np.ndarray, face: np.ndarray, colour=(0.1, 0.9, 1.0),
+                  opacity: float = 0.6) -> np.ndarray:
+    """Element edges drawn over display values ``rgb`` (H, W, 3) in [0, 1]."""
+    out = rgb.copy()
+    m = edge_mask(face)
+    out[m] = (1 - opacity) * out[m] + opacity * np.asarray(colour)
+    return out
+
+
+# --------------------------------------------------------------------------- files
+
+def _metadata(settings: dict, extra: dict) -> dict:
+    meta = {"Software": "usdrad"}
+    meta.update({f"usdrad:{k}": v for k, v in extra.items()})
+    meta["usdrad:bake"] = json.dumps(settings, sort_keys=True, default=str)
+    for k, v in settings.items():
+        if isinstance(v, (int, float, str)) and not isinstance(v, bool):
+            meta[f"usdrad:bake:{k}"] = v
+    return meta
+
+
+def write_image(path: str, pixels: np.ndarray, meta: dict, channels: list[str] | None = None,
+                half: bool = False) -> None:
+    """Write ``pixels`` (H, W, C) with OpenImageIO: uint8 for PNG, float for EXR."""
+    import OpenImageIO as oiio
+
+    d = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(d):
+        raise UsdradError("output directory does not exist", file=path)
+    h, w, c = pixels.shape
+    is_png = path.lower().endswith(".png")
+    fmt = oiio.UINT8 if is_png else (oiio.HALF if half else oiio.FLOAT)
+    spec = oiio.ImageSpec(w, h, c, fmt)
+    if channels:
+        spec.channelnames = tuple(channels)
+    if c == 4 or (channels and "A" in channels):
+        spec.alpha_channel = (channels or ["R", "G", "B", "A"]).index("A")
+    for k, v in meta.items():
+        spec.attribute(k, v if isinstance(v, (int, float, str)) else str(v))
+    out = oiio.ImageOutput.create(path)
+    if out is None:
+        raise UsdradError(f"cannot write this image format: {oiio.geterror()}", file=path)
+    if not out.open(path, spec):
+        raise UsdradError(f"cannot write image: {out.geterror()}", file=path)
+    data = np.ascontiguousarray(pixels)
+    if is_png:
+        data = np.clip(np.round(data * 255.0), 0, 255).astype(np.uint8)
+    else:
+        data = data.astype(np.float32)
+    ok = out.write_image(data)
+    out.close()
+    if not ok:
+        raise UsdradError(f"cannot write image: {out.geterror()}", file=path)
+
+
+def read_image(path: str) -> tuple[np.ndarray, dict, list[str]]:
+    """Pixels (H, W, C) float32, metadata and channel names of an image."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(path)
+    if inp is None:
+        raise UsdradError(f"cannot read image: {oiio.geterror()}", file=path)
+    spec = inp.spec()
+    pix = inp.read_image(format="float")
+    inp.close()
+    meta = {a.name: a.value for a in spec.extra_attribs}
+    return np.asarray(pix, np.float32), meta, list(spec.channelnames)
+
+
+# --------------------------------------------------------------------------- pictures
+
+@dataclass
+class Picture:
+    """What :func:`picture` or :func:`comparison` produced."""
+
+    png: str
+    exr: str | None
+    images: list[Image]
+    scale: float
+    difference: np.ndarray | None = None
+
+
+def picture(dm: DisplayMesh, camera, png: str, exr: str | None = None, width: int = 512,
+            exposure: float = 0.0, operator: str = "clip", edges: bool = False) -> Picture:
+    """One bake from one camera: PNG (tone-mapped) and linear EXR (radiance, RGBA)."""
+    height = max(1, int(round(width / camera.aspect)))
+    img = render_mesh(dm, camera, width, height)
+    scale = auto_exposure(img.radiance, img.alpha) * 2.0**exposure
+    rgb = tonemap(img.radiance, scale, operator)
+    if edges:
+        rgb = overlay_edges(rgb, img.face)
+    extra = dict(camera=camera.path or "auto", vfov=float(camera.vfov), tonemap=operator,
+                 exposureScale=float(scale), exposure=float(exposure), label=dm.label,
+                 units="radiance = radiosity / pi (linear, scene units)")
+    write_image(png, rgb, _metadata(dm.settings, extra))
+    if exr:
+        pix = np.concatenate([img.radiance, img.alpha[..., None]], -1)
+        write_image(exr, pix, _metadata(dm.settings, extra), ["R", "G", "B", "A"])
+    return Picture(png, exr, [img], scale)
+
+
+def comparison(coarse: DisplayMesh, fine: DisplayMesh, camera, png: str, exr: str | None = None,
+               width: int = 384, exposure: float = 0.0, operator: str = "clip",
+               edges: bool = False, titles: tuple[str, str] | None = None) -> Picture:
+    """Coarse | fine | |fine - coarse| side by side, with labels and a colour bar.
+
+    The two renders share one exposure (the fine one's); the difference is the absolute
+    luminance difference of the linear radiance, per pixel, shown on a perceptual colour
+    map whose bar is labelled in radiance units.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    height = max(1, int(round(width / camera.aspect)))
+    ic = render_mesh(coarse, camera, width, height)
+    fi = render_mesh(fine, camera, width, height)
+    scale = auto_exposure(fi.radiance, fi.alpha) * 2.0**exposure
+    both = (ic.alpha > 0) & (fi.alpha > 0)
+    diff = np.where(both, np.abs((fi.radiance - ic.radiance) @ LUMA), np.nan).astype(np.float32)
+    panels = []
+    for img in (ic, fi):
+        rgb = tonemap(img.radiance, scale, operator)
+        panels.append(overlay_edges(rgb, img.face) if edges else rgb)
+    titles = titles or (f"coarse: {coarse.label}", f"fine: {fine.label}")
+    finite = diff[np.isfinite(diff)]
+    top = float(np.percentile(finite, 99.5)) if finite.size else 1.0
+    top = top if top > 0 else 1.0
+    dpi = 100
+    fig_w = (3 * width + 160) / dpi
+    fig_h = (height + 90) / dpi
+    fig = plt.figure(figsize=(fig_w, fig_h), dpi=dpi, facecolor="white")
+    gs = fig.add_gridspec(1, 4, width_ratios=[1, 1, 1, 0.05], left=0.01, right=0.93,
+                          bottom=0.02, top=1 - 60 / (height + 90), wspace=0.03)
+    for i, (pix, title) in enumerate(zip(panels, titles)):
+        ax = fig.add_subplot(gs[0, i])
+        ax.imshow(pix, interpolation="nearest")
+        ax.set_title(title, fontsize=9)
+        ax.set_axis_off()
+    ax = fig.add_subplot(gs[0, 2])
+    cmap = matplotlib.colormaps["magma"].copy()
+    cmap.set_bad("#404040")
+    im = ax.imshow(diff, cmap=cmap, vmin=0.0, vmax=top, interpolation="nearest")
+    if edges:
+        ax.imshow(np.ma.masked_where(~edge_mask(fi.face), np.ones(fi.face.shape)),
+                  cmap="cool", alpha=0.35, interpolation="nearest")
+    rel = float(np.nansum(diff) / max(float(np.sum((fi.radiance @ LUMA)[both])), 1e-30))
+    ax.set_title(f"|fine - coarse|  (mean {100 * rel:.1f} % of fine)", fontsize=9)
+    ax.set_axis_off()
+    cax = fig.add_subplot(gs[0, 3])
+    bar = fig.colorbar(im, cax=cax)
+    bar.set_label("|difference| of luminance (radiance, B/pi)", fontsize=8)
+    bar.ax.tick_params(labelsize=7)
+    fig.suptitle(f"usdrad compare, camera {camera.path or 'auto'}, exposure x{scale:.3g} "
+                 f"({operator})", fontsize=10, y=0.995)
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba(), np.float64) / 255.0
+    plt.close(fig)
+    extra = dict(camera=camera.path or "auto", tonemap=operator, exposureScale=float(scale),
+                 coarse=coarse.label, fine=fine.label, meanRelativeDifference=rel,
+                 units="radiance = radiosity / pi (linear, scene units)")
+    meta = _metadata(fine.settings, extra)
+    meta["usdrad:coarseBake"] = json.dumps(coarse.settings, sort_keys=True, default=str)
+    write_image(png, rgba[..., :3], meta)
+    if exr:
+        pix = np.concatenate([ic.radiance, fi.radiance, np.nan_to_num(diff)[..., None],
+                              fi.alpha[..., None]], -1)
+        chans = ["coarse.R", "coarse.G", "coarse.B", "R", "G", "B", "difference.Y", "A"]
+        write_image(exr, pix, meta, chans)
+    return Picture(png, exr, [ic, fi], scale, diff)
+
+
+# --------------------------------------------------------------------------- from files
+
+def default_outputs(stage: str, bakes: list[str], compare: bool) -> str:
+    """``<bake stem>.png`` beside the (fine) bake, ``.compare.png`` for comparisons."""
+    base = bakes[-1] if bakes else stage
+    stem = os.path.splitext(base)[0]
+    return stem + (".compare.png" if compare else ".png")
+
+
+def _camera(stage: str, camera: str | None, time, meshes, up_axis: str, aspect=None):
+    from . import bakeio
+
+    cam = bakeio.read_camera(stage, camera, time)
+    if cam is None:
+        pts = np.concatenate([m.points for m in meshes])
+        cam = bakeio.auto_camera(pts.min(0), pts.max(0), up_axis, aspect=aspect or 1.0)
+    return cam
+
+
+def coarsened(layer, level: int):
+    """A uniform bake projected onto a coarser uniform level of its own quadtree, with the
+    bake's basis (element averages for constant, the L2 projection for bilinear)."""
+    from . import mesh, report, usdread
+
+    scene = usdread.read_stage(layer.source, time=layer.time)
+    from .bakeio import field_from_layer
+
+    el, vt, fld = field_from_layer(layer, scene)
+    fine_level = int(layer.settings["level"])
+    if not 0 <= level < fine_level:
+        raise UsdradError(f"--coarse-level must lie in 0..{fine_level - 1} for a level-"
+                          f"{fine_level} bake", file=layer.path)
+    ref = report.Reference(scene, el, vt, fld, layer.label(), dict(layer.settings))
+    cel = mesh.uniform(scene, np.minimum(el.level.max(), level), np.unique(el.patch))
+    cvt = mesh.vertices(scene, cel)
+    basis = str(layer.settings.get("basis", "constant"))
+    tr = report.transfer(ref, cel)
+    cfld = report.project_reference(ref, tr, cel, cvt, basis)
+    settings = dict(layer.settings, level=level, elements=len(cel), projectedFrom=fine_level)
+    label = f"{basis}, level {level} (projected from level {fine_level})"
+    return from_field(scene, cel, cvt, cfld, label, settings)
+
+
+def render_files(stage: str, bakes: list[str], output: str | None = None, *,
+                 exr: str | bool | None = True, camera: str | None = None, width: int = 512,
+                 exposure: float = 0.0, operator: str = "clip", compare: bool = False,
+                 coarse_level: int | None = None, edges: bool = False,
+                 time: float | None = None) -> Picture:
+    """``usdrad render``: one bake, or a coarse | fine | difference comparison.
+
+    Parameters
+    ----------
+    stage : str
+        The source stage (cameras come from it).
+    bakes : list of str
+        No bake: ``<stem>.radiosity.usda`` beside the stage. One: a picture of it (with
+        ``compare``, against itself projected to ``coarse_level``, default two levels
+        coarser). Two: a comparison (the one with fewer elements is "coarse").
+    exr : str, bool or None
+        EXR path; True for the PNG's path with ``.exr``; False/None for none.
+    """
+    from . import bakeio
+    from .baker import default_output
+
+    if operator not in TONEMAPS:
+        raise UsdradError(f"unknown tone map {operator!r} ({', '.join(TONEMAPS)})")
+    if width < 8 or width > 8192:
+        raise UsdradError("--width must lie in 8..8192")
+    bakes = list(bakes)
+    if not bakes:
+        guess = default_output(stage)
+        if not os.path.exists(guess):
+            raise UsdradError(f"no bake given and {guess} does not exist; run usdrad bake "
+                              "first or name the bake", file=stage)
+        bakes = [guess]
+    if len(bakes) > 2:
+        raise UsdradError("give at most two bakes (coarse and fine)")
+    compare = compare or len(bakes) == 2
+    png = output or default_outputs(stage, bakes, compare)
+    if not png.lower().endswith(".png"):
+        raise UsdradError("output must end in .png (the EXR goes beside it)", file=png)
+    exr_path = os.path.splitext(png)[0] + ".exr" if exr is True else (exr or None)
+    layers = [bakeio.read_bake(b, stage, time) for b in bakes]
+    if not compare:
+        dm = from_layer(layers[0])
+        cam = _camera(stage, camera, layers[0].time, [dm], layers[0].up_axis)
+        return picture(dm, cam, png, exr_path, width, exposure, operator, edges)
+    if len(layers) == 2:
+        layers.sort(key=lambda L: int(L.settings.get("elements", 0) or 0))
+        coarse, fine = from_layer(layers[0]), from_layer(layers[1])
+    else:
+        fine = from_layer(layers[0])
+        lv = int(layers[0].settings.get("level", 0))
+        coarse = coarsened(layers[0], max(lv - 2, 0) if coarse_level is None else coarse_level)
+    cam = _camera(stage, camera, layers[-1].time, [fine], layers[-1].up_axis)
+    return comparison(coarse, fine, cam, png, exr_path, min(width, 4096), exposure, operator,
+                      edges)

@@ -1,0 +1,628 @@
+"""Convergence reports: a sweep of bakes measured against a much better one.
+
+For every method x basis x level x samples the sweep bakes in memory
+(``bake(..., write=False)``) and compares with a *reference*: a supplied bake, or by
+default a path-traced constant bake one level finer than the finest sweep level with
+enough samples that, projected onto that sweep level, it has :data:`REF_FACTOR` times the
+samples per element of the most expensive sweep point (so its own noise adds at most
+``sqrt(1 + 1/REF_FACTOR) - 1``, under 2 %, to the finest point's error).
+
+What is compared is what each bake estimates: the reference projected onto the sweep
+point's own basis and mesh (the same projector, fed with the reference at Gauss points of
+its elements instead of Monte Carlo samples). For a constant basis that is the element
+average; for bilinear the L2 projection onto the same continuous space. Errors are then
+pure estimation errors and their slope against log samples is the Monte Carlo rate
+(-1/2 for an unbiased estimator). The column ``l2`` adds the discretisation error: the
+relative L2 distance over the surfaces between the bake's field and the reference field.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import mesh, project
+from .errors import UsdradError
+from .lights import LUMA
+from .scene import QUAD
+
+#: Samples-per-element advantage of the reference over the most accurate sweep point.
+REF_FACTOR = 32
+#: Coefficients whose reference luminance is below this fraction of the median are left out
+#: of relative errors (shadowed, unlit: relative error means nothing there).
+DARK = 1e-2
+#: Gauss points per axis on reference elements when projecting the reference.
+QUAD_ORDER = 4
+
+DEFAULTS = dict(methods=("pathtrace",), bases=("constant", "bilinear"), levels=(1, 2, 3),
+                samples=(16, 64, 256))
+
+
+@dataclass
+class Reference:
+    """The field errors are measured against."""
+
+    scene: object
+    elements: mesh.Elements
+    vertices: mesh.VertexTable
+    field: project.Field
+    description: str
+    settings: dict
+    seconds: float = 0.0
+
+
+@dataclass
+class Row:
+    """One sweep point and its errors (relative quantities are fractions, not %)."""
+
+    method: str
+    basis: str
+    level: int
+    samples: int
+    elements: int = 0
+    rays: int = 0
+    seconds: float = float("nan")
+    rms: float = float("nan")
+    max: float = float("nan")
+    stderr: float = float("nan")
+    z: float = float("nan")
+    l2: float = float("nan")
+    slope: float = float("nan")
+    efficiency: float = float("nan")
+    compared: str = ""
+    status: str = "ok"
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+@dataclass
+class Report:
+    stage: str
+    rows: list[Row]
+    reference: Reference
+    seconds: float
+    settings: dict = field(default_factory=dict)
+
+    def groups(self) -> dict:
+        """Rows by (method, basis, level), in sweep order."""
+        out: dict = {}
+        for r in self.rows:
+            out.setdefault((r.method, r.basis, r.level), []).append(r)
+        return out
+
+
+# --------------------------------------------------------------------------- mapping fields
+
+def _ancestors(fine: mesh.Elements, coarse: mesh.Elements) -> np.ndarray:
+    """Index into ``coarse`` of the leaf that contains each ``fine`` element: (E_f,).
+
+    Raises
+    ------
+    UsdradError
+        Where a fine element is coarser than the coarse mesh there.
+    """
+    key = coarse.patch.astype(np.int64) * (1 << 50) + coarse.code
+    order = np.argsort(key)
+    sk = key[order]
+    out = np.full(len(fine), -1, np.int64)
+    code = fine.code.copy()
+    for _ in range(mesh.MAX_LEVEL + 1):
+        todo = np.flatnonzero(out < 0)
+        if todo.size == 0:
+            break
+        q = fine.patch[todo].astype(np.int64) * (1 << 50) + code[todo]
+        i = np.minimum(np.searchsorted(sk, q), sk.size - 1)
+        hit = sk[i] == q
+        out[todo[hit]] = order[i[hit]]
+        code[todo] >>= 2
+        if np.all(code[todo[~hit]] == 0):
+            break
+    if np.any(out < 0):
+        raise UsdradError("the reference mesh is coarser than the bake it is compared with; "
+                          "use a finer reference")
+    return out
+
+
+def _to_reference(el: mesh.Elements, uv: np.ndarray) -> np.ndarray:
+    """Reference (s, t) in elements ``el`` of patch points ``uv``: (E, q, 2) -> (E, q, 2)."""
+    c = el.uvi.astype(np.float64) / mesh.RES
+    a = c[:, 1] - c[:, 0]
+    b = c[:, 3] - c[:, 0]
+    m = np.stack([a, b], -1)                       # (E, 2, 2): columns a, b
+    rhs = (uv - c[:, None, 0]).transpose(0, 2, 1)  # (E, 2, q)
+    return np.linalg.solve(m, rhs).transpose(0, 2, 1)
+
+
+@dataclass
+class Transfer:
+    """Gauss points of the reference elements, located in a coarser mesh.
+
+    Attributes
+    ----------
+    target : (E_r,) int64   coarse element containing each reference element
+    st_ref, st_target : (E_r, q, 2)   the points in both elements' reference frames
+    w : (E_r, q)   area weights
+    values : (E_r, q, 3)   the reference field there
+    """
+
+    target: np.ndarray
+    st_ref: np.ndarray
+    st_target: np.ndarray
+    w: np.ndarray
+    values: np.ndarray
+
+
+def transfer(ref: Reference, el: mesh.Elements) -> Transfer:
+    """Locate the reference's Gauss points in the elements ``el`` of a sweep bake."""
+    scene, rel = ref.scene, ref.elements
+    qp, qw, tp, tw = mesh.quadrature(QUAD_ORDER)
+    tri = scene.kind[rel.patch] != QUAD
+    st = np.where(tri[:, None, None], tp[None], qp[None])
+    wq = np.where(tri[:, None], tw[None], qw[None])
+    pts = mesh.evaluate(scene, rel, st)
+    target = _ancestors(rel, el)
+    st_t = _to_reference(el.take(target), pts.uv)
+    q = st.shape[1]
+    rows = np.repeat(np.arange(len(rel)), q)
+    vals = ref.field.evaluate(scene, rel, ref.vertices, rows, st.reshape(-1, 2))
+    return Transfer(target, st, st_t, wq * pts.jac, vals.reshape(len(rel), q, 3))
+
+
+def project_reference(ref: Reference, tr: Transfer, el: mesh.Elements, vt: mesh.VertexTable,
+                      basis: str) -> project.Field:
+    """The reference projected onto ``basis`` on the mesh ``el`` (its Gauss points fed to the
+    basis' own projector as if they were samples)."""
+    from .baker import make_projector
+
+    proj = make_projector(ref.scene, el, vt, basis)
+    order = np.argsort(tr.target, kind="stable")
+    counts = np.bincount(tr.target, minlength=len(el))
+    q = tr.w.shape[1]
+    # group target elements by how many reference elements they hold (one group when uniform)
+    for m in np.unique(counts[counts > 0]):
+        rows = np.flatnonzero(counts == m)
+        starts = np.concatenate([[0], np.cumsum(counts)])[rows]
+        idx = order[(starts[:, None] + np.arange(m)[None]).reshape(-1)]
+        for lo in range(0, rows.size, max(1, 4096 // int(m))):
+            sl = slice(lo, min(rows.size, lo + max(1, 4096 // int(m))))
+            sub = idx.reshape(rows.size, m)[sl].reshape(-1)
+            e = rows[sl].size
+            proj.add(rows[sl], tr.st_target[sub].reshape(e, m * q, 2),
+                     tr.w[sub].reshape(e, m * q), tr.values[sub].reshape(e, m * q, 3))
+    return proj.finish()
+
+
+def element_means(scene, el: mesh.Elements, vt: mesh.VertexTable,
+                  fld: project.Field) -> np.ndarray:
+    """Area averages of any field over its elements by Gauss quadrature: (E, 3)."""
+    qp, qw, tp, tw = mesh.quadrature(QUAD_ORDER + 1)
+    tri = scene.kind[el.patch] != QUAD
+    st = np.where(tri[:, None, None], tp[None], qp[None])
+    w = np.where(tri[:, None], tw[None], qw[None]) * mesh.evaluate(scene, el, st).jac
+    q = st.shape[1]
+    rows = np.repeat(np.arange(len(el)), q)
+    v = fld.evaluate(scene, el, vt, rows, st.reshape(-1, 2)).reshape(len(el), q, 3)
+    return np.einsum("eq,eqc->ec", w, v) / w.sum(1)[:, None]
+
+
+# --------------------------------------------------------------------------- errors
+
+def _lum(a: np.ndarray) -> np.ndarray:
+    return np.asarray(a, np.float64) @ LUMA
+
+
+def coefficient_errors(values: np.ndarray, stderr: np.ndarray, ref: np.ndarray) -> dict:
+    """RMS / max relative error (luminance), mean relative stderr and RMS z of coefficients.
+
+    Parameters
+    ----------
+    values, stderr, ref : (M, 3)
+        The bake's coefficients, their standard errors, the reference's.
+    """
+    r = _lum(ref)
+    lit = r > DARK * max(float(np.median(np.abs(r))), 1e-300)
+    d = np.abs(_lum(values) - r)[lit] / r[lit]
+    se = _lum(stderr)[lit] / r[lit]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zc = (values - ref) / np.where(stderr > 0, stderr, np.nan)
+    zc = zc[lit][np.isfinite(zc[lit])]
+    return dict(rms=float(np.sqrt(np.mean(d**2))) if d.size else float("nan"),
+                max=float(d.max()) if d.size else float("nan"),
+                stderr=float(np.mean(se[np.isfinite(se)])) if d.size else float("nan"),
+                z=float(np.sqrt(np.mean(zc**2))) if zc.size else float("nan"))
+
+
+def l2_error(ref: Reference, tr: Transfer, el: mesh.Elements, vt: mesh.VertexTable,
+             fld: project.Field) -> tuple[float, float]:
+    """``int (B_h - B_ref)^2 dA`` and ``int B_ref^2 dA`` (luminance) over the surfaces that
+    do not emit (an emitter's known exitance would swamp both)."""
+    q = tr.w.shape[1]
+    dark = ~np.any(ref.scene.emission[ref.elements.patch] > 0, axis=1)
+    rows = np.repeat(tr.target[dark], q)
+    got = fld.evaluate(ref.scene, el, vt, rows, tr.st_target[dark].reshape(-1, 2))
+    want = _lum(tr.values[dark].reshape(-1, 3))
+    w = tr.w[dark].reshape(-1)
+    return float(np.sum(w * (_lum(got) - want) ** 2)), float(np.sum(w * want**2))
+
+
+def _parts(result):
+    parts = getattr(result, "parts", None) or []
+    if parts:
+        return [(p.basis, p.elements, p.vertices, p.field) for p in parts]
+    return [(result.settings.get("basis", ""), result.elements, result.vertices, result.field)]
+
+
+def measure(result, ref: Reference, basis: str) -> dict:
+    """Errors of one in-memory bake against the reference (see the module docstring)."""
+    vals, ses, refs, how = [], [], [], "projection"
+    num = den = 0.0
+    for b, el, vt, fld in _parts(result):
+        tr = transfer(ref, el)
+        try:
+            target = project_reference(ref, tr, el, vt, b or basis)
+            got, se = fld.values, fld.stderr
+            if target.values.shape != got.shape:
+                raise UsdradError("coefficient layouts differ")
+        except UsdradError:
+            # a basis without a projector: compare element averages instead
+            how = "element-mean"
+            target = project_reference(ref, tr, el, vt, "constant")
+            got = element_means(ref.scene, el, vt, fld)
+            se = np.full_like(got, np.nan)
+        vals.append(got)
+        ses.append(se)
+        refs.append(target.values)
+        n, d = l2_error(ref, tr, el, vt, fld)
+        num, den = num + n, den + d
+    out = coefficient_errors(np.concatenate(vals), np.concatenate(ses), np.concatenate(refs))
+    out["l2"] = float(np.sqrt(num / den)) if den > 0 else float("nan")
+    out["compared"] = how
+    return out
+
+
+# --------------------------------------------------------------------------- reference
+
+def reference_settings(levels, samples, level: int | None = None,
+                       ref_samples: int | None = None) -> tuple[int, int]:
+    """(level, samples) of the automatic reference for a sweep."""
+    lmax, smax = max(levels), max(samples)
+    level = min(lmax + 1, mesh.MAX_LEVEL) if level is None else int(level)
+    if level < lmax:
+        raise UsdradError(f"--reference-level {level} is coarser than the sweep's level {lmax}")
+    if ref_samples is None:
+        ref_samples = max(1, math.ceil(REF_FACTOR * smax / 4 ** (level - lmax)))
+    return level, int(ref_samples)
+
+
+def make_reference(stage: str, levels, samples, *, level: int | None = None,
+                   ref_samples: int | None = None, seed: int = 0, threads: int | None = None,
+                   time: float | None = None, save: str | None = None,
+                   bar=None) -> Reference:
+    """Bake the reference: path traced, constant basis (see :func:`reference_settings`)."""
+    from .baker import bake
+
+    level, ref_samples = reference_settings(levels, samples, level, ref_samples)
+    # a seed far from the sweep's, so the reference's noise is independent of it
+    rseed = int(seed) + 7919
+    res = bake(stage, save, method="pathtrace", basis="constant", level=level,
+               samples=ref_samples, seed=rseed, threads=threads, time=time, progress=False,
+               write=save is not None, validate=False)
+    if bar is not None:
+        bar.update(len(res.elements) * ref_samples)
+    desc = (f"pathtrace, constant, level {level}, {ref_samples} samples/element, seed {rseed} "
+            f"({len(res.elements)} elements, {res.rays:,} rays, {res.seconds:.1f} s)")
+    return Reference(res.scene, res.elements, res.vertices, res.field, desc,
+                     dict(res.settings), res.seconds)
+
+
+def load_reference(bake_path: str, stage: str, time: float | None = None) -> Reference:
+    """A bake on disk as the reference (a uniform constant or vertex bake of ``stage``)."""
+    from . import bakeio, usdread
+
+    layer = bakeio.read_bake(bake_path, stage, time)
+    scene = usdread.read_stage(stage, time=layer.time)
+    el, vt, fld = bakeio.field_from_layer(layer, scene)
+    s = layer.settings
+    desc = (f"{os.path.basename(bake_path)}: {layer.label()} ({len(el)} elements"
+            + (f", {s['rays']:,} rays" if isinstance(s.get("rays"), int) else "") + ")")
+    return Reference(scene, el, vt, fld, desc, dict(s))
+
+
+# --------------------------------------------------------------------------- the sweep
+
+def _skip_reason(exc: UsdradError) -> str | None:
+    msg = str(exc)
+    for key in ("unknown method", "unknown basis", "not supported", "not implemented"):
+        if key in msg:
+            return msg
+    return None
+
+
+def pooled_slope(groups) -> float:
+    """One slope for several (samples, errors) series, each with its own intercept."""
+    sxy = sxx = 0.0
+    for samples, errors in groups:
+        x = np.log(np.asarray(samples, float))
+        y = np.log(np.asarray(errors, float))
+        ok = np.isfinite(x) & np.isfinite(y)
+        if np.unique(x[ok]).size < 2:
+            continue
+        xc, yc = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
+        sxy += float(xc @ yc)
+        sxx += float(xc @ xc)
+    return sxy / sxx if sxx > 0 else float("nan")
+
+
+def method_slopes(report) -> dict:
+    """Pooled slope per method over its bases and levels: {method: slope}."""
+    out: dict = {}
+    for (m, _, _), group in report.groups().items():
+        ok = [r for r in group if r.ok]
+        out.setdefault(m, []).append(([r.samples for r in ok], [r.rms for r in ok]))
+    return {m: pooled_slope(g) for m, g in out.items()}
+
+
+def fit_slope(samples, errors) -> float:
+    """Least-squares slope of log(error) against log(samples); NaN with < 2 points."""
+    x = np.log(np.asarray(samples, float))
+    y = np.log(np.asarray(errors, float))
+    ok = np.isfinite(x) & np.isfinite(y)
+    if np.unique(x[ok]).size < 2:
+        return float("nan")
+    return float(np.polyfit(x[ok], y[ok], 1)[0])
+
+
+def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
+          reference: str | None = None, reference_level: int | None = None,
+          reference_samples: int | None = None, save_reference: str | None = None,
+          seed: int = 0, threads: int | None = None, time: float | None = None,
+          progress: bool | None = None, **options) -> Report:
+    """Run the sweep and measure every point (see the module docstring).
+
+    Parameters
+    ----------
+    stage : str
+    methods, bases : sequences of str
+        Passed to :func:`usdrad.baker.bake` as they are; a name it does not know is
+        reported as skipped.
+    levels, samples : sequences of int
+    reference : str, optional
+        A bake layer to measure against instead of baking one.
+    reference_level, reference_samples : int, optional
+        Override the automatic reference.
+    save_reference : str, optional
+        Also write the automatic reference as a bake layer (reuse it with ``reference``).
+    progress : bool, optional
+        Progress bar on stderr (default: when stderr is a terminal).
+    **options
+        Passed to every sweep bake.
+    """
+    from tqdm import tqdm
+
+    from .baker import bake
+
+    methods = list(methods or DEFAULTS["methods"])
+    bases = list(bases or DEFAULTS["bases"])
+    levels = sorted(int(v) for v in (levels or DEFAULTS["levels"]))
+    samples = sorted(int(v) for v in (samples or DEFAULTS["samples"]))
+    if min(samples) < 1 or min(levels) < 0:
+        raise UsdradError("--samples must be >= 1 and --levels >= 0")
+    t0 = _time.perf_counter()
+    from . import usdread
+
+    scene = usdread.read_stage(stage, time=time)
+    n_patches = int(sum(1 for p in scene.prim if scene.prims[p].bake))
+    points = [(m, b, lv, s) for m in methods for b in bases for lv in levels for s in samples]
+    work = sum(n_patches * 4**lv * s for _, _, lv, s in points)
+    rlevel = rsamples = None
+    if reference is None:
+        rlevel, rsamples = reference_settings(levels, samples, reference_level,
+                                              reference_samples)
+        work += n_patches * 4**rlevel * rsamples
+    bar = tqdm(total=work, unit="path", unit_scale=True, desc="report", leave=False,
+               disable=None if progress is None else not progress)
+    try:
+        if reference is None:
+            bar.set_description(f"reference L{rlevel} {rsamples}spp")
+            ref = make_reference(stage, levels, samples, level=rlevel, ref_samples=rsamples,
+                                 seed=seed, threads=threads, time=time, save=save_reference,
+                                 bar=bar)
+        else:
+            ref = load_reference(reference, stage, time)
+            if max(levels) > int(ref.settings.get("level", 0)):
+                raise UsdradError(f"the reference bake (level {ref.settings.get('level')}) is "
+                                  f"coarser than the sweep's level {max(levels)}",
+                                  file=reference)
+        rows = []
+        dead: dict = {}
+        for m, b, lv, s in points:
+            row = Row(m, b, lv, s)
+            rows.append(row)
+            bar.set_description(f"{m} {b} L{lv} {s}spp")
+            if (m, b) in dead:
+                row.status = dead[(m, b)]
+                bar.update(n_patches * 4**lv * s)
+                continue
+            try:
+                res = bake(stage, method=m, basis=b, level=lv, samples=s, seed=seed,
+                           threads=threads, time=time, progress=False, write=False,
+                           validate=False, **options)
+            except UsdradError as exc:
+                why = _skip_reason(exc)
+                if why is None:
+                    raise
+                row.status = dead[(m, b)] = f"skipped: {why}"
+                bar.update(n_patches * 4**lv * s)
+                continue
+            bar.update(n_patches * 4**lv * s)
+            row.elements, row.rays, row.seconds = res.n_elements, int(res.rays), res.seconds
+            got = measure(res, ref, b)
+            for k in ("rms", "max", "stderr", "z", "l2", "compared"):
+                setattr(row, k, got[k])
+            if row.rms > 0 and row.seconds > 0:
+                row.efficiency = 1.0 / (row.rms**2 * row.seconds)
+    finally:
+        bar.close()
+    report = Report(stage, rows, ref, _time.perf_counter() - t0,
+                    dict(methods=methods, bases=bases, levels=levels, samples=samples,
+                         seed=seed, reference=ref.description, refFactor=REF_FACTOR))
+    for group in report.groups().values():
+        ok = [r for r in group if r.ok]
+        slope = fit_slope([r.samples for r in ok], [r.rms for r in ok])
+        for r in ok:
+            r.slope = slope
+    return report
+
+
+# --------------------------------------------------------------------------- output
+
+COLUMNS = [
+    ("method", "method", "{}"), ("basis", "basis", "{}"), ("level", "level", "{}"),
+    ("elements", "elements", "{:,}"), ("samples", "spp", "{}"), ("rays", "rays", "{:,}"),
+    ("seconds", "wall s", "{:.2f}"), ("rms", "RMS rel err", "{:.2%}"),
+    ("max", "max rel err", "{:.1%}"), ("stderr", "mean rel stderr", "{:.2%}"),
+    ("z", "RMS z", "{:.2f}"), ("l2", "L2 vs ref", "{:.2%}"), ("slope", "slope", "{:+.3f}"),
+    ("efficiency", "efficiency", "{:.3g}"),
+]
+
+
+def _cell(row: Row, key: str, fmt: str) -> str:
+    v = getattr(row, key)
+    if not row.ok and key not in ("method", "basis", "level", "samples"):
+        return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "-"
+    return fmt.format(v)
+
+
+def table(report: Report) -> str:
+    """The terminal table (plain text, right-aligned numbers)."""
+    heads = [h for _, h, _ in COLUMNS]
+    body = [[_cell(r, k, f) for k, _, f in COLUMNS] for r in report.rows]
+    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h)
+              for i, h in enumerate(heads)]
+    left = {"method", "basis"}
+
+    def line(cells):
+        return "  ".join(c.ljust(w) if k in left else c.rjust(w)
+                         for c, w, (k, _, _) in zip(cells, widths, COLUMNS))
+
+    out = [line(heads), "  ".join("-" * w for w in widths)]
+    out += [line(b) for b in body]
+    skipped = [r for r in report.rows if not r.ok]
+    for (m, b), why in sorted({(r.method, r.basis): r.status for r in skipped}.items()):
+        out.append(f"{m} / {b}: {why}")
+    return "\n".join(out)
+
+
+def summary(report: Report) -> str:
+    """Reference, slopes per group and the total time, a few lines."""
+    lines = [f"reference: {report.reference.description}"]
+    for (m, b, lv), group in report.groups().items():
+        ok = [r for r in group if r.ok]
+        if len(ok) >= 2:
+            lines.append(f"slope {m}/{b}/L{lv}: {ok[0].slope:+.3f} "
+                         f"(RMS rel err {ok[0].rms:.2%} at {ok[0].samples} spp -> "
+                         f"{ok[-1].rms:.2%} at {ok[-1].samples} spp)")
+    for m, slope in method_slopes(report).items():
+        if math.isfinite(slope):
+            lines.append(f"slope {m} (pooled over bases and levels): {slope:+.3f}")
+    lines.append(f"total {report.seconds:.1f} s")
+    return "\n".join(lines)
+
+
+def write_csv(report: Report, path: str) -> None:
+    fields = [k for k, _, _ in COLUMNS] + ["compared", "status"]
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(fields)
+        for r in report.rows:
+            w.writerow([getattr(r, k) for k in fields])
+
+
+def write_markdown(report: Report, path: str, chart: str | None = None) -> None:
+    heads = [h for _, h, _ in COLUMNS]
+    lines = [f"# usdrad report: {os.path.basename(report.stage)}", "",
+             f"- sweep: methods {', '.join(report.settings['methods'])}; bases "
+             f"{', '.join(report.settings['bases'])}; levels "
+             f"{', '.join(map(str, report.settings['levels']))}; samples/element "
+             f"{', '.join(map(str, report.settings['samples']))}; seed {report.settings['seed']}",
+             f"- reference: {report.reference.description}",
+             "- errors: luminance of each coefficient against the reference projected onto the "
+             "same basis and mesh (RMS and max of |error| / reference, elements darker than "
+             f"{DARK:g} x median left out); RMS z = RMS of error / reported stderr per channel "
+             "(1 when the stderr is honest); L2 vs ref adds the discretisation error; slope = "
+             "least-squares slope of log RMS error against log samples per method/basis/level; "
+             "efficiency = 1 / (RMS error^2 x wall seconds)", "",
+             "| " + " | ".join(heads) + " |",
+             "|" + "|".join("---" if k in ("method", "basis") else "---:"
+                            for k, _, _ in COLUMNS) + "|"]
+    for r in report.rows:
+        lines.append("| " + " | ".join(_cell(r, k, f) for k, _, f in COLUMNS) + " |")
+    lines += ["", "```", summary(report), "```"]
+    if chart:
+        rel = os.path.relpath(chart, os.path.dirname(os.path.abspath(path)) or ".")
+        lines += ["", f"![error against wall time and elements]({rel})"]
+    with open(path, "w") as f:
+        f.write("\n".join(lines) + "\n")
+
+
+def write_chart(report: Report, path: str) -> None:
+    """Two log-log panels: RMS error against wall time (one line per method/basis and
+    level, the speed-vs-accuracy chart) and L2 error against elements (the level sweep, one
+    line per method/basis and sample count)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ok = [r for r in report.rows if r.ok and r.rms > 0]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 5), dpi=100)
+    pairs = sorted({(r.method, r.basis) for r in ok})
+    colours = {p: plt.cm.tab10(i % 10) for i, p in enumerate(pairs)}
+    levels = sorted({r.level for r in ok})
+    styles = ["-", "--", ":", "-."]
+    markers = ["o", "s", "^", "D", "v"]
+    for (m, bs, lv), group in report.groups().items():
+        g = [r for r in group if r.ok and r.rms > 0]
+        if not g:
+            continue
+        li = levels.index(lv)
+        a.plot([r.seconds for r in g], [r.rms for r in g], styles[li % 4],
+               marker=markers[li % 5], color=colours[(m, bs)],
+               label=f"{m} / {bs} / L{lv} (slope {g[0].slope:+.2f})")
+    a.set_xscale("log")
+    a.set_yscale("log")
+    a.set_xlabel("wall time per bake (s)")
+    a.set_ylabel("RMS relative error (vs reference projected)")
+    a.set_title("speed against accuracy")
+    a.grid(True, which="both", alpha=0.3)
+    a.legend(fontsize=7)
+    spp = sorted({r.samples for r in ok})
+    for (m, bs) in pairs:
+        for si, s in enumerate(spp):
+            g = sorted((r for r in ok if (r.method, r.basis, r.samples) == (m, bs, s)
+                        and math.isfinite(r.l2)), key=lambda r: r.elements)
+            if len(g) < 1:
+                continue
+            b.plot([r.elements for r in g], [r.l2 for r in g], styles[si % 4],
+                   marker=markers[si % 5], color=colours[(m, bs)], label=f"{m} / {bs} / {s} spp")
+    b.set_xscale("log")
+    b.set_yscale("log")
+    b.set_xlabel("elements")
+    b.set_ylabel("relative L2 error vs reference field")
+    b.set_title("level sweep: discretisation + noise")
+    b.grid(True, which="both", alpha=0.3)
+    b.legend(fontsize=7)
+    fig.suptitle(f"usdrad report: {os.path.basename(report.stage)}  (reference: "
+                 f"{report.reference.description.split(' (')[0]})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
