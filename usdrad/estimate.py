@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .lights import Emitters
-from .sampling import combine, cosine_hemisphere, dot3, max3, uniform_pairs
+from .sampling import combine, cosine_hemisphere, dot3, max3, orthonormal_frame, uniform_pairs
 from .scene import Scene
 from .trace import Tracer
 
@@ -74,6 +74,7 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
     nrm = normal.copy()
     live = np.flatnonzero(max3(thr) > 0)
     thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
+    frame = orthonormal_frame(nrm)
     limit = MAX_BOUNCES if max_bounces is None else max_bounces
     tri_albedo = scene.albedo[tracer.patch]
     tri_emission = scene.emission[tracer.patch]
@@ -89,7 +90,7 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
             vis = ls.rows[lit]
             out[live[vis]] += thr[vis] * ls.weight[lit]
         # one cosine-distributed bounce
-        d, cos_x = cosine_hemisphere(nrm, u_b1, u_b2)
+        d, cos_x = cosine_hemisphere(nrm, u_b1, u_b2, frame)
         tri, t = tracer.intersect(pos, d)
         hit = tri >= 0
         tri_h = np.where(hit, tri, 0)
@@ -112,7 +113,9 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
         keep, thr, q = keep[go], thr[go], q[go]
         live = live[keep]
         thr /= q[:, None]
+        hit_tri = tri[keep]
         nrm = ng[keep]
+        frame = (tracer.tangent[hit_tri], tracer.bitangent[hit_tri])
         pos = pos[keep] + d[keep] * t[keep, None] + tracer.offset * nrm
         keys = keys[keep]
     return out

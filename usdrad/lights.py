@@ -106,6 +106,9 @@ class Emitters:
         self.tri_n = tri_normal[emissive]
         self.tri_area = tri_area[emissive]
         self.tri_inv_area = 1.0 / np.maximum(self.tri_area, 1e-300)
+        self.tri_v0 = self.tri_v[:, 0]
+        self.tri_e1 = self.tri_v[:, 1] - self.tri_v[:, 0]
+        self.tri_e2 = self.tri_v[:, 2] - self.tri_v[:, 0]
         self.tri_rad = e[emissive] / np.pi
         lights = scene.lights
         self.rect = [lt for lt in lights if isinstance(lt, RectLight)]
@@ -178,10 +181,9 @@ class Emitters:
             rows = np.arange(m) if single else np.flatnonzero(pick < bounds[1])
             k = pick[rows]
             su = np.sqrt(u1[rows])
-            b0 = 1.0 - su
-            b1 = u2[rows] * su
-            v = self.tri_v[k]
-            y = b0[:, None] * v[:, 0] + b1[:, None] * v[:, 1] + (1 - b0 - b1)[:, None] * v[:, 2]
+            a = su * (1.0 - u2[rows])   # uniform on the triangle v0 + a e1 + b e2
+            b = su * u2[rows]
+            y = self.tri_v0[k] + a[:, None] * self.tri_e1[k] + b[:, None] * self.tri_e2[k]
             finish(rows, y, self.tri_n[k], self.tri_inv_area[k], self.tri_rad[k], True)
         if single:
             return parts[0]

@@ -103,8 +103,12 @@ def orthonormal_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t, bt
 
 
-def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray,
+                      frame: tuple[np.ndarray, np.ndarray] | None = None,
+                      ) -> tuple[np.ndarray, np.ndarray]:
     """Cosine-distributed directions about unit normals ``n`` (m, 3).
+
+    ``frame`` optionally gives precomputed tangents (t, b), each (m, 3), for ``n``.
 
     Returns
     -------
@@ -117,7 +121,7 @@ def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray) -> tuple[np
     phi = 2.0 * np.pi * u2
     x, y = r * np.cos(phi), r * np.sin(phi)
     z = np.sqrt(np.maximum(0.0, 1.0 - u1))
-    t, b = orthonormal_frame(n)
+    t, b = orthonormal_frame(n) if frame is None else frame
     d = t * x[:, None] + b * y[:, None] + n * z[:, None]
     return d, z
 

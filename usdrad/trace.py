@@ -15,6 +15,7 @@ import numpy as np
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
+from .sampling import orthonormal_frame
 from .scene import QUAD, Scene
 
 #: Ray origins are pushed off surfaces by this fraction of the scene diagonal.
@@ -69,6 +70,8 @@ class Tracer:
         Patch that owns each triangle.
     normal : (T, 3) float64
         Unit front normal of each triangle (the owning patch's orientation).
+    tangent, bitangent : (T, 3) float64
+        Tangent frame completing ``normal`` (for hemisphere sampling at hits).
     area : (T,) float64
     offset : float
         Ray-origin offset along the normal, scene units.
@@ -86,6 +89,7 @@ class Tracer:
         with np.errstate(invalid="ignore", divide="ignore"):
             self.normal = np.nan_to_num(cr / (2.0 * self.area[:, None]))
         self.normal *= scene.sign[self.patch][:, None]
+        self.tangent, self.bitangent = orthonormal_frame(self.normal)
         self._scene = rtcore_scene.EmbreeScene()
         verts = self.triangles.reshape(-1, 3).astype(np.float32)
         idx = np.arange(verts.shape[0], dtype=np.int32).reshape(-1, 3)
