@@ -44,10 +44,14 @@ def assert_z(est, err, ref, z=Z):
 
 
 def test_white_furnace_every_element():
-    r = usdrad.bake(f"{STAGES}/furnace.usda", write=False, level=2, samples=256, seed=1,
+    # 24 elements x 32768 samples: the mean's standard error (~0.09 %) is under a quarter of the
+    # 0.5 % the mean must meet, so the bound is a real check, not luck
+    r = usdrad.bake(f"{STAGES}/furnace.usda", write=False, level=1, samples=32768, seed=1,
                     progress=False)
     v, e = r.field.values[:, 0], r.field.stderr[:, 0]
     exact = 1.0 / (1 - 0.75)
+    se_mean = np.sqrt(np.sum(e**2)) / v.size
+    assert 4 * se_mean < 0.005 * exact
     assert abs(v.mean() / exact - 1) < 0.005
     assert_z(v, e, exact)
 
