@@ -79,6 +79,14 @@ def _bake_parser(sub):
     g.add_argument("--norm", choices=["local", "mean"], default="local",
                    help="errors relative to the local radiosity (floored at 5%% of the scene "
                    "mean) or to the scene mean (default: %(default)s)")
+    g = p.add_argument_group("distributed", "trace chunks of elements on a Dask cluster "
+                             "(pip install 'usdrad[dask]'); results identical to one process")
+    d = g.add_mutually_exclusive_group()
+    d.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler (tcp://host:8786); workers must see STAGE "
+                   "at the same path")
+    d.add_argument("--workers", type=int, metavar="N",
+                   help="start a local cluster of N worker processes (--threads each, default 1)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
@@ -88,6 +96,13 @@ def _bake_parser(sub):
 def _cmd_bake(args) -> int:
     from .baker import bake
 
+    if args.scheduler is not None or args.workers is not None:
+        from functools import partial
+
+        from . import distributed
+
+        bake = partial(distributed.bake, scheduler=args.scheduler, workers=args.workers,
+                       threads_per_worker=args.threads or 1)
     res = bake(args.stage, args.output, method=args.method, basis=args.basis, level=args.level,
                samples=args.samples, seed=args.seed, threads=args.threads, time=args.time,
                progress=args.progress, validate=not args.no_validate, preview=args.preview,

@@ -1,0 +1,121 @@
+"""Distributed bakes on a local Dask cluster of 2 processes (loopback): bit-identical to one
+process with the same seed, each worker builds its BVH once, wrong set-ups refused."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("distributed")
+
+from usdrad import baker  # noqa: E402
+from usdrad import distributed as ud  # noqa: E402
+from usdrad.cli import main  # noqa: E402
+from usdrad.errors import UsdradError  # noqa: E402
+
+STAGES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "stages")
+CORNELL = os.path.join(STAGES, "cornell_box.usda")
+
+
+@pytest.fixture(scope="module")
+def client():
+    with ud.cluster(workers=2) as c:
+        yield c
+
+
+@pytest.fixture
+def executor(client):
+    return ud.DaskExecutor(client, ud.recipe_for(CORNELL))
+
+
+@pytest.fixture
+def small_chunks(monkeypatch):
+    # Many chunks of a small bake, so that both workers get several; the client plans the
+    # chunks, so patching it here patches both bakes alike.
+    monkeypatch.setattr(baker, "PATHS_PER_CHUNK", 512)
+
+
+def _pair(executor, **kw):
+    kw = dict(write=False, progress=False, validate=False, level=2, samples=16, seed=7) | kw
+    return baker.bake(CORNELL, **kw), baker.bake(CORNELL, executor=executor, **kw)
+
+
+def _assert_identical(a, b):
+    assert len(a.parts) == len(b.parts)
+    for pa, pb in zip(a.parts, b.parts):
+        np.testing.assert_array_equal(pa.elements.code, pb.elements.code)
+        assert pa.field.values.tobytes() == pb.field.values.tobytes()
+        assert pa.field.stderr.tobytes() == pb.field.stderr.tobytes()
+    assert a.rays == b.rays
+
+
+def test_constant_bit_identical_and_both_workers_trace(client, executor, small_chunks):
+    r0 = client.run(ud.worker_rays, executor.recipe)
+    a, b = _pair(executor)
+    _assert_identical(a, b)
+    gained = [client.run(ud.worker_rays, executor.recipe)[w] - r0[w] for w in r0]
+    assert len(gained) == 2 and min(gained) > 0 and sum(gained) == b.rays
+
+
+def test_bilinear_with_per_element_counts_bit_identical(executor, small_chunks):
+    # area allocation gives elements different sample counts: several chunk groups
+    a, b = _pair(executor, basis="bilinear", allocation="area")
+    assert a.settings["samplesMin"] < a.settings["samplesMax"]
+    _assert_identical(a, b)
+
+
+def test_adaptive_bit_identical(executor, monkeypatch):
+    monkeypatch.setattr(baker, "PATHS_PER_CHUNK", 4096)   # each probe round in a few chunks
+    a, b = _pair(executor, adaptive=True, min_level=1, max_level=3, tolerance=0.1)
+    assert len(np.unique(a.elements.level)) > 1   # it did refine somewhere
+    _assert_identical(a, b)
+
+
+def test_each_worker_builds_its_engine_once(client, executor):
+    executor.warm()
+    before = client.run(ud.worker_builds)
+    for seed in (1, 2):
+        baker.bake(CORNELL, write=False, progress=False, validate=False, level=1, samples=4,
+                   seed=seed, executor=executor)
+    assert client.run(ud.worker_builds) == before
+
+
+def test_cli_scheduler_writes_the_same_layer(client, tmp_path):
+    addr = client.scheduler.address
+    args = ["bake", CORNELL, "--level", "2", "--samples", "16", "--seed", "3", "-q",
+            "--no-validate"]
+    assert main(args + ["-o", str(tmp_path / "local.usda")]) == 0
+    assert main(args + ["-o", str(tmp_path / "dask.usda"), "--scheduler", addr]) == 0
+
+    def body(name):
+        text = (tmp_path / name).read_text().splitlines()
+        return [line for line in text if "wallSeconds" not in line]
+
+    local, dask = body("local.usda"), body("dask.usda")
+    assert any("primvars:radiosity" in line for line in local)
+    assert local == dask
+
+
+def test_refusals(client, executor, tmp_path):
+    kw = dict(write=False, progress=False, validate=False, level=1, samples=4)
+    with pytest.raises(UsdradError, match="pathtrace"):
+        baker.bake(CORNELL, method="gather", executor=executor, **kw)
+    with pytest.raises(UsdradError, match="nodal"):
+        baker.bake(CORNELL, basis="bilinear-nodal", executor=executor, **kw)
+    other = os.path.join(STAGES, "furnace.usda")
+    with pytest.raises(UsdradError, match="bound to"):
+        baker.bake(other, executor=executor, **kw)
+    # the root layer changes after the client hashed it: workers refuse to bake it
+    copy = tmp_path / "cornell.usda"
+    shutil.copy(CORNELL, copy)
+    stale = ud.DaskExecutor(client, ud.recipe_for(str(copy)))
+    with open(copy, "a") as f:
+        f.write("\n# edited\n")
+    with pytest.raises(UsdradError, match="differs"):
+        baker.bake(str(copy), executor=stale, **kw)
+    with pytest.raises(UsdradError, match="exactly one"):
+        with ud.cluster():
+            pass
