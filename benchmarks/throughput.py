@@ -1,0 +1,293 @@
+"""How close a bake comes to raw Embree: rays per second, in one run, for 1 and 2 threads.
+
+    python benchmarks/throughput.py [--stage stages/cornell_box.usda] [--level 4]
+        [--samples 64] [--threads 1 2] [--rays 1048576] [--repeats 3] [--profile 25]
+
+Raw rates trace prepared float32 rays straight through embreex on the scene's own triangles
+(``Tracer.triangles``, a BVH built here, not the tracer's): no Python work per ray but the
+array copies embreex itself makes. Three ray sets:
+
+* ``volume``: closest hit from uniform points in the scene's bounding box, uniform directions
+  (incoherent, many misses);
+* ``surface``: closest hit from area-uniform points on the triangles, pushed off by the
+  tracer's offset, cosine-distributed about the normal (the bake's bounce rays);
+* ``shadow``: occlusion from the same points to area-uniform points on the emitters (the
+  bake's next-event rays).
+
+``raw mix`` is the rate raw Embree would reach on the bake's own mix of closest-hit and
+occlusion rays (counted in a separate run): ``(n_hit + n_occ) / (n_hit/surface + n_occ/shadow)``.
+The bake's effective rate is ``rays / seconds`` of :func:`usdrad.baker.estimate_field` on a
+prepared Engine (reading, BVH build, meshing and writing timed apart). The ratio bake / raw
+mix is the figure. ``--profile N`` adds a cProfile of one single-threaded estimation: the top
+N functions by own time and the share of time inside embreex.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import os
+import pstats
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+import usdrad
+from usdrad import mesh
+from usdrad.baker import estimate_field
+from usdrad.estimate import Engine
+from usdrad.usdread import read_stage
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+STAGE = os.path.join(os.path.dirname(HERE), "stages", "cornell_box.usda")
+BATCH = 1 << 16
+
+
+class RawEmbree:
+    """An embreex BVH over triangles (T, 3, 3) and a multi-threaded batched ``run``."""
+
+    def __init__(self, triangles: np.ndarray):
+        from embreex import rtcore_scene
+        from embreex.mesh_construction import TriangleMesh
+
+        self.scene = rtcore_scene.EmbreeScene()
+        verts = np.ascontiguousarray(triangles.reshape(-1, 3), dtype=np.float32)
+        self.mesh = TriangleMesh(self.scene, verts, np.arange(len(verts), dtype=np.int32).reshape(-1, 3))
+
+    def run(self, o, d, t, occluded: bool, pool=None):
+        """Trace float32 rays (n, 3), (n, 3), (n,) in batches of ``BATCH``."""
+        def job(s):
+            if occluded:
+                return self.scene.run(o[s], d[s], dists=t[s], query="OCCLUDED")
+            return self.scene.run(o[s], d[s], dists=t[s], output=1)["primID"]
+
+        slices = [slice(i, i + BATCH) for i in range(0, o.shape[0], BATCH)]
+        return list(pool.map(job, slices)) if pool is not None else [job(s) for s in slices]
+
+
+def unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def ray_sets(tracer, scene, n: int, rng: np.random.Generator) -> dict:
+    """The three raw ray sets as float32 (origins, directions, max distances)."""
+    tri = tracer.triangles
+    lo, hi = tri.reshape(-1, 3).min(0), tri.reshape(-1, 3).max(0)
+    sets = {}
+    o = lo + rng.random((n, 3)) * (hi - lo)
+    sets["volume"] = (o, unit(rng.normal(size=(n, 3))), np.full(n, 1e30))
+
+    def on_triangles(idx, k):
+        a, b = rng.random(k), rng.random(k)
+        flip = a + b > 1
+        a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+        t = tri[idx]
+        return t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+
+    p = tracer.area / tracer.area.sum()
+    idx = rng.choice(len(tri), n, p=p)
+    nrm = tracer.normal[idx]
+    x = on_triangles(idx, n) + tracer.offset * nrm
+    # cosine-distributed directions: uniform on the sphere plus the normal, normalised
+    d = unit(unit(rng.normal(size=(n, 3))) + nrm)
+    sets["surface"] = (x, d, np.full(n, 1e30))
+    glow = np.flatnonzero(scene.emission[tracer.patch].max(axis=1) > 0)
+    if glow.size:
+        q = on_triangles(rng.choice(glow, n, p=tracer.area[glow] / tracer.area[glow].sum()), n)
+        v = q - x
+        dist = np.linalg.norm(v, axis=1)
+        sets["shadow"] = (x, v / dist[:, None], dist * (1 - 1e-4))
+    return {k: tuple(np.ascontiguousarray(a, dtype=np.float32) for a in s) for k, s in sets.items()}
+
+
+def raw_rates(raw: RawEmbree, sets: dict, pool) -> dict:
+    """Rays/s of each ray set, one pass each (``pool`` None: the calling thread only)."""
+    out = {}
+    for name, (o, d, t) in sets.items():
+        t0 = time.perf_counter()
+        raw.run(o, d, t, name == "shadow", pool)
+        out[name] = o.shape[0] / (time.perf_counter() - t0)
+    return out
+
+
+class EmbreeClock:
+    """Stands in for a tracer's embreex scene and adds up the seconds spent in ``run``."""
+
+    def __init__(self, scene):
+        self.scene = scene
+        self.seconds = []
+
+    def run(self, *a, **k):
+        t0 = time.perf_counter()
+        try:
+            return self.scene.run(*a, **k)
+        finally:
+            self.seconds.append(time.perf_counter() - t0)   # list.append is atomic
+
+
+def bake_mix(engine, el, samples: int, seed: int) -> tuple[int, int]:
+    """Closest-hit and occlusion rays of one estimation (counting wrappers, untimed)."""
+    tr = engine.tracer
+    counts = [0, 0]
+    hit, occ = tr.intersect, tr.occluded
+
+    def c_hit(o, *a, **k):
+        counts[0] += len(o)
+        return hit(o, *a, **k)
+
+    def c_occ(o, *a, **k):
+        counts[1] += len(o)
+        return occ(o, *a, **k)
+
+    tr.intersect, tr.occluded = c_hit, c_occ
+    try:
+        estimate_field(engine, el, None, "constant", samples, seed)
+    finally:
+        del tr.intersect, tr.occluded
+    return counts[0], counts[1]
+
+
+def timed_estimate(engine, el, samples: int, seed: int) -> tuple[float, int, float]:
+    """Seconds of one :func:`estimate_field`, its rays and the seconds inside embreex
+    (summed over threads; NaN where the tracer has no ``_scene`` to clock)."""
+    tr = engine.tracer
+    clock = EmbreeClock(tr._scene) if hasattr(tr, "_scene") else None
+    if clock is not None:
+        tr._scene = clock
+    try:
+        r0 = tr.rays
+        t0 = time.perf_counter()
+        estimate_field(engine, el, None, "constant", samples, seed)
+        sec = time.perf_counter() - t0
+    finally:
+        if clock is not None:
+            tr._scene = clock.scene
+    return sec, tr.rays - r0, sum(clock.seconds) if clock is not None else float("nan")
+
+
+def stages_of_bake(stage: str, level: int, samples: int, threads: int) -> dict:
+    """Wall time of each part of a bake: read, BVH, mesh, estimate (one run) and the whole
+    ``usdrad.bake`` with writing and validation."""
+    t = {}
+    t0 = time.perf_counter()
+    scene = read_stage(stage)
+    t["read"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    engine = Engine.build(scene, threads)
+    t["bvh+emitters"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    el = mesh.uniform(scene, level)
+    t["mesh"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    estimate_field(engine, el, None, "constant", samples, 0)
+    t["estimate"] = time.perf_counter() - t0
+    engine.close()
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        usdrad.bake(stage, os.path.join(tmp, "b.usda"), level=level, samples=samples,
+                    threads=threads, progress=False)
+        t["whole bake (write, validate)"] = time.perf_counter() - t0
+    return t
+
+
+def profile(engine, el, samples: int, seed: int, top: int) -> None:
+    tr = engine.tracer
+    clock = EmbreeClock(tr._scene) if hasattr(tr, "_scene") else None
+    if clock is not None:
+        tr._scene = clock
+    prof = cProfile.Profile()
+    prof.enable()
+    t0 = time.perf_counter()
+    estimate_field(engine, el, None, "constant", samples, seed)
+    wall = time.perf_counter() - t0
+    prof.disable()
+    if clock is not None:
+        tr._scene = clock.scene
+    st = pstats.Stats(prof)
+    embree = sum(clock.seconds) if clock is not None else float("nan")
+    by_file: dict[str, float] = {}
+    for (fname, _line, func), (_cc, _nc, tt, _ct, _callers) in st.stats.items():
+        key = os.path.basename(fname) if fname != "~" else func
+        by_file[key] = by_file.get(key, 0.0) + tt
+    if clock is not None:   # embreex is Cython: its time shows as the caller's own time
+        caller = [k for k in st.stats if k[2] == "run" and k[0] == __file__]
+        for k in caller:
+            by_file[os.path.basename(__file__)] -= st.stats[k][2]
+        by_file["embreex run (clocked)"] = embree
+    print(f"\n### Profile (cProfile, 1 thread, {wall:.2f} s wall under the profiler)\n")
+    print(f"inside embreex run: {embree:.2f} s = {100 * embree / wall:.1f} % of the wall time\n")
+    print("| where (own time by file or builtin) | s | % |\n|---|---:|---:|")
+    for k, v in sorted(by_file.items(), key=lambda kv: -kv[1])[:14]:
+        print(f"| {k} | {v:.3f} | {100 * v / wall:.1f} |")
+    print(f"\nTop {top} functions by own time (embreex shows as the clock's `run`):\n```")
+    st.sort_stats("tottime").print_stats(top)
+    print("```")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--stage", default=STAGE)
+    ap.add_argument("--level", type=int, default=4)
+    ap.add_argument("--samples", type=int, default=64)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--rays", type=int, default=1 << 20)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--profile", type=int, default=25, metavar="N",
+                    help="profile one estimation and print the top N lines (0: no profile)")
+    args = ap.parse_args(argv)
+
+    scene = read_stage(args.stage)
+    probe = Engine.build(scene, 1)
+    raw = RawEmbree(probe.tracer.triangles)
+    sets = ray_sets(probe.tracer, scene, args.rays, np.random.default_rng(args.seed))
+    el = mesh.uniform(scene, args.level)
+    n_hit, n_occ = bake_mix(probe, el, args.samples, args.seed)
+    probe.close()
+    load = os.getloadavg()[0]
+    print(f"# Throughput: {os.path.basename(args.stage)}, {len(probe.tracer.triangles)} triangles, "
+          f"level {args.level} ({len(el)} elements) x {args.samples} samples\n")
+    print(f"load average at start {load:.2f} on {os.cpu_count()} cores; medians of "
+          f"{args.repeats}; bake rays: {n_hit:,} closest-hit + {n_occ:,} occlusion\n")
+    print("| threads | raw volume | raw surface | raw shadow | raw mix | bake | bake / raw mix "
+          "| bake / raw volume | in embreex |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for th in args.threads:
+        engine = Engine.build(scene, th)
+        estimate_field(engine, el.take(np.arange(min(len(el), 64))), None, "constant",
+                       args.samples, args.seed)   # warm-up
+        rows = []
+        with ThreadPoolExecutor(th) as pool:
+            raw_rates(raw, {k: tuple(a[:BATCH] for a in v) for k, v in sets.items()}, pool)
+            for _ in range(args.repeats):   # interleaved, so both see the same load
+                r = raw_rates(raw, sets, pool if th > 1 else None)
+                sec, rays, emb = timed_estimate(engine, el, args.samples, args.seed)
+                mix = (n_hit + n_occ) / (n_hit / r["surface"]
+                                         + n_occ / r.get("shadow", r["surface"]))
+                rows.append((r["volume"], r["surface"], r.get("shadow", np.nan), mix,
+                             rays / sec, sec, rays / sec / mix, rays / sec / r["volume"],
+                             emb / (th * sec)))
+        engine.close()
+        m = np.median(np.array(rows), axis=0)
+        print(f"| {th} | {m[0] / 1e6:.2f} M | {m[1] / 1e6:.2f} M | {m[2] / 1e6:.2f} M | "
+              f"{m[3] / 1e6:.2f} M | {m[4] / 1e6:.2f} M ({m[5]:.2f} s) | {100 * m[6]:.1f} % | "
+              f"{100 * m[7]:.1f} % | {100 * m[8]:.0f} % |")
+        sys.stdout.flush()
+    print("\nRates are medians over repeats of per-repeat figures (ratios too); 'in embreex' "
+          "is the time inside embreex run calls over threads x wall of the estimation.")
+    print("\n### Parts of a bake (one run each, threads "
+          f"{max(args.threads)})\n\n| part | s |\n|---|---:|")
+    for k, v in stages_of_bake(args.stage, args.level, args.samples, max(args.threads)).items():
+        print(f"| {k} | {v:.3f} |")
+    if args.profile:
+        engine = Engine.build(scene, 1)
+        profile(engine, el, args.samples, args.seed, args.profile)
+        engine.close()
+    print(f"\nload average at end {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
