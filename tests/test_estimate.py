@@ -179,3 +179,17 @@ def test_sphere_light_irradiance(tmp_path):
 
     ref = element_reference(r, lambda x, n: 0.5 * irr(x, n))
     assert_z(r.field.values[rows, 0], r.field.stderr[rows, 0], ref[rows])
+
+
+def test_rect_light_and_emissive_quad_light_the_cornell_box_alike():
+    """The same lamp as an emissive quad (MIS with bounces) and as a UsdLux RectLight
+    (next-event estimation only): every wall's mean radiosity agrees within the errors."""
+    kw = dict(write=False, level=1, samples=1024, progress=False)
+    a = usdrad.bake(f"{STAGES}/cornell_box.usda", seed=1, **kw)
+    b = usdrad.bake(f"{STAGES}/cornell_box_rectlight.usda", seed=2, **kw)
+    for name in ("floor", "back_wall", "left_wall", "right_wall", "short_block", "tall_block"):
+        ra, rb = rows_of(a, f"/World/Geom/{name}"), rows_of(b, f"/World/Geom/{name}")
+        ma, mb = a.field.values[ra].mean(0), b.field.values[rb].mean(0)
+        sa = np.sqrt((a.field.stderr[ra] ** 2).sum(0)) / ra.size
+        sb = np.sqrt((b.field.stderr[rb] ** 2).sum(0)) / rb.size
+        assert np.all(np.abs(ma - mb) < Z * np.sqrt(sa**2 + sb**2)), name
