@@ -43,10 +43,11 @@ class PrimInfo:
 
 
 @dataclass
-class RectLight:
-    """Parallelogram emitter: ``y = center + s*axis_u + t*axis_v``, s, t in [-1, 1].
+class _PlanarLight:
+    """A one-sided planar emitter spanned by ``axis_u`` and ``axis_v`` (3,) about ``center``.
 
-    ``normal`` is the emitting direction (local -Z), ``radiance`` (3,) linear RGB.
+    ``normal`` (3,) is the emitting direction (the light's local -Z), ``radiance`` (3,) linear
+    RGB. Subclasses say which part of the plane emits through ``_SHAPE_AREA``.
     """
 
     path: str
@@ -55,26 +56,25 @@ class RectLight:
     axis_v: np.ndarray
     normal: np.ndarray
     radiance: np.ndarray
+    _SHAPE_AREA = 0.0
 
     @property
     def area(self) -> float:
-        return float(4.0 * np.linalg.norm(np.cross(self.axis_u, self.axis_v)))
+        return float(self._SHAPE_AREA * np.linalg.norm(np.cross(self.axis_u, self.axis_v)))
 
 
 @dataclass
-class DiskLight:
+class RectLight(_PlanarLight):
+    """Parallelogram ``y = center + s*axis_u + t*axis_v``, s, t in [-1, 1]."""
+
+    _SHAPE_AREA = 4.0
+
+
+@dataclass
+class DiskLight(_PlanarLight):
     """Elliptic disk ``y = center + r*cos(p)*axis_u + r*sin(p)*axis_v``, r in [0, 1]."""
 
-    path: str
-    center: np.ndarray
-    axis_u: np.ndarray
-    axis_v: np.ndarray
-    normal: np.ndarray
-    radiance: np.ndarray
-
-    @property
-    def area(self) -> float:
-        return float(np.pi * np.linalg.norm(np.cross(self.axis_u, self.axis_v)))
+    _SHAPE_AREA = np.pi
 
 
 @dataclass
