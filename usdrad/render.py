@@ -413,9 +413,27 @@ def shade(dm: DisplayMesh, raster: Raster, tri_face: np.ndarray, tris: np.ndarra
     return Image(rad, cov.astype(np.float32), face_img)
 
 
+def fit_clipping(camera, points: np.ndarray):
+    """The camera with its clipping range widened so that no geometry in front is clipped.
+
+    Stages often author USD's fallback range (1, 10^5 or 10^6) whatever their units; in a
+    one-unit furnace a near plane at 1 would clip every wall.
+    """
+    from dataclasses import replace
+
+    depth = (points - camera.position) @ camera.direction
+    far_geo = float(depth.max(initial=0.0))
+    if far_geo <= 0:
+        return camera
+    near = min(float(camera.clipping[0]), 1e-3 * far_geo)
+    far = max(float(camera.clipping[1]), 1.01 * far_geo)
+    return replace(camera, clipping=(near, far))
+
+
 def render_mesh(dm: DisplayMesh, camera, width: int, height: int) -> Image:
     """Rasterise and shade one display mesh."""
     tris, tri_face = fan(dm.counts)
+    camera = fit_clipping(camera, dm.points)
     raster = rasterize(dm.points, dm.indices[tris], camera, width, height)
     return shade(dm, raster, tri_face, tris)
 
@@ -598,8 +616,7 @@ def comparison(coarse: DisplayMesh, fine: DisplayMesh, camera, png: str, exr: st
         ax.set_title(title, fontsize=9)
         ax.set_axis_off()
     ax = fig.add_subplot(gs[0, 2])
-    cmap = matplotlib.colormaps["magma"].copy()
-    cmap.set_bad("#404040")
+    cmap = matplotlib.colormaps["magma"].with_extremes(bad="#404040")
     im = ax.imshow(diff, cmap=cmap, vmin=0.0, vmax=top, interpolation="nearest")
     if edges:
         ax.imshow(np.ma.masked_where(~edge_mask(fi.face), np.ones(fi.face.shape)),

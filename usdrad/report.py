@@ -604,7 +604,8 @@ def write_chart(report: Report, path: str) -> None:
     a.set_ylabel("RMS relative error (vs reference projected)")
     a.set_title("speed against accuracy")
     a.grid(True, which="both", alpha=0.3)
-    a.legend(fontsize=7)
+    if a.get_legend_handles_labels()[0]:
+        a.legend(fontsize=7)
     spp = sorted({r.samples for r in ok})
     for (m, bs) in pairs:
         for si, s in enumerate(spp):
@@ -620,7 +621,11 @@ def write_chart(report: Report, path: str) -> None:
     b.set_ylabel("relative L2 error vs reference field")
     b.set_title("level sweep: discretisation + noise")
     b.grid(True, which="both", alpha=0.3)
-    b.legend(fontsize=7)
+    if b.get_legend_handles_labels()[0]:
+        b.legend(fontsize=7)
+    else:
+        b.text(0.5, 0.5, "no non-emitting surface to measure", ha="center",
+               transform=b.transAxes)
     fig.suptitle(f"usdrad report: {os.path.basename(report.stage)}  (reference: "
                  f"{report.reference.description.split(' (')[0]})", fontsize=9)
     fig.tight_layout()

@@ -1,0 +1,347 @@
+"""usdrad render: frames, tone mapping, exact per-pixel fields, files, image regression.
+
+Every image here is drawn off-screen at a small size. The regression baseline lives in
+``tests/baseline/render_cornell_box.npz``; regenerate it (after a deliberate change of the
+estimator or of the camera code) with ``pytest tests/test_render.py --generate-ref``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+from conftest import STAGES, square, write_stage
+from helpers import one_patch_scene
+
+import usdrad
+from usdrad import bakeio, mesh, project, render
+from usdrad.bakeio import CameraView
+from usdrad.cli import main
+from usdrad.lights import LUMA
+
+BASELINE = os.path.join(os.path.dirname(__file__), "baseline", "render_cornell_box.npz")
+
+
+# --------------------------------------------------------------------------- pure numpy
+
+def test_frames_place_t_junction_points_on_their_edges():
+    # unit quad with a hanging point on the bottom edge at 1/2 and on the right at 1/4
+    pts = np.array([[0, 0, 0], [0.5, 0, 0], [1, 0, 0], [1, 0.25, 0], [1, 1, 0], [0, 1, 0.]])
+    fr = render.face_frames(pts, np.array([6]), np.arange(6))
+    assert fr.n_corners.tolist() == [4]
+    assert fr.corners[0].tolist() == [0, 2, 4, 5]
+    np.testing.assert_allclose(fr.st, [[0, 0], [0.5, 0], [1, 0], [1, 0.25], [1, 1], [0, 1]],
+                               atol=1e-12)
+
+
+def test_frames_of_a_triangle_and_a_face_starting_mid_edge():
+    pts = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [1, 0, 0.]])
+    fr = render.face_frames(pts, np.array([3, 4]), np.array([0, 1, 2, 3, 1, 2, 0]))
+    assert fr.n_corners.tolist() == [3, 3]
+    np.testing.assert_allclose(fr.st[:3], [[0, 0], [1, 0], [0, 1]], atol=1e-12)
+    # second face starts at the mid-edge point: corner 0 is then pts[1]
+    assert fr.corners[1, :3].tolist() == [1, 2, 3]
+    # the mid-edge point lies on the last edge (corner 2 -> corner 0), halfway
+    np.testing.assert_allclose(fr.st[3:], [[0, 0.5], [0, 0], [1, 0], [0, 1]], atol=1e-12)
+
+
+def test_fan_triangulates_every_polygon():
+    tris, face = render.fan(np.array([3, 4, 6]))
+    assert face.tolist() == [0, 1, 1, 2, 2, 2, 2]
+    assert tris[0].tolist() == [0, 1, 2]
+    assert tris[1:3].tolist() == [[3, 4, 5], [3, 5, 6]]
+    assert tris[-1].tolist() == [7, 11, 12]
+
+
+def test_srgb_transfer_function_known_values():
+    x = np.array([0.0, 0.0031308, 0.18, 0.5, 1.0, 2.0])
+    np.testing.assert_allclose(render.srgb_encode(x),
+                               [0.0, 0.0404500, 0.4613561, 0.7353570, 1.0, 1.0], atol=1e-6)
+
+
+def test_tonemap_clip_and_reinhard():
+    rad = np.array([[[0.09, 0.09, 0.09], [4.0, 4.0, 4.0]]])
+    clip = render.tonemap(rad, 2.0, "clip")
+    np.testing.assert_allclose(clip[0, 0], render.srgb_encode(np.array(0.18)), atol=1e-9)
+    np.testing.assert_allclose(clip[0, 1], 1.0)
+    rh = render.tonemap(rad, 2.0, "reinhard")
+    np.testing.assert_allclose(rh[0, 1], render.srgb_encode(np.array(8.0 / 9.0)), atol=1e-9)
+    with pytest.raises(usdrad.UsdradError):
+        render.tonemap(rad, 1.0, "filmic")
+
+
+def test_auto_exposure_maps_log_average_to_key():
+    rad = np.full((4, 4, 3), 0.5)
+    alpha = np.ones((4, 4))
+    s = render.auto_exposure(rad, alpha)
+    assert abs(s * 0.5 - render.KEY) < 1e-3 * render.KEY
+
+
+def test_edge_mask_marks_face_changes():
+    face = np.array([[0, 0, 1], [0, 0, 1], [2, 2, 1]])
+    m = render.edge_mask(face)
+    assert m[0, 1] and m[1, 1] and m[1, 0] and not m[0, 0]
+
+
+# --------------------------------------------------------------------------- rasterising
+
+def _top_camera(size=1.0):
+    """Looking straight down -z at the unit square from z = 3."""
+    return CameraView(np.array([0.5, 0.5, 3.0]), np.array([0, 0, -1.0]),
+                      np.array([0, 1.0, 0]), 2 * np.degrees(np.arctan(0.6 * size / 3.0)))
+
+
+def _pixel_uv(camera, w, h):
+    """Where each pixel centre's ray meets z = 0 (for the top camera)."""
+    half = np.tan(np.radians(camera.vfov) / 2) * 3.0
+    j, i = np.meshgrid(np.arange(w), np.arange(h))
+    x = 0.5 + ((j + 0.5) / w * 2 - 1) * half
+    y = 0.5 + (1 - (i + 0.5) / h * 2) * half
+    return x, y
+
+
+def test_bilinear_field_is_exact_at_every_pixel():
+    scene = one_patch_scene([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)])
+    el = mesh.uniform(scene, 1)
+    vt = mesh.vertices(scene, el)
+    uv = mesh.vertex_points(scene, el, vt).uv[:, 0]
+
+    def f(u, v):
+        return 1.0 + 2.0 * u + 3.0 * v + 4.0 * u * v
+
+    vals = np.repeat(f(uv[:, 0], uv[:, 1])[:, None], 3, 1) * np.array([1.0, 0.5, 0.25])
+    dm = render.from_field(scene, el, vt, project.Field(vals, 0 * vals, "vertex"))
+    cam = _top_camera()
+    img = render.render_mesh(dm, cam, 64, 64)
+    x, y = _pixel_uv(cam, 64, 64)
+    inside = (x > 0.02) & (x < 0.98) & (y > 0.02) & (y < 0.98)
+    assert img.alpha[inside].min() == 1.0
+    assert img.alpha[(x < -0.02) | (x > 1.02)].max() == 0.0
+    want = f(x, y) / np.pi
+    got = img.radiance[..., 0]
+    # 8-bit barycentrics: position error below 1/255 of a triangle, |grad f| <= 9
+    assert np.abs(got - want)[inside].max() < 9 * 0.5 / 255 / np.pi + 1e-4
+    np.testing.assert_allclose(img.radiance[..., 2][inside], 0.25 * got[inside], rtol=1e-5)
+
+
+def test_uniform_field_is_one_value_per_face_and_edges_follow_faces():
+    scene = one_patch_scene([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)])
+    el = mesh.uniform(scene, 1)
+    vt = mesh.vertices(scene, el)
+    vals = np.repeat(np.arange(1.0, 5.0)[:, None], 3, 1)
+    dm = render.from_field(scene, el, vt, project.Field(vals, 0 * vals, "uniform"))
+    img = render.render_mesh(dm, _top_camera(), 48, 48)
+    cov = img.alpha > 0
+    got = img.radiance[..., 1][cov] * np.pi
+    np.testing.assert_allclose(got, vals[img.face[cov], 1], rtol=1e-6)
+    assert set(np.unique(img.face[cov])) == {0, 1, 2, 3}
+
+
+def _two_quad_stage(tmp_path):
+    return write_stage(tmp_path / "two.usda", [
+        dict(name="floor", faces=[square(0, 0, 0, 2, "y")], albedo=(0.6, 0.5, 0.4)),
+        dict(name="lamp", faces=[square(0, 1, 0, 1, "y", flip=True)], albedo=(0.2, 0.2, 0.2),
+             emission=(2.0, 2.0, 2.0)),
+    ])
+
+
+@pytest.mark.parametrize("basis", ["constant", "bilinear"])
+def test_layer_and_memory_paths_draw_the_same_picture(tmp_path, basis):
+    stage = _two_quad_stage(tmp_path)
+    out = str(tmp_path / "b.usda")
+    res = usdrad.bake(stage, out, basis=basis, level=2, samples=8, progress=False,
+                      validate=False)
+    layer = bakeio.read_bake(out)
+    assert layer.settings["basis"] == basis
+    cam = bakeio.auto_camera(*res.scene.bounds, "Y")
+    a = render.render_mesh(render.from_layer(layer), cam, 64, 64)
+    b = render.render_mesh(render.from_field(res.scene, res.elements, res.vertices, res.field),
+                           cam, 64, 64)
+    assert a.alpha.sum() > 500
+    assert np.array_equal(a.alpha, b.alpha)
+    scale = float(np.abs(b.radiance).max())
+    assert np.abs(a.radiance - b.radiance).max() < 1e-5 * scale + 1e-6   # float32 layer
+
+
+def test_camera_of_the_cornell_box_is_the_classic_one():
+    cam = bakeio.read_camera(f"{STAGES}/cornell_box.usda")
+    assert cam.path == "/World/Camera"
+    np.testing.assert_allclose(cam.position, [278, 273, -800], atol=1e-9)
+    np.testing.assert_allclose(cam.direction, [0, 0, 1], atol=1e-9)
+    np.testing.assert_allclose(cam.up, [0, 1, 0], atol=1e-9)
+    assert abs(cam.vfov - 39.3) < 0.05
+    with pytest.raises(usdrad.UsdradError, match="no UsdGeom.Camera at /World/Geom"):
+        bakeio.read_camera(f"{STAGES}/cornell_box.usda", "/World/Geom")
+
+
+
+def test_a_stage_without_a_camera_gets_none(tmp_path):
+    assert bakeio.read_camera(_two_quad_stage(tmp_path)) is None
+
+
+def test_clipping_is_widened_to_the_geometry():
+    cam = CameraView(np.zeros(3), np.array([0, 0, 1.0]), np.array([0, 1.0, 0]), 90.0,
+                     clipping=(1.0, 1e5))
+    got = render.fit_clipping(cam, np.array([[0, 0, 0.5], [0, 0, 2.0]]))
+    assert got.clipping[0] <= 2e-3 and got.clipping[1] == 1e5
+
+
+def test_auto_camera_sees_the_whole_box():
+    cam = bakeio.auto_camera(np.zeros(3), np.ones(3), "Y")
+    to_centre = 0.5 - cam.position
+    assert np.dot(to_centre / np.linalg.norm(to_centre), cam.direction) > 0.9999
+    corners = np.array(np.meshgrid([0, 1], [0, 1], [0, 1])).reshape(3, -1).T
+    d = corners - cam.position
+    ang = np.degrees(np.arccos(d @ cam.direction / np.linalg.norm(d, axis=1)))
+    assert ang.max() < cam.vfov / 2
+
+
+# --------------------------------------------------------------------------- files
+
+@pytest.fixture(scope="module")
+def cornell(tmp_path_factory):
+    """Two small Cornell-box bakes: constant level 1 (coarse) and level 2 (fine)."""
+    d = tmp_path_factory.mktemp("cornell")
+    src = shutil.copy(f"{STAGES}/cornell_box.usda", d / "cornell_box.usda")
+    coarse = str(d / "coarse.usda")
+    fine = str(d / "fine.usda")
+    usdrad.bake(str(src), coarse, level=1, samples=16, seed=0, progress=False, validate=False)
+    res = usdrad.bake(str(src), fine, level=2, samples=32, seed=0, progress=False,
+                      validate=False)
+    return str(src), coarse, fine, res
+
+
+def test_cornell_box_is_recognisable_from_the_classic_camera(tmp_path, cornell):
+    src, _, fine, _ = cornell
+    png = str(tmp_path / "c.png")
+    pic = render.render_files(src, [fine], png, width=96)
+    rad = pic.images[0].radiance
+    h, w, _ = rad.shape
+    mid = slice(h // 3, 2 * h // 3)
+    left, right = rad[mid, 2:w // 8], rad[mid, -w // 8:-2]
+    assert np.mean(left[..., 0]) > 3 * np.mean(left[..., 1])      # red wall on the left
+    assert np.mean(right[..., 1]) > 2 * np.mean(right[..., 0])    # green wall on the right
+    top = rad[: h // 4, 3 * w // 8: 5 * w // 8] @ LUMA
+    assert top.max() > 10 * np.median(rad[pic.images[0].alpha > 0] @ LUMA)   # the lamp
+    png_pix, meta, chans = render.read_image(png)
+    assert png_pix.shape == (96, 96, 3)
+    exr, emeta, echans = render.read_image(pic.exr)
+    assert echans == ["R", "G", "B", "A"]
+    np.testing.assert_allclose(exr[..., :3], rad, rtol=1e-6)
+    bake = json.loads(emeta["usdrad:bake"])
+    assert bake["level"] == 2 and bake["samples"] == 32 and bake["basis"] == "constant"
+    assert emeta["usdrad:camera"] == "/World/Camera"
+    assert emeta["usdrad:tonemap"] == "clip"
+    assert json.loads(meta["usdrad:bake"]) == bake
+
+
+def test_image_regression_against_baseline(cornell, generate_ref):
+    """The fine bake from the classic camera at 64 x 64, against a stored render: coverage
+    must match and covered pixels agree within 5 combined standard errors."""
+    src, _, fine, res = cornell
+    cam = bakeio.read_camera(src)
+    img = render.render_mesh(render.from_layer(bakeio.read_bake(fine)), cam, 64, 64)
+    se_field = project.Field(res.field.stderr, res.field.stderr, res.field.interpolation)
+    se = render.render_mesh(render.from_field(res.scene, res.elements, res.vertices, se_field),
+                            cam, 64, 64).radiance
+    if generate_ref:
+        np.savez_compressed(BASELINE, radiance=img.radiance, stderr=se, alpha=img.alpha)
+        pytest.skip("render baseline regenerated")
+    assert os.path.exists(BASELINE), "no baseline: pytest tests/test_render.py --generate-ref"
+    base = np.load(BASELINE)
+    same = img.alpha == base["alpha"]
+    assert same.mean() > 0.995
+    both = (img.alpha > 0) & (base["alpha"] > 0)
+    tol = 5 * np.sqrt(se**2 + base["stderr"] ** 2) + 1e-6
+    ok = np.abs(img.radiance - base["radiance"]) <= tol
+    assert ok[both].mean() > 0.99          # silhouette pixels may pick the other face
+
+
+def test_comparison_from_two_bakes(tmp_path, cornell):
+    src, coarse, fine, _ = cornell
+    png = str(tmp_path / "cmp.png")
+    pic = render.render_files(src, [fine, coarse], png, width=64, edges=True)
+    assert len(pic.images) == 2
+    pix, meta, chans = render.read_image(pic.exr)
+    assert sorted(chans) == sorted(["coarse.R", "coarse.G", "coarse.B", "R", "G", "B",
+                                    "difference.Y", "A"])
+
+    def ch(*names):
+        return np.stack([pix[..., chans.index(n)] for n in names], -1)
+
+    diff = np.abs((ch("R", "G", "B") - ch("coarse.R", "coarse.G", "coarse.B"))
+                  @ LUMA.astype(np.float32))
+    both = (ch("A")[..., 0] > 0) & (pic.images[0].alpha > 0)
+    np.testing.assert_allclose(ch("difference.Y")[..., 0][both], diff[both], rtol=1e-4,
+                               atol=1e-6)
+    np.testing.assert_allclose(ch("R", "G", "B"), pic.images[1].radiance, rtol=1e-6)
+    # coarse is the one with fewer elements whatever the order given
+    assert json.loads(meta["usdrad:coarseBake"])["level"] == 1
+    assert json.loads(meta["usdrad:bake"])["level"] == 2
+    # a coarser mesh loses the light's falloff: the two differ, and by less than the signal
+    rel = float(meta["usdrad:meanRelativeDifference"])
+    assert 0.01 < rel < 0.5
+    img, _, _ = render.read_image(png)
+    assert img.shape[1] > 3 * 64 and img.shape[0] > 64
+
+
+def test_comparison_of_one_bake_at_two_levels(tmp_path, cornell):
+    src, _, fine, res = cornell
+    png = str(tmp_path / "one.png")
+    pic = render.render_files(src, [fine], png, width=48, compare=True, coarse_level=0,
+                              exr=False)
+    assert pic.exr is None and os.path.exists(png)
+    # the coarse side is the element average of the fine one: area-weighted means agree
+    layer = bakeio.read_bake(fine)
+    dm = render.coarsened(layer, 0)
+    assert dm.settings["level"] == 0 and dm.settings["projectedFrom"] == 2
+    area = mesh.areas(res.scene, res.elements)
+    fine_mean = (area[:, None] * res.field.values).sum(0) / area.sum()
+    el0 = mesh.uniform(res.scene, 0)
+    a0 = mesh.areas(res.scene, el0)
+    vals0 = dm.evaluate(np.arange(len(el0)), np.full((len(el0), 2), 0.5), None, None)
+    np.testing.assert_allclose((a0[:, None] * vals0).sum(0) / a0.sum(), fine_mean,
+                               rtol=1e-6)   # float32 layer values
+
+
+def test_cli_render_writes_png_and_exr(tmp_path, cornell, capsys):
+    src, coarse, _, _ = cornell
+    out = str(tmp_path / "cli.png")
+    assert main(["render", src, coarse, "-o", out, "--width", "32", "--tonemap", "reinhard",
+                 "--exposure", "1"]) == 0
+    assert os.path.exists(out) and os.path.exists(out[:-4] + ".exr")
+    assert "wrote" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,msg", [
+    (["--camera", "/World/Nope"], "no UsdGeom.Camera"),
+    (["-o", "x.jpg"], "must end in .png"),
+    (["--width", "2"], "--width"),
+])
+def test_cli_render_user_errors(tmp_path, cornell, capsys, argv, msg):
+    src, coarse, _, _ = cornell
+    argv = [a if a != "x.jpg" else str(tmp_path / "x.jpg") for a in argv]
+    assert main(["render", src, coarse, *argv]) == 2
+    err = capsys.readouterr().err
+    assert msg in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_render_without_a_bake_says_what_to_do(tmp_path, capsys):
+    src = shutil.copy(f"{STAGES}/furnace.usda", tmp_path / "furnace.usda")
+    assert main(["render", str(src)]) == 2
+    assert "run usdrad bake first" in capsys.readouterr().err
+
+
+def test_furnace_renders_b_equals_4_everywhere(tmp_path):
+    src = shutil.copy(f"{STAGES}/furnace.usda", tmp_path / "furnace.usda")
+    out = str(tmp_path / "f.usda")
+    res = usdrad.bake(str(src), out, level=1, samples=64, progress=False, validate=False)
+    pic = render.render_files(str(src), [out], str(tmp_path / "f.png"), width=32)
+    cov = pic.images[0].alpha > 0
+    b = pic.images[0].radiance[cov] * np.pi
+    se = float(res.field.stderr.max())
+    assert cov.mean() > 0.2
+    assert np.abs(b - 4.0).max() < 5 * se + 1e-5
