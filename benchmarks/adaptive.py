@@ -5,7 +5,8 @@
 For each stage a reference is baked once on a fine uniform mesh with many samples; every
 other bake is compared with it as the area-weighted RMS of (bake - reference) luminance over
 the reference's elements, relative to the reference mean (each reference element looks up
-the bake's element that contains it: an ancestor in the same quadtree). Writes a Markdown
+the bake's element that contains it: an ancestor in the same quadtree), and the same with
+the expected Monte Carlo noise of both bakes subtracted (the systematic, mesh-limited part). Writes a Markdown
 table to stdout and ``benchmarks/out/adaptive_<stage>.png`` (element levels on the mesh).
 """
 
@@ -25,29 +26,37 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 STAGES = os.path.join(os.path.dirname(HERE), "stages")
 
 
-def field_at(bake, ref) -> np.ndarray:
-    """Luminance of ``bake``'s constant field on each of ``ref``'s elements: (E_ref,)."""
+def field_at(bake, ref) -> tuple[np.ndarray, np.ndarray]:
+    """Luminance and its standard error of ``bake``'s constant field on each of ``ref``'s
+    elements (the bake element containing it): two (E_ref,) arrays."""
     el = bake.elements
     table = {(int(p), int(c)): i for i, (p, c) in enumerate(zip(el.patch, el.code))}
     lum = bake.field.values @ LUMA
-    out = np.full(len(ref.elements), np.nan)
+    err = bake.field.stderr @ LUMA
+    idx = np.full(len(ref.elements), -1)
     for j, (p, c, lv) in enumerate(zip(ref.elements.patch, ref.elements.code,
                                        ref.elements.level)):
         code = int(c)
         for _ in range(int(lv) + 1):
             i = table.get((int(p), code))
             if i is not None:
-                out[j] = lum[i]
+                idx[j] = i
                 break
             code //= 4
-    return out
+    return lum[idx], err[idx]
 
 
-def relative_rms(bake, ref, ref_area) -> float:
+def errors(bake, ref, ref_area) -> tuple[float, float]:
+    """Relative RMS error against the reference, and the same with the expected noise of
+    both bakes subtracted (``E[(b - r)^2] = bias^2 + se_b^2 + se_r^2``): the systematic part."""
     r = ref.field.values @ LUMA
-    b = field_at(bake, ref)
+    se_r = ref.field.stderr @ LUMA
+    b, se_b = field_at(bake, ref)
     w = ref_area / ref_area.sum()
-    return float(np.sqrt(np.sum(w * (b - r) ** 2)) / np.sum(w * r))
+    mean = np.sum(w * r)
+    ms = np.sum(w * (b - r) ** 2)
+    bias2 = ms - np.sum(w * (se_b**2 + se_r**2))
+    return float(np.sqrt(ms) / mean), float(np.sqrt(max(bias2, 0.0)) / mean)
 
 
 def timed(stage, **kw):
@@ -91,12 +100,12 @@ def run(stage_name, samples, ref_level, ref_samples, levels, tolerances, max_lev
     rows = []
     for lv in levels:
         r, t = timed(stage, level=lv, samples=samples, seed=1)
-        rows.append(("uniform", f"L{lv}", len(r.elements), t, relative_rms(r, ref, ref_area)))
+        rows.append(("uniform", f"L{lv}", len(r.elements), t, *errors(r, ref, ref_area)))
     bakes = []
     for tol in tolerances:
         r, t = timed(stage, adaptive=True, tolerance=tol, samples=samples, max_level=max_level,
                      seed=1)
-        rows.append(("adaptive", f"tol {tol:g}", len(r.elements), t, relative_rms(r, ref, ref_area)))
+        rows.append(("adaptive", f"tol {tol:g}", len(r.elements), t, *errors(r, ref, ref_area)))
         bakes.append((r, rows[-1]))
     finest_err = [r for r in rows if r[0] == "uniform"][-1][4]
     good = [b for b in bakes if b[1][4] <= finest_err]
@@ -106,10 +115,10 @@ def run(stage_name, samples, ref_level, ref_samples, levels, tolerances, max_lev
     plot_levels(shown[0], png, f"{stage_name}, adaptive {shown[1][1]}")
     print(f"\n### {stage_name}: reference uniform L{ref_level}, {ref_samples} samples "
           f"({len(ref.elements)} elements, {t_ref:.1f} s); sweep at {samples} samples/element\n")
-    print("| mesh | setting | elements | wall s | rel. RMS error |")
-    print("|---|---|---:|---:|---:|")
-    for kind, setting, n, t, e in rows:
-        print(f"| {kind} | {setting} | {n} | {t:.2f} | {100 * e:.2f} % |")
+    print("| mesh | setting | elements | wall s | rel. RMS error | less expected noise |")
+    print("|---|---|---:|---:|---:|---:|")
+    for kind, setting, n, t, e, sys_e in rows:
+        print(f"| {kind} | {setting} | {n} | {t:.2f} | {100 * e:.2f} % | {100 * sys_e:.2f} % |")
     finest = [r for r in rows if r[0] == "uniform"][-1]
     ok = [r for r in rows if r[0] == "adaptive" and r[4] <= finest[4]]
     if ok:
