@@ -148,12 +148,19 @@ def _two_quad_stage(tmp_path):
     ])
 
 
-@pytest.mark.parametrize("basis", ["constant", "bilinear"])
+@pytest.mark.parametrize("basis", ["constant", "bilinear", "legendre:2"])
 def test_layer_and_memory_paths_draw_the_same_picture(tmp_path, basis):
+    """The layer path (primvars, faces' geometric frames; ``radiosity:coeffs`` for Legendre)
+    and the in-memory path (the field's own ``evaluate``) agree pixel for pixel."""
     stage = _two_quad_stage(tmp_path)
     out = str(tmp_path / "b.usda")
-    res = usdrad.bake(stage, out, basis=basis, level=2, samples=8, progress=False,
-                      validate=False)
+    try:
+        res = usdrad.bake(stage, out, basis=basis, level=2, samples=8, progress=False,
+                          validate=False)
+    except usdrad.UsdradError as exc:
+        if "unknown basis" in str(exc):
+            pytest.skip(f"this baker has no {basis}")
+        raise
     layer = bakeio.read_bake(out)
     assert layer.settings["basis"] == basis
     cam = bakeio.auto_camera(*res.scene.bounds, "Y")

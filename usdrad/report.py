@@ -505,7 +505,7 @@ def _cell(row: Row, key: str, fmt: str) -> str:
 def table(report: Report) -> str:
     """The terminal table (plain text, right-aligned numbers)."""
     heads = [h for _, h, _ in COLUMNS]
-    body = [[_cell(r, k, f) for k, _, f in COLUMNS] for r in report.rows]
+    body = [[_cell(r, k, f) for k, _, f in COLUMNS] for r in report.rows if r.ok]
     widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h)
               for i, h in enumerate(heads)]
     left = {"method", "basis"}
@@ -565,7 +565,11 @@ def write_markdown(report: Report, path: str, chart: str | None = None) -> None:
              "|" + "|".join("---" if k in ("method", "basis") else "---:"
                             for k, _, _ in COLUMNS) + "|"]
     for r in report.rows:
-        lines.append("| " + " | ".join(_cell(r, k, f) for k, _, f in COLUMNS) + " |")
+        if r.ok:
+            lines.append("| " + " | ".join(_cell(r, k, f) for k, _, f in COLUMNS) + " |")
+    skipped = sorted({(r.method, r.basis): r.status for r in report.rows if not r.ok}.items())
+    if skipped:
+        lines += [""] + [f"- {m} / {b}: {why}" for (m, b), why in skipped]
     lines += ["", "```", summary(report), "```"]
     if chart:
         rel = os.path.relpath(chart, os.path.dirname(os.path.abspath(path)) or ".")
