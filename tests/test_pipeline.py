@@ -270,7 +270,8 @@ def test_inspect_rejects_a_layer_that_is_not_a_bake(capfd):
 # ----------------------------------------------------------------------------- time
 
 def _animated_stage(path, animate):
-    """Floor under an emissive quad; ``animate`` = "points" | "xform" | None."""
+    """Floor under an emissive quad; ``animate`` = "points" | "xform" | "parent" |
+    "topology" | None."""
     from pxr import Gf, Usd, UsdGeom
 
     write_stage(path, [
@@ -283,15 +284,19 @@ def _animated_stage(path, animate):
         pts = np.asarray(floor.GetPointsAttr().Get())
         for t, dy in ((1.0, 0.0), (2.0, 0.25)):
             floor.GetPointsAttr().Set([Gf.Vec3f(*p) for p in (pts + [0, dy, 0]).tolist()], t)
-    elif animate == "xform":
-        op = floor.AddTranslateOp()
+    elif animate in ("xform", "parent"):
+        xf = floor if animate == "xform" else UsdGeom.Xform(stage.GetPrimAtPath("/World"))
+        op = xf.AddTranslateOp()
         op.Set(Gf.Vec3d(0, 0, 0), 1.0)
         op.Set(Gf.Vec3d(0, 0.25, 0), 2.0)
+    elif animate == "topology":
+        floor.GetFaceVertexIndicesAttr().Set([0, 1, 2, 3], 1.0)
+        floor.GetFaceVertexIndicesAttr().Set([1, 2, 3, 0], 2.0)
     stage.GetRootLayer().Save()
     return str(path)
 
 
-@pytest.mark.parametrize("animate", ["points", "xform"])
+@pytest.mark.parametrize("animate", ["points", "xform", "parent", "topology"])
 def test_time_varying_input_warns_and_bakes_at_the_time_code(tmp_path, animate):
     from pxr import Sdf
 
@@ -304,6 +309,8 @@ def test_time_varying_input_warns_and_bakes_at_the_time_code(tmp_path, animate):
     assert layer.customLayerData["usdrad"]["timeCode"] == 2.0
     y = np.asarray(layer.GetAttributeAtPath("/World/floor.points").default)[:, 1]
     assert np.allclose(y, 0.25 if animate == "points" else 0.0)
+    if animate not in ("points", "xform"):
+        return
     # the floor moved 0.25 closer to the lamp at t = 2: brighter than at t = 1
     b1 = _bake(src, tmp_path / "t1.usda", level=0, samples=1024, time=1.0)
     lum = [r.field.values[r.scene.prim[r.elements.patch] == 0] @ LUMA for r in (b1, res)]
@@ -392,6 +399,21 @@ def test_pointinstancer_prototypes_are_occluders_only(tmp_path):
         return lum.mean(), np.sqrt((err**2).sum()) / m.sum()
     (a, sa), (b, sb) = ground(res), ground(bare)
     assert b - a > 5 * np.hypot(sa, sb)
+
+
+def test_animated_instancer_warns(tmp_path):
+    from pxr import Gf, Usd, UsdGeom
+
+    src = _instancer_stage(tmp_path / "pi.usda")
+    stage = Usd.Stage.Open(src)
+    pos = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/PI")).GetPositionsAttr()
+    pos.Set([Gf.Vec3f(-1.5, 0, 0), Gf.Vec3f(0, 0, 0), Gf.Vec3f(1.5, 0.5, 0)], 1.0)
+    pos.Set([Gf.Vec3f(-1.5, 0, 1), Gf.Vec3f(0, 0, 1), Gf.Vec3f(1.5, 0.5, 1)], 2.0)
+    stage.GetRootLayer().Save()
+    res = _bake(src, None, level=0, samples=2, write=False, time=2.0)
+    assert [w for w in res.warnings if "/World/PI" in w and "time-varying" in w]
+    z = res.scene.corners[[not res.scene.prims[p].bake for p in res.scene.prim]][..., 2]
+    assert z.min() == pytest.approx(1.0)              # the instances as placed at t = 2
 
 
 def test_expand_instancers_bakes_each_instance(tmp_path):

@@ -12,7 +12,7 @@ import signal
 import sys
 
 from . import __version__
-from .errors import BakeInterrupted, UsdradError
+from .errors import BakeInterrupted, UsdradError, note_signal, raise_if_interrupted
 
 
 def _bake_parser(sub):
@@ -168,7 +168,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _on_signal(signum, frame):
+    note_signal(signum)
     raise BakeInterrupted(signum)
+
+
+def _close_progress_bars() -> None:
+    """Clear a progress bar the interruption left open, so the message starts its own line."""
+    tqdm = sys.modules.get("tqdm")
+    for bar in list(getattr(getattr(tqdm, "tqdm", None), "_instances", ()) or ()):
+        bar.close()
 
 
 def _run(args) -> int:
@@ -177,7 +185,9 @@ def _run(args) -> int:
     After a success they are shown as warnings (unless ``--quiet``); ``USDRAD_DEBUG=1``
     lets USD print them as it goes."""
     if os.environ.get("USDRAD_DEBUG"):
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        raise_if_interrupted()
+        return rc
     from pxr import Tf
 
     with Tf.DiagnosticTrap() as trap:
@@ -188,6 +198,7 @@ def _run(args) -> int:
             raise
         notes = [d.commentary for d in (*trap.GetErrors(), *trap.GetWarnings())]
         trap.Clear()
+    raise_if_interrupted()   # a signal USD swallowed still counts
     if not getattr(args, "quiet", False):
         for note in dict.fromkeys(notes):
             print(f"usdrad: warning: USD: {note}", file=sys.stderr)
@@ -195,15 +206,16 @@ def _run(args) -> int:
 
 
 def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    note_signal(None)
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
+        args = build_parser().parse_args(argv)
         return _run(args)
     except UsdradError as exc:
         print(f"usdrad: error: {exc}", file=sys.stderr)
         return 2
     except BakeInterrupted as exc:
+        _close_progress_bars()
         name = "SIGINT" if exc.signum == signal.SIGINT else "SIGTERM"
         print(f"usdrad: interrupted by {name}; nothing written, previous output left intact",
               file=sys.stderr)
@@ -219,6 +231,7 @@ def main(argv=None) -> int:
     finally:
         for s, handler in previous.items():   # main() may run inside a longer-lived process
             signal.signal(s, handler)
+        note_signal(None)
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import raise_if_interrupted
 from .lights import Emitters
 from .sampling import combine, cosine_hemisphere, dot3, max3, orthonormal_frame, uniform_pairs
 from .scene import Scene
@@ -133,6 +134,7 @@ def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nd
     bounds = [(i, min(n, i + engine.chunk)) for i in range(0, n, engine.chunk)]
 
     def job(b):
+        raise_if_interrupted()   # a signal USD swallowed stops the bake at the next chunk
         s = slice(*b)
         out[s] = trace_paths(engine, x[s], normal[s], patch[s], stream[s], max_bounces)
         if progress is not None:

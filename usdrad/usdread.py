@@ -41,23 +41,33 @@ def open_stage(path: str):
     try:
         layer = Sdf.Layer.FindOrOpen(path)
     except Tf.ErrorException as exc:
-        raise UsdradError(f"cannot parse USD: {_first_line(exc)}", file=path) from None
+        msg, prim = tf_message(exc, path)
+        raise UsdradError(f"cannot parse USD: {msg}", file=path, prim=prim) from None
     if layer is None:
         raise UsdradError("cannot open as a USD layer", file=path)
     try:
         stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
-        raise UsdradError(f"cannot compose stage: {_first_line(exc)}", file=path) from None
+        msg, prim = tf_message(exc, path)
+        raise UsdradError(f"cannot compose stage: {msg}", file=path, prim=prim) from None
     return stage
 
 
-def _first_line(exc: Exception) -> str:
-    text = str(exc).strip().splitlines()
-    for line in text:
-        line = line.strip()
-        if line and not line.startswith("Error in"):
-            return line[:300]
-    return text[0][:300] if text else type(exc).__name__
+def tf_message(exc: Exception, path: str) -> tuple[str, str | None]:
+    """(message, prim) from a Tf.ErrorException: the first error's commentary without C++
+    namespaces or the file's own path, and the prim it names, if any."""
+    import re
+
+    text = str(exc).strip()
+    m = re.search(r"Error in '[^']*' at line \d+ in file [^:]* : '(.*?)'\s*(?:Error in|$)", text,
+                  re.S)
+    msg = (m.group(1) if m else text.splitlines()[0] if text else type(exc).__name__).strip()
+    msg = re.sub(r"pxrInternal_v\w+?__pxrReserved__::", "", msg)
+    for p in (os.path.abspath(path), path):
+        msg = msg.replace(p + ":", "line ", 1) if msg.startswith(p + ":") else msg
+    msg = re.sub(r"^line (\d+):(\d+): ", r"line \1, column \2: ", msg)
+    prim = re.search(r"in <(/[^>.]*)", msg)
+    return " ".join(msg.split())[:300], prim.group(1) if prim else None
 
 
 def _matrix(gf) -> np.ndarray:
@@ -153,14 +163,23 @@ def _material_colors(material, warn: _Warnings, prim_path: str):
     return None
 
 
+def _rgb(values, bad) -> str:
+    """The first offending colour of (3,) or (F, 3) ``values`` as ``(r, g, b)``."""
+    v = np.atleast_2d(values)[np.flatnonzero(np.any(np.atleast_2d(bad), axis=1))[0]]
+    return "(" + ", ".join(f"{float(x):.4g}" for x in v) + ")"
+
+
 def _check_colors(albedo, emission, where: str, path: str, prim: str):
     if not (np.all(np.isfinite(albedo)) and np.all(np.isfinite(emission))):
         raise UsdradError(f"{where}: colour is NaN or infinite", file=path, prim=prim)
-    if np.any(albedo < 0) or np.any(albedo >= 1):
-        raise UsdradError(f"{where}: albedo {tuple(np.round(albedo, 4))} lies outside [0, 1) "
+    if np.any(albedo >= 1):
+        raise UsdradError(f"{where}: albedo {_rgb(albedo, albedo >= 1)} lies outside [0, 1) "
                           "(rho >= 1 never converges)", file=path, prim=prim)
+    if np.any(albedo < 0):
+        raise UsdradError(f"{where}: albedo {_rgb(albedo, albedo < 0)} lies outside [0, 1) "
+                          "(a negative reflectance)", file=path, prim=prim)
     if np.any(emission < 0):
-        raise UsdradError(f"{where}: negative emission {tuple(np.round(emission, 4))}",
+        raise UsdradError(f"{where}: negative emission {_rgb(emission, emission < 0)}",
                           file=path, prim=prim)
 
 
@@ -314,6 +333,21 @@ def _smoothing_groups(points: np.ndarray, kind: np.ndarray, normal: np.ndarray,
     return connected_components(adj, directed=False)[1].astype(np.int64)
 
 
+def _xform_varying(prim) -> bool:
+    """Whether the prim's world transform may change over time (its ancestors' included)."""
+    from pxr import UsdGeom
+
+    while prim and not prim.IsPseudoRoot():
+        xf = UsdGeom.Xformable(prim)
+        if xf:
+            if xf.TransformMightBeTimeVarying():
+                return True
+            if xf.GetResetXformStack():
+                return False
+        prim = prim.GetParent()
+    return False
+
+
 def _check_topology(counts, indices, offsets, active, warn: _Warnings, prim: str) -> None:
     """Warn about non-manifold edges and inconsistent winding; both are baked as they are.
 
@@ -369,13 +403,17 @@ def _read_mesh(b: _Builder, prim, path: str, time, warn: _Warnings, bake: bool,
     if counts.sum() != len(indices) or np.any(counts < 0):
         raise UsdradError(f"faceVertexCounts sum to {int(counts.sum())} but there are "
                           f"{len(indices)} faceVertexIndices", file=path, prim=ppath)
-    if len(indices) and (indices.min() < 0 or indices.max() >= len(pts)):
+    if len(indices) and indices.min() < 0:
+        raise UsdradError(f"faceVertexIndices hold a negative index {int(indices.min())}",
+                          file=path, prim=ppath)
+    if len(indices) and indices.max() >= len(pts):
         raise UsdradError(f"faceVertexIndices reach point {int(indices.max())} but the mesh has "
                           f"{len(pts)} points", file=path, prim=ppath)
-    if mesh.GetPointsAttr().ValueMightBeTimeVarying() or \
-            UsdGeom.Xformable(prim).TransformMightBeTimeVarying():
-        warn.once("animated", ppath, "points or transform are time-varying; baking at one time "
-                  "code (the bake layer's values win over the animation)")
+    if any(a.ValueMightBeTimeVarying() for a in (
+            mesh.GetPointsAttr(), mesh.GetFaceVertexCountsAttr(),
+            mesh.GetFaceVertexIndicesAttr())) or (xform is None and _xform_varying(prim)):
+        warn.once("animated", ppath, "topology, points or transform are time-varying; baking "
+                  "at one time code (the bake layer's values win over the animation)")
     nfaces = len(counts)
     holes = np.array(mesh.GetHoleIndicesAttr().Get(time) or [], dtype=np.int64)
     left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
@@ -470,14 +508,15 @@ def _read_mesh(b: _Builder, prim, path: str, time, warn: _Warnings, bake: bool,
     scale = max(float(np.ptp(pw, axis=0).max()), 1e-300)
     ok = area2 > 1e-12 * scale * scale
     n_bad_faces = int(np.setdiff1d(np.flatnonzero(active), face[ok]).size)
+    b.skipped += n_bad_faces
+    if not np.any(ok):
+        warn.once("no-faces", ppath, f"all {n_bad_faces} faces are degenerate or zero-area; "
+                  "mesh skipped")
+        return
     if n_bad_faces:
-        b.skipped += n_bad_faces
         warn.once("degenerate", ppath, f"{n_bad_faces} degenerate or zero-area faces skipped")
     kind, fvert, face, point_ids, corners_local, corners = (
         x[ok] for x in (kind, fvert, face, point_ids, corners_local, corners))
-    if kind.size == 0:
-        warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
-        return
     pnrm = pnrm[ok] * sign
     pnrm /= np.linalg.norm(pnrm, axis=1, keepdims=True)
     groups = _smoothing_groups(point_ids, kind, pnrm, albedo[face], emission[face])
@@ -619,7 +658,7 @@ def _read_instancer(b: _Builder, prim, path: str, tc, warn: _Warnings, expand: b
     mask = np.array(pi.ComputeMaskAtTime(tc) or [True] * len(proto), bool)
     varying = any(a.ValueMightBeTimeVarying() for a in (
         pi.GetPositionsAttr(), pi.GetOrientationsAttr(), pi.GetScalesAttr(),
-        pi.GetProtoIndicesAttr())) or UsdGeom.Xformable(prim).TransformMightBeTimeVarying()
+        pi.GetProtoIndicesAttr())) or _xform_varying(prim)
     if varying:
         warn.once("animated", ppath, "instance transforms are time-varying; baking at one time "
                   "code (the bake layer's values win over the animation)")
@@ -729,9 +768,11 @@ def read_stage(path: str, time: float | None = None, stage=None,
     if not stage.GetPseudoRoot().GetChildren():
         raise UsdradError("stage is empty (it defines no prims)", file=path)
     if not any(p.bake for p in scene.prims):
+        others = [f"{k[6:]} at {v[0]}" for k, v in warn._seen.items() if k.startswith("gprim:")]
         raise UsdradError("no visible UsdGeom.Mesh prims to bake" + (
             " (PointInstancer instances are occluders only; --expand-instancers bakes them)"
-            if scene.prims else ""), file=path)
+            if scene.prims else f" (found only {', '.join(others)}: not supported)"
+            if others else ""), file=path)
     if not scene.has_emitters():
         raise UsdradError("no emitters: add an emissive material (emissiveColor) or a UsdLux "
                           "RectLight, DiskLight or SphereLight; nothing would be lit", file=path)

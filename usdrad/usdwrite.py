@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import mesh
-from .errors import UsdradError
+from .errors import UsdradError, raise_if_interrupted
 from .scene import QUAD, Scene
 
 # Attributes whose meaning is tied to the source topology and that cannot be resampled.
@@ -81,7 +81,7 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
         fidx = vt.face_indices[corner_rows]
         used, local = np.unique(fidx, return_inverse=True)
 
-        def pick(a, interp=interpolation):
+        def pick(a, interp=interpolation, rows=rows, used=used, corner_rows=corner_rows):
             if interp == "uniform":
                 return a[rows]
             if interp == "vertex":
@@ -374,6 +374,7 @@ def _export_atomically(layer, output: str, check=None) -> None:
                           file=output) from None
     os.close(fd)
     try:
+        raise_if_interrupted()
         try:
             ok = layer.Export(tmp)
         except Exception:  # noqa: BLE001 - Tf.ErrorException from a full or read-only disk
@@ -386,6 +387,7 @@ def _export_atomically(layer, output: str, check=None) -> None:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)
+        raise_if_interrupted()   # the last moment a signal can still stop the write
         os.replace(tmp, output)
     finally:
         if os.path.exists(tmp):
