@@ -204,12 +204,126 @@ def instanced() -> None:
     stage.GetRootLayer().Save()
 
 
+# ---------------------------------------------------------------- stability suite (issue 3)
+
+def _box_faces(lo, hi, inward=True):
+    """The six faces of an axis-aligned box, in the order -x, +x, -y, +y, -z, +z, wound
+    counter-clockwise seen from inside (normals inward) or from outside."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    faces = {
+        "-x": [(x0, y0, z0), (x0, y0, z1), (x0, y1, z1), (x0, y1, z0)],
+        "+x": [(x1, y0, z0), (x1, y1, z0), (x1, y1, z1), (x1, y0, z1)],
+        "-y": [(x0, y0, z0), (x1, y0, z0), (x1, y0, z1), (x0, y0, z1)],
+        "+y": [(x0, y1, z0), (x0, y1, z1), (x1, y1, z1), (x1, y1, z0)],
+        "-z": [(x0, y0, z0), (x0, y1, z0), (x1, y1, z0), (x1, y0, z0)],
+        "+z": [(x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)],
+    }
+    if inward:   # as listed, each face is counter-clockwise seen from outside
+        faces = {k: list(reversed(v)) for k, v in faces.items()}
+    return faces
+
+
+def howell_box() -> None:
+    """``howell_box.usda``: a closed unit cube, one mesh per face, the ceiling (+y) emitting
+    E = 1 and every face its own albedo. With one element per face, classic radiosity must
+    reproduce ``(I - rho F) B = E`` with Howell's closed-form configuration factors."""
+    stage = _new_stage("howell_box.usda", "Y", 1.0)
+    stage.GetRootLayer().documentation = (
+        "Closed unit cube, inward faces, ceiling emitting E = 1 (radiance 1/pi), per-face "
+        "albedo: the exact one-element radiosity follows from Howell's configuration factors "
+        "(opposite 0.199825, adjacent 0.200044). Written by stages/make_stages.py")
+    albedo = {"-x": (0.6, 0.2, 0.2), "+x": (0.2, 0.6, 0.2), "-y": (0.8, 0.8, 0.8),
+              "+y": (0.5, 0.5, 0.5), "-z": (0.7, 0.7, 0.7), "+z": (0.4, 0.4, 0.4)}
+    names = {"-x": "wall_x0", "+x": "wall_x1", "-y": "floor", "+y": "ceiling",
+             "-z": "wall_z0", "+z": "wall_z1"}
+    for key, quad in _box_faces((0, 0, 0), (1, 1, 1)).items():
+        em = (1 / math.pi,) * 3 if key == "+y" else (0.0, 0.0, 0.0)
+        mat = _material(stage, f"/World/Looks/{names[key]}", albedo[key], em)
+        _mesh(stage, f"/World/Geom/{names[key]}", [quad], mat)
+    _camera(stage, "/World/Camera", (0.5, 0.5, 0.98), (0.5, 0.5, 0.0), 90.0)
+    stage.GetRootLayer().Save()
+
+
+def furnace_high_albedo() -> None:
+    """``furnace_095.usda``: the white furnace at rho = 0.95, E = 1, so B = 20 everywhere;
+    paths average 20 bounces and a fixed depth of 8 would lose a third of the light."""
+    stage = _new_stage("furnace_095.usda", "Y", 1.0)
+    stage.GetRootLayer().documentation = (
+        "White furnace at high albedo: a closed unit cube, albedo 0.95, emitted radiance 1/pi "
+        "(E = 1), so B = E / (1 - rho) = 20 everywhere. Written by stages/make_stages.py")
+    mat = _material(stage, "/World/Looks/Furnace", (0.95, 0.95, 0.95), (1 / math.pi,) * 3)
+    _mesh(stage, "/World/Geom/box", list(_box_faces((0, 0, 0), (1, 1, 1)).values()), mat)
+    _camera(stage, "/World/Camera", (0.5, 0.5, 0.05), (0.5, 0.5, 1.0), 90.0)
+    stage.GetRootLayer().Save()
+
+
+def concave_corner() -> None:
+    """``concave_corner.usda``: a floor and a wall meeting at a right angle (the edge
+    x in [0, 2], y = z = 0), lit by a 0.5 m emissive square above. The transport kernel is
+    singular along the shared edge."""
+    stage = _new_stage("concave_corner.usda", "Y", 1.0)
+    stage.GetRootLayer().documentation = (
+        "Concave corner: 2 m floor and 2 m wall sharing an edge, lit from above by a 0.5 m "
+        "emissive square. Written by stages/make_stages.py")
+    white = _material(stage, "/World/Looks/White", (0.7, 0.7, 0.7))
+    lamp = _material(stage, "/World/Looks/Lamp", (0.0, 0.0, 0.0), (10.0, 10.0, 10.0))
+    _mesh(stage, "/World/Geom/floor", [[(0, 0, 0), (0, 0, 2), (2, 0, 2), (2, 0, 0)]], white)
+    _mesh(stage, "/World/Geom/wall", [[(0, 0, 0), (2, 0, 0), (2, 2, 0), (0, 2, 0)]], white)
+    _mesh(stage, "/World/Geom/lamp", [[(0.75, 2, 0.95), (1.25, 2, 0.95), (1.25, 2, 1.45),
+                                       (0.75, 2, 1.45)]], lamp)
+    _camera(stage, "/World/Camera", (3.5, 2.0, 3.5), (1.0, 0.5, 0.5), 45.0)
+    stage.GetRootLayer().Save()
+
+
+def light_leak() -> None:
+    """``light_leak.usda``: a closed 0.6 x 0.4 x 0.6 m block resting on a 2 m floor (its
+    bottom face coincides with the floor). The floor under the block must stay black; the
+    block's footprint (x, z in [-0.3, 0.3]) cuts through elements of every level >= 2."""
+    stage = _new_stage("light_leak.usda", "Y", 1.0)
+    stage.GetRootLayer().documentation = (
+        "Light leak: a closed block resting on a floor under an area light; the floor under "
+        "the block is black. Written by stages/make_stages.py")
+    white = _material(stage, "/World/Looks/White", (0.7, 0.7, 0.7))
+    grey = _material(stage, "/World/Looks/Grey", (0.5, 0.5, 0.5))
+    lamp = _material(stage, "/World/Looks/Lamp", (0.0, 0.0, 0.0), (20.0, 20.0, 20.0))
+    _mesh(stage, "/World/Geom/floor", [[(-1, 0, 1), (1, 0, 1), (1, 0, -1), (-1, 0, -1)]], white)
+    block = _box_faces((-0.3, 0.0, -0.3), (0.3, 0.4, 0.3), inward=False)
+    _mesh(stage, "/World/Geom/block", list(block.values()), grey)
+    _mesh(stage, "/World/Geom/lamp", [[(0.1, 1.8, 0.0), (0.5, 1.8, 0.0), (0.5, 1.8, 0.4),
+                                       (0.1, 1.8, 0.4)]], lamp)
+    _camera(stage, "/World/Camera", (1.6, 2.2, 2.4), (0, 0, 0), 45.0)
+    stage.GetRootLayer().Save()
+
+
+def tiny_surface() -> None:
+    """``tiny_surface.usda``: a 1 cm^2 tile beside a 1 m^2 floor, both under one light, to
+    measure how the sample budget treats tiny surfaces."""
+    stage = _new_stage("tiny_surface.usda", "Y", 1.0)
+    stage.GetRootLayer().documentation = (
+        "Tiny surface: a 1 cm x 1 cm tile beside a 1 m x 1 m floor under a 0.3 m emissive "
+        "square. Written by stages/make_stages.py")
+    white = _material(stage, "/World/Looks/White", (0.5, 0.5, 0.5))
+    lamp = _material(stage, "/World/Looks/Lamp", (0.0, 0.0, 0.0), (10.0, 10.0, 10.0))
+    _mesh(stage, "/World/Geom/floor", [[(0, 0, 1), (1, 0, 1), (1, 0, 0), (0, 0, 0)]], white)
+    _mesh(stage, "/World/Geom/tile", [[(1.01, 0, 0.51), (1.02, 0, 0.51), (1.02, 0, 0.5),
+                                       (1.01, 0, 0.5)]], white)
+    _mesh(stage, "/World/Geom/lamp", [[(0.45, 1, 0.35), (0.75, 1, 0.35), (0.75, 1, 0.65),
+                                       (0.45, 1, 0.65)]], lamp)
+    _camera(stage, "/World/Camera", (0.5, 1.6, 2.0), (0.6, 0, 0.5), 45.0)
+    stage.GetRootLayer().Save()
+
+
 def main() -> None:
     cornell(False)
     cornell(True)
     furnace()
     shadow_edge()
     instanced()
+    howell_box()
+    furnace_high_albedo()
+    concave_corner()
+    light_leak()
+    tiny_surface()
 
 
 if __name__ == "__main__":

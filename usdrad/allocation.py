@@ -7,7 +7,8 @@ The budget is ``sum(samples)`` over the elements (``samples`` per element by def
   costs as many rays.
 * ``area``: counts proportional to element area, what a sampler uniform over the scene's
   surface (or light tracing, or area-to-area form factors) does. A tiny element gets a tiny
-  share and its variance grows like ``1 / (N A)``: the failure this option exists to show.
+  share (two samples at least) and its variance grows like ``1 / (N A)``: the failure
+  this option exists to show.
 * ``area-aware``: proportional to area above a floor of ``mean / FLOOR_DIVISOR`` samples
   (at least 2) per element, the rest of the budget shared by area. Large surfaces get
   almost the whole budget, and a tiny surface's standard error stays within
@@ -37,8 +38,8 @@ def sample_counts(scene: Scene, el: mesh.Elements, samples, allocation: str = "e
     budget = float(base.sum())
     area = mesh.areas(scene, el)
     share = area / max(float(area.sum()), 1e-300)
-    if allocation == "area":
-        return np.maximum(1, np.round(budget * share)).astype(np.int64)
+    if allocation == "area":   # two samples at least, or no standard error can be given
+        return np.maximum(2, np.round(budget * share)).astype(np.int64)
     floor = max(2, int(round(budget / len(el) / FLOOR_DIVISOR)))
     rest = max(budget - floor * len(el), 0.0)
     return (floor + np.round(rest * share)).astype(np.int64)

@@ -96,3 +96,26 @@ def stderr_at(fld: project.Field, scene: Scene, el: mesh.Elements, vt: mesh.Vert
     ids = vt.corner_ids[rows]
     err = fld.stderr[np.maximum(ids, 0)] * (ids >= 0)[..., None]
     return np.sqrt(np.einsum("na,nac->nc", n**2, err**2))
+
+
+def matched_weights(tw: np.ndarray, moments: np.ndarray, batches: int) -> np.ndarray:
+    """Test weights of each batch, shifted so that they integrate every test function exactly.
+
+    ``tw`` (e, n, m) are ``w psi_a(x_s)`` of n samples of e elements, ``moments`` (e, m) the
+    exact ``int psi_a dA``. Sample s belongs to batch ``s % batches``; each batch is scaled
+    to estimate the whole integral alone, then shifted by ``(moment - sum) / n_b``, a control
+    variate that makes ``sum_s tw'_a = int psi_a`` exactly: the constant part of the
+    integrand is then integrated without noise (in a projection, the higher coefficients
+    stop carrying the noise of the weights; in Galerkin transport energy is conserved,
+    ``K 1 = rho G 1`` wherever every ray hits, where raw weights let a high-albedo enclosure
+    amplify their noise by ``1 / (1 - rho)``). Returns (e, n, m).
+    """
+    e, n, m = tw.shape
+    b = np.arange(n) % batches
+    per = np.bincount(b, minlength=batches).astype(float)
+    scale = np.where(per > 0, n / np.maximum(per, 1.0), 0.0)
+    out = tw * scale[b][None, :, None]
+    sums = np.zeros((e, batches, m))
+    np.add.at(sums, (slice(None), b), out)          # (e, batches, m)
+    shift = (moments[:, None, :] - sums) / np.maximum(per, 1.0)[None, :, None]
+    return out + shift[:, b]

@@ -5,11 +5,12 @@ int B(y(x, w)) cos / pi dw`` and ``D = rho T E`` is direct light. In a basis ``p
 test functions ``psi_i`` (Galerkin: ``psi = phi``; ``bilinear-nodal``: point collocation at
 the vertices, ``psi_i = delta(x_i)``) this is ``G c' = d + K c'`` with
 
-* ``G_ij = <psi_i, phi_j>`` (element areas for ``constant``),
+* ``G_ij = <psi_i, phi_j>`` (element areas for ``constant``), exact;
 * ``K_ij = <psi_i, rho T phi_j>``, estimated by cosine-distributed rays from stratified
   points of every element: each ray adds ``w psi_i(x) rho(x) phi_j(y)`` for the element its
-  front-face hit y lands on. For ``constant`` this is ``rho_i A_i F_ij`` with the form factor
-  ``F_ij`` = fraction of element i's cosine rays that hit element j. Rays are never
+  front-face hit y lands on (weights shifted to integrate each psi_i exactly, so the discrete
+  transport conserves energy). For ``constant`` this is ``rho_i A_i F_ij`` with the form
+  factor ``F_ij`` = fraction of element i's cosine rays that hit element j. Rays are never
   area-to-area point pairs, whose ``cos cos / (pi r^2)`` kernel has unbounded variance where
   two elements share an edge;
 * ``d_i = <psi_i, rho D>``, direct light by next-event estimation on every emitter (UsdLux
@@ -122,6 +123,7 @@ class Space:
     albedo: np.ndarray        # (n_raw, 3) albedo of each dof's support
     m: int
     dofs: object
+    moments: np.ndarray       # (E, m) exact int phi_a |J| ds dt of each element's functions
 
 
 def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str) -> Space:
@@ -138,7 +140,7 @@ def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str
             return rows[:, None], np.ones(st.shape[:-1] + (1,))
 
         return Space(name, e, sp.identity(e, format="csr"), sp.diags(area).tocsr(), ecol, rho,
-                     1, dofs)
+                     1, dofs, area[:, None])
     if name == "legendre":
         k = int(arg)
         m = legendre.n_functions(k)
@@ -157,7 +159,7 @@ def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str
             return rows[:, None] * m + np.arange(m)[None], legendre.values(is_quad, st, k)
 
         return Space(name, e * m, sp.identity(e * m, format="csr"), gram, em.reshape(-1, 3),
-                     al, m, dofs)
+                     al, m, dofs, g[:, :, 0].copy())   # phi_0 = 1
     # bilinear (and the trial space of bilinear-nodal collocation)
     home = vt.home_element
 
@@ -169,13 +171,14 @@ def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str
     from .project import assemble_gram
 
     return Space(name, vt.n, vt.constraint_matrix().tocsr(), assemble_gram(scene, el, vt),
-                 scene.emission[el.patch[home]], scene.albedo[el.patch[home]], 4, dofs)
+                 scene.emission[el.patch[home]], scene.albedo[el.patch[home]], 4, dofs,
+                 core_basis.element_mass(scene, el).sum(axis=2))   # shape functions sum to 1
 
 
 # ----------------------------------------------------------------- transport sampling
 
 class _Accumulator:
-    """Per-batch sparse K (3 channels) and d, summed chunk by chunk."""
+    """Per-batch sparse K (3 channels), sampled Gram matrix and d, summed chunk by chunk."""
 
     def __init__(self, n_test: int, n_raw: int, batches: int):
         self.shape = (n_test, n_raw)
@@ -183,10 +186,17 @@ class _Accumulator:
         self.k = [[sp.csr_matrix(self.shape) for _ in range(3)] for _ in range(batches)]
         self.d = np.zeros((batches, n_test, 3))
 
+    @staticmethod
+    def _outer(a_ids, a_w, b_ids, b_vals, shape):
+        mb = b_ids.shape[1]
+        rows = np.repeat(a_ids, mb, axis=1).ravel()
+        cols = np.tile(b_ids, (1, a_ids.shape[1])).ravel()
+        data = (a_w[:, :, None] * b_vals[:, None, :]).ravel()
+        return sp.csr_matrix((data, (rows, cols)), shape=shape)
+
     def add(self, batch, t_ids, t_w, rho, direct, hit_idx, r_ids, r_vals):
         """``t_ids`` (n, mt), ``t_w`` (n, mt) test weights (w * psi), ``rho`` (n, 3),
         ``direct`` (n, 3); hits ``hit_idx`` (h,) into n with trial ``r_ids``/``r_vals`` (h, mr)."""
-        mt = t_ids.shape[1]
         for b in range(self.batches):
             sel = batch == b
             if not np.any(sel):
@@ -198,14 +208,9 @@ class _Accumulator:
             if hs.size == 0:
                 continue
             src = hit_idx[hs]
-            mr = r_ids.shape[1]
-            rows = np.repeat(t_ids[src], mr, axis=1).ravel()
-            cols = np.tile(r_ids[hs], (1, mt)).ravel()
-            base = (t_w[src][:, :, None] * r_vals[hs][:, None, :]).reshape(hs.size, -1)
             for c in range(3):
-                data = (base * rho[src, c, None]).ravel()
-                self.k[b][c] = self.k[b][c] + sp.csr_matrix((data, (rows, cols)),
-                                                            shape=self.shape)
+                self.k[b][c] = self.k[b][c] + self._outer(
+                    t_ids[src], t_w[src] * rho[src, c, None], r_ids[hs], r_vals[hs], self.shape)
 
 
 def _sample_galerkin(engine, el, space, counts, seed, acc, lookup, scene, bar):
@@ -228,14 +233,14 @@ def _sample_galerkin(engine, el, space, counts, seed, acc, lookup, scene, bar):
             direct, hit_idx, tri, y = direct_and_bounce(engine, x, pts.normal.reshape(-1, 3),
                                                          paths)
             batch = np.tile(np.arange(n) % acc.batches, rows.size)
-            scale = _batch_scale(n, acc.batches)[batch]
             tid = np.repeat(t_ids, n, axis=0)
-            tw = (t_vals * w[..., None]).reshape(-1, space.m) * scale[:, None]
+            tw = bases.matched_weights(t_vals * w[..., None], space.moments[rows], acc.batches)
             rho = np.repeat(scene.albedo[sub.patch], n, axis=0)
             r_rows, r_st = lookup(tri, y)
             ok = r_rows >= 0
             r_ids, r_vals = space.dofs(r_rows[ok], r_st[ok][:, None, :])
-            acc.add(batch, tid, tw, rho, direct, hit_idx[ok], r_ids, r_vals[:, 0])
+            acc.add(batch, tid, tw.reshape(-1, space.m), rho, direct, hit_idx[ok], r_ids,
+                    r_vals[:, 0])
             if bar is not None:
                 bar.update(rows.size * n)
 
@@ -311,11 +316,14 @@ def solve(g: sp.spmatrix, k: sp.spmatrix, d: np.ndarray, solver: str = "auto",
     x = np.zeros(n) if x0 is None else x0.copy()
     if solver == "auto":
         solver = "gauss-seidel" if diag else "jacobi"
-    a = (g - k).tocsr()
-    lower = sp.tril(a, format="csr")
-    upper = sp.triu(a, k=1, format="csr")
     if solver not in ("gauss-seidel", "jacobi"):
         raise UsdradError(f"unknown solver {solver!r} (auto, gauss-seidel, jacobi)")
+    a = (g - k).tocsr()
+    upper = sp.triu(a, k=1, format="csr")
+    # a triangular factorisation without pivoting or reordering is the triangle itself:
+    # each sweep is then one compiled forward substitution
+    lower = spla.splu(sp.tril(a, format="csc"), permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True}) if solver == "gauss-seidel" else None
     res = np.inf
     it = 0
     while it < max_iter:
@@ -323,13 +331,14 @@ def solve(g: sp.spmatrix, k: sp.spmatrix, d: np.ndarray, solver: str = "auto",
         if solver == "jacobi":
             x = ginv(d + k @ x)
         else:
-            x = spla.spsolve_triangular(lower, d - upper @ x, lower=True)
+            x = lower.solve(d - upper @ x)
         ref = scale if scale is not None else float(np.max(np.abs(x), initial=0.0))
         res = float(np.max(np.abs(ginv(d + k @ x) - x), initial=0.0))
         if res <= tol * max(ref, 1e-300) or not np.isfinite(res):
             break
     if not np.isfinite(res):
-        raise UsdradError(f"the {solver} iteration diverged; try solver='jacobi'")
+        raise UsdradError(f"the {solver} iteration diverged: the sampled transport has a "
+                          "spectral radius above one; use more --samples or a lower order")
     return x, it, res, solver
 
 
@@ -347,12 +356,16 @@ def _system_mesh(scene: Scene, el: mesh.Elements) -> mesh.Elements:
 
 def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: str, samples,
               seed: int, batches: int = BATCHES, bar=None):
-    """Estimate G, per-batch K and d, and the spaces.
+    """Estimate per-batch G (exact), K and d, and the space.
+
+    Test weights integrate each test function exactly (:func:`usdrad.bases.matched_weights`). Fewer than
+    ``2 m`` samples per element (m functions each) are refused: K would be too noisy to
+    have a spectral radius below one. Collocation has ``G = I``.
 
     Returns
     -------
     space : Space
-    g : (nf, nf) sparse
+    g : list over batches of (nf, nf) sparse
     k : list over batches of 3 (nf, nf) sparse matrices
     d : (batches, nf, 3)
     """
@@ -371,12 +384,16 @@ def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: st
         acc = _Accumulator(free.size, space.n_raw, batches)
         _sample_collocation(engine, el, vt, space, free, counts[vt.home_element], seed, acc,
                             lookup, scene, bar)
-        g = sp.identity(free.size, format="csr")
+        g = [sp.identity(free.size, format="csr")] * batches
         k = [[(acc.k[b][ch] @ c).tocsr() for ch in range(3)] for b in range(batches)]
         return space, g, k, acc.d
+    if counts.size and int(counts.min()) < 2 * space.m:
+        raise UsdradError(f"galerkin with --basis {basis} needs at least {2 * space.m} samples "
+                          f"per element (twice its {space.m} functions per element), got "
+                          f"{int(counts.min())}")
     acc = _Accumulator(space.n_raw, space.n_raw, batches)
     _sample_galerkin(engine, el, space, counts, seed, acc, lookup, scene, bar)
-    g = (c.T @ space.gram @ c).tocsr()
+    g = [(c.T @ space.gram @ c).tocsr()] * batches
     k = [[(c.T @ acc.k[b][ch] @ c).tocsr() for ch in range(3)] for b in range(batches)]
     d = np.stack([np.asarray(c.T @ acc.d[b]) for b in range(batches)])
     return space, g, k, d
@@ -436,14 +453,15 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     else:
         # coefficients of E in the free dofs: exact, E is constant on each smoothing group
         e_free = space.emission[_free_rows(c)]
-    nf = g.shape[0]
+    nf = g[0].shape[0]
     batches = len(k)
     k_mean = [sum(k[b][ch] for b in range(batches)) / batches for ch in range(3)]
+    g_mean = sum(g) / batches
     d_mean = d.mean(axis=0)
     sol = np.zeros((nf, 3))
     iters, resid = 0, 0.0
     for ch in range(3):
-        x, it, r, used = solve(g, k_mean[ch], d_mean[:, ch], solver, tol, max_iter)
+        x, it, r, used = solve(g_mean, k_mean[ch], d_mean[:, ch], solver, tol, max_iter)
         sol[:, ch] = x
         iters = max(iters, it)
         resid = max(resid, r)
@@ -452,11 +470,13 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     batch_sol = np.zeros((batches, nf, 3))
     if batches > 1:
         for b in range(batches):
+            g_loo = (g_mean * batches - g[b]) / (batches - 1)
             for ch in range(3):
                 k_loo = (k_mean[ch] * batches - k[b][ch]) / (batches - 1)
                 d_loo = (d_mean[:, ch] * batches - d[b, :, ch]) / (batches - 1)
-                batch_sol[b, :, ch], *_ = solve(g, k_loo, d_loo, solver, tol, max_iter,
-                                                  x0=sol[:, ch])
+                # to well below the noise it measures (which is >> 1e-5 in any bake)
+                batch_sol[b, :, ch], *_ = solve(g_loo, k_loo, d_loo, solver, max(tol, 1e-5),
+                                                max_iter, x0=sol[:, ch])
     total = sol + e_free
     # residual relative to the largest radiosity coefficient (emission included)
     resid = resid / max(float(np.max(np.abs(total), initial=0.0)), 1e-300)

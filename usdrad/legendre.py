@@ -186,15 +186,22 @@ class LegendreProjector:
 
     def add(self, rows: np.ndarray, st: np.ndarray, w: np.ndarray, vals: np.ndarray) -> None:
         """Samples of elements ``rows`` (e,): ``st`` (e, n, 2), ``w`` (e, n) area weights,
-        ``vals`` (e, n, 3)."""
+        ``vals`` (e, n, 3).
+
+        The sample weights are shifted to integrate every basis function exactly
+        (:func:`usdrad.bases.matched_weights`), and the element's known constant emission is
+        taken out of the samples and added back exactly in :meth:`finish`: without these
+        control variates a lamp's or a bright wall's higher-order coefficients carry the noise
+        of the sample weights times the whole radiosity."""
+        from .bases import matched_weights
+
         n = w.shape[1]
+        vals = vals - self.scene.emission[self.el.patch[rows]][:, None, :]
         phi = values(self.scene.kind[self.el.patch[rows]] == QUAD, st, self.k)
-        per = np.bincount(np.arange(n) % self.batches, minlength=self.batches).astype(float)
-        scale = np.where(per > 0, n / np.maximum(per, 1.0), 0.0)
+        tw = matched_weights(phi * w[..., None], self.gram[rows, :, 0], self.batches)
         onehot = np.zeros((n, self.batches))
         onehot[np.arange(n), np.arange(n) % self.batches] = 1.0
-        self.b[rows] += np.einsum("ena,enc,nk->eakc", phi, vals * w[..., None],
-                                  onehot * scale[None])
+        self.b[rows] += np.einsum("ena,enc,nk->eakc", tw, vals, onehot)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         """Coefficients from moments ``b`` (E, m, ...): dual = primal / A on affine elements."""
@@ -208,6 +215,7 @@ class LegendreProjector:
 
     def finish(self) -> LegendreField:
         c = self.solve(self.b)                       # (E, m, K, 3)
+        c[:, 0] += self.scene.emission[self.el.patch][:, None, :]   # phi_0 = 1
         mean = c.mean(axis=2)
         err = c.std(axis=2, ddof=1) / np.sqrt(self.batches) if self.batches > 1 else \
             np.full_like(mean, np.inf)

@@ -78,7 +78,8 @@ class ConstantProjector:
         n = np.maximum(self.count, 1)[:, None]
         mean = self.s1 / n
         var = np.maximum(self.s2 / n - mean**2, 0.0) * n / np.maximum(n - 1, 1)
-        return Field(mean, np.sqrt(var / n), "uniform")
+        err = np.where(n > 1, np.sqrt(var / n), np.inf)   # one sample gives no spread
+        return Field(mean, err, "uniform")
 
 
 def assemble_gram(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable) -> sp.csr_matrix:
