@@ -476,7 +476,7 @@ def edge_mask(face: np.ndarray) -> np.ndarray:
 
 
 def overlay_edges(rgb: np.ndarray, face: np.ndarray, colour=(0.1, 0.9, 1.0),
-                  opacity: float = 0.6) -> np.ndarray:
+                  opacity: float = 0.45) -> np.ndarray:
     """Element edges drawn over display values ``rgb`` (H, W, 3) in [0, 1]."""
     out = rgb.copy()
     m = edge_mask(face)
