@@ -193,3 +193,39 @@ def test_rect_light_and_emissive_quad_light_the_cornell_box_alike():
         sa = np.sqrt((a.field.stderr[ra] ** 2).sum(0)) / ra.size
         sb = np.sqrt((b.field.stderr[rb] ** 2).sum(0)) / rb.size
         assert np.all(np.abs(ma - mb) < Z * np.sqrt(sa**2 + sb**2)), name
+
+
+def test_distant_light_irradiance_on_a_tilted_sun(tmp_path):
+    from pxr import UsdGeom, UsdLux
+
+    def sun(stage):
+        lt = UsdLux.DistantLight.Define(stage, "/World/sun")
+        lt.CreateAngleAttr(10.0)
+        lt.CreateIntensityAttr(3.0)
+        lt.CreateNormalizeAttr(True)
+        x = UsdGeom.Xformable(lt)
+        x.AddRotateXOp().Set(-60.0)  # local -Z tilted 30 degrees off straight down
+
+    r = usdrad.bake(_emitter_over_floor(tmp_path, sun), write=False, level=1, samples=64,
+                    seed=7, progress=False)
+    rows = rows_of(r, "/World/floor")
+    half = math.radians(5.0)
+    radiance = 3.0 / (2 * math.pi * (1 - math.cos(half)))  # normalize: per solid angle
+    exact = 0.5 * radiance * math.pi * math.sin(half) ** 2 * math.cos(math.radians(30.0))
+    assert_z(r.field.values[rows, 0], r.field.stderr[rows, 0], np.full(rows.size, exact))
+
+
+def test_dome_light_on_an_open_floor(tmp_path):
+    from pxr import Gf, UsdLux
+
+    def dome(stage):
+        lt = UsdLux.DomeLight.Define(stage, "/World/sky")
+        lt.CreateIntensityAttr(2.0)
+        lt.CreateColorAttr(Gf.Vec3f(1.0, 0.5, 0.25))
+
+    r = usdrad.bake(_emitter_over_floor(tmp_path, dome), write=False, level=1, samples=64,
+                    seed=8, progress=False)
+    rows = rows_of(r, "/World/floor")
+    # nothing above the floor: it sees the sky over its whole hemisphere, B = rho pi L
+    exact = 0.5 * math.pi * 2.0 * np.array([1, .5, .25])
+    np.testing.assert_allclose(r.field.values[rows], np.tile(exact, (rows.size, 1)), rtol=1e-12)

@@ -80,6 +80,7 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
     tri_albedo = scene.albedo[tracer.patch]
     tri_emission = scene.emission[tracer.patch]
     tri_glows = max3(tri_emission) > 0 if em.tri.size else None
+    has_env = bool(np.any(em.env > 0))
     for depth in range(limit):
         if live.size == 0:
             break
@@ -98,6 +99,9 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
         ng = tracer.normal[tri_h]
         cos_y = -dot3(ng, d)
         front = hit & (cos_y > 0)
+        if has_env:  # rays that leave the scene see the dome: pi * L_env per unit throughput
+            gone = ~hit
+            out[live[gone]] += thr[gone] * (np.pi * em.env)
         if tri_glows is not None:
             g = np.flatnonzero(front & tri_glows[tri_h])
             if g.size:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .sampling import concentric_disk, dot3, orthonormal_frame
-from .scene import DiskLight, RectLight, Scene, SphereLight
+from .scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 
@@ -114,10 +114,19 @@ class Emitters:
         self.rect = [lt for lt in lights if isinstance(lt, RectLight)]
         self.disk = [lt for lt in lights if isinstance(lt, DiskLight)]
         self.sphere = [lt for lt in lights if isinstance(lt, SphereLight)]
+        self.distant = [lt for lt in lights if isinstance(lt, DistantLight)]
+        #: radiance (3,) seen by every ray that leaves the scene (sum of dome lights)
+        self.env = sum((lt.radiance for lt in lights if isinstance(lt, DomeLight)), np.zeros(3))
         power = [LUMA @ self.tri_rad.T * self.tri_area if emissive.size else np.zeros(0)]
         for group in (self.rect, self.disk, self.sphere):
             power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.area for lt in group]))
-        self.type_count = [emissive.size, len(self.rect), len(self.disk), len(self.sphere)]
+        # a distant light's share: the power it sends through the scene's bounding disk
+        disk = np.pi * (0.5 * scene.diagonal) ** 2
+        power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.solid_angle * disk
+                               for lt in self.distant]))
+        self.far = 10.0 * scene.diagonal
+        self.type_count = [emissive.size, len(self.rect), len(self.disk), len(self.sphere),
+                           len(self.distant)]
         p = np.concatenate(power)
         self.count = int(p.size)
         total = p.sum()
@@ -144,6 +153,8 @@ class Emitters:
         self.disk_area = np.array([lt.area for lt in self.disk], dtype=np.float64)
         self.sph_c, self.sph_l = arr(self.sphere, "center"), arr(self.sphere, "radiance")
         self.sph_r = np.array([lt.radius for lt in self.sphere], dtype=np.float64)
+        self.dist_w, self.dist_l = arr(self.distant, "to_light"), arr(self.distant, "radiance")
+        self.dist_cos = np.array([lt.cos_half for lt in self.distant], dtype=np.float64)
 
     @property
     def empty(self) -> bool:
@@ -201,11 +212,17 @@ class Emitters:
             dx, dy = concentric_disk(u1[rows], u2[rows])
             y = self.disk_c[k] + dx[:, None] * self.disk_a[k] + dy[:, None] * self.disk_b[k]
             finish(rows, y, self.disk_n[k], 1.0 / self.disk_area[k], self.disk_l[k], False)
-        sel = pick >= bounds[3]
+        sel = (pick >= bounds[3]) & (pick < bounds[4])
         if np.any(sel):
             rows = np.flatnonzero(sel)
             k = pick[rows] - bounds[3]
             parts.append(self._sample_spheres(rows, k, x, n, u1[rows], u2[rows],
+                                              self.prob[pick[rows]]))
+        sel = pick >= bounds[4]
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[4]
+            parts.append(self._sample_distant(rows, k, n, u1[rows], u2[rows],
                                               self.prob[pick[rows]]))
         if not parts:
             return LightSample.none()
@@ -236,6 +253,22 @@ class Emitters:
             ok = np.flatnonzero(outside & (cos_x > 0) & (1.0 - cos_max > 0))
             wt = self.sph_l[k[ok]] * (cos_x[ok] / pdf[ok])[:, None]
         return LightSample(rows[ok], w[ok], hit[ok] - self.offset, wt)
+
+    def _sample_distant(self, rows, k, n, u1, u2, psel) -> LightSample:
+        """Uniform directions in each distant light's cone; shadow rays leave the scene."""
+        cos_max = self.dist_cos[k]
+        axis = self.dist_w[k]
+        cos_t = 1.0 - u1 * (1.0 - cos_max)
+        sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
+        phi = 2 * np.pi * u2
+        t, b = orthonormal_frame(axis)
+        w = (t * (sin_t * np.cos(phi))[:, None] + b * (sin_t * np.sin(phi))[:, None]
+             + axis * cos_t[:, None])
+        cos_x = dot3(w, n[rows])
+        ok = np.flatnonzero(cos_x > 0)
+        pdf = psel[ok] / (2 * np.pi * (1.0 - cos_max[ok]))
+        return LightSample(rows[ok], w[ok], np.full(ok.size, self.far),
+                           self.dist_l[k[ok]] * (cos_x[ok] / pdf)[:, None])
 
     def bounce_pdf(self, tri: np.ndarray, t: np.ndarray, cos_y: np.ndarray) -> np.ndarray:
         """Solid-angle pdf with which next-event estimation picks the hit point: (n,)."""

@@ -92,6 +92,29 @@ class SphereLight:
 
 
 @dataclass
+class DistantLight:
+    """Light from a distant disk of angular diameter ``2 * acos(cos_half)`` around
+    ``to_light`` (3,) (unit, pointing at the light), with uniform ``radiance`` (3,)."""
+
+    path: str
+    to_light: np.ndarray
+    cos_half: float
+    radiance: np.ndarray
+
+    @property
+    def solid_angle(self) -> float:
+        return float(2.0 * np.pi * (1.0 - self.cos_half))
+
+
+@dataclass
+class DomeLight:
+    """A constant environment: every ray that leaves the scene sees ``radiance`` (3,)."""
+
+    path: str
+    radiance: np.ndarray
+
+
+@dataclass
 class Scene:
     """All patches of a stage, in world space.
 
@@ -152,7 +175,8 @@ class Scene:
         """(lo, hi) of all patch corners and lights, each (3,)."""
         pts = [self.corners.reshape(-1, 3)]
         for light in self.lights:
-            pts.append(np.atleast_2d(light.center))
+            if hasattr(light, "center"):
+                pts.append(np.atleast_2d(light.center))
         allp = np.concatenate(pts)
         return allp.min(axis=0), allp.max(axis=0)
 

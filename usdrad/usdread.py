@@ -20,7 +20,8 @@ from .errors import UsdradError
 from .lights import usdlux_radiance
 from .schema import prim_settings
 from .schema import register as register_schema
-from .scene import QUAD, TRI, DiskLight, PrimInfo, RectLight, Scene, SphereLight
+from .scene import (QUAD, TRI, DiskLight, DistantLight, DomeLight, PrimInfo, RectLight, Scene,
+                    SphereLight)
 
 FALLBACK_ALBEDO = 0.18
 CREASE_DEGREES = 30.0
@@ -566,6 +567,20 @@ def _light(prim, path: str, time, warn: _Warnings, area_scale: float):
         n = np.array([0.0, 0.0, -1.0]) @ inv_t  # normals transform by M^-T
         return n / np.linalg.norm(n)
 
+    if prim.IsA(UsdLux.DistantLight):
+        angle = float(get(UsdLux.DistantLight(prim).GetAngleAttr(), 0.53))
+        cos_half = float(np.cos(np.radians(np.clip(angle, 1e-4, 360.0)) / 2))
+        emit = _xform_dirs(np.array([[0.0, 0.0, -1.0]]), m)[0]
+        solid = 2 * np.pi * (1 - cos_half)
+        # normalize divides by the disk's solid angle: intensity becomes normal irradiance
+        rad = usdlux_radiance(intensity, exposure, color, normalize, solid, temp, diffuse)
+        return DistantLight(ppath, -emit / np.linalg.norm(emit), cos_half, rad)
+    if prim.IsA(UsdLux.DomeLight):
+        if UsdLux.DomeLight(prim).GetTextureFileAttr().Get(time):
+            warn.once("dome-texture", ppath, "DomeLight texture ignored: usdrad lights with its "
+                      "constant colour and intensity")
+        return DomeLight(ppath, usdlux_radiance(intensity, exposure, color, False, 1.0, temp,
+                                                diffuse))
     if prim.IsA(UsdLux.RectLight):
         rl = UsdLux.RectLight(prim)
         w = float(get(rl.GetWidthAttr(), 1.0))
@@ -748,15 +763,16 @@ def read_stage(path: str, time: float | None = None, stage=None,
             settings = prim_settings(prim)
             _read_mesh(b, prim, path, tc, warn, bool(settings.get("bake", True)),
                        _instance_root(prim), settings=settings)
-        elif prim.IsA(UsdLux.RectLight) or prim.IsA(UsdLux.DiskLight) or \
-                prim.IsA(UsdLux.SphereLight):
+        elif any(prim.IsA(t) for t in (UsdLux.RectLight, UsdLux.DiskLight, UsdLux.SphereLight,
+                                        UsdLux.DistantLight, UsdLux.DomeLight)):
             lt = _light(prim, path, tc, warn, area_scale)
             if lt is not None:
                 lights.append(lt)
         elif prim.HasAPI(UsdLux.LightAPI) or prim.IsA(UsdLux.BoundableLightBase) or \
                 prim.IsA(UsdLux.NonboundableLightBase):
             warn.once(f"light:{prim.GetTypeName()}", spath,
-                      f"{prim.GetTypeName()} is not supported (Rect, Disk and Sphere lights are); "
+                      f"{prim.GetTypeName()} is not supported (Rect, Disk, Sphere, Distant and "
+                      "Dome lights are); "
                       "skipped")
         elif prim.IsA(UsdGeom.Gprim):
             warn.once(f"gprim:{prim.GetTypeName()}", spath,
@@ -775,5 +791,6 @@ def read_stage(path: str, time: float | None = None, stage=None,
             if others else ""), file=path)
     if not scene.has_emitters():
         raise UsdradError("no emitters: add an emissive material (emissiveColor) or a UsdLux "
-                          "RectLight, DiskLight or SphereLight; nothing would be lit", file=path)
+                          "Rect, Disk, Sphere, Distant or Dome light; nothing would be lit",
+                          file=path)
     return scene
