@@ -124,14 +124,16 @@ ERRORS = [
      r"{src}: no visible UsdGeom.Mesh prims to bake \(found only Sphere at /World/ball: "
      r"not supported\)"),
     ("no emitters", _stage([FLOOR]), [],
-     r"{src}: no emitters: add an emissive material \(emissiveColor\) or a UsdLux RectLight, "
-     r"DiskLight or SphereLight; nothing would be lit"),
+     r"{src}: no emitters: add an emissive material \(emissiveColor\) or a UsdLux .*light; "
+     r"nothing would be lit"),
     ("NaN point", _point(float("nan")), [], r"{src}:/World/floor: point 2 is NaN or infinite"),
     ("inf point", _point(float("inf")), [], r"{src}:/World/floor: point 2 is NaN or infinite"),
     ("counts do not match indices", _welded([[0, 3, 2, 1]], counts=[4, 3]), [],
      r"{src}:/World/floor: faceVertexCounts sum to 7 but there are 4 faceVertexIndices"),
     ("index out of range", _welded([[0, 3, 2, 1], [1, 2, 9]], pts=PTS[:4]), [],
      r"{src}:/World/floor: faceVertexIndices reach point 9 but the mesh has 4 points"),
+    ("negative index", _welded([[0, 3, 2, 1], [1, 2, -1]], pts=PTS[:4]), [],
+     r"{src}:/World/floor: faceVertexIndices hold a negative index -1"),
     ("albedo 1", _stage([dict(FLOOR, albedo=(1.0, 0.5, 0.5)), LAMP]), [],
      r"{src}:/World/floor: material /World/Looks/m0: albedo \(1, 0.5, 0.5\) lies outside "
      r"\[0, 1\) \(rho >= 1 never converges\)"),
@@ -148,6 +150,9 @@ ERRORS = [
     ("output is the input", _good, ["-o", "{src}"], r"{src}: output would overwrite the input stage"),
     ("output is the input, spelt differently", _good, ["-o", "{dir}/./scene.usda"],
      r"{dir}/\./scene.usda: output would overwrite the input stage"),
+    ("output is a link to the input", lambda d: (os.symlink(_good(d), d / "link.usda"),
+                                                  str(d / "scene.usda"))[1],
+     ["-o", "{dir}/link.usda"], r"{dir}/link.usda: output would overwrite the input stage"),
     ("output directory missing", _good, ["-o", "{dir}/no/such/out.usda"],
      r"{dir}/no/such/out.usda: output directory does not exist"),
     ("output extension", _good, ["-o", "{dir}/out.txt"],

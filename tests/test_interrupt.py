@@ -41,8 +41,8 @@ def previous(tmp_path):
 def test_signal_mid_bake_keeps_previous_output(previous, signum, status, name):
     src, out, src_sha, out_sha = previous
     # about 25 s of tracing on 2 cores; the signal comes as soon as the progress bar moves
-    cmd = [sys.executable, "-m", "usdrad.cli", "bake", str(src), "-o", str(out), "--level", "6",
-           "--samples", "64", "--threads", "2", "--progress"]
+    cmd = [sys.executable, "-m", "usdrad.cli", "bake", str(src), "-o", str(out), "--level", "5",
+           "--samples", "256", "--threads", "2", "--progress"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE)
     seen = bytearray()
     started = threading.Event()

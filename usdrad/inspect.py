@@ -193,7 +193,8 @@ def format_report(info: BakeInfo) -> str:
         "source", "sourceHash", "elements", "vertices", "rays", "wallSeconds",
         "meanRelativeStderr", "preview", "expandInstancers"}}
     if extra:
-        lines.append("           " + ", ".join(f"{k} {v}" for k, v in sorted(extra.items())))
+        lines.append("           " + ", ".join(
+            f"{k} {_yes(v) if isinstance(v, bool) else v}" for k, v in sorted(extra.items())))
     lines.append(f"options    preview {_yes(s.get('preview'))} "
                  f"({', '.join(info.preview_variants) or 'no variant set'}), "
                  f"expand-instancers {_yes(s.get('expandInstancers'))}")
