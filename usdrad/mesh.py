@@ -24,6 +24,8 @@ from .scene import QUAD, TRI, Scene
 DEPTH = 24
 RES = 1 << DEPTH
 MAX_LEVEL = DEPTH - 2
+#: Quadrature points evaluated at once by :func:`areas` (bounds its working memory).
+AREA_BLOCK_POINTS = 1 << 18
 
 
 @dataclass
@@ -251,10 +253,16 @@ def areas(scene: Scene, el: Elements, order: int = 6) -> np.ndarray:
     6x6 rule is accurate to far below Monte Carlo noise.
     """
     qp, qw, tp, tw = quadrature(order)
-    tri = scene.kind[el.patch] == TRI
-    st = np.where(tri[:, None, None], tp[None], qp[None])
-    w = np.where(tri[:, None], tw[None], qw[None])
-    return np.sum(evaluate(scene, el, st).jac * w, axis=1)
+    out = np.empty(len(el))
+    # in blocks: evaluate() holds about a dozen (E, order^2, 3) temporaries at once
+    step = max(1, AREA_BLOCK_POINTS // qp.shape[0])
+    for lo in range(0, len(el), step):
+        sub = el.take(slice(lo, lo + step))
+        tri = scene.kind[sub.patch] == TRI
+        st = np.where(tri[:, None, None], tp[None], qp[None])
+        w = np.where(tri[:, None], tw[None], qw[None])
+        out[lo:lo + step] = np.sum(evaluate(scene, sub, st).jac * w, axis=1)
+    return out
 
 
 def centroids(scene: Scene, el: Elements) -> Points:
