@@ -18,10 +18,9 @@ from scipy.sparse.csgraph import connected_components
 
 from .errors import UsdradError
 from .lights import usdlux_radiance
+from .scene import QUAD, TRI, DiskLight, DistantLight, DomeLight, PrimInfo, RectLight, Scene, SphereLight
 from .schema import prim_settings
 from .schema import register as register_schema
-from .scene import (QUAD, TRI, DiskLight, DistantLight, DomeLight, PrimInfo, RectLight, Scene,
-                    SphereLight)
 
 FALLBACK_ALBEDO = 0.18
 CREASE_DEGREES = 30.0
