@@ -67,8 +67,9 @@ def _camera(stage, path, position, look_at, vfov_deg, aperture=24.0):
     cam.CreateVerticalApertureAttr(aperture)
     cam.CreateHorizontalApertureAttr(aperture)
     cam.CreateFocalLengthAttr(aperture / 2 / math.tan(math.radians(vfov_deg) / 2))
-    cam.CreateClippingRangeAttr(Gf.Vec2f(1.0, 1e5))
     eye, target = Gf.Vec3d(*position), Gf.Vec3d(*look_at)
+    reach = (target - eye).GetLength()  # clip planes scaled to the scene, not to one unit
+    cam.CreateClippingRangeAttr(Gf.Vec2f(1e-3 * reach, 1e3 * reach))
     view = Gf.Matrix4d().SetLookAt(eye, target, Gf.Vec3d(0, 1, 0))
     cam.AddTransformOp().Set(view.GetInverse())
     return cam
