@@ -228,3 +228,16 @@ def test_every_bundled_stage_bakes_with_some_method_and_basis(tmp_path):
         out = str(tmp_path / f"{i}.usda")
         r = usdrad.bake(os.path.join(STAGES, name), out, method=m, basis=b, level=1, samples=20)
         assert os.path.exists(out) and np.all(np.isfinite(r.field.values)), (name, m, b)
+
+
+@pytest.mark.parametrize("method,basis", [("galerkin", "constant"), ("galerkin", "bilinear"),
+                                          ("pathtrace", "legendre:1")])
+def test_reported_errors_match_the_spread_over_seeds(method, basis):
+    vals, errs = [], []
+    for seed in range(12):
+        r = usdrad.bake(HOWELL, write=False, method=method, basis=basis, level=1, samples=64,
+                        seed=seed)
+        vals.append(r.field.values @ LUMA)
+        errs.append(r.field.stderr @ LUMA)
+    ratio = np.std(vals, axis=0, ddof=1) / np.mean(errs, axis=0)
+    assert 0.6 < np.median(ratio) < 1.4

@@ -98,20 +98,41 @@ def stderr_at(fld: project.Field, scene: Scene, el: mesh.Elements, vt: mesh.Vert
     return np.sqrt(np.einsum("na,nac->nc", n**2, err**2))
 
 
+def batch_index(n: int, batches: int) -> np.ndarray:
+    """Batch of each of ``n`` stratified samples: (n,) int64.
+
+    :func:`usdrad.sampling.stratified_square` lays ``n = k^2`` samples out as a jittered grid,
+    sample ``j k + i`` in column i and row j. ``index % batches`` would put whole columns in
+    one batch (for k = batches, every sample of a batch shares its s stratum, so a batch
+    knows nothing about how B varies along s). Instead the cells are ordered along wrapped
+    anti-diagonals (each visits every row and every column once) and cut into ``batches``
+    consecutive runs of equal size (within one): for ``batches = k`` each batch is one
+    anti-diagonal, a Latin set. Other counts (Latin-hypercube strata along s, t shuffled)
+    use ``index % batches``.
+    """
+    idx = np.arange(n)
+    k = int(round(np.sqrt(n)))
+    if k * k == n and k > 1:
+        i, j = idx % k, idx // k
+        order = ((i + j) % k) * k + j
+        return (order * batches) // n
+    return idx % batches
+
+
 def matched_weights(tw: np.ndarray, moments: np.ndarray, batches: int) -> np.ndarray:
     """Test weights of each batch, shifted so that they integrate every test function exactly.
 
     ``tw`` (e, n, m) are ``w psi_a(x_s)`` of n samples of e elements, ``moments`` (e, m) the
-    exact ``int psi_a dA``. Sample s belongs to batch ``s % batches``; each batch is scaled
-    to estimate the whole integral alone, then shifted by ``(moment - sum) / n_b``, a control
-    variate that makes ``sum_s tw'_a = int psi_a`` exactly: the constant part of the
+    exact ``int psi_a dA``. Sample s belongs to batch ``batch_index(n, batches)[s]``; each
+    batch is scaled to estimate the whole integral alone, then shifted by
+    ``(moment - sum) / n_b``, a control variate that makes ``sum_s tw'_a = int psi_a`` exactly: the constant part of the
     integrand is then integrated without noise (in a projection, the higher coefficients
     stop carrying the noise of the weights; in Galerkin transport energy is conserved,
     ``K 1 = rho G 1`` wherever every ray hits, where raw weights let a high-albedo enclosure
     amplify their noise by ``1 / (1 - rho)``). Returns (e, n, m).
     """
     e, n, m = tw.shape
-    b = np.arange(n) % batches
+    b = batch_index(n, batches)
     per = np.bincount(b, minlength=batches).astype(float)
     scale = np.where(per > 0, n / np.maximum(per, 1.0), 0.0)
     out = tw * scale[b][None, :, None]

@@ -232,7 +232,7 @@ def _sample_galerkin(engine, el, space, counts, seed, acc, lookup, scene, bar):
             x = pts.x.reshape(-1, 3)
             direct, hit_idx, tri, y = direct_and_bounce(engine, x, pts.normal.reshape(-1, 3),
                                                          paths)
-            batch = np.tile(np.arange(n) % acc.batches, rows.size)
+            batch = np.tile(bases.batch_index(n, acc.batches), rows.size)
             tid = np.repeat(t_ids, n, axis=0)
             tw = bases.matched_weights(t_vals * w[..., None], space.moments[rows], acc.batches)
             rho = np.repeat(scene.albedo[sub.patch], n, axis=0)
@@ -260,7 +260,7 @@ def _sample_collocation(engine, el, vt, space, free, counts_v, seed, acc, lookup
             paths = sample_streams(vs[verts], n).ravel()
             direct, hit_idx, tri, y = direct_and_bounce(
                 engine, np.repeat(x[verts], n, 0), np.repeat(nrm[verts], n, 0), paths)
-            batch = np.tile(np.arange(n) % acc.batches, verts.size)
+            batch = np.tile(bases.batch_index(n, acc.batches), verts.size)
             scale = _batch_scale(n, acc.batches)[batch]
             tid = np.repeat(np.searchsorted(free, verts), n)[:, None]
             tw = (scale / n)[:, None]
@@ -275,7 +275,7 @@ def _sample_collocation(engine, el, vt, space, free, counts_v, seed, acc, lookup
 
 def _batch_scale(n: int, batches: int) -> np.ndarray:
     """Weight that makes each batch alone an estimate of the whole integral: (batches,)."""
-    per = np.bincount(np.arange(n) % batches, minlength=batches).astype(float)
+    per = np.bincount(bases.batch_index(n, batches), minlength=batches).astype(float)
     return np.where(per > 0, n / np.maximum(per, 1.0), 0.0)
 
 

@@ -17,12 +17,29 @@ import numpy as np
 from . import mesh
 from .scene import QUAD, Scene
 
-#: Newton steps for the bilinear inverse; quadratic convergence makes a handful plenty.
-NEWTON_STEPS = 6
+#: Most Gauss-Newton steps for the bilinear inverse (quadratic convergence: a handful).
+NEWTON_STEPS = 8
+
+
+def _solve_tangent(xu, xv, r):
+    """Least-squares (du, dv) with ``xu du + xv dv ~ r``: rows of (k, 3) -> two (k,)."""
+    a = np.einsum("ij,ij->i", xu, xu)
+    b = np.einsum("ij,ij->i", xu, xv)
+    d = np.einsum("ij,ij->i", xv, xv)
+    ru = np.einsum("ij,ij->i", xu, r)
+    rv = np.einsum("ij,ij->i", xv, r)
+    det = a * d - b * b
+    ok = det > 0
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    return (d * ru - b * rv) * inv, (a * rv - b * ru) * inv
 
 
 def invert_patch_map(scene: Scene, patch: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Patch coordinates (u,v) of world points lying on (or next to) their patches.
+
+    Triangles: the affine map solved in one step. Quads: Gauss-Newton on
+    ``|x(u,v) - p|^2`` from the centre, each point stopping once its step is below 1e-13
+    (one step on parallelograms, a few on folded quads).
 
     Parameters
     ----------
@@ -35,31 +52,35 @@ def invert_patch_map(scene: Scene, patch: np.ndarray, p: np.ndarray) -> np.ndarr
         Clipped to the patch domain (the unit square, or the unit right triangle).
     """
     n = patch.shape[0]
-    kind = scene.kind[patch]
     c = scene.corners[patch]
-    uv = np.full((n, 2), 0.5)
-    tri = kind != QUAD
-    uv[tri] = 1.0 / 3.0
-    # Gauss-Newton on |x(u,v) - p|^2: the 2x2 normal equations of the tangent system.
-    # Triangles are affine, so their first step is exact; later steps leave them unchanged.
+    quad = scene.kind[patch] == QUAD
+    uv = np.zeros((n, 2))
+    t = np.flatnonzero(~quad)
+    if t.size:
+        ct = c[t]
+        du, dv = _solve_tangent(ct[:, 1] - ct[:, 0], ct[:, 2] - ct[:, 0], p[t] - ct[:, 0])
+        uv[t, 0], uv[t, 1] = du, dv
+    q = np.flatnonzero(quad)
+    u = np.full(q.size, 0.5)
+    v = np.full(q.size, 0.5)
+    live = np.arange(q.size)
     for _ in range(NEWTON_STEPS):
-        x, xu, xv = mesh.patch_map(kind, c, uv[:, None, :])
-        x, xu, xv = x[:, 0], xu[:, 0], xv[:, 0]
-        r = p - x
-        a = np.einsum("ij,ij->i", xu, xu)
-        b = np.einsum("ij,ij->i", xu, xv)
-        d = np.einsum("ij,ij->i", xv, xv)
-        ru = np.einsum("ij,ij->i", xu, r)
-        rv = np.einsum("ij,ij->i", xv, r)
-        det = a * d - b * b
-        with np.errstate(divide="ignore", invalid="ignore"):
-            du = np.where(det > 0, (d * ru - b * rv) / det, 0.0)
-            dv = np.where(det > 0, (a * rv - b * ru) / det, 0.0)
-        uv[:, 0] += du
-        uv[:, 1] += dv
+        if live.size == 0:
+            break
+        cq = c[q[live]]
+        uu, vv = u[live, None], v[live, None]
+        c0, c1, c2, c3 = cq[:, 0], cq[:, 1], cq[:, 2], cq[:, 3]
+        x = (1 - uu) * (1 - vv) * c0 + uu * (1 - vv) * c1 + uu * vv * c2 + (1 - uu) * vv * c3
+        xu = (1 - vv) * (c1 - c0) + vv * (c2 - c3)
+        xv = (1 - uu) * (c3 - c0) + uu * (c2 - c1)
+        du, dv = _solve_tangent(xu, xv, p[q[live]] - x)
+        u[live] += du
+        v[live] += dv
+        live = live[np.abs(du) + np.abs(dv) > 1e-13]
+    uv[q, 0], uv[q, 1] = u, v
     uv = np.clip(uv, 0.0, 1.0)
     # fold triangle points that fell just outside the hypotenuse back onto it
-    over = tri & (uv.sum(axis=1) > 1.0)
+    over = ~quad & (uv.sum(axis=1) > 1.0)
     if np.any(over):
         uv[over] /= uv[over].sum(axis=1, keepdims=True)
     return uv

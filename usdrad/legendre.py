@@ -193,14 +193,14 @@ class LegendreProjector:
         taken out of the samples and added back exactly in :meth:`finish`: without these
         control variates a lamp's or a bright wall's higher-order coefficients carry the noise
         of the sample weights times the whole radiosity."""
-        from .bases import matched_weights
+        from .bases import batch_index, matched_weights
 
         n = w.shape[1]
         vals = vals - self.scene.emission[self.el.patch[rows]][:, None, :]
         phi = values(self.scene.kind[self.el.patch[rows]] == QUAD, st, self.k)
         tw = matched_weights(phi * w[..., None], self.gram[rows, :, 0], self.batches)
         onehot = np.zeros((n, self.batches))
-        onehot[np.arange(n), np.arange(n) % self.batches] = 1.0
+        onehot[np.arange(n), batch_index(n, self.batches)] = 1.0
         self.b[rows] += np.einsum("ena,enc,nk->eakc", tw, vals, onehot)
 
     def solve(self, b: np.ndarray) -> np.ndarray:
