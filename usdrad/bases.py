@@ -125,11 +125,12 @@ def matched_weights(tw: np.ndarray, moments: np.ndarray, batches: int) -> np.nda
     ``tw`` (e, n, m) are ``w psi_a(x_s)`` of n samples of e elements, ``moments`` (e, m) the
     exact ``int psi_a dA``. Sample s belongs to batch ``batch_index(n, batches)[s]``; each
     batch is scaled to estimate the whole integral alone, then shifted by
-    ``(moment - sum) / n_b``, a control variate that makes ``sum_s tw'_a = int psi_a`` exactly: the constant part of the
-    integrand is then integrated without noise (in a projection, the higher coefficients
-    stop carrying the noise of the weights; in Galerkin transport energy is conserved,
-    ``K 1 = rho G 1`` wherever every ray hits, where raw weights let a high-albedo enclosure
-    amplify their noise by ``1 / (1 - rho)``). Returns (e, n, m).
+    ``(moment - sum) / n_b``, a control variate that makes ``sum_s tw'_a = int psi_a``
+    exactly: the constant part of the integrand is then integrated without noise (in a
+    projection, the higher coefficients stop carrying the noise of the weights; in Galerkin
+    transport energy is conserved, ``K 1 = rho G 1`` wherever every ray hits, where raw
+    weights let a high-albedo enclosure amplify their noise by ``1 / (1 - rho)``).
+    Returns (e, n, m).
     """
     e, n, m = tw.shape
     b = batch_index(n, batches)
