@@ -137,6 +137,13 @@ def test_gather_is_unbiased_in_the_furnace_with_honest_errors():
     assert r.settings["coarseLevel"] == 0 and r.settings["coarseRays"] > 0
 
 
+def test_gather_coarse_level_defaults_to_two_above_the_fine_mesh():
+    for level, coarse in ((3, 1), (1, 0)):
+        r = usdrad.bake(HOWELL, write=False, method="gather", level=level, samples=4)
+        assert r.settings["coarseLevel"] == coarse
+        assert r.settings["coarseElements"] == 6 * 4**coarse
+
+
 def test_gather_bias_against_pathtrace_is_small_on_the_cornell_box():
     ref = usdrad.bake(CORNELL, write=False, level=1, samples=2048)
     g = usdrad.bake(CORNELL, write=False, method="gather", level=1, samples=1024,

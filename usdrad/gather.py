@@ -252,7 +252,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     from .baker import estimate_field
 
     scene = engine.scene
-    fine_min = int(el.level.min(initial=0))
+    fine_min = int(el.level.min()) if len(el) else 0
     if coarse_level is None:
         coarse_level = max(0, (fine_min if level is None else int(level)) - 2)
     coarse_level = int(coarse_level)
