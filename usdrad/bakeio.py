@@ -342,7 +342,7 @@ def auto_camera(lo: np.ndarray, hi: np.ndarray, up_axis: str = "Y", vfov: float 
 
 # --------------------------------------------------------------------------- back to a Field
 
-def _plan(scene, settings: dict, level: int):
+def _plan(scene, settings: dict, level):
     """Per-patch levels and the patches that got elements, as the baker planned them."""
     baked = np.flatnonzero(np.array([p.bake for p in scene.prims], bool)[scene.prim])
     try:
@@ -389,7 +389,7 @@ def field_from_layer(layer: BakeLayer, scene):
         raise UsdradError(f"cannot read back a {', '.join(sorted(map(str, interp)))} bake as a "
                           "field (uniform and vertex only)", file=layer.path)
     interp = next(iter(interp))
-    levels, patches = _plan(scene, s, int(level))
+    levels, patches = _plan(scene, s, level if level == "auto" else int(level))
     el = mesh.uniform(scene, levels, patches)
     vt = mesh.vertices(scene, el)
     m = len(el) if interp == "uniform" else vt.n

@@ -259,7 +259,7 @@ def check_method(method: str, basis: str) -> None:
 
 
 def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace",
-         basis: str = "constant", level: int = 4, samples: int = 256, seed: int = 0,
+         basis: str = "constant", level: int | str = "auto", samples: int = 256, seed: int = 0,
          threads: int | None = None, time: float | None = None, progress: bool | None = None,
          write: bool = True, validate: bool = True, preview: bool = False,
          adaptive: bool = False, tolerance: float = 0.05, min_level: int = 1,
@@ -280,8 +280,10 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
         ``galerkin``: transport matrix by cosine rays, solved iteratively (``solver=``, ``tol=``).
     basis : str
         ``constant``, ``bilinear``, ``bilinear-nodal``, ``legendre:K`` (K = 0..3), ``haar[:EPS]``.
-    level : int
-        Uniform quadtree depth: 4**level elements per patch.
+    level : int or "auto"
+        Uniform quadtree depth, 4**level elements per patch; ``"auto"`` (default) picks each
+        patch's depth so elements are about 1/32 of the scene diagonal across
+        (:func:`auto_levels`).
     samples : int
         Samples per element (per vertex for ``bilinear-nodal``).
     seed : int
@@ -316,8 +318,9 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
     if options.get("executor") is not None and method != "pathtrace":
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {method!r}")
-    if not 0 <= level <= mesh.MAX_LEVEL:
-        raise UsdradError(f"--level must lie in 0..{mesh.MAX_LEVEL}")
+    if level != "auto" and not (isinstance(level, (int, np.integer))
+                                and 0 <= level <= mesh.MAX_LEVEL):
+        raise UsdradError(f"--level must be 'auto' or lie in 0..{mesh.MAX_LEVEL}")
     output = output or default_output(stage_path)
     if write:
         if os.path.splitext(output)[1] not in (".usda", ".usdc", ".usd"):
@@ -369,6 +372,7 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
                     level=level, samples=samples, seed=seed, timeCode=time if time is not None
                     else "default", method=method, elements=n_el,
                     vertices=sum(p.vertices.n for p in parts),
+                    elementsMaxLevel=max(int(p.elements.level.max(initial=0)) for p in parts),
                     rays=engine.tracer.rays, threads=threads, preview=bool(preview),
                     expandInstancers=bool(expand_instancers), adaptive=bool(adaptive))
     if adaptive:
@@ -397,6 +401,24 @@ def bake(stage_path: str, output: str | None = None, *, method: str = "pathtrace
                             check=check)
         result.seconds = _time.perf_counter() - t0
     return result
+
+
+#: ``--level auto`` aims at elements this fraction of the scene diagonal across.
+AUTO_ELEMENT_SIZE = 1.0 / 32.0
+AUTO_MAX_LEVEL = 6
+
+
+def auto_levels(scene: Scene) -> np.ndarray:
+    """Per-patch depth giving elements about ``AUTO_ELEMENT_SIZE`` of the scene across: (P,).
+
+    Big walls get deep trees, small faces of dense meshes stay whole (level 0), so the
+    default mesh follows the scene's scale instead of multiplying every face by 4^L.
+    """
+    side = np.sqrt(mesh.areas(scene, mesh.roots(scene)))
+    target = AUTO_ELEMENT_SIZE * scene.diagonal
+    with np.errstate(divide="ignore"):
+        lv = np.round(np.log2(np.maximum(side, 1e-300) / target))
+    return np.clip(lv, 0, AUTO_MAX_LEVEL).astype(np.int64)
 
 
 @dataclass
@@ -430,7 +452,7 @@ class BakePlan:
     tolerance: np.ndarray
 
     @classmethod
-    def build(cls, scene: Scene, *, basis: str, level: int, samples: int, adaptive: bool,
+    def build(cls, scene: Scene, *, basis: str, level: int | str, samples: int, adaptive: bool,
               min_level: int, max_level: int, tolerance: float) -> BakePlan:
         def per_prim(key, default):
             return np.array([p.settings.get(key, default) for p in scene.prims], dtype=object)
@@ -450,7 +472,8 @@ class BakePlan:
         if np.any(lo > hi):
             bad = scene.prims[int(prim[np.argmax(lo > hi)])].path
             raise UsdradError("minLevel exceeds maxLevel", file=scene.source, prim=bad)
-        return cls(np.flatnonzero(baked), bas, smp, np.clip(level, lo, hi), lo, hi, tol)
+        depth = auto_levels(scene) if level == "auto" else level
+        return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol)
 
     def bases(self) -> list[str]:
         return sorted(set(self.basis[self.patches].tolist()))

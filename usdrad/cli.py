@@ -45,8 +45,9 @@ def _bake_parser(sub):
                    help="share of the sample budget per element: the same for each (element), "
                    "proportional to area (area), or by area above a floor (area-aware). "
                    "Default: %(default)s")
-    p.add_argument("--level", type=int, default=4,
-                   help="uniform quadtree depth, 4^L elements per patch (default: %(default)s)")
+    p.add_argument("--level", type=_level, default="auto",
+                   help="uniform quadtree depth, 4^L elements per patch, or 'auto': per patch, "
+                   "elements about 1/32 of the scene diagonal across (default: %(default)s)")
     p.add_argument("--samples", type=int, default=256,
                    help="Monte Carlo samples per element (per vertex for bilinear-nodal; "
                    "default: %(default)s)")
@@ -91,6 +92,15 @@ def _bake_parser(sub):
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
     p.set_defaults(func=_cmd_bake)
+
+
+def _level(text: str):
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer, got {text!r}") from None
 
 
 def _cmd_bake(args) -> int:

@@ -675,7 +675,7 @@ def coarsened(layer, level: int):
     from .bakeio import field_from_layer
 
     el, vt, fld = field_from_layer(layer, scene)
-    fine_level = int(layer.settings["level"])
+    fine_level = int(el.level.max())
     if not 0 <= level < fine_level:
         raise UsdradError(f"--coarse-level must lie in 0..{fine_level - 1} for a level-"
                           f"{fine_level} bake", file=layer.path)
@@ -739,7 +739,8 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
         coarse, fine = from_layer(layers[0]), from_layer(layers[1])
     else:
         fine = from_layer(layers[0])
-        lv = int(layers[0].settings.get("level", 0))
+        lv = layers[0].settings.get("level", 0)
+        lv = int(layers[0].settings.get("elementsMaxLevel", 6)) if lv == "auto" else int(lv)
         coarse = coarsened(layers[0], max(lv - 2, 0) if coarse_level is None else coarse_level)
     cam = _camera(stage, camera, layers[-1].time, [fine], layers[-1].up_axis)
     return comparison(coarse, fine, cam, png, exr_path, min(width, 4096), exposure, operator,
