@@ -375,18 +375,23 @@ def gather_vs_pathtrace(q):
         return float(np.sqrt(np.sum(w * (v - rv) ** 2)) / mean_ref)
 
     rows, raw = [], []
+
+    def median_time(**kw):
+        runs = [timed_bake("cornell_box", level=2, **kw) for _ in range(3)]
+        return runs[0][0], float(np.median([t for _, t in runs]))
+
     # equal time: pathtrace at S samples, gather at the sample count that takes as long
-    pt, pt_s = timed_bake("cornell_box", level=2, samples=q["samples_eq"])
+    # (medians of three runs; the machine is shared)
+    pt, pt_s = median_time(samples=q["samples_eq"])
     rows.append(["pathtrace", "-", q["samples_eq"], f"{pt_s:.2f}", pct(err(pt), 2), "-"])
     raw.append({"method": "pathtrace", "samples": q["samples_eq"], "seconds": pt_s,
                 "rms": err(pt)})
-    for cl in (0, 1):
+    for cl in (0, 1, 2):
         n = q["samples_eq"]
-        ga, ga_s = timed_bake("cornell_box", method="gather", level=2, samples=n,
-                              coarse_level=cl)
-        n = max(4, int(round(n * pt_s / max(ga_s, 1e-9))))
-        ga, ga_s = timed_bake("cornell_box", method="gather", level=2, samples=n,
-                              coarse_level=cl, coarse_samples=n)
+        for _ in range(2):   # a fixed point of "as many samples as fit in pathtrace's time"
+            ga, ga_s = median_time(method="gather", samples=n, coarse_level=cl, coarse_samples=n)
+            n = max(4, int(round(n * pt_s / max(ga_s, 1e-9))))
+        ga, ga_s = median_time(method="gather", samples=n, coarse_level=cl, coarse_samples=n)
         # bias: many samples in both passes against the reference
         big, _ = timed_bake("cornell_box", method="gather", level=2, samples=q["ref_gather"],
                             coarse_level=cl, coarse_samples=q["ref_gather"])
@@ -411,7 +416,7 @@ def galerkin_vs_face_average(q):
     scene = usdread.read_stage(stage("howell_box"))
     exact1 = galerkin.box_solution(galerkin.box_form_factors(1, 1, 1), scene.albedo,
                                    scene.emission) @ LUMA
-    true_avg, _ = timed_bake("howell_box", level=3, samples=q["samples_howell"])
+    true_avg, _ = timed_bake("howell_box", level=3, samples=4 * q["samples_howell"])
     el = true_avg.elements
     area = mesh.areas(scene, el)
 
@@ -428,7 +433,7 @@ def galerkin_vs_face_average(q):
     names = ["wall -x", "wall +x", "floor", "ceiling (emits)", "wall -z", "wall +z"]
     for lv in (0, 1, 2, 3):
         r, sec = timed_bake("howell_box", method="galerkin", level=lv,
-                            samples=max(16, q["samples_howell"] // 4**lv * 4))
+                            samples=max(16, q["samples_howell"] * 16 // 4**lv))
         fa = face_average(r)
         diff = (fa - tv) / tv
         raw.append({"level": lv, "diff": diff.tolist(), "iterations": r.settings["iterations"],
