@@ -37,7 +37,8 @@ def _bake_parser(sub):
                    "coarse solution up; galerkin: element-to-element transport by cosine rays, "
                    "solved iteratively (bilinear-nodal: collocation). Default: %(default)s")
     p.add_argument("--coarse-level", type=int, default=None,
-                   help="gather: depth of the coarse mesh (default: two above --level)")
+                   help="gather: depth of the coarse mesh (default: per patch, two levels above "
+                   "its fine elements)")
     p.add_argument("--clamp", action="store_true",
                    help="clamp the field to non-negative values where it is evaluated (a "
                    "remedy for the overshoot of bilinear and Legendre projections)")

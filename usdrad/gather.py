@@ -226,17 +226,31 @@ def add_coarse_error(fld: project.Field, scene: Scene, el: mesh.Elements, vt: me
     return fld
 
 
+def coarse_depths(scene: Scene, el: mesh.Elements) -> np.ndarray:
+    """Default coarse depth of every patch: two above its shallowest fine element (at least
+    0); patches without fine elements (occluder-only) take the median of the others: (P,)."""
+    depth = np.full(scene.n_patches, -1, np.int64)
+    if len(el):
+        big = np.iinfo(np.int64).max
+        lo = np.full(scene.n_patches, big, np.int64)
+        np.minimum.at(lo, el.patch, el.level)
+        has = lo < big
+        depth[has] = lo[has] - 2
+        depth[~has] = int(np.median(el.level)) - 2
+    return np.maximum(depth, 0)
+
+
 def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None, level: int | None = None, coarse_level: int | None = None,
-             coarse_samples=None, coarse_basis: str | None = None,
-             clamp: bool = False) -> project.Field:
+             seed: int, bar=None, coarse_level: int | None = None, coarse_samples=None,
+             coarse_basis: str | None = None, clamp: bool = False) -> project.Field:
     """Gather onto ``basis`` over ``el`` from a coarse path-traced bake.
 
     Parameters
     ----------
     coarse_level : int, optional
-        Uniform depth of the coarse mesh (default: two levels above the fine mesh's
-        shallowest element, at least 0). Must not exceed the fine mesh's depth.
+        Uniform depth of the coarse mesh over every patch. Default: per patch, two levels
+        above the patch's shallowest fine element (at least 0). Must not exceed the fine
+        mesh's depth.
     coarse_samples : int, optional
         Samples per coarse element (default: ``samples``).
     coarse_basis : str, optional
@@ -252,18 +266,20 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     from .baker import estimate_field
 
     scene = engine.scene
-    fine_min = int(el.level.min()) if len(el) else 0
     if coarse_level is None:
-        coarse_level = max(0, (fine_min if level is None else int(level)) - 2)
-    coarse_level = int(coarse_level)
-    if coarse_level < 0 or coarse_level > int(el.level.max(initial=0)):
-        raise UsdradError(f"--coarse-level {coarse_level} must lie in 0..{int(el.level.max())} "
-                          "(not finer than the fine mesh)")
+        depth = coarse_depths(scene, el)
+        coarse_level = int(depth[0]) if np.all(depth == depth[0]) else "per patch, fine - 2"
+    else:
+        top = int(el.level.max(initial=0))
+        if not 0 <= int(coarse_level) <= top:
+            raise UsdradError(f"--coarse-level {coarse_level} must lie in 0..{top} "
+                              "(not finer than the fine mesh)")
+        coarse_level = depth = int(coarse_level)
     cbasis = coarse_basis or basis
     if cbasis.startswith("haar"):
         cbasis = "constant"
     csamples = int(np.max(samples)) if coarse_samples is None else int(coarse_samples)
-    cel = mesh.uniform(scene, coarse_level)      # every patch, occluder-only ones included
+    cel = mesh.uniform(scene, depth)      # every patch, occluder-only ones included
     cvt = mesh.vertices(scene, cel)
     rays0 = engine.tracer.rays
     coarse = estimate_field(engine, cel, cvt, cbasis, csamples, seed ^ COARSE_SALT, bar)
