@@ -318,22 +318,23 @@ def solve(g: sp.spmatrix, k: sp.spmatrix, d: np.ndarray, solver: str = "auto",
         solver = "gauss-seidel" if diag else "jacobi"
     if solver not in ("gauss-seidel", "jacobi"):
         raise UsdradError(f"unknown solver {solver!r} (auto, gauss-seidel, jacobi)")
-    a = (g - k).tocsr()
-    upper = sp.triu(a, k=1, format="csr")
-    # a triangular factorisation without pivoting or reordering is the triangle itself:
-    # each sweep is then one compiled forward substitution
-    lower = spla.splu(sp.tril(a, format="csc"), permc_spec="NATURAL", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True}) if solver == "gauss-seidel" else None
+    if solver == "gauss-seidel":
+        a = (g - k).tocsr()
+        upper = sp.triu(a, k=1, format="csr")
+        # a triangular factorisation without pivoting or reordering is the triangle itself:
+        # each sweep is then one compiled forward substitution
+        lower = spla.splu(sp.tril(a, format="csc"), permc_spec="NATURAL",
+                          diag_pivot_thresh=0.0, options={"SymmetricMode": True})
     res = np.inf
     it = 0
+    y = ginv(d + k @ x)
     while it < max_iter:
         it += 1
-        if solver == "jacobi":
-            x = ginv(d + k @ x)
-        else:
-            x = lower.solve(d - upper @ x)
+        # y = G^-1 (d + K x): the Jacobi update and, against x, the residual
+        x = y if solver == "jacobi" else lower.solve(d - upper @ x)
+        y = ginv(d + k @ x)
         ref = scale if scale is not None else float(np.max(np.abs(x), initial=0.0))
-        res = float(np.max(np.abs(ginv(d + k @ x) - x), initial=0.0))
+        res = float(np.max(np.abs(y - x), initial=0.0))
         if res <= tol * max(ref, 1e-300) or not np.isfinite(res):
             break
     if not np.isfinite(res):
