@@ -82,9 +82,12 @@ class ConstantProjector:
         return Field(mean, err, "uniform")
 
 
-def assemble_gram(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable) -> sp.csr_matrix:
-    """Global Gram matrix over all vertices (hanging ones included): (V, V) sparse."""
-    m = basis.element_mass(scene, el)
+def assemble_gram(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
+                  mass: np.ndarray | None = None) -> sp.csr_matrix:
+    """Global Gram matrix over all vertices (hanging ones included): (V, V) sparse.
+
+    ``mass`` (E, 4, 4) are the element mass matrices when already computed."""
+    m = basis.element_mass(scene, el) if mass is None else mass
     ids = vt.corner_ids
     ok = ids >= 0
     rows = np.broadcast_to(ids[:, :, None], m.shape)
@@ -100,25 +103,41 @@ class BilinearProjector:
                  batches: int = BATCHES):
         self.scene, self.el, self.vt = scene, el, vt
         self.k = batches
+        self.mass = basis.element_mass(scene, el)   # (E, 4, 4), reused by finish()
+        self.moments = self.mass.sum(axis=2)        # int N_a dA: the exact test-weight sums
         self.b = np.zeros((vt.n + 1, batches, 3))  # last row absorbs absent triangle corners
 
     def add(self, rows: np.ndarray, st: np.ndarray, w: np.ndarray, values: np.ndarray) -> None:
+        """Samples as for :meth:`ConstantProjector.add`.
+
+        Samples form ``k`` Latin batches of the stratified grid, each estimating ``b`` alone.
+        Within a batch the test weights ``w N_a`` are shifted to integrate each ``N_a`` exactly
+        (a control variate): a constant B is then projected without noise, and the spread of
+        the batch solutions measures the error of the rest.
+        """
+        from .bases import batch_index, matched_weights
+
         n = w.shape[1]
         is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
-        shp = basis.shape(is_quad, st)
+        raw = basis.shape(is_quad, st) * w[..., None]
+        moments = self.moments[rows]
+        batch = batch_index(n, self.k)
+        per = np.bincount(batch, minlength=self.k).astype(float)
+        tw = raw * np.where(per > 0, n / np.maximum(per, 1.0), 0.0)[batch][None, :, None]
+        # weights that already integrate every N_a (a quadrature rule) stay as they are
+        exact = np.all(np.abs(raw.sum(1) - moments) <= 1e-10 * np.abs(moments).max(), axis=1)
+        if not np.all(exact):
+            tw = np.where(exact[:, None, None], tw, matched_weights(raw, moments, self.k))
         onehot = np.zeros((n, self.k))
-        onehot[np.arange(n), np.arange(n) % self.k] = 1.0
-        per = np.bincount(np.arange(n) % self.k, minlength=self.k).astype(float)
-        # batch j alone estimates b with weight n / n_j
-        scale = np.where(per > 0, n / np.maximum(per, 1), 0.0)
-        be = np.einsum("ena,enc,nk->eakc", shp, values * w[..., None], onehot * scale[None])
+        onehot[np.arange(n), batch] = 1.0
+        be = np.einsum("ena,enc,nk->eakc", tw, values, onehot)
         ids = self.vt.corner_ids[rows]
         ids = np.where(ids >= 0, ids, self.vt.n)
         np.add.at(self.b, ids.reshape(-1), be.reshape(-1, self.k, 3))
 
     def finish(self) -> Field:
         c = self.vt.constraint_matrix()
-        g = assemble_gram(self.scene, self.el, self.vt)
+        g = assemble_gram(self.scene, self.el, self.vt, self.mass)
         gc = (c.T @ g @ c).tocsc()
         rhs = c.T @ self.b[:-1].reshape(self.vt.n, -1)
         lu = spla.splu(gc)
