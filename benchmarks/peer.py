@@ -1,6 +1,6 @@
 """usdrad against a general-purpose path tracer (Mitsuba 3) on the same per-element quantity.
 
-    python benchmarks/peer.py [--level 2] [--samples 16 64 256 1024] [--ref-samples 131072]
+    python benchmarks/peer.py [--level 2] [--samples 16 64 ... 32768] [--ref-samples 262144]
         [--threads 2] [--variant llvm_ad_rgb] [--repeats 3]
 
 Both see identical patches: the Mitsuba scene is built from usdrad's own reading of the stage
@@ -18,9 +18,9 @@ luminance error of element means (elements darker than 1 % of the mean are left 
 over repeats; ``rms`` subtracts the reference's own variance (its standard errors are known).
 Times are warm (scene built, kernels compiled, medians over repeats): usdrad's estimation on
 a prepared Engine, Mitsuba's point generation + ray set-up + ``integrator.sample`` +
-``dr.eval`` + reduction. The time to 1 % comes from a least-squares line through
-log(time), log(rms) per method. Cold times (fresh process, imports and scene set-up
-included) are measured with ``--cold``.
+``dr.eval`` + reduction. The time to 1 % is read off the log(time)-log(rms) line between
+the two measured points around it (extrapolated from the last three when none bracket it).
+Cold times (fresh process, imports and scene set-up included) are measured with ``--cold``.
 """
 
 from __future__ import annotations
@@ -151,11 +151,21 @@ def rel_errors(values, ref, ref_err):
     return e2, n2, int(np.sum(~lit))
 
 
-def time_to(target: float, times, errs) -> tuple[float, float]:
-    """Time at ``target`` RMS on the least-squares log-log line, and its slope."""
-    lt, le = np.log(times), np.log(errs)
-    b, a = np.polyfit(lt, le, 1)
-    return float(np.exp((np.log(target) - a) / b)), float(b)
+def time_to(target: float, times, errs) -> tuple[float, float, str]:
+    """Time at ``target`` RMS on the log-log line: between the two measured points that
+    bracket it, else extrapolated from the line through the last three. Returns the time,
+    the slope of log error against log time there, and how it was found."""
+    lt, le = np.log(np.asarray(times)), np.log(np.asarray(errs))
+    k = np.flatnonzero((le[:-1] >= np.log(target)) & (le[1:] <= np.log(target)))
+    if k.size:
+        i = int(k[0])
+        b = (le[i + 1] - le[i]) / (lt[i + 1] - lt[i])
+        how = "interpolated"
+        a = le[i] - b * lt[i]
+    else:
+        b, a = np.polyfit(lt[-3:], le[-3:], 1)
+        how = "extrapolated"
+    return float(np.exp((np.log(target) - a) / b)), float(b), how
 
 
 def cold(args) -> int:
@@ -182,8 +192,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stage", default=STAGE)
     ap.add_argument("--level", type=int, default=2)
-    ap.add_argument("--samples", type=int, nargs="+", default=[16, 64, 256, 1024])
-    ap.add_argument("--ref-samples", type=int, default=1 << 17)
+    ap.add_argument("--samples", type=int, nargs="+",
+                    default=[16, 64, 256, 1024, 4096, 16384, 32768])
+    ap.add_argument("--ref-samples", type=int, default=1 << 18)
     ap.add_argument("--check-elements", type=int, default=24)
     ap.add_argument("--check-samples", type=int, default=1 << 16)
     ap.add_argument("--threads", type=int, default=2)
@@ -262,11 +273,11 @@ def main(argv=None) -> int:
     tu, tm = fits["usdrad"][0], fits["mitsuba"][0]
     print("\nerror at equal samples, Mitsuba / usdrad: "
           + ", ".join(f"{rm[3] / ru[3]:.2f}" for ru, rm in zip(rows["usdrad"], rows["mitsuba"])))
-    print(f"\ntime to {100 * args.target:g} % RMS (log-log fit): usdrad {tu:.3f} s "
-          f"(slope {fits['usdrad'][1]:.2f}), Mitsuba {tm:.3f} s (slope {fits['mitsuba'][1]:.2f}); "
-          f"Mitsuba / usdrad = {tm / tu:.2f}")
+    print(f"\ntime to {100 * args.target:g} % RMS (log-log): usdrad {tu:.3f} s "
+          f"({fits['usdrad'][2]}, slope {fits['usdrad'][1]:.2f}), Mitsuba {tm:.3f} s "
+          f"({fits['mitsuba'][2]}, slope {fits['mitsuba'][1]:.2f}); Mitsuba / usdrad = {tm / tu:.2f}")
 
-    n0 = args.samples[min(2, len(args.samples) - 1)]
+    n0 = args.samples[min(3, len(args.samples) - 1)]
     colds = {}
     for name in ("usdrad", "mitsuba"):
         t0 = time.perf_counter()

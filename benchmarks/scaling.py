@@ -138,7 +138,7 @@ def mib(b: float) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--levels", type=int, nargs="+", default=[2, 3, 4, 5, 6, 7])
+    ap.add_argument("--levels", type=int, nargs="*", default=[2, 3, 4, 5, 6, 7])
     ap.add_argument("--samples", type=int, default=16)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3)
@@ -158,30 +158,8 @@ def main(argv=None) -> int:
     print(f"# Scaling ({args.threads} threads, {args.samples} samples per element, medians of "
           f"{args.repeats} fresh processes; load average {os.getloadavg()[0]:.2f} on "
           f"{os.cpu_count()} cores)\n")
-    print("## Elements (Cornell box, uniform levels)\n")
-    print("| level | elements | rays | wall s | read s | estimate s | write s | estimate µs / "
-          "element | peak MiB | baseline MiB |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    rows = []
-    for lv in args.levels:
-        r = median_runs(dict(stage=CORNELL, level=lv, samples=args.samples,
-                             threads=args.threads), args.repeats)
-        rows.append(r)
-        print(f"| {lv} | {r['elements']:,} | {r['rays']:,} | {r['wall']:.2f} | {r['read']:.2f} | "
-              f"{r['estimate']:.2f} | {r['write']:.2f} | "
-              f"{1e6 * r['estimate'] / r['elements']:.1f} | {mib(r['peak'])} | {mib(r['base'])} |")
-        sys.stdout.flush()
-    e = np.array([r["elements"] for r in rows], float)
-    big = e >= np.sort(e)[-3] if len(e) >= 3 else np.ones_like(e, bool)
-    for key in ("estimate", "wall"):
-        t = np.array([r[key] for r in rows])
-        slope = np.polyfit(np.log(e[big]), np.log(t[big]), 1)[0]
-        print(f"\n{key} time ~ elements^{slope:.3f} over the {int(big.sum())} largest levels "
-              f"(1 = linear); per element, largest / smallest of them: "
-              f"{(t[big][-1] / e[big][-1]) / (t[big][0] / e[big][0]):.2f}")
-    peak = np.array([r["peak"] for r in rows], float)
-    bpe = np.polyfit(e[big], peak[big], 1)[0]
-    print(f"\npeak memory slope: {bpe:.0f} bytes per element (at {args.samples} samples per "
-          "element; the baker's chunking bounds per-sample buffers)")
+    if args.levels:
+        element_section(args)
 
     if args.triangles:
         print(f"\n## Triangles (Cornell box at level {args.tri_level} plus an unbaked sphere)\n")
@@ -211,6 +189,34 @@ def main(argv=None) -> int:
         dask_section(args)
     print(f"\nload average at end {os.getloadavg()[0]:.2f}")
     return 0
+
+
+def element_section(args) -> None:
+    print("## Elements (Cornell box, uniform levels)\n")
+    print("| level | elements | rays | wall s | read s | estimate s | write s | estimate µs / "
+          "element | peak MiB | baseline MiB |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    rows = []
+    for lv in args.levels:
+        r = median_runs(dict(stage=CORNELL, level=lv, samples=args.samples,
+                             threads=args.threads), args.repeats)
+        rows.append(r)
+        print(f"| {lv} | {r['elements']:,} | {r['rays']:,} | {r['wall']:.2f} | {r['read']:.2f} | "
+              f"{r['estimate']:.2f} | {r['write']:.2f} | "
+              f"{1e6 * r['estimate'] / r['elements']:.1f} | {mib(r['peak'])} | {mib(r['base'])} |")
+        sys.stdout.flush()
+    e = np.array([r["elements"] for r in rows], float)
+    big = e >= np.sort(e)[-3] if len(e) >= 3 else np.ones_like(e, bool)
+    for key in ("estimate", "wall"):
+        t = np.array([r[key] for r in rows])
+        slope = np.polyfit(np.log(e[big]), np.log(t[big]), 1)[0]
+        print(f"\n{key} time ~ elements^{slope:.3f} over the {int(big.sum())} largest levels "
+              f"(1 = linear); per element, largest / smallest of them: "
+              f"{(t[big][-1] / e[big][-1]) / (t[big][0] / e[big][0]):.2f}")
+    peak = np.array([r["peak"] for r in rows], float)
+    bpe = np.polyfit(e[big], peak[big], 1)[0]
+    print(f"\npeak memory slope: {bpe:.0f} bytes per element (at {args.samples} samples per "
+          "element; the baker's chunking bounds per-sample buffers)")
+
 
 
 def dask_section(args) -> None:

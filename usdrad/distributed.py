@@ -37,6 +37,7 @@ CACHE_SIZE = 2
 _cache: collections.OrderedDict = collections.OrderedDict()
 _cache_lock = threading.Lock()
 _builds = [0]   # engines this process has built (a check that the cache works)
+_tuned = [False]
 
 
 def _import_distributed():
@@ -78,6 +79,29 @@ class _Cached:
         self.lock = threading.Lock()
 
 
+def _tune_malloc() -> bool:
+    """Undo what Dask's ``MALLOC_TRIM_THRESHOLD_`` does to numpy-heavy work, once per process.
+
+    Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536``; any such variable turns
+    off glibc's dynamic mmap threshold, so every temporary array above 128 KiB is a fresh
+    mmap (page faults on every touch): a chunk then takes about twice the CPU time (measured
+    on the Cornell box). Raising the mmap and trim thresholds in the worker restores heap
+    reuse. Returns whether it changed anything (only on glibc, only when the variable is set).
+    """
+    if not os.environ.get("MALLOC_TRIM_THRESHOLD_") or _tuned[0]:
+        return False
+    _tuned[0] = True
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        ok = libc.mallopt(m_mmap_threshold, 32 << 20) == 1   # glibc's maximum
+        return bool(libc.mallopt(m_trim_threshold, 256 << 20) == 1 and ok)
+    except (OSError, AttributeError):
+        return False
+
+
 def _worker_threads() -> int:
     try:
         from distributed import get_worker
@@ -99,6 +123,7 @@ def worker_engine(recipe: StageRecipe) -> _Cached:
         from .estimate import Engine
         from .usdread import read_stage
 
+        _tune_malloc()
         if not os.path.exists(recipe.stage):
             raise UsdradError("stage not found on this worker (workers need a shared file "
                               "system)", file=recipe.stage)
@@ -112,7 +137,8 @@ def worker_engine(recipe: StageRecipe) -> _Cached:
         _cache[recipe] = hit
         while len(_cache) > CACHE_SIZE:
             _, old = _cache.popitem(last=False)
-            old.engine.close()
+            with old.lock:   # not while a chunk still traces on it
+                old.engine.close()
         return hit
 
 
@@ -240,7 +266,7 @@ def cluster(scheduler: str | None = None, workers: int | None = None,
     if workers < 1:
         raise UsdradError("--workers must be at least 1")
     with distributed.LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker,
-                                  processes=True, host="127.0.0.1", dashboard_address=None,
+                                  processes=True, host="127.0.0.1", dashboard_address=":0",
                                   silence_logs=40) as lc, distributed.Client(lc) as client:
         yield client
 
