@@ -170,3 +170,21 @@ def test_cli_user_errors_are_one_line_exit_2(tmp_path, case):
     assert "Traceback" not in out.stderr
     assert sha(src) == before
     assert not list(tmp_path.glob("*.radiosity.usda"))
+
+
+def test_auto_level_follows_patch_size(tmp_path):
+    from usdrad import usdread
+    from usdrad.baker import auto_levels
+
+    path = write_stage(tmp_path / "a.usda", [
+        dict(name="floor", faces=[square(0, 0, 0, 4.0)], albedo=(.5, .5, .5)),
+        dict(name="pebble", faces=[square(1, 0.01, 1, 0.01)], albedo=(.5, .5, .5)),
+        dict(name="lamp", faces=[square(0, 2, 0, 0.5, flip=True)], albedo=(0, 0, 0),
+             emission=(1, 1, 1))])
+    s = usdread.read_stage(path)
+    lv = dict(zip([p.path for p in s.prims], auto_levels(s)[s.prim].tolist()))
+    # diagonal 6, elements about 6/32 across: the 4 m floor splits 2^4 ways, the 1 cm pebble
+    # stays whole, the 0.5 m lamp in between
+    assert lv["/World/floor"] == 4 and lv["/World/pebble"] == 0 and 0 < lv["/World/lamp"] < 4
+    r = usdrad.bake(path, write=False, samples=4, progress=False)
+    assert len(r.elements) == sum(4 ** v for v in auto_levels(s).tolist())
