@@ -68,14 +68,9 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     direct = np.zeros((n, 3))
     ls = em.sample(pos, normal, uniform(stream, _D_LIGHT), uniform(stream, _D_LIGHT + 1),
                    uniform(stream, _D_LIGHT + 2))
-    if hasattr(ls, "rows"):          # compact samples: only those that need a shadow ray
+    if ls.rows.size:                 # compact samples: only those that need a shadow ray
         lit = ~tracer.occluded(pos[ls.rows], ls.direction, ls.dist)
         np.add.at(direct, ls.rows[lit], ls.weight[lit])
-    else:
-        v = np.flatnonzero(ls.valid)
-        if v.size:
-            vis = v[~tracer.occluded(pos[v], ls.direction[v], ls.dist[v])]
-            direct[vis] += ls.weight[vis]
     d, cos_x = cosine_hemisphere(normal, uniform(stream, _D_BOUNCE),
                                  uniform(stream, _D_BOUNCE + 1))
     tri, t = tracer.intersect(pos, d)
@@ -83,6 +78,8 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     th = np.where(hit, tri, 0)
     cos_y = -np.einsum("ij,ij->i", tracer.normal[th], d)
     front = np.flatnonzero(hit & (cos_y > 0))
+    if np.any(em.env > 0):           # a dome light: escaping rays see its radiance
+        direct[~hit] += np.pi * em.env
     if em.tri.size and front.size:
         e_hit = scene.emission[tracer.patch[tri[front]]]
         glow = e_hit.max(axis=1) > 0
