@@ -7,29 +7,16 @@ import os
 import numpy as np
 import pytest
 from conftest import STAGES
+from helpers import patch_scene
 
 import usdrad
 from usdrad import bases, haar, legendre, mesh
 from usdrad.errors import UsdradError
-from usdrad.scene import QUAD, TRI, PrimInfo, Scene
+from usdrad.scene import QUAD, TRI
 
 HOWELL = os.path.join(STAGES, "howell_box.usda")
 SHADOW = os.path.join(STAGES, "shadow_edge.usda")
 INSTANCED = os.path.join(STAGES, "instanced.usda")
-
-
-def _scene(patches):
-    kind = np.array([k for k, _ in patches], np.int8)
-    c = np.array([np.vstack([np.asarray(cc, float), np.asarray(cc, float)[2:3]])
-                  if k == TRI else np.asarray(cc, float) for k, cc in patches])
-    n = len(patches)
-    pts = np.arange(4 * n).reshape(n, 4)
-    pts[kind == TRI, 3] = -1
-    return Scene(kind=kind, corners=c, corners_local=c, sign=np.ones(n),
-                 albedo=np.full((n, 3), 0.5), emission=np.zeros((n, 3)),
-                 prim=np.arange(n, dtype=np.int32), face=np.arange(n, dtype=np.int32),
-                 points=pts, fvert=pts.copy(), group=np.arange(n, dtype=np.int64),
-                 prims=[PrimInfo(f"/World/p{i}", 1) for i in range(n)])
 
 
 PARALLELOGRAM = [(0, 0, 0), (2, 0, 0), (2.5, 1, 0), (0.5, 1, 0)]
@@ -59,7 +46,7 @@ def test_square_gram_schmidt_gives_tensor_legendre():
 
 
 def test_affine_gram_is_area_times_identity_and_trapezoid_is_not():
-    scene = _scene([(QUAD, PARALLELOGRAM), (QUAD, TRAPEZOID), (TRI, TRIANGLE)])
+    scene = patch_scene([(QUAD, PARALLELOGRAM), (QUAD, TRAPEZOID), (TRI, TRIANGLE)])
     el = mesh.uniform(scene, 0)
     g, affine = legendre.element_gram(scene, el, 2)
     area = mesh.areas(scene, el)
@@ -71,7 +58,7 @@ def test_affine_gram_is_area_times_identity_and_trapezoid_is_not():
 
 @pytest.mark.parametrize("k", [1, 2, 3])
 def test_projection_reproduces_polynomials_on_any_element(k):
-    scene = _scene([(QUAD, PARALLELOGRAM), (QUAD, TRAPEZOID), (TRI, TRIANGLE)])
+    scene = patch_scene([(QUAD, PARALLELOGRAM), (QUAD, TRAPEZOID), (TRI, TRIANGLE)])
     el = mesh.uniform(scene, 1)
     vt = mesh.vertices(scene, el)
     # one batch: the exact quadrature below is exact only as a whole, not in batches
@@ -94,7 +81,7 @@ def test_projection_reproduces_polynomials_on_any_element(k):
 
 
 def test_zero_area_element_is_refused_naming_the_patch():
-    scene = _scene([(QUAD, PARALLELOGRAM), (QUAD, [(0, 0, 0), (1, 0, 0), (2, 0, 0), (3, 0, 0)])])
+    scene = patch_scene([(QUAD, PARALLELOGRAM), (QUAD, [(0, 0, 0), (1, 0, 0), (2, 0, 0), (3, 0, 0)])])
     el = mesh.uniform(scene, 0)
     with pytest.raises(UsdradError, match="patch 1") as exc:
         legendre.LegendreProjector(scene, el, mesh.vertices(scene, el), 1)
@@ -121,7 +108,7 @@ def test_parse_names():
 # ----------------------------------------------------------------- haar
 
 def _mixed_tree():
-    scene = _scene([(QUAD, PARALLELOGRAM), (TRI, TRIANGLE)])
+    scene = patch_scene([(QUAD, PARALLELOGRAM), (TRI, TRIANGLE)])
     el = mesh.uniform(scene, 2)
     el = mesh.refine(scene, el, (el.code % 3) == 0)
     rng = np.random.default_rng(4)

@@ -7,6 +7,7 @@ import os
 import numpy as np
 import pytest
 from conftest import STAGES
+from helpers import patch_scene
 
 import usdrad
 from usdrad import galerkin, mesh, usdread
@@ -15,30 +16,15 @@ from usdrad.errors import UsdradError
 from usdrad.estimate import Engine
 from usdrad.hitlookup import HitLookup, LeafLookup, invert_patch_map
 from usdrad.lights import LUMA
-from usdrad.scene import QUAD, TRI, PrimInfo, Scene
+from usdrad.scene import QUAD, TRI
 
 HOWELL = os.path.join(STAGES, "howell_box.usda")
 FURNACE = os.path.join(STAGES, "furnace.usda")
 CORNELL = os.path.join(STAGES, "cornell_box.usda")
 
 
-def _scene(patches):
-    """A scene of (kind, corners) patches, each its own prim."""
-    kind = np.array([k for k, _ in patches], np.int8)
-    c = np.array([np.vstack([np.asarray(cc, float), np.asarray(cc, float)[2:3]])
-                  if k == TRI else np.asarray(cc, float) for k, cc in patches])
-    n = len(patches)
-    pts = np.arange(4 * n).reshape(n, 4)
-    pts[kind == TRI, 3] = -1
-    return Scene(kind=kind, corners=c, corners_local=c, sign=np.ones(n),
-                 albedo=np.full((n, 3), 0.5), emission=np.zeros((n, 3)),
-                 prim=np.arange(n, dtype=np.int32), face=np.zeros(n, np.int32), points=pts,
-                 fvert=pts.copy(), group=np.arange(n, dtype=np.int64),
-                 prims=[PrimInfo(f"/p{i}", 1) for i in range(n)])
-
-
 def test_hit_lookup_inverts_patch_map_and_finds_the_leaf():
-    scene = _scene([
+    scene = patch_scene([
         (QUAD, [(0, 0, 0), (2, 0, 0), (2.5, 1.5, 0.8), (-0.3, 1, 0)]),   # non-planar quad
         (QUAD, [(0, 0, 3), (1, 0, 3), (1, 1, 3), (0, 1, 3)]),
         (TRI, [(5, 0, 0), (6, 0.2, 0), (5.3, 1, 0.4)]),
