@@ -1,7 +1,7 @@
 """usdrad against a general-purpose path tracer (Mitsuba 3) on the same per-element quantity.
 
     python benchmarks/peer.py [--level 2] [--samples 16 64 ... 32768] [--ref-samples 262144]
-        [--threads 2] [--variant llvm_ad_rgb] [--repeats 3]
+        [--threads 2] [--variant llvm_ad_rgb] [--repeats 5]
 
 Both see identical patches: the Mitsuba scene is built from usdrad's own reading of the stage
 (``read_stage`` -> the tracer's triangles, wound so the geometric normal is usdrad's front
@@ -18,9 +18,10 @@ luminance error of element means (elements darker than 1 % of the mean are left 
 over repeats; ``rms`` subtracts the reference's own variance (its standard errors are known).
 Times are warm (scene built, kernels compiled, medians over repeats): usdrad's estimation on
 a prepared Engine, Mitsuba's point generation + ray set-up + ``integrator.sample`` +
-``dr.eval`` + reduction. The time to 1 % is read off the log(time)-log(rms) line between
-the two measured points around it (extrapolated from the last three when none bracket it).
-Cold times (fresh process, imports and scene set-up included) are measured with ``--cold``.
+``dr.eval`` + reduction, less the JIT compilation DrJit reports in its kernel history. The
+time to 1 % is read off the log(time)-log(rms) line between the two measured points around
+it (extrapolated from the last three when none bracket it). Cold times (fresh process,
+imports, scene set-up and compilation included) are measured with ``--cold``.
 """
 
 from __future__ import annotations
@@ -76,7 +77,18 @@ def mitsuba_import(variant: str, threads: int):
 
     mi.set_variant(variant)
     dr.set_thread_count(threads)
+    if variant.startswith(("llvm", "cuda")):
+        dr.set_flag(dr.JitFlag.KernelHistory, True)   # to tell compilation from tracing
     return mi, dr
+
+
+def jit_compile_seconds(dr) -> float:
+    """Seconds DrJit spent compiling kernels since the last call (and clears the history)."""
+    try:
+        h = dr.kernel_history()
+    except (AttributeError, RuntimeError):
+        return 0.0
+    return sum(k.get("codegen_time", 0.0) + k.get("backend_time", 0.0) for k in h) / 1000.0
 
 
 def mitsuba_scene(mi, scene, tracer, tmp: str):
@@ -117,27 +129,46 @@ def element_points(scene, el, n: int, seed: int):
     return pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3), w
 
 
-def mitsuba_run(mi, dr, ms, scene, el, eps: float, n: int, seed: int, max_paths: int = 1 << 21,
-                integrator=None):
-    """Element means (E, 3) and standard errors from n Mitsuba paths per element, seconds."""
+def mitsuba_run(mi, dr, ms, scene, el, eps: float, n: int, seed: int, max_paths: int = 1 << 20,
+                integrator=None, parts=None):
+    """Element means (E, 3) and standard errors from n Mitsuba paths per element, seconds.
+
+    Wavefronts of at most ``max_paths`` paths, their points generated block by block (the
+    same points as all at once: they depend on the element and sample alone). ``parts``
+    (a dict) gets the seconds of point generation, of Mitsuba itself and of JIT compilation;
+    the seconds returned leave compilation out (warm: DrJit recompiles now and then when the
+    wavefront size changes, even for a size it has run before)."""
+    jit_compile_seconds(dr)
     t0 = time.perf_counter()
-    x, nrm, w = element_points(scene, el, n, seed)
     integ = integrator or ms.integrator()
     per = max(1, max_paths // n)
-    vals = np.empty((len(el), n, 3))
-    for lo in range(0, len(el), per):   # bounded wavefronts
-        s = slice(lo * n, min(len(el), lo + per) * n)
-        o = x[s] + eps * nrm[s]
-        d = -nrm[s]
+    mean, se = np.empty((len(el), 3)), np.empty((len(el), 3))
+    t_pts = 0.0
+    for lo in range(0, len(el), per):
+        tp = time.perf_counter()
+        blk = el.take(np.arange(lo, min(len(el), lo + per)))
+        x, nrm, w = element_points(scene, blk, n, seed)
+        o = x + eps * nrm
+        d = -nrm
+        t_pts += time.perf_counter() - tp
         ray = mi.Ray3f(mi.Point3f(o[:, 0], o[:, 1], o[:, 2]), mi.Vector3f(d[:, 0], d[:, 1], d[:, 2]))
         sampler = mi.load_dict({"type": "independent"})
         sampler.seed(dr.opaque(mi.UInt32, (seed * 7919 + lo) & 0x7FFFFFFF), o.shape[0])
         spec, _valid, _ = integ.sample(ms, sampler, ray)
         dr.eval(spec)   # one kernel launch, not one per channel
-        vals[lo:lo + per] = np.pi * np.array(spec).T.reshape(-1, n, 3)
-    mean = np.einsum("en,enc->ec", w, vals)
-    var = np.einsum("en,enc->ec", w, (vals - mean[:, None]) ** 2) * n / max(n - 1, 1)
-    return mean, np.sqrt(var / n), time.perf_counter() - t0
+        vals = np.pi * np.array(spec).T.reshape(-1, n, 3)
+        tp = time.perf_counter()
+        m = np.einsum("en,enc->ec", w, vals)
+        var = np.einsum("en,enc->ec", w, (vals - m[:, None]) ** 2) * n / max(n - 1, 1)
+        mean[lo:lo + per], se[lo:lo + per] = m, np.sqrt(var / n)
+        t_pts += time.perf_counter() - tp
+    total = time.perf_counter() - t0
+    jit = jit_compile_seconds(dr)
+    if parts is not None:
+        parts["points"] = parts.get("points", 0.0) + t_pts
+        parts["mitsuba"] = parts.get("mitsuba", 0.0) + total - t_pts - jit
+        parts["compile"] = parts.get("compile", 0.0) + jit
+    return mean, se, total - jit
 
 
 # ------------------------------------------------------------------------------- analysis
@@ -182,7 +213,10 @@ def cold(args) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             ms = mitsuba_scene(mi, scene, engine.tracer, tmp)
         out["mitsuba_import_scene"] = time.perf_counter() - t1
-        out["run"] = mitsuba_run(mi, dr, ms, scene, el, engine.tracer.offset, args.samples[0], 5)[2]
+        parts = {}
+        t = mitsuba_run(mi, dr, ms, scene, el, engine.tracer.offset, args.samples[0], 5,
+                        parts=parts)[2]
+        out["run"], out["compile"] = t + parts["compile"], parts["compile"]
     out["total_in_process"] = time.perf_counter() - t0
     print(json.dumps(out))
     return 0
@@ -199,7 +233,7 @@ def main(argv=None) -> int:
     ap.add_argument("--check-samples", type=int, default=1 << 16)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--variant", default="llvm_ad_rgb")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5, help="(halved above 8192 samples)")
     ap.add_argument("--target", type=float, default=0.01)
     ap.add_argument("--cold", choices=["usdrad", "mitsuba"], help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -248,34 +282,48 @@ def main(argv=None) -> int:
         usdrad_run(engine, el.take(np.arange(min(len(el), 8))), n, 1)
         mitsuba_run(mi, dr, ms, scene, el, eps, n, 1)   # compile this wavefront size
         for name in rows:
-            ts, e2s = [], []
-            for rep in range(args.repeats):
+            ts, e2s, inner = [], [], []
+            for rep in range(args.repeats if n < 8192 else max(1, args.repeats // 2)):
                 seed = 1000 * n + rep + 2
                 if name == "usdrad":
                     v, _, t = usdrad_run(engine, el, n, seed)
+                    inner.append(t)
                 else:
-                    v, _, t = mitsuba_run(mi, dr, ms, scene, el, eps, n, seed)
+                    parts = {}
+                    v, _, t = mitsuba_run(mi, dr, ms, scene, el, eps, n, seed, parts=parts)
+                    inner.append(parts["mitsuba"])
                 e2, n2, _ = rel_errors(v, ref, ref_err)
                 ts.append(t)
                 e2s.append(e2)
             e2 = float(np.mean(e2s))
-            rows[name].append((n, float(np.median(ts)), np.sqrt(e2), np.sqrt(max(e2 - n2, 1e-30))))
+            rows[name].append((n, float(np.median(ts)), np.sqrt(e2), np.sqrt(max(e2 - n2, 1e-30)),
+                               float(np.median(inner))))
         sys.stdout.flush()
-    print("| samples / element | usdrad s | usdrad rms (raw) | Mitsuba s | Mitsuba rms (raw) "
-          "| time ratio M/u |\n|---:|---:|---:|---:|---:|---:|")
-    for (n, tu, ru, cu), (_, tm, rm, cm) in zip(rows["usdrad"], rows["mitsuba"]):
-        print(f"| {n} | {tu:.3f} | {100 * cu:.2f} % ({100 * ru:.2f}) | {tm:.3f} | "
+    print("| samples / element | usdrad s | usdrad rms (raw) | Mitsuba s (of which in Mitsuba) "
+          "| Mitsuba rms (raw) | time ratio M/u |\n|---:|---:|---:|---:|---:|---:|")
+    for (n, tu, ru, cu, _), (_, tm, rm, cm, im) in zip(rows["usdrad"], rows["mitsuba"]):
+        print(f"| {n} | {tu:.3f} | {100 * cu:.2f} % ({100 * ru:.2f}) | {tm:.3f} ({im:.3f}) | "
               f"{100 * cm:.2f} % ({100 * rm:.2f}) | {tm / tu:.2f} |")
-    fits = {}
+    fits, model = {}, {}
     for name, r in rows.items():
         a = np.array(r)
         fits[name] = time_to(args.target, a[:, 1], a[:, 3])
+        # the same from two stable fits: rms = c / sqrt(n) over all counts, and the time per
+        # sample of the two largest counts
+        c = float(np.exp(np.mean(np.log(a[:, 3]) + 0.5 * np.log(a[:, 0]))))
+        n_t = (c / args.target) ** 2
+        model[name] = (n_t, n_t * float(np.mean(a[-2:, 1] / a[-2:, 0])), c)
     tu, tm = fits["usdrad"][0], fits["mitsuba"][0]
     print("\nerror at equal samples, Mitsuba / usdrad: "
           + ", ".join(f"{rm[3] / ru[3]:.2f}" for ru, rm in zip(rows["usdrad"], rows["mitsuba"])))
     print(f"\ntime to {100 * args.target:g} % RMS (log-log): usdrad {tu:.3f} s "
           f"({fits['usdrad'][2]}, slope {fits['usdrad'][1]:.2f}), Mitsuba {tm:.3f} s "
           f"({fits['mitsuba'][2]}, slope {fits['mitsuba'][1]:.2f}); Mitsuba / usdrad = {tm / tu:.2f}")
+    mu, mm = model["usdrad"], model["mitsuba"]
+    print(f"\nfrom rms = c / sqrt(n) (c: usdrad {mu[2]:.2f}, Mitsuba {mm[2]:.2f}) and the time per "
+          f"sample at the two largest counts: {100 * args.target:g} % needs {mu[0]:.0f} vs "
+          f"{mm[0]:.0f} samples per element, {mu[1]:.2f} s vs {mm[1]:.2f} s; Mitsuba / usdrad = "
+          f"{mm[1] / mu[1]:.2f}")
 
     n0 = args.samples[min(3, len(args.samples) - 1)]
     colds = {}
