@@ -9,7 +9,6 @@ element count, interpolation, radiosity range and relative standard error statis
 
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass, field
 
@@ -74,21 +73,15 @@ class BakeInfo:
         return sum(p.elements for p in self.prims)
 
 
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def source_state(source: str | None, stored_hash: str | None) -> str:
     """Whether the source still has the bytes it had at bake time."""
     if not source or not os.path.isfile(source):
         return "missing"
     if not stored_hash:
         return "unknown"
-    return "unchanged" if _sha256(source) == stored_hash else "changed"
+    from .baker import file_hash
+
+    return "unchanged" if file_hash(source) == stored_hash else "changed"
 
 
 def _stats(path: str, values: np.ndarray, stderr: np.ndarray | None, interpolation: str,
