@@ -178,17 +178,28 @@ def patch_map(kind: np.ndarray, corners: np.ndarray, uv: np.ndarray):
     -------
     x, xu, xv : (E, q, 3) float64
     """
+    quad = kind == QUAD
+    if np.all(quad) or not np.any(quad):  # one kind (the usual case): evaluate it alone
+        return _patch_map_kind(bool(quad.all()) if quad.size else True, corners, uv)
+    out = [np.empty(uv.shape[:-1] + (3,)) for _ in range(3)]
+    for mask, is_quad in ((quad, True), (~quad, False)):
+        for o, part in zip(out, _patch_map_kind(is_quad, corners[mask], uv[mask])):
+            o[mask] = part
+    return tuple(out)
+
+
+def _patch_map_kind(is_quad: bool, corners: np.ndarray, uv: np.ndarray):
     u = uv[..., 0:1]
     v = uv[..., 1:2]
     c0, c1, c2, c3 = (corners[:, None, i] for i in range(4))
-    quad = (kind == QUAD)[:, None, None]
-    xq = (1 - u) * (1 - v) * c0 + u * (1 - v) * c1 + u * v * c2 + (1 - u) * v * c3
-    xuq = (1 - v) * (c1 - c0) + v * (c2 - c3)
-    xvq = (1 - u) * (c3 - c0) + u * (c2 - c1)
-    xt = c0 + u * (c1 - c0) + v * (c2 - c0)
-    x = np.where(quad, xq, xt)
-    xu = np.where(quad, xuq, np.broadcast_to(c1 - c0, xuq.shape))
-    xv = np.where(quad, xvq, np.broadcast_to(c2 - c0, xvq.shape))
+    if not is_quad:
+        e1, e2 = c1 - c0, c2 - c0
+        shape = np.broadcast_shapes(u.shape[:-1] + (3,), e1.shape)
+        return c0 + u * e1 + v * e2, np.broadcast_to(e1, shape), np.broadcast_to(e2, shape)
+    d10, d32 = c1 - c0, c2 - c3
+    x = c0 + u * d10 + v * ((c3 - c0) + u * (d32 - d10))
+    xu = d10 + v * (d32 - d10)
+    xv = (c3 - c0) + u * (d32 - d10)
     return x, xu, xv
 
 
