@@ -5,7 +5,7 @@
 
 Every point is a fresh subprocess (``--child``) running ``usdrad.bake`` with writing (a
 ``.usdc`` layer in a temporary folder; validation off, it is not what scales) and reporting
-its own peak resident set (``ru_maxrss``), the resident set after imports (the baseline),
+its own peak resident set (``VmHWM``), the peak after imports (the baseline),
 and the time of each part: reading (``read_stage``: a fresh process pays USD's plugin
 start-up here), estimation (``estimate_field``), writing (``prim_outputs`` + ``write_bake``),
 and the whole bake. Bytes per element are the slope of peak memory against elements (least squares over
@@ -84,12 +84,25 @@ def sphere_stage(path: str, triangles: int) -> int:
     return len(faces)
 
 
+def peak_rss() -> int:
+    """This process's peak resident set in bytes: ``VmHWM`` (per address space, so reset by
+    exec; ``ru_maxrss`` is not: it keeps the parent's size at fork)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def child(spec: dict) -> dict:
     """One bake in this (fresh) process; parts timed by wrapping the modules' functions."""
     import usdrad
     from usdrad import baker, usdread, usdwrite
 
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    base = peak_rss()
     parts = {"read": 0.0, "estimate": 0.0, "write": 0.0}
 
     def timed(mod, name, key):
@@ -113,7 +126,7 @@ def child(spec: dict) -> dict:
                           samples=spec["samples"], threads=spec["threads"], progress=False,
                           validate=False)
         wall = time.perf_counter() - t0
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = peak_rss()
     return dict(parts, wall=wall, peak=peak, base=base, elements=res.n_elements, rays=res.rays,
                 patches=int(res.scene.n_patches))
 
