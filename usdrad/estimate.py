@@ -21,6 +21,8 @@ from .sampling import combine, cosine_hemisphere, dot3, max3, orthonormal_frame,
 from .scene import Scene
 from .trace import Tracer
 
+#: Bounces before Russian roulette starts (every path takes at least this many).
+RR_DEPTH = 1
 #: Hard stop for pathological inputs; Russian roulette ends paths long before this.
 MAX_BOUNCES = 4096
 
@@ -76,6 +78,10 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
     live = np.flatnonzero(max3(thr) > 0)
     thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
     frame = orthonormal_frame(nrm)
+    # Roulette on the throughput *beyond* the receiver's own albedo: that albedo scales the
+    # whole estimate, so letting it into the survival probability would kill most paths of a
+    # dark receiver at its first bounce (more variance, no saving worth having).
+    rr_scale = 1.0 / max3(thr)
     limit = MAX_BOUNCES if max_bounces is None else max_bounces
     tri_albedo = scene.albedo[tracer.patch]
     tri_emission = scene.emission[tracer.patch]
@@ -113,9 +119,11 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
             break
         keep = np.flatnonzero(front)
         thr = thr[keep] * tri_albedo[tri[keep]]
-        q = np.minimum(1.0, max3(thr))
+        q = np.minimum(1.0, max3(thr) * rr_scale[keep]) if depth >= RR_DEPTH else \
+            np.ones(keep.size)
         go = u_rr[keep] < q
         keep, thr, q = keep[go], thr[go], q[go]
+        rr_scale = rr_scale[keep]
         live = live[keep]
         thr /= q[:, None]
         hit_tri = tri[keep]
