@@ -192,12 +192,10 @@ def light_leak(q):
     scene = usdread.read_stage(stage("light_leak"))
     floor = stability.patches_of(scene, "floor")[0]
     # floor (u,v): x = 2u - 1, z = 1 - 2v; the block covers |x|, |z| < 0.3
-    g = np.linspace(-0.29, 0.29, 24)
-    gx, gz = np.meshgrid(g, g)
-    under_uv = np.stack([(gx.ravel() + 1) / 2, (1 - gz.ravel()) / 2], 1)
+    gx, gz, under_uv = stability.floor_grid(0.29, 24)
     under_p = np.full(under_uv.shape[0], floor)
     # at level 3 (0.25 m elements) |x|, |z| < 0.25 is in fully covered elements
-    full = np.maximum(np.abs(gx.ravel()), np.abs(gz.ravel())) < 0.25
+    full = np.maximum(np.abs(gx), np.abs(gz)) < 0.25
     eng = Engine.build(scene, os.cpu_count() or 1)
     bf_under = stability.back_face_fraction(eng, under_p, under_uv)
     out_uv = np.stack([np.linspace(0.05, 0.95, 40), np.full(40, 0.1)], 1)

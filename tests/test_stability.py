@@ -130,9 +130,7 @@ def test_concave_corner_variance_is_bounded_with_cosine_rays():
 def test_light_leak_floor_under_the_block_is_black():
     scene = usdread.read_stage(stage("light_leak"))
     floor = stability.patches_of(scene, "floor")[0]
-    g = np.linspace(-0.28, 0.28, 12)
-    gx, gz = np.meshgrid(g, g)
-    uv = np.stack([(gx.ravel() + 1) / 2, (1 - gz.ravel()) / 2], 1)
+    _, _, uv = stability.floor_grid(0.28, 12)
     patch = np.full(uv.shape[0], floor)
     x, nrm = stability.surface_points(scene, patch, uv)
     eng = Engine.build(scene)

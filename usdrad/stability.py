@@ -25,6 +25,15 @@ def patches_of(scene: Scene, name: str) -> np.ndarray:
     return np.flatnonzero(np.isin(scene.prim, prims))
 
 
+def floor_grid(half: float, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """An ``n x n`` grid over ``|x|, |z| <= half`` on the stability stages' 2 m floor, whose
+    (u,v) is ``x = 2u - 1``, ``z = 1 - 2v``: returns x (n*n,), z (n*n,), uv (n*n, 2)."""
+    g = np.linspace(-half, half, n)
+    gx, gz = np.meshgrid(g, g)
+    x, z = gx.ravel(), gz.ravel()
+    return x, z, np.stack([(x + 1) / 2, (1 - z) / 2], 1)
+
+
 def evaluate_at(fld: project.Field, scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
                 patch: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """A bake's field at patch points: ``patch`` (n,), ``uv`` (n, 2) -> (n, 3)."""
