@@ -107,6 +107,7 @@ def raw_rates(raw: RawEmbree, sets: dict, pool) -> dict:
     """Rays/s of each ray set, one pass each (``pool`` None: the calling thread only)."""
     out = {}
     for name, (o, d, t) in sets.items():
+        t = t.copy()   # embreex writes hit distances into ``dists``: every pass starts fresh
         t0 = time.perf_counter()
         raw.run(o, d, t, name == "shadow", pool)
         out[name] = o.shape[0] / (time.perf_counter() - t0)
@@ -132,21 +133,23 @@ def bake_mix(engine, el, samples: int, seed: int) -> tuple[int, int]:
     """Closest-hit and occlusion rays of one estimation (counting wrappers, untimed)."""
     tr = engine.tracer
     counts = [0, 0]
-    hit, occ = tr.intersect, tr.occluded
+    names = {"intersect": 0, "intersect32": 0, "occluded": 1, "occluded32": 1}
 
-    def c_hit(o, *a, **k):
-        counts[0] += len(o)
-        return hit(o, *a, **k)
+    def counting(name):
+        inner = getattr(tr, name)
 
-    def c_occ(o, *a, **k):
-        counts[1] += len(o)
-        return occ(o, *a, **k)
+        def call(o, *a, **k):
+            counts[names[name]] += len(o)
+            return inner(o, *a, **k)
+        return call
 
-    tr.intersect, tr.occluded = c_hit, c_occ
+    for name in names:
+        setattr(tr, name, counting(name))
     try:
         estimate_field(engine, el, None, "constant", samples, seed)
     finally:
-        del tr.intersect, tr.occluded
+        for name in names:
+            delattr(tr, name)
     return counts[0], counts[1]
 
 

@@ -5,19 +5,22 @@ from __future__ import annotations
 import functools
 import os
 import time as _time
-from dataclasses import dataclass, field
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from . import __version__, mesh, project, refine
 from .errors import UsdradError
-from .estimate import Engine, element_streams, radiosity_at, sample_streams
+from .estimate import Engine, _compiled, element_streams, radiosity_at, sample_streams
 from .lights import LUMA
 from .sampling import combine, stratified_square
 from .scene import Scene
 
-#: Paths traced per chunk of elements (bounded memory whatever the mesh size).
-PATHS_PER_CHUNK = 1 << 17
+#: Paths traced per chunk of elements (bounded memory whatever the mesh size; small enough
+#: that chunks balance across threads).
+PATHS_PER_CHUNK = 1 << 15
 #: Working memory a bake needs per element, all buffers together (measured, rounded up).
 BYTES_PER_ELEMENT = 1400
 
@@ -141,13 +144,34 @@ def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int
         One-sample estimates of B (``estimator``, default path tracing).
     """
     scene = engine.scene
-    st = mesh.reference_samples(scene, sub, stratified_square(streams, n))
-    pts = mesh.evaluate(scene, sub, st)
-    w = mesh.reference_area(scene, sub)[:, None] * pts.jac / n
-    paths = sample_streams(streams, n).ravel()
-    b = (estimator or radiosity_at)(engine, pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3),
-                                    np.repeat(sub.patch, n), paths, progress=progress)
+    st, x, normal, jac, paths = sample_points(scene, sub, streams, n)
+    w = mesh.reference_area(scene, sub)[:, None] * jac / n
+    b = (estimator or radiosity_at)(engine, x.reshape(-1, 3), normal.reshape(-1, 3),
+                                    np.repeat(sub.patch, n), paths.ravel(), progress=progress)
     return st, w, b.reshape(len(sub), n, 3)
+
+
+def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int):
+    """Stratified points on elements and their path streams.
+
+    Returns ``st`` (e, n, 2) reference points, ``x``, ``normal`` (e, n, 3), ``jac`` (e, n)
+    and ``paths`` (e, n) uint64; compiled where numba is available, the same numbers either way.
+    """
+    kernels = _compiled()
+    if kernels is None:
+        st = mesh.reference_samples(scene, sub, stratified_square(streams, n))
+        pts = mesh.evaluate(scene, sub, st)
+        return st, pts.x, pts.normal, pts.jac, sample_streams(streams, n)
+    e = len(sub)
+    st, x, normal = np.empty((e, n, 2)), np.empty((e, n, 3)), np.empty((e, n, 3))
+    jac, paths = np.empty((e, n)), np.empty((e, n), np.uint64)
+    kernels.element_samples(n, np.ascontiguousarray(streams, dtype=np.uint64),
+                            np.ascontiguousarray(sub.patch), np.ascontiguousarray(sub.uvi),
+                            mesh.RES, np.ascontiguousarray(scene.kind, dtype=np.int64),
+                            np.ascontiguousarray(scene.corners, dtype=np.float64),
+                            np.ascontiguousarray(scene.sign, dtype=np.float64),
+                            st, x, normal, jac, paths)
+    return st, x, normal, jac, paths
 
 
 def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
@@ -200,14 +224,32 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | Non
         step = max(1, PATHS_PER_CHUNK // int(n))
         chunks += [(int(n), idx[lo:lo + step]) for lo in range(0, idx.size, step)]
     if executor is None:
-        done = (sample_chunk(engine, el.take(rows), streams[rows], n, estimator, progress)
-                for n, rows in chunks)
+        done = _in_threads(engine, [(n, el.take(rows), streams[rows]) for n, rows in chunks],
+                           estimator, progress)
     else:
         done = executor(engine, ((n, el.take(rows), streams[rows]) for n, rows in chunks),
                         estimator, progress)
     for (_, rows), (st, w, b) in zip(chunks, done):
         proj.add(rows, st, w, b)
     return proj.finish()
+
+
+def _in_threads(engine: Engine, chunks: list, estimator, progress):
+    """:func:`sample_chunk` of each ``(n, sub, streams)`` in order, whole chunks (points,
+    paths) on ``engine.threads`` threads with a bounded number in flight."""
+    if engine.threads <= 1 or len(chunks) <= 1:
+        for n, sub, streams in chunks:
+            yield sample_chunk(engine, sub, streams, n, estimator, progress)
+        return
+    single = replace(engine, threads=1)
+    with ThreadPoolExecutor(engine.threads) as pool:
+        ahead = deque()
+        for n, sub, streams in chunks:
+            ahead.append(pool.submit(sample_chunk, single, sub, streams, n, estimator, progress))
+            if len(ahead) > 2 * engine.threads:
+                yield ahead.popleft().result()
+        while ahead:
+            yield ahead.popleft().result()
 
 
 def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, method: str,

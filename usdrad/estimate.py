@@ -10,8 +10,9 @@ is lost at high albedo. All arrays are RGB.
 
 from __future__ import annotations
 
+import os
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,6 +28,17 @@ RR_DEPTH = 1
 MAX_BOUNCES = 4096
 
 
+def _compiled():
+    """The numba kernels, or None where numba is missing or ``USDRAD_NO_JIT=1``."""
+    if os.environ.get("USDRAD_NO_JIT", "") not in ("", "0"):
+        return None
+    try:
+        from . import kernels
+    except ImportError:
+        return None
+    return kernels
+
+
 @dataclass
 class Engine:
     """A scene ready for queries: the BVH and the emitter distribution, built once."""
@@ -35,14 +47,25 @@ class Engine:
     tracer: Tracer
     emitters: Emitters
     threads: int = 1
-    chunk: int = 1 << 15
+    chunk: int = 1 << 13   # paths per job: a job's buffers stay in cache
+    #: per-triangle and emitter tables for the compiled kernels (None: numpy path only)
+    tables: dict | None = field(default=None, repr=False)
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:
         tracer = Tracer(scene, threads=1)
         emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
                             tracer.offset)
-        return cls(scene, tracer, emitters, max(1, int(threads)))
+        tri_emission = np.ascontiguousarray(scene.emission[tracer.patch])
+        tables = dict(
+            emitters=emitters.tables(),
+            tri=(np.ascontiguousarray(tracer.normal), np.ascontiguousarray(tracer.tangent),
+                 np.ascontiguousarray(tracer.bitangent),
+                 np.ascontiguousarray(scene.albedo[tracer.patch]), tri_emission,
+                 np.ascontiguousarray(max3(tri_emission) > 0),
+                 np.ascontiguousarray(emitters.sel_over_area)),
+            env=np.ascontiguousarray(emitters.env, dtype=np.float64))
+        return cls(scene, tracer, emitters, max(1, int(threads)), tables=tables)
 
     def close(self) -> None:
         self.tracer.close()
@@ -50,7 +73,65 @@ class Engine:
 
 def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                 stream: np.ndarray, max_bounces: int | None = None) -> np.ndarray:
-    """Path-traced radiosity estimates, one path per point.
+    """Path-traced radiosity estimates, one path per point: (n, 3) float64.
+
+    Runs the compiled kernels (:func:`trace_paths_compiled`) where numba is available, else
+    the numpy reference (:func:`trace_paths_numpy`); both take the same arguments and draw the
+    same random numbers.
+    """
+    if engine.tables is not None and _compiled() is not None:
+        return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces)
+    return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces)
+
+
+def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
+                         stream: np.ndarray, max_bounces: int | None = None) -> np.ndarray:
+    """:func:`trace_paths_numpy` with each vertex's shading in one compiled pass
+    (:mod:`usdrad.kernels`) and Embree fed float32 buffers without copies."""
+    kernels = _compiled()
+    scene, tracer = engine.scene, engine.tracer
+    out = np.ascontiguousarray(scene.emission[patch], dtype=np.float64)
+    thr = np.ascontiguousarray(scene.albedo[patch], dtype=np.float64)
+    live = np.flatnonzero(max3(thr) > 0)
+    m = live.size
+    thr = np.ascontiguousarray(thr[live])
+    nrm = np.ascontiguousarray(normal[live], dtype=np.float64)
+    pos = np.ascontiguousarray(x[live] + tracer.offset * nrm)
+    keys = np.ascontiguousarray(stream[live], dtype=np.uint64)
+    rr_scale = 1.0 / max3(thr)
+    tan, bit = np.empty((m, 3)), np.empty((m, 3))
+    kernels.frames(nrm, tan, bit)
+    s_row = np.empty(m, np.int64)
+    s_org, s_dir = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
+    s_dist, s_w = np.empty(m, np.float32), np.empty((m, 3))
+    b_org, b_dir32 = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
+    b_dir, cos_b, u_rr = np.empty((m, 3)), np.empty(m), np.empty(m)
+    b_far = np.empty(m, np.float32)
+    cdf, prob, bounds, *em = engine.tables["emitters"]
+    tri = engine.tables["tri"]
+    env = engine.tables["env"]
+    limit = MAX_BOUNCES if max_bounces is None else max_bounces
+    for depth in range(limit):
+        if m == 0:
+            break
+        k = kernels.begin_vertex(16 + depth, m, keys, pos, nrm, tan, bit, cdf, prob, bounds,
+                                 *em, tracer.offset, engine.emitters.far,
+                                 s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far,
+                                 cos_b, u_rr)
+        occ = tracer.occluded32(s_org[:k], s_dir[:k], s_dist[:k])
+        prim, tfar = tracer.intersect32(b_org[:m], b_dir32[:m], b_far[:m])
+        last = max_bounces is not None and depth == limit - 1
+        m = kernels.end_vertex(m, k, depth >= RR_DEPTH, last, occ, s_row, s_w, prim, tfar,
+                               b_dir, cos_b, u_rr, live, thr, rr_scale, keys, pos, nrm, tan, bit,
+                               out, *tri, env, tracer.offset)
+        if last:
+            break
+    return out
+
+
+def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
+                      stream: np.ndarray, max_bounces: int | None = None) -> np.ndarray:
+    """Path-traced radiosity estimates, one path per point (the numpy reference).
 
     Parameters
     ----------

@@ -156,6 +156,31 @@ class Emitters:
         self.dist_w, self.dist_l = arr(self.distant, "to_light"), arr(self.distant, "radiance")
         self.dist_cos = np.array([lt.cos_half for lt in self.distant], dtype=np.float64)
 
+    def tables(self) -> tuple:
+        """The emitters as flat tables for the compiled kernels (:mod:`usdrad.kernels`).
+
+        Returns ``(cdf, prob, bounds, planar, cone)``: ``cdf``, ``prob`` (C,), empty when
+        nothing emits; ``bounds`` (6,) int64, where each kind starts in the selection order
+        (triangles, rects, disks, spheres, distant lights). ``planar`` (triangles + rects +
+        disks, 16), rows in selection order, columns: origin or first vertex (0:3), first axis
+        or edge (3:6), second (6:9), normal (9:12), radiance (12:15), 1/area (15). ``cone``
+        (spheres + distant lights, 7): centre or direction (0:3), radius or cos(half angle) (3),
+        radiance (4:7).
+        """
+        planar = np.concatenate([
+            np.column_stack([self.tri_v0, self.tri_e1, self.tri_e2, self.tri_n, self.tri_rad,
+                             self.tri_inv_area]).reshape(-1, 16),
+            np.column_stack([self.rect_c, self.rect_a, self.rect_b, self.rect_n, self.rect_l,
+                             1.0 / self.rect_area]).reshape(-1, 16),
+            np.column_stack([self.disk_c, self.disk_a, self.disk_b, self.disk_n, self.disk_l,
+                             1.0 / self.disk_area]).reshape(-1, 16)])
+        cone = np.concatenate([
+            np.column_stack([self.sph_c, self.sph_r, self.sph_l]).reshape(-1, 7),
+            np.column_stack([self.dist_w, self.dist_cos, self.dist_l]).reshape(-1, 7)])
+        bounds = np.cumsum([0] + self.type_count).astype(np.int64)
+        cdf, prob = (np.zeros(0), np.zeros(0)) if self.empty else (self.cdf, self.prob)
+        return tuple(np.ascontiguousarray(t) for t in (cdf, prob, bounds, planar, cone))
+
     @property
     def empty(self) -> bool:
         return self.count == 0 or not np.any(self.prob > 0)

@@ -260,11 +260,22 @@ def reference_area(scene: Scene, el: Elements) -> np.ndarray:
 def areas(scene: Scene, el: Elements, order: int = 6) -> np.ndarray:
     """Element areas ``int |J| ds dt`` by Gauss quadrature: (E,) float64.
 
-    Exact for planar elements; on a non-planar bilinear quad |J| is not polynomial and a
-    6x6 rule is accurate to far below Monte Carlo noise.
+    On a planar patch |J| is affine in (s,t) (the cross product of two affine tangents
+    along a fixed normal), so one midpoint evaluation is exact; on a non-planar bilinear quad
+    |J| is not polynomial and a 6x6 rule is accurate to far below Monte Carlo noise.
     """
     qp, qw, tp, tw = quadrature(order)
     out = np.empty(len(el))
+    flat = planar_patches(scene)[el.patch]
+    if np.any(flat):
+        sub = el.take(np.flatnonzero(flat))
+        out[flat] = centroids(scene, sub).jac[:, 0] * reference_area(scene, sub)
+        if np.all(flat):
+            return out
+        el = el.take(np.flatnonzero(~flat))
+        rest = np.flatnonzero(~flat)
+    else:
+        rest = np.arange(len(el))
     # in blocks: evaluate() holds about a dozen (E, order^2, 3) temporaries at once
     step = max(1, AREA_BLOCK_POINTS // qp.shape[0])
     for lo in range(0, len(el), step):
@@ -272,8 +283,21 @@ def areas(scene: Scene, el: Elements, order: int = 6) -> np.ndarray:
         tri = scene.kind[sub.patch] == TRI
         st = np.where(tri[:, None, None], tp[None], qp[None])
         w = np.where(tri[:, None], tw[None], qw[None])
-        out[lo:lo + step] = np.sum(evaluate(scene, sub, st).jac * w, axis=1)
+        out[rest[lo:lo + step]] = np.sum(evaluate(scene, sub, st).jac * w, axis=1)
     return out
+
+
+def planar_patches(scene: Scene) -> np.ndarray:
+    """Whether each patch is planar enough for the midpoint area rule: (P,) bool.
+
+    Triangles always; quads whose 4th corner lies within 1e-6 of their extent of the plane of
+    the other three (float32 input points): the rule's relative error is then O(1e-12).
+    """
+    c = scene.corners
+    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    fold = np.abs(np.einsum("ij,ij->i", c[:, 3] - c[:, 0], n))
+    size = np.einsum("ij,ij->i", n, n) ** 0.5 * np.abs(c - c[:, :1]).max(axis=(1, 2))
+    return (scene.kind != QUAD) | (fold <= 1e-6 * np.maximum(size, 1e-300))
 
 
 def centroids(scene: Scene, el: Elements) -> Points:

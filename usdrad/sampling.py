@@ -118,8 +118,10 @@ def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray,
         Cosine to the normal (the pdf is cos / pi).
     """
     r = np.sqrt(u1)
-    phi = 2.0 * np.pi * u2
-    x, y = r * np.cos(phi), r * np.sin(phi)
+    c = np.cos(2.0 * np.pi * u2)
+    # sin from cos (one transcendental, as the compiled kernel): sin >= 0 for phi <= pi
+    s = np.where(u2 <= 0.5, 1.0, -1.0) * np.sqrt(np.maximum(0.0, 1.0 - c * c))
+    x, y = r * c, r * s
     z = np.sqrt(np.maximum(0.0, 1.0 - u1))
     t, b = orthonormal_frame(n) if frame is None else frame
     d = t * x[:, None] + b * y[:, None] + n * z[:, None]

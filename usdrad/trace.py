@@ -148,6 +148,30 @@ class Tracer:
         hit = self._run(origins, directions, np.broadcast_to(max_dist, (n,)), "OCCLUDED")
         return np.asarray(hit) >= 0
 
+    def intersect32(self, origins: np.ndarray, directions: np.ndarray,
+                    max_dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`intersect` on C-contiguous float32 arrays, no copies, on the calling thread.
+
+        Returns Embree's own ``primID`` (n,) int32 (-1: miss) and ``tfar`` (n,) float32.
+        """
+        n = origins.shape[0]
+        if n == 0:
+            return np.zeros(0, np.int32), np.zeros(0, np.float32)
+        with self._lock:
+            self.rays += n
+        r = self._scene.run(origins, directions, dists=max_dist, output=1)
+        return r["primID"], r["tfar"]
+
+    def occluded32(self, origins: np.ndarray, directions: np.ndarray,
+                   max_dist: np.ndarray) -> np.ndarray:
+        """:meth:`occluded` on C-contiguous float32 arrays: (n,) int32, >= 0 where blocked."""
+        n = origins.shape[0]
+        if n == 0:
+            return np.zeros(0, np.int32)
+        with self._lock:
+            self.rays += n
+        return self._scene.run(origins, directions, dists=max_dist, query="OCCLUDED")
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True)
