@@ -15,7 +15,7 @@ from . import __version__, mesh, project, refine
 from .errors import UsdradError
 from .estimate import Engine, _compiled, element_streams, radiosity_at, sample_streams
 from .lights import LUMA
-from .sampling import combine, stratified_square
+from .sampling import combine, first_vertex_uniforms, stratified_square
 from .scene import Scene
 
 #: Paths traced per chunk of elements (bounded memory whatever the mesh size; small enough
@@ -146,9 +146,25 @@ def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int
     scene = engine.scene
     st, x, normal, jac, paths = sample_points(scene, sub, streams, n)
     w = mesh.reference_area(scene, sub)[:, None] * jac / n
-    b = (estimator or radiosity_at)(engine, x.reshape(-1, 3), normal.reshape(-1, 3),
-                                    np.repeat(sub.patch, n), paths.ravel(), progress=progress)
+    args = (engine, x.reshape(-1, 3), normal.reshape(-1, 3), np.repeat(sub.patch, n),
+            paths.ravel())
+    if estimator is None or estimator is radiosity_at:
+        # path tracing: the first vertex's light and bounce samples stratified per element
+        b = radiosity_at(*args, progress=progress,
+                         first=first_vertex(streams, n).reshape(-1, 5))
+    else:
+        b = estimator(*args, progress=progress)
     return st, w, b.reshape(len(sub), n, 3)
+
+
+def first_vertex(streams: np.ndarray, n: int) -> np.ndarray:
+    """:func:`usdrad.sampling.first_vertex_uniforms` (compiled where available): (e, n, 5)."""
+    kernels = _compiled()
+    if kernels is None:
+        return first_vertex_uniforms(streams, n)
+    out = np.empty((streams.shape[0], n, 5))
+    kernels.first_vertex_uniforms(np.ascontiguousarray(streams, dtype=np.uint64), n, out)
+    return out
 
 
 def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int):

@@ -72,7 +72,8 @@ class Engine:
 
 
 def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
-                stream: np.ndarray, max_bounces: int | None = None) -> np.ndarray:
+                stream: np.ndarray, max_bounces: int | None = None,
+                first: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point: (n, 3) float64.
 
     Runs the compiled kernels (:func:`trace_paths_compiled`) where numba is available, else
@@ -80,12 +81,13 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
     same random numbers.
     """
     if engine.tables is not None and _compiled() is not None:
-        return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces)
-    return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces)
+        return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces, first)
+    return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces, first)
 
 
 def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
-                         stream: np.ndarray, max_bounces: int | None = None) -> np.ndarray:
+                         stream: np.ndarray, max_bounces: int | None = None,
+                         first: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths_numpy` with each vertex's shading in one compiled pass
     (:mod:`usdrad.kernels`) and Embree fed float32 buffers without copies."""
     kernels = _compiled()
@@ -98,6 +100,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     nrm = np.ascontiguousarray(normal[live], dtype=np.float64)
     pos = np.ascontiguousarray(x[live] + tracer.offset * nrm)
     keys = np.ascontiguousarray(stream[live], dtype=np.uint64)
+    no_first = np.zeros((0, 5))
+    first = no_first if first is None else np.ascontiguousarray(first[live], dtype=np.float64)
     rr_scale = 1.0 / max3(thr)
     tan, bit = np.empty((m, 3)), np.empty((m, 3))
     kernels.frames(nrm, tan, bit)
@@ -114,7 +118,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     for depth in range(limit):
         if m == 0:
             break
-        k = kernels.begin_vertex(16 + depth, m, keys, pos, nrm, tan, bit, cdf, prob, bounds,
+        k = kernels.begin_vertex(16 + depth, m, keys, first if depth == 0 else no_first, pos, nrm, tan, bit, cdf, prob, bounds,
                                  *em, tracer.offset, engine.emitters.far,
                                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far,
                                  cos_b, u_rr)
@@ -130,7 +134,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
 
 
 def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
-                      stream: np.ndarray, max_bounces: int | None = None) -> np.ndarray:
+                      stream: np.ndarray, max_bounces: int | None = None,
+                      first: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point (the numpy reference).
 
     Parameters
@@ -145,6 +150,10 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         Random stream of each path.
     max_bounces : int, optional
         Truncate after this many bounces (biased; for tests of the truncation formula).
+    first : (n, 5) float64, optional
+        Uniforms of the first vertex (columns ``sampling.FIRST_*``: emitter pick, emitter
+        point, bounce direction), e.g. stratified over an element's samples; default: the
+        per-path hash, as at every later vertex.
 
     Returns
     -------
@@ -158,6 +167,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     nrm = normal.copy()
     live = np.flatnonzero(max3(thr) > 0)
     thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
+    first = None if first is None else first[live]
     frame = orthonormal_frame(nrm)
     # Roulette on the throughput *beyond* the receiver's own albedo: that albedo scales the
     # whole estimate, so letting it into the survival probability would kill most paths of a
@@ -172,6 +182,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         if live.size == 0:
             break
         u_pick, u_l1, u_l2, u_b1, u_b2, u_rr = uniform_pairs(keys, 16 + depth, 3)
+        if depth == 0 and first is not None:
+            u_pick, u_l1, u_l2, u_b1, u_b2 = first.T
         # next-event estimation
         ls = em.sample(pos, nrm, u_pick, u_l1, u_l2)
         if ls.rows.size:
@@ -216,7 +228,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
 
 
 def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
-                 stream: np.ndarray, progress=None, max_bounces: int | None = None) -> np.ndarray:
+                 stream: np.ndarray, progress=None, max_bounces: int | None = None,
+                 first: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths` over large point sets, in chunks, on ``engine.threads`` threads.
 
     The result does not depend on the chunking or the thread count: randomness comes from
@@ -229,7 +242,8 @@ def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nd
     def job(b):
         raise_if_interrupted()   # a signal USD swallowed stops the bake at the next chunk
         s = slice(*b)
-        out[s] = trace_paths(engine, x[s], normal[s], patch[s], stream[s], max_bounces)
+        out[s] = trace_paths(engine, x[s], normal[s], patch[s], stream[s], max_bounces,
+                             None if first is None else first[s])
         if progress is not None:
             progress(b[1] - b[0])
 

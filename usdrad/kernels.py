@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from .sampling import _sobol1_tables
+
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -79,7 +81,7 @@ def frames(nrm, tan, bit):
 
 
 @njit(**_JIT)
-def begin_vertex(dim, m, keys, pos, nrm, tan, bit, cdf, prob, bounds, planar, cone,
+def begin_vertex(dim, m, keys, first, pos, nrm, tan, bit, cdf, prob, bounds, planar, cone,
                  offset, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
@@ -90,6 +92,8 @@ def begin_vertex(dim, m, keys, pos, nrm, tan, bit, cdf, prob, bounds, planar, co
         Random dimension of this vertex (the reference's ``16 + depth``).
     keys : (m,) uint64; pos, nrm, tan, bit : (m, 3) float64
         Path streams, vertex positions (already offset), normals and their tangent frames.
+    first : (m, 5) float64 or (0, 5)
+        Stratified uniforms (pick, light, bounce) to use instead of the hash, if not empty.
     cdf, prob : (C,) float64; bounds : (6,) int64
         Emitter selection (cumulative, per emitter) and where each emitter kind starts.
     planar (triangles + rects + disks, 16), cone (spheres + distant lights, 7) float64
@@ -122,6 +126,9 @@ def begin_vertex(dim, m, keys, pos, nrm, tan, bit, cdf, prob, bounds, planar, co
         h = _mix64(h + _GOLDEN)
         u_b2 = np.float64(h >> _S32) * _SCALE32
         u_rr[i] = np.float64(h & _LOW32) * _SCALE32
+        if first.shape[0]:
+            u_pick, u_l1, u_l2 = first[i, 0], first[i, 1], first[i, 2]
+            u_b1, u_b2 = first[i, 3], first[i, 4]
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
         n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
         if count > 0:
@@ -395,3 +402,63 @@ def element_samples(n, streams, patch, uvi, res, kind, corners, sign, st, x, nor
                 normal[e, i, 2] = cr2 / j * sign[p]
             else:
                 normal[e, i, 0] = normal[e, i, 1] = normal[e, i, 2] = 0.0
+
+
+_U32 = np.uint64(0xFFFFFFFF)
+_LK0, _LK1, _LK2, _LK3 = (np.uint64(c) for c in (0x6C50B47C, 0xB82F1E52, 0xC7AFE638, 0x8D22F6E6))
+_R1, _R2, _R4, _R8, _R16 = (np.uint64(c) for c in (0x55555555, 0x33333333, 0x0F0F0F0F,
+                                                   0x00FF00FF, 0x0000FFFF))
+_ONE, _TWO, _FOUR, _EIGHT, _SIXTEEN = (np.uint64(c) for c in (1, 2, 4, 8, 16))
+_BYTE, _S24 = np.uint64(0xFF), np.uint64(24)
+SOBOL1 = _sobol1_tables()
+
+
+@njit(inline="always")
+def _owen_sobol_1d(seed, index):
+    x = _reverse32(_owen32(index & _U32, seed))
+    return np.float64(_owen32(x, _mix64(seed + _ONE) & _U32)) * _SCALE32
+
+
+@njit(inline="always")
+def _reverse32(x):
+    x = ((x >> _ONE) & _R1) | ((x & _R1) << _ONE)
+    x = ((x >> _TWO) & _R2) | ((x & _R2) << _TWO)
+    x = ((x >> _FOUR) & _R4) | ((x & _R4) << _FOUR)
+    x = ((x >> _EIGHT) & _R8) | ((x & _R8) << _EIGHT)
+    return ((x >> _SIXTEEN) & _R16) | ((x & _R16) << _SIXTEEN)
+
+
+@njit(inline="always")
+def _owen32(x, seed):
+    x = (_reverse32(x) + seed) & _U32
+    x ^= (x * _LK0) & _U32
+    x ^= (x * _LK1) & _U32
+    x ^= (x * _LK2) & _U32
+    x ^= (x * _LK3) & _U32
+    return _reverse32(x)
+
+
+@njit(inline="always")
+def _owen_sobol_2d(seed, index):
+    """Scalar twin of :func:`usdrad.sampling.owen_sobol_2d`."""
+    i = _owen32(index & _U32, seed)
+    x = _reverse32(i)
+    y = (SOBOL1[0, i & _BYTE] ^ SOBOL1[1, (i >> _EIGHT) & _BYTE]
+         ^ SOBOL1[2, (i >> _SIXTEEN) & _BYTE] ^ SOBOL1[3, (i >> _S24) & _BYTE])
+    sx = _mix64(seed + _ONE) & _U32
+    sy = _mix64(seed + _TWO) & _U32
+    return (np.float64(_owen32(x, sx)) * _SCALE32, np.float64(_owen32(y, sy)) * _SCALE32)
+
+
+@njit(**_JIT)
+def first_vertex_uniforms(streams, n, out):
+    """Scalar twin of :func:`usdrad.sampling.first_vertex_uniforms`: fills ``out`` (m, n, 5)."""
+    for e in range(streams.shape[0]):
+        s0 = _combine(streams[e], np.uint64(0x51D0)) & _U32
+        s1 = _combine(streams[e], np.uint64(0x51D1)) & _U32
+        s2 = _combine(streams[e], np.uint64(0x51D2)) & _U32
+        for i in range(n):
+            idx = np.uint64(i)
+            out[e, i, 1], out[e, i, 2] = _owen_sobol_2d(s0, idx)
+            out[e, i, 3], out[e, i, 4] = _owen_sobol_2d(s1, idx)
+            out[e, i, 0] = _owen_sobol_1d(s2, idx)

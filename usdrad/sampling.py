@@ -138,3 +138,99 @@ def concentric_disk(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndar
         phi = np.where(big, (np.pi / 4) * (b / a), np.pi / 2 - (np.pi / 4) * (a / b))
     phi = np.where((a == 0) & (b == 0), 0.0, phi)
     return r * np.cos(phi), r * np.sin(phi)
+
+
+# ------------------------------------------------------------- scrambled Sobol first vertex
+
+_U32 = np.uint64(0xFFFFFFFF)
+#: Laine-Karras style multipliers of Burley's hash-based Owen scrambling (JCGT 2020).
+_LK = tuple(np.uint64(c) for c in (0x6C50B47C, 0xB82F1E52, 0xC7AFE638, 0x8D22F6E6))
+#: Columns (per random dimension) of the first path vertex's uniforms.
+FIRST_PICK, FIRST_L1, FIRST_L2, FIRST_B1, FIRST_B2 = range(5)
+
+
+def _reverse32(x: np.ndarray) -> np.ndarray:
+    """Bit reversal of 32-bit values held in uint64 arrays."""
+    for shift, mask in ((1, 0x55555555), (2, 0x33333333), (4, 0x0F0F0F0F), (8, 0x00FF00FF),
+                        (16, 0x0000FFFF)):
+        s, m = np.uint64(shift), np.uint64(mask)
+        x = ((x >> s) & m) | ((x & m) << s)
+    return x
+
+
+def _owen32(x: np.ndarray, seed: np.ndarray) -> np.ndarray:
+    """Nested uniform (Owen) scrambling of 32-bit fractions, hashed per ``seed``."""
+    x = _reverse32(x)
+    with np.errstate(over="ignore"):
+        x = (x + seed) & _U32
+        for c in _LK:
+            x ^= (x * c) & _U32
+    return _reverse32(x)
+
+
+def _sobol1_tables() -> np.ndarray:
+    """Second Sobol dimension by bytes: (4, 256) uint64, ``y(i) = XOR_p T[p, byte_p(i)]``."""
+    v = [1 << 31]
+    for _ in range(31):
+        v.append(v[-1] ^ (v[-1] >> 1))
+    t = np.zeros((4, 256), np.uint64)
+    for p in range(4):
+        for b in range(256):
+            acc = 0
+            for j in range(8):
+                if b >> j & 1:
+                    acc ^= v[8 * p + j]
+            t[p, b] = acc
+    return t
+
+
+SOBOL1 = _sobol1_tables()
+
+
+def owen_sobol_2d(seed: np.ndarray, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Point ``index`` of a shuffled, Owen-scrambled 2-D Sobol sequence per ``seed``.
+
+    ``seed`` and ``index`` broadcast (uint64 holding 32-bit values); returns two arrays of
+    uniforms in [0, 1). Every point is uniform on the square (unbiased), and the first
+    ``2^k`` points of one seed stratify every dyadic box of area ``2^-k`` (a (0, 2)-net).
+    """
+    seed = np.asarray(seed, np.uint64)
+    i = _owen32(np.asarray(index, np.uint64) & _U32, seed)
+    x = _reverse32(i)
+    byte = np.uint64(0xFF)
+    y = SOBOL1[0][i & byte]
+    for p in (1, 2, 3):
+        y = y ^ SOBOL1[p][(i >> np.uint64(8 * p)) & byte]
+    with np.errstate(over="ignore"):
+        sx = mix64(seed + np.uint64(1)) & _U32
+        sy = mix64(seed + np.uint64(2)) & _U32
+    scale = 1.0 / 4294967296.0
+    return _owen32(x, sx).astype(np.float64) * scale, _owen32(y, sy).astype(np.float64) * scale
+
+
+def owen_sobol_1d(seed: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """The first coordinate of :func:`owen_sobol_2d` alone (an Owen-scrambled van der Corput
+    sequence: the first ``2^k`` points stratify every interval of length ``2^-k``)."""
+    seed = np.asarray(seed, np.uint64)
+    x = _reverse32(_owen32(np.asarray(index, np.uint64) & _U32, seed))
+    with np.errstate(over="ignore"):
+        sx = mix64(seed + np.uint64(1)) & _U32
+    return _owen32(x, sx).astype(np.float64) * (1.0 / 4294967296.0)
+
+
+def first_vertex_uniforms(streams: np.ndarray, n: int) -> np.ndarray:
+    """Uniforms of the first path vertex of each of ``n`` samples per element: (m, n, 5).
+
+    Columns ``FIRST_*``: emitter pick, emitter point (2), bounce direction (2), each pair an
+    independent scrambled Sobol sequence over the element's samples (the pick the first
+    coordinate of a third), so an element's light and bounce samples are stratified as its
+    points are. Deeper vertices use the per-path hash.
+    """
+    streams = np.asarray(streams, np.uint64)
+    idx = np.arange(n, dtype=np.uint64)[None, :]
+    out = np.empty((streams.shape[0], n, 5))
+    seeds = [(combine(streams, np.uint64(0x51D0 + k)) & _U32)[:, None] for k in range(3)]
+    out[..., FIRST_L1], out[..., FIRST_L2] = owen_sobol_2d(seeds[0], idx)
+    out[..., FIRST_B1], out[..., FIRST_B2] = owen_sobol_2d(seeds[1], idx)
+    out[..., FIRST_PICK] = owen_sobol_1d(seeds[2], idx)
+    return out
