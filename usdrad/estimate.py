@@ -64,7 +64,9 @@ class Engine:
                  np.ascontiguousarray(scene.albedo[tracer.patch]), tri_emission,
                  np.ascontiguousarray(max3(tri_emission) > 0),
                  np.ascontiguousarray(emitters.sel_over_area)),
-            env=np.ascontiguousarray(emitters.env, dtype=np.float64))
+            env=np.ascontiguousarray(emitters.env, dtype=np.float64),
+            patch=(np.ascontiguousarray(scene.albedo, dtype=np.float64),
+                   np.ascontiguousarray(scene.emission, dtype=np.float64)))
         return cls(scene, tracer, emitters, max(1, int(threads)), tables=tables)
 
     def close(self) -> None:
@@ -92,19 +94,21 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     (:mod:`usdrad.kernels`) and Embree fed float32 buffers without copies."""
     kernels = _compiled()
     scene, tracer = engine.scene, engine.tracer
-    out = np.ascontiguousarray(scene.emission[patch], dtype=np.float64)
-    thr = np.ascontiguousarray(scene.albedo[patch], dtype=np.float64)
-    live = np.flatnonzero(max3(thr) > 0)
-    m = live.size
-    thr = np.ascontiguousarray(thr[live])
-    nrm = np.ascontiguousarray(normal[live], dtype=np.float64)
-    pos = np.ascontiguousarray(x[live] + tracer.offset * nrm)
-    keys = np.ascontiguousarray(stream[live], dtype=np.uint64)
+    n = x.shape[0]
+    out = np.empty((n, 3))
+    live, keys, rr_scale = np.empty(n, np.int64), np.empty(n, np.uint64), np.empty(n)
+    thr, pos, nrm, tan, bit = (np.empty((n, 3)) for _ in range(5))
     no_first = np.zeros((0, 5))
-    first = no_first if first is None else np.ascontiguousarray(first[live], dtype=np.float64)
-    rr_scale = 1.0 / max3(thr)
-    tan, bit = np.empty((m, 3)), np.empty((m, 3))
-    kernels.frames(nrm, tan, bit)
+    if first is None:
+        first = first_in = no_first
+    else:
+        first_in, first = np.ascontiguousarray(first, dtype=np.float64), np.empty((n, 5))
+    m = kernels.start_paths(np.ascontiguousarray(x, dtype=np.float64),
+                            np.ascontiguousarray(normal, dtype=np.float64),
+                            np.ascontiguousarray(patch, dtype=np.int64),
+                            np.ascontiguousarray(stream, dtype=np.uint64), first_in,
+                            engine.tables["patch"][0], engine.tables["patch"][1], tracer.offset,
+                            out, live, keys, rr_scale, thr, pos, nrm, tan, bit, first)
     s_row = np.empty(m, np.int64)
     s_org, s_dir = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
     s_dist, s_w = np.empty(m, np.float32), np.empty((m, 3))

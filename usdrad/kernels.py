@@ -71,13 +71,40 @@ def _search_right(cdf, u):
 
 
 @njit(**_JIT)
-def frames(nrm, tan, bit):
-    """Tangent frames of unit normals: ``nrm`` (m, 3) -> fills ``tan``, ``bit`` (m, 3)."""
-    for i in range(nrm.shape[0]):
-        t, b = _frame(nrm[i, 0], nrm[i, 1], nrm[i, 2])
+def start_paths(x, normal, patch, stream, first_in, albedo, emission, offset,
+                out, live, keys, rr_scale, thr, pos, nrm, tan, bit, first):
+    """Path state at the sample points, compacted to those with non-zero albedo.
+
+    ``x``, ``normal`` (n, 3), ``patch`` (n,), ``stream`` (n,) uint64, ``first_in`` (n, 5) or
+    (0, 5); per patch ``albedo``, ``emission`` (P, 3). Fills ``out`` (n, 3) with the
+    emission and the first ``m`` rows of ``live`` (their rows in ``out``), ``keys``,
+    ``rr_scale`` (1 / the receiver's albedo, the roulette's reference), ``thr``, ``pos``
+    (offset along the normal), ``nrm``, ``tan``, ``bit`` and ``first``; returns ``m``.
+    """
+    m = 0
+    for i in range(x.shape[0]):
+        p = patch[i]
         for c in range(3):
-            tan[i, c] = t[c]
-            bit[i, c] = b[c]
+            out[i, c] = emission[p, c]
+        top = max(max(albedo[p, 0], albedo[p, 1]), albedo[p, 2])
+        if not top > 0:
+            continue
+        live[m] = i
+        keys[m] = stream[i]
+        rr_scale[m] = 1.0 / top
+        for c in range(3):
+            thr[m, c] = albedo[p, c]
+            nrm[m, c] = normal[i, c]
+            pos[m, c] = x[i, c] + offset * normal[i, c]
+        t, b = _frame(normal[i, 0], normal[i, 1], normal[i, 2])
+        for c in range(3):
+            tan[m, c] = t[c]
+            bit[m, c] = b[c]
+        if first_in.shape[0]:
+            for c in range(5):
+                first[m, c] = first_in[i, c]
+        m += 1
+    return m
 
 
 @njit(**_JIT)

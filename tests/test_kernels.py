@@ -1,0 +1,163 @@
+"""The compiled kernels against the numpy reference, and the scrambled Sobol samples.
+
+The kernels draw the same random numbers and do the same arithmetic as the numpy code, so
+estimates agree to rounding path by path, not merely in distribution.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from conftest import STAGES, square, write_stage
+
+import usdrad
+from usdrad import baker, mesh, sampling
+from usdrad.estimate import (Engine, element_streams, sample_streams, trace_paths_compiled,
+                             trace_paths_numpy)
+from usdrad.usdread import read_stage
+
+kernels = pytest.importorskip("usdrad.kernels")
+
+
+def _every_light_stage(tmp_path):
+    """A box corner lit by an emissive quad and every UsdLux light usdrad reads."""
+    from pxr import Gf, UsdGeom, UsdLux
+
+    def lights(stage):
+        r = UsdLux.RectLight.Define(stage, "/World/rect")
+        r.CreateWidthAttr(0.3)
+        r.CreateHeightAttr(0.2)
+        r.CreateIntensityAttr(3.0)
+        UsdGeom.Xformable(r).AddTranslateOp().Set(Gf.Vec3d(0.3, 0.5, 0.2))
+        UsdGeom.Xformable(r).AddRotateXOp().Set(-90.0)
+        d = UsdLux.DiskLight.Define(stage, "/World/disk")
+        d.CreateRadiusAttr(0.1)
+        d.CreateIntensityAttr(2.0)
+        UsdGeom.Xformable(d).AddTranslateOp().Set(Gf.Vec3d(-0.3, 0.6, -0.2))
+        UsdGeom.Xformable(d).AddRotateXOp().Set(-90.0)
+        s = UsdLux.SphereLight.Define(stage, "/World/ball")
+        s.CreateRadiusAttr(0.05)
+        s.CreateIntensityAttr(5.0)
+        UsdGeom.Xformable(s).AddTranslateOp().Set(Gf.Vec3d(0.0, 0.3, 0.3))
+        sun = UsdLux.DistantLight.Define(stage, "/World/sun")
+        sun.CreateAngleAttr(5.0)
+        sun.CreateIntensityAttr(1.5)
+        UsdGeom.Xformable(sun).AddRotateXOp().Set(-70.0)
+        UsdLux.DomeLight.Define(stage, "/World/sky").CreateIntensityAttr(0.2)
+
+    meshes = [dict(name="floor", faces=[square(0, 0, 0, 1.0)], albedo=(0.7, 0.5, 0.3)),
+              dict(name="wall", faces=[square(0, 0.5, -0.5, 1.0, axis="z")],
+                   albedo=(0.2, 0.6, 0.4)),
+              dict(name="dark", faces=[square(-0.5, 0.5, 0, 1.0, axis="x")], albedo=(0, 0, 0)),
+              dict(name="lamp", faces=[square(0.2, 0.8, 0.1, 0.2, flip=True)],
+                   albedo=(0.5, 0.5, 0.5), emission=(4.0, 3.0, 2.0))]
+    return write_stage(tmp_path / "lights.usda", meshes, [lights])
+
+
+def _stage_paths(tmp_path):
+    return [os.path.join(STAGES, "cornell_box.usda"), os.path.join(STAGES, "instanced.usda"),
+            os.path.join(STAGES, "furnace.usda"), _every_light_stage(tmp_path)]
+
+
+def _points(scene, n):
+    el = mesh.uniform(scene, 2)
+    streams = element_streams(5, el.patch, el.code)
+    st, x, normal, jac, paths = baker.sample_points(scene, el, streams, n)
+    first = baker.first_vertex(streams, n)
+    return (x.reshape(-1, 3), normal.reshape(-1, 3), np.repeat(el.patch, n), paths.ravel(),
+            first.reshape(-1, 5))
+
+
+@pytest.mark.parametrize("truncate", [None, 2])
+def test_compiled_paths_equal_the_numpy_reference(tmp_path, truncate):
+    for path in _stage_paths(tmp_path):
+        scene = read_stage(path)
+        eng = Engine.build(scene)
+        x, nrm, patch, streams, first = _points(scene, 8)
+        for f in (None, first):
+            a = trace_paths_numpy(eng, x, nrm, patch, streams, truncate, f)
+            b = trace_paths_compiled(eng, x, nrm, patch, streams, truncate, f)
+            assert np.all(np.isfinite(b))
+            np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=path)
+        # the stratified first vertex is a different (equally valid) draw
+        assert not np.allclose(trace_paths_compiled(eng, x, nrm, patch, streams, truncate), b)
+
+
+@pytest.mark.parametrize("n", [16, 24, 7])
+def test_compiled_sample_points_equal_the_numpy_reference(monkeypatch, n):
+    scene = read_stage(os.path.join(STAGES, "instanced.usda"))   # quads, triangles, n-gons
+    el = mesh.uniform(scene, 1)
+    streams = element_streams(9, el.patch, el.code)
+    got = baker.sample_points(scene, el, streams, n)
+    first = baker.first_vertex(streams, n)
+    monkeypatch.setenv("USDRAD_NO_JIT", "1")
+    ref = baker.sample_points(scene, el, streams, n)
+    np.testing.assert_array_equal(baker.first_vertex(streams, n), first)
+    for g, r in zip(got, ref):
+        np.testing.assert_array_equal(g, r)
+    np.testing.assert_array_equal(got[4], sample_streams(streams, n))
+
+
+def test_bake_is_the_same_without_the_compiler(monkeypatch):
+    stage = os.path.join(STAGES, "cornell_box.usda")
+    kw = dict(write=False, level=1, samples=16, seed=3, progress=False, threads=2)
+    fast = usdrad.bake(stage, **kw)
+    monkeypatch.setenv("USDRAD_NO_JIT", "1")
+    slow = usdrad.bake(stage, **kw)
+    np.testing.assert_allclose(fast.field.values, slow.field.values, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(fast.field.stderr, slow.field.stderr, rtol=1e-7, atol=1e-12)
+
+
+def test_scrambled_sobol_is_a_02_net_for_every_power_of_two():
+    for seed in (0, 1, 0xDEADBEEF):
+        for k in range(1, 9):
+            n = 1 << k
+            x, y = sampling.owen_sobol_2d(np.uint64(seed), np.arange(n, dtype=np.uint64))
+            for a in range(k + 1):   # every dyadic box of area 1/n holds exactly one point
+                cells = np.floor(x * (1 << a)).astype(int) * n + np.floor(y * (n >> a)).astype(int)
+                assert np.unique(cells).size == n, (seed, k, a)
+            u = sampling.owen_sobol_1d(np.uint64(seed), np.arange(n, dtype=np.uint64))
+            assert np.unique(np.floor(u * n)).size == n
+
+
+def test_scrambled_sobol_points_are_uniform_over_seeds():
+    """Each point, over random seeds, is uniform on the square (what makes it unbiased):
+    a chi-square test on an 8 x 8 grid for a few fixed indices."""
+    seeds = (sampling.combine(np.arange(20000, dtype=np.uint64), np.uint64(3))
+             & np.uint64(0xFFFFFFFF))
+    for index in (0, 1, 5, 200):
+        x, y = sampling.owen_sobol_2d(seeds, np.uint64(index))
+        counts = np.bincount((np.floor(x * 8) * 8 + np.floor(y * 8)).astype(int), minlength=64)
+        expected = seeds.size / 64
+        chi2 = float(np.sum((counts - expected) ** 2 / expected))
+        assert chi2 < 110.0, (index, chi2)   # 63 dof: p ~ 2e-4
+
+
+def test_first_vertex_uniforms_match_and_stratify():
+    streams = np.arange(50, dtype=np.uint64) * np.uint64(7919)
+    ref = sampling.first_vertex_uniforms(streams, 64)
+    out = np.empty_like(ref)
+    kernels.first_vertex_uniforms(streams, 64, out)
+    np.testing.assert_array_equal(out, ref)
+    assert np.all((ref >= 0) & (ref < 1))
+    for col in range(5):   # 64 samples of one element fill 64 strata in every dimension
+        assert np.all([np.unique(np.floor(ref[e, :, col] * 64)).size == 64 for e in range(50)])
+    # the pairs are independent sequences, not copies of each other
+    assert not np.allclose(ref[..., 1], ref[..., 3])
+
+
+def test_tracer_leaves_the_callers_distances_alone():
+    """embreex writes hit distances into the array it is given: the tracer must copy."""
+    scene = read_stage(os.path.join(STAGES, "cornell_box.usda"))
+    eng = Engine.build(scene)
+    tr = eng.tracer
+    o = np.tile(tr.triangles.reshape(-1, 3).mean(0), (8, 1))
+    d = np.tile([0.0, 1.0, 0.0], (8, 1))
+    far = np.full(8, 1e30)
+    tri, t = tr.intersect(o, d, far)
+    assert np.all(tri >= 0) and np.all(t < 1e29)
+    assert np.all(far == 1e30)
+    blocked = tr.occluded(o, d, far)
+    assert np.all(blocked) and np.all(far == 1e30)
