@@ -167,6 +167,16 @@ def first_vertex(streams: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def chunk_result(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int,
+                 estimator=None, progress=None, basis: str = "constant"):
+    """:func:`sample_chunk`, reduced where the basis allows: ``("partial", p)`` for the
+    projector's ``add_partial`` (:func:`usdrad.project.chunk_partial`), else
+    ``("samples", (st, w, b))`` for its ``add``."""
+    st, w, b = sample_chunk(engine, sub, streams, n, estimator, progress)
+    part = project.chunk_partial(basis, engine.scene, sub, st, w, b)
+    return ("samples", (st, w, b)) if part is None else ("partial", part)
+
+
 def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int):
     """Stratified points on elements and their path streams.
 
@@ -199,10 +209,10 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | Non
     settings, area-aware budgets). ``estimator(engine, x, normal, patch, stream, progress)``
     returns one-sample estimates of B at points (default: :func:`~usdrad.estimate.radiosity_at`,
     full path tracing); other methods (final gather) plug in here and reuse the sampling and
-    projection unchanged. ``executor(engine, chunks, estimator, progress)``, given an iterable
-    of ``(n, sub, streams)``, yields :func:`sample_chunk`'s results in the same order, computed
-    elsewhere (:mod:`usdrad.distributed`); the projection stays here, in chunk order, so the
-    result is bit-identical to the default in-process loop.
+    projection unchanged. ``executor(engine, chunks, estimator, progress, basis)``, given an
+    iterable of ``(n, sub, streams)``, yields :func:`chunk_result`'s results in the same order,
+    computed elsewhere (:mod:`usdrad.distributed`); the projection's sums stay here, in chunk
+    order, so the result is bit-identical to the default in-process loop.
     """
     scene = engine.scene
     estimator = estimator or radiosity_at
@@ -239,29 +249,33 @@ def estimate_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | Non
         idx = np.flatnonzero(per_el == n)
         step = max(1, PATHS_PER_CHUNK // int(n))
         chunks += [(int(n), idx[lo:lo + step]) for lo in range(0, idx.size, step)]
+    work = ((n, el.take(rows), streams[rows]) for n, rows in chunks)
     if executor is None:
-        done = _in_threads(engine, [(n, el.take(rows), streams[rows]) for n, rows in chunks],
-                           estimator, progress)
+        done = _in_threads(engine, work, len(chunks), estimator, progress, basis)
     else:
-        done = executor(engine, ((n, el.take(rows), streams[rows]) for n, rows in chunks),
-                        estimator, progress)
-    for (_, rows), (st, w, b) in zip(chunks, done):
-        proj.add(rows, st, w, b)
+        done = executor(engine, work, estimator, progress, basis)
+    for (_, rows), (kind, data) in zip(chunks, done):
+        if kind == "partial":
+            proj.add_partial(rows, data)
+        else:
+            proj.add(rows, *data)
     return proj.finish()
 
 
-def _in_threads(engine: Engine, chunks: list, estimator, progress):
-    """:func:`sample_chunk` of each ``(n, sub, streams)`` in order, whole chunks (points,
-    paths) on ``engine.threads`` threads with a bounded number in flight."""
-    if engine.threads <= 1 or len(chunks) <= 1:
+def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: str):
+    """:func:`chunk_result` of each of ``count`` ``(n, sub, streams)`` in order, whole
+    chunks (points, paths, reduction) on ``engine.threads`` threads, a bounded number in
+    flight."""
+    if engine.threads <= 1 or count <= 1:
         for n, sub, streams in chunks:
-            yield sample_chunk(engine, sub, streams, n, estimator, progress)
+            yield chunk_result(engine, sub, streams, n, estimator, progress, basis)
         return
     single = replace(engine, threads=1)
     with ThreadPoolExecutor(engine.threads) as pool:
         ahead = deque()
         for n, sub, streams in chunks:
-            ahead.append(pool.submit(sample_chunk, single, sub, streams, n, estimator, progress))
+            ahead.append(pool.submit(chunk_result, single, sub, streams, n, estimator,
+                                     progress, basis))
             if len(ahead) > 2 * engine.threads:
                 yield ahead.popleft().result()
         while ahead:

@@ -149,15 +149,16 @@ def _engine_or_error(recipe: StageRecipe) -> _Cached:
         raise UsdradError(str(exc)) from None
 
 
-def _chunk_task(recipe: StageRecipe, n: int, sub, streams, estimator):
-    """Worker side of one chunk: :func:`usdrad.baker.sample_chunk` and the rays it took."""
-    from .baker import sample_chunk
+def _chunk_task(recipe: StageRecipe, n: int, sub, streams, estimator, basis: str):
+    """Worker side of one chunk: :func:`usdrad.baker.chunk_result` (reduced per element
+    where the basis allows, so little travels back) and the rays it took."""
+    from .baker import chunk_result
 
     cached = _engine_or_error(recipe)
     with cached.lock:   # exact ray counts; the engine's own threads do the parallel work
         r0 = cached.engine.tracer.rays
-        st, w, b = sample_chunk(cached.engine, sub, streams, n, estimator)
-        return st, w, b, cached.engine.tracer.rays - r0
+        kind, data = chunk_result(cached.engine, sub, streams, n, estimator, None, basis)
+        return kind, data, cached.engine.tracer.rays - r0
 
 
 def _warm(recipe: StageRecipe) -> int:
@@ -197,8 +198,9 @@ class DaskExecutor:
                                    pure=False) for addr in self.client.scheduler_info()["workers"]]
         self.client.gather(futs)
 
-    def __call__(self, engine, chunks, estimator=None, progress=None):
-        """Yield ``(st, w, b)`` for each ``(n, sub, streams)`` of ``chunks``, in order."""
+    def __call__(self, engine, chunks, estimator=None, progress=None, basis="constant"):
+        """Yield :func:`usdrad.baker.chunk_result` for each ``(n, sub, streams)`` of
+        ``chunks``, in order."""
         from .estimate import radiosity_at
 
         src = os.path.abspath(engine.scene.source) if engine.scene.source else None
@@ -216,7 +218,7 @@ class DaskExecutor:
                 return False
             n, sub, streams = item
             window.append((n * len(sub), self.client.submit(
-                _chunk_task, self.recipe, n, sub, streams, estimator, pure=False)))
+                _chunk_task, self.recipe, n, sub, streams, estimator, basis, pure=False)))
             return True
 
         while len(window) < IN_FLIGHT_PER_THREAD * threads and submit():
@@ -224,12 +226,12 @@ class DaskExecutor:
         try:
             while window:
                 paths, fut = window.popleft()
-                st, w, b, rays = fut.result()
+                kind, data, rays = fut.result()
                 engine.tracer.rays += rays
                 if progress is not None:
                     progress(paths)
                 submit()
-                yield st, w, b
+                yield kind, data
         finally:
             for _, fut in window:   # an error or an interrupt: drop the rest
                 fut.cancel()

@@ -68,10 +68,21 @@ class ConstantProjector:
     def add(self, rows: np.ndarray, st: np.ndarray, w: np.ndarray, values: np.ndarray) -> None:
         """Samples of elements ``rows`` (e,): ``st`` (e, n, 2), ``w`` (e, n) area weights
         (summing to about the element area), ``values`` (e, n, 3)."""
+        self.add_partial(rows, self.partial(st, w, values))
+
+    @staticmethod
+    def partial(st: np.ndarray, w: np.ndarray, values: np.ndarray) -> tuple:
+        """What :meth:`add_partial` needs of a chunk's samples, per element: sums of
+        ``w n B`` and of its square, (e, 3) each, and the sample count ``n``."""
         n = w.shape[1]
-        y = values * (w * n / self.area[rows, None])[..., None]
-        self.s1[rows] += y.sum(axis=1)
-        self.s2[rows] += (y * y).sum(axis=1)
+        y = values * (w * n)[..., None]
+        return y.sum(axis=1), (y * y).sum(axis=1), n
+
+    def add_partial(self, rows: np.ndarray, part: tuple) -> None:
+        s1, s2, n = part
+        a = self.area[rows, None]
+        self.s1[rows] += s1 / a
+        self.s2[rows] += s2 / (a * a)
         self.count[rows] += n
 
     def finish(self) -> Field:
@@ -80,6 +91,18 @@ class ConstantProjector:
         var = np.maximum(self.s2 / n - mean**2, 0.0) * n / np.maximum(n - 1, 1)
         err = np.where(n > 1, np.sqrt(var / n), np.inf)   # one sample gives no spread
         return Field(mean, err, "uniform")
+
+
+def chunk_partial(basis_name: str, scene: Scene, sub: mesh.Elements, st: np.ndarray,
+                  w: np.ndarray, values: np.ndarray):
+    """A chunk's samples reduced to what the basis' projector adds up per element (far
+    smaller than the samples: where chunks are computed, e.g. on a Dask worker, only this
+    travels), or None where the projector needs the samples themselves."""
+    if basis_name == "constant":
+        return ConstantProjector.partial(st, w, values)
+    if basis_name == "bilinear":
+        return BilinearProjector.partial(scene, sub, st, w, values)
+    return None
 
 
 def assemble_gram(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
@@ -115,22 +138,34 @@ class BilinearProjector:
         (a control variate): a constant B is then projected without noise, and the spread of
         the batch solutions measures the error of the rest.
         """
+        self.add_partial(rows, self.partial(self.scene, self.el.take(rows), st, w, values,
+                                            self.k, self.moments[rows]))
+
+    @staticmethod
+    def partial(scene: Scene, sub: mesh.Elements, st: np.ndarray, w: np.ndarray,
+                values: np.ndarray, batches: int = BATCHES,
+                moments: np.ndarray | None = None) -> np.ndarray:
+        """Each element's share of every batch's right-hand side, (e, 4, batches, 3), from
+        its samples alone (``moments`` (e, 4): ``int N_a dA``, computed when not given)."""
         from .bases import batch_index, matched_weights
 
         n = w.shape[1]
-        is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
+        if moments is None:
+            moments = basis.element_mass(scene, sub).sum(axis=2)
+        is_quad = scene.kind[sub.patch] == QUAD
         raw = basis.shape(is_quad, st) * w[..., None]
-        moments = self.moments[rows]
-        batch = batch_index(n, self.k)
-        per = np.bincount(batch, minlength=self.k).astype(float)
+        batch = batch_index(n, batches)
+        per = np.bincount(batch, minlength=batches).astype(float)
         tw = raw * np.where(per > 0, n / np.maximum(per, 1.0), 0.0)[batch][None, :, None]
         # weights that already integrate every N_a (a quadrature rule) stay as they are
         exact = np.all(np.abs(raw.sum(1) - moments) <= 1e-10 * np.abs(moments).max(), axis=1)
         if not np.all(exact):
-            tw = np.where(exact[:, None, None], tw, matched_weights(raw, moments, self.k))
-        onehot = np.zeros((n, self.k))
+            tw = np.where(exact[:, None, None], tw, matched_weights(raw, moments, batches))
+        onehot = np.zeros((n, batches))
         onehot[np.arange(n), batch] = 1.0
-        be = np.einsum("ena,enc,nk->eakc", tw, values, onehot)
+        return np.einsum("ena,enc,nk->eakc", tw, values, onehot)
+
+    def add_partial(self, rows: np.ndarray, be: np.ndarray) -> None:
         ids = self.vt.corner_ids[rows]
         ids = np.where(ids >= 0, ids, self.vt.n)
         np.add.at(self.b, ids.reshape(-1), be.reshape(-1, self.k, 3))
