@@ -65,9 +65,9 @@ def _points(scene, n):
     el = mesh.uniform(scene, 2)
     streams = element_streams(5, el.patch, el.code)
     st, x, normal, jac, paths = baker.sample_points(scene, el, streams, n)
-    first = baker.first_vertex(streams, n)
+    strat = baker.stratified_uniforms(streams, n)
     return (x.reshape(-1, 3), normal.reshape(-1, 3), np.repeat(el.patch, n), paths.ravel(),
-            first.reshape(-1, 5))
+            strat.reshape(-1, *strat.shape[2:]))
 
 
 @pytest.mark.parametrize("truncate", [None, 2])
@@ -75,8 +75,8 @@ def test_compiled_paths_equal_the_numpy_reference(tmp_path, truncate):
     for path in _stage_paths(tmp_path):
         scene = read_stage(path)
         eng = Engine.build(scene)
-        x, nrm, patch, streams, first = _points(scene, 8)
-        for f in (None, first):
+        x, nrm, patch, streams, strat = _points(scene, 8)
+        for f in (None, strat):
             a = trace_paths_numpy(eng, x, nrm, patch, streams, truncate, f)
             b = trace_paths_compiled(eng, x, nrm, patch, streams, truncate, f)
             assert np.all(np.isfinite(b))
@@ -91,10 +91,10 @@ def test_compiled_sample_points_equal_the_numpy_reference(monkeypatch, n):
     el = mesh.uniform(scene, 1)
     streams = element_streams(9, el.patch, el.code)
     got = baker.sample_points(scene, el, streams, n)
-    first = baker.first_vertex(streams, n)
+    strat = baker.stratified_uniforms(streams, n)
     monkeypatch.setenv("USDRAD_NO_JIT", "1")
     ref = baker.sample_points(scene, el, streams, n)
-    np.testing.assert_array_equal(baker.first_vertex(streams, n), first)
+    np.testing.assert_array_equal(baker.stratified_uniforms(streams, n), strat)
     for g, r in zip(got, ref):
         np.testing.assert_array_equal(g, r)
     np.testing.assert_array_equal(got[4], sample_streams(streams, n))
@@ -135,17 +135,19 @@ def test_scrambled_sobol_points_are_uniform_over_seeds():
         assert chi2 < 110.0, (index, chi2)   # 63 dof: p ~ 2e-4
 
 
-def test_first_vertex_uniforms_match_and_stratify():
+def test_vertex_uniforms_match_and_stratify():
     streams = np.arange(50, dtype=np.uint64) * np.uint64(7919)
-    ref = sampling.first_vertex_uniforms(streams, 64)
+    ref = sampling.vertex_uniforms(streams, 64, 3)
     out = np.empty_like(ref)
-    kernels.first_vertex_uniforms(streams, 64, out)
+    kernels.vertex_uniforms(streams, 64, out)
     np.testing.assert_array_equal(out, ref)
     assert np.all((ref >= 0) & (ref < 1))
-    for col in range(5):   # 64 samples of one element fill 64 strata in every dimension
-        assert np.all([np.unique(np.floor(ref[e, :, col] * 64)).size == 64 for e in range(50)])
-    # the pairs are independent sequences, not copies of each other
-    assert not np.allclose(ref[..., 1], ref[..., 3])
+    for d in range(3):   # 64 samples of one element fill 64 strata in every dimension
+        for col in range(5):
+            assert all(np.unique(np.floor(ref[e, :, d, col] * 64)).size == 64 for e in range(50))
+    # the pairs and depths are independent sequences, not copies of each other
+    assert not np.allclose(ref[..., 0, 1], ref[..., 0, 3])
+    assert not np.allclose(ref[..., 0, :], ref[..., 1, :])
 
 
 def test_tracer_leaves_the_callers_distances_alone():

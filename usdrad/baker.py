@@ -15,12 +15,16 @@ from . import __version__, mesh, project, refine
 from .errors import UsdradError
 from .estimate import Engine, _compiled, element_streams, radiosity_at, sample_streams
 from .lights import LUMA
-from .sampling import combine, first_vertex_uniforms, stratified_square
+from .sampling import combine, stratified_square, vertex_uniforms
 from .scene import Scene
 
 #: Paths traced per chunk of elements (bounded memory whatever the mesh size; small enough
 #: that chunks balance across threads).
 PATHS_PER_CHUNK = 1 << 15
+#: Path vertices whose emitter and bounce samples are stratified over an element's samples
+#: (Cornell box, level 2 x 1024: variance / 1.5 with the first vertex; deeper ones add
+#: nothing measurable and cost time).
+STRATIFIED_DEPTHS = 1
 #: Working memory a bake needs per element, all buffers together (measured, rounded up).
 BYTES_PER_ELEMENT = 1400
 
@@ -149,21 +153,22 @@ def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int
     args = (engine, x.reshape(-1, 3), normal.reshape(-1, 3), np.repeat(sub.patch, n),
             paths.ravel())
     if estimator is None or estimator is radiosity_at:
-        # path tracing: the first vertex's light and bounce samples stratified per element
-        b = radiosity_at(*args, progress=progress,
-                         first=first_vertex(streams, n).reshape(-1, 5))
+        # path tracing: the first vertices' light and bounce samples stratified per element
+        strat = stratified_uniforms(streams, n)
+        b = radiosity_at(*args, progress=progress, strat=strat.reshape(len(sub) * n, -1, 5))
     else:
         b = estimator(*args, progress=progress)
     return st, w, b.reshape(len(sub), n, 3)
 
 
-def first_vertex(streams: np.ndarray, n: int) -> np.ndarray:
-    """:func:`usdrad.sampling.first_vertex_uniforms` (compiled where available): (e, n, 5)."""
+def stratified_uniforms(streams: np.ndarray, n: int) -> np.ndarray:
+    """:func:`usdrad.sampling.vertex_uniforms` for ``STRATIFIED_DEPTHS`` vertices (compiled
+    where available): (e, n, STRATIFIED_DEPTHS, 5)."""
     kernels = _compiled()
     if kernels is None:
-        return first_vertex_uniforms(streams, n)
-    out = np.empty((streams.shape[0], n, 5))
-    kernels.first_vertex_uniforms(np.ascontiguousarray(streams, dtype=np.uint64), n, out)
+        return vertex_uniforms(streams, n, STRATIFIED_DEPTHS)
+    out = np.empty((streams.shape[0], n, STRATIFIED_DEPTHS, 5))
+    kernels.vertex_uniforms(np.ascontiguousarray(streams, dtype=np.uint64), n, out)
     return out
 
 

@@ -22,8 +22,10 @@ from .sampling import combine, cosine_hemisphere, dot3, max3, orthonormal_frame,
 from .scene import Scene
 from .trace import Tracer
 
-#: Bounces before Russian roulette starts (every path takes at least this many).
-RR_DEPTH = 1
+#: Bounces before Russian roulette starts (every path takes at least this many). Measured
+#: 1/(error^2 x time) against 1 with the compiled kernels: +12 % Cornell box, +28 % the
+#: pipeline stage, +70 % the furnace (roulette's 1/q weights were the largest variance).
+RR_DEPTH = 5
 #: Hard stop for pathological inputs; Russian roulette ends paths long before this.
 MAX_BOUNCES = 4096
 
@@ -75,7 +77,7 @@ class Engine:
 
 def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                 stream: np.ndarray, max_bounces: int | None = None,
-                first: np.ndarray | None = None) -> np.ndarray:
+                strat: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point: (n, 3) float64.
 
     Runs the compiled kernels (:func:`trace_paths_compiled`) where numba is available, else
@@ -83,13 +85,13 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
     same random numbers.
     """
     if engine.tables is not None and _compiled() is not None:
-        return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces, first)
-    return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces, first)
+        return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces, strat)
+    return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces, strat)
 
 
 def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                          stream: np.ndarray, max_bounces: int | None = None,
-                         first: np.ndarray | None = None) -> np.ndarray:
+                         strat: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths_numpy` with each vertex's shading in one compiled pass
     (:mod:`usdrad.kernels`) and Embree fed float32 buffers without copies."""
     kernels = _compiled()
@@ -98,17 +100,13 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     out = np.empty((n, 3))
     live, keys, rr_scale = np.empty(n, np.int64), np.empty(n, np.uint64), np.empty(n)
     thr, pos, nrm, tan, bit = (np.empty((n, 3)) for _ in range(5))
-    no_first = np.zeros((0, 5))
-    if first is None:
-        first = first_in = no_first
-    else:
-        first_in, first = np.ascontiguousarray(first, dtype=np.float64), np.empty((n, 5))
+    strat = np.zeros((n, 0, 5)) if strat is None else np.ascontiguousarray(strat, np.float64)
     m = kernels.start_paths(np.ascontiguousarray(x, dtype=np.float64),
                             np.ascontiguousarray(normal, dtype=np.float64),
                             np.ascontiguousarray(patch, dtype=np.int64),
-                            np.ascontiguousarray(stream, dtype=np.uint64), first_in,
+                            np.ascontiguousarray(stream, dtype=np.uint64),
                             engine.tables["patch"][0], engine.tables["patch"][1], tracer.offset,
-                            out, live, keys, rr_scale, thr, pos, nrm, tan, bit, first)
+                            out, live, keys, rr_scale, thr, pos, nrm, tan, bit)
     s_row = np.empty(m, np.int64)
     s_org, s_dir = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
     s_dist, s_w = np.empty(m, np.float32), np.empty((m, 3))
@@ -122,7 +120,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     for depth in range(limit):
         if m == 0:
             break
-        k = kernels.begin_vertex(16 + depth, m, keys, first if depth == 0 else no_first, pos, nrm, tan, bit, cdf, prob, bounds,
+        k = kernels.begin_vertex(16 + depth, depth, m, keys, strat, live, pos, nrm, tan, bit, cdf, prob, bounds,
                                  *em, tracer.offset, engine.emitters.far,
                                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far,
                                  cos_b, u_rr)
@@ -139,7 +137,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
 
 def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                       stream: np.ndarray, max_bounces: int | None = None,
-                      first: np.ndarray | None = None) -> np.ndarray:
+                      strat: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point (the numpy reference).
 
     Parameters
@@ -154,10 +152,10 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         Random stream of each path.
     max_bounces : int, optional
         Truncate after this many bounces (biased; for tests of the truncation formula).
-    first : (n, 5) float64, optional
-        Uniforms of the first vertex (columns ``sampling.FIRST_*``: emitter pick, emitter
-        point, bounce direction), e.g. stratified over an element's samples; default: the
-        per-path hash, as at every later vertex.
+    strat : (n, D, 5) float64, optional
+        Uniforms of the first ``D`` vertices (columns ``sampling.FIRST_*``: emitter pick,
+        emitter point, bounce direction), e.g. stratified over an element's samples; default
+        and deeper: the per-path hash.
 
     Returns
     -------
@@ -171,7 +169,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     nrm = normal.copy()
     live = np.flatnonzero(max3(thr) > 0)
     thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
-    first = None if first is None else first[live]
+    depths = 0 if strat is None else strat.shape[1]   # ``live`` is each path's sample row
     frame = orthonormal_frame(nrm)
     # Roulette on the throughput *beyond* the receiver's own albedo: that albedo scales the
     # whole estimate, so letting it into the survival probability would kill most paths of a
@@ -186,8 +184,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         if live.size == 0:
             break
         u_pick, u_l1, u_l2, u_b1, u_b2, u_rr = uniform_pairs(keys, 16 + depth, 3)
-        if depth == 0 and first is not None:
-            u_pick, u_l1, u_l2, u_b1, u_b2 = first.T
+        if depth < depths:
+            u_pick, u_l1, u_l2, u_b1, u_b2 = strat[live, depth].T
         # next-event estimation
         ls = em.sample(pos, nrm, u_pick, u_l1, u_l2)
         if ls.rows.size:
@@ -233,7 +231,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
 
 def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                  stream: np.ndarray, progress=None, max_bounces: int | None = None,
-                 first: np.ndarray | None = None) -> np.ndarray:
+                 strat: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths` over large point sets, in chunks, on ``engine.threads`` threads.
 
     The result does not depend on the chunking or the thread count: randomness comes from
@@ -247,7 +245,7 @@ def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nd
         raise_if_interrupted()   # a signal USD swallowed stops the bake at the next chunk
         s = slice(*b)
         out[s] = trace_paths(engine, x[s], normal[s], patch[s], stream[s], max_bounces,
-                             None if first is None else first[s])
+                             None if strat is None else strat[s])
         if progress is not None:
             progress(b[1] - b[0])
 

@@ -71,15 +71,15 @@ def _search_right(cdf, u):
 
 
 @njit(**_JIT)
-def start_paths(x, normal, patch, stream, first_in, albedo, emission, offset,
-                out, live, keys, rr_scale, thr, pos, nrm, tan, bit, first):
+def start_paths(x, normal, patch, stream, albedo, emission, offset,
+                out, live, keys, rr_scale, thr, pos, nrm, tan, bit):
     """Path state at the sample points, compacted to those with non-zero albedo.
 
-    ``x``, ``normal`` (n, 3), ``patch`` (n,), ``stream`` (n,) uint64, ``first_in`` (n, 5) or
-    (0, 5); per patch ``albedo``, ``emission`` (P, 3). Fills ``out`` (n, 3) with the
+    ``x``, ``normal`` (n, 3), ``patch`` (n,), ``stream`` (n,) uint64; per patch ``albedo``,
+    ``emission`` (P, 3). Fills ``out`` (n, 3) with the
     emission and the first ``m`` rows of ``live`` (their rows in ``out``), ``keys``,
     ``rr_scale`` (1 / the receiver's albedo, the roulette's reference), ``thr``, ``pos``
-    (offset along the normal), ``nrm``, ``tan``, ``bit`` and ``first``; returns ``m``.
+    (offset along the normal), ``nrm``, ``tan`` and ``bit``; returns ``m``.
     """
     m = 0
     for i in range(x.shape[0]):
@@ -100,15 +100,12 @@ def start_paths(x, normal, patch, stream, first_in, albedo, emission, offset,
         for c in range(3):
             tan[m, c] = t[c]
             bit[m, c] = b[c]
-        if first_in.shape[0]:
-            for c in range(5):
-                first[m, c] = first_in[i, c]
         m += 1
     return m
 
 
 @njit(**_JIT)
-def begin_vertex(dim, m, keys, first, pos, nrm, tan, bit, cdf, prob, bounds, planar, cone,
+def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, tan, bit, cdf, prob, bounds, planar, cone,
                  offset, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
@@ -119,8 +116,9 @@ def begin_vertex(dim, m, keys, first, pos, nrm, tan, bit, cdf, prob, bounds, pla
         Random dimension of this vertex (the reference's ``16 + depth``).
     keys : (m,) uint64; pos, nrm, tan, bit : (m, 3) float64
         Path streams, vertex positions (already offset), normals and their tangent frames.
-    first : (m, 5) float64 or (0, 5)
-        Stratified uniforms (pick, light, bounce) to use instead of the hash, if not empty.
+    depth : int; strat : (n, D, 5) float64; live : (m,) int64
+        Stratified uniforms (pick, light, bounce) of each sample's first ``D`` vertices, used
+        instead of the hash while ``depth < D`` (``live``: each path's sample row).
     cdf, prob : (C,) float64; bounds : (6,) int64
         Emitter selection (cumulative, per emitter) and where each emitter kind starts.
     planar (triangles + rects + disks, 16), cone (spheres + distant lights, 7) float64
@@ -153,9 +151,10 @@ def begin_vertex(dim, m, keys, first, pos, nrm, tan, bit, cdf, prob, bounds, pla
         h = _mix64(h + _GOLDEN)
         u_b2 = np.float64(h >> _S32) * _SCALE32
         u_rr[i] = np.float64(h & _LOW32) * _SCALE32
-        if first.shape[0]:
-            u_pick, u_l1, u_l2 = first[i, 0], first[i, 1], first[i, 2]
-            u_b1, u_b2 = first[i, 3], first[i, 4]
+        if depth < strat.shape[1]:
+            j = live[i]
+            u_pick, u_l1, u_l2 = strat[j, depth, 0], strat[j, depth, 1], strat[j, depth, 2]
+            u_b1, u_b2 = strat[j, depth, 3], strat[j, depth, 4]
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
         n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
         if count > 0:
@@ -478,14 +477,15 @@ def _owen_sobol_2d(seed, index):
 
 
 @njit(**_JIT)
-def first_vertex_uniforms(streams, n, out):
-    """Scalar twin of :func:`usdrad.sampling.first_vertex_uniforms`: fills ``out`` (m, n, 5)."""
+def vertex_uniforms(streams, n, out):
+    """Scalar twin of :func:`usdrad.sampling.vertex_uniforms`: fills ``out`` (m, n, D, 5)."""
     for e in range(streams.shape[0]):
-        s0 = _combine(streams[e], np.uint64(0x51D0)) & _U32
-        s1 = _combine(streams[e], np.uint64(0x51D1)) & _U32
-        s2 = _combine(streams[e], np.uint64(0x51D2)) & _U32
-        for i in range(n):
-            idx = np.uint64(i)
-            out[e, i, 1], out[e, i, 2] = _owen_sobol_2d(s0, idx)
-            out[e, i, 3], out[e, i, 4] = _owen_sobol_2d(s1, idx)
-            out[e, i, 0] = _owen_sobol_1d(s2, idx)
+        for d in range(out.shape[2]):
+            s0 = _combine(streams[e], np.uint64(0x51D0 + 8 * d)) & _U32
+            s1 = _combine(streams[e], np.uint64(0x51D1 + 8 * d)) & _U32
+            s2 = _combine(streams[e], np.uint64(0x51D2 + 8 * d)) & _U32
+            for i in range(n):
+                idx = np.uint64(i)
+                out[e, i, d, 1], out[e, i, d, 2] = _owen_sobol_2d(s0, idx)
+                out[e, i, d, 3], out[e, i, d, 4] = _owen_sobol_2d(s1, idx)
+                out[e, i, d, 0] = _owen_sobol_1d(s2, idx)

@@ -218,19 +218,22 @@ def owen_sobol_1d(seed: np.ndarray, index: np.ndarray) -> np.ndarray:
     return _owen32(x, sx).astype(np.float64) * (1.0 / 4294967296.0)
 
 
-def first_vertex_uniforms(streams: np.ndarray, n: int) -> np.ndarray:
-    """Uniforms of the first path vertex of each of ``n`` samples per element: (m, n, 5).
+def vertex_uniforms(streams: np.ndarray, n: int, depths: int) -> np.ndarray:
+    """Uniforms of the first ``depths`` path vertices of ``n`` samples per element:
+    (m, n, depths, 5).
 
-    Columns ``FIRST_*``: emitter pick, emitter point (2), bounce direction (2), each pair an
-    independent scrambled Sobol sequence over the element's samples (the pick the first
-    coordinate of a third), so an element's light and bounce samples are stratified as its
-    points are. Deeper vertices use the per-path hash.
+    Columns ``FIRST_*``: emitter pick, emitter point (2), bounce direction (2); for each
+    vertex depth, each pair is an independent scrambled Sobol sequence over the element's
+    samples (the pick the first coordinate of a third), so an element's light and bounce
+    samples are stratified as its points are. Deeper vertices use the per-path hash.
     """
     streams = np.asarray(streams, np.uint64)
     idx = np.arange(n, dtype=np.uint64)[None, :]
-    out = np.empty((streams.shape[0], n, 5))
-    seeds = [(combine(streams, np.uint64(0x51D0 + k)) & _U32)[:, None] for k in range(3)]
-    out[..., FIRST_L1], out[..., FIRST_L2] = owen_sobol_2d(seeds[0], idx)
-    out[..., FIRST_B1], out[..., FIRST_B2] = owen_sobol_2d(seeds[1], idx)
-    out[..., FIRST_PICK] = owen_sobol_1d(seeds[2], idx)
+    out = np.empty((streams.shape[0], n, depths, 5))
+    for d in range(depths):
+        seeds = [(combine(streams, np.uint64(0x51D0 + 8 * d + k)) & _U32)[:, None]
+                 for k in range(3)]
+        out[..., d, FIRST_L1], out[..., d, FIRST_L2] = owen_sobol_2d(seeds[0], idx)
+        out[..., d, FIRST_B1], out[..., d, FIRST_B2] = owen_sobol_2d(seeds[1], idx)
+        out[..., d, FIRST_PICK] = owen_sobol_1d(seeds[2], idx)
     return out
