@@ -36,6 +36,7 @@ def small_chunks(monkeypatch):
     # Many chunks of a small bake, so that both workers get several; the client plans the
     # chunks, so patching it here patches both bakes alike.
     monkeypatch.setattr(baker, "PATHS_PER_CHUNK", 512)
+    monkeypatch.setattr(ud, "PATHS_PER_TASK", 1024)   # two chunks per task: grouping is tested
 
 
 def _pair(executor, **kw):

@@ -29,8 +29,12 @@ from dataclasses import dataclass
 
 from .errors import UsdradError
 
-#: Chunks in flight per worker thread: enough to hide a round trip, few enough to bound memory.
+#: Tasks in flight per worker thread: enough to hide a round trip, few enough to bound memory.
 IN_FLIGHT_PER_THREAD = 2
+#: Paths per Dask task: consecutive chunks travel together, so a task's few milliseconds of
+#: scheduling stay small against its tracing (the chunks themselves, and so the arithmetic,
+#: are those of a single-process bake).
+PATHS_PER_TASK = 1 << 18
 #: Engines kept per worker process (older ones are closed).
 CACHE_SIZE = 2
 
@@ -149,16 +153,18 @@ def _engine_or_error(recipe: StageRecipe) -> _Cached:
         raise UsdradError(str(exc)) from None
 
 
-def _chunk_task(recipe: StageRecipe, n: int, sub, streams, estimator, basis: str):
-    """Worker side of one chunk: :func:`usdrad.baker.chunk_result` (reduced per element
-    where the basis allows, so little travels back) and the rays it took."""
+def _chunk_task(recipe: StageRecipe, items: list, estimator, basis: str):
+    """Worker side of consecutive chunks ``[(n, sub, streams), ...]``: each one's
+    :func:`usdrad.baker.chunk_result` (reduced per element where the basis allows, so little
+    travels back), and the rays they took."""
     from .baker import chunk_result
 
     cached = _engine_or_error(recipe)
     with cached.lock:   # exact ray counts; the engine's own threads do the parallel work
         r0 = cached.engine.tracer.rays
-        kind, data = chunk_result(cached.engine, sub, streams, n, estimator, None, basis)
-        return kind, data, cached.engine.tracer.rays - r0
+        out = [chunk_result(cached.engine, sub, streams, n, estimator, None, basis)
+               for n, sub, streams in items]
+        return out, cached.engine.tracer.rays - r0
 
 
 def _warm(recipe: StageRecipe) -> int:
@@ -213,12 +219,17 @@ class DaskExecutor:
         chunks = iter(chunks)
 
         def submit():
-            item = next(chunks, None)
-            if item is None:
+            items, paths = [], 0
+            while paths < PATHS_PER_TASK:
+                item = next(chunks, None)
+                if item is None:
+                    break
+                items.append(item)
+                paths += item[0] * len(item[1])
+            if not items:
                 return False
-            n, sub, streams = item
-            window.append((n * len(sub), self.client.submit(
-                _chunk_task, self.recipe, n, sub, streams, estimator, basis, pure=False)))
+            window.append((paths, self.client.submit(
+                _chunk_task, self.recipe, items, estimator, basis, pure=False)))
             return True
 
         while len(window) < IN_FLIGHT_PER_THREAD * threads and submit():
@@ -226,12 +237,12 @@ class DaskExecutor:
         try:
             while window:
                 paths, fut = window.popleft()
-                kind, data, rays = fut.result()
+                results, rays = fut.result()
                 engine.tracer.rays += rays
                 if progress is not None:
                     progress(paths)
                 submit()
-                yield kind, data
+                yield from results
         finally:
             for _, fut in window:   # an error or an interrupt: drop the rest
                 fut.cancel()
