@@ -94,3 +94,23 @@ def test_vertices_shared_across_patches_of_one_group():
     assert vt.n == 5 * 9  # 9 x 5 grid: the shared edge's 5 vertices counted once
     s.group[:] = [0, 1]
     assert mesh.vertices(s, mesh.uniform(s, 2)).n == 2 * 25  # a crease duplicates them
+
+
+def test_vertex_key_sort_and_lookup_match_numpy_on_structured_keys():
+    rng = np.random.default_rng(4)
+    keys = np.zeros(5000, dtype=mesh._KEY)
+    for f in mesh._KEY.names:   # few distinct values: many duplicates and near-misses
+        keys[f] = rng.integers(-1, 4, keys.size)
+    want = np.unique(keys, return_index=True, return_inverse=True)
+    got = mesh._unique_keys(keys)
+    for w, g in zip(want, got):
+        np.testing.assert_array_equal(g, w.reshape(g.shape))
+    table = got[0]
+    q = np.concatenate([keys[:300], keys[:300]])
+    q["c"][300:] += 7   # absent keys
+    expect = np.concatenate([got[2][:300], np.full(300, -1)])
+    index = mesh._KeyIndex(table)
+    assert index.by_hash
+    np.testing.assert_array_equal(index.find(q), expect)
+    index.by_hash = False   # the path taken when two table keys share a hash
+    np.testing.assert_array_equal(index.find(q), expect)

@@ -451,13 +451,55 @@ class VertexTable:
         return c
 
 
-def _lookup(table: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Index of each key of ``q`` in sorted ``table``, -1 where absent."""
-    if table.size == 0:
-        return np.full(q.shape, -1)
-    i = np.searchsorted(table, q)
-    i = np.minimum(i, table.size - 1)
-    return np.where(table[i] == q, i, -1)
+def _unique_keys(keys: np.ndarray):
+    """``np.unique(keys, return_index=True, return_inverse=True)`` for ``_KEY`` arrays, by a
+    stable lexsort of the int64 fields (numpy sorts structured arrays by generic comparisons,
+    ~10x slower at a million elements). Same table order: lexicographic in field order."""
+    n = keys.size
+    if n == 0:
+        return keys[:0], np.zeros(0, np.int64), np.zeros(0, np.int64)
+    order = np.lexsort(tuple(keys[f] for f in reversed(_KEY.names)))
+    sk = keys[order]
+    new = np.ones(n, bool)
+    new[1:] = sk[1:] != sk[:-1]
+    inverse = np.empty(n, np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return sk[new], order[new], inverse
+
+
+def _key_hash(keys: np.ndarray) -> np.ndarray:
+    """One uint64 per ``_KEY`` (a hash of all fields): (n,)."""
+    from .sampling import combine
+
+    h = keys[_KEY.names[0]].astype(np.uint64)
+    for f in _KEY.names[1:]:
+        h = combine(h, keys[f].astype(np.uint64))
+    return h
+
+
+class _KeyIndex:
+    """Positions of keys in a sorted ``_KEY`` table, looked up by hash and checked exactly."""
+
+    def __init__(self, table: np.ndarray):
+        self.table = table
+        h = _key_hash(table)
+        self.order = np.argsort(h, kind="stable")
+        self.h = h[self.order]
+        # two table keys with one hash would hide the second: then search the table itself
+        self.by_hash = bool(np.all(self.h[1:] != self.h[:-1]))
+
+    def find(self, q: np.ndarray) -> np.ndarray:
+        """Index of each key of ``q`` in the table, -1 where absent: (n,) int64."""
+        table = self.table
+        if table.size == 0:
+            return np.full(q.shape, -1)
+        if not self.by_hash:
+            i = np.minimum(np.searchsorted(table, q), table.size - 1)
+            return np.where(table[i] == q, i, -1)
+        hq = _key_hash(q)
+        j = np.minimum(np.searchsorted(self.h, hq), table.size - 1)
+        i = self.order[j]
+        return np.where((self.h[j] == hq) & (table[i] == q), i, -1)
 
 
 def vertices(scene: Scene, el: Elements) -> VertexTable:
@@ -466,7 +508,8 @@ def vertices(scene: Scene, el: Elements) -> VertexTable:
     nv = corner_count(scene, el)
     flat_patch = np.repeat(el.patch, 4)
     keys = vertex_keys(scene, flat_patch, el.uvi.reshape(-1, 2))
-    table, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    table, first, inverse = _unique_keys(keys)
+    index = _KeyIndex(table)
     corner_ids = inverse.reshape(ne, 4).astype(np.int64)
     corner_ids[nv == 3, 3] = -1
     home_element = first // 4
@@ -492,7 +535,7 @@ def vertices(scene: Scene, el: Elements) -> VertexTable:
         e_idx, k_idx, a_uv, b_uv, a_id, b_id, t0, t1, summ = (
             x[ok] for x in (e_idx, k_idx, a_uv, b_uv, a_id, b_id, t0, t1, summ))
         m_uv = summ // 2
-        m_id = _lookup(table, vertex_keys(scene, el.patch[e_idx], m_uv))
+        m_id = index.find(vertex_keys(scene, el.patch[e_idx], m_uv))
         found = m_id >= 0
         if not np.any(found):
             break
