@@ -14,8 +14,7 @@ from conftest import STAGES, square, write_stage
 
 import usdrad
 from usdrad import baker, mesh, sampling
-from usdrad.estimate import (Engine, element_streams, sample_streams, trace_paths_compiled,
-                             trace_paths_numpy)
+from usdrad.estimate import Engine, element_streams, sample_streams, trace_paths_compiled, trace_paths_numpy
 from usdrad.usdread import read_stage
 
 kernels = pytest.importorskip("usdrad.kernels")

@@ -95,7 +95,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     """:func:`trace_paths_numpy` with each vertex's shading in one compiled pass
     (:mod:`usdrad.kernels`) and Embree fed float32 buffers without copies."""
     kernels = _compiled()
-    scene, tracer = engine.scene, engine.tracer
+    tracer = engine.tracer
     n = x.shape[0]
     out = np.empty((n, 3))
     live, keys, rr_scale = np.empty(n, np.int64), np.empty(n, np.uint64), np.empty(n)
@@ -120,8 +120,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     for depth in range(limit):
         if m == 0:
             break
-        k = kernels.begin_vertex(16 + depth, depth, m, keys, strat, live, pos, nrm, tan, bit, cdf, prob, bounds,
-                                 *em, tracer.offset, engine.emitters.far,
+        k = kernels.begin_vertex(16 + depth, depth, m, keys, strat, live, pos, nrm, tan, bit,
+                                 cdf, prob, bounds, *em, tracer.offset, engine.emitters.far,
                                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far,
                                  cos_b, u_rr)
         occ = tracer.occluded32(s_org[:k], s_dir[:k], s_dist[:k])

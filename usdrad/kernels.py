@@ -31,7 +31,7 @@ _S30, _S27, _S31, _S32 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(
 _SCALE32 = 1.0 / 4294967296.0
 PI = math.pi
 
-# Columns of the emitter tables (see Emitters.tables).
+# Emitter kinds in selection order: ``bounds[K]`` is where kind K starts (Emitters.tables).
 TRI, RECT, DISK, SPHERE, DISTANT = range(5)
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
