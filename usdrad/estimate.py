@@ -61,8 +61,7 @@ class Engine:
         tri_emission = np.ascontiguousarray(scene.emission[tracer.patch])
         tables = dict(
             emitters=emitters.tables(),
-            tri=(np.ascontiguousarray(tracer.normal), np.ascontiguousarray(tracer.tangent),
-                 np.ascontiguousarray(tracer.bitangent),
+            tri=(np.ascontiguousarray(tracer.normal),
                  np.ascontiguousarray(scene.albedo[tracer.patch]), tri_emission,
                  np.ascontiguousarray(max3(tri_emission) > 0),
                  np.ascontiguousarray(emitters.sel_over_area)),
@@ -99,14 +98,14 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     n = x.shape[0]
     out = np.empty((n, 3))
     live, keys, rr_scale = np.empty(n, np.int64), np.empty(n, np.uint64), np.empty(n)
-    thr, pos, nrm, tan, bit = (np.empty((n, 3)) for _ in range(5))
+    thr, pos, nrm = (np.empty((n, 3)) for _ in range(3))
     strat = np.zeros((n, 0, 5)) if strat is None else np.ascontiguousarray(strat, np.float64)
     m = kernels.start_paths(np.ascontiguousarray(x, dtype=np.float64),
                             np.ascontiguousarray(normal, dtype=np.float64),
                             np.ascontiguousarray(patch, dtype=np.int64),
                             np.ascontiguousarray(stream, dtype=np.uint64),
                             engine.tables["patch"][0], engine.tables["patch"][1], tracer.offset,
-                            out, live, keys, rr_scale, thr, pos, nrm, tan, bit)
+                            out, live, keys, rr_scale, thr, pos, nrm)
     s_row = np.empty(m, np.int64)
     s_org, s_dir = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
     s_dist, s_w = np.empty(m, np.float32), np.empty((m, 3))
@@ -120,7 +119,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     for depth in range(limit):
         if m == 0:
             break
-        k = kernels.begin_vertex(16 + depth, depth, m, keys, strat, live, pos, nrm, tan, bit,
+        k = kernels.begin_vertex(16 + depth, depth, m, keys, strat, live, pos, nrm,
                                  cdf, prob, bounds, *em, tracer.offset, engine.emitters.far,
                                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far,
                                  cos_b, u_rr)
@@ -128,8 +127,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
         prim, tfar = tracer.intersect32(b_org[:m], b_dir32[:m], b_far[:m])
         last = max_bounces is not None and depth == limit - 1
         m = kernels.end_vertex(m, k, depth >= RR_DEPTH, last, occ, s_row, s_w, prim, tfar,
-                               b_dir, cos_b, u_rr, live, thr, rr_scale, keys, pos, nrm, tan, bit,
-                               out, *tri, env, tracer.offset)
+                               b_dir, cos_b, u_rr, live, thr, rr_scale, keys, pos, nrm, out,
+                               *tri, env, tracer.offset)
         if last:
             break
     return out

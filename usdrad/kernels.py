@@ -72,14 +72,14 @@ def _search_right(cdf, u):
 
 @njit(**_JIT)
 def start_paths(x, normal, patch, stream, albedo, emission, offset,
-                out, live, keys, rr_scale, thr, pos, nrm, tan, bit):
+                out, live, keys, rr_scale, thr, pos, nrm):
     """Path state at the sample points, compacted to those with non-zero albedo.
 
     ``x``, ``normal`` (n, 3), ``patch`` (n,), ``stream`` (n,) uint64; per patch ``albedo``,
     ``emission`` (P, 3). Fills ``out`` (n, 3) with the
     emission and the first ``m`` rows of ``live`` (their rows in ``out``), ``keys``,
     ``rr_scale`` (1 / the receiver's albedo, the roulette's reference), ``thr``, ``pos``
-    (offset along the normal), ``nrm``, ``tan`` and ``bit``; returns ``m``.
+    (offset along the normal) and ``nrm``; returns ``m``.
     """
     m = 0
     for i in range(x.shape[0]):
@@ -96,16 +96,12 @@ def start_paths(x, normal, patch, stream, albedo, emission, offset,
             thr[m, c] = albedo[p, c]
             nrm[m, c] = normal[i, c]
             pos[m, c] = x[i, c] + offset * normal[i, c]
-        t, b = _frame(normal[i, 0], normal[i, 1], normal[i, 2])
-        for c in range(3):
-            tan[m, c] = t[c]
-            bit[m, c] = b[c]
         m += 1
     return m
 
 
 @njit(**_JIT)
-def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, tan, bit, cdf, prob, bounds, planar, cone,
+def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
                  offset, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
@@ -114,8 +110,9 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, tan, bit, cdf, prob
     ----------
     dim : int
         Random dimension of this vertex (the reference's ``16 + depth``).
-    keys : (m,) uint64; pos, nrm, tan, bit : (m, 3) float64
-        Path streams, vertex positions (already offset), normals and their tangent frames.
+    keys : (m,) uint64; pos, nrm : (m, 3) float64
+        Path streams, vertex positions (already offset) and unit normals (the bounce's
+        tangent frame is rebuilt from the normal: cheaper than carrying it along).
     depth : int; strat : (n, D, 5) float64; live : (m,) int64
         Stratified uniforms (pick, light, bounce) of each sample's first ``D`` vertices, used
         instead of the hash while ``depth < D`` (``live``: each path's sample row).
@@ -255,8 +252,9 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, tan, bit, cdf, prob
         sp = math.sqrt(max(0.0, 1.0 - cp * cp))
         hx, hy = r * cp, r * (sp if u_b2 <= 0.5 else -sp)
         hz = math.sqrt(max(0.0, 1.0 - u_b1))
+        ft, fb = _frame(n0, n1, n2)
         for c in range(3):
-            d = tan[i, c] * hx + bit[i, c] * hy + nrm[i, c] * hz
+            d = ft[c] * hx + fb[c] * hy + nrm[i, c] * hz
             b_dir[i, c] = d
             b_dir32[i, c] = d
             b_org[i, c] = pos[i, c]
@@ -267,15 +265,15 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, tan, bit, cdf, prob
 
 @njit(**_JIT)
 def end_vertex(m, k, rr_on, last, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
-               live, thr, rr_scale, keys, pos, nrm, tan, bit, out,
-               tri_normal, tri_tan, tri_bit, tri_albedo, tri_emission, tri_glows,
+               live, thr, rr_scale, keys, pos, nrm, out,
+               tri_normal, tri_albedo, tri_emission, tri_glows,
                sel_over_area, env, offset):
     """Score one vertex's light and move the surviving paths to their next vertex.
 
     ``occluded`` (k,) int32 from Embree (>= 0: blocked); ``prim`` (m,) int32 and ``tfar``
     (m,) float32 the bounce hits. Path state (``live`` (m,) rows of ``out``, ``thr`` (m, 3),
-    ``rr_scale``, ``keys``, ``pos``, ``nrm``, ``tan``, ``bit``) is compacted in place; per
-    triangle: ``tri_normal``/``tri_tan``/``tri_bit``/``tri_albedo``/``tri_emission`` (T, 3),
+    ``rr_scale``, ``keys``, ``pos``, ``nrm``) is compacted in place; per triangle:
+    ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
     ``tri_glows`` (T,) bool, ``sel_over_area`` (T,). ``env`` (3,) dome radiance (zero: none).
     ``rr_on``: roulette applies at this depth; ``last``: truncate after scoring.
 
@@ -325,8 +323,6 @@ def end_vertex(m, k, rr_on, last, occluded, s_row, s_w, prim, tfar, b_dir, cos_b
             nc = tri_normal[tri, c]
             pos[w, c] = pos[i, c] + b_dir[i, c] * t + offset * nc
             nrm[w, c] = nc
-            tan[w, c] = tri_tan[tri, c]
-            bit[w, c] = tri_bit[tri, c]
         w += 1
     return w
 
