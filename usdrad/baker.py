@@ -13,7 +13,7 @@ import numpy as np
 
 from . import __version__, mesh, project, refine
 from .errors import UsdradError
-from .estimate import Engine, _compiled, element_streams, radiosity_at, sample_streams
+from .estimate import Engine, compiled_kernels, element_streams, radiosity_at, sample_streams
 from .lights import LUMA
 from .sampling import combine, stratified_square, vertex_uniforms
 from .scene import Scene
@@ -164,7 +164,7 @@ def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int
 def stratified_uniforms(streams: np.ndarray, n: int) -> np.ndarray:
     """:func:`usdrad.sampling.vertex_uniforms` for ``STRATIFIED_DEPTHS`` vertices (compiled
     where available): (e, n, STRATIFIED_DEPTHS, 5)."""
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is None:
         return vertex_uniforms(streams, n, STRATIFIED_DEPTHS)
     out = np.empty((streams.shape[0], n, STRATIFIED_DEPTHS, 5))
@@ -188,7 +188,7 @@ def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int)
     Returns ``st`` (e, n, 2) reference points, ``x``, ``normal`` (e, n, 3), ``jac`` (e, n)
     and ``paths`` (e, n) uint64; compiled where numba is available, the same numbers either way.
     """
-    kernels = _compiled()
+    kernels = compiled_kernels()
     if kernels is None:
         st = mesh.reference_samples(scene, sub, stratified_square(streams, n))
         pts = mesh.evaluate(scene, sub, st)

@@ -30,7 +30,7 @@ RR_DEPTH = 5
 MAX_BOUNCES = 4096
 
 
-def _compiled():
+def compiled_kernels():
     """The numba kernels, or None where numba is missing or ``USDRAD_NO_JIT=1``."""
     if os.environ.get("USDRAD_NO_JIT", "") not in ("", "0"):
         return None
@@ -83,7 +83,7 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
     the numpy reference (:func:`trace_paths_numpy`); both take the same arguments and draw the
     same random numbers.
     """
-    if engine.tables is not None and _compiled() is not None:
+    if engine.tables is not None and compiled_kernels() is not None:
         return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces, strat)
     return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces, strat)
 
@@ -93,7 +93,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
                          strat: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths_numpy` with each vertex's shading in one compiled pass
     (:mod:`usdrad.kernels`) and Embree fed float32 buffers without copies."""
-    kernels = _compiled()
+    kernels = compiled_kernels()
     tracer = engine.tracer
     n = x.shape[0]
     out = np.empty((n, 3))

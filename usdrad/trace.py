@@ -153,6 +153,7 @@ class Tracer:
         """:meth:`intersect` on C-contiguous float32 arrays, no copies, on the calling thread.
 
         Returns Embree's own ``primID`` (n,) int32 (-1: miss) and ``tfar`` (n,) float32.
+        embreex writes the hit distances into ``max_dist`` itself: pass a scratch array.
         """
         n = origins.shape[0]
         if n == 0:
@@ -164,7 +165,8 @@ class Tracer:
 
     def occluded32(self, origins: np.ndarray, directions: np.ndarray,
                    max_dist: np.ndarray) -> np.ndarray:
-        """:meth:`occluded` on C-contiguous float32 arrays: (n,) int32, >= 0 where blocked."""
+        """:meth:`occluded` on C-contiguous float32 arrays: (n,) int32, >= 0 where blocked
+        (``max_dist`` may be overwritten, as for :meth:`intersect32`)."""
         n = origins.shape[0]
         if n == 0:
             return np.zeros(0, np.int32)
