@@ -22,10 +22,14 @@ from .sampling import combine, cosine_hemisphere, dot3, max3, orthonormal_frame,
 from .scene import Scene
 from .trace import Tracer
 
-#: Bounces before Russian roulette starts (every path takes at least this many). Measured
-#: 1/(error^2 x time) against 1 with the compiled kernels: +12 % Cornell box, +28 % the
-#: pipeline stage, +70 % the furnace (roulette's 1/q weights were the largest variance).
-RR_DEPTH = 5
+#: Russian roulette: from bounce ``RR_DEPTH`` on, a path whose throughput beyond the
+#: receiver's albedo is ``t`` survives with probability ``min(1, t / RR_THRESHOLD)``.
+#: Measured 1/(error^2 x time) with the compiled kernels (roulette's 1/q weights were the
+#: largest variance): (5, 1.0) against the earlier (1, 1.0): Cornell box +12 %, pipeline stage
+#: +28 %, furnace +70 %; (3, 0.25) against (5, 1.0): +21 %, +1 %, x3.7; a threshold of 0.1
+#: costs the first two about 10 % (more rays) and gains only in the furnace.
+RR_DEPTH = 3
+RR_THRESHOLD = 0.25
 #: Hard stop for pathological inputs; Russian roulette ends paths long before this.
 MAX_BOUNCES = 4096
 
@@ -105,6 +109,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
                             np.ascontiguousarray(patch, dtype=np.int64),
                             np.ascontiguousarray(stream, dtype=np.uint64),
                             engine.tables["patch"][0], engine.tables["patch"][1], tracer.offset,
+                            RR_THRESHOLD,
                             out, live, keys, rr_scale, thr, pos, nrm)
     s_row = np.empty(m, np.int64)
     s_org, s_dir = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
@@ -173,7 +178,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     # Roulette on the throughput *beyond* the receiver's own albedo: that albedo scales the
     # whole estimate, so letting it into the survival probability would kill most paths of a
     # dark receiver at its first bounce (more variance, no saving worth having).
-    rr_scale = 1.0 / max3(thr)
+    rr_scale = 1.0 / (max3(thr) * RR_THRESHOLD)
     limit = MAX_BOUNCES if max_bounces is None else max_bounces
     tri_albedo = scene.albedo[tracer.patch]
     tri_emission = scene.emission[tracer.patch]

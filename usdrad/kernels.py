@@ -71,15 +71,15 @@ def _search_right(cdf, u):
 
 
 @njit(**_JIT)
-def start_paths(x, normal, patch, stream, albedo, emission, offset,
+def start_paths(x, normal, patch, stream, albedo, emission, offset, rr_threshold,
                 out, live, keys, rr_scale, thr, pos, nrm):
     """Path state at the sample points, compacted to those with non-zero albedo.
 
     ``x``, ``normal`` (n, 3), ``patch`` (n,), ``stream`` (n,) uint64; per patch ``albedo``,
-    ``emission`` (P, 3). Fills ``out`` (n, 3) with the
-    emission and the first ``m`` rows of ``live`` (their rows in ``out``), ``keys``,
-    ``rr_scale`` (1 / the receiver's albedo, the roulette's reference), ``thr``, ``pos``
-    (offset along the normal) and ``nrm``; returns ``m``.
+    ``emission`` (P, 3). Fills ``out`` (n, 3) with the emission and the first ``m`` rows of
+    ``live`` (their rows in ``out``), ``keys``, ``rr_scale`` (1 / (the receiver's albedo x
+    ``rr_threshold``), the roulette's reference), ``thr``, ``pos`` (offset along the normal)
+    and ``nrm``; returns ``m``.
     """
     m = 0
     for i in range(x.shape[0]):
@@ -91,7 +91,7 @@ def start_paths(x, normal, patch, stream, albedo, emission, offset,
             continue
         live[m] = i
         keys[m] = stream[i]
-        rr_scale[m] = 1.0 / top
+        rr_scale[m] = 1.0 / (top * rr_threshold)
         for c in range(3):
             thr[m, c] = albedo[p, c]
             nrm[m, c] = normal[i, c]
