@@ -115,10 +115,7 @@ def shadow_boundary(q):
 def t_junctions(q):
     scene = usdread.read_stage(stage("shadow_edge"))
     floor = stability.patches_of(scene, "floor")[0]
-    el = mesh.uniform(scene, 2)
-    cen = mesh.centroids(scene, el).x[:, 0]
-    el = mesh.refine(scene, el, (el.patch == floor) & (cen[:, 0] < 0) & (cen[:, 2] < 0))
-    vt = mesh.vertices(scene, el)
+    el, vt = stability.corner_refined(scene, floor)
     free = stability.without_constraints(vt)
     eng = Engine.build(scene, os.cpu_count() or 1)
     rows, raw = [], []

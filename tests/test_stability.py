@@ -74,10 +74,7 @@ def test_shadow_edge_overshoot_negatives_and_clamp(shadow_reference, basis):
 def test_t_junctions_constrained_field_is_continuous_unconstrained_cracks():
     scene = usdread.read_stage(stage("shadow_edge"))
     floor = stability.patches_of(scene, "floor")[0]
-    el = mesh.uniform(scene, 2)
-    cen = mesh.centroids(scene, el).x[:, 0]
-    el = mesh.refine(scene, el, (el.patch == floor) & (cen[:, 0] < 0) & (cen[:, 2] < 0))
-    vt = mesh.vertices(scene, el)
+    el, vt = stability.corner_refined(scene, floor)
     assert vt.hanging.size > 0
     eng = Engine.build(scene)
     f = estimate_field(eng, el, vt, "bilinear", 32, 0)

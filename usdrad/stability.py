@@ -124,6 +124,16 @@ def edge_jumps(fld: project.Field, scene: Scene, el: mesh.Elements, vt: mesh.Ver
     return worst / max(float(np.max(np.abs(fld.values), initial=0.0)), 1e-300)
 
 
+def corner_refined(scene: Scene, patch: int, level: int = 2) -> tuple[mesh.Elements,
+                                                                       mesh.VertexTable]:
+    """Elements at ``level`` with one quadrant of ``patch`` (centroid x < 0, z < 0) refined
+    once more, so its boundary carries hanging nodes; and their vertex table."""
+    el = mesh.uniform(scene, level)
+    cen = mesh.centroids(scene, el).x[:, 0]
+    el = mesh.refine(scene, el, (el.patch == patch) & (cen[:, 0] < 0) & (cen[:, 2] < 0))
+    return el, mesh.vertices(scene, el)
+
+
 def without_constraints(vt: mesh.VertexTable) -> mesh.VertexTable:
     """The same vertices with every hanging node free (what an unconstrained bilinear fit
     uses): the field may then crack at T-junctions."""
