@@ -159,12 +159,7 @@ def concave_corner(q):
     text = table(["method (constant)", "rel. stderr, edge elements", "interior", "ratio"], rows)
     # the form factor between two elements that share the edge, two ways
     eng = Engine.build(scene, os.cpu_count() or 1)
-    el = mesh.uniform(scene, 3)
-    cen = mesh.centroids(scene, el).x[:, 0]
-    fl = np.flatnonzero(np.isin(el.patch, stability.patches_of(scene, "floor"))
-                        & np.isclose(cen[:, 0], 1.125) & np.isclose(cen[:, 2], 0.125))[0]
-    wl = np.flatnonzero(np.isin(el.patch, stability.patches_of(scene, "wall"))
-                        & np.isclose(cen[:, 0], 1.125) & np.isclose(cen[:, 1], 0.125))[0]
+    el, fl, wl = stability.shared_edge_pair(scene)
     exact = galerkin.perpendicular_rectangles(0.25, 0.25, 0.25)
     frows = []
     for n in q["pair_counts"]:

@@ -105,12 +105,7 @@ def test_concave_corner_variance_is_bounded_with_cosine_rays():
         assert np.mean(rel[edge]) < 2.0 * np.mean(rel[on & ~edge]), method
     # the form factor across the shared edge: cosine rays are Bernoulli, point pairs are not
     eng = Engine.build(scene)
-    el = mesh.uniform(scene, 3)
-    c = mesh.centroids(scene, el).x[:, 0]
-    fl = np.flatnonzero(np.isin(el.patch, stability.patches_of(scene, "floor"))
-                        & np.isclose(c[:, 0], 1.125) & np.isclose(c[:, 2], 0.125))[0]
-    wl = np.flatnonzero(np.isin(el.patch, stability.patches_of(scene, "wall"))
-                        & np.isclose(c[:, 0], 1.125) & np.isclose(c[:, 1], 0.125))[0]
+    el, fl, wl = stability.shared_edge_pair(scene)
     n = 20000
     f, err = galerkin.form_factors(eng, el.take(np.array([fl, wl])), n)
     pairs = stability.point_pair_form_factor(eng, el, fl, wl, n)

@@ -157,7 +157,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     max_bounces : int, optional
         Truncate after this many bounces (biased; for tests of the truncation formula).
     strat : (n, D, 5) float64, optional
-        Uniforms of the first ``D`` vertices (columns ``sampling.FIRST_*``: emitter pick,
+        Uniforms of the first ``D`` vertices (columns ``sampling.U_*``: emitter pick,
         emitter point, bounce direction), e.g. stratified over an element's samples; default
         and deeper: the per-path hash.
 

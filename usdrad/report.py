@@ -578,6 +578,21 @@ def write_markdown(report: Report, path: str, chart: str | None = None) -> None:
         f.write("\n".join(lines) + "\n")
 
 
+
+def _log_axes(ax, xlabel: str, ylabel: str, title: str) -> bool:
+    """Log-log axes with labels, grid and a legend; returns whether anything was plotted."""
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    plotted = bool(ax.get_legend_handles_labels()[0])
+    if plotted:
+        ax.legend(fontsize=7)
+    return plotted
+
+
 def write_chart(report: Report, path: str) -> None:
     """Two log-log panels: RMS error against wall time (one line per method/basis and
     level, the speed-vs-accuracy chart) and L2 error against elements (the level sweep, one
@@ -602,14 +617,8 @@ def write_chart(report: Report, path: str) -> None:
         a.plot([r.seconds for r in g], [r.rms for r in g], styles[li % 4],
                marker=markers[li % 5], color=colours[(m, bs)],
                label=f"{m} / {bs} / L{lv} (slope {g[0].slope:+.2f})")
-    a.set_xscale("log")
-    a.set_yscale("log")
-    a.set_xlabel("wall time per bake (s)")
-    a.set_ylabel("RMS relative error (vs reference projected)")
-    a.set_title("speed against accuracy")
-    a.grid(True, which="both", alpha=0.3)
-    if a.get_legend_handles_labels()[0]:
-        a.legend(fontsize=7)
+    _log_axes(a, "wall time per bake (s)", "RMS relative error (vs reference projected)",
+              "speed against accuracy")
     spp = sorted({r.samples for r in ok})
     for (m, bs) in pairs:
         for si, s in enumerate(spp):
@@ -619,15 +628,8 @@ def write_chart(report: Report, path: str) -> None:
                 continue
             b.plot([r.elements for r in g], [r.l2 for r in g], styles[si % 4],
                    marker=markers[si % 5], color=colours[(m, bs)], label=f"{m} / {bs} / {s} spp")
-    b.set_xscale("log")
-    b.set_yscale("log")
-    b.set_xlabel("elements")
-    b.set_ylabel("relative L2 error vs reference field")
-    b.set_title("level sweep: discretisation + noise")
-    b.grid(True, which="both", alpha=0.3)
-    if b.get_legend_handles_labels()[0]:
-        b.legend(fontsize=7)
-    else:
+    if not _log_axes(b, "elements", "relative L2 error vs reference field",
+                     "level sweep: discretisation + noise"):
         b.text(0.5, 0.5, "no non-emitting surface to measure", ha="center",
                transform=b.transAxes)
     fig.suptitle(f"usdrad report: {os.path.basename(report.stage)}  (reference: "

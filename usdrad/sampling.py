@@ -145,8 +145,8 @@ def concentric_disk(u1: np.ndarray, u2: np.ndarray) -> tuple[np.ndarray, np.ndar
 _U32 = np.uint64(0xFFFFFFFF)
 #: Laine-Karras style multipliers of Burley's hash-based Owen scrambling (JCGT 2020).
 _LK = tuple(np.uint64(c) for c in (0x6C50B47C, 0xB82F1E52, 0xC7AFE638, 0x8D22F6E6))
-#: Columns (per random dimension) of the first path vertex's uniforms.
-FIRST_PICK, FIRST_L1, FIRST_L2, FIRST_B1, FIRST_B2 = range(5)
+#: Columns of a path vertex's stratified uniforms (:func:`vertex_uniforms`).
+U_PICK, U_L1, U_L2, U_B1, U_B2 = range(5)
 
 
 def _reverse32(x: np.ndarray) -> np.ndarray:
@@ -222,7 +222,7 @@ def vertex_uniforms(streams: np.ndarray, n: int, depths: int) -> np.ndarray:
     """Uniforms of the first ``depths`` path vertices of ``n`` samples per element:
     (m, n, depths, 5).
 
-    Columns ``FIRST_*``: emitter pick, emitter point (2), bounce direction (2); for each
+    Columns ``U_*``: emitter pick, emitter point (2), bounce direction (2); for each
     vertex depth, each pair is an independent scrambled Sobol sequence over the element's
     samples (the pick the first coordinate of a third), so an element's light and bounce
     samples are stratified as its points are. Deeper vertices use the per-path hash.
@@ -233,7 +233,7 @@ def vertex_uniforms(streams: np.ndarray, n: int, depths: int) -> np.ndarray:
     for d in range(depths):
         seeds = [(combine(streams, np.uint64(0x51D0 + 8 * d + k)) & _U32)[:, None]
                  for k in range(3)]
-        out[..., d, FIRST_L1], out[..., d, FIRST_L2] = owen_sobol_2d(seeds[0], idx)
-        out[..., d, FIRST_B1], out[..., d, FIRST_B2] = owen_sobol_2d(seeds[1], idx)
-        out[..., d, FIRST_PICK] = owen_sobol_1d(seeds[2], idx)
+        out[..., d, U_L1], out[..., d, U_L2] = owen_sobol_2d(seeds[0], idx)
+        out[..., d, U_B1], out[..., d, U_B2] = owen_sobol_2d(seeds[1], idx)
+        out[..., d, U_PICK] = owen_sobol_1d(seeds[2], idx)
     return out

@@ -134,6 +134,19 @@ def corner_refined(scene: Scene, patch: int, level: int = 2) -> tuple[mesh.Eleme
     return el, mesh.vertices(scene, el)
 
 
+def shared_edge_pair(scene: Scene, level: int = 3) -> tuple[mesh.Elements, int, int]:
+    """Elements at ``level`` and the floor and wall elements (rows) whose centroids sit at
+    x = 1.125 by the floor-wall edge of the ``concave_corner`` stage (elements 0.25 wide)."""
+    el = mesh.uniform(scene, level)
+    cen = mesh.centroids(scene, el).x[:, 0]
+    at = np.isclose(cen[:, 0], 1.125)
+    fl = np.flatnonzero(np.isin(el.patch, patches_of(scene, "floor")) & at
+                        & np.isclose(cen[:, 2], 0.125))[0]
+    wl = np.flatnonzero(np.isin(el.patch, patches_of(scene, "wall")) & at
+                        & np.isclose(cen[:, 1], 0.125))[0]
+    return el, int(fl), int(wl)
+
+
 def without_constraints(vt: mesh.VertexTable) -> mesh.VertexTable:
     """The same vertices with every hanging node free (what an unconstrained bilinear fit
     uses): the field may then crack at T-junctions."""
