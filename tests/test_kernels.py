@@ -7,6 +7,7 @@ estimates agree to rounding path by path, not merely in distribution.
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -69,19 +70,23 @@ def _points(scene, n):
             strat.reshape(-1, *strat.shape[2:]))
 
 
-@pytest.mark.parametrize("truncate", [None, 2])
+@pytest.mark.parametrize("truncate", [None, 0, 1, 2])
 def test_compiled_paths_equal_the_numpy_reference(tmp_path, truncate):
+    """Path by path, with all paths in one batch and with a 97-slot batch that new paths
+    refill as others end (paths at different depths share every Embree call)."""
     for path in _stage_paths(tmp_path):
         scene = read_stage(path)
         eng = Engine.build(scene)
         x, nrm, patch, streams, strat = _points(scene, 8)
+        assert x.shape[0] > 5 * 97
         for f in (None, strat):
             a = trace_paths_numpy(eng, x, nrm, patch, streams, truncate, f)
-            b = trace_paths_compiled(eng, x, nrm, patch, streams, truncate, f)
-            assert np.all(np.isfinite(b))
-            np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=path)
-        # the stratified first vertex is a different (equally valid) draw
-        assert not np.allclose(trace_paths_compiled(eng, x, nrm, patch, streams, truncate), b)
+            for e in (eng, replace(eng, chunk=97)):
+                b = trace_paths_compiled(e, x, nrm, patch, streams, truncate, f)
+                assert np.all(np.isfinite(b))
+                np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=path)
+        if truncate != 0:   # the stratified first vertex is a different (equally valid) draw
+            assert not np.allclose(trace_paths_compiled(eng, x, nrm, patch, streams, truncate), b)
 
 
 @pytest.mark.parametrize("n", [16, 24, 7])
@@ -162,3 +167,17 @@ def test_tracer_leaves_the_callers_distances_alone():
     assert np.all(far == 1e30)
     blocked = tr.occluded(o, d, far)
     assert np.all(blocked) and np.all(far == 1e30)
+
+
+def test_cos_sin_2pi_is_exact_to_rounding_and_the_kernels_agree():
+    u = np.concatenate([np.random.default_rng(4).random(200000), np.arange(17) / 16,
+                        [np.nextafter(1.0, 0.0), 1e-300, 0.125 - 1e-17]])
+    c, s = sampling.cos_sin_2pi(u)
+    np.testing.assert_allclose(c, np.cos(2 * np.pi * u), rtol=0, atol=2e-15)
+    np.testing.assert_allclose(s, np.sin(2 * np.pi * u), rtol=0, atol=2e-15)
+    assert np.abs(c * c + s * s - 1).max() < 1e-15
+    np.testing.assert_array_equal(c[200000 + np.arange(0, 17, 4)], [1, 0, -1, 0, 1])
+    np.testing.assert_array_equal(s[200000 + np.arange(0, 17, 4)], [0, 1, 0, -1, 0])
+    twin = np.array([kernels._cos_sin_2pi.py_func(v) for v in u[:2000]])
+    np.testing.assert_array_equal(twin[:, 0], c[:2000])
+    np.testing.assert_array_equal(twin[:, 1], s[:2000])

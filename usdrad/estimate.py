@@ -32,6 +32,9 @@ RR_DEPTH = 3
 RR_THRESHOLD = 0.25
 #: Hard stop for pathological inputs; Russian roulette ends paths long before this.
 MAX_BOUNCES = 4096
+#: Most points in one compiled tracing job (its paths are in flight ``Engine.chunk`` at a
+#: time); jobs are also the unit of progress reports and of interruption.
+JOB_PATHS = 1 << 16
 
 
 def compiled_kernels():
@@ -96,46 +99,49 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
                          stream: np.ndarray, max_bounces: int | None = None,
                          strat: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths_numpy` with each vertex's shading in one compiled pass
-    (:mod:`usdrad.kernels`) and Embree fed float32 buffers without copies."""
+    (:mod:`usdrad.kernels`) and Embree fed float32 buffers without copies.
+
+    At most ``engine.chunk`` paths are in flight; a slot freed by a path that ends takes the
+    next point's path, so batches stay full until the points run out. Each path's arithmetic
+    and random numbers are those of the reference, whatever batch it shares.
+    """
     kernels = compiled_kernels()
     tracer = engine.tracer
     n = x.shape[0]
+    w = max(1, min(n, engine.chunk))
     out = np.empty((n, 3))
-    live, keys, rr_scale = np.empty(n, np.int64), np.empty(n, np.uint64), np.empty(n)
-    thr, pos, nrm = (np.empty((n, 3)) for _ in range(3))
+    live, depth, keys = np.empty(w, np.int64), np.empty(w, np.int64), np.empty(w, np.uint64)
+    rr_scale = np.empty(w)
+    thr, pos, nrm = (np.empty((w, 3)) for _ in range(3))
     strat = np.zeros((n, 0, 5)) if strat is None else np.ascontiguousarray(strat, np.float64)
-    m = kernels.start_paths(np.ascontiguousarray(x, dtype=np.float64),
-                            np.ascontiguousarray(normal, dtype=np.float64),
-                            np.ascontiguousarray(patch, dtype=np.int64),
-                            np.ascontiguousarray(stream, dtype=np.uint64),
-                            engine.tables["patch"][0], engine.tables["patch"][1], tracer.offset,
-                            RR_THRESHOLD,
-                            out, live, keys, rr_scale, thr, pos, nrm)
-    s_row = np.empty(m, np.int64)
-    s_org, s_dir = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
-    s_dist, s_w = np.empty(m, np.float32), np.empty((m, 3))
-    b_org, b_dir32 = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
-    b_dir, cos_b, u_rr = np.empty((m, 3)), np.empty(m), np.empty(m)
-    b_far = np.empty(m, np.float32)
-    cdf, prob, bounds, *em = engine.tables["emitters"]
-    tri = engine.tables["tri"]
-    env = engine.tables["env"]
+    points = (np.ascontiguousarray(x, dtype=np.float64),
+              np.ascontiguousarray(normal, dtype=np.float64),
+              np.ascontiguousarray(patch, dtype=np.int64),
+              np.ascontiguousarray(stream, dtype=np.uint64),
+              *engine.tables["patch"], tracer.offset, RR_THRESHOLD,
+              out, live, depth, keys, rr_scale, thr, pos, nrm)
+    s_row = np.empty(w, np.int64)
+    s_org, s_dir = np.empty((w, 3), np.float32), np.empty((w, 3), np.float32)
+    s_dist, s_w = np.empty(w, np.float32), np.empty((w, 3))
+    b_org, b_dir32 = np.empty((w, 3), np.float32), np.empty((w, 3), np.float32)
+    b_dir, cos_b, u_rr = np.empty((w, 3)), np.empty(w), np.empty(w)
+    b_far = np.empty(w, np.float32)
+    lights = (*engine.tables["emitters"], tracer.offset, engine.emitters.far,
+              s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr)
+    shade = (*engine.tables["tri"], engine.tables["env"], tracer.offset)
     limit = MAX_BOUNCES if max_bounces is None else max_bounces
-    for depth in range(limit):
-        if m == 0:
-            break
-        k = kernels.begin_vertex(16 + depth, depth, m, keys, strat, live, pos, nrm,
-                                 cdf, prob, bounds, *em, tracer.offset, engine.emitters.far,
-                                 s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far,
-                                 cos_b, u_rr)
+    if limit < 1:
+        return engine.scene.emission[patch].astype(np.float64)
+    m, first = kernels.admit(0, 0, *points)
+    while m > 0:
+        k = kernels.begin_vertex(m, depth, keys, strat, live, pos, nrm, *lights)
         occ = tracer.occluded32(s_org[:k], s_dir[:k], s_dist[:k])
         prim, tfar = tracer.intersect32(b_org[:m], b_dir32[:m], b_far[:m])
-        last = max_bounces is not None and depth == limit - 1
-        m = kernels.end_vertex(m, k, depth >= RR_DEPTH, last, occ, s_row, s_w, prim, tfar,
-                               b_dir, cos_b, u_rr, live, thr, rr_scale, keys, pos, nrm, out,
-                               *tri, env, tracer.offset)
-        if last:
-            break
+        m = kernels.end_vertex(m, k, RR_DEPTH, limit, occ, s_row, s_w, prim, tfar, b_dir,
+                               cos_b, u_rr, live, depth, thr, rr_scale, keys, pos, nrm, out,
+                               *shade)
+        if first < n:
+            m, first = kernels.admit(first, m, *points)
     return out
 
 
@@ -243,7 +249,11 @@ def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nd
     """
     n = x.shape[0]
     out = np.zeros((n, 3))
-    bounds = [(i, min(n, i + engine.chunk)) for i in range(0, n, engine.chunk)]
+    span = engine.chunk
+    if engine.tables is not None and compiled_kernels() is not None:
+        # the compiled tracer keeps its batches full over a job: larger jobs, one per thread
+        span = min(max(span, -(-n // engine.threads)), JOB_PATHS)
+    bounds = [(i, min(n, i + span)) for i in range(0, n, span)]
 
     def job(b):
         raise_if_interrupted()   # a signal USD swallowed stops the bake at the next chunk

@@ -4,7 +4,10 @@ two Embree calls, one pass over the paths instead of dozens of numpy temporaries
 :func:`begin_vertex` draws the vertex's random numbers, samples an emitter (writing the shadow
 rays) and a cosine bounce (writing the bounce rays); Embree traces both sets; then
 :func:`end_vertex` adds the visible light, the emission the bounce rays hit (balance heuristic)
-and the dome, applies Russian roulette and compacts the surviving paths in place.
+and the dome, applies Russian roulette and compacts the surviving paths in place;
+:func:`admit` refills the freed slots with new paths. Paths at different vertices share one
+batch (each carries its own depth), so every Embree call sees a full batch instead of the
+long tail of a few paths that roulette leaves behind.
 
 The arithmetic mirrors the numpy reference (:func:`usdrad.estimate.trace_paths_numpy`)
 operation for operation, random numbers included, so the two agree to rounding on every path
@@ -20,7 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .sampling import _sobol1_tables
+from .sampling import COS_TAYLOR, SIN_TAYLOR, _sobol1_tables
 
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
@@ -58,6 +61,25 @@ def _frame(n0, n1, n2):
     return (1.0 + sign * n0 ** 2 * a, sign * b, -sign * n0), (b, sign + n1 ** 2 * a, -n1)
 
 
+_S1, _S2, _S3, _S4, _S5, _S6, _S7 = SIN_TAYLOR
+_C1, _C2, _C3, _C4, _C5, _C6, _C7, _C8 = COS_TAYLOR
+
+
+@njit(inline="always")
+def _cos_sin_2pi(u):
+    """Scalar twin of :func:`usdrad.sampling.cos_sin_2pi` (same operations, same bits)."""
+    q = math.floor(4.0 * u + 0.5)
+    x = (2.0 * PI) * (u - 0.25 * q)
+    z = x * x
+    s = x + x * (z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * (_S6 + z * _S7)))))))
+    c = 1.0 + z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * (_C6 + z * (
+        _C7 + z * _C8)))))))
+    k = int(q) & 3
+    odd = (k & 1) == 1
+    return ((1 - 2 * ((k ^ (k >> 1)) & 1)) * (s if odd else c),
+            (1 - 2 * (k >> 1)) * (c if odd else s))
+
+
 @njit(inline="always")
 def _search_right(cdf, u):
     lo, hi = 0, cdf.shape[0]
@@ -71,49 +93,53 @@ def _search_right(cdf, u):
 
 
 @njit(**_JIT)
-def start_paths(x, normal, patch, stream, albedo, emission, offset, rr_threshold,
-                out, live, keys, rr_scale, thr, pos, nrm):
-    """Path state at the sample points, compacted to those with non-zero albedo.
+def admit(first, m, x, normal, patch, stream, albedo, emission, offset, rr_threshold,
+          out, live, depth, keys, rr_scale, thr, pos, nrm):
+    """Start the paths of points ``first, first + 1, ...`` in the free slots ``m..W-1``.
 
     ``x``, ``normal`` (n, 3), ``patch`` (n,), ``stream`` (n,) uint64; per patch ``albedo``,
-    ``emission`` (P, 3). Fills ``out`` (n, 3) with the emission and the first ``m`` rows of
-    ``live`` (their rows in ``out``), ``keys``, ``rr_scale`` (1 / (the receiver's albedo x
-    ``rr_threshold``), the roulette's reference), ``thr``, ``pos`` (offset along the normal)
-    and ``nrm``; returns ``m``.
+    ``emission`` (P, 3). Each point admitted gets its emission in ``out`` (n, 3); those with
+    non-zero albedo take a slot (W = ``live.shape[0]``): ``live`` (their rows in ``out``),
+    ``depth`` (0), ``keys``, ``rr_scale`` (1 / (the receiver's albedo x ``rr_threshold``),
+    the roulette's reference), ``thr``, ``pos`` (offset along the normal) and ``nrm``.
+
+    Returns ``(m, next)``: slots in use and the first point not yet admitted.
     """
-    m = 0
-    for i in range(x.shape[0]):
+    i = first
+    n = x.shape[0]
+    cap = live.shape[0]
+    while i < n and m < cap:
         p = patch[i]
         for c in range(3):
             out[i, c] = emission[p, c]
         top = max(max(albedo[p, 0], albedo[p, 1]), albedo[p, 2])
-        if not top > 0:
-            continue
-        live[m] = i
-        keys[m] = stream[i]
-        rr_scale[m] = 1.0 / (top * rr_threshold)
-        for c in range(3):
-            thr[m, c] = albedo[p, c]
-            nrm[m, c] = normal[i, c]
-            pos[m, c] = x[i, c] + offset * normal[i, c]
-        m += 1
-    return m
+        if top > 0:
+            live[m] = i
+            depth[m] = 0
+            keys[m] = stream[i]
+            rr_scale[m] = 1.0 / (top * rr_threshold)
+            for c in range(3):
+                thr[m, c] = albedo[p, c]
+                nrm[m, c] = normal[i, c]
+                pos[m, c] = x[i, c] + offset * normal[i, c]
+            m += 1
+        i += 1
+    return m, i
 
 
 @njit(**_JIT)
-def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
+def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
                  offset, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
 
     Parameters
     ----------
-    dim : int
-        Random dimension of this vertex (the reference's ``16 + depth``).
-    keys : (m,) uint64; pos, nrm : (m, 3) float64
-        Path streams, vertex positions (already offset) and unit normals (the bounce's
-        tangent frame is rebuilt from the normal: cheaper than carrying it along).
-    depth : int; strat : (n, D, 5) float64; live : (m,) int64
+    depth : (m,) int64; keys : (m,) uint64; pos, nrm : (m, 3) float64
+        Each path's vertex number (its random dimension is the reference's ``16 + depth``),
+        stream, vertex position (already offset) and unit normal (the bounce's tangent frame
+        is rebuilt from the normal: cheaper than carrying it along).
+    strat : (n, D, 5) float64; live : (m,) int64
         Stratified uniforms (pick, light, bounce) of each sample's first ``D`` vertices, used
         instead of the hash while ``depth < D`` (``live``: each path's sample row).
     cdf, prob : (C,) float64; bounds : (6,) int64
@@ -139,7 +165,8 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, cdf, prob, bounds, 
     count = cdf.shape[0]   # 0: no emitter with power
     k = 0
     for i in range(m):
-        h = _combine(keys[i], np.uint64(dim) + _PAIRS)
+        d_i = depth[i]
+        h = _combine(keys[i], np.uint64(16 + d_i) + _PAIRS)
         u_pick = np.float64(h >> _S32) * _SCALE32
         u_l1 = np.float64(h & _LOW32) * _SCALE32
         h = _mix64(h + _GOLDEN)
@@ -148,10 +175,10 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, cdf, prob, bounds, 
         h = _mix64(h + _GOLDEN)
         u_b2 = np.float64(h >> _S32) * _SCALE32
         u_rr[i] = np.float64(h & _LOW32) * _SCALE32
-        if depth < strat.shape[1]:
+        if d_i < strat.shape[1]:
             j = live[i]
-            u_pick, u_l1, u_l2 = strat[j, depth, 0], strat[j, depth, 1], strat[j, depth, 2]
-            u_b1, u_b2 = strat[j, depth, 3], strat[j, depth, 4]
+            u_pick, u_l1, u_l2 = strat[j, d_i, 0], strat[j, d_i, 1], strat[j, d_i, 2]
+            u_b1, u_b2 = strat[j, d_i, 3], strat[j, d_i, 4]
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
         n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
         if count > 0:
@@ -192,14 +219,15 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, cdf, prob, bounds, 
                 w0, w1, w2 = d0 / inv, d1 / inv, d2 / inv
                 cos_x = w0 * n0 + w1 * n1 + w2 * n2
                 cos_y = -(w0 * planar[j, 9] + w1 * planar[j, 10] + w2 * planar[j, 11])
-                if cos_x > 0 and cos_y > 0 and r > 2 * offset:
-                    p_w = prob[pick] * planar[j, 15] * r2 / cos_y
-                    # emissive triangles share the estimate with bounce hits (balance heuristic)
-                    denom = p_w + cos_x / PI if pick < bounds[RECT] else p_w
-                    f = cos_x / denom
-                    dist = r - offset
-                    ok = True
-                    l0, l1, l2 = planar[j, 12] * f, planar[j, 13] * f, planar[j, 14] * f
+                # computed whatever ``ok``, and the shadow ray written unconditionally (only
+                # counted where ok): no branch on a coin flip, about 5 ns a vertex
+                ok = (cos_x > 0) & (cos_y > 0) & (r > 2 * offset)
+                p_w = prob[pick] * planar[j, 15] * r2 / cos_y
+                # emissive triangles share the estimate with bounce hits (balance heuristic)
+                denom = p_w + cos_x / PI if pick < bounds[RECT] else p_w
+                f = cos_x / denom
+                dist = r - offset
+                l0, l1, l2 = planar[j, 12] * f, planar[j, 13] * f, planar[j, 14] * f
             else:
                 # cones: a sphere's visible cap or a distant light's disc
                 j = pick - bounds[SPHERE]
@@ -223,9 +251,9 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, cdf, prob, bounds, 
                     rad = 0.0
                 cos_t = 1.0 - u_l1 * (1.0 - cos_max)
                 sin_t = math.sqrt(max(0.0, 1.0 - cos_t ** 2))
-                phi = 2 * PI * u_l2
+                cp, sp = _cos_sin_2pi(u_l2)
                 t, b = _frame(ax0, ax1, ax2)
-                ct, st = sin_t * math.cos(phi), sin_t * math.sin(phi)
+                ct, st = sin_t * cp, sin_t * sp
                 w0 = t[0] * ct + b[0] * st + ax0 * cos_t
                 w1 = t[1] * ct + b[1] * st + ax1 * cos_t
                 w2 = t[2] * ct + b[2] * st + ax2 * cos_t
@@ -239,18 +267,16 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, cdf, prob, bounds, 
                         dist = far
                     ok = True
                     l0, l1, l2 = cone[j, 4] * f, cone[j, 5] * f, cone[j, 6] * f
-            if ok:
-                s_row[k] = i
-                s_org[k, 0], s_org[k, 1], s_org[k, 2] = x0, x1, x2
-                s_dir[k, 0], s_dir[k, 1], s_dir[k, 2] = w0, w1, w2
-                s_dist[k] = dist
-                s_w[k, 0], s_w[k, 1], s_w[k, 2] = l0, l1, l2
-                k += 1
+            s_row[k] = i
+            s_org[k, 0], s_org[k, 1], s_org[k, 2] = x0, x1, x2
+            s_dir[k, 0], s_dir[k, 1], s_dir[k, 2] = w0, w1, w2
+            s_dist[k] = dist
+            s_w[k, 0], s_w[k, 1], s_w[k, 2] = l0, l1, l2
+            k += 1 if ok else 0
         # one cosine-distributed bounce
         r = math.sqrt(u_b1)
-        cp = math.cos(2.0 * PI * u_b2)
-        sp = math.sqrt(max(0.0, 1.0 - cp * cp))
-        hx, hy = r * cp, r * (sp if u_b2 <= 0.5 else -sp)
+        cp, sp = _cos_sin_2pi(u_b2)
+        hx, hy = r * cp, r * sp
         hz = math.sqrt(max(0.0, 1.0 - u_b1))
         ft, fb = _frame(n0, n1, n2)
         for c in range(3):
@@ -264,18 +290,19 @@ def begin_vertex(dim, depth, m, keys, strat, live, pos, nrm, cdf, prob, bounds, 
 
 
 @njit(**_JIT)
-def end_vertex(m, k, rr_on, last, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
-               live, thr, rr_scale, keys, pos, nrm, out,
+def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
+               live, depth, thr, rr_scale, keys, pos, nrm, out,
                tri_normal, tri_albedo, tri_emission, tri_glows,
                sel_over_area, env, offset):
     """Score one vertex's light and move the surviving paths to their next vertex.
 
     ``occluded`` (k,) int32 from Embree (>= 0: blocked); ``prim`` (m,) int32 and ``tfar``
-    (m,) float32 the bounce hits. Path state (``live`` (m,) rows of ``out``, ``thr`` (m, 3),
-    ``rr_scale``, ``keys``, ``pos``, ``nrm``) is compacted in place; per triangle:
-    ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
+    (m,) float32 the bounce hits. Path state (``live`` (m,) rows of ``out``, ``depth``,
+    ``thr`` (m, 3), ``rr_scale``, ``keys``, ``pos``, ``nrm``) is compacted in place; per
+    triangle: ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
     ``tri_glows`` (T,) bool, ``sel_over_area`` (T,). ``env`` (3,) dome radiance (zero: none).
-    ``rr_on``: roulette applies at this depth; ``last``: truncate after scoring.
+    Roulette applies from vertex ``rr_depth`` on; a path ends after scoring vertex
+    ``limit - 1``.
 
     Returns the number of paths still alive.
     """
@@ -307,17 +334,19 @@ def end_vertex(m, k, rr_on, last, occluded, s_row, s_w, prim, tfar, b_dir, cos_b
             w_b = p_b / (p_b + p_l)
             for c in range(3):
                 out[o, c] += thr[i, c] * tri_emission[tri, c] * w_b
-        if last:
+        d_i = depth[i]
+        if d_i >= limit - 1:
             continue
         a0 = thr[i, 0] * tri_albedo[tri, 0]
         a1 = thr[i, 1] * tri_albedo[tri, 1]
         a2 = thr[i, 2] * tri_albedo[tri, 2]
-        q = min(1.0, max(max(a0, a1), a2) * rr_scale[i]) if rr_on else 1.0
+        q = min(1.0, max(max(a0, a1), a2) * rr_scale[i]) if d_i >= rr_depth else 1.0
         if not u_rr[i] < q:
             continue
         thr[w, 0], thr[w, 1], thr[w, 2] = a0 / q, a1 / q, a2 / q
         rr_scale[w] = rr_scale[i]
         live[w] = o
+        depth[w] = d_i + 1
         keys[w] = keys[i]
         for c in range(3):
             nc = tri_normal[tri, c]

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sampling import concentric_disk, dot3, orthonormal_frame
+from .sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from .scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
 
 LUMA = np.array([0.2126, 0.7152, 0.0722])
@@ -268,9 +268,9 @@ class Emitters:
             cos_max = np.sqrt(1.0 - sin2)
             cos_t = 1.0 - u1 * (1.0 - cos_max)
             sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
-            phi = 2 * np.pi * u2
+            cp, sp = cos_sin_2pi(u2)
             t, b = orthonormal_frame(np.nan_to_num(axis))
-            w = (t * (sin_t * np.cos(phi))[:, None] + b * (sin_t * np.sin(phi))[:, None]
+            w = (t * (sin_t * cp)[:, None] + b * (sin_t * sp)[:, None]
                  + axis * cos_t[:, None])
             hit = dc * cos_t - np.sqrt(np.maximum(0.0, rad**2 - (dc * sin_t) ** 2))
             pdf = psel / (2 * np.pi * (1.0 - cos_max))
@@ -285,9 +285,9 @@ class Emitters:
         axis = self.dist_w[k]
         cos_t = 1.0 - u1 * (1.0 - cos_max)
         sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
-        phi = 2 * np.pi * u2
+        cp, sp = cos_sin_2pi(u2)
         t, b = orthonormal_frame(axis)
-        w = (t * (sin_t * np.cos(phi))[:, None] + b * (sin_t * np.sin(phi))[:, None]
+        w = (t * (sin_t * cp)[:, None] + b * (sin_t * sp)[:, None]
              + axis * cos_t[:, None])
         cos_x = dot3(w, n[rows])
         ok = np.flatnonzero(cos_x > 0)

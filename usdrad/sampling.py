@@ -6,6 +6,8 @@ bake is bit-identical whatever the batching or thread count: every element owns 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _M1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -103,6 +105,35 @@ def orthonormal_frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return t, bt
 
 
+#: Taylor coefficients of sin (x^3 ... x^15) and cos (x^2 ... x^16): on |x| <= pi/4 the
+#: truncation error is below 1e-16, so :func:`cos_sin_2pi` is as accurate as ``np.cos``.
+SIN_TAYLOR = tuple((-1) ** k / math.factorial(2 * k + 1) for k in range(1, 8))
+COS_TAYLOR = tuple((-1) ** k / math.factorial(2 * k) for k in range(1, 9))
+
+
+def cos_sin_2pi(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of ``2 pi u`` for ``u`` (n,) in [0, 1]: (n,), (n,).
+
+    The quarter turn nearest ``u`` is taken off exactly (``u - q/4`` has no rounding), which
+    leaves ``|x| <= pi/4`` for two short polynomials. About 3x cheaper than ``math.cos`` in
+    the compiled kernels (where the bounce's cosine was a quarter of a vertex's shading), and
+    this numpy twin uses the same operations, so both agree to the last bit.
+    """
+    q = np.floor(4.0 * u + 0.5)
+    x = (2.0 * np.pi) * (u - 0.25 * q)
+    z = x * x
+    s = np.full_like(z, SIN_TAYLOR[-1])
+    for c in SIN_TAYLOR[-2::-1]:
+        s = c + z * s
+    s = x + x * (z * s)
+    c = np.full_like(z, COS_TAYLOR[-1])
+    for k in COS_TAYLOR[-2::-1]:
+        c = k + z * c
+    c = 1.0 + z * c
+    k = q.astype(np.int64) & 3
+    return np.choose(k, (c, -s, -c, s)), np.choose(k, (s, c, -s, -c))
+
+
 def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray,
                       frame: tuple[np.ndarray, np.ndarray] | None = None,
                       ) -> tuple[np.ndarray, np.ndarray]:
@@ -118,9 +149,7 @@ def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray,
         Cosine to the normal (the pdf is cos / pi).
     """
     r = np.sqrt(u1)
-    c = np.cos(2.0 * np.pi * u2)
-    # sin from cos (one transcendental, as the compiled kernel): sin >= 0 for phi <= pi
-    s = np.where(u2 <= 0.5, 1.0, -1.0) * np.sqrt(np.maximum(0.0, 1.0 - c * c))
+    c, s = cos_sin_2pi(u2)
     x, y = r * c, r * s
     z = np.sqrt(np.maximum(0.0, 1.0 - u1))
     t, b = orthonormal_frame(n) if frame is None else frame
