@@ -245,3 +245,34 @@ def test_clamp_makes_every_evaluation_non_negative():
     assert np.any(r.field.evaluate(r.scene, r.elements, r.vertices, rows, st) < 0)
     b = usdrad.bake(SHADOW, write=False, basis="bilinear", level=3, samples=64, clamp=True)
     assert np.all(b.field.values >= 0) and b.settings["clamp"]
+
+
+@pytest.mark.parametrize("n", [64, 128, 2048, 24, 50, 7, 3])
+def test_sample_layout_and_batches_cover_the_element(n):
+    """Every count gets a jittered grid with one sample per cell (square or up to 2:1), or
+    Latin strata; every batch of :func:`bases.batch_index` spreads over the whole element
+    (a batch confined to a few columns biased the matched weights' higher coefficients)."""
+    from usdrad.sampling import grid_shape, stratified_square
+
+    st = stratified_square(np.arange(3, dtype=np.uint64), n)
+    c, r = grid_shape(n)
+    if c:
+        assert c * r == n and r <= c <= 2 * r
+        cells = np.floor(st[..., 0] * c).astype(int) * r + np.floor(st[..., 1] * r).astype(int)
+    else:
+        assert n in (3, 7)
+        cells = np.floor(st[..., 0] * n).astype(int) * n + np.floor(st[..., 1] * n).astype(int)
+        assert all(np.unique(np.floor(st[k, :, a] * n)).size == n for k in range(3) for a in (0, 1))
+    assert all(np.unique(cells[k]).size == n for k in range(3))   # one sample per stratum
+    b = bases.batch_index(n, 8)
+    per = np.bincount(b, minlength=8)
+    assert per.max() - per.min() <= 1 and (per.min() >= 1 or n < 8)
+    s, t = st[0, :, 0], st[0, :, 1]
+    for k in range(8):
+        mine = b == k
+        # each batch reaches across the element both ways
+        if mine.sum() >= 4:
+            assert s[mine].max() - s[mine].min() > 0.5 and t[mine].max() - t[mine].min() > 0.5
+        if c and mine.sum() >= r:
+            assert np.unique(np.floor(t[mine] * r)).size == r   # every row
+            assert np.unique(np.floor(s[mine] * c)).size >= r   # columns across the width

@@ -15,7 +15,7 @@ from . import __version__, mesh, project, refine
 from .errors import UsdradError
 from .estimate import Engine, compiled_kernels, element_streams, radiosity_at, sample_streams
 from .lights import LUMA
-from .sampling import combine, stratified_square, vertex_uniforms
+from .sampling import combine, grid_shape, stratified_square, vertex_uniforms
 from .scene import Scene
 
 #: Paths traced per chunk of elements (bounded memory whatever the mesh size; small enough
@@ -196,7 +196,7 @@ def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int)
     e = len(sub)
     st, x, normal = np.empty((e, n, 2)), np.empty((e, n, 3)), np.empty((e, n, 3))
     jac, paths = np.empty((e, n)), np.empty((e, n), np.uint64)
-    kernels.element_samples(n, np.ascontiguousarray(streams, dtype=np.uint64),
+    kernels.element_samples(n, grid_shape(n), np.ascontiguousarray(streams, dtype=np.uint64),
                             np.ascontiguousarray(sub.patch), np.ascontiguousarray(sub.uvi),
                             mesh.RES, np.ascontiguousarray(scene.kind, dtype=np.int64),
                             np.ascontiguousarray(scene.corners, dtype=np.float64),

@@ -101,20 +101,24 @@ def stderr_at(fld: project.Field, scene: Scene, el: mesh.Elements, vt: mesh.Vert
 def batch_index(n: int, batches: int) -> np.ndarray:
     """Batch of each of ``n`` stratified samples: (n,) int64.
 
-    :func:`usdrad.sampling.stratified_square` lays ``n = k^2`` samples out as a jittered grid,
-    sample ``j k + i`` in column i and row j. ``index % batches`` would put whole columns in
-    one batch (for k = batches, every sample of a batch shares its s stratum, so a batch
-    knows nothing about how B varies along s). Instead the cells are ordered along wrapped
-    anti-diagonals (each visits every row and every column once) and cut into ``batches``
-    consecutive runs of equal size (within one): for ``batches = k`` each batch is one
-    anti-diagonal, a Latin set. Other counts (Latin-hypercube strata along s, t shuffled)
-    use ``index % batches``.
+    :func:`usdrad.sampling.stratified_square` lays ``n`` samples out as a jittered ``c x r``
+    grid where it can, sample ``j c + i`` in column i and row j. ``index % batches`` would put
+    whole columns in one batch (for ``c = batches`` every sample of a batch shares its s
+    stratum, so a batch knows nothing about how B varies along s, and the matched weights of
+    :func:`matched_weights` then bias the higher coefficients). Instead the cells are ordered
+    along wrapped diagonals ``i + g j = d (mod c)`` of slope ``g = round(c / r)`` (1 on a
+    square grid, 2 on a 2:1 one), each with one cell in every row and spanning the whole
+    width, and cut into ``batches`` consecutive runs of equal size (within one): for
+    ``batches = c = r`` each batch is one anti-diagonal, a Latin set. Latin-hypercube
+    strata (no grid) use ``index % batches``: evenly spaced s strata, t shuffled.
     """
+    from .sampling import grid_shape
+
     idx = np.arange(n)
-    k = int(round(np.sqrt(n)))
-    if k * k == n and k > 1:
-        i, j = idx % k, idx // k
-        order = ((i + j) % k) * k + j
+    c, r = grid_shape(n)
+    if c:
+        i, j = idx % c, idx // c
+        order = ((i + round(c / r) * j) % c) * r + j
         return (order * batches) // n
     return idx % batches
 

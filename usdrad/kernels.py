@@ -380,7 +380,8 @@ def _patch_point(quad, corners, p, c, u, v):
 
 
 @njit(**_JIT)
-def element_samples(n, streams, patch, uvi, res, kind, corners, sign, st, x, normal, jac, paths):
+def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, x, normal, jac,
+                    paths):
     """Stratified sample points on elements and their path streams, in one pass.
 
     The compiled twin of ``stratified_square`` + ``reference_samples`` + ``evaluate`` +
@@ -388,8 +389,9 @@ def element_samples(n, streams, patch, uvi, res, kind, corners, sign, st, x, nor
 
     Parameters
     ----------
-    n : int
-        Samples per element.
+    n : int; grid : (int, int)
+        Samples per element and their jittered grid's columns and rows
+        (:func:`usdrad.sampling.grid_shape`; ``(0, 0)``: Latin-hypercube strata).
     streams : (E,) uint64; patch : (E,) int64; uvi : (E, 4, 2) int64; res : int
         Element streams, patches and dyadic corners (``uv = uvi / res``).
     kind : (P,) int64 (4: quad, 3: triangle); corners : (P, 4, 3) float64; sign : (P,) float64
@@ -399,8 +401,7 @@ def element_samples(n, streams, patch, uvi, res, kind, corners, sign, st, x, nor
     st : (E, n, 2) reference points; x, normal : (E, n, 3); jac : (E, n) area density;
     paths : (E, n) uint64 path streams.
     """
-    k = int(round(math.sqrt(n)))
-    grid = k * k == n
+    cols, rows = grid
     ju = np.empty(n)
     jv = np.empty(n)
     order = np.empty(n, np.int64)
@@ -410,10 +411,10 @@ def element_samples(n, streams, patch, uvi, res, kind, corners, sign, st, x, nor
             ju[i] = _uniform53(key, 0)
             jv[i] = _uniform53(key, 1)
             paths[e, i] = _combine(streams[e], np.uint64(i) + _PATH)
-        if grid:
+        if cols > 0:
             for i in range(n):
-                st[e, i, 0] = (i % k + ju[i]) / k
-                st[e, i, 1] = (i // k + jv[i]) / k
+                st[e, i, 0] = (i % cols + ju[i]) / cols
+                st[e, i, 1] = (i // cols + jv[i]) / rows
         else:
             keyed = np.empty(n)
             for i in range(n):

@@ -66,11 +66,25 @@ def max3(a: np.ndarray) -> np.ndarray:
     return np.maximum(np.maximum(a[:, 0], a[:, 1]), a[:, 2])
 
 
+def grid_shape(n: int) -> tuple[int, int]:
+    """Columns and rows ``(c, r)`` of the jittered grid that lays out ``n`` samples: the most
+    nearly square ``c x r = n`` with ``r <= c <= 2 r`` (``k x k`` for ``n = k^2``, ``2k x k``
+    for ``2 k^2``: every power of two), or ``(0, 0)`` where there is none (primes, 2, 3)."""
+    r = math.isqrt(n)
+    while r > 1 and n % r:
+        r -= 1
+    return (n // r, r) if r > 1 and n // r <= 2 * r else (0, 0)
+
+
 def stratified_square(stream: np.ndarray, n: int) -> np.ndarray:
     """``n`` stratified points in [0,1)^2 for each of ``m`` streams: (m,) -> (m, n, 2).
 
-    A jittered ``k x k`` grid when ``n = k^2``, else Latin-hypercube strata (one sample in
-    every 1/n slab along each axis, pairing shuffled per stream).
+    A jittered ``c x r`` grid (:func:`grid_shape`; sample ``j c + i`` in column i, row j),
+    else Latin-hypercube strata (one sample in every 1/n slab along each axis, pairing
+    shuffled per stream). Latin strata alone leave the 2-D variation unstratified: they used
+    to serve every power of two with an odd exponent, where a 2:1 grid now does (Cornell
+    box, level 2 x 8192, 6 seeds: RMS error 0.81 -> 0.77 %, and 8 % less time without the
+    Latin pairing's sort).
     """
     stream = np.asarray(stream, dtype=np.uint64)
     m = stream.shape[0]
@@ -78,11 +92,11 @@ def stratified_square(stream: np.ndarray, n: int) -> np.ndarray:
     keys = combine(np.repeat(stream, n), np.tile(idx, m)).reshape(m, n)
     ju = uniform(keys.ravel(), 0).reshape(m, n)
     jv = uniform(keys.ravel(), 1).reshape(m, n)
-    k = int(round(np.sqrt(n)))
-    if k * k == n:
-        i = np.arange(n) % k
-        j = np.arange(n) // k
-        return np.stack([(i + ju) / k, (j + jv) / k], axis=-1)
+    c, r = grid_shape(n)
+    if c:
+        i = np.arange(n) % c
+        j = np.arange(n) // c
+        return np.stack([(i + ju) / c, (j + jv) / r], axis=-1)
     perm = np.argsort(uniform(keys.ravel(), 2).reshape(m, n), axis=1)
     strata = np.arange(n)
     return np.stack([(strata + ju) / n, (perm + jv) / n], axis=-1)
