@@ -114,3 +114,37 @@ def test_vertex_key_sort_and_lookup_match_numpy_on_structured_keys():
     np.testing.assert_array_equal(index.find(q), expect)
     index.by_hash = False   # the path taken when two table keys share a hash
     np.testing.assert_array_equal(index.find(q), expect)
+
+
+def test_every_vertex_inside_an_edge_is_in_that_face():
+    """Hanging nodes of several generations, also across a shared patch edge, against a
+    brute-force geometric search (every vertex strictly inside an element's edge must be a
+    corner of that element's output face); the finest elements, which cannot have any,
+    are not searched."""
+    from usdrad.scene import PrimInfo, Scene
+
+    c = np.array([[(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)],
+                  [(1, 0, 0), (2, 0, 0), (2, 1, 0), (1, 1, 0)]], float)
+    pts = np.array([[0, 1, 2, 3], [1, 4, 5, 2]])
+    s = Scene(kind=np.full(2, QUAD, np.int8), corners=c, corners_local=c, sign=np.ones(2),
+              albedo=np.full((2, 3), .5), emission=np.zeros((2, 3)), prim=np.zeros(2, np.int32),
+              face=np.arange(2, dtype=np.int32), points=pts, fvert=pts, group=np.zeros(2, np.int64),
+              prims=[PrimInfo("/p", 2)])
+    el = mesh.uniform(s, 1)
+    for _ in range(3):   # refine patch 0 towards the shared edge x = 1, and one corner of patch 1
+        cen = mesh.centroids(s, el).x[:, 0]
+        el = mesh.refine(s, el, ((el.patch == 0) & (cen[:, 0] > 0.6))
+                         | ((el.patch == 1) & (cen[:, 0] > 1.8) & (cen[:, 1] > 0.8)))
+    vt = mesh.vertices(s, el)
+    assert vt.hang_depth.max() >= 2
+    pos = mesh.vertex_points(s, el, vt).x[:, 0]
+    nv = mesh.corner_count(s, el)
+    for e in range(len(el)):
+        ring = vt.corner_ids[e, :nv[e]]
+        inside = 0
+        for k in range(nv[e]):
+            a, b = pos[ring[k]], pos[ring[(k + 1) % nv[e]]]
+            t = (pos - a) @ (b - a) / ((b - a) @ (b - a))
+            off = np.linalg.norm(pos - (a + t[:, None] * (b - a)), axis=1)
+            inside += int(np.sum((off < 1e-12) & (t > 1e-12) & (t < 1 - 1e-12)))
+        assert vt.face_counts[e] == nv[e] + inside, e

@@ -495,11 +495,20 @@ class _KeyIndex:
             return np.full(q.shape, -1)
         if not self.by_hash:
             i = np.minimum(np.searchsorted(table, q), table.size - 1)
-            return np.where(table[i] == q, i, -1)
+            return np.where(_same_keys(table[i], q), i, -1)
         hq = _key_hash(q)
         j = np.minimum(np.searchsorted(self.h, hq), table.size - 1)
         i = self.order[j]
-        return np.where((self.h[j] == hq) & (table[i] == q), i, -1)
+        return np.where((self.h[j] == hq) & _same_keys(table[i], q), i, -1)
+
+
+def _same_keys(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a == b`` for ``_KEY`` arrays, field by field (numpy compares structured arrays
+    element by element through generic code, ~30x slower): (n,) bool."""
+    same = a[_KEY.names[0]] == b[_KEY.names[0]]
+    for f in _KEY.names[1:]:
+        same &= a[f] == b[f]
+    return same
 
 
 def vertices(scene: Scene, el: Elements) -> VertexTable:
@@ -519,7 +528,11 @@ def vertices(scene: Scene, el: Elements) -> VertexTable:
     hang, ends, h_el, h_edge, h_t, h_uv = [], [], [], [], [], []
     e_idx = np.repeat(np.arange(ne), 4)
     k_idx = np.tile(np.arange(4), ne)
-    keep = k_idx < nv[e_idx]
+    # A vertex at the level-(l + g) midpoint of a level-l element's edge is the corner of an
+    # element of level l + g or finer (dyadic positions): edges of the finest level have
+    # none, and a uniform mesh skips the search.
+    top = int(el.level.max()) if ne else 0
+    keep = (k_idx < nv[e_idx]) & (el.level[e_idx] < top)
     e_idx, k_idx = e_idx[keep], k_idx[keep]
     a_uv = el.uvi[e_idx, k_idx]
     b_uv = el.uvi[e_idx, (k_idx + 1) % nv[e_idx]]
@@ -531,7 +544,7 @@ def vertices(scene: Scene, el: Elements) -> VertexTable:
     generation = 0
     while e_idx.size:
         summ = a_uv + b_uv
-        ok = np.all(summ % 2 == 0, axis=1)
+        ok = np.all(summ % 2 == 0, axis=1) & (el.level[e_idx] + generation < top)
         e_idx, k_idx, a_uv, b_uv, a_id, b_id, t0, t1, summ = (
             x[ok] for x in (e_idx, k_idx, a_uv, b_uv, a_id, b_id, t0, t1, summ))
         m_uv = summ // 2
