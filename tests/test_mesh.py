@@ -80,16 +80,21 @@ def test_hanging_nodes_found_and_faces_closed():
     np.testing.assert_allclose(np.asarray(c.sum(axis=1)).ravel(), 1.0)
 
 
-def test_vertices_shared_across_patches_of_one_group():
+def _two_unit_squares():
+    """Two unit quads of one mesh sharing the edge x = 1 (source points 1 and 2)."""
     from usdrad.scene import PrimInfo, Scene
 
     c = np.array([[(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)],
                   [(1, 0, 0), (2, 0, 0), (2, 1, 0), (1, 1, 0)]], float)
     pts = np.array([[0, 1, 2, 3], [1, 4, 5, 2]])
-    s = Scene(kind=np.full(2, QUAD, np.int8), corners=c, corners_local=c, sign=np.ones(2),
-              albedo=np.full((2, 3), .5), emission=np.zeros((2, 3)), prim=np.zeros(2, np.int32),
-              face=np.arange(2, dtype=np.int32), points=pts, fvert=pts, group=np.zeros(2, np.int64),
-              prims=[PrimInfo("/p", 2)])
+    return Scene(kind=np.full(2, QUAD, np.int8), corners=c, corners_local=c, sign=np.ones(2),
+                 albedo=np.full((2, 3), .5), emission=np.zeros((2, 3)), prim=np.zeros(2, np.int32),
+                 face=np.arange(2, dtype=np.int32), points=pts, fvert=pts,
+                 group=np.zeros(2, np.int64), prims=[PrimInfo("/p", 2)])
+
+
+def test_vertices_shared_across_patches_of_one_group():
+    s = _two_unit_squares()
     vt = mesh.vertices(s, mesh.uniform(s, 2))
     assert vt.n == 5 * 9  # 9 x 5 grid: the shared edge's 5 vertices counted once
     s.group[:] = [0, 1]
@@ -121,15 +126,7 @@ def test_every_vertex_inside_an_edge_is_in_that_face():
     brute-force geometric search (every vertex strictly inside an element's edge must be a
     corner of that element's output face); the finest elements, which cannot have any,
     are not searched."""
-    from usdrad.scene import PrimInfo, Scene
-
-    c = np.array([[(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)],
-                  [(1, 0, 0), (2, 0, 0), (2, 1, 0), (1, 1, 0)]], float)
-    pts = np.array([[0, 1, 2, 3], [1, 4, 5, 2]])
-    s = Scene(kind=np.full(2, QUAD, np.int8), corners=c, corners_local=c, sign=np.ones(2),
-              albedo=np.full((2, 3), .5), emission=np.zeros((2, 3)), prim=np.zeros(2, np.int32),
-              face=np.arange(2, dtype=np.int32), points=pts, fvert=pts, group=np.zeros(2, np.int64),
-              prims=[PrimInfo("/p", 2)])
+    s = _two_unit_squares()
     el = mesh.uniform(s, 1)
     for _ in range(3):   # refine patch 0 towards the shared edge x = 1, and one corner of patch 1
         cen = mesh.centroids(s, el).x[:, 0]
