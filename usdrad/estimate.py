@@ -56,7 +56,9 @@ class Engine:
     tracer: Tracer
     emitters: Emitters
     threads: int = 1
-    chunk: int = 1 << 13   # paths per job: a job's buffers stay in cache
+    #: paths in flight at once in a compiled tracing job (points per job on the numpy path):
+    #: their buffers stay in cache
+    chunk: int = 1 << 13
     #: per-triangle and emitter tables for the compiled kernels (None: numpy path only)
     tables: dict | None = field(default=None, repr=False)
 
