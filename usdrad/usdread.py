@@ -507,7 +507,9 @@ def _read_mesh(b: _Builder, prim, path: str, time, warn: _Warnings, bake: bool,
     area2 = np.linalg.norm(pnrm, axis=1)
     scale = max(float(np.ptp(pw, axis=0).max()), 1e-300)
     ok = area2 > 1e-12 * scale * scale
-    n_bad_faces = int(np.setdiff1d(np.flatnonzero(active), face[ok]).size)
+    kept = np.zeros(active.size, bool)
+    kept[face[ok]] = True   # (a mask, not setdiff1d: 1.2 s of sorting at a million faces)
+    n_bad_faces = int(np.count_nonzero(active & ~kept))
     b.skipped += n_bad_faces
     if not np.any(ok):
         warn.once("no-faces", ppath, f"all {n_bad_faces} faces are degenerate or zero-area; "
