@@ -266,7 +266,8 @@ def areas(scene: Scene, el: Elements, order: int = 6) -> np.ndarray:
     """
     qp, qw, tp, tw = quadrature(order)
     out = np.empty(len(el))
-    flat = planar_patches(scene)[el.patch]
+    used, which = np.unique(el.patch, return_inverse=True)
+    flat = planar_patches(scene, used)[which]
     if np.any(flat):
         sub = el.take(np.flatnonzero(flat))
         out[flat] = centroids(scene, sub).jac[:, 0] * reference_area(scene, sub)
@@ -287,17 +288,19 @@ def areas(scene: Scene, el: Elements, order: int = 6) -> np.ndarray:
     return out
 
 
-def planar_patches(scene: Scene) -> np.ndarray:
-    """Whether each patch is planar enough for the midpoint area rule: (P,) bool.
+def planar_patches(scene: Scene, patches: np.ndarray | None = None) -> np.ndarray:
+    """Whether each patch (all, or the indices ``patches`` (k,)) is planar enough for the
+    midpoint area rule: (P,) or (k,) bool.
 
     Triangles always; quads whose 4th corner lies within 1e-6 of their extent of the plane of
     the other three (float32 input points): the rule's relative error is then O(1e-12).
     """
-    c = scene.corners
+    c = scene.corners if patches is None else scene.corners[patches]
+    kind = scene.kind if patches is None else scene.kind[patches]
     n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
     fold = np.abs(np.einsum("ij,ij->i", c[:, 3] - c[:, 0], n))
     size = np.einsum("ij,ij->i", n, n) ** 0.5 * np.abs(c - c[:, :1]).max(axis=(1, 2))
-    return (scene.kind != QUAD) | (fold <= 1e-6 * np.maximum(size, 1e-300))
+    return (kind != QUAD) | (fold <= 1e-6 * np.maximum(size, 1e-300))
 
 
 def centroids(scene: Scene, el: Elements) -> Points:
