@@ -4,7 +4,7 @@
         [--samples 64] [--threads 1 2] [--rays 1048576] [--repeats 3] [--profile 25]
 
 Raw rates trace prepared float32 rays straight through embreex on the scene's own triangles
-(``Tracer.triangles``, a BVH built here, not the tracer's): no Python work per ray but the
+(``Tracer.buffers``, a BVH built here, not the tracer's): no Python work per ray but the
 array copies embreex itself makes. Three ray sets:
 
 * ``volume``: closest hit from uniform points in the scene's bounding box, uniform directions
@@ -47,15 +47,15 @@ BATCH = 1 << 16
 
 
 class RawEmbree:
-    """An embreex BVH over triangles (T, 3, 3) and a multi-threaded batched ``run``."""
+    """An embreex BVH over the tracer's own Embree buffers (vertices (V, 3) float32, corner
+    indices (T, 3) int32: ``Tracer.buffers``) and a multi-threaded batched ``run``."""
 
-    def __init__(self, triangles: np.ndarray):
+    def __init__(self, buffers: tuple[np.ndarray, np.ndarray]):
         from embreex import rtcore_scene
         from embreex.mesh_construction import TriangleMesh
 
         self.scene = rtcore_scene.EmbreeScene()
-        verts = np.ascontiguousarray(triangles.reshape(-1, 3), dtype=np.float32)
-        self.mesh = TriangleMesh(self.scene, verts, np.arange(len(verts), dtype=np.int32).reshape(-1, 3))
+        self.mesh = TriangleMesh(self.scene, *buffers)
 
     def run(self, o, d, t, occluded: bool, pool=None):
         """Trace float32 rays (n, 3), (n, 3), (n,) in batches of ``BATCH``."""
@@ -245,7 +245,7 @@ def main(argv=None) -> int:
 
     scene = read_stage(args.stage)
     probe = Engine.build(scene, 1)
-    raw = RawEmbree(probe.tracer.triangles)
+    raw = RawEmbree(probe.tracer.buffers)
     sets = ray_sets(probe.tracer, scene, args.rays, np.random.default_rng(args.seed))
     el = mesh.uniform(scene, args.level)
     n_hit, n_occ = bake_mix(probe, el, args.samples, args.seed)

@@ -7,6 +7,7 @@ error (constant basis: the element mean and its sample standard error).
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -229,3 +230,26 @@ def test_dome_light_on_an_open_floor(tmp_path):
     # nothing above the floor: it sees the sky over its whole hemisphere, B = rho pi L
     exact = 0.5 * math.pi * 2.0 * np.array([1, .5, .25])
     np.testing.assert_allclose(r.field.values[rows], np.tile(exact, (rows.size, 1)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["cornell_box", "instanced", "furnace"])
+def test_embree_gets_shared_vertices_and_the_same_triangles(name):
+    """Welded Embree buffers give back every triangle bit for bit, in order (primID is the
+    triangle index), with fewer vertices than three per triangle; a source point placed at
+    two different positions (no longer one vertex) falls back to one vertex per corner."""
+    from usdrad import trace
+    from usdrad.usdread import read_stage
+
+    scene = read_stage(os.path.join(STAGES, f"{name}.usda"))
+    tr = trace.Tracer(scene)
+    verts, idx = tr.buffers
+    assert verts.dtype == np.float32 and idx.dtype == np.int32
+    np.testing.assert_array_equal(verts[idx], tr.triangles.astype(np.float32))
+    assert verts.shape[0] < 3 * tr.triangles.shape[0]
+    _, _, ids = trace._tessellation(scene, tr.offset)
+    moved = tr.triangles.copy()
+    row = int(np.flatnonzero(np.all(ids >= 0, axis=1))[0])
+    moved[row, 0] += 1.0   # its point's other uses stay where they were
+    v2, i2 = trace.embree_buffers(moved, ids)
+    assert v2.shape[0] == 3 * moved.shape[0]
+    np.testing.assert_array_equal(v2[i2], moved.astype(np.float32))

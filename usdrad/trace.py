@@ -22,8 +22,9 @@ from .scene import QUAD, Scene
 OFFSET_FRACTION = 1e-4
 
 
-def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray]:
-    """Triangles of all patches: vertices (T, 3, 3) and owning patch (T,)."""
+def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triangles of all patches: vertices (T, 3, 3), owning patch (T,) and the scene-wide
+    source point of each triangle corner (T, 3), -1 for points a folded quad's grid adds."""
     c = scene.corners
     quad = scene.kind == QUAD
     # Distance of corner 3 from the plane of corners 0, 1, 2 bounds the bilinear fold.
@@ -34,16 +35,19 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray]:
     # A k x k grid of bilinear cells deviates from the surface by about fold / (4 k^2).
     k = np.ceil(np.sqrt(fold / (4.0 * 0.05 * offset))).astype(np.int64)
     k = np.clip(k, 1, 64)
-    tris, owner = [], []
+    pid = _scene_points(scene)
+    tris, owner, ids = [], [], []
     planar_quad = quad & (k == 1)
     pq = np.flatnonzero(planar_quad)
     if pq.size:
         tris.append(np.stack([c[pq][:, [0, 1, 2]], c[pq][:, [0, 2, 3]]], 1).reshape(-1, 3, 3))
         owner.append(np.repeat(pq, 2))
+        ids.append(np.stack([pid[pq][:, [0, 1, 2]], pid[pq][:, [0, 2, 3]]], 1).reshape(-1, 3))
     tr = np.flatnonzero(~quad)
     if tr.size:
         tris.append(c[tr][:, [0, 1, 2]])
         owner.append(tr)
+        ids.append(pid[tr][:, :3])
     for p in np.flatnonzero(quad & (k > 1)):
         kk = int(k[p])
         g = np.linspace(0.0, 1.0, kk + 1)
@@ -56,7 +60,55 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray]:
                             np.stack([a, cc, d], -2).reshape(-1, 3, 3)])
         tris.append(t)
         owner.append(np.full(t.shape[0], p))
-    return np.concatenate(tris), np.concatenate(owner).astype(np.int64)
+        ids.append(np.full((t.shape[0], 3), -1, np.int64))
+    if not tris:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((0, 3), np.int64)
+    return (np.concatenate(tris), np.concatenate(owner).astype(np.int64),
+            np.concatenate(ids).astype(np.int64))
+
+
+def _scene_points(scene: Scene) -> np.ndarray:
+    """Patch corners' source points numbered across the scene (prim by prim): (P, 4) int64,
+    -1 where absent."""
+    pts = scene.points
+    if pts.size == 0:
+        return pts.astype(np.int64)
+    top = np.zeros(int(scene.prim.max()) + 1, np.int64)
+    np.maximum.at(top, scene.prim, pts.max(axis=1) + 1)
+    base = np.concatenate([[0], np.cumsum(top)[:-1]])
+    return np.where(pts >= 0, base[scene.prim][:, None] + pts, -1)
+
+
+def embree_buffers(triangles: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Float32 vertices (V, 3) and int32 corner indices (T, 3) for Embree.
+
+    Corners with a source point share one vertex (a mesh's triangles are given once, not
+    three vertices each: Embree's buffers, and the copy embreex makes of them, shrink about
+    6x), provided every use of a point has bit-identical coordinates; otherwise, and for the
+    points a folded quad's grid adds, each corner is its own vertex. Same triangles in the
+    same order either way (primID = triangle index).
+    """
+    t = triangles.shape[0]
+    flat = triangles.reshape(-1, 3).astype(np.float32)
+    own = np.arange(3 * t, dtype=np.int64).reshape(t, 3)
+    shared = np.all(ids >= 0, axis=1)
+    if t == 0 or not np.any(shared):
+        return flat, own.astype(np.int32)
+    g = int(ids[shared].max()) + 1
+    verts = np.zeros((g, 3), np.float32)
+    sid = ids[shared].ravel()
+    sv = flat.reshape(t, 3, 3)[shared].reshape(-1, 3)
+    verts[sid] = sv
+    if not np.array_equal(verts[sid], sv):   # a point placed twice differently: no welding
+        return flat, own.astype(np.int32)
+    rest = np.flatnonzero(~shared)
+    idx = np.empty((t, 3), np.int64)
+    idx[shared] = ids[shared]
+    idx[rest] = g + np.arange(3 * rest.size).reshape(-1, 3)
+    verts = np.concatenate([verts, flat.reshape(t, 3, 3)[rest].reshape(-1, 3)])
+    if verts.shape[0] >= 2 ** 31:
+        return flat, own.astype(np.int32)
+    return verts, idx.astype(np.int32)
 
 
 class Tracer:
@@ -73,6 +125,8 @@ class Tracer:
     tangent, bitangent : (T, 3) float64
         Tangent frame completing ``normal`` (for hemisphere sampling at hits).
     area : (T,) float64
+    buffers : ((V, 3) float32, (T, 3) int32)
+        What Embree was given: :func:`embree_buffers` (shared vertices where exact).
     offset : float
         Ray-origin offset along the normal, scene units.
     rays : int
@@ -81,7 +135,7 @@ class Tracer:
 
     def __init__(self, scene: Scene, threads: int | None = None, batch: int = 1 << 16):
         self.offset = OFFSET_FRACTION * scene.diagonal
-        self.triangles, self.patch = _tessellation(scene, self.offset)
+        self.triangles, self.patch, ids = _tessellation(scene, self.offset)
         e1 = self.triangles[:, 1] - self.triangles[:, 0]
         e2 = self.triangles[:, 2] - self.triangles[:, 0]
         cr = np.cross(e1, e2)
@@ -91,9 +145,8 @@ class Tracer:
         self.normal *= scene.sign[self.patch][:, None]
         self.tangent, self.bitangent = orthonormal_frame(self.normal)
         self._scene = rtcore_scene.EmbreeScene()
-        verts = self.triangles.reshape(-1, 3).astype(np.float32)
-        idx = np.arange(verts.shape[0], dtype=np.int32).reshape(-1, 3)
-        self._mesh = TriangleMesh(self._scene, verts, idx)
+        self.buffers = embree_buffers(self.triangles, ids)
+        self._mesh = TriangleMesh(self._scene, *self.buffers)
         self.threads = max(1, int(threads or 1))
         self.batch = batch
         self.rays = 0
