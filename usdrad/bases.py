@@ -11,6 +11,7 @@ import numpy as np
 
 from . import mesh, project
 from .errors import UsdradError
+from .sampling import grid_shape
 from .scene import QUAD, Scene
 
 CORE = ("constant", "bilinear", "bilinear-nodal")
@@ -112,8 +113,6 @@ def batch_index(n: int, batches: int) -> np.ndarray:
     ``batches = c = r`` each batch is one anti-diagonal, a Latin set. Latin-hypercube
     strata (no grid) use ``index % batches``: evenly spaced s strata, t shuffled.
     """
-    from .sampling import grid_shape
-
     idx = np.arange(n)
     c, r = grid_shape(n)
     if c:

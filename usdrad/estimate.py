@@ -107,6 +107,9 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     next point's path, so batches stay full until the points run out. Each path's arithmetic
     and random numbers are those of the reference, whatever batch it shares.
     """
+    limit = MAX_BOUNCES if max_bounces is None else max_bounces
+    if limit < 1:
+        return engine.scene.emission[patch].astype(np.float64)
     kernels = compiled_kernels()
     tracer = engine.tracer
     n = x.shape[0]
@@ -131,9 +134,6 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     lights = (*engine.tables["emitters"], tracer.offset, engine.emitters.far,
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr)
     shade = (*engine.tables["tri"], engine.tables["env"], tracer.offset)
-    limit = MAX_BOUNCES if max_bounces is None else max_bounces
-    if limit < 1:
-        return engine.scene.emission[patch].astype(np.float64)
     m, first = kernels.admit(0, 0, *points)
     while m > 0:
         k = kernels.begin_vertex(m, depth, keys, strat, live, pos, nrm, *lights)

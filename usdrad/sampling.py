@@ -144,8 +144,11 @@ def cos_sin_2pi(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     for k in COS_TAYLOR[-2::-1]:
         c = k + z * c
     c = 1.0 + z * c
+    # the quarter turn rotates (c, s): k = 0 (c, s), 1 (-s, c), 2 (-c, -s), 3 (s, -c)
     k = q.astype(np.int64) & 3
-    return np.choose(k, (c, -s, -c, s)), np.choose(k, (s, c, -s, -c))
+    odd = (k & 1) == 1
+    return ((1 - 2 * ((k ^ (k >> 1)) & 1)) * np.where(odd, s, c),
+            (1 - 2 * (k >> 1)) * np.where(odd, c, s))
 
 
 def cosine_hemisphere(n: np.ndarray, u1: np.ndarray, u2: np.ndarray,

@@ -89,26 +89,24 @@ def embree_buffers(triangles: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, 
     same order either way (primID = triangle index).
     """
     t = triangles.shape[0]
-    flat = triangles.reshape(-1, 3).astype(np.float32)
-    own = np.arange(3 * t, dtype=np.int64).reshape(t, 3)
+    tri32 = triangles.astype(np.float32)
+    unwelded = tri32.reshape(-1, 3), np.arange(3 * t, dtype=np.int32).reshape(t, 3)
     shared = np.all(ids >= 0, axis=1)
-    if t == 0 or not np.any(shared):
-        return flat, own.astype(np.int32)
-    g = int(ids[shared].max()) + 1
+    if not np.any(shared):
+        return unwelded
+    sid, sv = ids[shared].ravel(), tri32[shared].reshape(-1, 3)
+    g = int(sid.max()) + 1
+    rest = np.flatnonzero(~shared)
+    if g + 3 * rest.size >= 2 ** 31:
+        return unwelded
     verts = np.zeros((g, 3), np.float32)
-    sid = ids[shared].ravel()
-    sv = flat.reshape(t, 3, 3)[shared].reshape(-1, 3)
     verts[sid] = sv
     if not np.array_equal(verts[sid], sv):   # a point placed twice differently: no welding
-        return flat, own.astype(np.int32)
-    rest = np.flatnonzero(~shared)
+        return unwelded
     idx = np.empty((t, 3), np.int64)
     idx[shared] = ids[shared]
     idx[rest] = g + np.arange(3 * rest.size).reshape(-1, 3)
-    verts = np.concatenate([verts, flat.reshape(t, 3, 3)[rest].reshape(-1, 3)])
-    if verts.shape[0] >= 2 ** 31:
-        return flat, own.astype(np.int32)
-    return verts, idx.astype(np.int32)
+    return np.concatenate([verts, tri32[rest].reshape(-1, 3)]), idx.astype(np.int32)
 
 
 class Tracer:
