@@ -587,10 +587,24 @@ def _log_axes(ax, xlabel: str, ylabel: str, title: str) -> bool:
     ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.grid(True, which="both", alpha=0.3)
+    for axis, (lo, hi) in ((ax.xaxis, ax.get_xlim()), (ax.yaxis, ax.get_ylim())):
+        _decade_ticks(axis, lo, hi)
     plotted = bool(ax.get_legend_handles_labels()[0])
     if plotted:
         ax.legend(fontsize=7)
     return plotted
+
+
+def _decade_ticks(axis, lo: float, hi: float) -> None:
+    """Plain labels at 1, 2, 5 x 10^k on a log axis spanning under three decades (at 10^k
+    only beyond), none on the minor ticks: matplotlib's own minor labels collide on an axis
+    of one or two decades."""
+    from matplotlib import ticker
+
+    wide = lo > 0 and hi / lo >= 1e3
+    axis.set_major_locator(ticker.LogLocator(base=10, subs=(1.0,) if wide else (1.0, 2.0, 5.0)))
+    axis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    axis.set_minor_formatter(ticker.NullFormatter())
 
 
 def write_chart(report: Report, path: str) -> None:
