@@ -20,7 +20,7 @@ import numpy as np
 
 import usdrad
 from usdrad import mesh
-from usdrad.lights import LUMA
+from usdrad.color import LUMA
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 STAGES = os.path.join(os.path.dirname(HERE), "stages")

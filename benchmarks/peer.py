@@ -7,7 +7,7 @@ Both see identical patches: the Mitsuba scene is built from usdrad's own reading
 (``read_stage`` -> the tracer's triangles, wound so the geometric normal is usdrad's front
 normal), diffuse BSDFs with the same albedos, emissive patches as area emitters of radiance
 ``emission / pi``. The quantity is each element's mean radiosity B: usdrad estimates it with
-``estimate_field`` (constant basis); Mitsuba with its ``path`` integrator (``max_depth=-1``)
+``sampled_field`` (constant basis); Mitsuba with its ``path`` integrator (``max_depth=-1``)
 from rays that start at ``x + eps * n`` on stratified points x of the element and point along
 ``-n``, so each sample is the outgoing radiance L_o(x) and ``pi * L_o`` estimates B.
 
@@ -48,8 +48,8 @@ DARK = 0.01
 
 def usdrad_setup(stage: str, level: int, threads: int):
     from usdrad import mesh
-    from usdrad.estimate import Engine
-    from usdrad.usdread import read_stage
+    from usdrad.trace import Engine
+    from usdrad.usd.read import read_stage
 
     scene = read_stage(stage)
     if scene.lights:
@@ -60,10 +60,10 @@ def usdrad_setup(stage: str, level: int, threads: int):
 
 def usdrad_run(engine, el, n: int, seed: int):
     """Element means (E, 3) and their standard errors, and the seconds taken."""
-    from usdrad.baker import estimate_field
+    from usdrad.methods.pathtrace import sampled_field
 
     t0 = time.perf_counter()
-    f = estimate_field(engine, el, None, "constant", n, seed)
+    f = sampled_field(engine, el, None, "constant", n, seed)
     return f.values, f.stderr, time.perf_counter() - t0
 
 
@@ -120,8 +120,8 @@ def mitsuba_scene(mi, scene, tracer, tmp: str):
 def element_points(scene, el, n: int, seed: int):
     """Stratified points on every element: x, normal (E*n, 3) and weights (E, n) summing to 1."""
     from usdrad import mesh
-    from usdrad.estimate import element_streams
     from usdrad.sampling import stratified_square
+    from usdrad.trace import element_streams
 
     st = mesh.reference_samples(scene, el, stratified_square(element_streams(seed, el.patch, el.code), n))
     pts = mesh.evaluate(scene, el, st)

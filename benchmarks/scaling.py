@@ -7,7 +7,7 @@ Every point is a fresh subprocess (``--child``) running ``usdrad.bake`` with wri
 ``.usdc`` layer in a temporary folder; validation off, it is not what scales) and reporting
 its own peak resident set (``VmHWM``), the peak after imports (the baseline),
 and the time of each part: reading (``read_stage``: a fresh process pays USD's plugin
-start-up here), estimation (``estimate_field``), writing (``prim_outputs`` + ``write_bake``),
+start-up here), estimation (``sampled_field``), writing (``prim_outputs`` + ``write_bake``),
 and the whole bake. Bytes per element are the slope of peak memory against elements (least squares over
 the largest levels), so the interpreter, USD and numpy baselines drop out.
 
@@ -100,7 +100,9 @@ def peak_rss() -> int:
 def child(spec: dict) -> dict:
     """One bake in this (fresh) process; parts timed by wrapping the modules' functions."""
     import usdrad
-    from usdrad import baker, usdread, usdwrite
+    from usdrad.methods import pathtrace
+    from usdrad.usd import read as usdread
+    from usdrad.usd import write as usdwrite
 
     base = peak_rss()
     parts = {"read": 0.0, "estimate": 0.0, "write": 0.0}
@@ -117,7 +119,7 @@ def child(spec: dict) -> dict:
         setattr(mod, name, wrapper)
 
     timed(usdread, "read_stage", "read")
-    timed(baker, "estimate_field", "estimate")
+    timed(pathtrace, "sampled_field", "estimate")
     timed(usdwrite, "write_bake", "write")
     timed(usdwrite, "prim_outputs", "write")   # the refined topology and primvar arrays
     with tempfile.TemporaryDirectory() as tmp:

@@ -36,12 +36,18 @@ import time
 
 import numpy as np
 
-import usdrad
-from usdrad import galerkin, mesh, stability, usdread
-from usdrad.baker import estimate_field
-from usdrad.bases import clamp_field
-from usdrad.estimate import Engine, radiosity_at
-from usdrad.lights import LUMA
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "tests"))
+from support import stability  # noqa: E402  (the measurements the tests use too)
+from support.analytic import perpendicular_rectangles  # noqa: E402
+
+import usdrad  # noqa: E402
+from usdrad import mesh  # noqa: E402
+from usdrad.color import LUMA  # noqa: E402
+from usdrad.methods import galerkin  # noqa: E402
+from usdrad.methods.pathtrace import sampled_field  # noqa: E402
+from usdrad.trace import Engine, radiosity_at  # noqa: E402
+from usdrad.usd import read as usdread  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 STAGES = os.path.join(os.path.dirname(HERE), "stages")
@@ -91,7 +97,7 @@ def shadow_boundary(q):
             r, sec = timed_bake("shadow_edge", method=m, basis=b, level=3, samples=q["samples"])
             vr = stability.value_rows(r.field, r.elements, r.vertices, [floor])
             res = {"method": m, "basis": b, "seconds": sec}
-            for tag, fld in (("", r.field), ("clamp_", clamp_field(r.field))):
+            for tag, fld in (("", r.field), ("clamp_", r.field.clamped())):
                 f = stability.evaluate_at(fld, scene, r.elements, r.vertices, patch, uv)
                 g = stability.gibbs(f, ref)
                 neg, tot = stability.negative_count(fld, vr)
@@ -121,13 +127,13 @@ def t_junctions(q):
     rows, raw = [], []
     try:
         for name, table_vt in (("constrained", vt), ("unconstrained", free)):
-            f = estimate_field(eng, el, table_vt, "bilinear", q["samples"], 0)
+            f = sampled_field(eng, el, table_vt, "bilinear", q["samples"], 0)
             jump = stability.edge_jumps(f, scene, el, table_vt)
             crack = stability.hanging_cracks(f, vt)
             raw.append({"field": name, "jump": jump, "hanging_gap": crack})
             rows.append([f"bilinear, {name}", f"{jump:.2e}", f"{crack:.2e}"])
         for b in ("constant", "legendre:1"):
-            f = estimate_field(eng, el, vt, b, q["samples"], 0)
+            f = sampled_field(eng, el, vt, b, q["samples"], 0)
             jump = stability.edge_jumps(f, scene, el, vt)
             raw.append({"field": b, "jump": jump})
             rows.append([f"{b} (discontinuous by design)", f"{jump:.2e}", "-"])
@@ -160,7 +166,7 @@ def concave_corner(q):
     # the form factor between two elements that share the edge, two ways
     eng = Engine.build(scene, os.cpu_count() or 1)
     el, fl, wl = stability.shared_edge_pair(scene)
-    exact = galerkin.perpendicular_rectangles(0.25, 0.25, 0.25)
+    exact = perpendicular_rectangles(0.25, 0.25, 0.25)
     frows = []
     for n in q["pair_counts"]:
         ff, fe = galerkin.form_factors(eng, el.take(np.array([fl, wl])), n)
@@ -255,7 +261,7 @@ def tiny_surfaces(q):
                                 allocation=alloc)
             el = r.elements
             rel = (r.field.stderr @ LUMA) / np.maximum(r.field.values @ LUMA, 1e-300)
-            from usdrad.allocation import sample_counts
+            from usdrad.methods.allocation import sample_counts
 
             counts = sample_counts(scene, el, q["samples_tiny"], alloc)
             t_on, f_on = np.isin(el.patch, tile), np.isin(el.patch, floor)
@@ -310,7 +316,7 @@ def high_albedo(q):
 def rho_one_refusal():
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade
 
-    import usdrad.trace as trace_mod
+    import usdrad.trace.tracer as trace_mod
 
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "rho_one.usda")
@@ -426,10 +432,10 @@ def galerkin_vs_face_average(q):
                             samples=max(16, q["samples_howell"] * 16 // 4**lv))
         fa = face_average(r)
         diff = (fa - tv) / tv
-        raw.append({"level": lv, "diff": diff.tolist(), "iterations": r.settings["iterations"],
-                    "residual": r.settings["residual"]})
-        rows.append([lv, *(pct(d, 2) for d in diff), r.settings["iterations"],
-                     f"{r.settings['residual']:.1e}"])
+        raw.append({"level": lv, "diff": diff.tolist(), "iterations": r.provenance["iterations"],
+                    "residual": r.provenance["residual"]})
+        rows.append([lv, *(pct(d, 2) for d in diff), r.provenance["iterations"],
+                     f"{r.provenance['residual']:.1e}"])
     gal0 = timed_bake("howell_box", method="galerkin", level=0,
                       samples=q["samples_howell"] * 4)[0]
     g0 = gal0.field.values @ LUMA

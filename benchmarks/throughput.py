@@ -16,7 +16,7 @@ array copies embreex itself makes. Three ray sets:
 
 ``raw mix`` is the rate raw Embree would reach on the bake's own mix of closest-hit and
 occlusion rays (counted in a separate run): ``(n_hit + n_occ) / (n_hit/surface + n_occ/shadow)``.
-The bake's effective rate is ``rays / seconds`` of :func:`usdrad.baker.estimate_field` on a
+The bake's effective rate is ``rays / seconds`` of :func:`usdrad.baker.sampled_field` on a
 prepared Engine (reading, BVH build, meshing and writing timed apart). The ratio bake / raw
 mix is the figure. ``--profile N`` adds a cProfile of one single-threaded estimation: the top
 N functions by own time and the share of time inside embreex.
@@ -37,9 +37,9 @@ import numpy as np
 
 import usdrad
 from usdrad import mesh
-from usdrad.baker import estimate_field
-from usdrad.estimate import Engine
-from usdrad.usdread import read_stage
+from usdrad.methods.pathtrace import sampled_field
+from usdrad.trace import Engine
+from usdrad.usd.read import read_stage
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 STAGE = os.path.join(os.path.dirname(HERE), "stages", "cornell_box.usda")
@@ -146,7 +146,7 @@ def bake_mix(engine, el, samples: int, seed: int) -> tuple[int, int]:
     for name in names:
         setattr(tr, name, counting(name))
     try:
-        estimate_field(engine, el, None, "constant", samples, seed)
+        sampled_field(engine, el, None, "constant", samples, seed)
     finally:
         for name in names:
             delattr(tr, name)
@@ -154,7 +154,7 @@ def bake_mix(engine, el, samples: int, seed: int) -> tuple[int, int]:
 
 
 def timed_estimate(engine, el, samples: int, seed: int) -> tuple[float, int, float]:
-    """Seconds of one :func:`estimate_field`, its rays and the seconds inside embreex
+    """Seconds of one :func:`sampled_field`, its rays and the seconds inside embreex
     (summed over threads; NaN where the tracer has no ``_scene`` to clock)."""
     tr = engine.tracer
     clock = EmbreeClock(tr._scene) if hasattr(tr, "_scene") else None
@@ -163,7 +163,7 @@ def timed_estimate(engine, el, samples: int, seed: int) -> tuple[float, int, flo
     try:
         r0 = tr.rays
         t0 = time.perf_counter()
-        estimate_field(engine, el, None, "constant", samples, seed)
+        sampled_field(engine, el, None, "constant", samples, seed)
         sec = time.perf_counter() - t0
     finally:
         if clock is not None:
@@ -185,7 +185,7 @@ def stages_of_bake(stage: str, level: int, samples: int, threads: int) -> dict:
     el = mesh.uniform(scene, level)
     t["mesh"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    estimate_field(engine, el, None, "constant", samples, 0)
+    sampled_field(engine, el, None, "constant", samples, 0)
     t["estimate"] = time.perf_counter() - t0
     engine.close()
     with tempfile.TemporaryDirectory() as tmp:
@@ -204,7 +204,7 @@ def profile(engine, el, samples: int, seed: int, top: int) -> None:
     prof = cProfile.Profile()
     prof.enable()
     t0 = time.perf_counter()
-    estimate_field(engine, el, None, "constant", samples, seed)
+    sampled_field(engine, el, None, "constant", samples, seed)
     wall = time.perf_counter() - t0
     prof.disable()
     if clock is not None:
@@ -259,7 +259,7 @@ def main(argv=None) -> int:
           "| bake / raw volume | in embreex |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for th in args.threads:
         engine = Engine.build(scene, th)
-        estimate_field(engine, el.take(np.arange(min(len(el), 64))), None, "constant",
+        sampled_field(engine, el.take(np.arange(min(len(el), 64))), None, "constant",
                        args.samples, args.seed)   # warm-up
         rows = []
         with ThreadPoolExecutor(th) as pool:

@@ -1,13 +1,8 @@
-"""Shared fixtures: tiny stages written on the fly, and the golden-baseline switch."""
+"""Shared fixtures: the golden-baseline switch. Builders live in ``tests/support``."""
 
 from __future__ import annotations
 
-import os
-
-import numpy as np
 import pytest
-
-STAGES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "stages")
 
 
 def pytest_addoption(parser):
@@ -18,97 +13,3 @@ def pytest_addoption(parser):
 @pytest.fixture
 def generate_ref(request):
     return request.config.getoption("--generate-ref")
-
-
-def write_stage(path, meshes, lights=(), mpu=1.0, up="Y"):
-    """Write a stage of quad/triangle meshes with UsdPreviewSurface materials.
-
-    Parameters
-    ----------
-    meshes : list of dict
-        ``name``, ``faces`` (list of corner lists), ``albedo`` (3,), optional ``emission``
-        (radiance, 3), ``orientation``.
-    lights : list of callables ``f(stage)`` authoring UsdLux prims.
-    """
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
-
-    stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, up)
-    UsdGeom.SetStageMetersPerUnit(stage, mpu)
-    world = UsdGeom.Xform.Define(stage, "/World")
-    stage.SetDefaultPrim(world.GetPrim())
-    for i, m in enumerate(meshes):
-        pts, idx = [], []
-        for f in m["faces"]:
-            for p in f:
-                idx.append(len(pts))
-                pts.append(Gf.Vec3f(*map(float, p)))
-        mesh = UsdGeom.Mesh.Define(stage, f"/World/{m['name']}")
-        mesh.CreatePointsAttr(Vt.Vec3fArray(pts))
-        mesh.CreateFaceVertexCountsAttr(Vt.IntArray([len(f) for f in m["faces"]]))
-        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(idx))
-        mesh.CreateSubdivisionSchemeAttr("none")
-        if "orientation" in m:
-            mesh.CreateOrientationAttr(m["orientation"])
-        mat = UsdShade.Material.Define(stage, f"/World/Looks/m{i}")
-        sh = UsdShade.Shader.Define(stage, f"/World/Looks/m{i}/s")
-        sh.CreateIdAttr("UsdPreviewSurface")
-        sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*m["albedo"]))
-        if "emission" in m:
-            sh.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(
-                Gf.Vec3f(*m["emission"]))
-        mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
-    for f in lights:
-        f(stage)
-    stage.GetRootLayer().Save()
-    return str(path)
-
-
-def square(cx, cy, cz, size, axis="y", flip=False):
-    """A square of side ``size`` centred at (cx, cy, cz) normal to ``axis`` (+axis front)."""
-    h = size / 2
-    if axis == "y":
-        f = [(cx - h, cy, cz + h), (cx + h, cy, cz + h), (cx + h, cy, cz - h), (cx - h, cy, cz - h)]
-    elif axis == "z":
-        f = [(cx - h, cy - h, cz), (cx + h, cy - h, cz), (cx + h, cy + h, cz), (cx - h, cy + h, cz)]
-    else:
-        f = [(cx, cy - h, cz - h), (cx, cy + h, cz - h), (cx, cy + h, cz + h), (cx, cy - h, cz + h)]
-    return f[::-1] if flip else f
-
-
-def lambert_irradiance(p, n, poly, radiance):
-    """Irradiance at points ``p`` (m, 3), normals ``n`` (m, 3), from a uniform Lambertian
-    polygon (k, 3) of ``radiance``: ``(L/2) |sum theta_i n . unit(v_i x v_{i+1})|``, after
-    clipping the polygon to the half-space in front of each point."""
-    out = np.zeros(len(p))
-    for j in range(len(p)):
-        v = clip_front(np.asarray(poly, float) - p[j], n[j])
-        if len(v) < 3:
-            continue
-        s = 0.0
-        for i in range(len(v)):
-            a, b = v[i], v[(i + 1) % len(v)]
-            c = np.cross(a, b)
-            cn = np.linalg.norm(c)
-            if cn == 0:
-                continue
-            theta = np.arctan2(cn, np.dot(a, b))
-            s += theta * np.dot(n[j], c / cn)
-        out[j] = 0.5 * radiance * abs(s)
-    return out
-
-
-def clip_front(v, n):
-    """Clip polygon ``v`` (k, 3) (relative to the point) to ``dot(x, n) >= 0``."""
-    out = []
-    d = v @ n
-    for i in range(len(v)):
-        a, b = v[i], v[(i + 1) % len(v)]
-        da, db = d[i], d[(i + 1) % len(v)]
-        if da >= 0:
-            out.append(a)
-        if (da >= 0) != (db >= 0):
-            t = da / (da - db)
-            out.append(a + t * (b - a))
-    return np.array(out)

@@ -13,7 +13,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import square, write_stage
+from support.stages import square, write_stage
 
 from usdrad import cli
 
@@ -160,7 +160,7 @@ ERRORS = [
     ("mesh too big for memory", _good, ["--level", "14"],
      r"{src}: 536,870,912 elements would need about [0-9.]+ GiB but only [0-9.]+ GiB is available; "
      r"lower --level"),
-    ("samples < 1", _good, ["--samples", "0"], r"--samples must be at least 1"),
+    ("samples < 1", _good, ["--samples", "0"], r"--samples must be an integer in 1\.\.\d+, got 0"),
 ]
 
 

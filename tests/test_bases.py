@@ -6,11 +6,12 @@ import os
 
 import numpy as np
 import pytest
-from conftest import STAGES
-from helpers import patch_scene
+from support.scenes import patch_scene
+from support.stages import STAGES
 
 import usdrad
-from usdrad import bases, haar, legendre, mesh
+from usdrad import bases, mesh
+from usdrad.bases import batches, haar, legendre
 from usdrad.errors import UsdradError
 from usdrad.scene import QUAD, TRI
 
@@ -97,12 +98,12 @@ def test_legendre0_bake_equals_constant_bake():
 
 
 def test_parse_names():
-    assert bases.parse("legendre:3") == ("legendre", 3)
-    assert bases.parse("haar") == ("haar", 0.0)
-    assert bases.parse("haar:0.05") == ("haar", 0.05)
+    assert bases.parse_basis("legendre:3") == ("legendre", 3)
+    assert bases.parse_basis("haar") == ("haar", 0.0)
+    assert bases.parse_basis("haar:0.05") == ("haar", 0.05)
     for bad in ("legendre", "legendre:4", "legendre:1.5", "haar:1", "haar:x", "spline"):
         with pytest.raises(UsdradError):
-            bases.parse(bad)
+            bases.parse_basis(bad)
 
 
 # ----------------------------------------------------------------- haar
@@ -235,7 +236,7 @@ def test_triangle_patches_get_legendre_and_haar(tmp_path):
 def test_clamp_makes_every_evaluation_non_negative():
     r = usdrad.bake(SHADOW, write=False, basis="legendre:3", level=3, samples=64)
     assert np.any(r.field.values < 0)           # Gibbs: the projection rings below zero
-    c = bases.clamp_field(r.field)
+    c = r.field.clamped()
     assert np.all(c.values >= 0)
     np.testing.assert_array_equal(c.coeffs, r.field.coeffs)   # nothing lost
     rng = np.random.default_rng(0)
@@ -244,7 +245,7 @@ def test_clamp_makes_every_evaluation_non_negative():
     assert np.all(c.evaluate(r.scene, r.elements, r.vertices, rows, st) >= 0)
     assert np.any(r.field.evaluate(r.scene, r.elements, r.vertices, rows, st) < 0)
     b = usdrad.bake(SHADOW, write=False, basis="bilinear", level=3, samples=64, clamp=True)
-    assert np.all(b.field.values >= 0) and b.settings["clamp"]
+    assert np.all(b.field.values >= 0) and b.provenance["clamp"]
 
 
 @pytest.mark.parametrize("n", [64, 128, 2048, 24, 50, 7, 3])
@@ -264,7 +265,7 @@ def test_sample_layout_and_batches_cover_the_element(n):
         cells = np.floor(st[..., 0] * n).astype(int) * n + np.floor(st[..., 1] * n).astype(int)
         assert all(np.unique(np.floor(st[k, :, a] * n)).size == n for k in range(3) for a in (0, 1))
     assert all(np.unique(cells[k]).size == n for k in range(3))   # one sample per stratum
-    b = bases.batch_index(n, 8)
+    b = batches.batch_index(n, 8)
     per = np.bincount(b, minlength=8)
     assert per.max() - per.min() <= 1 and (per.min() >= 1 or n < 8)
     s, t = st[0, :, 0], st[0, :, 1]

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import (
+from support.analytic import duals
+from support.scenes import (
     UNIT,  # noqa: E402
     one_patch_scene,
 )
 
-from usdrad import basis, mesh, project
+from usdrad import bases, mesh
+from usdrad.bases import shapes
+from usdrad.bases.bilinear import assemble_gram
 from usdrad.scene import TRI
 
 
@@ -17,7 +20,7 @@ def test_1d_linear_duals():
     x, w = np.polynomial.legendre.leggauss(8)
     x, w = 0.5 * (x + 1), 0.5 * w
     phi = np.stack([x, 1 - x], 1)
-    d = basis.duals(phi, w)
+    d = duals(phi, w)
     np.testing.assert_allclose(d[:, 0], 6 * x - 2, atol=1e-12)
     np.testing.assert_allclose(d[:, 1], 4 - 6 * x, atol=1e-12)
     np.testing.assert_allclose((d * w[:, None]).T @ phi, np.eye(2), atol=1e-12)
@@ -25,7 +28,7 @@ def test_1d_linear_duals():
 
 def test_bilinear_gram_and_inverse_on_unit_square():
     s = one_patch_scene(UNIT)
-    m = basis.element_mass(s, mesh.roots(s))[0]
+    m = shapes.element_mass(s, mesh.roots(s))[0]
     diag, edge, opposite = 1 / 9, 1 / 18, 1 / 36
     expect = np.array([[diag, edge, opposite, edge], [edge, diag, edge, opposite],
                        [opposite, edge, diag, edge], [edge, opposite, edge, diag]])
@@ -37,7 +40,7 @@ def test_bilinear_gram_and_inverse_on_unit_square():
 
 def test_linear_triangle_gram():
     s = one_patch_scene([(0, 0, 0), (2, 0, 0), (0, 3, 0)], TRI)
-    m = basis.element_mass(s, mesh.roots(s))[0, :3, :3]
+    m = shapes.element_mass(s, mesh.roots(s))[0, :3, :3]
     area = 3.0
     np.testing.assert_allclose(m, area / 12 * (np.ones((3, 3)) + np.eye(3)), atol=1e-13)
 
@@ -45,8 +48,8 @@ def test_linear_triangle_gram():
 def exact_projection(scene, el, f, basis_name, order=8):
     """Project ``f(x)`` with a Gauss rule in place of Monte Carlo samples."""
     vt = mesh.vertices(scene, el)
-    proj = (project.BilinearProjector(scene, el, vt, batches=1) if basis_name == "bilinear"
-            else project.ConstantProjector(scene, el))
+    proj = (bases.BilinearProjector(scene, el, vt, batches=1) if basis_name == "bilinear"
+            else bases.ConstantProjector(scene, el))
     qp, qw, tp, tw = mesh.quadrature(order)
     tri = scene.kind[el.patch] == TRI
     st = np.where(tri[:, None, None], tp[None], qp[None])
@@ -62,7 +65,7 @@ def test_projection_of_x_squared_overshoots():
     el = mesh.roots(s)
     proj, vt = exact_projection(s, el, lambda x: x[..., 0] ** 2, "bilinear")
     # finish() with one batch has no stderr; solve directly for the coefficients
-    g = project.assemble_gram(s, el, vt).toarray()
+    g = assemble_gram(s, el, vt).toarray()
     c = np.linalg.solve(g, proj.b[:-1, 0, 0])
     # vertex order follows the welded table: read back by position
     pos = mesh.vertex_points(s, el, vt).x[:, 0]
@@ -92,7 +95,7 @@ def test_bilinear_projection_reproduces_bilinear_functions_with_hanging_nodes():
     proj, vt = exact_projection(s, el, lambda x: 2 * x[..., 0] + 3 * x[..., 1] + 1, "bilinear")
     assert vt.hanging.size == 2
     c = vt.constraint_matrix()
-    g = project.assemble_gram(s, el, vt)
+    g = assemble_gram(s, el, vt)
     free = np.linalg.solve((c.T @ g @ c).toarray(), c.T @ proj.b[:-1, 0, 0])
     vals = c @ free
     pos = mesh.vertex_points(s, el, vt).x[:, 0]

@@ -11,10 +11,11 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from usdrad import baker  # noqa: E402
+import usdrad  # noqa: E402
 from usdrad import distributed as ud  # noqa: E402
 from usdrad.cli import main  # noqa: E402
 from usdrad.errors import UsdradError  # noqa: E402
+from usdrad.methods import pathtrace  # noqa: E402
 
 STAGES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "stages")
 CORNELL = os.path.join(STAGES, "cornell_box.usda")
@@ -35,13 +36,13 @@ def executor(client):
 def small_chunks(monkeypatch):
     # Many chunks of a small bake, so that both workers get several; the client plans the
     # chunks, so patching it here patches both bakes alike.
-    monkeypatch.setattr(baker, "PATHS_PER_CHUNK", 512)
+    monkeypatch.setattr(pathtrace, "PATHS_PER_CHUNK", 512)
     monkeypatch.setattr(ud, "PATHS_PER_TASK", 1024)   # two chunks per task: grouping is tested
 
 
 def _pair(executor, **kw):
     kw = dict(write=False, progress=False, validate=False, level=2, samples=16, seed=7) | kw
-    return baker.bake(CORNELL, **kw), baker.bake(CORNELL, executor=executor, **kw)
+    return usdrad.bake(CORNELL, **kw), usdrad.bake(CORNELL, executor=executor, **kw)
 
 
 def _assert_identical(a, b):
@@ -64,12 +65,12 @@ def test_constant_bit_identical_and_both_workers_trace(client, executor, small_c
 def test_bilinear_with_per_element_counts_bit_identical(executor, small_chunks):
     # area allocation gives elements different sample counts: several chunk groups
     a, b = _pair(executor, basis="bilinear", allocation="area")
-    assert a.settings["samplesMin"] < a.settings["samplesMax"]
+    assert a.provenance["samplesMin"] < a.provenance["samplesMax"]
     _assert_identical(a, b)
 
 
 def test_adaptive_bit_identical(executor, monkeypatch):
-    monkeypatch.setattr(baker, "PATHS_PER_CHUNK", 4096)   # each probe round in a few chunks
+    monkeypatch.setattr(pathtrace, "PATHS_PER_CHUNK", 4096)   # each probe round in a few chunks
     a, b = _pair(executor, adaptive=True, min_level=1, max_level=3, tolerance=0.1)
     assert len(np.unique(a.elements.level)) > 1   # it did refine somewhere
     _assert_identical(a, b)
@@ -79,7 +80,7 @@ def test_each_worker_builds_its_engine_once(client, executor):
     executor.warm()
     before = client.run(ud.worker_builds)
     for seed in (1, 2):
-        baker.bake(CORNELL, write=False, progress=False, validate=False, level=1, samples=4,
+        usdrad.bake(CORNELL, write=False, progress=False, validate=False, level=1, samples=4,
                    seed=seed, executor=executor)
     assert client.run(ud.worker_builds) == before
 
@@ -103,12 +104,12 @@ def test_cli_scheduler_writes_the_same_layer(client, tmp_path):
 def test_refusals(client, executor, tmp_path):
     kw = dict(write=False, progress=False, validate=False, level=1, samples=4)
     with pytest.raises(UsdradError, match="pathtrace"):
-        baker.bake(CORNELL, method="gather", executor=executor, **kw)
+        usdrad.bake(CORNELL, method="gather", executor=executor, **kw)
     with pytest.raises(UsdradError, match="nodal"):
-        baker.bake(CORNELL, basis="bilinear-nodal", executor=executor, **kw)
+        usdrad.bake(CORNELL, basis="bilinear-nodal", executor=executor, **kw)
     other = os.path.join(STAGES, "furnace.usda")
     with pytest.raises(UsdradError, match="bound to"):
-        baker.bake(other, executor=executor, **kw)
+        usdrad.bake(other, executor=executor, **kw)
     # the root layer changes after the client hashed it: workers refuse to bake it
     copy = tmp_path / "cornell.usda"
     shutil.copy(CORNELL, copy)
@@ -116,7 +117,7 @@ def test_refusals(client, executor, tmp_path):
     with open(copy, "a") as f:
         f.write("\n# edited\n")
     with pytest.raises(UsdradError, match="differs"):
-        baker.bake(str(copy), executor=stale, **kw)
+        usdrad.bake(str(copy), executor=stale, **kw)
     with pytest.raises(UsdradError, match="exactly one"):
         with ud.cluster():
             pass

@@ -11,7 +11,8 @@ import os
 
 import numpy as np
 import pytest
-from conftest import STAGES, lambert_irradiance, square, write_stage
+from support.analytic import lambert_irradiance
+from support.stages import STAGES, square, write_stage
 
 import usdrad
 from usdrad import mesh
@@ -59,9 +60,9 @@ def test_white_furnace_every_element():
 
 @pytest.mark.parametrize("bounces", [1, 2, 5])
 def test_furnace_truncated_paths_lose_the_predicted_energy(bounces):
-    from usdrad import usdread
-    from usdrad.estimate import Engine, trace_paths
     from usdrad.sampling import combine
+    from usdrad.trace import Engine, trace_paths
+    from usdrad.usd import read as usdread
 
     s = usdread.read_stage(f"{STAGES}/furnace.usda")
     eng = Engine.build(s)
@@ -237,8 +238,8 @@ def test_embree_gets_shared_vertices_and_the_same_triangles(name):
     """Welded Embree buffers give back every triangle bit for bit, in order (primID is the
     triangle index), with fewer vertices than three per triangle; a source point placed at
     two different positions (no longer one vertex) falls back to one vertex per corner."""
-    from usdrad import trace
-    from usdrad.usdread import read_stage
+    from usdrad.trace import tracer as trace
+    from usdrad.usd.read import read_stage
 
     scene = read_stage(os.path.join(STAGES, f"{name}.usda"))
     tr = trace.Tracer(scene)

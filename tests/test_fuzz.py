@@ -15,9 +15,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import usdrad
-from usdrad import usdwrite
 from usdrad.errors import UsdradError
-from usdrad.usdread import read_stage
+from usdrad.usd import validate as usdvalidate
+from usdrad.usd.read import read_stage
 
 coord = st.one_of(st.sampled_from([0.0, 1.0, -1.0, 0.5, 1e-9, 1e6]),
                   st.floats(-2, 2, allow_nan=False, width=32),
@@ -112,5 +112,5 @@ def test_random_meshes_never_crash_reader_or_writer(m):
         res = usdrad.bake(src, out, basis=m["basis"], level=m["level"], samples=2,
                           progress=False)
         assert np.all(np.isfinite(res.field.values))
-        assert usdwrite.validate(out, src) == []
+        assert usdvalidate.validate(out, src) == []
         assert open(src, "rb").read() == before

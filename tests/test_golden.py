@@ -17,7 +17,7 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import STAGES
+from support.stages import STAGES
 
 import usdrad
 

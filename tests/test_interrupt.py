@@ -16,11 +16,12 @@ import threading
 import time
 
 import pytest
-from conftest import STAGES
+from support.stages import STAGES
 
 import usdrad
-from usdrad import cli, usdwrite
+from usdrad import cli
 from usdrad.errors import BakeInterrupted
+from usdrad.usd import validate as usdvalidate
 
 
 def _sha(path):
@@ -82,7 +83,7 @@ def test_interrupt_between_export_and_rename(previous, monkeypatch, capfd):
         assert os.path.exists(tmp)
         raise BakeInterrupted(signal.SIGTERM)
 
-    monkeypatch.setattr(usdwrite, "validate", interrupted)
+    monkeypatch.setattr(usdvalidate, "validate", interrupted)
     capfd.readouterr()
     assert cli.main(["bake", str(src), "-o", str(out), "--level", "0", "--samples", "2"]) == 143
     assert capfd.readouterr().err.strip().splitlines() == [
@@ -95,7 +96,7 @@ def test_signal_lost_inside_usd_still_stops_the_write(previous, monkeypatch, cap
     """USD imports its Python modules lazily from C++; a BakeInterrupted raised in there
     becomes a USD error and is lost. The handler's note of the signal still stops the bake
     before anything is renamed into place."""
-    from usdrad import usdread
+    from usdrad.usd import read as usdread
 
     src, out, src_sha, out_sha = previous
     real = usdread.read_stage

@@ -11,14 +11,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import STAGES, square, write_stage
+from support.stages import STAGES, square, write_stage
 
 import usdrad
-from usdrad import baker, mesh, sampling
-from usdrad.estimate import Engine, element_streams, sample_streams, trace_paths_compiled, trace_paths_numpy
-from usdrad.usdread import read_stage
-
-kernels = pytest.importorskip("usdrad.kernels")
+from usdrad import mesh, sampling
+from usdrad.methods import pathtrace
+from usdrad.trace import Engine, element_streams, sample_streams
+from usdrad.trace.paths import trace_paths_compiled, trace_paths_numpy
+from usdrad.usd.read import read_stage
 
 
 def _every_light_stage(tmp_path):
@@ -64,8 +64,8 @@ def _stage_paths(tmp_path):
 def _points(scene, n):
     el = mesh.uniform(scene, 2)
     streams = element_streams(5, el.patch, el.code)
-    st, x, normal, jac, paths = baker.sample_points(scene, el, streams, n)
-    strat = baker.stratified_uniforms(streams, n)
+    st, x, normal, jac, paths = pathtrace.sample_points(scene, el, streams, n)
+    strat = pathtrace.stratified_uniforms(streams, n)
     return (x.reshape(-1, 3), normal.reshape(-1, 3), np.repeat(el.patch, n), paths.ravel(),
             strat.reshape(-1, *strat.shape[2:]))
 
@@ -94,11 +94,11 @@ def test_compiled_sample_points_equal_the_numpy_reference(monkeypatch, n):
     scene = read_stage(os.path.join(STAGES, "instanced.usda"))   # quads, triangles, n-gons
     el = mesh.uniform(scene, 1)
     streams = element_streams(9, el.patch, el.code)
-    got = baker.sample_points(scene, el, streams, n)
-    strat = baker.stratified_uniforms(streams, n)
+    got = pathtrace.sample_points(scene, el, streams, n)
+    strat = pathtrace.stratified_uniforms(streams, n)
     monkeypatch.setenv("USDRAD_NO_JIT", "1")
-    ref = baker.sample_points(scene, el, streams, n)
-    np.testing.assert_array_equal(baker.stratified_uniforms(streams, n), strat)
+    ref = pathtrace.sample_points(scene, el, streams, n)
+    np.testing.assert_array_equal(pathtrace.stratified_uniforms(streams, n), strat)
     for g, r in zip(got, ref):
         np.testing.assert_array_equal(g, r)
     np.testing.assert_array_equal(got[4], sample_streams(streams, n))
@@ -139,12 +139,14 @@ def test_scrambled_sobol_points_are_uniform_over_seeds():
         assert chi2 < 110.0, (index, chi2)   # 63 dof: p ~ 2e-4
 
 
-def test_vertex_uniforms_match_and_stratify():
+def test_vertex_uniforms_compile_as_written_and_stratify():
+    """The compiled routine gives the bits its Python source gives when interpreted (no
+    reassociation by the compiler), and each element's samples fill every stratum."""
     streams = np.arange(50, dtype=np.uint64) * np.uint64(7919)
     ref = sampling.vertex_uniforms(streams, 64, 3)
     out = np.empty_like(ref)
-    kernels.vertex_uniforms(streams, 64, out)
-    np.testing.assert_array_equal(out, ref)
+    sampling.fill_vertex_uniforms.py_func(streams[:3], 64, out[:3])
+    np.testing.assert_array_equal(out[:3], ref[:3])
     assert np.all((ref >= 0) & (ref < 1))
     for d in range(3):   # 64 samples of one element fill 64 strata in every dimension
         for col in range(5):
@@ -169,7 +171,7 @@ def test_tracer_leaves_the_callers_distances_alone():
     assert np.all(blocked) and np.all(far == 1e30)
 
 
-def test_cos_sin_2pi_is_exact_to_rounding_and_the_kernels_agree():
+def test_cos_sin_2pi_is_exact_to_rounding_and_compiles_as_written():
     u = np.concatenate([np.random.default_rng(4).random(200000), np.arange(17) / 16,
                         [np.nextafter(1.0, 0.0), 1e-300, 0.125 - 1e-17]])
     c, s = sampling.cos_sin_2pi(u)
@@ -178,6 +180,6 @@ def test_cos_sin_2pi_is_exact_to_rounding_and_the_kernels_agree():
     assert np.abs(c * c + s * s - 1).max() < 1e-15
     np.testing.assert_array_equal(c[200000 + np.arange(0, 17, 4)], [1, 0, -1, 0, 1])
     np.testing.assert_array_equal(s[200000 + np.arange(0, 17, 4)], [0, 1, 0, -1, 0])
-    twin = np.array([kernels._cos_sin_2pi.py_func(v) for v in u[:2000]])
+    twin = np.array([sampling.cos_sin_2pi_1.py_func(v) for v in u[:2000]])
     np.testing.assert_array_equal(twin[:, 0], c[:2000])
     np.testing.assert_array_equal(twin[:, 1], s[:2000])

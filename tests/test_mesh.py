@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import UNIT, one_patch_scene
+from support.scenes import UNIT, one_patch_scene
 
 from usdrad import mesh
+from usdrad.mesh import topology
 from usdrad.scene import QUAD, TRI
 
 FOLDED = [(0, 0, 0), (2, 0, 0), (2.3, 1.7, 0.9), (-0.2, 1.1, -0.4)]  # non-planar bilinear quad
@@ -103,18 +104,18 @@ def test_vertices_shared_across_patches_of_one_group():
 
 def test_vertex_key_sort_and_lookup_match_numpy_on_structured_keys():
     rng = np.random.default_rng(4)
-    keys = np.zeros(5000, dtype=mesh._KEY)
-    for f in mesh._KEY.names:   # few distinct values: many duplicates and near-misses
+    keys = np.zeros(5000, dtype=topology._KEY)
+    for f in topology._KEY.names:   # few distinct values: many duplicates and near-misses
         keys[f] = rng.integers(-1, 4, keys.size)
     want = np.unique(keys, return_index=True, return_inverse=True)
-    got = mesh._unique_keys(keys)
+    got = topology._unique_keys(keys)
     for w, g in zip(want, got):
         np.testing.assert_array_equal(g, w.reshape(g.shape))
     table = got[0]
     q = np.concatenate([keys[:300], keys[:300]])
     q["c"][300:] += 7   # absent keys
     expect = np.concatenate([got[2][:300], np.full(300, -1)])
-    index = mesh._KeyIndex(table)
+    index = topology._KeyIndex(table)
     assert index.by_hash
     np.testing.assert_array_equal(index.find(q), expect)
     index.by_hash = False   # the path taken when two table keys share a hash

@@ -6,17 +6,20 @@ import os
 
 import numpy as np
 import pytest
-from conftest import STAGES
-from helpers import patch_scene
+from support.analytic import box_form_factors, box_solution, parallel_rectangles, perpendicular_rectangles
+from support.scenes import patch_scene
+from support.stages import STAGES
 
 import usdrad
-from usdrad import galerkin, mesh, usdread
+from usdrad import mesh
 from usdrad.cli import main as cli_main
+from usdrad.color import LUMA
 from usdrad.errors import UsdradError
-from usdrad.estimate import Engine
-from usdrad.hitlookup import HitLookup, LeafLookup, invert_patch_map
-from usdrad.lights import LUMA
+from usdrad.mesh.lookup import HitLookup, LeafLookup, invert_patch_map
+from usdrad.methods import galerkin
 from usdrad.scene import QUAD, TRI
+from usdrad.trace import Engine
+from usdrad.usd import read as usdread
 
 HOWELL = os.path.join(STAGES, "howell_box.usda")
 FURNACE = os.path.join(STAGES, "furnace.usda")
@@ -54,10 +57,10 @@ def test_hit_lookup_inverts_patch_map_and_finds_the_leaf():
 
 
 def test_howell_closed_forms():
-    assert galerkin.parallel_rectangles(1, 1, 1) == pytest.approx(0.199825, abs=1e-6)
-    assert galerkin.perpendicular_rectangles(1, 1, 1) == pytest.approx(0.200044, abs=1e-6)
+    assert parallel_rectangles(1, 1, 1) == pytest.approx(0.199825, abs=1e-6)
+    assert perpendicular_rectangles(1, 1, 1) == pytest.approx(0.200044, abs=1e-6)
     for dims in [(1, 1, 1), (1.0, 2.0, 0.5), (3.0, 0.7, 1.3)]:
-        f = galerkin.box_form_factors(*dims)
+        f = box_form_factors(*dims)
         np.testing.assert_allclose(f.sum(axis=1), 1.0, atol=1e-12)   # closure
         a = np.repeat([dims[1] * dims[2], dims[0] * dims[2], dims[0] * dims[1]], 2)
         np.testing.assert_allclose(a[:, None] * f, (a[:, None] * f).T, atol=1e-12)  # reciprocity
@@ -68,7 +71,7 @@ def test_form_factors_by_cosine_rays_match_howell():
     eng = Engine.build(scene)
     f, err = galerkin.form_factors(eng, mesh.uniform(scene, 0), 20000)
     eng.close()
-    exact = galerkin.box_form_factors(1, 1, 1)   # patches are -x, +x, -y, +y, -z, +z
+    exact = box_form_factors(1, 1, 1)   # patches are -x, +x, -y, +y, -z, +z
     f, err = f.toarray(), err.toarray()
     assert np.all(np.diag(f) == 0)
     off = ~np.eye(6, dtype=bool)
@@ -77,18 +80,18 @@ def test_form_factors_by_cosine_rays_match_howell():
 
 def test_galerkin_one_element_per_face_is_the_exact_box_solution():
     scene = usdread.read_stage(HOWELL)
-    exact = galerkin.box_solution(galerkin.box_form_factors(1, 1, 1), scene.albedo,
+    exact = box_solution(box_form_factors(1, 1, 1), scene.albedo,
                                   scene.emission)
     r = usdrad.bake(HOWELL, write=False, method="galerkin", level=0, samples=4096)
-    assert r.settings["residual"] <= 1e-6 and r.settings["iterations"] > 1
-    assert r.settings["solver"] == "gauss-seidel"
+    assert r.provenance["residual"] <= 1e-6 and r.provenance["iterations"] > 1
+    assert r.provenance["solver"] == "gauss-seidel"
     assert np.all(np.abs(r.field.values - exact) < 4 * r.field.stderr)
     assert np.all(r.field.stderr < 0.03 * exact)
     jac = usdrad.bake(HOWELL, write=False, method="galerkin", level=0, samples=4096,
                       solver="jacobi")
-    assert jac.settings["solver"] == "jacobi"
+    assert jac.provenance["solver"] == "jacobi"
     np.testing.assert_allclose(jac.field.values, r.field.values, rtol=1e-5)
-    assert jac.settings["iterations"] > r.settings["iterations"]
+    assert jac.provenance["iterations"] > r.provenance["iterations"]
 
 
 def _face_average(r, scene):
@@ -120,14 +123,14 @@ def test_gather_is_unbiased_in_the_furnace_with_honest_errors():
     z = (r.field.values @ LUMA - 4.0) / (r.field.stderr @ LUMA)
     assert np.max(np.abs(z)) < 4.5
     assert 0.4 < np.std(z) < 1.6       # propagated coarse error: neither hidden nor inflated
-    assert r.settings["coarseLevel"] == 0 and r.settings["coarseRays"] > 0
+    assert r.provenance["coarseLevel"] == 0 and r.provenance["coarseRays"] > 0
 
 
 def test_gather_coarse_level_defaults_to_two_above_the_fine_mesh():
     for level, coarse in ((3, 1), (1, 0)):
         r = usdrad.bake(HOWELL, write=False, method="gather", level=level, samples=4)
-        assert r.settings["coarseLevel"] == coarse
-        assert r.settings["coarseElements"] == 6 * 4**coarse
+        assert r.provenance["coarseLevel"] == coarse
+        assert r.provenance["coarseElements"] == 6 * 4**coarse
 
 
 def test_gather_bias_against_pathtrace_is_small_on_the_cornell_box():
@@ -148,7 +151,7 @@ def test_galerkin_bases_in_the_furnace(basis):
     v, e = r.field.values @ LUMA, r.field.stderr @ LUMA
     assert np.all(np.abs(v - 4.0) < 4.5 * e)
     assert np.all(e < 0.5)
-    assert r.settings["residual"] <= 1e-6
+    assert r.provenance["residual"] <= 1e-6
 
 
 def test_galerkin_legendre0_is_galerkin_constant():
@@ -192,9 +195,7 @@ def test_cli_methods_and_bases(tmp_path, capsys):
     floor = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/Geom/floor"))
     assert len(floor.GetPrimvar("radiosity").Get()) == 4
     assert floor.GetPrimvar("radiosity:coeffs").GetElementSize() == 6   # levels 0 and 1, RGB
-    with pytest.raises(SystemExit) as exc:
-        cli_main(["bake", HOWELL, "--basis", "legendre:7"])
-    assert exc.value.code == 2
+    assert cli_main(["bake", HOWELL, "--basis", "legendre:7"]) == 2
     assert cli_main(["bake", HOWELL, "-o", out, "--coarse-level", "0", "-q"]) == 2
 
 

@@ -10,13 +10,15 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import STAGES, square, write_stage
+from support.stages import STAGES, square, write_stage
 
 import usdrad
-from usdrad import cli, inspect, preview, usdwrite
-from usdrad.estimate import Engine, radiosity_at
-from usdrad.lights import LUMA
-from usdrad.usdread import read_stage
+from usdrad import bakeinfo, cli
+from usdrad.color import LUMA
+from usdrad.trace import Engine, radiosity_at
+from usdrad.usd import preview
+from usdrad.usd import validate as usdvalidate
+from usdrad.usd.read import read_stage
 
 CORNELL = os.path.join(STAGES, "cornell_box.usda")
 INSTANCED = os.path.join(STAGES, "instanced.usda")
@@ -234,7 +236,7 @@ def test_inspect_reports_settings_elements_and_source_changes(cornell_bake, tmp_
     shutil.copy(src, src2)
     out = tmp_path / "scene.radiosity.usda"
     res = _bake(src2, out, basis="bilinear", level=1, samples=4)
-    info = inspect.inspect_bake(str(out))
+    info = bakeinfo.inspect_bake(str(out))
     assert info.source == str(src2) and info.source_state == "unchanged"
     assert info.settings["basis"] == "bilinear" and info.settings["samples"] == 4
     assert info.settings["level"] == 1 and info.settings["seed"] == 3
@@ -253,11 +255,11 @@ def test_inspect_reports_settings_elements_and_source_changes(cornell_bake, tmp_
     assert "/World/Geom/floor" in text
     with open(src2, "a") as f:
         f.write("\n")                                  # any byte change counts
-    assert inspect.inspect_bake(str(out)).source_state == "changed"
+    assert bakeinfo.inspect_bake(str(out)).source_state == "changed"
     assert cli.main(["inspect", str(out), "--json"]) == 0
     assert '"sourceState": "changed"' in capsys.readouterr().out
     os.unlink(src2)
-    assert inspect.inspect_bake(str(out)).source_state == "missing"
+    assert bakeinfo.inspect_bake(str(out)).source_state == "missing"
 
 
 def test_inspect_rejects_a_layer_that_is_not_a_bake(capfd):
@@ -508,7 +510,7 @@ def test_validation_errors_fail_the_bake_and_no_validate_skips(tmp_path, capfd):
     assert cli.main(["bake", src, "-o", str(out), "--level", "0", "--samples", "2",
                      "--no-validate", "-q"]) == 0
     assert out.exists()
-    assert usdwrite.validate(str(out), src)                          # still invalid
+    assert usdvalidate.validate(str(out), src)                          # still invalid
 
 
 def test_every_bundled_stage_bakes_valid(tmp_path):
@@ -516,7 +518,7 @@ def test_every_bundled_stage_bakes_valid(tmp_path):
         src = os.path.join(STAGES, name + ".usda")
         out = tmp_path / f"{name}.usda"
         _bake(src, out, level=0, samples=2, preview=True)
-        assert usdwrite.validate(str(out), src) == []
+        assert usdvalidate.validate(str(out), src) == []
 
 
 # ----------------------------------------------------------------------------- determinism

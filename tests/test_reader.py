@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import STAGES, square, write_stage
+from support.stages import STAGES, square, write_stage
 
-from usdrad import mesh, usdread
+from usdrad import mesh
 from usdrad.errors import UsdradError
+from usdrad.usd import read as usdread
 
 
 @pytest.fixture(scope="module")

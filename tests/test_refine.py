@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import STAGES
+from support.stages import STAGES
 
 import usdrad
 from usdrad import mesh, refine
@@ -78,7 +78,7 @@ def test_budget_caps_elements():
 
 
 def test_coarsen_merges_families_that_agree():
-    from helpers import UNIT, one_patch_scene
+    from support.scenes import UNIT, one_patch_scene
 
     s = one_patch_scene(UNIT)
     el = mesh.uniform(s, 2)  # 16 leaves = 4 complete families

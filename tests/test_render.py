@@ -13,14 +13,15 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import STAGES, square, write_stage
-from helpers import one_patch_scene
+from support.scenes import one_patch_scene
+from support.stages import STAGES, square, write_stage
 
 import usdrad
-from usdrad import bakeio, mesh, project, render
-from usdrad.bakeio import CameraView
+from usdrad import bases, mesh, render
 from usdrad.cli import main
-from usdrad.lights import LUMA
+from usdrad.color import LUMA
+from usdrad.usd import bakelayer
+from usdrad.usd.bakelayer import CameraView
 
 BASELINE = os.path.join(os.path.dirname(__file__), "baseline", "render_cornell_box.npz")
 
@@ -113,7 +114,7 @@ def test_bilinear_field_is_exact_at_every_pixel():
         return 1.0 + 2.0 * u + 3.0 * v + 4.0 * u * v
 
     vals = np.repeat(f(uv[:, 0], uv[:, 1])[:, None], 3, 1) * np.array([1.0, 0.5, 0.25])
-    dm = render.from_field(scene, el, vt, project.Field(vals, 0 * vals, "vertex"))
+    dm = render.from_field(scene, el, vt, bases.VertexField(vals, 0 * vals))
     cam = _top_camera()
     img = render.render_mesh(dm, cam, 64, 64)
     x, y = _pixel_uv(cam, 64, 64)
@@ -132,7 +133,7 @@ def test_uniform_field_is_one_value_per_face_and_edges_follow_faces():
     el = mesh.uniform(scene, 1)
     vt = mesh.vertices(scene, el)
     vals = np.repeat(np.arange(1.0, 5.0)[:, None], 3, 1)
-    dm = render.from_field(scene, el, vt, project.Field(vals, 0 * vals, "uniform"))
+    dm = render.from_field(scene, el, vt, bases.ElementField(vals, 0 * vals))
     img = render.render_mesh(dm, _top_camera(), 48, 48)
     cov = img.alpha > 0
     got = img.radiance[..., 1][cov] * np.pi
@@ -161,9 +162,9 @@ def test_layer_and_memory_paths_draw_the_same_picture(tmp_path, basis):
         if "unknown basis" in str(exc):
             pytest.skip(f"this baker has no {basis}")
         raise
-    layer = bakeio.read_bake(out)
+    layer = bakelayer.read_bake(out)
     assert layer.settings["basis"] == basis
-    cam = bakeio.auto_camera(*res.scene.bounds, "Y")
+    cam = bakelayer.auto_camera(*res.scene.bounds, "Y")
     a = render.render_mesh(render.from_layer(layer), cam, 64, 64)
     b = render.render_mesh(render.from_field(res.scene, res.elements, res.vertices, res.field),
                            cam, 64, 64)
@@ -174,19 +175,19 @@ def test_layer_and_memory_paths_draw_the_same_picture(tmp_path, basis):
 
 
 def test_camera_of_the_cornell_box_is_the_classic_one():
-    cam = bakeio.read_camera(f"{STAGES}/cornell_box.usda")
+    cam = bakelayer.read_camera(f"{STAGES}/cornell_box.usda")
     assert cam.path == "/World/Camera"
     np.testing.assert_allclose(cam.position, [278, 273, -800], atol=1e-9)
     np.testing.assert_allclose(cam.direction, [0, 0, 1], atol=1e-9)
     np.testing.assert_allclose(cam.up, [0, 1, 0], atol=1e-9)
     assert abs(cam.vfov - 39.3) < 0.05
     with pytest.raises(usdrad.UsdradError, match="no UsdGeom.Camera at /World/Geom"):
-        bakeio.read_camera(f"{STAGES}/cornell_box.usda", "/World/Geom")
+        bakelayer.read_camera(f"{STAGES}/cornell_box.usda", "/World/Geom")
 
 
 
 def test_a_stage_without_a_camera_gets_none(tmp_path):
-    assert bakeio.read_camera(_two_quad_stage(tmp_path)) is None
+    assert bakelayer.read_camera(_two_quad_stage(tmp_path)) is None
 
 
 def test_clipping_is_widened_to_the_geometry():
@@ -197,7 +198,7 @@ def test_clipping_is_widened_to_the_geometry():
 
 
 def test_auto_camera_sees_the_whole_box():
-    cam = bakeio.auto_camera(np.zeros(3), np.ones(3), "Y")
+    cam = bakelayer.auto_camera(np.zeros(3), np.ones(3), "Y")
     to_centre = 0.5 - cam.position
     assert np.dot(to_centre / np.linalg.norm(to_centre), cam.direction) > 0.9999
     corners = np.array(np.meshgrid([0, 1], [0, 1], [0, 1])).reshape(3, -1).T
@@ -249,9 +250,9 @@ def test_image_regression_against_baseline(cornell, generate_ref):
     """The fine bake from the classic camera at 64 x 64, against a stored render: coverage
     must match and covered pixels agree within 5 combined standard errors."""
     src, _, fine, res = cornell
-    cam = bakeio.read_camera(src)
-    img = render.render_mesh(render.from_layer(bakeio.read_bake(fine)), cam, 64, 64)
-    se_field = project.Field(res.field.stderr, res.field.stderr, res.field.interpolation)
+    cam = bakelayer.read_camera(src)
+    img = render.render_mesh(render.from_layer(bakelayer.read_bake(fine)), cam, 64, 64)
+    se_field = bases.nodal_field(res.field.stderr, res.field.stderr, res.field.interpolation)
     se = render.render_mesh(render.from_field(res.scene, res.elements, res.vertices, se_field),
                             cam, 64, 64).radiance
     if generate_ref:
@@ -302,7 +303,7 @@ def test_comparison_of_one_bake_at_two_levels(tmp_path, cornell):
                               exr=False)
     assert pic.exr is None and os.path.exists(png)
     # the coarse side is the element average of the fine one: area-weighted means agree
-    layer = bakeio.read_bake(fine)
+    layer = bakelayer.read_bake(fine)
     dm = render.coarsened(layer, 0)
     assert dm.settings["level"] == 0 and dm.settings["projectedFrom"] == 2
     area = mesh.areas(res.scene, res.elements)

@@ -8,10 +8,11 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import STAGES
-from helpers import one_patch_scene
+from support.scenes import one_patch_scene
+from support.stages import STAGES
 
-from usdrad import UsdradError, mesh, project, report
+from usdrad import UsdradError, bases, mesh, report
+from usdrad.bases import transfer
 from usdrad.cli import main
 from usdrad.scene import TRI
 
@@ -27,7 +28,7 @@ def _reference(scene, level, fld_fn, interpolation="uniform"):
         x = mesh.vertex_points(scene, el, vt).uv[:, 0]
     v = fld_fn(x[:, 0], x[:, 1])
     vals = np.stack([v, 2 * v, 3 * v], 1)
-    return report.Reference(scene, el, vt, project.Field(vals, 0 * vals, interpolation),
+    return report.Reference(scene, el, vt, bases.nodal_field(vals, 0 * vals, interpolation),
                             "test", {})
 
 
@@ -40,9 +41,9 @@ def test_constant_projection_is_the_area_average_of_the_children(kind):
     ref = _reference(scene, 3, lambda u, v: 1 + u + 10 * v * v)
     coarse = mesh.uniform(scene, 1)
     cvt = mesh.vertices(scene, coarse)
-    tr = report.transfer(ref, coarse)
-    got = report.project_reference(ref, tr, coarse, cvt, "constant").values
-    anc = report._ancestors(ref.elements, coarse)
+    tr = transfer.transfer(ref, coarse)
+    got = transfer.project_reference(ref, tr, coarse, cvt, "constant").values
+    anc = transfer.ancestors(ref.elements, coarse)
     area = mesh.areas(scene, ref.elements)
     want = np.stack([np.bincount(anc, area * ref.field.values[:, c]) / np.bincount(anc, area)
                      for c in range(3)], 1)
@@ -58,13 +59,13 @@ def test_bilinear_projection_reproduces_a_bilinear_reference():
     ref = _reference(scene, 3, f, "vertex")
     coarse = mesh.uniform(scene, 1)
     cvt = mesh.vertices(scene, coarse)
-    tr = report.transfer(ref, coarse)
-    got = report.project_reference(ref, tr, coarse, cvt, "bilinear").values
+    tr = transfer.transfer(ref, coarse)
+    got = transfer.project_reference(ref, tr, coarse, cvt, "bilinear").values
     uv = mesh.vertex_points(scene, coarse, cvt).uv[:, 0]
     np.testing.assert_allclose(got[:, 0], f(uv[:, 0], uv[:, 1]), rtol=1e-9)
     np.testing.assert_allclose(got[:, 2], 3 * f(uv[:, 0], uv[:, 1]), rtol=1e-9)
     # and its L2 distance to the reference field is zero
-    num, den = report.l2_error(ref, tr, coarse, cvt, project.Field(got, 0 * got, "vertex"))
+    num, den = report.l2_error(ref, tr, coarse, cvt, bases.VertexField(got, 0 * got))
     assert num < 1e-20 * den
 
 
@@ -72,7 +73,7 @@ def test_a_finer_target_than_the_reference_is_refused():
     scene = one_patch_scene(QUAD_CORNERS)
     ref = _reference(scene, 1, lambda u, v: 1 + u)
     with pytest.raises(UsdradError, match="coarser than the bake"):
-        report._ancestors(ref.elements, mesh.uniform(scene, 2))
+        transfer.ancestors(ref.elements, mesh.uniform(scene, 2))
 
 
 def test_coefficient_errors_exact_cases():

@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 import numpy as np
-from conftest import square, write_stage
+from support.stages import square, write_stage
 
 import usdrad
 
@@ -83,7 +83,7 @@ def test_per_prim_settings_override_the_command_line(tmp_path):
     _check(r.output, src)
     wall = [p.basis for p in r.parts]
     assert wall == ["bilinear", "constant"]
-    assert r.settings["bases"] == "bilinear, constant"
+    assert r.provenance["bases"] == "bilinear, constant"
 
 
 def test_plain_attributes_work_without_the_schema(tmp_path):

@@ -6,18 +6,21 @@ import os
 
 import numpy as np
 import pytest
-from conftest import STAGES, write_stage
+from support import stability
+from support.analytic import perpendicular_rectangles
+from support.stages import STAGES, write_stage
 
 import usdrad
-from usdrad import galerkin, mesh, stability, usdread
-from usdrad.allocation import sample_counts
-from usdrad.baker import estimate_field
-from usdrad.bases import clamp_field
+from usdrad import mesh
+from usdrad.color import LUMA
 from usdrad.errors import UsdradError
-from usdrad.estimate import Engine, radiosity_at
-from usdrad.gather import GatherEstimator, direct_and_bounce
-from usdrad.lights import LUMA
+from usdrad.methods import galerkin
+from usdrad.methods.allocation import sample_counts
+from usdrad.methods.gather import GatherEstimator, direct_and_bounce
+from usdrad.methods.pathtrace import sampled_field
 from usdrad.sampling import combine
+from usdrad.trace import Engine, radiosity_at
+from usdrad.usd import read as usdread
 
 
 def stage(name):
@@ -56,7 +59,7 @@ def test_shadow_edge_overshoot_negatives_and_clamp(shadow_reference, basis):
     else:
         # an L2 projection across the edge rings: it dips below zero next to the shadow
         assert neg > 0 and g["undershoot"] > 0.02
-    c = clamp_field(r.field)
+    c = r.field.clamped()
     fc = stability.evaluate_at(c, scene, r.elements, r.vertices, patch, uv)
     gc = stability.gibbs(fc, ref)
     assert stability.negative_count(c, rows)[0] == 0 and np.all(fc >= 0)
@@ -77,9 +80,9 @@ def test_t_junctions_constrained_field_is_continuous_unconstrained_cracks():
     el, vt = stability.corner_refined(scene, floor)
     assert vt.hanging.size > 0
     eng = Engine.build(scene)
-    f = estimate_field(eng, el, vt, "bilinear", 32, 0)
+    f = sampled_field(eng, el, vt, "bilinear", 32, 0)
     free = stability.without_constraints(vt)
-    g = estimate_field(eng, el, free, "bilinear", 32, 0)
+    g = sampled_field(eng, el, free, "bilinear", 32, 0)
     eng.close()
     assert stability.edge_jumps(f, scene, el, vt) < 1e-12
     assert stability.hanging_cracks(f, vt) < 1e-12
@@ -110,7 +113,7 @@ def test_concave_corner_variance_is_bounded_with_cosine_rays():
     f, err = galerkin.form_factors(eng, el.take(np.array([fl, wl])), n)
     pairs = stability.point_pair_form_factor(eng, el, fl, wl, n)
     eng.close()
-    exact = galerkin.perpendicular_rectangles(0.25, 0.25, 0.25)
+    exact = perpendicular_rectangles(0.25, 0.25, 0.25)
     assert abs(f[0, 1] - exact) < 4 * err[0, 1]
     # one pair of points near the edge carries a large share of the whole estimate, where
     # a cosine-ray hit carries 1 / hits of it
@@ -139,7 +142,7 @@ def test_light_leak_floor_under_the_block_is_black():
     assert np.all(direct == 0.0) and front.size == 0       # galerkin's D and K rows
     cel = mesh.uniform(scene, 1)
     cvt = mesh.vertices(scene, cel)
-    coarse = estimate_field(eng, cel, cvt, "constant", 16, 1)
+    coarse = sampled_field(eng, cel, cvt, "constant", 16, 1)
     coarse.values[:] = 1.0                                 # every surface bright
     est = GatherEstimator(eng, coarse, cel, cvt)
     assert np.all(est(eng, xx, nn, pp, keys) == 0.0)
@@ -174,7 +177,7 @@ def test_tiny_surface_keeps_its_error_under_area_aware_allocation():
         rel[alloc] = (float(np.mean((r.field.stderr @ LUMA)[on] / (r.field.values @ LUMA)[on])),
                       int(counts[on].sum()))
         if alloc != "element":
-            assert r.settings["allocation"] == alloc
+            assert r.provenance["allocation"] == alloc
     assert rel["area"][1] == 2 * 16                  # the area share starves the tile
     assert rel["area-aware"][1] >= 64 * 16 // 8      # the floor keeps mean / 8 per element
     assert rel["area-aware"][0] < 3.5 * rel["element"][0]
@@ -192,7 +195,7 @@ def test_furnace_at_rho_095_is_unbiased(method):
 
 
 def test_rho_one_is_refused_before_any_ray(tmp_path, monkeypatch):
-    import usdrad.trace as trace_mod
+    import usdrad.trace.tracer as trace_mod
 
     def no_bvh(*a, **k):
         raise AssertionError("a BVH was built")

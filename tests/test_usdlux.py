@@ -6,11 +6,12 @@ import math
 
 import numpy as np
 import pytest
-from conftest import STAGES, square, write_stage
+from support.stages import STAGES, square, write_stage
 
-from usdrad import usdread
-from usdrad.lights import LUMA, blackbody_rgb, usdlux_radiance
+from usdrad.color import LUMA, blackbody_rgb
 from usdrad.scene import RectLight
+from usdrad.usd import read as usdread
+from usdrad.usd.lights import usdlux_radiance
 
 
 def test_radiance_is_intensity_exposure_color():

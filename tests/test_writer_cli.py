@@ -9,10 +9,10 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import STAGES, square, write_stage
+from support.stages import STAGES, square, write_stage
 
 import usdrad
-from usdrad import usdwrite
+from usdrad.usd import validate as usdvalidate
 
 
 def sha(path):
@@ -59,7 +59,7 @@ def test_bake_layer_is_a_pure_delta_that_composes(cornell):
     assert pv.GetInterpolation() == "uniform" and len(pv.Get()) == n_faces
     sf = UsdGeom.PrimvarsAPI(floor).GetPrimvar("usdrad:sourceFace").Get()
     assert list(sf) == [0, 0, 0, 0]
-    assert usdwrite.validate(r.output, str(src)) == []
+    assert usdvalidate.validate(r.output, str(src)) == []
 
 
 def test_stage_metadata_and_provenance(cornell):
@@ -109,7 +109,7 @@ def test_instances_deinstanced_subsets_remapped(tmp_path):
         assert sorted(idx.tolist()) == np.flatnonzero(np.isin(sf, [0, 1])).tolist()
         means.append(np.array(UsdGeom.PrimvarsAPI(box).GetPrimvar("radiosity").Get()).mean())
     assert len(set(np.round(means, 6))) == 3  # each instance lit where it stands
-    assert usdwrite.validate(r.output, str(src)) == []
+    assert usdvalidate.validate(r.output, str(src)) == []
 
 
 def test_face_varying_primvars_are_resampled(tmp_path):
@@ -173,8 +173,8 @@ def test_cli_user_errors_are_one_line_exit_2(tmp_path, case):
 
 
 def test_auto_level_follows_patch_size(tmp_path):
-    from usdrad import usdread
-    from usdrad.baker import auto_levels
+    from usdrad.plan import auto_levels
+    from usdrad.usd import read as usdread
 
     path = write_stage(tmp_path / "a.usda", [
         dict(name="floor", faces=[square(0, 0, 0, 4.0)], albedo=(.5, .5, .5)),

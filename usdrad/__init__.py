@@ -5,16 +5,9 @@ domain, estimates radiosity by path tracing with Embree, projects it onto a basi
 integrating against the duals, and writes a delta layer of ``primvars:radiosity``.
 """
 
-__version__ = "0.1.0"
+from .bake import BakeResult, bake
+from .errors import UsdradError
+from .settings import BakeSettings
+from .version import VERSION as __version__
 
-from .errors import UsdradError  # noqa: E402
-
-
-def bake(*args, **kwargs):
-    """See :func:`usdrad.baker.bake`."""
-    from .baker import bake as _bake
-
-    return _bake(*args, **kwargs)
-
-
-__all__ = ["UsdradError", "__version__", "bake"]
+__all__ = ["BakeResult", "BakeSettings", "UsdradError", "__version__", "bake"]

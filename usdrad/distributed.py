@@ -1,13 +1,13 @@
 """Bakes past one process: chunks of elements traced on a Dask distributed cluster.
 
 The client keeps everything but the tracing: it plans the chunks of elements exactly as a
-single-process bake does (:func:`usdrad.baker.estimate_field`), sends each chunk's elements
+single-process bake does (:func:`usdrad.methods.pathtrace.sampled_field`), sends each chunk's elements
 and random streams to a worker, and projects the returned samples in chunk order. Randomness
 is a function of (seed, element, sample) alone, and a worker computes a chunk with the same
 code as the client would, so the coefficients are bit-identical to a single-process bake with
 the same seed (on workers with the same numpy and embreex builds as the client).
 
-Each worker process loads the stage and builds its :class:`~usdrad.estimate.Engine` (the BVH)
+Each worker process loads the stage and builds its :class:`~usdrad.trace.Engine` (the BVH)
 once per stage and settings, cached at module level, and then traces one chunk at a time on
 all its threads. The stage path must be readable on the workers (a shared file system); a
 worker refuses a root layer whose bytes differ from the client's.
@@ -27,7 +27,14 @@ import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+from .bake import BakeResult
+from .bake import bake as local_bake
 from .errors import UsdradError
+from .files import file_hash
+from .methods.pathtrace import chunk_result
+from .settings import BakeSettings
+from .trace import Engine, radiosity_at
+from .usd.read import read_stage
 
 #: Tasks in flight per worker thread: enough to hide a round trip, few enough to bound memory.
 IN_FLIGHT_PER_THREAD = 2
@@ -123,10 +130,6 @@ def worker_engine(recipe: StageRecipe) -> _Cached:
         if hit is not None:
             _cache.move_to_end(recipe)
             return hit
-        from .baker import file_hash
-        from .estimate import Engine
-        from .usdread import read_stage
-
         _tune_malloc()
         if not os.path.exists(recipe.stage):
             raise UsdradError("stage not found on this worker (workers need a shared file "
@@ -155,10 +158,8 @@ def _engine_or_error(recipe: StageRecipe) -> _Cached:
 
 def _chunk_task(recipe: StageRecipe, items: list, estimator, basis: str):
     """Worker side of consecutive chunks ``[(n, sub, streams), ...]``: each one's
-    :func:`usdrad.baker.chunk_result` (reduced per element where the basis allows, so little
+    :func:`usdrad.methods.pathtrace.chunk_result` (reduced per element where the basis allows, so little
     travels back), and the rays they took."""
-    from .baker import chunk_result
-
     cached = _engine_or_error(recipe)
     with cached.lock:   # exact ray counts; the engine's own threads do the parallel work
         r0 = cached.engine.tracer.rays
@@ -184,7 +185,7 @@ def worker_rays(recipe: StageRecipe) -> int:
 
 
 class DaskExecutor:
-    """The ``executor`` of :func:`usdrad.baker.estimate_field` on a Dask client.
+    """The ``executor`` of :func:`usdrad.methods.pathtrace.sampled_field` on a Dask client.
 
     Parameters
     ----------
@@ -205,10 +206,8 @@ class DaskExecutor:
         self.client.gather(futs)
 
     def __call__(self, engine, chunks, estimator=None, progress=None, basis="constant"):
-        """Yield :func:`usdrad.baker.chunk_result` for each ``(n, sub, streams)`` of
+        """Yield :func:`usdrad.methods.pathtrace.chunk_result` for each ``(n, sub, streams)`` of
         ``chunks``, in order."""
-        from .estimate import radiosity_at
-
         src = os.path.abspath(engine.scene.source) if engine.scene.source else None
         if src is not None and src != self.recipe.stage:
             raise UsdradError(f"executor is bound to {self.recipe.stage}", file=src)
@@ -250,8 +249,6 @@ class DaskExecutor:
 
 def recipe_for(stage_path: str, time: float | None = None, expand_instancers: bool = False,
                threads: int | None = None) -> StageRecipe:
-    from .baker import file_hash
-
     if not os.path.exists(stage_path):
         raise UsdradError("no such file", file=stage_path)
     return StageRecipe(os.path.abspath(stage_path), file_hash(stage_path), time,
@@ -284,9 +281,10 @@ def cluster(scheduler: str | None = None, workers: int | None = None,
         yield client
 
 
-def bake(stage_path: str, output: str | None = None, *, scheduler: str | None = None,
-         workers: int | None = None, threads_per_worker: int = 1, **kwargs):
-    """:func:`usdrad.baker.bake` with the tracing on a Dask cluster.
+def bake(stage_path: str, output: str | None = None, settings: BakeSettings | None = None, *,
+         scheduler: str | None = None, workers: int | None = None, threads_per_worker: int = 1,
+         write: bool = True, progress: bool | None = None, **keywords) -> BakeResult:
+    """:func:`usdrad.bake` with the tracing on a Dask cluster.
 
     Parameters
     ----------
@@ -296,14 +294,17 @@ def bake(stage_path: str, output: str | None = None, *, scheduler: str | None = 
         Start a local cluster of this many worker processes instead.
     threads_per_worker : int
         Threads of each local worker process (its tracing threads).
-    **kwargs
-        As for :func:`usdrad.baker.bake` (``method="pathtrace"`` only; ``threads`` has no
-        effect on the workers).
+    settings, write, progress, **keywords
+        As for :func:`usdrad.bake` (``method="pathtrace"`` only; ``threads`` has no effect
+        on the workers).
     """
-    from .baker import bake as local_bake
-
-    recipe = recipe_for(stage_path, kwargs.get("time"), kwargs.get("expand_instancers", False))
+    settings = BakeSettings.from_keywords(settings, **keywords)
+    if settings.method != "pathtrace":
+        raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
+                          f"not {settings.method!r}")
+    recipe = recipe_for(stage_path, settings.time, settings.expand_instancers)
     with cluster(scheduler, workers, threads_per_worker) as client:
         ex = DaskExecutor(client, recipe)
         ex.warm()
-        return local_bake(stage_path, output, executor=ex, **kwargs)
+        return local_bake(stage_path, output, settings, write=write, progress=progress,
+                          executor=ex)

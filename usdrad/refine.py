@@ -24,8 +24,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import mesh, project
-from .lights import LUMA
+from . import mesh
+from .bases import ElementField
+from .color import LUMA
+from .methods.pathtrace import sampled_field
 
 CHI2_3DOF_P001 = 16.27
 LOCAL_FLOOR = 0.05
@@ -111,13 +113,13 @@ def indicator(p: Probe, norm_value: np.ndarray, with_bound: bool = False):
     return signal / norm_value, significant
 
 
-def probe(engine, el: mesh.Elements, samples: np.ndarray, seed: int, estimate_field, bar=None,
-          estimator=None) -> Probe:
+def probe(engine, el: mesh.Elements, samples: np.ndarray, seed: int, bar=None,
+          executor=None) -> Probe:
     """Sample the four children of every element (``samples`` (E,) per child)."""
     scene = engine.scene
     kids = mesh.children(scene, el)
-    f = estimate_field(engine, kids, None, "constant", np.repeat(samples, 4), seed, bar,
-                       estimator=estimator)
+    f = sampled_field(engine, kids, None, "constant", np.repeat(samples, 4), seed, bar,
+                      executor=executor)
     area = mesh.areas(scene, kids).reshape(-1, 4)
     return Probe(f.values.reshape(-1, 4, 3), (f.stderr**2).reshape(-1, 4, 3), area)
 
@@ -132,8 +134,8 @@ def _norms(p: Probe, area: np.ndarray, norm: str) -> np.ndarray:
 
 def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.ndarray,
              min_level: np.ndarray, max_level: np.ndarray, max_elements: int | None,
-             seed: int, estimate_field, norm: str = "local", max_samples: np.ndarray | None = None,
-             bar=None, estimator=None):
+             seed: int, norm: str = "local", max_samples: np.ndarray | None = None,
+             bar=None, executor=None):
     """Refine the quadtrees of ``patches`` until the oracle is satisfied or a budget is hit.
 
     Parameters
@@ -153,7 +155,7 @@ def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.
     -------
     el : mesh.Elements
         Final leaves, canonical order.
-    field : project.Field
+    field : ElementField
         Constant-basis estimate of every leaf (from its children's samples).
     report : AdaptiveReport
     """
@@ -162,7 +164,7 @@ def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.
     el = mesh.uniform(scene, min_level, patches)
     cap = samples if max_samples is None else np.maximum(max_samples, samples)
     ns = samples[el.patch].copy()
-    pr = probe(engine, el, ns, seed, estimate_field, bar, estimator)
+    pr = probe(engine, el, ns, seed, bar, executor)
     budget = max_elements or np.iinfo(np.int64).max
     for _ in range(4 * mesh.MAX_LEVEL):
         area = pr.child_area.sum(1)
@@ -174,7 +176,7 @@ def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.
         if np.any(more):  # undecided: look closer before deciding
             rep.resampled += int(more.sum())
             ns[more] *= 2
-            sub = probe(engine, el.take(more), ns[more], seed, estimate_field, bar, estimator)
+            sub = probe(engine, el.take(more), ns[more], seed, bar, executor)
             pr.child_value[more], pr.child_var[more] = sub.child_value, sub.child_var
         if not np.any(want):
             if np.any(more):
@@ -193,7 +195,7 @@ def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.
         rep.splits += int(want.sum())
         kids = mesh.children(scene, el.take(want))
         kid_ns = samples[kids.patch].copy()
-        kid_probe = probe(engine, kids, kid_ns, seed, estimate_field, bar, estimator)
+        kid_probe = probe(engine, kids, kid_ns, seed, bar, executor)
         el = mesh.Elements.concat([el.take(~want), kids])
         pr = Probe.concat([pr.take(~want), kid_probe])
         ns = np.concatenate([ns[~want], kid_ns])
@@ -204,7 +206,7 @@ def adaptive(engine, patches: np.ndarray, *, samples: np.ndarray, tolerance: np.
     el, pr = el.take(order), pr.take(order)
     levels, counts = np.unique(el.level, return_counts=True)
     rep.levels = {int(a): int(b) for a, b in zip(levels, counts)}
-    return el, project.Field(pr.value, np.sqrt(pr.var), "uniform"), rep
+    return el, ElementField(pr.value, np.sqrt(pr.var)), rep
 
 
 def coarsen(scene, el: mesh.Elements, pr: Probe, tolerance, min_level, norm: str):

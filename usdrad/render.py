@@ -29,8 +29,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import mesh
+from .bake import default_output
+from .bases import legendre
+from .bases.transfer import MeshField, project_reference, transfer
+from .color import LUMA
 from .errors import UsdradError
-from .lights import LUMA
+from .usd import bakelayer
+from .usd.read import read_stage
 
 #: Key value of the automatic exposure (Reinhard et al. 2002).
 KEY = 0.18
@@ -215,7 +221,7 @@ def _legendre_degree(basis) -> int | None:
 
 
 def from_layer(layer) -> DisplayMesh:
-    """Every visible mesh of a composed bake (:class:`~usdrad.bakeio.BakeLayer`) as one
+    """Every visible mesh of a composed bake (:class:`~usdrad.bakelayer.BakeLayer`) as one
     display mesh; meshes the bake did not write show black.
 
     ``legendre:K`` bakes are drawn from their per-face coefficients
@@ -263,8 +269,6 @@ def from_layer(layer) -> DisplayMesh:
 
 def _legendre_evaluator(fallback, coeffs, counts, frames: Frames, degree: int, clamp: bool):
     """Per-face polynomial evaluation where coefficients exist, ``fallback`` elsewhere."""
-    from . import legendre
-
     m = legendre.n_functions(degree)
     total = int(sum(len(c) for c in counts))
     table = np.zeros((total, m, 3))
@@ -291,10 +295,8 @@ def _legendre_evaluator(fallback, coeffs, counts, frames: Frames, degree: int, c
 
 
 def from_field(scene, el, vt, fld, label: str = "", settings: dict | None = None) -> DisplayMesh:
-    """A field in memory (elements + :class:`~usdrad.project.Field`), evaluated per pixel by
+    """A field in memory (elements + :class:`~usdrad.bases.Field`), evaluated per pixel by
     the field's own ``evaluate`` so any basis it knows is drawn exactly."""
-    from . import mesh
-
     points = mesh.vertex_points(scene, el, vt).x[:, 0]
     counts, indices = vt.face_counts, vt.face_indices
 
@@ -657,34 +659,28 @@ def default_outputs(stage: str, bakes: list[str], compare: bool) -> str:
 
 
 def _camera(stage: str, camera: str | None, time, meshes, up_axis: str, aspect=None):
-    from . import bakeio
-
-    cam = bakeio.read_camera(stage, camera, time)
+    cam = bakelayer.read_camera(stage, camera, time)
     if cam is None:
         pts = np.concatenate([m.points for m in meshes])
-        cam = bakeio.auto_camera(pts.min(0), pts.max(0), up_axis, aspect=aspect or 1.0)
+        cam = bakelayer.auto_camera(pts.min(0), pts.max(0), up_axis, aspect=aspect or 1.0)
     return cam
 
 
 def coarsened(layer, level: int):
     """A uniform bake projected onto a coarser uniform level of its own quadtree, with the
     bake's basis (element averages for constant, the L2 projection for bilinear)."""
-    from . import mesh, report, usdread
-
-    scene = usdread.read_stage(layer.source, time=layer.time)
-    from .bakeio import field_from_layer
-
-    el, vt, fld = field_from_layer(layer, scene)
+    scene = read_stage(layer.source, time=layer.time)
+    el, vt, fld = bakelayer.field_from_layer(layer, scene)
     fine_level = int(el.level.max())
     if not 0 <= level < fine_level:
         raise UsdradError(f"--coarse-level must lie in 0..{fine_level - 1} for a level-"
                           f"{fine_level} bake", file=layer.path)
-    ref = report.Reference(scene, el, vt, fld, layer.label(), dict(layer.settings))
+    ref = MeshField(scene, el, vt, fld)
     cel = mesh.uniform(scene, np.minimum(el.level.max(), level), np.unique(el.patch))
     cvt = mesh.vertices(scene, cel)
     basis = str(layer.settings.get("basis", "constant"))
-    tr = report.transfer(ref, cel)
-    cfld = report.project_reference(ref, tr, cel, cvt, basis)
+    tr = transfer(ref, cel)
+    cfld = project_reference(ref, tr, cel, cvt, basis)
     settings = dict(layer.settings, level=level, elements=len(cel), projectedFrom=fine_level)
     label = f"{basis}, level {level} (projected from level {fine_level})"
     return from_field(scene, cel, cvt, cfld, label, settings)
@@ -708,9 +704,6 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
     exr : str, bool or None
         EXR path; True for the PNG's path with ``.exr``; False/None for none.
     """
-    from . import bakeio
-    from .baker import default_output
-
     if operator not in TONEMAPS:
         raise UsdradError(f"unknown tone map {operator!r} ({', '.join(TONEMAPS)})")
     if width < 8 or width > 8192:
@@ -729,7 +722,7 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
     if not png.lower().endswith(".png"):
         raise UsdradError("output must end in .png (the EXR goes beside it)", file=png)
     exr_path = os.path.splitext(png)[0] + ".exr" if exr is True else (exr or None)
-    layers = [bakeio.read_bake(b, stage, time) for b in bakes]
+    layers = [bakelayer.read_bake(b, stage, time) for b in bakes]
     if not compare:
         dm = from_layer(layers[0])
         cam = _camera(stage, camera, layers[0].time, [dm], layers[0].up_axis)

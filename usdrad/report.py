@@ -26,33 +26,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import mesh, project
+from . import mesh
+from .bake import bake
+from .bases import Field
+from .bases.transfer import MeshField, Transfer, element_means, project_reference, transfer
+from .color import LUMA
 from .errors import UsdradError
-from .lights import LUMA
-from .scene import QUAD
+from .usd import bakelayer
+from .usd.read import read_stage
 
 #: Samples-per-element advantage of the reference over the most accurate sweep point.
 REF_FACTOR = 32
 #: Coefficients whose reference luminance is below this fraction of the median are left out
 #: of relative errors (shadowed, unlit: relative error means nothing there).
 DARK = 1e-2
-#: Gauss points per axis on reference elements when projecting the reference.
-QUAD_ORDER = 4
 
 DEFAULTS = dict(methods=("pathtrace",), bases=("constant", "bilinear"), levels=(1, 2, 3),
                 samples=(16, 64, 256))
 
 
 @dataclass
-class Reference:
+class Reference(MeshField):
     """The field errors are measured against."""
 
-    scene: object
-    elements: mesh.Elements
-    vertices: mesh.VertexTable
-    field: project.Field
-    description: str
-    settings: dict
+    description: str = ""
+    settings: dict = field(default_factory=dict)
     seconds: float = 0.0
 
 
@@ -98,118 +96,17 @@ class Report:
         return out
 
 
-# --------------------------------------------------------------------------- mapping fields
-
-def _ancestors(fine: mesh.Elements, coarse: mesh.Elements) -> np.ndarray:
-    """Index into ``coarse`` of the leaf that contains each ``fine`` element: (E_f,).
-
-    Raises
-    ------
-    UsdradError
-        Where a fine element is coarser than the coarse mesh there.
-    """
-    key = coarse.patch.astype(np.int64) * (1 << 50) + coarse.code
-    order = np.argsort(key)
-    sk = key[order]
-    out = np.full(len(fine), -1, np.int64)
-    code = fine.code.copy()
-    for _ in range(mesh.MAX_LEVEL + 1):
-        todo = np.flatnonzero(out < 0)
-        if todo.size == 0:
-            break
-        q = fine.patch[todo].astype(np.int64) * (1 << 50) + code[todo]
-        i = np.minimum(np.searchsorted(sk, q), sk.size - 1)
-        hit = sk[i] == q
-        out[todo[hit]] = order[i[hit]]
-        code[todo] >>= 2
-        if np.all(code[todo[~hit]] == 0):
-            break
-    if np.any(out < 0):
-        raise UsdradError("the reference mesh is coarser than the bake it is compared with; "
-                          "use a finer reference")
-    return out
 
 
-def _to_reference(el: mesh.Elements, uv: np.ndarray) -> np.ndarray:
-    """Reference (s, t) in elements ``el`` of patch points ``uv``: (E, q, 2) -> (E, q, 2)."""
-    c = el.uvi.astype(np.float64) / mesh.RES
-    a = c[:, 1] - c[:, 0]
-    b = c[:, 3] - c[:, 0]
-    m = np.stack([a, b], -1)                       # (E, 2, 2): columns a, b
-    rhs = (uv - c[:, None, 0]).transpose(0, 2, 1)  # (E, 2, q)
-    return np.linalg.solve(m, rhs).transpose(0, 2, 1)
 
 
-@dataclass
-class Transfer:
-    """Gauss points of the reference elements, located in a coarser mesh.
-
-    Attributes
-    ----------
-    target : (E_r,) int64   coarse element containing each reference element
-    st_ref, st_target : (E_r, q, 2)   the points in both elements' reference frames
-    w : (E_r, q)   area weights
-    values : (E_r, q, 3)   the reference field there
-    """
-
-    target: np.ndarray
-    st_ref: np.ndarray
-    st_target: np.ndarray
-    w: np.ndarray
-    values: np.ndarray
 
 
-def transfer(ref: Reference, el: mesh.Elements) -> Transfer:
-    """Locate the reference's Gauss points in the elements ``el`` of a sweep bake."""
-    scene, rel = ref.scene, ref.elements
-    qp, qw, tp, tw = mesh.quadrature(QUAD_ORDER)
-    tri = scene.kind[rel.patch] != QUAD
-    st = np.where(tri[:, None, None], tp[None], qp[None])
-    wq = np.where(tri[:, None], tw[None], qw[None])
-    pts = mesh.evaluate(scene, rel, st)
-    target = _ancestors(rel, el)
-    st_t = _to_reference(el.take(target), pts.uv)
-    q = st.shape[1]
-    rows = np.repeat(np.arange(len(rel)), q)
-    vals = ref.field.evaluate(scene, rel, ref.vertices, rows, st.reshape(-1, 2))
-    return Transfer(target, st, st_t, wq * pts.jac, vals.reshape(len(rel), q, 3))
 
 
-def project_reference(ref: Reference, tr: Transfer, el: mesh.Elements, vt: mesh.VertexTable,
-                      basis: str) -> project.Field:
-    """The reference projected onto ``basis`` on the mesh ``el`` (its Gauss points fed to the
-    basis' own projector as if they were samples)."""
-    from .baker import make_projector
-
-    proj = make_projector(ref.scene, el, vt, basis)
-    order = np.argsort(tr.target, kind="stable")
-    counts = np.bincount(tr.target, minlength=len(el))
-    q = tr.w.shape[1]
-    # group target elements by how many reference elements they hold (one group when uniform)
-    for m in np.unique(counts[counts > 0]):
-        rows = np.flatnonzero(counts == m)
-        starts = np.concatenate([[0], np.cumsum(counts)])[rows]
-        idx = order[(starts[:, None] + np.arange(m)[None]).reshape(-1)]
-        for lo in range(0, rows.size, max(1, 4096 // int(m))):
-            sl = slice(lo, min(rows.size, lo + max(1, 4096 // int(m))))
-            sub = idx.reshape(rows.size, m)[sl].reshape(-1)
-            e = rows[sl].size
-            proj.add(rows[sl], tr.st_target[sub].reshape(e, m * q, 2),
-                     tr.w[sub].reshape(e, m * q), tr.values[sub].reshape(e, m * q, 3))
-    return proj.finish()
 
 
-def element_means(scene, el: mesh.Elements, vt: mesh.VertexTable,
-                  fld: project.Field) -> np.ndarray:
-    """Area averages of any field over its elements by Gauss quadrature: (E, 3)."""
-    qp, qw, tp, tw = mesh.quadrature(QUAD_ORDER + 1)
-    tri = scene.kind[el.patch] != QUAD
-    st = np.where(tri[:, None, None], tp[None], qp[None])
-    w = np.where(tri[:, None], tw[None], qw[None]) * mesh.evaluate(scene, el, st).jac
-    q = st.shape[1]
-    rows = np.repeat(np.arange(len(el)), q)
-    v = fld.evaluate(scene, el, vt, rows, st.reshape(-1, 2)).reshape(len(el), q, 3)
-    return np.einsum("eq,eqc->ec", w, v) / w.sum(1)[:, None]
+
 
 
 # --------------------------------------------------------------------------- errors
@@ -240,7 +137,7 @@ def coefficient_errors(values: np.ndarray, stderr: np.ndarray, ref: np.ndarray) 
 
 
 def l2_error(ref: Reference, tr: Transfer, el: mesh.Elements, vt: mesh.VertexTable,
-             fld: project.Field) -> tuple[float, float]:
+             fld: Field) -> tuple[float, float]:
     """``int (B_h - B_ref)^2 dA`` and ``int B_ref^2 dA`` (luminance) over the surfaces that
     do not emit (an emitter's known exitance would swamp both)."""
     q = tr.w.shape[1]
@@ -252,18 +149,11 @@ def l2_error(ref: Reference, tr: Transfer, el: mesh.Elements, vt: mesh.VertexTab
     return float(np.sum(w * (_lum(got) - want) ** 2)), float(np.sum(w * want**2))
 
 
-def _parts(result):
-    parts = getattr(result, "parts", None) or []
-    if parts:
-        return [(p.basis, p.elements, p.vertices, p.field) for p in parts]
-    return [(result.settings.get("basis", ""), result.elements, result.vertices, result.field)]
-
-
 def measure(result, ref: Reference, basis: str) -> dict:
     """Errors of one in-memory bake against the reference (see the module docstring)."""
     vals, ses, refs, how = [], [], [], "projection"
     num = den = 0.0
-    for b, el, vt, fld in _parts(result):
+    for b, el, vt, fld in ((p.basis, p.elements, p.vertices, p.field) for p in result.parts):
         tr = transfer(ref, el)
         try:
             target = project_reference(ref, tr, el, vt, b or basis)
@@ -306,8 +196,6 @@ def make_reference(stage: str, levels, samples, *, level: int | None = None,
                    time: float | None = None, save: str | None = None,
                    bar=None) -> Reference:
     """Bake the reference: path traced, constant basis (see :func:`reference_settings`)."""
-    from .baker import bake
-
     level, ref_samples = reference_settings(levels, samples, level, ref_samples)
     # a seed far from the sweep's, so the reference's noise is independent of it
     rseed = int(seed) + 7919
@@ -319,16 +207,14 @@ def make_reference(stage: str, levels, samples, *, level: int | None = None,
     desc = (f"pathtrace, constant, level {level}, {ref_samples} samples/element, seed {rseed} "
             f"({len(res.elements)} elements, {res.rays:,} rays, {res.seconds:.1f} s)")
     return Reference(res.scene, res.elements, res.vertices, res.field, desc,
-                     dict(res.settings), res.seconds)
+                     dict(res.provenance), res.seconds)
 
 
 def load_reference(bake_path: str, stage: str, time: float | None = None) -> Reference:
     """A bake on disk as the reference (a uniform constant or vertex bake of ``stage``)."""
-    from . import bakeio, usdread
-
-    layer = bakeio.read_bake(bake_path, stage, time)
-    scene = usdread.read_stage(stage, time=layer.time)
-    el, vt, fld = bakeio.field_from_layer(layer, scene)
+    layer = bakelayer.read_bake(bake_path, stage, time)
+    scene = read_stage(stage, time=layer.time)
+    el, vt, fld = bakelayer.field_from_layer(layer, scene)
     s = layer.settings
     desc = (f"{os.path.basename(bake_path)}: {layer.label()} ({len(el)} elements"
             + (f", {s['rays']:,} rays" if isinstance(s.get("rays"), int) else "") + ")")
@@ -390,7 +276,7 @@ def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
     ----------
     stage : str
     methods, bases : sequences of str
-        Passed to :func:`usdrad.baker.bake` as they are; a name it does not know is
+        Passed to :func:`usdrad.bake.bake` as they are; a name it does not know is
         reported as skipped.
     levels, samples : sequences of int
     reference : str, optional
@@ -406,8 +292,6 @@ def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
     """
     from tqdm import tqdm
 
-    from .baker import bake
-
     methods = list(methods or DEFAULTS["methods"])
     bases = list(bases or DEFAULTS["bases"])
     levels = sorted(int(v) for v in (levels or DEFAULTS["levels"]))
@@ -415,9 +299,7 @@ def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
     if min(samples) < 1 or min(levels) < 0:
         raise UsdradError("--samples must be >= 1 and --levels >= 0")
     t0 = _time.perf_counter()
-    from . import usdread
-
-    scene = usdread.read_stage(stage, time=time)
+    scene = read_stage(stage, time=time)
     n_patches = int(sum(1 for p in scene.prim if scene.prims[p].bake))
     points = [(m, b, lv, s) for m in methods for b in bases for lv in levels for s in samples]
     work = sum(n_patches * 4**lv * s for _, _, lv, s in points)

@@ -1,0 +1,236 @@
+"""The bake: read -> plan -> mesh -> estimate -> project -> write.
+
+Orchestration only: each step is a call into the module that owns it.
+"""
+
+from __future__ import annotations
+
+import os
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import mesh, methods, refine
+from .bases import ElementField, Field
+from .color import LUMA
+from .errors import UsdradError
+from .files import file_hash
+from .plan import BakePlan, check_memory
+from .scene import Scene
+from .settings import BakeSettings
+from .trace import Engine
+from .usd import read as usd_read
+from .usd import validate as usd_validate
+from .usd import write as usd_write
+from .version import VERSION
+
+
+@dataclass
+class BakePart:
+    """One basis' share of a bake (prims may choose their basis through RadiosityAPI)."""
+
+    basis: str
+    elements: mesh.Elements
+    vertices: mesh.VertexTable
+    field: Field
+
+
+@dataclass
+class BakeResult:
+    """Everything a bake produced.
+
+    Attributes
+    ----------
+    output : str or None
+        The layer written (None when ``write=False``).
+    scene : Scene
+    elements, vertices, field
+        The first part's mesh and field (the whole bake unless prims chose other bases).
+    rays : int
+    seconds : float
+        Wall time, writing included.
+    settings : BakeSettings
+        What was asked.
+    provenance : dict
+        What the layer records (settings, counts, method reports).
+    parts : list of BakePart
+        One per basis.
+    """
+
+    output: str | None
+    scene: Scene
+    elements: mesh.Elements
+    vertices: mesh.VertexTable
+    field: Field
+    rays: int
+    seconds: float
+    settings: BakeSettings
+    provenance: dict
+    warnings: list[str] = field(default_factory=list)
+    parts: list[BakePart] = field(default_factory=list)
+    refinement: refine.AdaptiveReport | None = None
+
+    @property
+    def n_elements(self) -> int:
+        return sum(len(p.elements) for p in self.parts)
+
+    @property
+    def rays_per_second(self) -> float:
+        return self.rays / max(self.seconds, 1e-9)
+
+    @property
+    def mean_relative_stderr(self) -> float:
+        """Mean of stderr / value over coefficients with a positive luminance value."""
+        lum = np.concatenate([p.field.values @ LUMA for p in self.parts])
+        err = np.concatenate([p.field.stderr @ LUMA for p in self.parts])
+        ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
+        return float(np.mean(err[ok] / lum[ok])) if np.any(ok) else float("nan")
+
+    def summary(self) -> str:
+        return (f"{self.n_elements} elements, {self.rays:,} rays, "
+                f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
+                f"mean relative stderr {100 * self.mean_relative_stderr:.2f} %")
+
+
+def default_output(stage_path: str, ext: str = ".usda") -> str:
+    """``<stem>.radiosity.usda`` beside the stage."""
+    return os.path.splitext(stage_path)[0] + ".radiosity" + ext
+
+
+def _progress_bar(total: int | None, enabled: bool | None, desc: str):
+    from tqdm import tqdm  # imported late: only bakes with a progress bar pay for it
+
+    # disable=None lets tqdm decide (on when stderr is a terminal)
+    return tqdm(total=total, unit="path", unit_scale=True, desc=desc,
+                disable=None if enabled is None else not enabled, leave=False)
+
+
+def _check_output(stage_path: str, output: str) -> None:
+    if os.path.splitext(output)[1] not in (".usda", ".usdc", ".usd"):
+        raise UsdradError("output must end in .usda, .usdc or .usd", file=output)
+    if os.path.exists(stage_path) and os.path.exists(output) and \
+            os.path.samefile(stage_path, output):
+        raise UsdradError("output would overwrite the input stage", file=output)
+    usd_write.check_output_dir(output)   # fail before baking, not after
+
+
+def bake(stage_path: str, output: str | None = None, settings: BakeSettings | None = None, *,
+         write: bool = True, progress: bool | None = None, executor=None,
+         **keywords) -> BakeResult:
+    """Bake diffuse global illumination into a delta layer over ``stage_path``.
+
+    Parameters
+    ----------
+    stage_path : str
+        Input stage (never modified).
+    output : str, optional
+        Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside it.
+    settings : BakeSettings, optional
+        What to bake (default: the defaults); ``keywords`` override single settings, e.g.
+        ``bake("scene.usda", samples=64, basis="bilinear")`` (see :class:`BakeSettings`).
+    write : bool
+        Write the layer (False: compute in memory only).
+    progress : bool, optional
+        Progress bar on stderr (default: when stderr is a terminal).
+    executor : optional
+        Computes path-tracing chunks elsewhere (:mod:`usdrad.distributed`).
+    """
+    t0 = _time.perf_counter()
+    settings = BakeSettings.from_keywords(settings, **keywords)
+    if executor is not None and settings.method != "pathtrace":
+        raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
+                          f"not {settings.method!r}")
+    output = output or default_output(stage_path)
+    if write:
+        _check_output(stage_path, output)
+    scene = usd_read.read_stage(stage_path, time=settings.time,
+                            expand_instancers=settings.expand_instancers)
+    plan = BakePlan.build(scene, settings)
+    check_memory(plan.element_bound(settings.max_elements), stage_path)
+    threads = settings.threads or os.cpu_count() or 1
+    engine = Engine.build(scene, threads)
+    bar = _progress_bar(None if settings.adaptive else plan.path_count(), progress, "bake")
+    report = None
+    try:
+        if settings.adaptive:
+            el, probe_field, report = refine.adaptive(
+                engine, plan.patches, samples=plan.samples, tolerance=plan.tolerance,
+                min_level=plan.min_level, max_level=plan.max_level,
+                max_elements=settings.max_elements, seed=settings.seed, norm=settings.norm,
+                bar=bar, executor=executor,
+                max_samples=plan.samples * settings.max_samples_factor)
+        else:
+            el = mesh.uniform(scene, plan.level, plan.patches)
+        parts = [_estimate_part(engine, el, plan, settings, basis, bar, executor,
+                                probe_field if settings.adaptive else None)
+                 for basis in plan.bases()]
+    finally:
+        bar.close()
+        engine.close()
+    result = BakeResult(output if write else None, scene, parts[0].elements,
+                        parts[0].vertices, parts[0].field, engine.tracer.rays,
+                        _time.perf_counter() - t0, settings, {}, list(scene.warnings),
+                        parts=parts, refinement=report)
+    result.provenance = _provenance(result, stage_path, threads)
+    if write:
+        _write(result, stage_path, output)
+        result.seconds = _time.perf_counter() - t0
+    return result
+
+
+def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: BakeSettings,
+                   basis: str, bar, executor, probe_field: Field | None) -> BakePart:
+    """The elements of the patches that chose ``basis``, their vertices and field."""
+    scene = engine.scene
+    rows = np.flatnonzero(plan.basis[el.patch] == basis)
+    sub = el.take(rows)
+    if settings.adaptive and basis != "constant":
+        sub = mesh.balance(scene, sub)   # continuous bases want 2:1 trees
+    vt = mesh.vertices(scene, sub)
+    if probe_field is not None and basis == "constant" and settings.method == "pathtrace":
+        # the adaptive probes already estimated every leaf's mean
+        return BakePart(basis, sub, vt, ElementField(probe_field.values[rows],
+                                                     probe_field.stderr[rows]))
+    n = plan.samples[sub.patch]
+    fld = methods.estimate(engine, sub, vt, settings.replace(basis=basis),
+                           samples=int(n[0]) if np.all(n == n[0]) else n, bar=bar,
+                           executor=executor)
+    return BakePart(basis, sub, vt, fld)
+
+
+def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
+    s = result.settings
+    out = dict(version=VERSION, source=os.path.abspath(stage_path), **s.provenance(),
+               elements=result.n_elements, vertices=sum(p.vertices.n for p in result.parts),
+               elementsMaxLevel=max(int(p.elements.level.max(initial=0)) for p in result.parts),
+               rays=result.rays, threads=threads)
+    if result.refinement is not None:
+        out["refinement"] = result.refinement.line()
+    if len(result.parts) > 1:
+        out["bases"] = ", ".join(p.basis for p in result.parts)
+    for p in result.parts:   # method reports: solver iterations and residual, coarse pass, ...
+        out.update(p.field.info)
+    return out
+
+
+def _write(result: BakeResult, stage_path: str, output: str) -> None:
+    """The layer, validated over its source, moved into place."""
+    prov = dict(result.provenance, wallSeconds=round(result.seconds, 3),
+                meanRelativeStderr=result.mean_relative_stderr,
+                sourceHash=file_hash(stage_path))
+    outs = [o for p in result.parts for o in usd_write.prim_outputs(
+        result.scene, p.elements, p.vertices, p.field.values, p.field.stderr,
+        p.field.interpolation, extra=p.field.extra)]
+
+    def check(tmp: str) -> None:
+        errors = usd_validate.validate(tmp, stage_path)
+        if errors:
+            more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+            raise UsdradError(f"UsdValidation failed on the bake: {errors[0]}{more}",
+                              file=output)
+
+    usd_write.write_bake(stage_path, output, result.scene, outs, prov, result.settings.time,
+                     preview=result.settings.preview,
+                     check=check if result.settings.validate else None)
+    result.provenance = prov

@@ -1,0 +1,148 @@
+"""``usdrad bake``: flags -> :class:`~usdrad.settings.BakeSettings` -> :func:`usdrad.bake`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .. import distributed
+from ..bake import bake
+from ..errors import UsdradError
+from ..settings import ALLOCATIONS, BASIS_HELP, METHODS, NORMS, SOLVERS, BakeSettings
+
+DEFAULT = BakeSettings()
+
+
+def _level(text: str):
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or an integer, got {text!r}") from None
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bake", help="bake radiosity into a delta layer over STAGE",
+                       description="Bake diffuse global illumination of STAGE into a layer of "
+                       "primvars:radiosity that composes over it (subLayers = [bake, STAGE]). "
+                       "The input is never modified.")
+    p.add_argument("stage", help="input USD stage (.usda, .usdc, .usd)")
+    p.add_argument("-o", "--output", help="bake layer to write (default: "
+                   "<stem>.radiosity.usda beside the input; .usdc accepted)")
+    p.add_argument("--basis", default=DEFAULT.basis, metavar="BASIS",
+                   help="constant: one value per element (uniform primvar); bilinear: "
+                   "continuous L2 projection (vertex primvar); bilinear-nodal: B evaluated at "
+                   "the vertices (vertex primvar); legendre:K (K = 0..3): per-element "
+                   "orthonormal polynomials (faceVarying primvar plus primvars:radiosity:coeffs); "
+                   "haar or haar:EPS: quadtree averages, details below EPS times the brightest "
+                   f"value dropped (uniform primvar plus every level in primvars:radiosity:coeffs). "
+                   f"One of {BASIS_HELP}. Default: %(default)s")
+    p.add_argument("--method", default=DEFAULT.method, choices=METHODS,
+                   help="pathtrace: path tracing at every sample; gather: a coarse path-traced "
+                   "bake (--coarse-level), then direct light plus one bounce that looks the "
+                   "coarse solution up; galerkin: element-to-element transport by cosine rays, "
+                   "solved iteratively (bilinear-nodal: collocation). Default: %(default)s")
+    p.add_argument("--coarse-level", type=int, default=None,
+                   help="gather: depth of the coarse mesh (default: per patch, two levels above "
+                   "its fine elements)")
+    p.add_argument("--solver", default=DEFAULT.solver, choices=SOLVERS,
+                   help="galerkin: iterative solver (auto: Gauss-Seidel where the Gram matrix "
+                   "is diagonal, else Jacobi; default: %(default)s)")
+    p.add_argument("--clamp", action="store_true",
+                   help="clamp the field to non-negative values where it is evaluated (a "
+                   "remedy for the overshoot of bilinear and Legendre projections)")
+    p.add_argument("--allocation", default=DEFAULT.allocation, choices=ALLOCATIONS,
+                   help="share of the sample budget per element: the same for each (element), "
+                   "proportional to area (area), or by area above a floor (area-aware). "
+                   "Default: %(default)s")
+    p.add_argument("--level", type=_level, default=DEFAULT.level,
+                   help="uniform quadtree depth, 4^L elements per patch, or 'auto': per patch, "
+                   "elements about 1/32 of the scene diagonal across (default: %(default)s)")
+    p.add_argument("--samples", type=int, default=DEFAULT.samples,
+                   help="Monte Carlo samples per element (per vertex for bilinear-nodal; "
+                   "default: %(default)s)")
+    p.add_argument("--seed", type=int, default=DEFAULT.seed,
+                   help="random seed, 0 .. 2^64 - 1 (default: %(default)s)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="worker threads (default: all cores); results do not depend on it")
+    p.add_argument("--time", type=float, default=None,
+                   help="time code to bake at (default: the stage's default time)")
+    p.add_argument("--no-validate", action="store_true",
+                   help="skip UsdValidation of the composed result")
+    p.add_argument("--preview", action="store_true",
+                   help="add a variant set usdradPreview (off by default) whose 'radiosity' "
+                   "variant binds a material showing the bake in any Hydra viewer")
+    p.add_argument("--expand-instancers", action="store_true",
+                   help="bake each PointInstancer instance as its own geometry (default: "
+                   "instances only occlude and reflect light)")
+    g = p.add_argument_group("adaptive refinement", "start at --min-level and split elements "
+                             "whose projection error exceeds --tolerance, never for noise")
+    g.add_argument("--adaptive", action="store_true",
+                   help="refine where the lighting asks for it instead of to a uniform --level")
+    g.add_argument("--tolerance", type=float, default=DEFAULT.tolerance,
+                   help="relative projection error that triggers a split (default: %(default)s)")
+    g.add_argument("--min-level", type=int, default=DEFAULT.min_level,
+                   help="coarsest level (default: %(default)s)")
+    g.add_argument("--max-level", type=int, default=DEFAULT.max_level,
+                   help="finest level (default: %(default)s)")
+    g.add_argument("--max-elements", type=int, default=None,
+                   help="stop refining at this many elements (default: no budget)")
+    g.add_argument("--max-samples-factor", type=int, default=DEFAULT.max_samples_factor,
+                   help="an element whose error is still uncertain is re-probed with doubled "
+                   "samples, up to this multiple of --samples (default: %(default)s)")
+    g.add_argument("--norm", choices=NORMS, default=DEFAULT.norm,
+                   help="errors relative to the local radiosity (floored at 5%% of the scene "
+                   "mean) or to the scene mean (default: %(default)s)")
+    g = p.add_argument_group("distributed", "trace chunks of elements on a Dask cluster "
+                             "(pip install 'usdrad[dask]'); results identical to one process")
+    d = g.add_mutually_exclusive_group()
+    d.add_argument("--scheduler", metavar="ADDRESS",
+                   help="a running Dask scheduler (tcp://host:8786); workers must see STAGE "
+                   "at the same path")
+    d.add_argument("--workers", type=int, metavar="N",
+                   help="start a local cluster of N worker processes (--threads each, default 1)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: when stderr is a terminal)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
+    p.set_defaults(func=run)
+
+
+def settings_from(args) -> BakeSettings:
+    """The flags as :class:`BakeSettings` (checked there, naming the flag)."""
+    return BakeSettings(
+        method=args.method, basis=args.basis, level=args.level, samples=args.samples,
+        seed=args.seed, threads=args.threads, time=args.time, validate=not args.no_validate,
+        preview=args.preview, expand_instancers=args.expand_instancers, clamp=args.clamp,
+        allocation=args.allocation, adaptive=args.adaptive, tolerance=args.tolerance,
+        min_level=args.min_level, max_level=args.max_level, max_elements=args.max_elements,
+        norm=args.norm, max_samples_factor=args.max_samples_factor,
+        coarse_level=args.coarse_level, solver=args.solver)
+
+
+def run(args) -> int:
+    settings = settings_from(args)
+    if args.scheduler is not None or args.workers is not None:
+        if args.workers is not None and args.workers < 1:
+            raise UsdradError(f"--workers must be at least 1, got {args.workers}")
+        res = distributed.bake(args.stage, args.output, settings, scheduler=args.scheduler,
+                               workers=args.workers, threads_per_worker=args.threads or 1,
+                               progress=args.progress)
+    else:
+        res = bake(args.stage, args.output, settings, progress=args.progress)
+    if not args.quiet:
+        for w in res.warnings:
+            print(f"usdrad: warning: {w}", file=sys.stderr)
+        print(f"usdrad: wrote {res.output}", file=sys.stderr)
+        print(f"usdrad: {res.summary()}", file=sys.stderr)
+        if res.refinement is not None:
+            print(f"usdrad: {res.refinement.line()}", file=sys.stderr)
+        s = res.provenance
+        if "iterations" in s:
+            print(f"usdrad: galerkin: {s['solver']}, {s['iterations']} iterations, relative "
+                  f"residual {s['residual']:.2e} (tolerance {s['tolerance']:.0e})",
+                  file=sys.stderr)
+        if "coarseLevel" in s:
+            print(f"usdrad: gather: coarse level {s['coarseLevel']} ({s['coarseBasis']}, "
+                  f"{s['coarseElements']} elements, {s['coarseRays']:,} rays)", file=sys.stderr)
+    return 0

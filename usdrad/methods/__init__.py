@@ -1,0 +1,50 @@
+"""Estimation methods: each turns an engine and a mesh into a projected field.
+
+A method is a function ``estimate(engine, el, vt, *, basis, samples, seed, bar, **options)
+-> Field`` registered under its name in :data:`REGISTRY` (the names are
+:data:`usdrad.settings.METHODS`); its options come from
+:meth:`usdrad.settings.BakeSettings.method_options`.
+
+* ``pathtrace`` (:mod:`~usdrad.methods.pathtrace`): path-traced B at stratified points;
+* ``gather`` (:mod:`~usdrad.methods.gather`): one bounce over a coarse path-traced solution;
+* ``galerkin`` (:mod:`~usdrad.methods.galerkin`): transport matrix by cosine rays, solved.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import mesh
+from ..bases import Field
+from ..errors import UsdradError
+from ..settings import METHODS, BakeSettings
+from ..trace import Engine
+from . import allocation, galerkin, gather, pathtrace
+
+REGISTRY = {"pathtrace": pathtrace.estimate, "gather": gather.estimate,
+            "galerkin": galerkin.estimate}
+assert tuple(REGISTRY) == METHODS, "every method name has one estimator"
+
+
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: BakeSettings,
+             samples, bar=None, executor=None) -> Field:
+    """Radiosity over ``el`` on ``settings.basis`` by ``settings.method``.
+
+    ``samples`` is one count for every element or (E,) counts (per-prim settings); the
+    ``allocation`` setting then shares their sum out (:mod:`~usdrad.methods.allocation`).
+    ``executor`` computes path-tracing chunks elsewhere (:mod:`usdrad.distributed`).
+    """
+    if executor is not None and settings.method != "pathtrace":
+        raise UsdradError(f"distributed bakes run --method pathtrace, not {settings.method!r}")
+    alloc = settings.allocation
+    if alloc != "element":
+        samples = allocation.sample_counts(engine.scene, el, samples, alloc)
+    options = settings.method_options()
+    if executor is not None:
+        options["executor"] = executor
+    fld = REGISTRY[settings.method](engine, el, vt, basis=settings.basis, samples=samples,
+                                    seed=settings.seed, bar=bar, **options)
+    if alloc != "element":
+        fld.info = dict(fld.info, allocation=alloc, samplesMin=int(np.min(samples)),
+                        samplesMax=int(np.max(samples)))
+    return fld.clamped() if settings.clamp else fld

@@ -1,0 +1,201 @@
+"""Path tracing at stratified points of every element, projected onto the basis.
+
+The samples of an element are a function of its random stream alone, so a bake is
+bit-identical whatever the chunking, the thread count or the machine a chunk runs on.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+
+from .. import bases, mesh
+from ..bases.bilinear import field_from_nodal, nodal_targets
+from ..errors import UsdradError
+from ..sampling import grid_shape, stratified_square, vertex_uniforms
+from ..scene import Scene
+from ..trace import (
+    Engine,
+    element_streams,
+    kernels,
+    radiosity_at,
+    sample_streams,
+    use_compiled,
+    vertex_streams,
+)
+
+#: Paths traced per chunk of elements (bounded memory whatever the mesh size; small enough
+#: that chunks balance across threads).
+PATHS_PER_CHUNK = 1 << 15
+
+
+#: Path vertices whose emitter and bounce samples are stratified over an element's samples
+#: (Cornell box, level 2 x 1024: variance / 1.5 with the first vertex; deeper ones add
+#: nothing measurable and cost time).
+STRATIFIED_DEPTHS = 1
+
+
+def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int,
+                 estimator=None, progress=None):
+    """Samples of one chunk of elements, a function of their streams alone.
+
+    Parameters
+    ----------
+    sub : mesh.Elements
+        ``e`` elements.
+    streams : (e,) uint64
+        Their random streams (:func:`~usdrad.trace.element_streams`).
+    n : int
+        Samples per element.
+
+    Returns
+    -------
+    st : (e, n, 2) float64
+        Reference points.
+    w : (e, n) float64
+        Area weights.
+    b : (e, n, 3) float64
+        One-sample estimates of B (``estimator``, default path tracing).
+    """
+    scene = engine.scene
+    st, x, normal, jac, paths = sample_points(scene, sub, streams, n)
+    w = mesh.reference_area(scene, sub)[:, None] * jac / n
+    args = (engine, x.reshape(-1, 3), normal.reshape(-1, 3), np.repeat(sub.patch, n),
+            paths.ravel())
+    if estimator is None or estimator is radiosity_at:
+        # path tracing: the first vertices' light and bounce samples stratified per element
+        strat = stratified_uniforms(streams, n)
+        b = radiosity_at(*args, progress=progress, strat=strat.reshape(len(sub) * n, -1, 5))
+    else:
+        b = estimator(*args, progress=progress)
+    return st, w, b.reshape(len(sub), n, 3)
+
+
+def stratified_uniforms(streams: np.ndarray, n: int) -> np.ndarray:
+    """:func:`usdrad.sampling.vertex_uniforms` for ``STRATIFIED_DEPTHS`` vertices:
+    (e, n, STRATIFIED_DEPTHS, 5)."""
+    return vertex_uniforms(streams, n, STRATIFIED_DEPTHS)
+
+
+def chunk_result(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int,
+                 estimator=None, progress=None, basis: str = "constant"):
+    """:func:`sample_chunk`, reduced where the basis allows: ``("partial", p)`` for the
+    projector's ``add_partial`` (:func:`usdrad.bases.chunk_partial`), else
+    ``("samples", (st, w, b))`` for its ``add``."""
+    st, w, b = sample_chunk(engine, sub, streams, n, estimator, progress)
+    part = bases.chunk_partial(basis, engine.scene, sub, st, w, b)
+    return ("samples", (st, w, b)) if part is None else ("partial", part)
+
+
+def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int,
+                  compiled: bool | None = None):
+    """Stratified points on elements and their path streams.
+
+    Returns ``st`` (e, n, 2) reference points, ``x``, ``normal`` (e, n, 3), ``jac`` (e, n)
+    and ``paths`` (e, n) uint64; by one compiled pass (:func:`usdrad.trace.kernels.element_samples`)
+    or, with ``compiled`` off (default: :func:`~usdrad.trace.use_compiled`), by the numpy
+    geometry it mirrors: the same numbers either way.
+    """
+    if not (use_compiled() if compiled is None else compiled):
+        st = mesh.reference_samples(scene, sub, stratified_square(streams, n))
+        pts = mesh.evaluate(scene, sub, st)
+        return st, pts.x, pts.normal, pts.jac, sample_streams(streams, n)
+    e = len(sub)
+    st, x, normal = np.empty((e, n, 2)), np.empty((e, n, 3)), np.empty((e, n, 3))
+    jac, paths = np.empty((e, n)), np.empty((e, n), np.uint64)
+    kernels.element_samples(n, grid_shape(n), np.ascontiguousarray(streams, dtype=np.uint64),
+                            np.ascontiguousarray(sub.patch), np.ascontiguousarray(sub.uvi),
+                            mesh.RES, np.ascontiguousarray(scene.kind, dtype=np.int64),
+                            np.ascontiguousarray(scene.corners, dtype=np.float64),
+                            np.ascontiguousarray(scene.sign, dtype=np.float64),
+                            st, x, normal, jac, paths)
+    return st, x, normal, jac, paths
+
+
+def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
+                   samples, seed: int, bar=None, estimator=None,
+                   executor=None) -> bases.Field:
+    """Monte Carlo estimate of the radiosity projected onto ``basis``.
+
+    ``samples`` is one count for every element or (E,) counts per element (per-prim
+    settings, area-aware budgets). ``estimator(engine, x, normal, patch, stream, progress)``
+    returns one-sample estimates of B at points (default: :func:`~usdrad.trace.radiosity_at`,
+    full path tracing); other methods (final gather) plug in here and reuse the sampling and
+    projection unchanged. ``executor(engine, chunks, estimator, progress, basis)``, given an
+    iterable of ``(n, sub, streams)``, yields :func:`chunk_result`'s results in the same order,
+    computed elsewhere (:mod:`usdrad.distributed`); the projection's sums stay here, in chunk
+    order, so the result is bit-identical to the default in-process loop.
+    """
+    scene = engine.scene
+    estimator = estimator or radiosity_at
+    progress = bar.update if bar is not None else None
+    per_el = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),))
+    if basis == "bilinear-nodal":
+        if executor is not None:
+            raise UsdradError("bilinear-nodal bakes are not distributed; use constant or bilinear")
+        x, nrm, patch = nodal_targets(scene, el, vt)
+        vs = vertex_streams(seed, vt.keys)
+        per_v = per_el[vt.home_element]
+        mean, err = np.zeros((vt.n, 3)), np.zeros((vt.n, 3))
+        for n in np.unique(per_v):
+            idx = np.flatnonzero(per_v == n)
+            step = max(1, PATHS_PER_CHUNK // int(n))
+            for lo in range(0, idx.size, step):
+                rows = idx[lo:lo + step]
+                streams = sample_streams(vs[rows], int(n)).ravel()
+                b = estimator(engine, np.repeat(x[rows], n, 0), np.repeat(nrm[rows], n, 0),
+                              np.repeat(patch[rows], n), streams, progress=progress)
+                f = field_from_nodal(b.reshape(rows.size, int(n), 3))
+                mean[rows], err[rows] = f.values, f.stderr
+        if vt.hanging.size:
+            c = vt.constraint_matrix()
+            free = np.setdiff1d(np.arange(vt.n), vt.hanging)
+            mean, err = c @ mean[free], np.sqrt(c @ err[free] ** 2)
+        return bases.VertexField(mean, err)
+    proj = bases.make_projector(scene, el, vt, basis)
+    streams = element_streams(seed, el.patch, el.code)
+    chunks = []
+    for n in np.unique(per_el):
+        idx = np.flatnonzero(per_el == n)
+        step = max(1, PATHS_PER_CHUNK // int(n))
+        chunks += [(int(n), idx[lo:lo + step]) for lo in range(0, idx.size, step)]
+    work = ((n, el.take(rows), streams[rows]) for n, rows in chunks)
+    if executor is None:
+        done = _in_threads(engine, work, len(chunks), estimator, progress, basis)
+    else:
+        done = executor(engine, work, estimator, progress, basis)
+    for (_, rows), (kind, data) in zip(chunks, done):
+        if kind == "partial":
+            proj.add_partial(rows, data)
+        else:
+            proj.add(rows, *data)
+    return proj.finish()
+
+
+def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: str):
+    """:func:`chunk_result` of each of ``count`` ``(n, sub, streams)`` in order, whole
+    chunks (points, paths, reduction) on ``engine.threads`` threads, a bounded number in
+    flight."""
+    if engine.threads <= 1 or count <= 1:
+        for n, sub, streams in chunks:
+            yield chunk_result(engine, sub, streams, n, estimator, progress, basis)
+        return
+    single = replace(engine, threads=1)
+    with ThreadPoolExecutor(engine.threads) as pool:
+        ahead = deque()
+        for n, sub, streams in chunks:
+            ahead.append(pool.submit(chunk_result, single, sub, streams, n, estimator,
+                                     progress, basis))
+            if len(ahead) > 2 * engine.threads:
+                yield ahead.popleft().result()
+        while ahead:
+            yield ahead.popleft().result()
+
+
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
+             seed: int, bar=None, executor=None) -> bases.Field:
+    """``--method pathtrace``: :func:`sampled_field` with full path tracing at every sample."""
+    return sampled_field(engine, el, vt, basis, samples, seed, bar, executor=executor)

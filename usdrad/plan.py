@@ -1,0 +1,130 @@
+"""The bake's plan: per-patch settings (defaults overridden per prim), quadtree depths, and
+the memory a mesh of that size needs, checked before anything is allocated."""
+
+from __future__ import annotations
+
+import os
+import resource
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import mesh
+from .errors import UsdradError
+from .methods.pathtrace import PATHS_PER_CHUNK
+from .scene import Scene
+from .settings import BakeSettings
+
+#: Working memory a bake needs per element, all buffers together (measured, rounded up).
+BYTES_PER_ELEMENT = 1400
+
+
+def available_memory() -> int | None:
+    """Bytes a bake may still allocate: the smaller of the memory the system has available
+    and what the address-space limit (``ulimit -v``) leaves; None when neither is known."""
+    have = []
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    have.append(int(line.split()[1]) * 1024)
+    except OSError:
+        try:
+            have.append(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        except (ValueError, OSError, AttributeError):
+            pass
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    if soft != resource.RLIM_INFINITY:
+        try:
+            with open("/proc/self/statm") as f:
+                used = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+        except (OSError, ValueError):
+            used = 0
+        have.append(max(soft - used, 0))
+    return min(have) if have else None
+
+
+def check_memory(n_elements: int, stage_path: str) -> None:
+    """Refuse, before allocating, a mesh whose buffers would not fit in memory."""
+    need = n_elements * BYTES_PER_ELEMENT + PATHS_PER_CHUNK * 600
+    have = available_memory()
+    if have is not None and need > 0.8 * have:
+        raise UsdradError(
+            f"{n_elements:,} elements would need about {need / 2**30:.1f} GiB but only "
+            f"{have / 2**30:.1f} GiB is available; lower --level", file=stage_path)
+
+
+#: ``--level auto`` aims at elements this fraction of the scene diagonal across.
+AUTO_ELEMENT_SIZE = 1.0 / 32.0
+
+
+AUTO_MAX_LEVEL = 6
+
+
+def auto_levels(scene: Scene) -> np.ndarray:
+    """Per-patch depth giving elements about ``AUTO_ELEMENT_SIZE`` of the scene across: (P,).
+
+    Big walls get deep trees, small faces of dense meshes stay whole (level 0), so the
+    default mesh follows the scene's scale instead of multiplying every face by 4^L.
+    """
+    side = np.sqrt(mesh.areas(scene, mesh.roots(scene)))
+    target = AUTO_ELEMENT_SIZE * scene.diagonal
+    with np.errstate(divide="ignore"):
+        lv = np.round(np.log2(np.maximum(side, 1e-300) / target))
+    return np.clip(lv, 0, AUTO_MAX_LEVEL).astype(np.int64)
+
+
+@dataclass
+class BakePlan:
+    """Per-patch settings: command-line defaults overridden per prim by RadiosityAPI.
+
+    Attributes
+    ----------
+    patches : (k,) int64   patches that get elements (baked prims only)
+    basis : (P,) object   basis name per patch
+    samples, level, min_level, max_level : (P,) int64
+    tolerance : (P,) float64
+    """
+
+    patches: np.ndarray
+    basis: np.ndarray
+    samples: np.ndarray
+    level: np.ndarray
+    min_level: np.ndarray
+    max_level: np.ndarray
+    tolerance: np.ndarray
+
+    @classmethod
+    def build(cls, scene: Scene, settings: BakeSettings) -> BakePlan:
+        """The settings per patch: each prim's RadiosityAPI overrides (already checked by the
+        reader) over ``settings``."""
+        def per_prim(key, default):
+            return np.array([p.settings.get(key, default) for p in scene.prims], dtype=object)
+
+        prim = scene.prim
+        adaptive = settings.adaptive
+        baked = np.array([p.bake for p in scene.prims], bool)[prim]
+        smp = per_prim("samples", settings.samples).astype(np.int64)[prim]
+        lo = per_prim("min_level", settings.min_level if adaptive else 0).astype(np.int64)[prim]
+        hi = per_prim("max_level", settings.max_level if adaptive else mesh.MAX_LEVEL
+                      ).astype(np.int64)[prim]
+        tol = per_prim("tolerance", settings.tolerance).astype(np.float64)[prim]
+        bas = per_prim("basis", settings.basis)[prim].astype(str)
+        if np.any(lo > hi):   # a prim's minLevel over the command line's --max-level
+            bad = scene.prims[int(prim[np.argmax(lo > hi)])].path
+            raise UsdradError(f"usdrad:minLevel {int(lo[np.argmax(lo > hi)])} exceeds the "
+                              f"finest level {int(hi[np.argmax(lo > hi)])}",
+                              file=scene.source, prim=bad)
+        depth = auto_levels(scene) if settings.level == "auto" else settings.level
+        return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol)
+
+    def bases(self) -> list[str]:
+        return sorted(set(self.basis[self.patches].tolist()))
+
+    def element_bound(self, max_elements: int | None) -> int:
+        n = int(np.sum(4 ** self.level[self.patches].astype(np.float64)))
+        return min(n, max_elements) if max_elements else n
+
+    def path_count(self) -> int:
+        lv = self.level[self.patches].astype(np.float64)
+        return int(np.sum(4**lv * self.samples[self.patches]))

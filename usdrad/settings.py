@@ -1,0 +1,286 @@
+"""Every bake setting, its default and its check, in one place.
+
+:class:`BakeSettings` is what a bake is asked to do. The command line builds one from its
+flags (:mod:`usdrad.cli.bake`), the API from keywords (:func:`usdrad.bake`), a prim with the
+``RadiosityAPI`` overrides some per prim (:meth:`BakeSettings.prim_overrides`), and the bake
+layer records it (:meth:`BakeSettings.provenance`). A value out of range is refused when the
+settings are made, naming the flag (or the prim attribute) that set it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+from dataclasses import dataclass, fields
+
+from .errors import UsdradError
+
+#: Estimation methods (:mod:`usdrad.methods` registers one estimator for each name).
+METHODS = ("pathtrace", "gather", "galerkin")
+#: Bases with a fixed name; ``legendre:K`` and ``haar[:EPS]`` take an argument.
+CORE_BASES = ("constant", "bilinear", "bilinear-nodal")
+MAX_LEGENDRE_DEGREE = 3
+BASIS_HELP = (f"constant, bilinear, bilinear-nodal, legendre:K (K = 0..{MAX_LEGENDRE_DEGREE}), "
+              "haar, haar:EPS (drop Haar details below EPS times the brightest value)")
+#: Deepest quadtree level (element corners are exact dyadic integers of 24 bits).
+MAX_LEVEL = 22
+#: Most samples per element (or per vertex): beyond, a bake is a reference run for days.
+MAX_SAMPLES = 1 << 24
+NORMS = ("local", "mean")
+ALLOCATIONS = ("element", "area", "area-aware")
+SOLVERS = ("auto", "gauss-seidel", "jacobi")
+MAX_THREADS = 1024
+MAX_SEED = (1 << 64) - 1
+
+
+def parse_basis(basis: str) -> tuple[str, float | int | None]:
+    """``"legendre:2"`` -> ``("legendre", 2)``; ``"haar:0.01"`` -> ``("haar", 0.01)``;
+    ``"constant"`` -> ``("constant", None)``. Raises UsdradError for anything else."""
+    basis = str(basis)
+    if basis in CORE_BASES:
+        return basis, None
+    name, _, arg = basis.partition(":")
+    if name == "legendre":
+        try:
+            k = int(arg)
+        except ValueError:
+            k = -1
+        if not 0 <= k <= MAX_LEGENDRE_DEGREE or arg.strip() != str(k):
+            raise UsdradError(f"unknown basis {basis!r}: legendre needs a degree "
+                              f"0..{MAX_LEGENDRE_DEGREE}, e.g. legendre:2")
+        return "legendre", k
+    if name == "haar":
+        if not arg:
+            return "haar", 0.0
+        try:
+            eps = float(arg)
+        except ValueError:
+            eps = -1.0
+        if not 0.0 <= eps < 1.0:
+            raise UsdradError(f"unknown basis {basis!r}: haar:EPS needs 0 <= EPS < 1")
+        return "haar", eps
+    raise UsdradError(f"unknown basis {basis!r} ({BASIS_HELP})")
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _is_real(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _int_in(name: str, v, lo: int, hi: int | None, what: str = "", optional=False):
+    if v is None and optional:
+        return
+    if not _is_int(v) or v < lo or (hi is not None and v > hi):
+        top = f"..{hi}" if hi is not None else " or more"
+        raise UsdradError(f"{_flag(name)} must be an integer in {lo}{top}{what}, got {v!r}")
+
+
+def _choice(name: str, v, options) -> None:
+    if v not in options:
+        raise UsdradError(f"{_flag(name)} must be one of {', '.join(options)}, got {v!r}")
+
+
+#: Settings that belong to one method: using them with another is refused.
+METHOD_OPTIONS = {"coarse_level": "gather", "coarse_samples": "gather",
+                  "solver": "galerkin", "solver_tolerance": "galerkin",
+                  "max_iterations": "galerkin"}
+#: Settings that only mean something with ``adaptive``.
+ADAPTIVE_OPTIONS = ("tolerance", "min_level", "max_level", "max_elements", "norm",
+                    "max_samples_factor")
+#: What a ``RadiosityAPI`` prim may override: attribute -> setting.
+PRIM_ATTRIBUTES = {"usdrad:bake": "bake", "usdrad:basis": "basis", "usdrad:minLevel": "min_level",
+                   "usdrad:maxLevel": "max_level", "usdrad:tolerance": "tolerance",
+                   "usdrad:samples": "samples"}
+
+
+@dataclass(frozen=True)
+class BakeSettings:
+    """What a bake is asked to do. Checked when made: a bad value raises UsdradError.
+
+    Attributes
+    ----------
+    method : str
+        ``pathtrace`` (path-traced B at stratified points, projected onto the basis),
+        ``gather`` (one bounce over a coarse path-traced solution) or ``galerkin``
+        (transport matrix by cosine rays, solved iteratively).
+    basis : str
+        ``constant``, ``bilinear``, ``bilinear-nodal``, ``legendre:K`` (K = 0..3),
+        ``haar[:EPS]``.
+    level : int or "auto"
+        Uniform quadtree depth (4**level elements per patch), or per patch about 1/32 of the
+        scene diagonal across (``auto``).
+    samples : int
+        Samples per element (per vertex for ``bilinear-nodal``; per probed child when
+        ``adaptive``).
+    seed : int
+        Random seed, 0 .. 2**64 - 1; the same seed gives bit-identical results for any
+        thread count.
+    threads : int or None
+        Worker threads (None: every core).
+    time : float or None
+        Time code to bake at (None: the stage's default time).
+    validate, preview, expand_instancers, clamp : bool
+        UsdValidation of the composed result; a preview-material variant; bake
+        PointInstancer instances as geometry; clamp the field non-negative.
+    allocation : str
+        Share of the sample budget per element: ``element``, ``area``, ``area-aware``.
+    adaptive, tolerance, min_level, max_level, max_elements, norm, max_samples_factor
+        Adaptive refinement (:mod:`usdrad.refine`).
+    coarse_level, coarse_samples
+        ``gather``: the coarse pass's uniform depth and samples per element.
+    solver, solver_tolerance, max_iterations
+        ``galerkin``: iterative solver, relative residual to reach, iteration cap.
+    """
+
+    method: str = "pathtrace"
+    basis: str = "constant"
+    level: int | str = "auto"
+    samples: int = 256
+    seed: int = 0
+    threads: int | None = None
+    time: float | None = None
+    validate: bool = True
+    preview: bool = False
+    expand_instancers: bool = False
+    clamp: bool = False
+    allocation: str = "element"
+    adaptive: bool = False
+    tolerance: float = 0.05
+    min_level: int = 1
+    max_level: int = 6
+    max_elements: int | None = None
+    norm: str = "local"
+    max_samples_factor: int = 8
+    coarse_level: int | None = None
+    coarse_samples: int | None = None
+    solver: str = "auto"
+    solver_tolerance: float = 1e-6
+    max_iterations: int = 10_000
+
+    def __post_init__(self):
+        self._check()
+
+    @classmethod
+    def from_keywords(cls, base: BakeSettings | None = None, **keywords) -> BakeSettings:
+        """Settings from keyword arguments (over ``base``, default the defaults)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(keywords) - known)
+        if unknown:
+            raise UsdradError(f"unknown bake setting {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        return dataclasses.replace(base or cls(), **keywords)
+
+    def replace(self, **keywords) -> BakeSettings:
+        return BakeSettings.from_keywords(self, **keywords)
+
+    # ------------------------------------------------------------------ checks
+
+    def _check(self) -> None:
+        if self.method not in METHODS:
+            raise UsdradError(f"unknown method {self.method!r} ({', '.join(METHODS)})")
+        parse_basis(self.basis)
+        if self.level != "auto":
+            _int_in("level", self.level, 0, MAX_LEVEL, " or 'auto'")
+        _int_in("samples", self.samples, 1, MAX_SAMPLES)
+        _int_in("seed", self.seed, 0, MAX_SEED)
+        _int_in("threads", self.threads, 1, MAX_THREADS, optional=True)
+        if self.time is not None and not (_is_real(self.time) and math.isfinite(self.time)):
+            raise UsdradError(f"--time must be a finite time code, got {self.time!r}")
+        for name in ("validate", "preview", "expand_instancers", "clamp", "adaptive"):
+            if not isinstance(getattr(self, name), bool):
+                raise UsdradError(f"{_flag(name)} is a switch (True or False), "
+                                  f"got {getattr(self, name)!r}")
+        _choice("allocation", self.allocation, ALLOCATIONS)
+        if not (_is_real(self.tolerance) and math.isfinite(self.tolerance) and self.tolerance > 0):
+            raise UsdradError(f"--tolerance must be a positive number, got {self.tolerance!r}")
+        _int_in("min_level", self.min_level, 0, MAX_LEVEL)
+        _int_in("max_level", self.max_level, 0, MAX_LEVEL)
+        if self.min_level > self.max_level:
+            raise UsdradError(f"--min-level {self.min_level} exceeds --max-level {self.max_level}")
+        _int_in("max_elements", self.max_elements, 1, None, optional=True)
+        _choice("norm", self.norm, NORMS)
+        _int_in("max_samples_factor", self.max_samples_factor, 1, MAX_SAMPLES)
+        _int_in("coarse_level", self.coarse_level, 0, MAX_LEVEL, optional=True)
+        _int_in("coarse_samples", self.coarse_samples, 1, MAX_SAMPLES, optional=True)
+        _choice("solver", self.solver, SOLVERS)
+        if not (_is_real(self.solver_tolerance) and 0 < self.solver_tolerance < 1):
+            raise UsdradError("--solver-tolerance must lie in (0, 1), got "
+                              f"{self.solver_tolerance!r}")
+        _int_in("max_iterations", self.max_iterations, 1, None)
+        default = BakeSettings.__dataclass_fields__
+        for name, method in METHOD_OPTIONS.items():
+            if getattr(self, name) != default[name].default and self.method != method:
+                raise UsdradError(f"{_flag(name)} is an option of --method {method}, "
+                                  f"not {self.method}")
+
+    # ------------------------------------------------------------------ per prim
+
+    @staticmethod
+    def prim_overrides(values: dict, file: str, prim: str) -> dict:
+        """Check a prim's ``RadiosityAPI`` values (attribute name -> value, as authored) and
+        return them as settings: ``{"samples": 64, ...}``. A bad value raises UsdradError
+        naming the file, the prim and the attribute."""
+        out = {}
+        for attr, value in values.items():
+            key = PRIM_ATTRIBUTES[attr]
+            try:
+                if key == "bake":
+                    if not isinstance(value, bool):
+                        raise UsdradError(f"must be true or false, got {value!r}")
+                elif key == "basis":
+                    value = str(value)
+                    parse_basis(value)
+                elif key == "tolerance":
+                    value = float(value)
+                    if not (math.isfinite(value) and value > 0):
+                        raise UsdradError(f"must be a positive number, got {value!r}")
+                else:
+                    lo, hi = (1, MAX_SAMPLES) if key == "samples" else (0, MAX_LEVEL)
+                    if not _is_int(value) or not lo <= value <= hi:
+                        raise UsdradError(f"must be an integer in {lo}..{hi}, got {value!r}")
+                    value = int(value)
+            except UsdradError as exc:
+                raise UsdradError(f"{attr} {exc.message}", file=file, prim=prim) from None
+            out[key] = value
+        if out.get("min_level", 0) > out.get("max_level", MAX_LEVEL):
+            raise UsdradError(f"usdrad:minLevel {out['min_level']} exceeds usdrad:maxLevel "
+                              f"{out['max_level']}", file=file, prim=prim)
+        return out
+
+    # ------------------------------------------------------------------ what is recorded
+
+    def method_options(self) -> dict:
+        """The settings the chosen method takes, as keyword arguments of its estimator."""
+        if self.method == "gather":
+            return dict(coarse_level=self.coarse_level, coarse_samples=self.coarse_samples,
+                        clamp=self.clamp)
+        if self.method == "galerkin":
+            return dict(solver=self.solver, tol=self.solver_tolerance,
+                        max_iter=self.max_iterations)
+        return {}
+
+    def provenance(self) -> dict:
+        """The settings as the bake layer records them (camelCase keys, no None)."""
+        out = dict(method=self.method, basis=self.basis, level=self.level,
+                   samples=self.samples, seed=self.seed,
+                   timeCode=self.time if self.time is not None else "default",
+                   preview=self.preview, expandInstancers=self.expand_instancers,
+                   adaptive=self.adaptive)
+        if self.adaptive:
+            out.update(tolerance=self.tolerance, minLevel=self.min_level,
+                       maxLevel=self.max_level, norm=self.norm,
+                       maxSamplesFactor=self.max_samples_factor)
+            if self.max_elements is not None:
+                out["maxElements"] = self.max_elements
+        if self.clamp:
+            out["clamp"] = True
+        if self.allocation != "element":
+            out["allocation"] = self.allocation
+        return out

@@ -1,0 +1,371 @@
+"""Compiled inner loops of the path tracer (numba): all the work of a path vertex between
+two Embree calls, one pass over the paths instead of dozens of numpy temporaries.
+
+:func:`begin_vertex` draws the vertex's random numbers, samples an emitter (writing the shadow
+rays) and a cosine bounce (writing the bounce rays); Embree traces both sets; then
+:func:`end_vertex` adds the visible light, the emission the bounce rays hit (balance heuristic)
+and the dome, applies Russian roulette and compacts the surviving paths in place;
+:func:`admit` refills the freed slots with new paths. Paths at different vertices share one
+batch (each carries its own depth), so every Embree call sees a full batch instead of the
+long tail of a few paths that roulette leaves behind.
+
+The arithmetic mirrors the numpy reference (:func:`usdrad.trace.paths.trace_paths_numpy`)
+operation for operation, random numbers included, so the two agree to rounding on every path
+that Embree treats the same way. Kernels release the GIL, so worker threads run them and
+Embree concurrently. Emitter data come as small tables (one row per emitter) from
+:meth:`usdrad.trace.lights.Emitters.tables`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..sampling import (
+    PATH_SALT,
+    combine,
+    concentric_disk_1,
+    cos_sin_2pi_1,
+    path_uniforms_1,
+    stratified_square_1,
+    tangent_frame_1,
+)
+
+_SCALE32 = 1.0 / 4294967296.0
+PI = math.pi
+
+# Emitter kinds in selection order: ``bounds[K]`` is where kind K starts (Emitters.tables).
+TRI, RECT, DISK, SPHERE, DISTANT = range(5)
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+
+@njit(inline="always")
+def _search_right(cdf, u):
+    lo, hi = 0, cdf.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if cdf[mid] <= u:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(**_JIT)
+def admit(first, m, x, normal, patch, stream, albedo, emission, offset, rr_threshold,
+          out, live, depth, keys, rr_scale, thr, pos, nrm):
+    """Start the paths of points ``first, first + 1, ...`` in the free slots ``m..W-1``.
+
+    ``x``, ``normal`` (n, 3), ``patch`` (n,), ``stream`` (n,) uint64; per patch ``albedo``,
+    ``emission`` (P, 3). Each point admitted gets its emission in ``out`` (n, 3); those with
+    non-zero albedo take a slot (W = ``live.shape[0]``): ``live`` (their rows in ``out``),
+    ``depth`` (0), ``keys``, ``rr_scale`` (1 / (the receiver's albedo x ``rr_threshold``),
+    the roulette's reference), ``thr``, ``pos`` (offset along the normal) and ``nrm``.
+
+    Returns ``(m, next)``: slots in use and the first point not yet admitted.
+    """
+    i = first
+    n = x.shape[0]
+    cap = live.shape[0]
+    while i < n and m < cap:
+        p = patch[i]
+        for c in range(3):
+            out[i, c] = emission[p, c]
+        top = max(max(albedo[p, 0], albedo[p, 1]), albedo[p, 2])
+        if top > 0:
+            live[m] = i
+            depth[m] = 0
+            keys[m] = stream[i]
+            rr_scale[m] = 1.0 / (top * rr_threshold)
+            for c in range(3):
+                thr[m, c] = albedo[p, c]
+                nrm[m, c] = normal[i, c]
+                pos[m, c] = x[i, c] + offset * normal[i, c]
+            m += 1
+        i += 1
+    return m, i
+
+
+@njit(**_JIT)
+def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
+                 offset, far,
+                 s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr):
+    """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
+
+    Parameters
+    ----------
+    depth : (m,) int64; keys : (m,) uint64; pos, nrm : (m, 3) float64
+        Each path's vertex number (its random dimension is the reference's ``16 + depth``),
+        stream, vertex position (already offset) and unit normal (the bounce's tangent frame
+        is rebuilt from the normal: cheaper than carrying it along).
+    strat : (n, D, 5) float64; live : (m,) int64
+        Stratified uniforms (pick, light, bounce) of each sample's first ``D`` vertices, used
+        instead of the hash while ``depth < D`` (``live``: each path's sample row).
+    cdf, prob : (C,) float64; bounds : (6,) int64
+        Emitter selection (cumulative, per emitter) and where each emitter kind starts.
+    planar (triangles + rects + disks, 16), cone (spheres + distant lights, 7) float64
+        Emitter tables; ``offset``, ``far``: ray offset and the distant lights' shadow length.
+
+    Outputs (first ``k`` rows of the ``s_*`` arrays, first ``m`` of the others)
+    -------
+    s_row (k,) int64, s_org/s_dir (k, 3) float32, s_dist (k,) float32, s_w (k, 3) float64
+        Shadow rays and their unoccluded contribution per unit throughput.
+    b_org, b_dir32 (m, 3) float32; b_far (m,) float32; b_dir (m, 3) float64; cos_b (m,) float64
+        Bounce rays (``b_far`` reset to 1e30 each time: embreex writes hit distances into the
+        array it is given) and the cosine of each to its normal.
+    u_rr : (m,) float64
+        The roulette uniform of each path.
+
+    Returns
+    -------
+    k : int
+        Number of shadow rays.
+    """
+    count = cdf.shape[0]   # 0: no emitter with power
+    k = 0
+    for i in range(m):
+        d_i = depth[i]
+        u_pick, u_l1, u_l2, u_b1, u_b2, u_rr[i] = path_uniforms_1(keys[i], np.uint64(16 + d_i))
+        if d_i < strat.shape[1]:
+            j = live[i]
+            u_pick, u_l1, u_l2 = strat[j, d_i, 0], strat[j, d_i, 1], strat[j, d_i, 2]
+            u_b1, u_b2 = strat[j, d_i, 3], strat[j, d_i, 4]
+        x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
+        n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
+        if count > 0:
+            pick = min(_search_right(cdf, u_pick), count - 1)
+            ok = False
+            dist = 0.0
+            w0 = w1 = w2 = l0 = l1 = l2 = 0.0
+            if pick < bounds[SPHERE]:
+                # planar emitters: a point y on the emitter (tables indexed in place: no views)
+                j = pick
+                if pick < bounds[RECT]:
+                    su = math.sqrt(u_l1)
+                    a = su * (1.0 - u_l2)
+                    b = su * u_l2
+                elif pick < bounds[DISK]:
+                    a = 2 * u_l1 - 1
+                    b = 2 * u_l2 - 1
+                else:
+                    a, b = concentric_disk_1(u_l1, u_l2)
+                y0 = planar[j, 0] + a * planar[j, 3] + b * planar[j, 6]
+                y1 = planar[j, 1] + a * planar[j, 4] + b * planar[j, 7]
+                y2 = planar[j, 2] + a * planar[j, 5] + b * planar[j, 8]
+                d0, d1, d2 = y0 - x0, y1 - x1, y2 - x2
+                r2 = d0 * d0 + d1 * d1 + d2 * d2
+                r = math.sqrt(r2)
+                inv = max(r, 1e-300)
+                w0, w1, w2 = d0 / inv, d1 / inv, d2 / inv
+                cos_x = w0 * n0 + w1 * n1 + w2 * n2
+                cos_y = -(w0 * planar[j, 9] + w1 * planar[j, 10] + w2 * planar[j, 11])
+                # computed whatever ``ok``, and the shadow ray written unconditionally (only
+                # counted where ok): no branch on a coin flip, about 5 ns a vertex
+                ok = (cos_x > 0) & (cos_y > 0) & (r > 2 * offset)
+                p_w = prob[pick] * planar[j, 15] * r2 / cos_y
+                # emissive triangles share the estimate with bounce hits (balance heuristic)
+                denom = p_w + cos_x / PI if pick < bounds[RECT] else p_w
+                f = cos_x / denom
+                dist = r - offset
+                l0, l1, l2 = planar[j, 12] * f, planar[j, 13] * f, planar[j, 14] * f
+            else:
+                # cones: a sphere's visible cap or a distant light's disc
+                j = pick - bounds[SPHERE]
+                sphere = pick < bounds[DISTANT]
+                if sphere:
+                    c0, c1, c2 = cone[j, 0] - x0, cone[j, 1] - x1, cone[j, 2] - x2
+                    dc = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+                    rad = cone[j, 3]
+                    outside = dc > rad * (1 + 1e-9)
+                    if dc > 0:
+                        ax0, ax1, ax2 = c0 / dc, c1 / dc, c2 / dc
+                    else:
+                        ax0, ax1, ax2 = 0.0, 0.0, 0.0
+                    sin2 = min(max((rad / dc) ** 2, 0.0), 1.0) if dc > 0 else 1.0
+                    cos_max = math.sqrt(1.0 - sin2)
+                else:
+                    ax0, ax1, ax2 = cone[j, 0], cone[j, 1], cone[j, 2]
+                    cos_max = cone[j, 3]
+                    outside = True
+                    dc = 0.0
+                    rad = 0.0
+                cos_t = 1.0 - u_l1 * (1.0 - cos_max)
+                sin_t = math.sqrt(max(0.0, 1.0 - cos_t ** 2))
+                cp, sp = cos_sin_2pi_1(u_l2)
+                t, b = tangent_frame_1(ax0, ax1, ax2)
+                ct, st = sin_t * cp, sin_t * sp
+                w0 = t[0] * ct + b[0] * st + ax0 * cos_t
+                w1 = t[1] * ct + b[1] * st + ax1 * cos_t
+                w2 = t[2] * ct + b[2] * st + ax2 * cos_t
+                cos_x = w0 * n0 + w1 * n1 + w2 * n2
+                if outside and cos_x > 0 and 1.0 - cos_max > 0:
+                    pdf = prob[pick] / (2 * PI * (1.0 - cos_max))
+                    f = cos_x / pdf
+                    if sphere:
+                        dist = dc * cos_t - math.sqrt(max(0.0, rad ** 2 - (dc * sin_t) ** 2)) - offset
+                    else:
+                        dist = far
+                    ok = True
+                    l0, l1, l2 = cone[j, 4] * f, cone[j, 5] * f, cone[j, 6] * f
+            s_row[k] = i
+            s_org[k, 0], s_org[k, 1], s_org[k, 2] = x0, x1, x2
+            s_dir[k, 0], s_dir[k, 1], s_dir[k, 2] = w0, w1, w2
+            s_dist[k] = dist
+            s_w[k, 0], s_w[k, 1], s_w[k, 2] = l0, l1, l2
+            k += 1 if ok else 0
+        # one cosine-distributed bounce
+        r = math.sqrt(u_b1)
+        cp, sp = cos_sin_2pi_1(u_b2)
+        hx, hy = r * cp, r * sp
+        hz = math.sqrt(max(0.0, 1.0 - u_b1))
+        ft, fb = tangent_frame_1(n0, n1, n2)
+        for c in range(3):
+            d = ft[c] * hx + fb[c] * hy + nrm[i, c] * hz
+            b_dir[i, c] = d
+            b_dir32[i, c] = d
+            b_org[i, c] = pos[i, c]
+        cos_b[i] = hz
+        b_far[i] = 1e30
+    return k
+
+
+@njit(**_JIT)
+def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
+               live, depth, thr, rr_scale, keys, pos, nrm, out,
+               tri_normal, tri_albedo, tri_emission, tri_glows,
+               sel_over_area, env, offset):
+    """Score one vertex's light and move the surviving paths to their next vertex.
+
+    ``occluded`` (k,) int32 from Embree (>= 0: blocked); ``prim`` (m,) int32 and ``tfar``
+    (m,) float32 the bounce hits. Path state (``live`` (m,) rows of ``out``, ``depth``,
+    ``thr`` (m, 3), ``rr_scale``, ``keys``, ``pos``, ``nrm``) is compacted in place; per
+    triangle: ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
+    ``tri_glows`` (T,) bool, ``sel_over_area`` (T,). ``env`` (3,) dome radiance (zero: none).
+    Roulette applies from vertex ``rr_depth`` on; a path ends after scoring vertex
+    ``limit - 1``.
+
+    Returns the number of paths still alive.
+    """
+    for j in range(k):
+        if occluded[j] < 0:
+            i = s_row[j]
+            o = live[i]
+            for c in range(3):
+                out[o, c] += thr[i, c] * s_w[j, c]
+    has_env = env[0] > 0 or env[1] > 0 or env[2] > 0
+    w = 0
+    for i in range(m):
+        tri = prim[i]
+        o = live[i]
+        if tri < 0:
+            if has_env:
+                for c in range(3):
+                    out[o, c] += thr[i, c] * (PI * env[c])
+            continue
+        d0, d1, d2 = b_dir[i, 0], b_dir[i, 1], b_dir[i, 2]
+        g0, g1, g2 = tri_normal[tri, 0], tri_normal[tri, 1], tri_normal[tri, 2]
+        cos_y = -(g0 * d0 + g1 * d1 + g2 * d2)
+        if not cos_y > 0:
+            continue
+        t = np.float64(tfar[i])
+        if tri_glows[tri]:
+            p_b = cos_b[i] / PI
+            p_l = sel_over_area[tri] * t * t / cos_y
+            w_b = p_b / (p_b + p_l)
+            for c in range(3):
+                out[o, c] += thr[i, c] * tri_emission[tri, c] * w_b
+        d_i = depth[i]
+        if d_i >= limit - 1:
+            continue
+        a0 = thr[i, 0] * tri_albedo[tri, 0]
+        a1 = thr[i, 1] * tri_albedo[tri, 1]
+        a2 = thr[i, 2] * tri_albedo[tri, 2]
+        q = min(1.0, max(max(a0, a1), a2) * rr_scale[i]) if d_i >= rr_depth else 1.0
+        if not u_rr[i] < q:
+            continue
+        thr[w, 0], thr[w, 1], thr[w, 2] = a0 / q, a1 / q, a2 / q
+        rr_scale[w] = rr_scale[i]
+        live[w] = o
+        depth[w] = d_i + 1
+        keys[w] = keys[i]
+        for c in range(3):
+            nc = tri_normal[tri, c]
+            pos[w, c] = pos[i, c] + b_dir[i, c] * t + offset * nc
+            nrm[w, c] = nc
+        w += 1
+    return w
+
+
+@njit(inline="always")
+def _patch_point(quad, corners, p, c, u, v):
+    """Coordinate ``c`` of a patch point and of its u and v tangents (as ``patch_map``)."""
+    q0, q1, q2, q3 = corners[p, 0, c], corners[p, 1, c], corners[p, 2, c], corners[p, 3, c]
+    if quad:
+        d10, d32 = q1 - q0, q2 - q3
+        return (q0 + u * d10 + v * ((q3 - q0) + u * (d32 - d10)), d10 + v * (d32 - d10),
+                (q3 - q0) + u * (d32 - d10))
+    e1, e2 = q1 - q0, q2 - q0
+    return q0 + u * e1 + v * e2, e1, e2
+
+
+@njit(**_JIT)
+def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, x, normal, jac,
+                    paths):
+    """Stratified sample points on elements and their path streams, in one pass.
+
+    The compiled twin of ``stratified_square`` + ``reference_samples`` + ``evaluate`` +
+    ``sample_streams`` (same random numbers, same arithmetic).
+
+    Parameters
+    ----------
+    n : int; grid : (int, int)
+        Samples per element and their jittered grid's columns and rows
+        (:func:`usdrad.sampling.grid_shape`; ``(0, 0)``: Latin-hypercube strata).
+    streams : (E,) uint64; patch : (E,) int64; uvi : (E, 4, 2) int64; res : int
+        Element streams, patches and dyadic corners (``uv = uvi / res``).
+    kind : (P,) int64 (4: quad, 3: triangle); corners : (P, 4, 3) float64; sign : (P,) float64
+
+    Outputs
+    -------
+    st : (E, n, 2) reference points; x, normal : (E, n, 3); jac : (E, n) area density;
+    paths : (E, n) uint64 path streams.
+    """
+    cols, rows = grid
+    keyed = np.empty(n)
+    order = np.empty(n, np.int64)
+    for e in range(streams.shape[0]):
+        stratified_square_1(streams[e], cols, rows, n, st[e], keyed, order)
+        for i in range(n):
+            paths[e, i] = combine(streams[e], np.uint64(i) + PATH_SALT)
+        p = patch[e]
+        quad = kind[p] == 4
+        c0u, c0v = uvi[e, 0, 0] / res, uvi[e, 0, 1] / res
+        au, av = uvi[e, 1, 0] / res - c0u, uvi[e, 1, 1] / res - c0v
+        bu, bv = uvi[e, 3, 0] / res - c0u, uvi[e, 3, 1] / res - c0v
+        for i in range(n):
+            s, t = st[e, i, 0], st[e, i, 1]
+            if not quad and s + t > 1.0:
+                s, t = 1.0 - s, 1.0 - t
+                st[e, i, 0], st[e, i, 1] = s, t
+            u = c0u + s * au + t * bu
+            v = c0v + s * av + t * bv
+            x0, xu0, xv0 = _patch_point(quad, corners, p, 0, u, v)
+            x1, xu1, xv1 = _patch_point(quad, corners, p, 1, u, v)
+            x2, xu2, xv2 = _patch_point(quad, corners, p, 2, u, v)
+            x[e, i, 0], x[e, i, 1], x[e, i, 2] = x0, x1, x2
+            xs = (xu0 * au + xv0 * av, xu1 * au + xv1 * av, xu2 * au + xv2 * av)
+            xt = (xu0 * bu + xv0 * bv, xu1 * bu + xv1 * bv, xu2 * bu + xv2 * bv)
+            cr0 = xs[1] * xt[2] - xs[2] * xt[1]
+            cr1 = xs[2] * xt[0] - xs[0] * xt[2]
+            cr2 = xs[0] * xt[1] - xs[1] * xt[0]
+            j = math.sqrt(cr0 * cr0 + cr1 * cr1 + cr2 * cr2)
+            jac[e, i] = j
+            if j > 0:
+                normal[e, i, 0] = cr0 / j * sign[p]
+                normal[e, i, 1] = cr1 / j * sign[p]
+                normal[e, i, 2] = cr2 / j * sign[p]
+            else:
+                normal[e, i, 0] = normal[e, i, 1] = normal[e, i, 2] = 0.0

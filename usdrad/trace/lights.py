@@ -1,0 +1,254 @@
+"""Emitters: sampling of every emitter for next-event estimation.
+
+Emissive patches are sampled by area over their BVH triangles (so the pdf of a point that a
+bounce ray hits is known exactly, for multiple importance sampling); rect and disk lights by
+area; sphere lights by the solid angle of their visible cone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..color import LUMA
+from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
+from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
+
+
+@dataclass
+class LightSample:
+    """Next-event samples that need a shadow ray (the others contribute nothing).
+
+    Attributes
+    ----------
+    rows : (k,) int64   which of the query points each sample belongs to
+    direction : (k, 3)   unit direction to the emitter point
+    dist : (k,)   distance for the shadow ray (already shortened)
+    weight : (k, 3)   radiosity contribution per unit throughput if unoccluded
+    """
+
+    rows: np.ndarray
+    direction: np.ndarray
+    dist: np.ndarray
+    weight: np.ndarray
+
+    @staticmethod
+    def none() -> LightSample:
+        return LightSample(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
+
+
+class Emitters:
+    """All emitters of a scene as one power-weighted distribution.
+
+    Parameters
+    ----------
+    scene : Scene
+    tri_vertices : (T, 3, 3), tri_patch : (T,), tri_normal : (T, 3), tri_area : (T,)
+        The tracer's triangles; those of emissive patches become area emitters.
+    offset : float
+        Ray offset, to keep shadow rays off the emitter itself.
+    """
+
+    def __init__(self, scene: Scene, tri_vertices, tri_patch, tri_normal, tri_area, offset):
+        self.offset = offset
+        e = scene.emission[tri_patch]
+        emissive = np.flatnonzero((e.max(axis=1) > 0) & (tri_area > 0))
+        self.tri = emissive
+        self.tri_v = tri_vertices[emissive]
+        self.tri_n = tri_normal[emissive]
+        self.tri_area = tri_area[emissive]
+        self.tri_inv_area = 1.0 / np.maximum(self.tri_area, 1e-300)
+        self.tri_v0 = self.tri_v[:, 0]
+        self.tri_e1 = self.tri_v[:, 1] - self.tri_v[:, 0]
+        self.tri_e2 = self.tri_v[:, 2] - self.tri_v[:, 0]
+        self.tri_rad = e[emissive] / np.pi
+        lights = scene.lights
+        self.rect = [lt for lt in lights if isinstance(lt, RectLight)]
+        self.disk = [lt for lt in lights if isinstance(lt, DiskLight)]
+        self.sphere = [lt for lt in lights if isinstance(lt, SphereLight)]
+        self.distant = [lt for lt in lights if isinstance(lt, DistantLight)]
+        #: radiance (3,) seen by every ray that leaves the scene (sum of dome lights)
+        self.env = sum((lt.radiance for lt in lights if isinstance(lt, DomeLight)), np.zeros(3))
+        power = [LUMA @ self.tri_rad.T * self.tri_area if emissive.size else np.zeros(0)]
+        for group in (self.rect, self.disk, self.sphere):
+            power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.area for lt in group]))
+        # a distant light's share: the power it sends through the scene's bounding disk
+        disk = np.pi * (0.5 * scene.diagonal) ** 2
+        power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.solid_angle * disk
+                               for lt in self.distant]))
+        self.far = 10.0 * scene.diagonal
+        self.type_count = [emissive.size, len(self.rect), len(self.disk), len(self.sphere),
+                           len(self.distant)]
+        p = np.concatenate(power)
+        self.count = int(p.size)
+        total = p.sum()
+        self.prob = p / total if total > 0 else p
+        self.cdf = np.cumsum(self.prob)
+        if self.count:
+            self.cdf[-1] = 1.0
+        # Selection probability over area of every BVH triangle, for MIS at bounce hits.
+        self.sel_over_area = np.zeros(tri_patch.shape[0])
+        if emissive.size:
+            self.sel_over_area[emissive] = self.prob[: emissive.size] / self.tri_area
+        self._stack()
+
+    def _stack(self):
+        def arr(group, attr):
+            return np.array([getattr(lt, attr) for lt in group], dtype=np.float64).reshape(
+                len(group), 3)
+
+        self.rect_c, self.rect_a, self.rect_b = (arr(self.rect, k) for k in ("center", "axis_u", "axis_v"))
+        self.rect_n, self.rect_l = arr(self.rect, "normal"), arr(self.rect, "radiance")
+        self.rect_area = np.array([lt.area for lt in self.rect], dtype=np.float64)
+        self.disk_c, self.disk_a, self.disk_b = (arr(self.disk, k) for k in ("center", "axis_u", "axis_v"))
+        self.disk_n, self.disk_l = arr(self.disk, "normal"), arr(self.disk, "radiance")
+        self.disk_area = np.array([lt.area for lt in self.disk], dtype=np.float64)
+        self.sph_c, self.sph_l = arr(self.sphere, "center"), arr(self.sphere, "radiance")
+        self.sph_r = np.array([lt.radius for lt in self.sphere], dtype=np.float64)
+        self.dist_w, self.dist_l = arr(self.distant, "to_light"), arr(self.distant, "radiance")
+        self.dist_cos = np.array([lt.cos_half for lt in self.distant], dtype=np.float64)
+
+    def tables(self) -> tuple:
+        """The emitters as flat tables for the compiled kernels (:mod:`usdrad.trace.kernels`).
+
+        Returns ``(cdf, prob, bounds, planar, cone)``: ``cdf``, ``prob`` (C,), empty when
+        nothing emits; ``bounds`` (6,) int64, where each kind starts in the selection order
+        (triangles, rects, disks, spheres, distant lights). ``planar`` (triangles + rects +
+        disks, 16), rows in selection order, columns: origin or first vertex (0:3), first axis
+        or edge (3:6), second (6:9), normal (9:12), radiance (12:15), 1/area (15). ``cone``
+        (spheres + distant lights, 7): centre or direction (0:3), radius or cos(half angle) (3),
+        radiance (4:7).
+        """
+        planar = np.concatenate([
+            np.column_stack([self.tri_v0, self.tri_e1, self.tri_e2, self.tri_n, self.tri_rad,
+                             self.tri_inv_area]).reshape(-1, 16),
+            np.column_stack([self.rect_c, self.rect_a, self.rect_b, self.rect_n, self.rect_l,
+                             1.0 / self.rect_area]).reshape(-1, 16),
+            np.column_stack([self.disk_c, self.disk_a, self.disk_b, self.disk_n, self.disk_l,
+                             1.0 / self.disk_area]).reshape(-1, 16)])
+        cone = np.concatenate([
+            np.column_stack([self.sph_c, self.sph_r, self.sph_l]).reshape(-1, 7),
+            np.column_stack([self.dist_w, self.dist_cos, self.dist_l]).reshape(-1, 7)])
+        bounds = np.cumsum([0] + self.type_count).astype(np.int64)
+        cdf, prob = (np.zeros(0), np.zeros(0)) if self.empty else (self.cdf, self.prob)
+        return tuple(np.ascontiguousarray(t) for t in (cdf, prob, bounds, planar, cone))
+
+    @property
+    def empty(self) -> bool:
+        return self.count == 0 or not np.any(self.prob > 0)
+
+    def sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2) -> LightSample:
+        """One emitter sample for each point ``x`` (m, 3) with normal ``n`` (m, 3).
+
+        Emissive-triangle samples carry the balance-heuristic weight against cosine sampling,
+        so that bounce rays hitting the same triangles count the rest; analytic lights are not
+        in the BVH and take the full estimate here.
+        """
+        m = x.shape[0]
+        if self.empty or m == 0:
+            return LightSample.none()
+        pick = np.minimum(np.searchsorted(self.cdf, u0, side="right"), self.count - 1)
+        bounds = np.cumsum([0] + self.type_count)
+        parts = []
+
+        def finish(rows, y, ny, p_area, rad, mis):
+            d = y - x[rows]
+            r2 = dot3(d, d)
+            r = np.sqrt(r2)
+            w = d / np.maximum(r, 1e-300)[:, None]
+            cos_x = dot3(w, n[rows])
+            cos_y = -dot3(w, ny)
+            ok = np.flatnonzero((cos_x > 0) & (cos_y > 0) & (r > 2 * self.offset))
+            p_w = self.prob[pick[rows[ok]]] * p_area[ok] * r2[ok] / cos_y[ok]
+            denom = p_w + cos_x[ok] / np.pi if mis else p_w
+            parts.append(LightSample(rows[ok], w[ok], r[ok] - self.offset,
+                                     rad[ok] * (cos_x[ok] / denom)[:, None]))
+
+        single = self.type_count[0] == self.count
+        if single or np.any(pick < bounds[1]):
+            rows = np.arange(m) if single else np.flatnonzero(pick < bounds[1])
+            k = pick[rows]
+            su = np.sqrt(u1[rows])
+            a = su * (1.0 - u2[rows])   # uniform on the triangle v0 + a e1 + b e2
+            b = su * u2[rows]
+            y = self.tri_v0[k] + a[:, None] * self.tri_e1[k] + b[:, None] * self.tri_e2[k]
+            finish(rows, y, self.tri_n[k], self.tri_inv_area[k], self.tri_rad[k], True)
+        if single:
+            return parts[0]
+        sel = (pick >= bounds[1]) & (pick < bounds[2])
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[1]
+            y = (self.rect_c[k] + (2 * u1[rows] - 1)[:, None] * self.rect_a[k]
+                 + (2 * u2[rows] - 1)[:, None] * self.rect_b[k])
+            finish(rows, y, self.rect_n[k], 1.0 / self.rect_area[k], self.rect_l[k], False)
+        sel = (pick >= bounds[2]) & (pick < bounds[3])
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[2]
+            dx, dy = concentric_disk(u1[rows], u2[rows])
+            y = self.disk_c[k] + dx[:, None] * self.disk_a[k] + dy[:, None] * self.disk_b[k]
+            finish(rows, y, self.disk_n[k], 1.0 / self.disk_area[k], self.disk_l[k], False)
+        sel = (pick >= bounds[3]) & (pick < bounds[4])
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[3]
+            parts.append(self._sample_spheres(rows, k, x, n, u1[rows], u2[rows],
+                                              self.prob[pick[rows]]))
+        sel = pick >= bounds[4]
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            k = pick[rows] - bounds[4]
+            parts.append(self._sample_distant(rows, k, n, u1[rows], u2[rows],
+                                              self.prob[pick[rows]]))
+        if not parts:
+            return LightSample.none()
+        if len(parts) == 1:
+            return parts[0]
+        return LightSample(*(np.concatenate([getattr(p, f) for p in parts])
+                             for f in ("rows", "direction", "dist", "weight")))
+
+    def _sample_spheres(self, rows, k, x, n, u1, u2, psel) -> LightSample:
+        """Uniform directions in each sphere's visible cone (exact solid-angle sampling)."""
+        to_c = self.sph_c[k] - x[rows]
+        dc = np.linalg.norm(to_c, axis=1)
+        rad = self.sph_r[k]
+        outside = dc > rad * (1 + 1e-9)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            axis = to_c / dc[:, None]
+            sin2 = np.clip((rad / dc) ** 2, 0.0, 1.0)
+            cos_max = np.sqrt(1.0 - sin2)
+            cos_t = 1.0 - u1 * (1.0 - cos_max)
+            sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
+            cp, sp = cos_sin_2pi(u2)
+            t, b = orthonormal_frame(np.nan_to_num(axis))
+            w = (t * (sin_t * cp)[:, None] + b * (sin_t * sp)[:, None]
+                 + axis * cos_t[:, None])
+            hit = dc * cos_t - np.sqrt(np.maximum(0.0, rad**2 - (dc * sin_t) ** 2))
+            pdf = psel / (2 * np.pi * (1.0 - cos_max))
+            cos_x = dot3(w, n[rows])
+            ok = np.flatnonzero(outside & (cos_x > 0) & (1.0 - cos_max > 0))
+            wt = self.sph_l[k[ok]] * (cos_x[ok] / pdf[ok])[:, None]
+        return LightSample(rows[ok], w[ok], hit[ok] - self.offset, wt)
+
+    def _sample_distant(self, rows, k, n, u1, u2, psel) -> LightSample:
+        """Uniform directions in each distant light's cone; shadow rays leave the scene."""
+        cos_max = self.dist_cos[k]
+        axis = self.dist_w[k]
+        cos_t = 1.0 - u1 * (1.0 - cos_max)
+        sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t**2))
+        cp, sp = cos_sin_2pi(u2)
+        t, b = orthonormal_frame(axis)
+        w = (t * (sin_t * cp)[:, None] + b * (sin_t * sp)[:, None]
+             + axis * cos_t[:, None])
+        cos_x = dot3(w, n[rows])
+        ok = np.flatnonzero(cos_x > 0)
+        pdf = psel[ok] / (2 * np.pi * (1.0 - cos_max[ok]))
+        return LightSample(rows[ok], w[ok], np.full(ok.size, self.far),
+                           self.dist_l[k[ok]] * (cos_x[ok] / pdf)[:, None])
+
+    def bounce_pdf(self, tri: np.ndarray, t: np.ndarray, cos_y: np.ndarray) -> np.ndarray:
+        """Solid-angle pdf with which next-event estimation picks the hit point: (n,)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(cos_y > 0, self.sel_over_area[tri] * t * t / cos_y, 0.0)

@@ -1,0 +1,231 @@
+"""Embree behind one small interface: one BVH for the whole scene, batched queries.
+
+Every patch is tessellated into triangles for the BVH. Planar patches need two (quads) or
+one (triangles); a non-planar bilinear quad is tessellated finely enough that the
+triangles stay within a small fraction of the ray offset of the true surface, so points
+sampled on the bilinear surface never start behind their own triangles.
+"""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+from embreex import rtcore_scene
+from embreex.mesh_construction import TriangleMesh
+
+from ..sampling import orthonormal_frame
+from ..scene import QUAD, Scene
+
+#: Ray origins are pushed off surfaces by this fraction of the scene diagonal.
+OFFSET_FRACTION = 1e-4
+
+
+def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triangles of all patches: vertices (T, 3, 3), owning patch (T,) and the scene-wide
+    source point of each triangle corner (T, 3), -1 for points a folded quad's grid adds."""
+    c = scene.corners
+    quad = scene.kind == QUAD
+    # Distance of corner 3 from the plane of corners 0, 1, 2 bounds the bilinear fold.
+    n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
+    nn = np.linalg.norm(n, axis=1)
+    fold = np.abs(np.einsum("ij,ij->i", c[:, 3] - c[:, 0], n)) / np.maximum(nn, 1e-300)
+    fold = np.where(quad, fold, 0.0)
+    # A k x k grid of bilinear cells deviates from the surface by about fold / (4 k^2).
+    k = np.ceil(np.sqrt(fold / (4.0 * 0.05 * offset))).astype(np.int64)
+    k = np.clip(k, 1, 64)
+    pid = _scene_points(scene)
+    tris, owner, ids = [], [], []
+    planar_quad = quad & (k == 1)
+    pq = np.flatnonzero(planar_quad)
+    if pq.size:
+        tris.append(np.stack([c[pq][:, [0, 1, 2]], c[pq][:, [0, 2, 3]]], 1).reshape(-1, 3, 3))
+        owner.append(np.repeat(pq, 2))
+        ids.append(np.stack([pid[pq][:, [0, 1, 2]], pid[pq][:, [0, 2, 3]]], 1).reshape(-1, 3))
+    tr = np.flatnonzero(~quad)
+    if tr.size:
+        tris.append(c[tr][:, [0, 1, 2]])
+        owner.append(tr)
+        ids.append(pid[tr][:, :3])
+    for p in np.flatnonzero(quad & (k > 1)):
+        kk = int(k[p])
+        g = np.linspace(0.0, 1.0, kk + 1)
+        u, v = np.meshgrid(g, g, indexing="ij")
+        u, v = u[..., None], v[..., None]
+        x = ((1 - u) * (1 - v) * c[p, 0] + u * (1 - v) * c[p, 1] + u * v * c[p, 2]
+             + (1 - u) * v * c[p, 3])
+        a, b, cc, d = x[:-1, :-1], x[1:, :-1], x[1:, 1:], x[:-1, 1:]
+        t = np.concatenate([np.stack([a, b, cc], -2).reshape(-1, 3, 3),
+                            np.stack([a, cc, d], -2).reshape(-1, 3, 3)])
+        tris.append(t)
+        owner.append(np.full(t.shape[0], p))
+        ids.append(np.full((t.shape[0], 3), -1, np.int64))
+    if not tris:
+        return np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((0, 3), np.int64)
+    return (np.concatenate(tris), np.concatenate(owner).astype(np.int64),
+            np.concatenate(ids).astype(np.int64))
+
+
+def _scene_points(scene: Scene) -> np.ndarray:
+    """Patch corners' source points numbered across the scene (prim by prim): (P, 4) int64,
+    -1 where absent."""
+    pts = scene.points
+    if pts.size == 0:
+        return pts.astype(np.int64)
+    top = np.zeros(int(scene.prim.max()) + 1, np.int64)
+    np.maximum.at(top, scene.prim, pts.max(axis=1) + 1)
+    base = np.concatenate([[0], np.cumsum(top)[:-1]])
+    return np.where(pts >= 0, base[scene.prim][:, None] + pts, -1)
+
+
+def embree_buffers(triangles: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Float32 vertices (V, 3) and int32 corner indices (T, 3) for Embree.
+
+    Corners with a source point share one vertex (a mesh's triangles are given once, not
+    three vertices each: Embree's buffers, and the copy embreex makes of them, shrink about
+    6x), provided every use of a point has bit-identical coordinates; otherwise, and for the
+    points a folded quad's grid adds, each corner is its own vertex. Same triangles in the
+    same order either way (primID = triangle index).
+    """
+    t = triangles.shape[0]
+    tri32 = triangles.astype(np.float32)
+    unwelded = tri32.reshape(-1, 3), np.arange(3 * t, dtype=np.int32).reshape(t, 3)
+    shared = np.all(ids >= 0, axis=1)
+    if not np.any(shared):
+        return unwelded
+    sid, sv = ids[shared].ravel(), tri32[shared].reshape(-1, 3)
+    g = int(sid.max()) + 1
+    rest = np.flatnonzero(~shared)
+    if g + 3 * rest.size >= 2 ** 31:
+        return unwelded
+    verts = np.zeros((g, 3), np.float32)
+    verts[sid] = sv
+    if not np.array_equal(verts[sid], sv):   # a point placed twice differently: no welding
+        return unwelded
+    idx = np.empty((t, 3), np.int64)
+    idx[shared] = ids[shared]
+    idx[rest] = g + np.arange(3 * rest.size).reshape(-1, 3)
+    return np.concatenate([verts, tri32[rest].reshape(-1, 3)]), idx.astype(np.int32)
+
+
+class Tracer:
+    """Closest-hit and occlusion queries over all of a scene's patches.
+
+    Attributes
+    ----------
+    triangles : (T, 3, 3) float64
+        BVH triangles in world space.
+    patch : (T,) int64
+        Patch that owns each triangle.
+    normal : (T, 3) float64
+        Unit front normal of each triangle (the owning patch's orientation).
+    tangent, bitangent : (T, 3) float64
+        Tangent frame completing ``normal`` (for hemisphere sampling at hits).
+    area : (T,) float64
+    buffers : ((V, 3) float32, (T, 3) int32)
+        What Embree was given: :func:`embree_buffers` (shared vertices where exact).
+    offset : float
+        Ray-origin offset along the normal, scene units.
+    rays : int
+        Rays traced so far (all threads).
+    """
+
+    def __init__(self, scene: Scene, threads: int | None = None, batch: int = 1 << 16):
+        self.offset = OFFSET_FRACTION * scene.diagonal
+        self.triangles, self.patch, ids = _tessellation(scene, self.offset)
+        e1 = self.triangles[:, 1] - self.triangles[:, 0]
+        e2 = self.triangles[:, 2] - self.triangles[:, 0]
+        cr = np.cross(e1, e2)
+        self.area = 0.5 * np.linalg.norm(cr, axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.normal = np.nan_to_num(cr / (2.0 * self.area[:, None]))
+        self.normal *= scene.sign[self.patch][:, None]
+        self.tangent, self.bitangent = orthonormal_frame(self.normal)
+        self._scene = rtcore_scene.EmbreeScene()
+        self.buffers = embree_buffers(self.triangles, ids)
+        self._mesh = TriangleMesh(self._scene, *self.buffers)
+        self.threads = max(1, int(threads or 1))
+        self.batch = batch
+        self.rays = 0
+        self._lock = threading.Lock()
+        self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    def _run(self, origins, directions, dists, query):
+        o = np.array(origins, dtype=np.float32, order="C")
+        d = np.array(directions, dtype=np.float32, order="C")
+        t = np.array(dists, dtype=np.float32, order="C")
+        n = o.shape[0]
+        with self._lock:
+            self.rays += n
+        if query == "OCCLUDED":
+            def job(s):
+                return self._scene.run(o[s], d[s], dists=t[s], query="OCCLUDED")
+        else:
+            def job(s):
+                r = self._scene.run(o[s], d[s], dists=t[s], output=1)
+                return r["primID"], r["tfar"]
+        if n <= self.batch or self._pool is None:
+            return job(slice(0, n))
+        parts = list(self._pool.map(job, [slice(i, i + self.batch) for i in range(0, n, self.batch)]))
+        if query == "OCCLUDED":
+            return np.concatenate(parts)
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+    def intersect(self, origins: np.ndarray, directions: np.ndarray,
+                  max_dist: np.ndarray | float = 1e30) -> tuple[np.ndarray, np.ndarray]:
+        """Closest hits of rays (n, 3), (n, 3).
+
+        Returns
+        -------
+        tri : (n,) int64
+            Hit triangle, -1 for a miss.
+        t : (n,) float64
+            Hit distance (meaningless where ``tri < 0``).
+        """
+        n = origins.shape[0]
+        if n == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        dist = np.broadcast_to(np.asarray(max_dist, np.float32), (n,))
+        prim, tfar = self._run(origins, directions, dist, "INTERSECT")
+        return prim.astype(np.int64), tfar.astype(np.float64)
+
+    def occluded(self, origins: np.ndarray, directions: np.ndarray,
+                 max_dist: np.ndarray) -> np.ndarray:
+        """Whether anything lies within ``max_dist`` (n,) along each ray: (n,) bool."""
+        n = origins.shape[0]
+        if n == 0:
+            return np.zeros(0, bool)
+        hit = self._run(origins, directions, np.broadcast_to(max_dist, (n,)), "OCCLUDED")
+        return np.asarray(hit) >= 0
+
+    def intersect32(self, origins: np.ndarray, directions: np.ndarray,
+                    max_dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`intersect` on C-contiguous float32 arrays, no copies, on the calling thread.
+
+        Returns Embree's own ``primID`` (n,) int32 (-1: miss) and ``tfar`` (n,) float32.
+        embreex writes the hit distances into ``max_dist`` itself: pass a scratch array.
+        """
+        n = origins.shape[0]
+        if n == 0:
+            return np.zeros(0, np.int32), np.zeros(0, np.float32)
+        with self._lock:
+            self.rays += n
+        r = self._scene.run(origins, directions, dists=max_dist, output=1)
+        return r["primID"], r["tfar"]
+
+    def occluded32(self, origins: np.ndarray, directions: np.ndarray,
+                   max_dist: np.ndarray) -> np.ndarray:
+        """:meth:`occluded` on C-contiguous float32 arrays: (n,) int32, >= 0 where blocked
+        (``max_dist`` may be overwritten, as for :meth:`intersect32`)."""
+        n = origins.shape[0]
+        if n == 0:
+            return np.zeros(0, np.int32)
+        with self._lock:
+            self.rays += n
+        return self._scene.run(origins, directions, dists=max_dist, query="OCCLUDED")
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None

@@ -1,0 +1,328 @@
+"""Meshes as patches: triangles and convex quads directly, other polygons triangulated;
+smoothing groups, topology checks and per-face materials."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+from pxr import UsdGeom, UsdShade
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from ..errors import UsdradError
+from ..scene import QUAD, TRI, PrimInfo, Scene
+from .materials import FALLBACK_ALBEDO, check_colors, display_color, material_colors
+from .warnings import Warnings
+from .xform import matrix, xform_points, xform_varying
+
+CREASE_DEGREES = 30.0
+
+
+def ear_clip(p2: np.ndarray) -> list[tuple[int, int, int]]:
+    """Triangulate a simple polygon given counter-clockwise 2D points (n, 2)."""
+    idx = list(range(len(p2)))
+    tris = []
+
+    def area2(a, b, c):
+        return (p2[b, 0] - p2[a, 0]) * (p2[c, 1] - p2[a, 1]) - (p2[c, 0] - p2[a, 0]) * (
+            p2[b, 1] - p2[a, 1])
+
+    guard = 0
+    while len(idx) > 3 and guard < 10 * len(p2) ** 2:
+        guard += 1
+        n = len(idx)
+        clipped = False
+        for i in range(n):
+            a, b, c = idx[(i - 1) % n], idx[i], idx[(i + 1) % n]
+            if area2(a, b, c) <= 0:
+                continue
+            inside = False
+            for j in idx:
+                if j in (a, b, c):
+                    continue
+                if area2(a, b, j) >= 0 and area2(b, c, j) >= 0 and area2(c, a, j) >= 0:
+                    inside = True
+                    break
+            if not inside:
+                tris.append((a, b, c))
+                idx.pop(i)
+                clipped = True
+                break
+        if not clipped:
+            break
+    if len(idx) == 3 and area2(*idx) > 0:
+        tris.append(tuple(idx))
+    return tris
+
+
+def polygon_patches(pw: np.ndarray) -> list[tuple[int, int, int]]:
+    """Triangles (corner indices) covering a polygon of world points (n, 3)."""
+    n = len(pw)
+    nrm = np.zeros(3)
+    for i in range(n):
+        a, b = pw[i], pw[(i + 1) % n]
+        nrm += np.array([(a[1] - b[1]) * (a[2] + b[2]), (a[2] - b[2]) * (a[0] + b[0]),
+                         (a[0] - b[0]) * (a[1] + b[1])])
+    ln = np.linalg.norm(nrm)
+    if ln <= 0:
+        return []
+    nrm /= ln
+    t = np.cross(nrm, [1.0, 0, 0] if abs(nrm[0]) < 0.9 else [0, 1.0, 0])
+    t /= np.linalg.norm(t)
+    b = np.cross(nrm, t)
+    p2 = np.stack([(pw - pw[0]) @ t, (pw - pw[0]) @ b], 1)
+    # drop repeated points, which ear clipping cannot use
+    scale = max(np.ptp(p2, axis=0).max(), 1e-300)
+    keep = [i for i in range(n) if np.linalg.norm(p2[i] - p2[(i + 1) % n]) > 1e-12 * scale]
+    if len(keep) < 3:
+        return []
+    tris = ear_clip(p2[keep])
+    return [(keep[a], keep[b], keep[c]) for a, b, c in tris]
+
+
+class Builder:
+    """Accumulates patches of all prims."""
+
+    def __init__(self):
+        self.cols = defaultdict(list)
+        self.prims: list[PrimInfo] = []
+        self.skipped = 0
+        self.group_base = 0
+
+    def add(self, **arrays):
+        for k, v in arrays.items():
+            self.cols[k].append(v)
+
+    def scene(self, **kw) -> Scene:
+        def cat(k, shape, dtype):
+            parts = self.cols.get(k)
+            return np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
+
+        return Scene(
+            kind=cat("kind", (0,), np.int8), corners=cat("corners", (0, 4, 3), np.float64),
+            corners_local=cat("corners_local", (0, 4, 3), np.float64),
+            sign=cat("sign", (0,), np.float64), albedo=cat("albedo", (0, 3), np.float64),
+            emission=cat("emission", (0, 3), np.float64), prim=cat("prim", (0,), np.int32),
+            face=cat("face", (0,), np.int32), points=cat("points", (0, 4), np.int64),
+            fvert=cat("fvert", (0, 4), np.int64), group=cat("group", (0,), np.int64),
+            prims=self.prims, skipped_faces=self.skipped, **kw)
+
+
+def smoothing_groups(points: np.ndarray, kind: np.ndarray, normal: np.ndarray,
+                      albedo: np.ndarray, emission: np.ndarray) -> np.ndarray:
+    """Connected components of patches joined across shared edges that are smooth.
+
+    Two patches join when they share an edge (two source points), their normals differ by
+    less than the crease angle and their materials match. Returns (P,) labels.
+    """
+    p = points.shape[0]
+    if p == 0:
+        return np.zeros(0, np.int64)
+    nv = np.where(kind == QUAD, 4, 3)
+    rows, ea, eb = [], [], []
+    for k in range(4):
+        m = k < nv
+        r = np.flatnonzero(m)
+        a = points[r, k]
+        b = points[r, (k + 1) % nv[r]]
+        rows.append(r)
+        ea.append(np.minimum(a, b))
+        eb.append(np.maximum(a, b))
+    rows, ea, eb = np.concatenate(rows), np.concatenate(ea), np.concatenate(eb)
+    order = np.lexsort((eb, ea))
+    rows, ea, eb = rows[order], ea[order], eb[order]
+    same = (ea[1:] == ea[:-1]) & (eb[1:] == eb[:-1])
+    i, j = rows[:-1][same], rows[1:][same]
+    cos_crease = np.cos(np.radians(CREASE_DEGREES))
+    ok = (np.einsum("ij,ij->i", normal[i], normal[j]) > cos_crease)
+    ok &= np.all(albedo[i] == albedo[j], axis=1) & np.all(emission[i] == emission[j], axis=1)
+    adj = coo_matrix((np.ones(int(ok.sum())), (i[ok], j[ok])), shape=(p, p))
+    return connected_components(adj, directed=False)[1].astype(np.int64)
+
+
+def check_topology(counts, indices, offsets, active, warn: Warnings, prim: str) -> None:
+    """Warn about non-manifold edges and inconsistent winding; both are baked as they are.
+
+    Each face is a patch lit on its own front side, so neither breaks the bake: a flipped
+    face is baked facing the other way (and its back is black to the rest of the scene)."""
+    f = np.flatnonzero(active & (counts >= 3))
+    if f.size == 0:
+        return
+    n = counts[f]
+    start = np.repeat(offsets[f], n)
+    k = np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n)
+    a = indices[start + k]
+    b = indices[start + (k + 1) % np.repeat(n, n)]
+    keep = a != b
+    a, b = a[keep], b[keep]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * (int(indices.max()) + 1) + hi
+    order = np.argsort(key, kind="stable")
+    key, forward = key[order], (a < b)[order]
+    uniq, first, uses = np.unique(key, return_index=True, return_counts=True)
+    nonmanifold = int(np.sum(uses > 2))
+    pair = first[uses == 2]
+    flipped = int(np.sum(forward[pair] == forward[pair + 1]))
+    if nonmanifold:
+        warn.once("non-manifold", prim, f"{nonmanifold} edges are shared by more than two faces "
+                  "(non-manifold); baked as is, each face on its own")
+    if flipped:
+        warn.once("winding", prim, f"{flipped} edges join faces of opposite winding (inconsistent "
+                  "orientation); each face is baked on its own front side")
+
+
+def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
+               instance_root: str | None, xform: np.ndarray | None = None,
+               out_path: str | None = None, settings: dict | None = None):
+    """Patches of one mesh. ``xform`` (4, 4) replaces its local-to-world transform and
+    ``out_path`` its path in the output (PointInstancer instances)."""
+    mesh = UsdGeom.Mesh(prim)
+    ppath = out_path or str(prim.GetPath())
+    pts = mesh.GetPointsAttr().Get(time)
+    counts = mesh.GetFaceVertexCountsAttr().Get(time)
+    indices = mesh.GetFaceVertexIndicesAttr().Get(time)
+    if pts is None or counts is None or indices is None or len(counts) == 0:
+        warn.once("empty-mesh", ppath, "mesh has no points or faces; skipped")
+        return
+    pts = np.array(pts, dtype=np.float64).reshape(-1, 3)
+    counts = np.array(counts, dtype=np.int64)
+    indices = np.array(indices, dtype=np.int64)
+    if not np.all(np.isfinite(pts)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
+        raise UsdradError(f"point {bad} is NaN or infinite", file=path, prim=ppath)
+    if counts.sum() != len(indices) or np.any(counts < 0):
+        raise UsdradError(f"faceVertexCounts sum to {int(counts.sum())} but there are "
+                          f"{len(indices)} faceVertexIndices", file=path, prim=ppath)
+    if len(indices) and indices.min() < 0:
+        raise UsdradError(f"faceVertexIndices hold a negative index {int(indices.min())}",
+                          file=path, prim=ppath)
+    if len(indices) and indices.max() >= len(pts):
+        raise UsdradError(f"faceVertexIndices reach point {int(indices.max())} but the mesh has "
+                          f"{len(pts)} points", file=path, prim=ppath)
+    if any(a.ValueMightBeTimeVarying() for a in (
+            mesh.GetPointsAttr(), mesh.GetFaceVertexCountsAttr(),
+            mesh.GetFaceVertexIndicesAttr())) or (xform is None and xform_varying(prim)):
+        warn.once("animated", ppath, "topology, points or transform are time-varying; baking "
+                  "at one time code (the bake layer's values win over the animation)")
+    nfaces = len(counts)
+    holes = np.array(mesh.GetHoleIndicesAttr().Get(time) or [], dtype=np.int64)
+    left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
+    double_sided = bool(mesh.GetDoubleSidedAttr().Get(time))
+    m = matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time)) if xform is None \
+        else xform
+    sign = -1.0 if left else 1.0
+    if np.linalg.det(m[:3, :3]) < 0:
+        sign = -sign
+    pw = xform_points(pts, m)
+
+    # materials per face
+    albedo = np.full((nfaces, 3), FALLBACK_ALBEDO)
+    emission = np.zeros((nfaces, 3))
+    disp = display_color(mesh, nfaces, counts, time)
+    if disp is not None:
+        albedo[:] = disp
+    binding = UsdShade.MaterialBindingAPI(prim)
+    mat = binding.ComputeBoundMaterial()[0]
+    colors = material_colors(mat, warn, ppath)
+    if colors is not None:
+        check_colors(*colors, f"material {mat.GetPath()}", path, ppath)
+        albedo[:], emission[:] = colors[0], np.pi * colors[1]
+    for subset in binding.GetMaterialBindSubsets():
+        smat = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()[0]
+        scol = material_colors(smat, warn, ppath)
+        if scol is None:
+            continue
+        check_colors(*scol, f"material {smat.GetPath()}", path, str(subset.GetPath()))
+        faces = np.array(subset.GetIndicesAttr().Get(time) or [], dtype=np.int64)
+        faces = faces[(faces >= 0) & (faces < nfaces)]
+        albedo[faces], emission[faces] = scol[0], np.pi * scol[1]
+    if disp is not None and colors is None:
+        check_colors(albedo, emission, "primvars:displayColor", path, ppath)
+
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    active = np.ones(nfaces, bool)
+    active[holes[(holes >= 0) & (holes < nfaces)]] = False
+    check_topology(counts, indices, offsets, active, warn, ppath)
+    prim_index = len(b.prims)
+
+    kinds, corner_fv = [], []   # per patch: kind, 4 face-vertex offsets (absolute)
+    faces_of = []
+    # triangles
+    tri_f = np.flatnonzero(active & (counts == 3))
+    if tri_f.size:
+        fv = offsets[tri_f][:, None] + np.array([0, 1, 2, 2])
+        kinds.append(np.full(tri_f.size, TRI))
+        corner_fv.append(fv)
+        faces_of.append(tri_f)
+    # quads that are convex (the bilinear map keeps its orientation at every corner)
+    quad_f = np.flatnonzero(active & (counts == 4))
+    poly_f = list(np.flatnonzero(active & (counts > 4)))
+    if quad_f.size:
+        fv = offsets[quad_f][:, None] + np.arange(4)
+        q = pw[indices[fv]]
+        nrm = np.cross(q[:, 2] - q[:, 0], q[:, 3] - q[:, 1])
+        good = np.ones(quad_f.size, bool)
+        for k in range(4):
+            cn = np.cross(q[:, (k + 1) % 4] - q[:, k], q[:, (k - 1) % 4] - q[:, k])
+            good &= np.einsum("ij,ij->i", cn, nrm) > 1e-12 * np.einsum("ij,ij->i", nrm, nrm)
+        kinds.append(np.full(int(good.sum()), QUAD))
+        corner_fv.append(fv[good])
+        faces_of.append(quad_f[good])
+        poly_f += list(quad_f[~good])
+    # everything else by ear clipping
+    extra_fv, extra_faces = [], []
+    for f in sorted(poly_f):
+        base = offsets[f]
+        for a, bb, c in polygon_patches(pw[indices[base: base + counts[f]]]):
+            extra_fv.append([base + a, base + bb, base + c, base + c])
+            extra_faces.append(f)
+    if extra_fv:
+        kinds.append(np.full(len(extra_fv), TRI))
+        corner_fv.append(np.array(extra_fv, dtype=np.int64))
+        faces_of.append(np.array(extra_faces, dtype=np.int64))
+    if not kinds:
+        warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
+        return
+    kind = np.concatenate(kinds).astype(np.int8)
+    fvert = np.concatenate(corner_fv).astype(np.int64)
+    face = np.concatenate(faces_of).astype(np.int64)
+    point_ids = indices[fvert]
+    corners_local = pts[point_ids]
+    corners = pw[point_ids]
+
+    # degenerate patches (zero area) are dropped and counted
+    is_q = (kind == QUAD)[:, None]
+    pnrm = np.where(is_q, np.cross(corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 1]),
+                    np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    area2 = np.linalg.norm(pnrm, axis=1)
+    scale = max(float(np.ptp(pw, axis=0).max()), 1e-300)
+    ok = area2 > 1e-12 * scale * scale
+    kept = np.zeros(active.size, bool)
+    kept[face[ok]] = True   # (a mask, not setdiff1d: 1.2 s of sorting at a million faces)
+    n_bad_faces = int(np.count_nonzero(active & ~kept))
+    b.skipped += n_bad_faces
+    if not np.any(ok):
+        warn.once("no-faces", ppath, f"all {n_bad_faces} faces are degenerate or zero-area; "
+                  "mesh skipped")
+        return
+    if n_bad_faces:
+        warn.once("degenerate", ppath, f"{n_bad_faces} degenerate or zero-area faces skipped")
+    kind, fvert, face, point_ids, corners_local, corners = (
+        x[ok] for x in (kind, fvert, face, point_ids, corners_local, corners))
+    pnrm = pnrm[ok] * sign
+    pnrm /= np.linalg.norm(pnrm, axis=1, keepdims=True)
+    groups = smoothing_groups(point_ids, kind, pnrm, albedo[face], emission[face])
+    point_ids = np.where((kind == TRI)[:, None] & (np.arange(4) == 3)[None], -1, point_ids)
+    fv_rel = fvert.copy()
+    fv_rel[kind == TRI, 3] = -1
+    b.add(kind=kind, corners=corners, corners_local=corners_local,
+          sign=np.full(kind.size, sign), albedo=albedo[face], emission=emission[face],
+          prim=np.full(kind.size, prim_index), face=face, points=point_ids, fvert=fv_rel,
+          group=groups + b.group_base)
+    b.group_base += int(groups.max()) + 1
+    b.prims.append(PrimInfo(ppath, nfaces, bake=bake, instance_root=instance_root,
+                            double_sided=double_sided, settings=dict(settings or {})))
+    if double_sided:
+        warn.once("double-sided", ppath, "mesh is doubleSided; usdrad bakes the front side only "
+                  "(the back is treated as black)")

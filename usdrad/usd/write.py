@@ -1,0 +1,384 @@
+"""Writing a bake as a pure delta layer over the input (pxr stays here).
+
+Each baked mesh is overridden at its own path with the refined topology and
+``primvars:radiosity`` (+ ``:stderr``, ``usdrad:sourceFace``). Face subsets are remapped,
+stale primvars resampled onto the new topology (or blocked when they cannot be), and stage
+metadata copied. The layer is exported to a temporary file beside the output and renamed,
+so a crash never leaves a half-written layer and the input is never touched.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass
+
+import numpy as np
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+from .. import mesh
+from ..errors import UsdradError, raise_if_interrupted
+from ..scene import QUAD, Scene
+from .preview import author_preview
+
+# Attributes whose meaning is tied to the source topology and that cannot be resampled.
+_TOPOLOGY_ARRAYS = ("cornerIndices", "cornerSharpnesses", "creaseIndices", "creaseLengths",
+                    "creaseSharpnesses", "holeIndices")
+
+
+_PER_POINT = ("velocities", "accelerations")
+
+
+@dataclass
+class PrimOutput:
+    """What the writer authors for one prim (all arrays already in the prim's local space)."""
+
+    path: str
+    instance_root: str | None
+    points: np.ndarray          # (n, 3)
+    counts: np.ndarray          # (F,)
+    indices: np.ndarray         # (sum counts,)
+    radiosity: np.ndarray       # (F or n, 3)
+    stderr: np.ndarray          # (F or n, 3)
+    interpolation: str          # "uniform" | "vertex" | "faceVarying"
+    source_face: np.ndarray     # (F,)
+    point_weights: tuple        # (patch (n,), uv (n, 2)) for resampling per-point data
+    corner_weights: tuple       # (patch (sum counts,), uv (sum counts, 2)) per face corner
+    extra: dict                 # name -> (values, interpolation) further primvars
+
+
+def _weights(scene: Scene, patch: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Source face-vertex offsets (k, 4) and weights (k, 4) of patch points."""
+    u, v = uv[:, 0], uv[:, 1]
+    quad = scene.kind[patch] == QUAD
+    wq = np.stack([(1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v], 1)
+    wt = np.stack([1 - u - v, u, v, np.zeros_like(u)], 1)
+    w = np.where(quad[:, None], wq, wt)
+    fv = scene.fvert[patch]
+    return np.where(fv >= 0, fv, 0), np.where(fv >= 0, w, 0.0)
+
+
+def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: np.ndarray,
+                 stderr: np.ndarray, interpolation: str, extra: dict | None = None):
+    """Split a bake into per-prim outputs.
+
+    ``values``/``stderr`` are per element (uniform), per vertex (vertex) or per face corner
+    (faceVarying, in ``vt.face_indices`` order). ``extra`` maps primvar names to
+    ``(array, interpolation)``, each array laid out by its own interpolation.
+    """
+    extra = extra or {}
+    el_prim = scene.prim[el.patch]
+    order = np.argsort(el_prim, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(vt.face_counts)])
+    vpts = mesh.vertex_points(scene, el, vt, local=True)
+    v_patch = el.patch[vt.home_element]
+    v_uv = vpts.uv[:, 0]
+    bounds = np.searchsorted(el_prim[order], np.arange(len(scene.prims) + 1))
+    for p, info in enumerate(scene.prims):
+        if not info.bake:
+            continue
+        rows = order[bounds[p]:bounds[p + 1]]
+        if rows.size == 0:
+            continue
+        corner_rows = np.concatenate([np.arange(starts[r], starts[r + 1]) for r in rows]) \
+            if rows.size < 64 else _ranges(starts[rows], starts[rows + 1])
+        fidx = vt.face_indices[corner_rows]
+        used, local = np.unique(fidx, return_inverse=True)
+
+        def pick(a, interp=interpolation, rows=rows, used=used, corner_rows=corner_rows):
+            if interp == "uniform":
+                return a[rows]
+            if interp == "vertex":
+                return a[used]
+            return a[corner_rows]
+
+        yield PrimOutput(
+            path=info.path, instance_root=info.instance_root,
+            points=vpts.x[used, 0], counts=vt.face_counts[rows], indices=local,
+            radiosity=pick(values), stderr=pick(stderr), interpolation=interpolation,
+            source_face=scene.face[el.patch[rows]],
+            point_weights=(v_patch[used], v_uv[used]),
+            corner_weights=(np.repeat(el.patch[rows], vt.face_counts[rows]), vt.face_uv[corner_rows]),
+            extra={k: (pick(v, interp), interp) for k, (v, interp) in extra.items()})
+
+
+def _ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Concatenation of ``arange(a[i], b[i])``, vectorised."""
+    lens = b - a
+    out = np.repeat(a - np.concatenate([[0], np.cumsum(lens)[:-1]]), lens)
+    return out + np.arange(int(lens.sum()))
+
+
+def _vt_array(type_name, arr):
+    """A Vt array of the primvar's own type from numpy, or None if there is no such bridge."""
+    cls = type_name.type.pythonClass
+    if cls is None or not hasattr(cls, "FromNumpy"):
+        return None
+    try:
+        return cls.FromNumpy(np.ascontiguousarray(arr))
+    except Exception:  # noqa: BLE001 - a type without a numpy bridge is blocked instead
+        return None
+
+
+def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
+    """Re-author (or block) every source primvar and per-point attribute on the new topology."""
+    counts = np.array(src_mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int64)
+    indices = np.array(src_mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int64)
+    pw_fv, pw_w = _weights(scene, *out.point_weights)
+    cw_fv, cw_w = _weights(scene, *out.corner_weights)
+    api = UsdGeom.PrimvarsAPI(src_mesh.GetPrim())
+    dst_api = UsdGeom.PrimvarsAPI(prim)
+    ours = {"radiosity", "radiosity:stderr", "radiosity:coeffs", "radiosity:coeffs:stderr",
+            "usdrad:sourceFace"}
+
+    def interp_values(val, interp):
+        """Resampled (values, interpolation) or None when not resamplable."""
+        a = np.asarray(val)
+        if a.dtype.kind not in "fiu" or a.ndim == 0:
+            return None
+        is_int = a.dtype.kind in "iu"
+
+        def mix(idx, w):
+            v = a[idx]
+            if is_int:  # integers are not blended: take the dominant corner
+                return a[np.take_along_axis(idx, np.argmax(w, 1)[:, None], 1)[:, 0]]
+            return np.einsum("kc,kc...->k...", w, v.astype(np.float64)).astype(a.dtype)
+
+        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            if len(a) <= indices.max(initial=-1):
+                return None
+            return mix(indices[pw_fv], pw_w), interp
+        if interp == UsdGeom.Tokens.faceVarying:
+            if len(a) != len(indices):
+                return None
+            return mix(cw_fv, cw_w), interp
+        if interp == UsdGeom.Tokens.uniform:
+            if len(a) != len(counts):
+                return None
+            return a[out.source_face], interp
+        return None
+
+    for pv in api.GetPrimvars():
+        name = pv.GetPrimvarName()
+        if name in ours or not pv.HasAuthoredValue():
+            continue
+        interp = pv.GetInterpolation()
+        if interp == UsdGeom.Tokens.constant:
+            continue
+        dst = dst_api.CreatePrimvar(name, pv.GetTypeName(), interp)
+        got = interp_values(pv.ComputeFlattened(time), interp)
+        arr = _vt_array(pv.GetTypeName(), got[0]) if got else None
+        if arr is None:
+            dst.GetAttr().Block()
+        else:
+            dst.GetAttr().Set(arr)
+        if pv.IsIndexed():
+            dst.BlockIndices()
+    normals = src_mesh.GetNormalsAttr()
+    if normals.HasAuthoredValue():
+        got = interp_values(normals.Get(time), src_mesh.GetNormalsInterpolation())
+        arr = _vt_array(Sdf.ValueTypeNames.Normal3fArray, got[0]) if got else None
+        dst = UsdGeom.Mesh(prim).CreateNormalsAttr()
+        if arr is None:
+            dst.Block()
+        else:
+            n = np.asarray(got[0], np.float64)
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+            dst.Set(_vt_array(Sdf.ValueTypeNames.Normal3fArray, n.astype(np.float32)))
+    for name in _PER_POINT:
+        a = src_mesh.GetPrim().GetAttribute(name)
+        if a and a.HasAuthoredValue():
+            prim.GetAttribute(name).Block()
+
+
+def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict,
+               time: float | None = None, preview: bool = False, check=None) -> list[str]:
+    """Author the delta layer and move it into place atomically.
+
+    ``check(tmp_path)`` runs on the finished temporary file before the rename and may raise
+    to abandon the write (the previous output, if any, stays). Returns the prim paths written.
+    """
+    src_layer = Sdf.Layer.FindOrOpen(source)
+    expanded = _expansion_layer(scene)
+    # expanded instancers are new prims: read them through the expansion layer too
+    src_stage = Usd.Stage.Open(src_layer, expanded) if expanded else Usd.Stage.Open(src_layer)
+    bake_layer = Sdf.Layer.CreateAnonymous("bake" + os.path.splitext(output)[1])
+    if expanded:
+        bake_layer.TransferContent(expanded)
+    tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
+    outputs = list(outputs)
+    # Big arrays go in as Sdf specs in one change block: no recomposition per attribute.
+    with Sdf.ChangeBlock():
+        for root in sorted({o.instance_root for o in outputs if o.instance_root}):
+            Sdf.CreatePrimInLayer(bake_layer, root).instanceable = False
+        for out in outputs:
+            _author_topology(bake_layer, src_stage, out, tc)
+    # Resampling reads the composed result through the Usd API, outside the change block.
+    stage = Usd.Stage.Open(src_layer, bake_layer)
+    stage.SetEditTarget(Usd.EditTarget(bake_layer))
+    written = []
+    for out in outputs:
+        src_prim = src_stage.GetPrimAtPath(out.path)
+        _resample(scene, UsdGeom.Mesh(src_prim), out, stage.GetPrimAtPath(out.path), tc)
+        written.append(out.path)
+    if preview:
+        author_preview(stage, bake_layer, written)
+    _copy_metadata(src_layer, src_stage, bake_layer)
+    data = dict(bake_layer.customLayerData)
+    data["usdrad"] = _plain(provenance)
+    bake_layer.customLayerData = data
+    _export_atomically(bake_layer, output, check)
+    return written
+
+
+def _expansion_layer(scene: Scene):
+    """Prims that replace PointInstancer instances (``--expand-instancers``), or None.
+
+    Each expanded instance is a ``def`` referencing its prototype (so materials, subsets and
+    primvars come along) with the instance transform; they sit under a sibling of the
+    instancer that carries the instancer's world transform, and the instancer is hidden."""
+    expand = [p.settings["expand"] for p in scene.prims if p.bake and "expand" in p.settings]
+    if not expand:
+        return None
+    t = Sdf.ValueTypeNames
+    layer = Sdf.Layer.CreateAnonymous("expand.usda")
+
+    def xform(spec, m, reset=False):
+        _spec_attr(spec, "xformOp:transform", t.Matrix4d, Gf.Matrix4d(np.asarray(m).tolist()))
+        order = ["!resetXformStack!", "xformOp:transform"] if reset else ["xformOp:transform"]
+        _spec_attr(spec, "xformOpOrder", t.TokenArray, order, uniform=True)
+
+    with Sdf.ChangeBlock():
+        for e in expand:
+            if layer.GetPrimAtPath(e["instance"]):
+                continue
+            if not layer.GetPrimAtPath(e["container"]):
+                spec = Sdf.CreatePrimInLayer(layer, e["container"])
+                spec.specifier, spec.typeName = Sdf.SpecifierDef, "Xform"
+                xform(spec, e["instancer_xform"], reset=True)
+                pi = Sdf.CreatePrimInLayer(layer, e["instancer"])
+                _spec_attr(pi, "visibility", t.Token, UsdGeom.Tokens.invisible)
+            spec = Sdf.CreatePrimInLayer(layer, e["instance"])
+            spec.specifier = Sdf.SpecifierDef
+            if not e.get("xformable", True):   # a typeless or Scope root would drop the xform
+                spec.typeName = "Xform"
+            spec.referenceList.Prepend(Sdf.Reference(primPath=e["prototype"]))
+            xform(spec, e["xform"])
+    return layer
+
+
+def _spec_attr(spec, name, type_name, value, interpolation=None, uniform=False,
+               element_size=None):
+    var = Sdf.VariabilityUniform if uniform else Sdf.VariabilityVarying
+    attr = spec.attributes.get(name) or Sdf.AttributeSpec(spec, name, type_name, var)
+    attr.default = value
+    if interpolation:
+        attr.SetInfo("interpolation", interpolation)
+    if element_size and element_size > 1:
+        attr.SetInfo("elementSize", int(element_size))
+    return attr
+
+
+def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
+    """Refined topology, radiosity primvars, cleared topology arrays and remapped subsets."""
+    t = Sdf.ValueTypeNames
+    spec = Sdf.CreatePrimInLayer(layer, out.path)
+    pts = out.points.astype(np.float32)
+    _spec_attr(spec, "points", t.Point3fArray, Vt.Vec3fArray.FromNumpy(pts))
+    _spec_attr(spec, "faceVertexCounts", t.IntArray,
+               Vt.IntArray.FromNumpy(out.counts.astype(np.int32)))
+    _spec_attr(spec, "faceVertexIndices", t.IntArray,
+               Vt.IntArray.FromNumpy(out.indices.astype(np.int32)))
+    _spec_attr(spec, "extent", t.Float3Array, Vt.Vec3fArray(
+        [Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
+    _spec_attr(spec, "subdivisionScheme", t.Token, UsdGeom.Tokens.none, uniform=True)
+    src = src_stage.GetPrimAtPath(out.path)
+    for name in _TOPOLOGY_ARRAYS:
+        a = src.GetAttribute(name) if src else None
+        if a and a.HasAuthoredValue():
+            _spec_attr(spec, name, a.GetTypeName(), a.GetTypeName().type.pythonClass())
+    rad = Vt.Vec3fArray.FromNumpy(out.radiosity.astype(np.float32))
+    err = Vt.Vec3fArray.FromNumpy(np.nan_to_num(out.stderr, posinf=3e38).astype(np.float32))
+    _spec_attr(spec, "primvars:radiosity", t.Color3fArray, rad, out.interpolation)
+    _spec_attr(spec, "primvars:radiosity:stderr", t.Color3fArray, err, out.interpolation)
+    _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
+               Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
+    for name, (vals, interp) in out.extra.items():
+        vals = np.ascontiguousarray(vals, np.float32)
+        _spec_attr(spec, f"primvars:{name}", t.FloatArray, Vt.FloatArray.FromNumpy(vals.ravel()),
+                   interp, element_size=int(np.prod(vals.shape[1:])) if vals.ndim > 1 else 1)
+    if src:
+        for subset in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Mesh(src)):
+            old = np.array(subset.GetIndicesAttr().Get(tc) or [], np.int64)
+            new = np.flatnonzero(np.isin(out.source_face, old)).astype(np.int32)
+            sub = Sdf.CreatePrimInLayer(layer, subset.GetPath())
+            _spec_attr(sub, "indices", t.IntArray, Vt.IntArray.FromNumpy(new))
+
+
+def _copy_metadata(src_layer, src_stage, bake_layer):
+    bake_layer.pseudoRoot.SetInfo("upAxis", UsdGeom.GetStageUpAxis(src_stage))
+    bake_layer.pseudoRoot.SetInfo("metersPerUnit", UsdGeom.GetStageMetersPerUnit(src_stage))
+    if src_layer.defaultPrim:
+        bake_layer.defaultPrim = src_layer.defaultPrim
+    for key in ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "framesPerSecond"):
+        if src_layer.pseudoRoot.HasInfo(key):
+            bake_layer.pseudoRoot.SetInfo(key, src_layer.pseudoRoot.GetInfo(key))
+
+
+def _plain(d):
+    """Provenance as USD dictionary values (no numpy scalars, no None)."""
+    out = {}
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            out[k] = _plain(v)
+        elif isinstance(v, (np.integer, bool)):
+            out[k] = int(v) if not isinstance(v, bool) else v
+        elif isinstance(v, (np.floating, float)):
+            out[k] = float(v)
+        elif isinstance(v, (list, tuple)):
+            out[k] = [str(x) for x in v]
+        else:
+            out[k] = v if isinstance(v, (int, str)) else str(v)
+    return out
+
+
+def check_output_dir(output: str) -> str:
+    """The output's directory, or UsdradError when it is missing or not writable."""
+    d = os.path.dirname(os.path.abspath(output)) or "."
+    if not os.path.isdir(d):
+        raise UsdradError("output directory does not exist", file=output)
+    if not os.access(d, os.W_OK):
+        raise UsdradError("output directory is not writable", file=output)
+    return d
+
+
+def _export_atomically(layer, output: str, check=None) -> None:
+    d = check_output_dir(output)
+    ext = os.path.splitext(output)[1]
+    try:
+        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(output) + ".", suffix=ext, dir=d)
+    except OSError as exc:
+        raise UsdradError(f"cannot write in the output directory ({exc.strerror})",
+                          file=output) from None
+    os.close(fd)
+    try:
+        raise_if_interrupted()
+        try:
+            ok = layer.Export(tmp)
+        except Exception:  # noqa: BLE001 - Tf.ErrorException from a full or read-only disk
+            ok = False
+        if not ok:
+            raise UsdradError("could not write the layer", file=output)
+        if check is not None:
+            check(tmp)
+        # mkstemp creates 0600; give the layer the permissions a plain file would get
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        raise_if_interrupted()   # the last moment a signal can still stop the write
+        os.replace(tmp, output)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
