@@ -7,6 +7,7 @@ registered, from attributes named ``usdrad:*`` on the prim or its nearest ancest
 
 from __future__ import annotations
 
+import importlib.util
 import os
 
 from pxr import Plug
@@ -17,10 +18,11 @@ _registered: bool | None = None
 
 
 def schema_dir() -> str | None:
-    """The folder holding plugInfo.json: ``schemas/`` beside the package (source or editable
-    install) or ``usdrad/schemas`` when installed from a wheel."""
-    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    for d in (os.path.join(package, "schemas"), os.path.join(os.path.dirname(package), "schemas")):
+    """The folder holding the schema's plugInfo.json: the package data ``usdrad.schemas``
+    (``schemas/`` of the repository in an editable install, installed beside the code from a
+    wheel), or None where it is missing."""
+    spec = importlib.util.find_spec("usdrad.schemas")
+    for d in (spec.submodule_search_locations or []) if spec else []:
         if os.path.isfile(os.path.join(d, "plugInfo.json")):
             return d
     return None
