@@ -6,16 +6,15 @@ from __future__ import annotations
 import os
 import shutil
 
+import distributed  # noqa: F401  (a test dependency: a broken install fails, not skips)
 import numpy as np
 import pytest
 
-pytest.importorskip("distributed")
-
-import usdrad  # noqa: E402
-from usdrad import distributed as ud  # noqa: E402
-from usdrad.cli import main  # noqa: E402
-from usdrad.errors import UsdradError  # noqa: E402
-from usdrad.methods import pathtrace  # noqa: E402
+import usdrad
+from usdrad import distributed as ud
+from usdrad.cli import main
+from usdrad.errors import UsdradError
+from usdrad.methods import pathtrace
 
 STAGES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "stages")
 CORNELL = os.path.join(STAGES, "cornell_box.usda")

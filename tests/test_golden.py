@@ -26,9 +26,20 @@ CASES = [
     ("cornell_box", "constant", 2),
     ("cornell_box_rectlight", "constant", 2),
     ("furnace", "constant", 1),
+    ("furnace_095", "constant", 1),
+    ("howell_box", "bilinear", 1),
     ("shadow_edge", "bilinear", 3),
     ("instanced", "constant", 1),
+    ("concave_corner", "constant", 2),
+    ("light_leak", "constant", 2),
+    ("tiny_surface", "constant", 2),
 ]
+
+
+def test_every_bundled_stage_has_a_golden_case():
+    stages = sorted(f[:-5] for f in os.listdir(STAGES)
+                    if f.endswith(".usda") and ".radiosity" not in f)
+    assert sorted(c[0] for c in CASES) == stages
 
 
 def read_primvars(path):

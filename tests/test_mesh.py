@@ -91,7 +91,7 @@ def _two_unit_squares():
     return Scene(kind=np.full(2, QUAD, np.int8), corners=c, corners_local=c, sign=np.ones(2),
                  albedo=np.full((2, 3), .5), emission=np.zeros((2, 3)), prim=np.zeros(2, np.int32),
                  face=np.arange(2, dtype=np.int32), points=pts, fvert=pts,
-                 group=np.zeros(2, np.int64), prims=[PrimInfo("/p", 2)])
+                 group=np.zeros(2, np.int64), prims=[PrimInfo("/p")])
 
 
 def test_vertices_shared_across_patches_of_one_group():

@@ -12,6 +12,7 @@ from support.stages import STAGES
 
 import usdrad
 from usdrad import mesh
+from usdrad.bases.transfer import element_means
 from usdrad.cli import main as cli_main
 from usdrad.color import LUMA
 from usdrad.errors import UsdradError
@@ -203,14 +204,50 @@ ALL_BASES = ["constant", "bilinear", "bilinear-nodal", "legendre:0", "legendre:1
              "legendre:2", "legendre:3", "haar", "haar:0.1"]
 
 
+@pytest.fixture(scope="module")
+def howell_reference():
+    """Well-converged path-traced bakes of the Howell box: face averages (6, 3) with their
+    standard errors, and B at the vertices (the approximation ``bilinear-nodal`` makes)."""
+    r = usdrad.bake(HOWELL, write=False, level=1, samples=2048, seed=99)
+    n = usdrad.bake(HOWELL, write=False, level=1, samples=2048, seed=99, basis="bilinear-nodal")
+    return _face_means(r), (n.field.values, n.field.stderr)
+
+
+def _face_means(r):
+    """Area averages of a bake's field over each face (patch) and their standard errors,
+    elements' errors taken as independent: two (P, 3) arrays."""
+    scene, el = r.scene, r.elements
+    a = mesh.areas(scene, el)
+    means = element_means(scene, el, r.vertices, r.field)
+    cen = np.where((scene.kind[el.patch] == QUAD)[:, None], 0.5, 1 / 3) * np.ones((len(el), 2))
+    se = r.field.evaluate_stderr(scene, el, r.vertices, np.arange(len(el)), cen)
+    out, err = np.zeros((scene.n_patches, 3)), np.zeros((scene.n_patches, 3))
+    for p in range(scene.n_patches):
+        on = el.patch == p
+        w = a[on] / a[on].sum()
+        out[p] = w @ means[on]
+        err[p] = np.sqrt((w**2) @ se[on] ** 2)
+    return out, err
+
+
 @pytest.mark.parametrize("method", ["pathtrace", "gather", "galerkin"])
-def test_every_basis_runs_with_every_method(method):
+def test_every_basis_with_every_method_agrees_with_path_tracing(method, howell_reference):
+    """Face averages of every method x basis against a converged path-traced bake: within
+    5 combined standard errors (a field whose layout, scale or projection were wrong, or whose
+    reported errors were too small, would fail), and with the layout the basis declares.
+    Projections keep each face's integral (its indicator lies in every basis' space: the
+    faces meet at creases); ``bilinear-nodal`` interpolates instead, so its vertex values are
+    compared with path-traced B at the vertices."""
+    (ref, ref_err), nodal = howell_reference
     for b in ALL_BASES:
         r = usdrad.bake(HOWELL, write=False, method=method, basis=b, level=1, samples=20)
-        assert np.all(np.isfinite(r.field.values)), b
         assert r.field.values.shape[0] == {"uniform": len(r.elements), "vertex": r.vertices.n,
                                            "faceVarying": int(r.vertices.face_counts.sum())}[
-            r.field.interpolation]
+            r.field.interpolation], b
+        got, err = (r.field.values, r.field.stderr) if b == "bilinear-nodal" else _face_means(r)
+        ref, ref_err = nodal if b == "bilinear-nodal" else howell_reference[0]
+        z = np.abs(got - ref) / np.sqrt(err**2 + ref_err**2)
+        assert np.all(np.isfinite(got)) and z.max() < 5.0, (b, z.max())
 
 
 def test_every_bundled_stage_bakes_with_some_method_and_basis(tmp_path):

@@ -123,8 +123,8 @@ def test_bilinear_field_is_exact_at_every_pixel():
     assert img.alpha[(x < -0.02) | (x > 1.02)].max() == 0.0
     want = f(x, y) / np.pi
     got = img.radiance[..., 0]
-    # 8-bit barycentrics: position error below 1/255 of a triangle, |grad f| <= 9
-    assert np.abs(got - want)[inside].max() < 9 * 0.5 / 255 / np.pi + 1e-4
+    # exact barycentrics from the pixel's ray: float32 radiance rounding only
+    assert np.abs(got - want)[inside].max() < 1e-6 * np.abs(want).max()
     np.testing.assert_allclose(img.radiance[..., 2][inside], 0.25 * got[inside], rtol=1e-5)
 
 
@@ -155,13 +155,8 @@ def test_layer_and_memory_paths_draw_the_same_picture(tmp_path, basis):
     and the in-memory path (the field's own ``evaluate``) agree pixel for pixel."""
     stage = _two_quad_stage(tmp_path)
     out = str(tmp_path / "b.usda")
-    try:
-        res = usdrad.bake(stage, out, basis=basis, level=2, samples=8, progress=False,
-                          validate=False)
-    except usdrad.UsdradError as exc:
-        if "unknown basis" in str(exc):
-            pytest.skip(f"this baker has no {basis}")
-        raise
+    res = usdrad.bake(stage, out, basis=basis, level=2, samples=8, progress=False,
+                      validate=False)
     layer = bakelayer.read_bake(out)
     assert layer.settings["basis"] == basis
     cam = bakelayer.auto_camera(*res.scene.bounds, "Y")

@@ -3,17 +3,18 @@
 How a picture is made:
 
 1. Every face of the baked meshes is fanned into triangles and drawn by pyvista (VTK,
-   off-screen, no lighting, no anti-aliasing) twice from the camera: once with a flat colour
-   that encodes the triangle's number, once with red/green/blue at its three corners, which
-   the rasteriser interpolates (perspective-correct) into the pixel's barycentric
-   coordinates.
-2. From those, each pixel knows its face and its reference coordinates (s, t) in that face
-   (the face's own corners found geometrically, T-junction points placed on their edges),
-   and the field is evaluated there *as the basis defines it*: one value per face for
-   ``uniform``, bilinear (quads) or linear (triangles) in the corner values for ``vertex`` /
+   off-screen, no lighting, no anti-aliasing) from the camera with a flat colour that
+   encodes the triangle's number: visibility and coverage, exact integers per pixel.
+2. The pixel's barycentric coordinates in that triangle come from the camera ray through the
+   pixel's centre, intersected with the triangle's plane in double precision (a colour pass
+   with red/green/blue corners would quantise them to 1/255 of the triangle).
+3. So each pixel knows its face and its reference coordinates (s, t) in that face (the
+   face's own corners found geometrically, T-junction points placed on their edges), and the
+   field is evaluated there *as the basis defines it*: one value per face for ``uniform``,
+   bilinear (quads) or linear (triangles) in the corner values for ``vertex`` /
    ``faceVarying``, and the basis' own evaluation for in-memory fields (higher orders).
    No display subdivision is needed: every pixel is an exact evaluation.
-3. The linear image is radiance ``L = B / pi`` (the radiosity primvar divided by pi). The
+4. The linear image is radiance ``L = B / pi`` (the radiosity primvar divided by pi). The
    EXR keeps it as float32; the PNG is tone-mapped: exposure (auto key: the log-average
    luminance maps to 0.18, times ``2**exposure``), then either a hard clip at 1 (``clip``,
    the default) or Reinhard's ``L / (1 + L)`` on luminance (``reinhard``), then the sRGB
@@ -337,11 +338,42 @@ class Raster:
     bary: np.ndarray
 
 
-def rasterize(points: np.ndarray, tris: np.ndarray, camera, width: int, height: int) -> Raster:
-    """Draw triangles ``points[tris]`` ((T, 3) point ids) from ``camera``.
+def pixel_rays(camera, width: int, height: int) -> np.ndarray:
+    """Unit directions of the camera rays through the pixel centres: (H, W, 3), row 0 at the
+    top (the perspective VTK draws with: vertical angle ``vfov``, the film's aspect from the
+    image, the view-up made orthogonal to the view direction)."""
+    d = np.asarray(camera.direction, np.float64)
+    d = d / np.linalg.norm(d)
+    right = np.cross(d, np.asarray(camera.up, np.float64))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, d)
+    half = np.tan(np.radians(float(camera.vfov)) / 2)
+    x = ((np.arange(width) + 0.5) / width * 2 - 1) * half * (width / height)
+    y = (1 - (np.arange(height) + 0.5) / height * 2) * half
+    rays = d + x[None, :, None] * right + y[:, None, None] * up
+    return rays / np.linalg.norm(rays, axis=-1, keepdims=True)
 
-    Two flat, unlit, un-antialiased passes: triangle ids as 24-bit colours, then exploded
-    triangles with unit colours at their corners.
+
+def barycentrics(origin: np.ndarray, rays: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates where rays (m, 3) from ``origin`` (3,) meet the planes of
+    triangles ``tri`` (m, 3, 3), clamped onto the triangle (a pixel centre the rasteriser
+    gave to a triangle lies on it up to rounding at its edges): (m, 3)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    e1, e2 = b - a, c - a
+    p = np.cross(rays, e2)
+    det = np.einsum("mk,mk->m", e1, p)
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    s = origin - a
+    u = np.einsum("mk,mk->m", s, p) / det
+    v = np.einsum("mk,mk->m", rays, np.cross(s, e1)) / det
+    w = np.clip(np.stack([1 - u - v, u, v], 1), 0.0, None)
+    return w / np.maximum(w.sum(1, keepdims=True), 1e-300)
+
+
+def rasterize(points: np.ndarray, tris: np.ndarray, camera, width: int, height: int) -> Raster:
+    """Draw triangles ``points[tris]`` ((T, 3) point ids) from ``camera``: one flat, unlit,
+    un-antialiased pass of triangle ids as 24-bit colours, then each covered pixel's exact
+    barycentrics from its camera ray (:func:`barycentrics`).
     """
     pv = _offscreen()
     t = len(tris)
@@ -353,7 +385,6 @@ def rasterize(points: np.ndarray, tris: np.ndarray, camera, width: int, height: 
     ids = np.arange(1, t + 1)
     poly.cell_data["id"] = np.stack([ids & 255, (ids >> 8) & 255, (ids >> 16) & 255],
                                     1).astype(np.uint8)
-    poly.point_data["bary"] = np.tile(np.eye(3, dtype=np.uint8) * 255, (t, 1))
     pl = pv.Plotter(off_screen=True, window_size=(int(width), int(height)))
     try:
         pl.ren_win.SetMultiSamples(0)
@@ -363,19 +394,18 @@ def rasterize(points: np.ndarray, tris: np.ndarray, camera, width: int, height: 
                               tuple(camera.up)]
         pl.camera.view_angle = float(camera.vfov)
         pl.camera.clipping_range = tuple(camera.clipping)
-        actor = pl.add_mesh(poly, scalars="id", rgb=True, lighting=False, preference="cell",
-                            show_scalar_bar=False)
-        img = pl.screenshot(return_img=True).astype(np.int64)
-        pl.remove_actor(actor)
-        pl.add_mesh(poly, scalars="bary", rgb=True, lighting=False, preference="point",
+        pl.add_mesh(poly, scalars="id", rgb=True, lighting=False, preference="cell",
                     show_scalar_bar=False)
-        bimg = pl.screenshot(return_img=True).astype(np.float64)
+        img = pl.screenshot(return_img=True).astype(np.int64)
     finally:
         pl.close()
     tri = (img[..., 0] | (img[..., 1] << 8) | (img[..., 2] << 16)) - 1
     tri[tri >= t] = -1  # cannot happen with exact colours; guards a driver that dithers
-    bsum = bimg.sum(-1, keepdims=True)
-    bary = np.where(bsum > 0, bimg / np.maximum(bsum, 1e-300), 1.0 / 3.0)
+    bary = np.full(tri.shape + (3,), 1.0 / 3.0)
+    cov = tri >= 0
+    rays = pixel_rays(camera, tri.shape[1], tri.shape[0])
+    bary[cov] = barycentrics(np.asarray(camera.position, np.float64), rays[cov],
+                             points[tris[tri[cov]]])
     return Raster(tri, bary)
 
 

@@ -24,8 +24,6 @@ class PrimInfo:
     ----------
     path : str
         Prim path on the composed stage (instance proxies included).
-    face_count : int
-        Faces in the source topology (holes included), for ``sourceFace`` maps.
     bake : bool
         False for occluder-only prims: traced, never written.
     instance_root : str or None
@@ -35,7 +33,6 @@ class PrimInfo:
     """
 
     path: str
-    face_count: int
     bake: bool = True
     instance_root: str | None = None
     double_sided: bool = False

@@ -21,7 +21,7 @@ def patch_scene(patches) -> Scene:
                  albedo=np.full((n, 3), 0.5), emission=np.zeros((n, 3)),
                  prim=np.arange(n, dtype=np.int32), face=np.zeros(n, np.int32), points=pts,
                  fvert=pts.copy(), group=np.arange(n, dtype=np.int64),
-                 prims=[PrimInfo(f"/World/p{i}", 1) for i in range(n)])
+                 prims=[PrimInfo(f"/World/p{i}") for i in range(n)])
 
 
 def one_patch_scene(corners, kind=QUAD) -> Scene:

@@ -16,14 +16,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..scene import QUAD, Scene
+from ..settings import MAX_LEVEL
 
-DEPTH = 24
-
-
+#: Bits of the dyadic corner coordinates: two levels of headroom below the deepest level
+#: (children's midpoints of a level-MAX_LEVEL element stay exact integers).
+DEPTH = MAX_LEVEL + 2
 RES = 1 << DEPTH
-
-
-MAX_LEVEL = DEPTH - 2
 
 
 @dataclass

@@ -220,7 +220,7 @@ def _batch_scale(n: int, batches: int) -> np.ndarray:
 
 def solve(g: sp.spmatrix, k: sp.spmatrix, d: np.ndarray, solver: str = "auto",
           tol: float = 1e-6, max_iter: int = 10_000, scale: float | None = None,
-          x0: np.ndarray | None = None) -> tuple[np.ndarray, int, float]:
+          x0: np.ndarray | None = None) -> tuple[np.ndarray, int, float, str]:
     """Solve ``(G - K) x = d`` iteratively.
 
     Jacobi: ``x <- G^-1 (d + K x)`` (for diagonal G the classic ``B <- E + rho F B``); it

@@ -321,7 +321,7 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
           prim=np.full(kind.size, prim_index), face=face, points=point_ids, fvert=fv_rel,
           group=groups + b.group_base)
     b.group_base += int(groups.max()) + 1
-    b.prims.append(PrimInfo(ppath, nfaces, bake=bake, instance_root=instance_root,
+    b.prims.append(PrimInfo(ppath, bake=bake, instance_root=instance_root,
                             double_sided=double_sided, settings=dict(settings or {})))
     if double_sided:
         warn.once("double-sided", ppath, "mesh is doubleSided; usdrad bakes the front side only "
