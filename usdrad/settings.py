@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields
 from .errors import UsdradError
 
 #: Estimation methods (:mod:`usdrad.methods` registers one estimator for each name).
-METHODS = ("pathtrace", "gather", "galerkin")
+METHODS = ("pathtrace", "gather", "galerkin", "shoot")
 #: Bases with a fixed name; ``legendre:K`` and ``haar[:EPS]`` take an argument.
 CORE_BASES = ("constant", "bilinear", "bilinear-nodal")
 MAX_LEGENDRE_DEGREE = 3

@@ -7,7 +7,9 @@ A method is a function ``estimate(engine, el, vt, *, basis, samples, seed, bar, 
 
 * ``pathtrace`` (:mod:`~usdrad.methods.pathtrace`): path-traced B at stratified points;
 * ``gather`` (:mod:`~usdrad.methods.gather`): one bounce over a coarse path-traced solution;
-* ``galerkin`` (:mod:`~usdrad.methods.galerkin`): transport matrix by cosine rays, solved.
+* ``galerkin`` (:mod:`~usdrad.methods.galerkin`): transport matrix by cosine rays, solved;
+* ``shoot`` (:mod:`~usdrad.methods.shoot`): particles from the emitters, deposited where
+  they land.
 """
 
 from __future__ import annotations
@@ -19,10 +21,10 @@ from ..bases import Field
 from ..errors import UsdradError
 from ..settings import METHODS, BakeSettings
 from ..trace import Engine
-from . import allocation, galerkin, gather, pathtrace
+from . import allocation, galerkin, gather, pathtrace, shoot
 
 REGISTRY = {"pathtrace": pathtrace.estimate, "gather": gather.estimate,
-            "galerkin": galerkin.estimate}
+            "galerkin": galerkin.estimate, "shoot": shoot.estimate}
 assert tuple(REGISTRY) == METHODS, "every method name has one estimator"
 
 

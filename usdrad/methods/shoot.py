@@ -1,0 +1,290 @@
+"""Shooting (``--method shoot``): particles from the emitters, the collision estimator of
+random-walk radiosity.
+
+Particles leave the emitters by power (:mod:`usdrad.trace.particles`); every front-face hit
+deposits the reflected power ``rho(y) w`` it brings. For a basis ``phi_i`` with Gram matrix
+G the deposits estimate the moments of the reflected radiosity ``b_i = int phi_i (B - E) dA``
+(a hit adds ``phi_i(y) rho(y) w`` to each basis function it lands in), the known emission's
+moments are added exactly, and ``c = G^-1 b``: for ``constant`` that is
+``B_e = E_e + deposit_e / A_e``. ``bilinear-nodal`` becomes the lumped-mass projection
+``sum phi_v B / int phi_v`` at each vertex (a hat-weighted mean of its neighbourhood: a
+particle never lands on a point, and this keeps nodal's guarantee of no negative value).
+
+Each hit costs one closest-hit ray and no shadow ray, and every particle lights every
+element it reaches, so where light arrives after several bounces (a closed room) shooting
+reaches an error with several times fewer rays than gathering at each element. It starves
+what particles rarely reach (tiny, far or occluded elements, a small opening onto a dome):
+:mod:`usdrad.methods.auto` measures both and mixes them.
+
+Particles come in ``BATCHES`` independent batches (own random streams, own scrambled Sobol
+emission); each batch is a complete estimate and the standard errors are the spread of the
+batch estimates. Particle ``j`` of batch ``b`` is a function of (seed, b, j) alone, and jobs
+of ``JOB_PARTICLES`` consecutive particles are added up in a fixed order, so a bake is
+bit-identical whatever the thread count.
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import bases, mesh
+from ..bases import legendre, shapes
+from ..bases.bilinear import BilinearProjector, assemble_gram
+from ..bases.haar import haar_field
+from ..errors import UsdradError, raise_if_interrupted
+from ..scene import QUAD
+from ..trace import Engine, particles
+from ..trace.paths import MAX_BOUNCES
+
+#: Independent batches the moments of non-constant bases are kept in (each solved on its
+#: own: the spread of the solutions is the standard error, Gram inverse included).
+BATCHES = 16
+
+#: Most particles per job (jobs are the independent replicates and the unit of threading,
+#: progress and interruption; see :func:`job_size`).
+JOB_PARTICLES = 1 << 14
+
+#: Fewest jobs a bake is split into (the degrees of freedom of its standard errors).
+MIN_JOBS = 32
+
+
+def job_size(particles: int) -> int:
+    """Particles per job for a bake of about ``particles``: a power of two between 16 and
+    :data:`JOB_PARTICLES`, at least :data:`MIN_JOBS` jobs where that allows (a function of
+    the count asked for, never of the threads)."""
+    j = 1 << max(0, int(particles // MIN_JOBS).bit_length() - 1)
+    return int(min(JOB_PARTICLES, max(16, j)))
+
+
+@dataclass
+class Deposits:
+    """What the particles left on a mesh.
+
+    Attributes
+    ----------
+    jobs : int
+        Jobs shot (each ``job`` particles, an independent replicate).
+    hits : (E,) int64
+        Deposits on each element: how well shooting reaches it.
+    s1, s2 : (E, 3) float64 or None
+        Sum over jobs of each job's deposited reflected power per element, and of its
+        square (``constant``, ``haar``).
+    moments : (K, R, 3) float64 or None
+        Per batch (job ``k`` in batch ``k % K``) the sum of ``phi_r(y) rho w`` per basis
+        function r (other bases).
+    rays : int
+    """
+
+    jobs: int
+    hits: np.ndarray
+    s1: np.ndarray | None = None
+    s2: np.ndarray | None = None
+    moments: np.ndarray | None = None
+    rays: int = 0
+    seconds: float = field(default=0.0)
+
+
+class Shooter:
+    """Particles shot into one mesh, in rounds of whole jobs; deposits projected onto a basis.
+
+    Parameters
+    ----------
+    engine : Engine
+    el : mesh.Elements
+    vt : mesh.VertexTable or None
+        Needed by the vertex bases.
+    basis : str
+    seed : int
+    job : int
+        Particles per job (:func:`job_size`).
+    """
+
+    def __init__(self, engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None,
+                 basis: str, seed: int, job: int = JOB_PARTICLES, batches: int = BATCHES):
+        self.engine, self.el, self.vt = engine, el, vt
+        self.scene = engine.scene
+        self.name, arg = bases.parse_basis(basis)
+        self.basis, self.arg = basis, arg
+        self.seed = int(seed)
+        self.job = int(job)
+        self.k = batches
+        self.sources = particles.Sources.build(self.scene, engine.emitters,
+                                               engine.tracer.triangles, engine.tracer.offset)
+        self.leaf = particles.LeafTables(self.scene, el)
+        e = len(el)
+        self.dep = Deposits(0, np.zeros(e, np.int64))
+        if self.name in ("constant", "haar"):
+            self.dep.s1, self.dep.s2 = np.zeros((e, 3)), np.zeros((e, 3))
+            self._scratch, self._touched = np.zeros((e, 3)), np.zeros(e, np.int64)
+        elif self.name == "legendre":
+            self.dep.moments = np.zeros((batches, e * legendre.n_functions(int(arg)), 3))
+        else:
+            self.dep.moments = np.zeros((batches, vt.n + 1, 3))
+        tr = engine.tracer
+        self.tri = (np.ascontiguousarray(tr.normal),
+                    np.ascontiguousarray(self.scene.albedo[tr.patch]),
+                    np.ascontiguousarray(tr.patch))
+
+    @property
+    def particles(self) -> int:
+        return self.dep.jobs * self.job
+
+    # ------------------------------------------------------------------ tracing
+
+    def _job(self, k: int):
+        """Trace job ``k``'s particles: hit rows (h,), reference points (h, 2), deposited
+        power (h, 3)."""
+        raise_if_interrupted()
+        eng, src = self.engine, self.sources
+        tracer = eng.tracer
+        key = particles.job_key(self.seed, k)
+        sobol = particles.sobol_seeds(key)
+        first, last = 0, self.job
+        w = max(1, min(eng.chunk, last))
+        depth, keys, index = np.empty(w, np.int64), np.empty(w, np.uint64), np.empty(w, np.int64)
+        org, dirs, weight = np.empty((w, 3)), np.empty((w, 3)), np.empty((w, 3))
+        org32, dir32, far32 = np.empty((w, 3), np.float32), np.empty((w, 3), np.float32), \
+            np.empty(w, np.float32)
+        cap = 4 * w
+        hit_row, hit_st, hit_w = np.empty(cap, np.int64), np.empty((cap, 2)), np.empty((cap, 3))
+        h = 0
+        state = (depth, keys, org, dirs, weight, index)
+        emit_args = (src.kind, src.table, src.cdf, src.prob, src.centre, src.radius,
+                     tracer.offset)
+        m, j = particles.emit(first, last, 0, key, sobol, *state, *emit_args)
+        while m > 0:
+            particles.to_float32(m, org, dirs, org32, dir32, far32)
+            prim, tfar = tracer.intersect32(org32[:m], dir32[:m], far32[:m])
+            if h + m > cap:
+                cap = 2 * (h + m)
+                hit_row = np.resize(hit_row, cap)
+                hit_st = np.resize(hit_st, (cap, 2))
+                hit_w = np.resize(hit_w, (cap, 3))
+            m, h = particles.collide(m, prim, tfar, MAX_BOUNCES, tracer.offset, *state,
+                                     *self.tri, *self.leaf.tables, hit_row, hit_st, hit_w, h)
+            if j < last:
+                m, j = particles.emit(j, last, m, key, sobol, *state, *emit_args)
+        return hit_row[:h], hit_st[:h], hit_w[:h]
+
+    def shoot(self, count: int, bar=None) -> None:
+        """Shoot ``count`` more particles (rounded up to whole jobs, continuing the job
+        sequence) on ``engine.threads`` threads; deposits are added in job order."""
+        jobs = list(range(self.dep.jobs, self.dep.jobs + max(0, -(-int(count) // self.job))))
+        if not jobs:
+            return
+        if self.sources.empty:
+            self.dep.jobs += len(jobs)
+            return
+        r0 = self.engine.tracer.rays
+
+        def run(k):
+            out = self._job(k)
+            if bar is not None:
+                bar.update(self.job)
+            return out
+
+        if self.engine.threads > 1 and len(jobs) > 1:
+            with ThreadPoolExecutor(self.engine.threads) as pool:
+                for k, hits in zip(jobs, pool.map(run, jobs)):
+                    self._add(k, *hits)
+        else:
+            for k in jobs:
+                self._add(k, *run(k))
+        self.dep.jobs += len(jobs)
+        self.dep.rays += self.engine.tracer.rays - r0
+
+    def _add(self, k: int, rows: np.ndarray, st: np.ndarray, w: np.ndarray) -> None:
+        d = self.dep
+        d.hits += np.bincount(rows, minlength=d.hits.size)
+        if d.s1 is not None:
+            particles.fold_job(rows, w, self._scratch, self._touched, d.s1, d.s2)
+            return
+        is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
+        if self.name == "legendre":
+            deg = int(self.arg)
+            m = legendre.n_functions(deg)
+            phi = legendre.values(is_quad, st[:, None, :], deg)[:, 0]        # (h, m)
+            ids = rows[:, None] * m + np.arange(m)[None]
+        else:
+            phi = shapes.shape(is_quad, st[:, None, :])[:, 0]                # (h, 4)
+            ids = self.vt.corner_ids[rows]
+            ids = np.where(ids >= 0, ids, self.vt.n)
+        particles.deposit(ids.ravel(), (phi[..., None] * w[:, None, :]).reshape(-1, 3),
+                          d.moments[k % self.k])
+
+    # ------------------------------------------------------------------ results
+
+    def field(self) -> bases.Field:
+        """The projected field and its standard errors (from the spread of the jobs for
+        ``constant``, of the batches' solutions otherwise)."""
+        scene, el = self.scene, self.el
+        emission = scene.emission[el.patch]
+        d = self.dep
+        if d.s1 is not None:
+            area = mesh.areas(scene, el)[:, None]
+            kj = max(d.jobs, 1)
+            n = float(kj * self.job)
+            mean = emission + d.s1 / n / area
+            var_t = np.maximum(d.s2 - d.s1**2 / kj, 0.0) / max(kj - 1, 1)   # of a job's sum
+            err = np.sqrt(var_t * kj) / n / area if kj > 1 else np.full_like(mean, np.inf)
+            if self.name == "haar":
+                f = haar_field(el, area[:, 0], mean, err, float(self.arg))
+            else:
+                f = bases.ElementField(mean, err)
+        else:
+            per_batch = np.bincount(np.arange(d.jobs) % self.k, minlength=self.k) * self.job
+            if np.any(per_batch == 0):
+                raise UsdradError(f"--method shoot with --basis {self.basis} needs at least "
+                                  f"{self.k} jobs of particles; raise --samples")
+            f = self._project(d.moments / per_batch[:, None, None], emission)
+        f.info = self.info()
+        return f
+
+    def _project(self, per: np.ndarray, emission: np.ndarray) -> bases.Field:
+        scene, el, vt, k = self.scene, self.el, self.vt, self.k
+        if self.name == "legendre":
+            proj = legendre.LegendreProjector(scene, el, vt, int(self.arg), batches=k)
+            m = proj.m
+            proj.b = per.reshape(k, len(el), m, 3).transpose(1, 2, 0, 3).copy()
+            return proj.finish()   # adds the emission to phi_0 = 1 exactly
+        proj = BilinearProjector(scene, el, vt, batches=k)
+        ids = np.where(vt.corner_ids >= 0, vt.corner_ids, vt.n)
+        exact = np.zeros((vt.n + 1, 3))
+        np.add.at(exact, ids.ravel(),
+                  (proj.moments[..., None] * emission[:, None, :]).reshape(-1, 3))
+        b = per + exact[None]                                               # (K, V + 1, 3)
+        if self.name == "bilinear":
+            proj.b = b.transpose(1, 0, 2).copy()
+            return proj.finish()
+        # bilinear-nodal: lumped mass, sum_v phi_v B / int phi_v on the free vertices
+        c = vt.constraint_matrix()
+        g = (c.T @ assemble_gram(scene, el, vt, proj.mass) @ c).tocsr()
+        lumped = np.asarray(g.sum(axis=1)).ravel()
+        rhs = np.asarray(c.T @ b[:, :-1].transpose(1, 0, 2).reshape(vt.n, -1))
+        free = rhs / np.maximum(lumped, 1e-300)[:, None]
+        allv = np.asarray(c @ free).reshape(vt.n, k, 3)
+        return bases.VertexField(allv.mean(axis=1), allv.std(axis=1, ddof=1) / np.sqrt(k))
+
+    def info(self) -> dict:
+        d = self.dep
+        return dict(particles=self.particles, particlesPerJob=self.job, shootRays=int(d.rays),
+                    elementsUnreached=int(np.sum(d.hits == 0)))
+
+
+def particle_count(el: mesh.Elements, samples) -> int:
+    """Particles of a bake asked for ``samples`` per element (one count or (E,) counts):
+    their sum, so ``--samples`` keeps meaning the budget per element."""
+    return int(np.sum(np.broadcast_to(np.asarray(samples, np.int64), (len(el),))))
+
+
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
+             seed: int, bar=None) -> bases.Field:
+    """``--method shoot``: ``samples`` particles per element (their sum, shared by power
+    among the emitters), in jobs of :func:`job_size`."""
+    total = particle_count(el, samples)
+    sh = Shooter(engine, el, vt, basis, seed, job=job_size(total))
+    sh.shoot(total, bar)
+    return sh.field()
