@@ -118,7 +118,7 @@ class Shooter:
         self.dep = Deposits(0, np.zeros(e, np.int64))
         if self.name in ("constant", "haar"):
             self.dep.s1, self.dep.s2 = np.zeros((e, 3)), np.zeros((e, 3))
-            self._scratch, self._touched = np.zeros((e, 3)), np.zeros(e, np.int64)
+            self._work = (np.zeros((e, 3)), np.zeros(e, np.int64), np.zeros(e, bool))
         elif self.name == "legendre":
             self.dep.moments = np.zeros((batches, e * legendre.n_functions(int(arg)), 3))
         else:
@@ -200,7 +200,7 @@ class Shooter:
         d = self.dep
         d.hits += np.bincount(rows, minlength=d.hits.size)
         if d.s1 is not None:
-            particles.fold_job(rows, w, self._scratch, self._touched, d.s1, d.s2)
+            particles.fold_job(rows, w, *self._work, d.s1, d.s2)
             return
         is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
         if self.name == "legendre":

@@ -266,6 +266,35 @@ def _bilinear(c, p, k, u, v):
 
 
 @njit(inline="always")
+def _inverse_bilinear_2d(inverse, p, r0, r1, r2):
+    """(u, v) of a point ``r`` (from corner 0) on a planar bilinear quad, in closed form.
+
+    In the quad's plane (axes in ``inverse[p, 0:6]``) ``h = e u + f v + g u v`` with
+    ``e = c1 - c0``, ``f = c3 - c0``, ``g = c0 - c1 + c2 - c3`` (``inverse[p, 6:12]``); v is
+    a root of ``k2 v^2 + k1 v + k0 = 0``, taken by the cancellation-free pair
+    ``q = -(k1 + sign(k1) sqrt(disc)) / 2``, ``v = k0 / q`` or ``q / k2`` (the first is the
+    one that stays in the quad as it tends to a parallelogram), then u by least squares.
+    """
+    h0 = inverse[p, 0] * r0 + inverse[p, 1] * r1 + inverse[p, 2] * r2
+    h1 = inverse[p, 3] * r0 + inverse[p, 4] * r1 + inverse[p, 5] * r2
+    e0, e1, f0, f1 = inverse[p, 6], inverse[p, 7], inverse[p, 8], inverse[p, 9]
+    g0, g1 = inverse[p, 10], inverse[p, 11]
+    k2 = g0 * f1 - g1 * f0
+    k1 = (e0 * f1 - e1 * f0) + (h0 * g1 - h1 * g0)
+    k0 = h0 * e1 - h1 * e0
+    disc = max(k1 * k1 - 4.0 * k0 * k2, 0.0)
+    q = -0.5 * (k1 + math.copysign(math.sqrt(disc), k1))
+    v = k0 / q if q != 0.0 else 0.0
+    if not -1e-9 <= v <= 1.0 + 1e-9 and k2 != 0.0:
+        v = q / k2
+    a0, a1 = e0 + g0 * v, e1 + g1 * v
+    b0, b1 = h0 - f0 * v, h1 - f1 * v
+    den = a0 * a0 + a1 * a1
+    u = (a0 * b0 + a1 * b1) / den if den > 0 else 0.0
+    return u, v
+
+
+@njit(inline="always")
 def _invert_patch(quad, corners, p, y0, y1, y2):
     """(u, v) of a world point on (or next to) patch ``p`` (as
     :func:`usdrad.mesh.lookup.invert_patch_map`)."""
@@ -325,14 +354,14 @@ def _find(codes, order, lo, hi, k):
     return -1
 
 
-@njit(**_JIT)
-def locate(p, y0, y1, y2, kind, corners, affine, codes, order, start, lo_level, hi_level,
+@njit(inline="always")
+def _locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level, hi_level,
            grid_off, grid_rows, uvi, res):
     """Leaf of patch ``p`` under world point y and its reference point there.
 
-    (u, v) by one linear map where the patch is affine (``affine`` (P, 2, 4): the rows of
-    its pseudo-inverse and, in column 3, -1 for a bilinear patch, which Newton steps
-    invert instead). Then the leaf: a uniform quad patch (``grid_off[p] >= 0``) reads
+    (u, v) of y by the patch's inverse (``inverse`` (P, 16), :func:`patch_inverses`:
+    one linear map on affine patches, the roots of a quadratic on planar bilinear quads,
+    Newton steps on folded ones). Then the leaf: a uniform quad patch (``grid_off[p] >= 0``) reads
     its row from ``grid_rows`` (its 4^L leaves as a 2^L x 2^L grid, row-major in v);
     other patches descend their quadtree from their shallowest leaf level (``codes`` (E,)
     the leaves' node codes sorted by (patch, code), ``order`` (E,) their rows, ``start``
@@ -340,17 +369,20 @@ def locate(p, y0, y1, y2, kind, corners, affine, codes, order, start, lo_level, 
     and deepest leaf). Returns ``(row, s, t)``; row -1 where no leaf covers the point.
     """
     quad = kind[p] == QUAD
-    if affine[p, 0, 3] >= 0:
-        r0, r1, r2 = y0 - corners[p, 0, 0], y1 - corners[p, 0, 1], y2 - corners[p, 0, 2]
-        u = affine[p, 0, 0] * r0 + affine[p, 0, 1] * r1 + affine[p, 0, 2] * r2
-        v = affine[p, 1, 0] * r0 + affine[p, 1, 1] * r1 + affine[p, 1, 2] * r2
-        u = min(max(u, 0.0), 1.0)
-        v = min(max(v, 0.0), 1.0)
-        if not quad and u + v > 1.0:
-            sv = u + v
-            u, v = u / sv, v / sv
+    mode = inverse[p, 15]
+    r0, r1, r2 = y0 - corners[p, 0, 0], y1 - corners[p, 0, 1], y2 - corners[p, 0, 2]
+    if mode == 0.0:
+        u = inverse[p, 0] * r0 + inverse[p, 1] * r1 + inverse[p, 2] * r2
+        v = inverse[p, 3] * r0 + inverse[p, 4] * r1 + inverse[p, 5] * r2
+    elif mode == 1.0:
+        u, v = _inverse_bilinear_2d(inverse, p, r0, r1, r2)
     else:
         u, v = _invert_patch(quad, corners, p, y0, y1, y2)
+    u = min(max(u, 0.0), 1.0)
+    v = min(max(v, 0.0), 1.0)
+    if not quad and u + v > 1.0:
+        sv = u + v
+        u, v = u / sv, v / sv
     g = grid_off[p]
     if g >= 0:
         n = 1 << hi_level[p]
@@ -397,8 +429,16 @@ def locate(p, y0, y1, y2, kind, corners, affine, codes, order, start, lo_level, 
 
 
 @njit(**_JIT)
+def locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level, hi_level,
+           grid_off, grid_rows, uvi, res):
+    """:func:`_locate` on its own (the kernels inline it)."""
+    return _locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level,
+                   hi_level, grid_off, grid_rows, uvi, res)
+
+
+@njit(**_JIT)
 def collide(m, prim, tfar, limit, offset, depth, keys, org, dirs, weight, index,
-            tri_normal, tri_albedo, tri_patch, kind, corners, affine, codes, order, start,
+            tri_normal, tri_albedo, tri_patch, kind, corners, inverse, codes, order, start,
             lo_level, hi_level, grid_off, grid_rows, uvi, res, hit_row, hit_st, hit_w, h):
     """Score one step's hits and move the surviving particles on (compacted in place).
 
@@ -424,7 +464,7 @@ def collide(m, prim, tfar, limit, offset, depth, keys, org, dirs, weight, index,
         r0, r1, r2 = tri_albedo[tri, 0], tri_albedo[tri, 1], tri_albedo[tri, 2]
         a0, a1, a2 = weight[i, 0] * r0, weight[i, 1] * r1, weight[i, 2] * r2
         p = tri_patch[tri]
-        row, s, tt = locate(p, y0, y1, y2, kind, corners, affine, codes, order, start,
+        row, s, tt = _locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start,
                             lo_level, hi_level, grid_off, grid_rows, uvi, res)
         if row >= 0:
             hit_row[h] = row
@@ -486,35 +526,55 @@ class LeafTables:
             grid_rows[grid_off[el.patch[rows]] + j * n + i] = rows
         self.tables = (np.ascontiguousarray(scene.kind, dtype=np.int64),
                        np.ascontiguousarray(scene.corners, dtype=np.float64),
-                       affine_inverses(scene),
+                       patch_inverses(scene),
                        np.ascontiguousarray(el.code[order], dtype=np.int64),
                        np.ascontiguousarray(order, dtype=np.int64), start, lo, hi,
                        grid_off, grid_rows,
                        np.ascontiguousarray(el.uvi, dtype=np.int64), float(mesh.RES))
 
 
-def affine_inverses(scene: Scene) -> np.ndarray:
-    """Per patch the (u, v) of a world point by one linear map: (P, 2, 4), the rows of the
-    pseudo-inverse of ``[x_u x_v]`` in columns 0:3 and 0 in column 3; -1 in column 3 where
-    the patch is a bilinear quad that is not a parallelogram (no linear inverse)."""
+def patch_inverses(scene: Scene) -> np.ndarray:
+    """How :func:`_locate` inverts each patch's map: (P, 16), the mode in column 15.
+
+    * 0, affine (triangles, parallelograms): the pseudo-inverse of ``[x_u x_v]``, rows in
+      columns 0:3 and 3:6;
+    * 1, planar bilinear quads: two orthonormal in-plane axes (0:3, 3:6) and the quad's
+      ``e, f, g`` in them (6:12) for :func:`_inverse_bilinear_2d`;
+    * 2, folded (non-planar) quads: Newton steps on the corners.
+    """
     c = scene.corners
     quad = scene.kind == QUAD
     e1 = c[:, 1] - c[:, 0]
     e2 = np.where(quad[:, None], c[:, 3] - c[:, 0], c[:, 2] - c[:, 0])
-    twist = np.linalg.norm(c[:, 0] + c[:, 2] - c[:, 1] - c[:, 3], axis=1)
+    g = c[:, 0] - c[:, 1] + c[:, 2] - c[:, 3]
     size = np.linalg.norm(e1, axis=1) + np.linalg.norm(e2, axis=1)
-    bilinear = quad & ~(twist <= 1e-12 * size)
+    twisted = quad & ~(np.linalg.norm(g, axis=1) <= 1e-12 * size)
+    nrm = np.cross(e1, e2)
+    nn = np.linalg.norm(nrm, axis=1)
+    fold = np.abs(np.einsum("ij,ij->i", c[:, 2] - c[:, 0], nrm)) / np.maximum(nn, 1e-300)
+    folded = twisted & ~(fold <= 1e-9 * size)
     a = np.stack([e1, e2], axis=2)                       # (P, 3, 2)
     ata = np.einsum("pki,pkj->pij", a, a)
     det = ata[:, 0, 0] * ata[:, 1, 1] - ata[:, 0, 1] ** 2
     ok = det > 0
-    inv = np.zeros_like(ata)
     d = np.where(ok, det, 1.0)
+    inv = np.zeros_like(ata)
     inv[:, 0, 0], inv[:, 1, 1] = ata[:, 1, 1] / d, ata[:, 0, 0] / d
     inv[:, 0, 1] = inv[:, 1, 0] = -ata[:, 0, 1] / d
-    out = np.zeros((c.shape[0], 2, 4))
-    out[:, :, :3] = np.einsum("pij,pkj->pik", inv, a) * ok[:, None, None]
-    out[bilinear, :, 3] = -1.0
+    pinv = np.einsum("pij,pkj->pik", inv, a) * ok[:, None, None]      # (P, 2, 3)
+    out = np.zeros((c.shape[0], 16))
+    out[:, 0:3], out[:, 3:6] = pinv[:, 0], pinv[:, 1]
+    planar = np.flatnonzero(twisted & ~folded)
+    if planar.size:
+        t1 = e1[planar] / np.maximum(np.linalg.norm(e1[planar], axis=1), 1e-300)[:, None]
+        n = nrm[planar] / np.maximum(nn[planar], 1e-300)[:, None]
+        t2 = np.cross(n, t1)
+        out[planar, 0:3], out[planar, 3:6] = t1, t2
+        for col, vec in ((6, e1), (8, e2), (10, g)):
+            out[planar, col] = np.einsum("ij,ij->i", vec[planar], t1)
+            out[planar, col + 1] = np.einsum("ij,ij->i", vec[planar], t2)
+        out[planar, 15] = 1.0
+    out[folded, 15] = 2.0
     return np.ascontiguousarray(out)
 
 
@@ -526,20 +586,23 @@ def sobol_seeds(key: int | np.uint64) -> np.ndarray:
 
 
 @njit(**_JIT)
-def fold_job(rows, w, scratch, touched, s1, s2):
+def fold_job(rows, w, scratch, touched, mark, s1, s2):
     """Add one job's deposits to per-element sums ``s1`` and squared job sums ``s2`` (E, 3):
-    ``rows`` (h,) int64, ``w`` (h, 3); ``scratch`` (E, 3) zeros and ``touched`` (E,) int64
-    are workspace (left zeroed). Returns the number of elements the job reached."""
+    ``rows`` (h,) int64, ``w`` (h, 3); ``scratch`` (E, 3) zeros, ``touched`` (E,) int64 and
+    ``mark`` (E,) bool False are workspace (left as found). Returns the number of elements
+    the job reached."""
     k = 0
     for i in range(rows.shape[0]):
         r = rows[i]
-        if scratch[r, 0] == 0 and scratch[r, 1] == 0 and scratch[r, 2] == 0:
+        if not mark[r]:
+            mark[r] = True
             touched[k] = r
             k += 1
         for c in range(3):
             scratch[r, c] += w[i, c]
     for i in range(k):
         r = touched[i]
+        mark[r] = False
         for c in range(3):
             v = scratch[r, c]
             s1[r, c] += v
