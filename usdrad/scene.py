@@ -172,7 +172,7 @@ class Scene:
         """(lo, hi) of all patch corners and lights, each (3,)."""
         pts = [self.corners.reshape(-1, 3)]
         for light in self.lights:
-            if hasattr(light, "center"):
+            if isinstance(light, (_PlanarLight, SphereLight)):   # lights with a place
                 pts.append(np.atleast_2d(light.center))
         # column by column, without a joint copy: min(axis=0) of an (n, 3) array is ~7x slower
         # (a three-wide inner loop), and this runs on every patch corner of the scene
