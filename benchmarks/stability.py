@@ -39,7 +39,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
                                 "tests"))
 from support import stability  # noqa: E402  (the measurements the tests use too)
-from support.analytic import perpendicular_rectangles  # noqa: E402
+from support.analytic import box_form_factors, box_solution, perpendicular_rectangles  # noqa: E402
 
 import usdrad  # noqa: E402
 from usdrad import mesh  # noqa: E402
@@ -410,7 +410,7 @@ def gather_vs_pathtrace(q):
 
 def galerkin_vs_face_average(q):
     scene = usdread.read_stage(stage("howell_box"))
-    exact1 = galerkin.box_solution(galerkin.box_form_factors(1, 1, 1), scene.albedo,
+    exact1 = box_solution(box_form_factors(1, 1, 1), scene.albedo,
                                    scene.emission) @ LUMA
     true_avg, _ = timed_bake("howell_box", level=3, samples=4 * q["samples_howell"])
     el = true_avg.elements
