@@ -18,7 +18,7 @@ from .errors import UsdradError
 from .files import file_hash
 from .plan import BakePlan, check_memory
 from .scene import Scene
-from .settings import BakeSettings
+from .settings import USDC_ELEMENTS, BakeSettings
 from .trace import Engine
 from .usd import read as usd_read
 from .usd import validate as usd_validate
@@ -56,6 +56,9 @@ class BakeResult:
         What the layer records (settings, counts, method reports).
     parts : list of BakePart
         One per basis.
+    phases : dict
+        Seconds of each phase: ``read``, ``plan``, ``bvh``, ``mesh``, ``estimate`` (tracing
+        and projection), ``write``, ``validate``.
     """
 
     output: str | None
@@ -70,6 +73,7 @@ class BakeResult:
     warnings: list[str] = field(default_factory=list)
     parts: list[BakePart] = field(default_factory=list)
     refinement: refine.AdaptiveReport | None = None
+    phases: dict = field(default_factory=dict)
 
     @property
     def n_elements(self) -> int:
@@ -87,15 +91,63 @@ class BakeResult:
         ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
         return float(np.mean(err[ok] / lum[ok])) if np.any(ok) else float("nan")
 
+    def target_met(self) -> tuple[int, int] | None:
+        """Elements whose relative standard error (luminance) meets ``--target-error``, and
+        how many there are; None without a target."""
+        t = self.settings.target_error
+        if t is None:
+            return None
+        met = total = 0
+        for p in self.parts:
+            lum, err = p.field.values @ LUMA, p.field.stderr @ LUMA
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = np.where(lum > 0, err / lum, np.where(err > 0, np.inf, 0.0))
+            met += int(np.sum(rel <= t))
+            total += rel.size
+        return met, total
+
     def summary(self) -> str:
-        return (f"{self.n_elements} elements, {self.rays:,} rays, "
+        line = (f"{self.n_elements} elements, {self.rays:,} rays, "
                 f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
                 f"mean relative stderr {100 * self.mean_relative_stderr:.2f} %")
+        met = self.target_met()
+        if met is not None:
+            line += (f"; target {100 * self.settings.target_error:g} % met by {met[0]} of "
+                     f"{met[1]} values")
+        return line
+
+    def phase_line(self) -> str:
+        """Seconds per phase, in order: ``read 0.12 s, plan 0.00 s, ...``."""
+        return ", ".join(f"{k} {v:.2f} s" for k, v in self.phases.items())
 
 
 def default_output(stage_path: str, ext: str = ".usda") -> str:
     """``<stem>.radiosity.usda`` beside the stage."""
     return os.path.splitext(stage_path)[0] + ".radiosity" + ext
+
+
+def default_format(n_elements: int) -> str:
+    """The layer format of an unnamed output: text up to ``USDC_ELEMENTS`` elements, binary
+    crate above (five times smaller, and far quicker to write and read)."""
+    return ".usdc" if n_elements > USDC_ELEMENTS else ".usda"
+
+
+class _Phases:
+    """Seconds per phase of a bake, and the phase shown on the progress bar."""
+
+    def __init__(self, bar=None):
+        self.seconds: dict[str, float] = {}
+        self.bar = bar
+        self._t = _time.perf_counter()
+
+    def done(self, name: str) -> None:
+        now = _time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self._t
+        self._t = now
+
+    def show(self, name: str) -> None:
+        if self.bar is not None:
+            self.bar.set_description(name, refresh=True)
 
 
 def _progress_bar(total: int | None, enabled: bool | None, desc: str):
@@ -125,7 +177,8 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     stage_path : str
         Input stage (never modified).
     output : str, optional
-        Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside it.
+        Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside it
+        (``.usdc`` when the bake has more than ``USDC_ELEMENTS`` elements).
     settings : BakeSettings, optional
         What to bake (default: the defaults); ``keywords`` override single settings, e.g.
         ``bake("scene.usda", samples=64, basis="bilinear")`` (see :class:`BakeSettings`).
@@ -138,22 +191,32 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     """
     t0 = _time.perf_counter()
     settings = BakeSettings.from_keywords(settings, **keywords)
-    if executor is not None and settings.method != "pathtrace":
+    if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
-    output = output or default_output(stage_path)
-    if write:
+    if write and output is not None:
         _check_output(stage_path, output)
+    phases = _Phases()
     scene = usd_read.read_stage(stage_path, time=settings.time,
                             expand_instancers=settings.expand_instancers)
+    phases.done("read")
     plan = BakePlan.build(scene, settings)
-    check_memory(plan.element_bound(settings.max_elements), stage_path)
+    bound = plan.element_bound(settings.max_elements)
+    check_memory(bound, stage_path)
+    if output is None:
+        output = default_output(stage_path, default_format(bound))
+        if write:
+            _check_output(stage_path, output)
+    phases.done("plan")
     threads = settings.threads or os.cpu_count() or 1
     engine = Engine.build(scene, threads)
+    phases.done("bvh")
     bar = _progress_bar(None if settings.adaptive else plan.path_count(), progress, "bake")
+    phases.bar = bar
     report = None
     try:
         if settings.adaptive:
+            phases.show("adaptive")
             el, probe_field, report = refine.adaptive(
                 engine, plan.patches, samples=plan.samples, tolerance=plan.tolerance,
                 min_level=plan.min_level, max_level=plan.max_level,
@@ -162,19 +225,22 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                 max_samples=plan.samples * settings.max_samples_factor)
         else:
             el = mesh.uniform(scene, plan.level, plan.patches)
+        phases.done("mesh" if not settings.adaptive else "adaptive")
+        phases.show("estimate")
         parts = [_estimate_part(engine, el, plan, settings, basis, bar, executor,
                                 probe_field if settings.adaptive else None)
                  for basis in plan.bases()]
+        phases.done("estimate")
     finally:
         bar.close()
         engine.close()
     result = BakeResult(output if write else None, scene, parts[0].elements,
                         parts[0].vertices, parts[0].field, engine.tracer.rays,
                         _time.perf_counter() - t0, settings, {}, list(scene.warnings),
-                        parts=parts, refinement=report)
+                        parts=parts, refinement=report, phases=phases.seconds)
     result.provenance = _provenance(result, stage_path, threads)
     if write:
-        _write(result, stage_path, output)
+        _write(result, stage_path, output, phases)
         result.seconds = _time.perf_counter() - t0
     return result
 
@@ -188,7 +254,8 @@ def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: 
     if settings.adaptive and basis != "constant":
         sub = mesh.balance(scene, sub)   # continuous bases want 2:1 trees
     vt = mesh.vertices(scene, sub)
-    if probe_field is not None and basis == "constant" and settings.method == "pathtrace":
+    if (probe_field is not None and basis == "constant" and settings.method in ("pathtrace", "auto")
+            and settings.target_error is None):
         # the adaptive probes already estimated every leaf's mean
         return BakePart(basis, sub, vt, ElementField(probe_field.values[rows],
                                                      probe_field.stderr[rows]))
@@ -214,17 +281,25 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
     return out
 
 
-def _write(result: BakeResult, stage_path: str, output: str) -> None:
+def _write(result: BakeResult, stage_path: str, output: str, phases: _Phases) -> None:
     """The layer, validated over its source, moved into place."""
     prov = dict(result.provenance, wallSeconds=round(result.seconds, 3),
                 meanRelativeStderr=result.mean_relative_stderr,
-                sourceHash=file_hash(stage_path))
+                sourceHash=file_hash(stage_path),
+                # the phases before writing (writing and validation happen after this is set)
+                phaseSeconds={k: round(v, 3) for k, v in result.phases.items()})
+    met = result.target_met()
+    if met is not None:
+        prov["targetMet"] = met[0]
+        prov["targetValues"] = met[1]
     outs = [o for p in result.parts for o in usd_write.prim_outputs(
         result.scene, p.elements, p.vertices, p.field.values, p.field.stderr,
         p.field.interpolation, extra=p.field.extra)]
 
     def check(tmp: str) -> None:
+        phases.done("write")
         errors = usd_validate.validate(tmp, stage_path)
+        phases.done("validate")
         if errors:
             more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
             raise UsdradError(f"UsdValidation failed on the bake: {errors[0]}{more}",
@@ -233,4 +308,6 @@ def _write(result: BakeResult, stage_path: str, output: str) -> None:
     usd_write.write_bake(stage_path, output, result.scene, outs, prov, result.settings.time,
                      preview=result.settings.preview,
                      check=check if result.settings.validate else None)
+    phases.done("write")   # (after validation: the rename into place)
+    result.phases = phases.seconds
     result.provenance = prov

@@ -295,10 +295,12 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     threads_per_worker : int
         Threads of each local worker process (its tracing threads).
     settings, write, progress, **keywords
-        As for :func:`usdrad.bake` (``method="pathtrace"`` only; ``threads`` has no effect
-        on the workers).
+        As for :func:`usdrad.bake` (``method="pathtrace"`` only, which the default ``auto``
+        becomes; ``threads`` has no effect on the workers).
     """
     settings = BakeSettings.from_keywords(settings, **keywords)
+    if settings.method == "auto":   # the workers path-trace: only its chunks are shipped
+        settings = settings.replace(method="pathtrace")
     if settings.method != "pathtrace":
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")

@@ -17,7 +17,7 @@ from dataclasses import dataclass, fields
 from .errors import UsdradError
 
 #: Estimation methods (:mod:`usdrad.methods` registers one estimator for each name).
-METHODS = ("pathtrace", "gather", "galerkin", "shoot")
+METHODS = ("auto", "pathtrace", "gather", "galerkin", "shoot")
 #: Bases with a fixed name; ``legendre:K`` and ``haar[:EPS]`` take an argument.
 CORE_BASES = ("constant", "bilinear", "bilinear-nodal")
 MAX_LEGENDRE_DEGREE = 3
@@ -31,6 +31,11 @@ NORMS = ("local", "mean")
 ALLOCATIONS = ("element", "area", "area-aware")
 SOLVERS = ("auto", "gauss-seidel", "jacobi")
 MAX_THREADS = 1024
+#: A bake of more elements than this writes binary ``.usdc`` unless an output is named
+#: (a 354k-element bake is 86 MB as text, 16 MB as crate).
+USDC_ELEMENTS = 100_000
+#: Methods that can bake to a noise target (``--target-error``).
+TARGET_METHODS = ("auto", "pathtrace", "shoot")
 MAX_SEED = (1 << 64) - 1
 
 
@@ -108,7 +113,9 @@ class BakeSettings:
     Attributes
     ----------
     method : str
-        ``pathtrace`` (path-traced B at stratified points, projected onto the basis),
+        ``auto`` (shooting and path tracing picked or mixed per element by their measured
+        efficiency), ``pathtrace`` (path-traced B at stratified points, projected onto the
+        basis), ``shoot`` (particles from the emitters, deposited where they land),
         ``gather`` (one bounce over a coarse path-traced solution) or ``galerkin``
         (transport matrix by cosine rays, solved iteratively).
     basis : str
@@ -119,7 +126,15 @@ class BakeSettings:
         scene diagonal across (``auto``).
     samples : int
         Samples per element (per vertex for ``bilinear-nodal``; per probed child when
-        ``adaptive``).
+        ``adaptive``); ``shoot`` shoots this many particles per element (their sum),
+        ``auto`` reaches the error of this many path samples at least cost.
+    target_error : float or None
+        Keep sampling, in rounds, the elements whose relative standard error (luminance)
+        is above this, until all are below or ``time_limit`` / ``max_samples`` is reached.
+    time_limit : float or None
+        Seconds after which no new round starts (``target_error``).
+    max_samples : int or None
+        Most samples any element takes (particles: this times the elements).
     seed : int
         Random seed, 0 .. 2**64 - 1; the same seed gives bit-identical results for any
         thread count.
@@ -140,10 +155,13 @@ class BakeSettings:
         ``galerkin``: iterative solver, relative residual to reach, iteration cap.
     """
 
-    method: str = "pathtrace"
+    method: str = "auto"
     basis: str = "constant"
     level: int | str = "auto"
     samples: int = 256
+    target_error: float | None = None
+    time_limit: float | None = None
+    max_samples: int | None = None
     seed: int = 0
     threads: int | None = None
     time: float | None = None
@@ -189,6 +207,25 @@ class BakeSettings:
         if self.level != "auto":
             _int_in("level", self.level, 0, MAX_LEVEL, " or 'auto'")
         _int_in("samples", self.samples, 1, MAX_SAMPLES)
+        if self.target_error is not None and not (
+                _is_real(self.target_error) and 0 < self.target_error < 1):
+            raise UsdradError("--target-error must be a relative error in (0, 1), e.g. 0.01, "
+                              f"got {self.target_error!r}")
+        if self.time_limit is not None and not (
+                _is_real(self.time_limit) and math.isfinite(self.time_limit)
+                and self.time_limit > 0):
+            raise UsdradError(f"--time-limit must be a positive number of seconds, got "
+                              f"{self.time_limit!r}")
+        _int_in("max_samples", self.max_samples, 1, MAX_SAMPLES, optional=True)
+        if self.max_samples is not None and self.max_samples < self.samples:
+            raise UsdradError(f"--max-samples {self.max_samples} is below --samples "
+                              f"{self.samples}")
+        for name in ("time_limit", "max_samples"):
+            if getattr(self, name) is not None and self.target_error is None:
+                raise UsdradError(f"{_flag(name)} limits --target-error; give a target")
+        if self.target_error is not None and self.method not in TARGET_METHODS:
+            raise UsdradError(f"--target-error works with --method "
+                              f"{', '.join(TARGET_METHODS)}, not {self.method}")
         _int_in("seed", self.seed, 0, MAX_SEED)
         _int_in("threads", self.threads, 1, MAX_THREADS, optional=True)
         if self.time is not None and not (_is_real(self.time) and math.isfinite(self.time)):
@@ -264,6 +301,9 @@ class BakeSettings:
         if self.method == "galerkin":
             return dict(solver=self.solver, tol=self.solver_tolerance,
                         max_iter=self.max_iterations)
+        if self.method in ("auto", "shoot"):
+            return dict(target_error=self.target_error, time_limit=self.time_limit,
+                        max_samples=self.max_samples)
         return {}
 
     def provenance(self) -> dict:
@@ -279,6 +319,11 @@ class BakeSettings:
                        maxSamplesFactor=self.max_samples_factor)
             if self.max_elements is not None:
                 out["maxElements"] = self.max_elements
+        if self.target_error is not None:
+            out["targetError"] = self.target_error
+            for key, name in (("timeLimit", "time_limit"), ("maxSamples", "max_samples")):
+                if getattr(self, name) is not None:
+                    out[key] = getattr(self, name)
         if self.clamp:
             out["clamp"] = True
         if self.allocation != "element":

@@ -8,7 +8,15 @@ import sys
 from .. import distributed
 from ..bake import bake
 from ..errors import UsdradError
-from ..settings import ALLOCATIONS, BASIS_HELP, METHODS, NORMS, SOLVERS, BakeSettings
+from ..settings import (
+    ALLOCATIONS,
+    BASIS_HELP,
+    METHODS,
+    NORMS,
+    SOLVERS,
+    USDC_ELEMENTS,
+    BakeSettings,
+)
 
 DEFAULT = BakeSettings()
 
@@ -29,7 +37,8 @@ def register(sub) -> None:
                        "The input is never modified.")
     p.add_argument("stage", help="input USD stage (.usda, .usdc, .usd)")
     p.add_argument("-o", "--output", help="bake layer to write (default: "
-                   "<stem>.radiosity.usda beside the input; .usdc accepted)")
+                   "<stem>.radiosity.usda beside the input, .usdc for bakes of more than "
+                   f"{USDC_ELEMENTS:,} elements; .usdc accepted)")
     p.add_argument("--basis", default=DEFAULT.basis, metavar="BASIS",
                    help="constant: one value per element (uniform primvar); bilinear: "
                    "continuous L2 projection (vertex primvar); bilinear-nodal: B evaluated at "
@@ -39,7 +48,10 @@ def register(sub) -> None:
                    f"value dropped (uniform primvar plus every level in primvars:radiosity:coeffs). "
                    f"One of {BASIS_HELP}. Default: %(default)s")
     p.add_argument("--method", default=DEFAULT.method, choices=METHODS,
-                   help="pathtrace: path tracing at every sample; gather: a coarse path-traced "
+                   help="auto: shooting and path tracing, picked or mixed per element by the "
+                   "efficiency two short pilots measure; shoot: particles from the emitters, "
+                   "deposited where they land (--samples particles per element); "
+                   "pathtrace: path tracing at every sample; gather: a coarse path-traced "
                    "bake (--coarse-level), then direct light plus one bounce that looks the "
                    "coarse solution up; galerkin: element-to-element transport by cosine rays, "
                    "solved iteratively (bilinear-nodal: collocation). Default: %(default)s")
@@ -62,6 +74,15 @@ def register(sub) -> None:
     p.add_argument("--samples", type=int, default=DEFAULT.samples,
                    help="Monte Carlo samples per element (per vertex for bilinear-nodal; "
                    "default: %(default)s)")
+    p.add_argument("--target-error", type=float, default=None, metavar="E",
+                   help="keep sampling, in rounds, the elements whose relative standard error "
+                   "(luminance) is above E (e.g. 0.01), until all are below or a limit is "
+                   "reached; the summary says how many met it (methods auto, shoot, pathtrace)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="S",
+                   help="with --target-error: start no new round after S seconds")
+    p.add_argument("--max-samples", type=int, default=None, metavar="N",
+                   help="with --target-error: at most N samples per element (particles: N "
+                   "times the elements)")
     p.add_argument("--seed", type=int, default=DEFAULT.seed,
                    help="random seed, 0 .. 2^64 - 1 (default: %(default)s)")
     p.add_argument("--threads", type=int, default=None,
@@ -112,6 +133,7 @@ def settings_from(args) -> BakeSettings:
     """The flags as :class:`BakeSettings` (checked there, naming the flag)."""
     return BakeSettings(
         method=args.method, basis=args.basis, level=args.level, samples=args.samples,
+        target_error=args.target_error, time_limit=args.time_limit, max_samples=args.max_samples,
         seed=args.seed, threads=args.threads, time=args.time, validate=not args.no_validate,
         preview=args.preview, expand_instancers=args.expand_instancers, clamp=args.clamp,
         allocation=args.allocation, adaptive=args.adaptive, tolerance=args.tolerance,
@@ -135,6 +157,13 @@ def run(args) -> int:
             print(f"usdrad: warning: {w}", file=sys.stderr)
         print(f"usdrad: wrote {res.output}", file=sys.stderr)
         print(f"usdrad: {res.summary()}", file=sys.stderr)
+        if res.phases:
+            print(f"usdrad: phases: {res.phase_line()}", file=sys.stderr)
+        if "autoChoice" in res.provenance:
+            s0 = res.provenance
+            extra = (f", {s0['particles']:,} particles, {s0['elementsPathtraced']} elements "
+                     "path-traced" if "particles" in s0 and "elementsPathtraced" in s0 else "")
+            print(f"usdrad: auto: {s0['autoChoice']}{extra}", file=sys.stderr)
         if res.refinement is not None:
             print(f"usdrad: {res.refinement.line()}", file=sys.stderr)
         s = res.provenance

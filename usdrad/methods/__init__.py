@@ -5,6 +5,8 @@ A method is a function ``estimate(engine, el, vt, *, basis, samples, seed, bar, 
 :data:`usdrad.settings.METHODS`); its options come from
 :meth:`usdrad.settings.BakeSettings.method_options`.
 
+* ``auto`` (:mod:`~usdrad.methods.auto`, the default): shooting and path tracing picked or
+  mixed per element by the efficiency two short pilots measure;
 * ``pathtrace`` (:mod:`~usdrad.methods.pathtrace`): path-traced B at stratified points;
 * ``gather`` (:mod:`~usdrad.methods.gather`): one bounce over a coarse path-traced solution;
 * ``galerkin`` (:mod:`~usdrad.methods.galerkin`): transport matrix by cosine rays, solved;
@@ -21,9 +23,9 @@ from ..bases import Field
 from ..errors import UsdradError
 from ..settings import METHODS, BakeSettings
 from ..trace import Engine
-from . import allocation, galerkin, gather, pathtrace, shoot
+from . import allocation, auto, galerkin, gather, pathtrace, rounds, shoot
 
-REGISTRY = {"pathtrace": pathtrace.estimate, "gather": gather.estimate,
+REGISTRY = {"auto": auto.estimate, "pathtrace": pathtrace.estimate, "gather": gather.estimate,
             "galerkin": galerkin.estimate, "shoot": shoot.estimate}
 assert tuple(REGISTRY) == METHODS, "every method name has one estimator"
 
@@ -36,16 +38,21 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
     ``allocation`` setting then shares their sum out (:mod:`~usdrad.methods.allocation`).
     ``executor`` computes path-tracing chunks elsewhere (:mod:`usdrad.distributed`).
     """
-    if executor is not None and settings.method != "pathtrace":
+    if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes run --method pathtrace, not {settings.method!r}")
+    method = "pathtrace" if executor is not None else settings.method
     alloc = settings.allocation
     if alloc != "element":
         samples = allocation.sample_counts(engine.scene, el, samples, alloc)
     options = settings.method_options()
     if executor is not None:
-        options["executor"] = executor
-    fld = REGISTRY[settings.method](engine, el, vt, basis=settings.basis, samples=samples,
-                                    seed=settings.seed, bar=bar, **options)
+        options = {"executor": executor}
+    fld = REGISTRY[method](engine, el, vt, basis=settings.basis, samples=samples,
+                           seed=settings.seed, bar=bar, **options)
+    if method == "pathtrace" and settings.target_error is not None:
+        fld = rounds.pathtrace_to_target(engine, el, fld, samples, settings.seed, settings.basis,
+                                         rounds.Budget(settings.target_error, settings.time_limit,
+                                                       settings.max_samples), bar)
     if alloc != "element":
         fld.info = dict(fld.info, allocation=alloc, samplesMin=int(np.min(samples)),
                         samplesMax=int(np.max(samples)))

@@ -34,10 +34,12 @@ from .. import bases, mesh
 from ..bases import legendre, shapes
 from ..bases.bilinear import BilinearProjector, assemble_gram
 from ..bases.haar import haar_field
+from ..color import LUMA
 from ..errors import UsdradError, raise_if_interrupted
 from ..scene import QUAD
 from ..trace import Engine, particles
 from ..trace.paths import MAX_BOUNCES
+from .rounds import Budget
 
 #: Independent batches the moments of non-constant bases are kept in (each solved on its
 #: own: the spread of the solutions is the standard error, Gram inverse included).
@@ -280,11 +282,56 @@ def particle_count(el: mesh.Elements, samples) -> int:
     return int(np.sum(np.broadcast_to(np.asarray(samples, np.int64), (len(el),))))
 
 
+def relative_errors(f: bases.Field) -> np.ndarray:
+    """Relative standard error of each value's luminance (0 where value and error are 0)."""
+    lum, err = f.values @ LUMA, f.stderr @ LUMA
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = np.where(lum > 0, err / lum, np.where(err > 0, np.inf, 0.0))
+    return np.where(np.isfinite(err), rel, np.inf)
+
+
+#: Most a round may multiply the particles shot so far by.
+MAX_ROUND_GROWTH = 4.0
+
+
+def rounds_to_target(sh: Shooter, budget, bar=None) -> int:
+    """Shoot more particles until every value that particles reach meets ``budget.target``
+    (relative standard error), the time limit passes or ``budget.max_samples`` particles
+    per element are spent. A round asks for what the worst value reached needs (errors fall
+    as one over the square root of the particles), at most :data:`MAX_ROUND_GROWTH` times
+    what was shot. Returns the rounds shot."""
+    if budget.target is None:
+        return 0
+    cap = np.inf if budget.max_samples is None else float(budget.max_samples) * len(sh.el)
+    r = 0
+    while budget.left() > 0 and sh.particles < cap:
+        rel = relative_errors(sh.field())
+        todo = rel > budget.target
+        if not np.any(todo):
+            break
+        worst = float(np.max(np.where(np.isfinite(rel), rel, 0.0)))
+        if worst <= budget.target:
+            break   # only values no particle reached are left
+        grow = min((worst / budget.target) ** 2 * 1.15, MAX_ROUND_GROWTH)
+        more = min(sh.particles * (grow - 1.0), cap - sh.particles)
+        if more < sh.job:
+            break
+        sh.shoot(more, bar)
+        r += 1
+    return r
+
+
 def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None) -> bases.Field:
+             seed: int, bar=None, target_error: float | None = None,
+             time_limit: float | None = None, max_samples: int | None = None) -> bases.Field:
     """``--method shoot``: ``samples`` particles per element (their sum, shared by power
-    among the emitters), in jobs of :func:`job_size`."""
+    among the emitters), in jobs of :func:`job_size`; then, with ``target_error``, rounds
+    of more particles (:func:`rounds_to_target`)."""
     total = particle_count(el, samples)
     sh = Shooter(engine, el, vt, basis, seed, job=job_size(total))
     sh.shoot(total, bar)
-    return sh.field()
+    rounds = rounds_to_target(sh, Budget(target_error, time_limit, max_samples), bar)
+    f = sh.field()
+    if rounds:
+        f.info["targetRounds"] = rounds
+    return f
