@@ -91,9 +91,15 @@ def test_cli_scheduler_writes_the_same_layer(client, tmp_path):
     assert main(args + ["-o", str(tmp_path / "local.usda")]) == 0
     assert main(args + ["-o", str(tmp_path / "dask.usda"), "--scheduler", addr]) == 0
 
-    def body(name):
+    def body(name):   # all but the timings
         text = (tmp_path / name).read_text().splitlines()
-        return [line for line in text if "wallSeconds" not in line]
+        out, timing = [], False
+        for line in text:
+            timing = timing or "phaseSeconds" in line
+            if not timing and "wallSeconds" not in line:
+                out.append(line)
+            timing = timing and "}" not in line
+        return out
 
     local, dask = body("local.usda"), body("dask.usda")
     assert any("primvars:radiosity" in line for line in local)

@@ -60,18 +60,46 @@ def read_primvars(path):
     return out
 
 
+#: Bakes of the default method (``auto``) large enough that it shoots and mixes:
+#: (stage, basis, level, samples); baselines ``<stage>.auto.radiosity.usda``.
+AUTO_CASES = [
+    ("cornell_box", "constant", 3, 256),
+    ("cornell_box_rectlight", "constant", 3, 256),
+]
+
+
 @pytest.mark.parametrize("stage,basis,level", CASES)
 def test_bake_matches_baseline(tmp_path, generate_ref, stage, basis, level):
+    _check_golden(tmp_path, generate_ref, stage, "", method="pathtrace", basis=basis,
+                  level=level, samples=64)
+
+
+@pytest.mark.parametrize("stage,basis,level,samples", AUTO_CASES)
+def test_default_method_matches_baseline(tmp_path, generate_ref, stage, basis, level, samples):
+    """The default mixes shooting and path tracing here (recorded in the layer)."""
+    _check_golden(tmp_path, generate_ref, stage, ".auto", basis=basis, level=level,
+                  samples=samples)
+    from pxr import Sdf
+
+    data = Sdf.Layer.FindOrOpen(os.path.join(BASELINE, f"{stage}.auto.radiosity.usda")
+                                ).customLayerData["usdrad"]
+    assert data["method"] == "auto" and data["autoChoice"].startswith("shoot")
+
+
+def _check_golden(tmp_path, generate_ref, stage, tag, **settings):
     src = shutil.copy(f"{STAGES}/{stage}.usda", tmp_path / f"{stage}.usda")
     out = tmp_path / f"{stage}.radiosity.usda"
-    usdrad.bake(str(src), str(out), basis=basis, level=level, samples=64, seed=0,
-                progress=False, validate=False)
-    ref_path = os.path.join(BASELINE, f"{stage}.radiosity.usda")
+    usdrad.bake(str(src), str(out), seed=0, progress=False, validate=False, **settings)
+    ref_path = os.path.join(BASELINE, f"{stage}{tag}.radiosity.usda")
     if generate_ref:
         shutil.copy(out, ref_path)
         pytest.skip("baseline regenerated")
     assert os.path.exists(ref_path), "no baseline: run pytest tests/test_golden.py --generate-ref"
     new, old = read_primvars(out), read_primvars(ref_path)
+    _compare(new, old)
+
+
+def _compare(new, old):
     assert sorted(new) == sorted(old)
     for path in new:
         (a, sa), (b, sb) = new[path], old[path]

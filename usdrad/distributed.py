@@ -295,13 +295,11 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     threads_per_worker : int
         Threads of each local worker process (its tracing threads).
     settings, write, progress, **keywords
-        As for :func:`usdrad.bake` (``method="pathtrace"`` only, which the default ``auto``
-        becomes; ``threads`` has no effect on the workers).
+        As for :func:`usdrad.bake` (``method="pathtrace"``, or the default ``auto``, which
+        path-traces when distributed; ``threads`` has no effect on the workers).
     """
     settings = BakeSettings.from_keywords(settings, **keywords)
-    if settings.method == "auto":   # the workers path-trace: only its chunks are shipped
-        settings = settings.replace(method="pathtrace")
-    if settings.method != "pathtrace":
+    if settings.method not in ("pathtrace", "auto"):   # auto: the workers path-trace
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
     recipe = recipe_for(stage_path, settings.time, settings.expand_instancers)

@@ -49,6 +49,10 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
         options = {"executor": executor}
     fld = REGISTRY[method](engine, el, vt, basis=settings.basis, samples=samples,
                            seed=settings.seed, bar=bar, **options)
+    if executor is not None and settings.method == "auto":
+        small = int(np.sum(np.broadcast_to(samples, (len(el),)))) < auto.MIN_AUTO_PATHS
+        fld.info = dict(fld.info, autoChoice="pathtrace",
+                        autoReason="small bake" if small else "distributed")
     if method == "pathtrace" and settings.target_error is not None:
         fld = rounds.pathtrace_to_target(engine, el, fld, samples, settings.seed, settings.basis,
                                          rounds.Budget(settings.target_error, settings.time_limit,
