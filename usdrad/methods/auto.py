@@ -46,11 +46,12 @@ from .rounds import (
     round_seed,
 )
 
-#: Cost of one ray of each method relative to a path-tracing ray: the work of their kernels
-#: between Embree calls (Cornell box, level 4, one thread: a particle's collision - inverse
-#: patch map, leaf lookup, deposit - costs about a third more than a path vertex's shading
-#: per ray, which also serves a shadow ray).
-RAY_COST = {"pathtrace": 1.0, "shoot": 1.3}
+#: Cost of one ray of each method relative to a path-tracing ray (Cornell box, level 4, one
+#: thread, Embree packets, best of 7 interleaved runs: 1.38 M rays per CPU second shooting
+#: against 2.24 M path tracing). A particle's rays are all closest hits, half of a path's are
+#: cheaper occlusion rays, and its collision (inverse patch map, leaf lookup, deposit) costs
+#: more than a vertex's shading.
+RAY_COST = {"pathtrace": 1.0, "shoot": 1.6}
 
 #: Path samples per element in the pilot.
 PILOT_SAMPLES = 4

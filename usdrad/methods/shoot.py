@@ -37,7 +37,7 @@ from ..bases.haar import haar_field
 from ..color import LUMA
 from ..errors import UsdradError, raise_if_interrupted
 from ..scene import QUAD
-from ..trace import Engine, particles
+from ..trace import Engine, fused, particles
 from ..trace.paths import MAX_BOUNCES
 from .rounds import Budget
 
@@ -150,21 +150,34 @@ class Shooter:
         org, dirs, weight = np.empty((w, 3)), np.empty((w, 3)), np.empty((w, 3))
         org32, dir32, far32 = np.empty((w, 3), np.float32), np.empty((w, 3), np.float32), \
             np.empty(w, np.float32)
-        cap = 4 * w
+        cap = 4 * last   # a particle hits 1 / (1 - albedo) times on average: rarely more
         hit_row, hit_st, hit_w = np.empty(cap, np.int64), np.empty((cap, 2)), np.empty((cap, 3))
         h = 0
         state = (depth, keys, org, dirs, weight, index)
         emit_args = (src.kind, src.table, src.cdf, src.prob, src.centre, src.radius,
                      tracer.offset)
+        if eng.packets is not None:   # the whole job compiled, Embree in packets
+            pk = eng.packets
+            scratch = pk.buffers()
+            prim, tfar = np.empty(w, np.int32), np.empty(w, np.float32)
+            m, j = 0, first
+            while True:
+                h, rays, m, j = fused.particles_loop(
+                    pk.intersect16, pk.scene, scratch, m, j, last, key, sobol, MAX_BOUNCES,
+                    tracer.offset, state, emit_args, org32, dir32, far32, prim, tfar,
+                    (*self.tri, *self.leaf.tables), (hit_row, hit_st, hit_w), h)
+                tracer.count(rays)
+                if m == 0 and j >= last:
+                    break
+                hit_row, hit_st, hit_w = _grown(hit_row, hit_st, hit_w, h, 2 * (h + w))
+            return hit_row[:h], hit_st[:h], hit_w[:h]
         m, j = particles.emit(first, last, 0, key, sobol, *state, *emit_args)
         while m > 0:
             particles.to_float32(m, org, dirs, org32, dir32, far32)
             prim, tfar = tracer.intersect32(org32[:m], dir32[:m], far32[:m])
             if h + m > cap:
                 cap = 2 * (h + m)
-                hit_row = np.resize(hit_row, cap)
-                hit_st = np.resize(hit_st, (cap, 2))
-                hit_w = np.resize(hit_w, (cap, 3))
+                hit_row, hit_st, hit_w = _grown(hit_row, hit_st, hit_w, h, cap)
             m, h = particles.collide(m, prim, tfar, MAX_BOUNCES, tracer.offset, *state,
                                      *self.tri, *self.leaf.tables, hit_row, hit_st, hit_w, h)
             if j < last:
@@ -274,6 +287,14 @@ class Shooter:
         d = self.dep
         return dict(particles=self.particles, particlesPerJob=self.job, shootRays=int(d.rays),
                     elementsUnreached=int(np.sum(d.hits == 0)))
+
+
+def _grown(rows, st, w, h, cap):
+    """The hit buffers with room for ``cap`` hits, the first ``h`` kept."""
+    out = (np.empty(cap, np.int64), np.empty((cap, 2)), np.empty((cap, 3)))
+    for new, old in zip(out, (rows, st, w)):
+        new[:h] = old[:h]
+    return out
 
 
 def particle_count(el: mesh.Elements, samples) -> int:

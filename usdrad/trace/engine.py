@@ -9,6 +9,7 @@ import numpy as np
 
 from ..sampling import max3
 from ..scene import Scene
+from . import packets
 from .lights import Emitters
 from .tracer import Tracer
 
@@ -34,6 +35,9 @@ class Engine:
     tables: dict = field(default_factory=dict, repr=False)
     #: trace with the compiled kernels (False: the numpy reference, :func:`use_compiled`)
     compiled: bool = True
+    #: the same triangles as an Embree scene the compiled loops query in packets (None:
+    #: embreex only; :func:`usdrad.trace.packets.open_scene`)
+    packets: packets.PacketScene | None = None
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:
@@ -50,8 +54,12 @@ class Engine:
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
             patch=(np.ascontiguousarray(scene.albedo, dtype=np.float64),
                    np.ascontiguousarray(scene.emission, dtype=np.float64)))
+        compiled = use_compiled()
         return cls(scene, tracer, emitters, max(1, int(threads)), tables=tables,
-                   compiled=use_compiled())
+                   compiled=compiled, packets=packets.open_scene(tracer) if compiled else None)
 
     def close(self) -> None:
         self.tracer.close()
+        if self.packets is not None:
+            self.packets.close()
+            self.packets = None

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import raise_if_interrupted
 from ..sampling import PATH_SALT, combine, cosine_hemisphere, dot3, max3, orthonormal_frame, path_uniforms
-from . import kernels
+from . import fused, kernels
 from .engine import Engine
 
 #: Russian roulette: from bounce ``RR_DEPTH`` on, a path whose throughput beyond the
@@ -90,6 +90,15 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     lights = (*engine.tables["emitters"], tracer.offset, engine.emitters.far,
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr)
     shade = (*engine.tables["tri"], engine.tables["env"], tracer.offset)
+    if engine.packets is not None:   # the whole loop compiled, Embree in packets
+        pk = engine.packets
+        occ, prim, tfar = np.empty(w, np.int32), np.empty(w, np.int32), np.empty(w, np.float32)
+        tracer.count(fused.paths_loop(
+            pk.intersect16, pk.occluded16, pk.scene, pk.buffers(), n, limit, RR_DEPTH, points,
+            (depth, keys, strat, live, pos, nrm), lights,
+            (s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr),
+            occ, prim, tfar, shade))
+        return out
     m, first = kernels.admit(0, 0, *points)
     while m > 0:
         k = kernels.begin_vertex(m, depth, keys, strat, live, pos, nrm, *lights)

@@ -225,6 +225,11 @@ class Tracer:
             self.rays += n
         return self._scene.run(origins, directions, dists=max_dist, query="OCCLUDED")
 
+    def count(self, n: int) -> None:
+        """Add ``n`` rays traced elsewhere (Embree packets from compiled code)."""
+        with self._lock:
+            self.rays += int(n)
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True)

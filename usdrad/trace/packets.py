@@ -1,0 +1,335 @@
+"""Embree 4 packets called from the compiled kernels, on the library embreex ships.
+
+embreex traces one ray at a time behind a Python call per batch. Here the tracer's own
+buffers (:attr:`usdrad.trace.tracer.Tracer.buffers`) become a second Embree scene, built
+through ctypes on the ``libembree4`` that embreex's extension module links (found through
+that module, so no path is hard-coded), with ``RTC_SCENE_FLAG_ROBUST`` as embreex sets it.
+Numba ``nogil`` functions fill SoA packets of 16 rays (``valid`` masks for the tail) and call
+``rtcIntersect16`` / ``rtcOccluded16`` directly, so a whole tracing job - every vertex of
+every path, or every step of every particle - runs in compiled code with no Python between
+Embree calls.
+
+Embree's structs beyond the documented fields depend on its build
+(``RTC_MAX_INSTANCE_LEVEL_COUNT``, ``instPrimID``), so :func:`open_scene` checks the library
+when the tracer is built: version 4.x from ``rtcGetDeviceProperty``; canary words after one
+``RTCRayHit`` (96 bytes), one ``RTCRay`` (48), one ``RTCRayHit16`` (1344) and one ``RTCRay16``
+(768), none of which a hit may overwrite; and 4096 random closest-hit and occlusion rays
+whose answers must equal embreex's bit for bit. When any check fails, or
+``USDRAD_NO_PACKETS=1``, tracing stays on embreex (one warning says why).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import warnings
+
+import numpy as np
+from embreex import rtcore  # the extension module that links libembree4
+from numba import njit
+
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
+
+#: Packet width (``rtcIntersect16``).
+W = 16
+#: Words (4 bytes) of one RTCRay16 and one RTCRayHit16: 12 ray fields, then 9 hit fields.
+RAY_WORDS, RAYHIT_WORDS = 12 * W, 21 * W
+#: Word offsets of the fields used, in units of W (SoA: lane j of field f at f * W + j).
+F_ORG, F_TNEAR, F_DIR, F_TIME, F_TFAR, F_MASK, F_ID, F_FLAGS = 0, 3, 4, 7, 8, 9, 10, 11
+F_PRIM, F_GEOM, F_INST = 17, 18, 19
+INVALID = np.uint32(0xFFFFFFFF)
+
+RTC_GEOMETRY_TYPE_TRIANGLE = 0
+RTC_BUFFER_TYPE_INDEX, RTC_BUFFER_TYPE_VERTEX = 0, 1
+RTC_FORMAT_UINT3, RTC_FORMAT_FLOAT3 = 0x5003, 0x9003
+RTC_SCENE_FLAG_ROBUST = 1 << 2
+RTC_DEVICE_PROPERTY_VERSION = 0
+
+#: Rays of the build-time comparison with embreex.
+CHECK_RAYS = 4096
+
+_warned: set[str] = set()
+
+
+def _library():
+    """``libembree4`` as ctypes sees it through embreex's extension module, prototypes set."""
+    lib = ctypes.CDLL(rtcore.__file__)
+    u64, u32, i32, sz = ctypes.c_uint64, ctypes.c_uint32, ctypes.c_int32, ctypes.c_size_t
+    proto = {
+        "rtcNewDevice": (u64, [ctypes.c_char_p]),
+        "rtcGetDeviceProperty": (ctypes.c_ssize_t, [u64, i32]),
+        "rtcGetDeviceError": (i32, [u64]),
+        "rtcReleaseDevice": (None, [u64]),
+        "rtcNewScene": (u64, [u64]),
+        "rtcSetSceneFlags": (None, [u64, i32]),
+        "rtcCommitScene": (None, [u64]),
+        "rtcReleaseScene": (None, [u64]),
+        "rtcNewGeometry": (u64, [u64, i32]),
+        "rtcSetNewGeometryBuffer": (u64, [u64, i32, u32, i32, sz, sz]),
+        "rtcCommitGeometry": (None, [u64]),
+        "rtcAttachGeometry": (u32, [u64, u64]),
+        "rtcReleaseGeometry": (None, [u64]),
+        "rtcIntersect1": (None, [u64, u64, u64]),
+        "rtcOccluded1": (None, [u64, u64, u64]),
+        "rtcIntersect16": (None, [u64, u64, u64, u64]),
+        "rtcOccluded16": (None, [u64, u64, u64, u64]),
+    }
+    for name, (res, args) in proto.items():
+        f = getattr(lib, name)
+        f.restype, f.argtypes = res, args
+    return lib
+
+
+class PacketScene:
+    """One Embree scene of the tracer's triangles, queried from compiled code.
+
+    Attributes
+    ----------
+    scene : int
+        The RTCScene handle.
+    intersect16, occluded16 : ctypes functions
+        Passed to the compiled kernels as arguments (first-class functions: the kernels stay
+        cacheable).
+    version : int
+        ``rtcGetDeviceProperty(device, VERSION)``, e.g. 40400.
+    """
+
+    def __init__(self, vertices: np.ndarray, indices: np.ndarray):
+        lib = self.lib = _library()
+        self.device = lib.rtcNewDevice(None)
+        if not self.device:
+            raise RuntimeError("rtcNewDevice failed")
+        self.version = int(lib.rtcGetDeviceProperty(self.device, RTC_DEVICE_PROPERTY_VERSION))
+        if not 40000 <= self.version < 50000:
+            lib.rtcReleaseDevice(self.device)
+            raise RuntimeError(f"Embree {self.version} is not version 4")
+        self.scene = lib.rtcNewScene(self.device)
+        lib.rtcSetSceneFlags(self.scene, RTC_SCENE_FLAG_ROBUST)
+        v = np.ascontiguousarray(vertices, dtype=np.float32)
+        t = np.ascontiguousarray(indices, dtype=np.uint32)
+        if v.shape[0]:
+            geom = lib.rtcNewGeometry(self.device, RTC_GEOMETRY_TYPE_TRIANGLE)
+            vp = lib.rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0,
+                                             RTC_FORMAT_FLOAT3, 16, v.shape[0])
+            ip = lib.rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT3,
+                                             12, t.shape[0])
+            if not vp or not ip:
+                raise RuntimeError("rtcSetNewGeometryBuffer failed")
+            v4 = np.zeros((v.shape[0], 4), np.float32)
+            v4[:, :3] = v
+            ctypes.memmove(vp, v4.ctypes.data, v4.nbytes)
+            ctypes.memmove(ip, t.ctypes.data, t.nbytes)
+            lib.rtcCommitGeometry(geom)
+            lib.rtcAttachGeometry(self.scene, geom)
+            lib.rtcReleaseGeometry(geom)
+        lib.rtcCommitScene(self.scene)
+        err = lib.rtcGetDeviceError(self.device)
+        if err:
+            self.close()
+            raise RuntimeError(f"Embree error {err} building the scene")
+        self.intersect16, self.occluded16 = lib.rtcIntersect16, lib.rtcOccluded16
+
+    def buffers(self) -> tuple:
+        """Scratch packets for one thread: RTCRayHit16 and RTCRay16 as float32 and uint32
+        views of 64-byte aligned memory, and the ``valid`` mask (16,) int32."""
+        def aligned(words):
+            raw = np.zeros(words + 16, np.uint32)
+            off = (-raw.ctypes.data % 64) // 4
+            return raw[off:off + words]
+
+        hit, ray = aligned(RAYHIT_WORDS), aligned(RAY_WORDS)
+        return (hit.view(np.float32), hit, ray.view(np.float32), ray, np.zeros(W, np.int32))
+
+    def close(self) -> None:
+        if getattr(self, "scene", 0):
+            self.lib.rtcReleaseScene(self.scene)
+            self.scene = 0
+        if getattr(self, "device", 0):
+            self.lib.rtcReleaseDevice(self.device)
+            self.device = 0
+
+
+# ----------------------------------------------------------------------- compiled queries
+
+@njit(**_JIT)
+def intersect(fn, scene, n, org, dirs, far, prim, tfar, hf, hi, valid):
+    """Closest hits of rays ``0..n-1`` (float32 ``org``/``dirs`` (n, 3), ``far`` (n,)) in
+    packets of 16: ``prim`` (n,) int32 (-1: miss) and ``tfar`` (n,) float32, as embreex's
+    ``run(output=1)`` gives them (``far`` where nothing was hit)."""
+    for base in range(0, n, W):
+        cnt = min(W, n - base)
+        for j in range(W):
+            if j < cnt:
+                i = base + j
+                valid[j] = -1
+                hf[F_ORG * W + j] = org[i, 0]
+                hf[(F_ORG + 1) * W + j] = org[i, 1]
+                hf[(F_ORG + 2) * W + j] = org[i, 2]
+                hf[F_DIR * W + j] = dirs[i, 0]
+                hf[(F_DIR + 1) * W + j] = dirs[i, 1]
+                hf[(F_DIR + 2) * W + j] = dirs[i, 2]
+                hf[F_TFAR * W + j] = far[i]
+            else:
+                valid[j] = 0
+            hf[F_TNEAR * W + j] = 0.0
+            hf[F_TIME * W + j] = 0.0
+            hi[F_MASK * W + j] = INVALID
+            hi[F_ID * W + j] = 0
+            hi[F_FLAGS * W + j] = 0
+            hi[F_GEOM * W + j] = INVALID
+            hi[F_PRIM * W + j] = INVALID
+            hi[F_INST * W + j] = INVALID
+        fn(valid.ctypes.data, scene, hf.ctypes.data, 0)
+        for j in range(cnt):
+            i = base + j
+            g = hi[F_GEOM * W + j]
+            prim[i] = -1 if g == INVALID else np.int32(hi[F_PRIM * W + j])
+            tfar[i] = hf[F_TFAR * W + j]
+
+
+@njit(**_JIT)
+def occluded(fn, scene, n, org, dirs, far, out, rf, ri, valid):
+    """Occlusion of rays ``0..n-1`` within ``far`` in packets of 16: ``out`` (n,) int32,
+    0 where blocked and -1 where free (embreex's ``run(query="OCCLUDED")``)."""
+    for base in range(0, n, W):
+        cnt = min(W, n - base)
+        for j in range(W):
+            if j < cnt:
+                i = base + j
+                valid[j] = -1
+                rf[F_ORG * W + j] = org[i, 0]
+                rf[(F_ORG + 1) * W + j] = org[i, 1]
+                rf[(F_ORG + 2) * W + j] = org[i, 2]
+                rf[F_DIR * W + j] = dirs[i, 0]
+                rf[(F_DIR + 1) * W + j] = dirs[i, 1]
+                rf[(F_DIR + 2) * W + j] = dirs[i, 2]
+                rf[F_TFAR * W + j] = far[i]
+            else:
+                valid[j] = 0
+            rf[F_TNEAR * W + j] = 0.0
+            rf[F_TIME * W + j] = 0.0
+            ri[F_MASK * W + j] = INVALID
+            ri[F_ID * W + j] = 0
+            ri[F_FLAGS * W + j] = 0
+        fn(valid.ctypes.data, scene, rf.ctypes.data, 0)
+        for j in range(cnt):
+            out[base + j] = 0 if rf[F_TFAR * W + j] < 0 else -1
+
+
+# ----------------------------------------------------------------------- build-time checks
+
+#: The struct sizes assumed, in words: RTCRayHit, RTCRay, RTCRayHit16, RTCRay16.
+SIZES = (24, 12, RAYHIT_WORDS, RAY_WORDS)
+
+
+def _canary_check(ps: PacketScene, o: np.ndarray, d: np.ndarray,
+                  sizes: tuple = SIZES) -> str | None:
+    """Trace one ray that hits (origin ``o``, direction ``d``) as a single ray and as a
+    packet, each struct (``sizes`` words) followed by canary words: None if none was
+    touched."""
+    canary = np.uint32(0xA5C3E1F7)
+    lib = ps.lib
+    for words, packet, hit in zip(sizes, (False, False, True, True), (True, False, True, False)):
+        buf = np.full(words + 160, canary, np.uint32)
+        off = (-buf.ctypes.data % 64) // 4
+        b = buf[off:off + words + 128]
+        f = b.view(np.float32)
+        lanes = W if packet else 1
+        for j in range(lanes):
+            for k in range(3):
+                f[(F_ORG + k) * lanes + j] = o[k]
+                f[(F_DIR + k) * lanes + j] = d[k]
+            f[F_TNEAR * lanes + j] = 0.0
+            f[F_TIME * lanes + j] = 0.0
+            f[F_TFAR * lanes + j] = 1e30
+            b[F_MASK * lanes + j] = INVALID
+            b[F_ID * lanes + j] = 0
+            b[F_FLAGS * lanes + j] = 0
+            if hit:
+                # hit fields after the ray: geomID, instID[0] invalid (single ray: 12 words
+                # of ray, then Ng (3), u, v, primID, geomID, instID, instPrimID)
+                for k in range(12, 21):
+                    if k * lanes + j < words:
+                        b[k * lanes + j] = INVALID if k >= 17 else 0
+        if packet:
+            valid = np.full(W, -1, np.int32)
+            fn = lib.rtcIntersect16 if hit else lib.rtcOccluded16
+            fn(valid.ctypes.data, ps.scene, b.ctypes.data, 0)
+        else:
+            fn = lib.rtcIntersect1 if hit else lib.rtcOccluded1
+            fn(ps.scene, b.ctypes.data, 0)
+        if not np.all(b[words:] == canary):
+            what = ("RTCRayHit" if hit else "RTCRay") + ("16" if packet else "")
+            return f"Embree wrote past the {4 * words} bytes assumed for {what}"
+        if hit and b[F_GEOM * lanes] == INVALID:
+            return "the canary ray missed"
+    return None
+
+
+def _compare_check(ps: PacketScene, tracer, rng: np.random.Generator) -> str | None:
+    """CHECK_RAYS random rays from surface points: closest hits and occlusion equal to
+    embreex's answers bit for bit."""
+    tri = tracer.triangles
+    if tri.shape[0] == 0:
+        return None
+    n = CHECK_RAYS
+    idx = rng.integers(0, tri.shape[0], n)
+    a, b = rng.random(n), rng.random(n)
+    flip = a + b > 1
+    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+    t = tri[idx]
+    x = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+    x = x + tracer.offset * tracer.normal[idx]
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o32 = np.ascontiguousarray(x, np.float32)
+    d32 = np.ascontiguousarray(d, np.float32)
+    far = np.full(n, 1e30, np.float32)
+    counted = tracer.rays   # the check's rays are not the bake's
+    ref_prim, ref_t = tracer.intersect32(o32, d32, far.copy())
+    hf, hi, rf, ri, valid = ps.buffers()
+    prim, tf = np.empty(n, np.int32), np.empty(n, np.float32)
+    intersect(ps.intersect16, ps.scene, n, o32, d32, far, prim, tf, hf, hi, valid)
+    if not (np.array_equal(prim, ref_prim) and np.array_equal(tf, ref_t)):
+        bad = int(np.sum((prim != ref_prim) | (tf != ref_t)))
+        return f"{bad} of {n} closest hits differ from embreex's"
+    dist = (np.where(ref_prim >= 0, ref_t, 1.0) * rng.uniform(0.5, 1.5, n)).astype(np.float32)
+    ref_occ = tracer.occluded32(o32, d32, dist.copy())
+    tracer.rays = counted
+    occ = np.empty(n, np.int32)
+    occluded(ps.occluded16, ps.scene, n, o32, d32, dist, occ, rf, ri, valid)
+    if not np.array_equal(occ >= 0, np.asarray(ref_occ) >= 0):
+        return f"{int(np.sum((occ >= 0) != (np.asarray(ref_occ) >= 0)))} of {n} occlusion " \
+               "answers differ from embreex's"
+    return None
+
+
+def open_scene(tracer, seed: int = 0) -> PacketScene | None:
+    """A checked :class:`PacketScene` of the tracer's buffers, or None (tracing stays on
+    embreex) with one warning per reason and process."""
+    if os.environ.get("USDRAD_NO_PACKETS", "") not in ("", "0"):
+        return None
+    try:
+        ps = PacketScene(*tracer.buffers)
+    except (OSError, AttributeError, RuntimeError) as exc:
+        _warn(f"Embree packets unavailable ({exc}); tracing with embreex")
+        return None
+    rng = np.random.default_rng(seed)
+    why = None
+    tri = tracer.triangles
+    if tri.shape[0]:
+        k = int(np.argmax(tracer.area))
+        o = tri[k].mean(axis=0) + 10 * tracer.offset * tracer.normal[k]
+        d = -tracer.normal[k]
+        why = _canary_check(ps, o, d) or _compare_check(ps, tracer, rng)
+    if why is not None:
+        ps.close()
+        _warn(f"Embree packets failed a check ({why}); tracing with embreex")
+        return None
+    return ps
+
+
+def _warn(message: str) -> None:
+    if message not in _warned:
+        _warned.add(message)
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
