@@ -19,7 +19,7 @@ ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
 STAGES = {
     "usdrad.version": 0, "usdrad.errors": 0, "usdrad.color": 0, "usdrad.scene": 0,
     "usdrad.settings": 0, "usdrad.files": 0,
-    "usdrad.sampling": 1,
+    "usdrad.sampling": 1, "usdrad.texture": 1,
     "usdrad.usd": 2,                     # reading: stage -> Scene
     "usdrad.mesh": 3,
     "usdrad.trace": 4,

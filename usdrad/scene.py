@@ -32,6 +32,8 @@ class PrimInfo:
         Path of the instanceable ancestor to de-instance in the bake layer.
     double_sided : bool
         Source ``doubleSided``; only the front side is baked.
+    textured : bool
+        Some face's albedo comes from a texture (the bake writes ``primvars:irradiance``).
     """
 
     path: str
@@ -40,6 +42,7 @@ class PrimInfo:
     instance_root: str | None = None
     double_sided: bool = False
     settings: dict = field(default_factory=dict)
+    textured: bool = False
 
 
 @dataclass
@@ -144,6 +147,15 @@ class Scene:
     group : (P,) int64
         Smoothing group: patches of one group share vertices, so continuous bases are
         continuous across them; creases and material changes start a new group.
+    st : (P, 4, 2) float64
+        Texture coordinates at the corners (zero where no texture reads them).
+    texture : (P, 3) int64
+        Rows of :attr:`textures`' bindings that give each patch's albedo, emission and
+        cut-out opacity; -1 where the constant ``albedo`` / ``emission`` hold (and the
+        patch is opaque). For a textured patch ``albedo`` and ``emission`` hold the
+        texture's mean.
+    textures : usdrad.texture.TextureTable or None
+        Images and bindings (None: no material reads a texture).
     """
 
     kind: np.ndarray
@@ -165,6 +177,21 @@ class Scene:
     up_axis: str = "Y"
     warnings: list[str] = field(default_factory=list)
     skipped_faces: int = 0
+    st: np.ndarray | None = None
+    texture: np.ndarray | None = None
+    textures: object = None
+
+    def __post_init__(self):
+        p = self.kind.shape[0]
+        if self.st is None:
+            self.st = np.zeros((p, 4, 2))
+        if self.texture is None:
+            self.texture = np.full((p, 3), -1, np.int64)
+
+    @property
+    def textured(self) -> bool:
+        """Whether any patch reads a texture."""
+        return self.textures is not None and bool(np.any(self.texture >= 0))
 
     @property
     def n_patches(self) -> int:

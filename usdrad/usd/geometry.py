@@ -12,7 +12,8 @@ from scipy.sparse.csgraph import connected_components
 
 from ..errors import UsdradError
 from ..scene import QUAD, TRI, PrimInfo, Scene
-from .materials import FALLBACK_ALBEDO, check_colors, display_color, material_colors
+from .materials import FALLBACK_ALBEDO, check_colors, display_color
+from .shading import Shading, face_vertex_st
 from .warnings import Warnings
 from .xform import matrix, xform_points, xform_varying
 
@@ -89,6 +90,7 @@ class Builder:
         self.prims: list[PrimInfo] = []
         self.skipped = 0
         self.group_base = 0
+        self.shading: Shading | None = None
 
     def add(self, **arrays):
         for k, v in arrays.items():
@@ -106,7 +108,9 @@ class Builder:
             emission=cat("emission", (0, 3), np.float64), prim=cat("prim", (0,), np.int32),
             face=cat("face", (0,), np.int32), points=cat("points", (0, 4), np.int64),
             fvert=cat("fvert", (0, 4), np.int64), group=cat("group", (0,), np.int64),
-            prims=self.prims, skipped_faces=self.skipped, **kw)
+            prims=self.prims, skipped_faces=self.skipped,
+            st=cat("st", (0, 4, 2), np.float64), texture=cat("texture", (0, 3), np.int64),
+            textures=self.shading.table() if self.shading is not None else None, **kw)
 
 
 def smoothing_groups(points: np.ndarray, kind: np.ndarray, normal: np.ndarray,
@@ -223,20 +227,33 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     if disp is not None:
         albedo[:] = disp
     binding = UsdShade.MaterialBindingAPI(prim)
-    mat = binding.ComputeBoundMaterial()[0]
-    colors = material_colors(mat, warn, ppath)
+    shading = b.shading if b.shading is not None else Shading(path)
+    b.shading = shading
+    face_mat = np.full(nfaces, -1, np.int64)
+    mats = []
+
+    def assign(m, faces, where):
+        check_colors(m.albedo.constant, m.emission.constant, f"material {m.path}", path, where)
+        albedo[faces], emission[faces] = m.albedo.constant, m.emission.constant
+        if m.albedo.primvar:
+            pc = display_color(mesh, nfaces, counts, time, m.albedo.primvar)
+            if pc is not None:
+                albedo[faces] = pc[faces]
+                check_colors(albedo[faces], emission[faces], f"primvars:{m.albedo.primvar} "
+                             f"(read by material {m.path})", path, where)
+        face_mat[faces] = len(mats)
+        mats.append(m)
+
+    colors = shading.material(binding.ComputeBoundMaterial()[0], warn, ppath)
     if colors is not None:
-        check_colors(*colors, f"material {mat.GetPath()}", path, ppath)
-        albedo[:], emission[:] = colors[0], np.pi * colors[1]
+        assign(colors, slice(None), ppath)
     for subset in binding.GetMaterialBindSubsets():
         smat = UsdShade.MaterialBindingAPI(subset.GetPrim()).ComputeBoundMaterial()[0]
-        scol = material_colors(smat, warn, ppath)
+        scol = shading.material(smat, warn, ppath)
         if scol is None:
             continue
-        check_colors(*scol, f"material {smat.GetPath()}", path, str(subset.GetPath()))
         faces = np.array(subset.GetIndicesAttr().Get(time) or [], dtype=np.int64)
-        faces = faces[(faces >= 0) & (faces < nfaces)]
-        albedo[faces], emission[faces] = scol[0], np.pi * scol[1]
+        assign(scol, faces[(faces >= 0) & (faces < nfaces)], str(subset.GetPath()))
     if disp is not None and colors is None:
         check_colors(albedo, emission, "primvars:displayColor", path, ppath)
 
@@ -316,13 +333,42 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     point_ids = np.where((kind == TRI)[:, None] & (np.arange(4) == 3)[None], -1, point_ids)
     fv_rel = fvert.copy()
     fv_rel[kind == TRI, 3] = -1
+    tex, st = material_textures(mesh, mats, face_mat, face, fvert, indices, counts, time, warn)
     b.add(kind=kind, corners=corners, corners_local=corners_local,
           sign=np.full(kind.size, sign), albedo=albedo[face], emission=emission[face],
           prim=np.full(kind.size, prim_index), face=face, points=point_ids, fvert=fv_rel,
-          group=groups + b.group_base)
+          group=groups + b.group_base, texture=tex, st=st)
     b.group_base += int(groups.max()) + 1
     b.prims.append(PrimInfo(ppath, nfaces, bake=bake, instance_root=instance_root,
-                            double_sided=double_sided, settings=dict(settings or {})))
+                            double_sided=double_sided, settings=dict(settings or {}),
+                            textured=bool(np.any(tex[:, 0] >= 0))))
     if double_sided:
         warn.once("double-sided", ppath, "mesh is doubleSided; usdrad bakes the front side only "
                   "(the back is treated as black)")
+
+
+def material_textures(mesh, mats, face_mat, face, fvert, indices, counts, time, warn):
+    """Per patch: texture bindings (P, 3) (albedo, emission, opacity; -1: constant) and corner
+    texture coordinates (P, 4, 2), from the materials ``mats`` of the faces (``face_mat``
+    (F,) indexes them) and the st primvar each material's textures read."""
+    p = face.size
+    tex = np.full((p, 3), -1, np.int64)
+    st = np.zeros((p, 4, 2))
+    fm = face_mat[face]
+    for k, m in enumerate(mats):
+        if not m.textured:
+            continue
+        rows = np.flatnonzero(fm == k)
+        chans = [m.albedo, m.emission, m.opacity]
+        tex[rows] = [c.binding if c is not None else -1 for c in chans]
+        lead = next(c for c in chans if c is not None and c.binding >= 0)
+        if len({c.st for c in chans if c is not None and c.binding >= 0}) > 1:
+            warn.once("st-sets", str(mesh.GetPath()), f"material {m.path} reads textures through "
+                      f"different primvars; usdrad uses {lead.st!r} for all of them")
+        if lead.st is None:
+            st[rows] = lead.st_value
+            continue
+        fv_st = face_vertex_st(mesh, lead.st, lead.st_value, indices, counts, time, warn,
+                               f"material {m.path}")
+        st[rows] = fv_st[fvert[rows]]
+    return tex, st
