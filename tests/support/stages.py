@@ -15,7 +15,12 @@ def write_stage(path, meshes, lights=(), mpu=1.0, up="Y"):
     ----------
     meshes : list of dict
         ``name``, ``faces`` (list of corner lists), ``albedo`` (3,), optional ``emission``
-        (radiance, 3), ``orientation``.
+        (radiance, 3), ``orientation``; textures: ``st`` (one (s, t) per face corner, a
+        faceVarying ``primvars:st``) and ``textures``, a dict from the input name
+        (``diffuseColor``, ``emissiveColor``, ``opacity``) to the UsdUVTexture's settings
+        (``file``, optional ``output`` (default rgb, or r for opacity), ``wrapS``,
+        ``wrapT``, ``sourceColorSpace``, ``scale``, ``bias``, ``fallback``, ``varname``,
+        ``transform`` (rotation, scale (2,), translation (2,))); ``opacityThreshold``.
     lights : list of callables ``f(stage)`` authoring UsdLux prims.
     """
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
@@ -45,6 +50,15 @@ def write_stage(path, meshes, lights=(), mpu=1.0, up="Y"):
         if "emission" in m:
             sh.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(
                 Gf.Vec3f(*m["emission"]))
+        if "st" in m:
+            pv = UsdGeom.PrimvarsAPI(mesh.GetPrim()).CreatePrimvar(
+                "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+            pv.Set(Vt.Vec2fArray([Gf.Vec2f(*map(float, v)) for v in m["st"]]))
+        if "opacityThreshold" in m:
+            sh.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(
+                float(m["opacityThreshold"]))
+        for name, tex in m.get("textures", {}).items():
+            _texture(stage, sh, f"/World/Looks/m{i}", name, tex)
         mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
     for f in lights:
@@ -63,3 +77,60 @@ def square(cx, cy, cz, size, axis="y", flip=False):
     else:
         f = [(cx, cy - h, cz - h), (cx, cy + h, cz - h), (cx, cy + h, cz + h), (cx, cy - h, cz + h)]
     return f[::-1] if flip else f
+
+
+def _texture(stage, surface, root, name, tex):
+    """A UsdUVTexture (reading st through a UsdPrimvarReader_float2) feeding ``name``."""
+    from pxr import Gf, Sdf, UsdShade
+
+    t = Sdf.ValueTypeNames
+    node = UsdShade.Shader.Define(stage, f"{root}/{name}Texture")
+    node.CreateIdAttr("UsdUVTexture")
+    node.CreateInput("file", t.Asset).Set(tex["file"])
+    for key, typ in (("wrapS", t.Token), ("wrapT", t.Token), ("sourceColorSpace", t.Token)):
+        if key in tex:
+            node.CreateInput(key, typ).Set(tex[key])
+    for key in ("scale", "bias", "fallback"):
+        if key in tex:
+            node.CreateInput(key, t.Float4).Set(Gf.Vec4f(*map(float, tex[key])))
+    if tex.get("st", True):
+        reader = UsdShade.Shader.Define(stage, f"{root}/{name}Reader")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", t.Token if tex.get("token") else t.String).Set(
+            tex.get("varname", "st"))
+        st_out = reader.CreateOutput("result", t.Float2)
+        if "transform" in tex:
+            rot, sc, tr = tex["transform"]
+            x = UsdShade.Shader.Define(stage, f"{root}/{name}Transform")
+            x.CreateIdAttr("UsdTransform2d")
+            x.CreateInput("in", t.Float2).ConnectToSource(st_out)
+            x.CreateInput("rotation", t.Float).Set(float(rot))
+            x.CreateInput("scale", t.Float2).Set(Gf.Vec2f(*map(float, sc)))
+            x.CreateInput("translation", t.Float2).Set(Gf.Vec2f(*map(float, tr)))
+            st_out = x.CreateOutput("result", t.Float2)
+        node.CreateInput("st", t.Float2).ConnectToSource(st_out)
+    output = tex.get("output", "r" if name == "opacity" else "rgb")
+    out = node.CreateOutput(output, t.Float if output in "rgba" and len(output) == 1
+                            else t.Float3)
+    typ = t.Float if name == "opacity" else t.Color3f
+    surface.CreateInput(name, typ).ConnectToSource(out)
+
+
+def write_image(path, pixels, bits=8):
+    """Write ``pixels`` (H, W, C) in [0, 1] (row 0 = top) with OpenImageIO: 8-bit PNG by
+    default, float for ``bits=32`` (EXR)."""
+    import numpy as np
+    import OpenImageIO as oiio
+
+    pixels = np.asarray(pixels, np.float32)
+    if pixels.ndim == 2:
+        pixels = pixels[..., None]
+    h, w, c = pixels.shape
+    fmt = oiio.UINT8 if bits == 8 else oiio.FLOAT
+    spec = oiio.ImageSpec(w, h, c, fmt)
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), spec)
+    out.write_image(pixels if bits != 8 else np.round(np.clip(pixels, 0, 1) * 255).astype(
+        np.uint8))
+    out.close()
+    return str(path)

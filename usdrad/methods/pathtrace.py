@@ -38,8 +38,13 @@ PATHS_PER_CHUNK = 1 << 15
 STRATIFIED_DEPTHS = 1
 
 
+def wants_irradiance(scene: Scene) -> bool:
+    """Whether a bake writes ``primvars:irradiance``: some baked prim has textured albedo."""
+    return any(p.bake and p.textured for p in scene.prims)
+
+
 def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int,
-                 estimator=None, progress=None):
+                 estimator=None, progress=None, irradiance: bool = False):
     """Samples of one chunk of elements, a function of their streams alone.
 
     Parameters
@@ -59,19 +64,27 @@ def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int
         Area weights.
     b : (e, n, 3) float64
         One-sample estimates of B (``estimator``, default path tracing).
+    g : (e, n, 3) float64 or None
+        With ``irradiance`` (path tracing only): the incident light each sample's B
+        reflects, ``B = E + rho g``.
     """
     scene = engine.scene
     st, x, normal, jac, paths = sample_points(scene, sub, streams, n)
     w = mesh.reference_area(scene, sub)[:, None] * jac / n
     args = (engine, x.reshape(-1, 3), normal.reshape(-1, 3), np.repeat(sub.patch, n),
             paths.ravel())
+    g = None
     if estimator is None or estimator is radiosity_at:
         # path tracing: the first vertices' light and bounce samples stratified per element
         strat = stratified_uniforms(streams, n)
-        b = radiosity_at(*args, progress=progress, strat=strat.reshape(len(sub) * n, -1, 5))
+        uv = mesh.element_uv(sub, st).reshape(-1, 2) if scene.textured else None
+        g = np.zeros((len(sub) * n, 3)) if irradiance else None
+        b = radiosity_at(*args, progress=progress, strat=strat.reshape(len(sub) * n, -1, 5),
+                         uv=uv, irradiance=g)
+        g = None if g is None else g.reshape(len(sub), n, 3)
     else:
         b = estimator(*args, progress=progress)
-    return st, w, b.reshape(len(sub), n, 3)
+    return st, w, b.reshape(len(sub), n, 3), g
 
 
 def stratified_uniforms(streams: np.ndarray, n: int) -> np.ndarray:
@@ -81,13 +94,19 @@ def stratified_uniforms(streams: np.ndarray, n: int) -> np.ndarray:
 
 
 def chunk_result(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int,
-                 estimator=None, progress=None, basis: str = "constant"):
+                 estimator=None, progress=None, basis: str = "constant",
+                 irradiance: bool = False):
     """:func:`sample_chunk`, reduced where the basis allows: ``("partial", p)`` for the
     projector's ``add_partial`` (:func:`usdrad.bases.chunk_partial`), else
-    ``("samples", (st, w, b))`` for its ``add``."""
-    st, w, b = sample_chunk(engine, sub, streams, n, estimator, progress)
+    ``("samples", (st, w, b))`` for its ``add``; with ``irradiance`` a third item, the same
+    for the incident light ``g``."""
+    st, w, b, g = sample_chunk(engine, sub, streams, n, estimator, progress, irradiance)
     part = bases.chunk_partial(basis, engine.scene, sub, st, w, b)
-    return ("samples", (st, w, b)) if part is None else ("partial", part)
+    out = ("samples", (st, w, b)) if part is None else ("partial", part)
+    if g is None:
+        return out
+    gpart = bases.chunk_partial(basis, engine.scene, sub, st, w, g)
+    return (*out, (st, w, g) if gpart is None else gpart)
 
 
 def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int,
@@ -156,6 +175,8 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
             mean, err = c @ mean[free], np.sqrt(c @ err[free] ** 2)
         return bases.VertexField(mean, err)
     proj = bases.make_projector(scene, el, vt, basis)
+    irr = wants_irradiance(scene) and (estimator is radiosity_at) and executor is None
+    proj_g = bases.make_projector(scene, el, vt, basis) if irr else None
     streams = element_streams(seed, el.patch, el.code)
     chunks = []
     for n in np.unique(per_el):
@@ -164,31 +185,40 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
         chunks += [(int(n), idx[lo:lo + step]) for lo in range(0, idx.size, step)]
     work = ((n, el.take(rows), streams[rows]) for n, rows in chunks)
     if executor is None:
-        done = _in_threads(engine, work, len(chunks), estimator, progress, basis)
+        done = _in_threads(engine, work, len(chunks), estimator, progress, basis, irr)
     else:
         done = executor(engine, work, estimator, progress, basis)
-    for (_, rows), (kind, data) in zip(chunks, done):
-        if kind == "partial":
-            proj.add_partial(rows, data)
-        else:
-            proj.add(rows, *data)
-    return proj.finish()
+    for (_, rows), (kind, data, *g) in zip(chunks, done):
+        for pr, d in ((proj, data), (proj_g, g[0] if g else None)):
+            if d is None:
+                continue
+            if kind == "partial":
+                pr.add_partial(rows, d)
+            else:
+                pr.add(rows, *d)
+    fld = proj.finish()
+    if proj_g is not None:
+        g = proj_g.finish()
+        fld.extra = dict(fld.extra, irradiance=(g.values, g.interpolation),
+                         **{"irradiance:stderr": (g.stderr, g.interpolation)})
+    return fld
 
 
-def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: str):
+def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: str,
+                irradiance: bool = False):
     """:func:`chunk_result` of each of ``count`` ``(n, sub, streams)`` in order, whole
     chunks (points, paths, reduction) on ``engine.threads`` threads, a bounded number in
     flight."""
     if engine.threads <= 1 or count <= 1:
         for n, sub, streams in chunks:
-            yield chunk_result(engine, sub, streams, n, estimator, progress, basis)
+            yield chunk_result(engine, sub, streams, n, estimator, progress, basis, irradiance)
         return
     single = replace(engine, threads=1)
     with ThreadPoolExecutor(engine.threads) as pool:
         ahead = deque()
         for n, sub, streams in chunks:
             ahead.append(pool.submit(chunk_result, single, sub, streams, n, estimator,
-                                     progress, basis))
+                                     progress, basis, irradiance))
             if len(ahead) > 2 * engine.threads:
                 yield ahead.popleft().result()
         while ahead:

@@ -10,6 +10,7 @@ import numpy as np
 from ..sampling import max3
 from ..scene import Scene
 from .lights import Emitters
+from .surface import TEX_EMISSION, Surface, through_cutouts, visible
 from .tracer import Tracer
 
 
@@ -34,24 +35,52 @@ class Engine:
     tables: dict = field(default_factory=dict, repr=False)
     #: trace with the compiled kernels (False: the numpy reference, :func:`use_compiled`)
     compiled: bool = True
+    #: albedo, emission and cut-outs at points and hits (textures)
+    surface: Surface | None = None
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:
         tracer = Tracer(scene, threads=1)
+        surface = Surface.build(scene, tracer.triangles, tracer.patch)
         emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
-                            tracer.offset)
+                            tracer.offset, surface)
         tri_emission = np.ascontiguousarray(scene.emission[tracer.patch])
+        glows = (max3(tri_emission) > 0) | ((surface.tri_tex & TEX_EMISSION) > 0)
         tables = dict(
             emitters=emitters.tables(),
+            em_tri=np.ascontiguousarray(emitters.textured_rows(), np.int64),
             tri=(np.ascontiguousarray(tracer.normal),
                  np.ascontiguousarray(scene.albedo[tracer.patch]), tri_emission,
-                 np.ascontiguousarray(max3(tri_emission) > 0),
+                 np.ascontiguousarray(glows),
                  np.ascontiguousarray(emitters.sel_over_area)),
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
-            patch=(np.ascontiguousarray(scene.albedo, dtype=np.float64),
-                   np.ascontiguousarray(scene.emission, dtype=np.float64)))
+            surf=surface.tables())
         return cls(scene, tracer, emitters, max(1, int(threads)), tables=tables,
-                   compiled=use_compiled())
+                   compiled=use_compiled(), surface=surface)
+
+    def first_hits(self, origins: np.ndarray, directions: np.ndarray):
+        """Closest opaque hits of rays (n, 3) through cut-outs: ``tri`` (n,) int64 (-1: a
+        miss), ``t`` (n,) float64 and the barycentrics ``u``, ``v`` (n,) float32."""
+        if not self.surface.textured:
+            tri, t = self.tracer.intersect(origins, directions)
+            z = np.zeros(tri.shape[0], np.float32)
+            return tri, t, z, z
+        o32 = np.ascontiguousarray(origins, np.float32)
+        d32 = np.ascontiguousarray(directions, np.float32)
+        far = np.full(o32.shape[0], 1e30, np.float32)
+        tri, t, u, v = self.tracer.intersect_uv(o32, d32, far)
+        if self.surface.cutouts:
+            through_cutouts(self.tracer, self.surface, o32, d32, far, tri, t, u, v)
+        return tri, t.astype(np.float64), u, v
+
+    def unoccluded(self, origins: np.ndarray, directions: np.ndarray,
+                   dist: np.ndarray) -> np.ndarray:
+        """Shadow rays (k, 3), lengths (k,): True where nothing opaque is in the way."""
+        if not self.surface.cutouts:
+            return ~self.tracer.occluded(origins, directions, dist)
+        return visible(self.tracer, self.surface, np.ascontiguousarray(origins, np.float32),
+                       np.ascontiguousarray(directions, np.float32),
+                       np.ascontiguousarray(dist, np.float32))
 
     def close(self) -> None:
         self.tracer.close()

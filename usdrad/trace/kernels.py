@@ -32,6 +32,7 @@ from ..sampling import (
     stratified_square_1,
     tangent_frame_1,
 )
+from .surface import hit_value_1
 
 _SCALE32 = 1.0 / 4294967296.0
 PI = math.pi
@@ -55,15 +56,18 @@ def _search_right(cdf, u):
 
 
 @njit(**_JIT)
-def admit(first, m, x, normal, patch, stream, albedo, emission, offset, rr_threshold,
+def admit(first, m, x, normal, rho, emit, gather, stream, offset, rr_threshold,
           out, live, depth, keys, rr_scale, thr, pos, nrm):
     """Start the paths of points ``first, first + 1, ...`` in the free slots ``m..W-1``.
 
-    ``x``, ``normal`` (n, 3), ``patch`` (n,), ``stream`` (n,) uint64; per patch ``albedo``,
-    ``emission`` (P, 3). Each point admitted gets its emission in ``out`` (n, 3); those with
-    non-zero albedo take a slot (W = ``live.shape[0]``): ``live`` (their rows in ``out``),
-    ``depth`` (0), ``keys``, ``rr_scale`` (1 / (the receiver's albedo x ``rr_threshold``),
-    the roulette's reference), ``thr``, ``pos`` (offset along the normal) and ``nrm``.
+    ``x``, ``normal`` (n, 3), ``stream`` (n,) uint64; each point's ``rho``, ``emit`` (n, 3)
+    (:meth:`usdrad.trace.surface.Surface.at_points`) and ``gather`` (n,) bool. A point gets
+    its emission in ``out`` (n, 3) and, with non-zero albedo, a slot (W = ``live.shape[0]``):
+    ``live`` (its row in ``out``), ``depth`` (0), ``keys``, ``rr_scale`` (1 / (the
+    receiver's albedo x ``rr_threshold``), the roulette's reference), ``thr``, ``pos``
+    (offset along the normal) and ``nrm``. A ``gather`` point (textured albedo) starts with
+    unit throughput and zero in ``out`` instead: its path gathers the incident light ``G``,
+    and the caller forms ``B = E + rho G`` (and writes ``G`` as irradiance).
 
     Returns ``(m, next)``: slots in use and the first point not yet admitted.
     """
@@ -71,17 +75,17 @@ def admit(first, m, x, normal, patch, stream, albedo, emission, offset, rr_thres
     n = x.shape[0]
     cap = live.shape[0]
     while i < n and m < cap:
-        p = patch[i]
+        g = gather[i]
         for c in range(3):
-            out[i, c] = emission[p, c]
-        top = max(max(albedo[p, 0], albedo[p, 1]), albedo[p, 2])
+            out[i, c] = 0.0 if g else emit[i, c]
+        top = 1.0 if g else max(max(rho[i, 0], rho[i, 1]), rho[i, 2])
         if top > 0:
             live[m] = i
             depth[m] = 0
             keys[m] = stream[i]
             rr_scale[m] = 1.0 / (top * rr_threshold)
             for c in range(3):
-                thr[m, c] = albedo[p, c]
+                thr[m, c] = 1.0 if g else rho[i, c]
                 nrm[m, c] = normal[i, c]
                 pos[m, c] = x[i, c] + offset * normal[i, c]
             m += 1
@@ -92,7 +96,8 @@ def admit(first, m, x, normal, patch, stream, albedo, emission, offset, rr_thres
 @njit(**_JIT)
 def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
                  offset, far,
-                 s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr):
+                 s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
+                 em_tri, surf):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
 
     Parameters
@@ -108,6 +113,9 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
         Emitter selection (cumulative, per emitter) and where each emitter kind starts.
     planar (triangles + rects + disks, 16), cone (spheres + distant lights, 7) float64
         Emitter tables; ``offset``, ``far``: ray offset and the distant lights' shadow length.
+    em_tri : (triangles,) int64; surf : tuple
+        Each emissive triangle's BVH triangle where its emission is a texture (-1: the
+        table's constant radiance), and the :meth:`usdrad.trace.surface.Surface.tables`.
 
     Outputs (first ``k`` rows of the ``s_*`` arrays, first ``m`` of the others)
     -------
@@ -170,7 +178,12 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                 denom = p_w + cos_x / PI if pick < bounds[RECT] else p_w
                 f = cos_x / denom
                 dist = r - offset
-                l0, l1, l2 = planar[j, 12] * f, planar[j, 13] * f, planar[j, 14] * f
+                if pick < bounds[RECT] and em_tri[j] >= 0:
+                    # a textured emitter: its radiance at the sampled point (a, b)
+                    e0, e1, e2 = hit_value_1(surf, 1, em_tri[j], a, b)
+                    l0, l1, l2 = e0 / PI * f, e1 / PI * f, e2 / PI * f
+                else:
+                    l0, l1, l2 = planar[j, 12] * f, planar[j, 13] * f, planar[j, 14] * f
             else:
                 # cones: a sphere's visible cap or a distant light's disc
                 j = pick - bounds[SPHERE]
@@ -236,7 +249,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
 def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
                live, depth, thr, rr_scale, keys, pos, nrm, out,
                tri_normal, tri_albedo, tri_emission, tri_glows,
-               sel_over_area, env, offset):
+               sel_over_area, env, offset, hit_u, hit_v, surf):
     """Score one vertex's light and move the surviving paths to their next vertex.
 
     ``occluded`` (k,) int32 from Embree (>= 0: blocked); ``prim`` (m,) int32 and ``tfar``
@@ -244,6 +257,8 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
     ``thr`` (m, 3), ``rr_scale``, ``keys``, ``pos``, ``nrm``) is compacted in place; per
     triangle: ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
     ``tri_glows`` (T,) bool, ``sel_over_area`` (T,). ``env`` (3,) dome radiance (zero: none).
+    Triangles whose albedo or emission is a texture (``surf``'s ``tri_tex`` bits) read it at
+    the hit's barycentrics ``hit_u``, ``hit_v`` (m,) float32.
     Roulette applies from vertex ``rr_depth`` on; a path ends after scoring vertex
     ``limit - 1``.
 
@@ -271,18 +286,30 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
         if not cos_y > 0:
             continue
         t = np.float64(tfar[i])
+        tex = surf[5][tri]
         if tri_glows[tri]:
             p_b = cos_b[i] / PI
             p_l = sel_over_area[tri] * t * t / cos_y
             w_b = p_b / (p_b + p_l)
-            for c in range(3):
-                out[o, c] += thr[i, c] * tri_emission[tri, c] * w_b
+            if tex & 2:
+                e0, e1, e2 = hit_value_1(surf, 1, tri, np.float64(hit_u[i]),
+                                         np.float64(hit_v[i]))
+                out[o, 0] += thr[i, 0] * e0 * w_b
+                out[o, 1] += thr[i, 1] * e1 * w_b
+                out[o, 2] += thr[i, 2] * e2 * w_b
+            else:
+                for c in range(3):
+                    out[o, c] += thr[i, c] * tri_emission[tri, c] * w_b
         d_i = depth[i]
         if d_i >= limit - 1:
             continue
-        a0 = thr[i, 0] * tri_albedo[tri, 0]
-        a1 = thr[i, 1] * tri_albedo[tri, 1]
-        a2 = thr[i, 2] * tri_albedo[tri, 2]
+        if tex & 1:
+            r0, r1, r2 = hit_value_1(surf, 0, tri, np.float64(hit_u[i]), np.float64(hit_v[i]))
+        else:
+            r0, r1, r2 = tri_albedo[tri, 0], tri_albedo[tri, 1], tri_albedo[tri, 2]
+        a0 = thr[i, 0] * r0
+        a1 = thr[i, 1] * r1
+        a2 = thr[i, 2] * r2
         q = min(1.0, max(max(a0, a1), a2) * rr_scale[i]) if d_i >= rr_depth else 1.0
         if not u_rr[i] < q:
             continue

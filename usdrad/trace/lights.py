@@ -14,6 +14,7 @@ import numpy as np
 from ..color import LUMA
 from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
+from .surface import TEX_EMISSION
 
 
 @dataclass
@@ -50,9 +51,18 @@ class Emitters:
         Ray offset, to keep shadow rays off the emitter itself.
     """
 
-    def __init__(self, scene: Scene, tri_vertices, tri_patch, tri_normal, tri_area, offset):
+    def __init__(self, scene: Scene, tri_vertices, tri_patch, tri_normal, tri_area, offset,
+                 surface=None):
         self.offset = offset
+        self.surface = surface
         e = scene.emission[tri_patch]
+        textured = np.zeros(tri_patch.shape[0], bool)
+        if surface is not None and surface.textured:
+            textured = (surface.tri_tex & TEX_EMISSION) > 0
+            if np.any(textured):
+                e = e.copy()
+                e[textured] = self._triangle_means(surface, np.flatnonzero(textured))
+        self.tri_textured = textured
         emissive = np.flatnonzero((e.max(axis=1) > 0) & (tri_area > 0))
         self.tri = emissive
         self.tri_v = tri_vertices[emissive]
@@ -92,6 +102,27 @@ class Emitters:
         if emissive.size:
             self.sel_over_area[emissive] = self.prob[: emissive.size] / self.tri_area
         self._stack()
+
+    @staticmethod
+    def _triangle_means(surface, tri: np.ndarray, n: int = 8) -> np.ndarray:
+        """Mean emission of textured triangles (T,) from an n x n midpoint grid folded into
+        each triangle: (T, 3). It sets only how often next-event estimation picks each
+        triangle (any positive share is unbiased: cosine rays reach the rest)."""
+        g = (np.arange(n) + 0.5) / n
+        a, b = np.meshgrid(g, g, indexing="ij")
+        a, b = a.ravel(), b.ravel()
+        fold = a + b > 1
+        a[fold], b[fold] = 1 - a[fold], 1 - b[fold]
+        q = a.size
+        vals = surface.at_hits(1, np.repeat(tri, q), np.tile(a, tri.size), np.tile(b, tri.size),
+                               surface.scene.emission)
+        return vals.reshape(tri.size, q, 3).mean(axis=1)
+
+    def textured_rows(self) -> np.ndarray:
+        """Per emissive triangle (selection order): its BVH triangle where its emission is a
+        texture, else -1: (count,) int64 (at least one entry, for the kernels)."""
+        rows = np.where(self.tri_textured[self.tri], self.tri, -1).astype(np.int64)
+        return rows if rows.size else np.full(1, -1, np.int64)
 
     def _stack(self):
         def arr(group, attr):
@@ -173,7 +204,13 @@ class Emitters:
             a = su * (1.0 - u2[rows])   # uniform on the triangle v0 + a e1 + b e2
             b = su * u2[rows]
             y = self.tri_v0[k] + a[:, None] * self.tri_e1[k] + b[:, None] * self.tri_e2[k]
-            finish(rows, y, self.tri_n[k], self.tri_inv_area[k], self.tri_rad[k], True)
+            rad = self.tri_rad[k]
+            tex = np.flatnonzero(self.tri_textured[self.tri[k]])
+            if tex.size:   # textured emitters: their radiance at the sampled point
+                rad = rad.copy()
+                rad[tex] = self.surface.at_hits(1, self.tri[k[tex]], a[tex], b[tex],
+                                                self.surface.scene.emission) / np.pi
+            finish(rows, y, self.tri_n[k], self.tri_inv_area[k], rad, True)
         if single:
             return parts[0]
         sel = (pick >= bounds[1]) & (pick < bounds[2])

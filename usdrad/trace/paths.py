@@ -18,6 +18,7 @@ from ..errors import raise_if_interrupted
 from ..sampling import PATH_SALT, combine, cosine_hemisphere, dot3, max3, orthonormal_frame, path_uniforms
 from . import kernels
 from .engine import Engine
+from .surface import through_cutouts, visible
 
 #: Russian roulette: from bounce ``RR_DEPTH`` on, a path whose throughput beyond the
 #: receiver's albedo is ``t`` survives with probability ``min(1, t / RR_THRESHOLD)``.
@@ -42,7 +43,8 @@ JOB_PATHS = 1 << 16
 
 def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                 stream: np.ndarray, max_bounces: int | None = None,
-                strat: np.ndarray | None = None) -> np.ndarray:
+                strat: np.ndarray | None = None, uv: np.ndarray | None = None,
+                irradiance: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point: (n, 3) float64.
 
     Runs the compiled kernels (:func:`trace_paths_compiled`), or with ``engine.compiled``
@@ -50,13 +52,30 @@ def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nda
     draw the same random numbers.
     """
     if engine.compiled:
-        return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces, strat)
-    return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces, strat)
+        return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces, strat, uv,
+                                    irradiance)
+    return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces, strat, uv,
+                             irradiance)
+
+
+def _finish_gather(out, rho, emit, gather, irradiance) -> None:
+    """Points on textured albedo traced the incident ``G``: ``B = E + rho G`` in place (and
+    ``G`` into ``irradiance``, (n, 3), where given; other points give ``(B - E) / rho``
+    where their albedo is positive, 0 elsewhere)."""
+    g = np.flatnonzero(gather)
+    if irradiance is not None:
+        irradiance[g] = out[g]
+        o = np.flatnonzero(~gather)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            irradiance[o] = np.where(rho[o] > 0, (out[o] - emit[o]) / rho[o], 0.0)
+    if g.size:
+        out[g] = emit[g] + rho[g] * out[g]
 
 
 def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                          stream: np.ndarray, max_bounces: int | None = None,
-                         strat: np.ndarray | None = None) -> np.ndarray:
+                         strat: np.ndarray | None = None, uv: np.ndarray | None = None,
+                         irradiance: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths_numpy` with each vertex's shading in one compiled pass
     (:mod:`usdrad.trace.kernels`) and Embree fed float32 buffers without copies.
 
@@ -65,9 +84,13 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     and random numbers are those of the reference, whatever batch it shares.
     """
     limit = MAX_BOUNCES if max_bounces is None else max_bounces
+    rho, emit, gather = engine.surface.at_points(patch, uv, x)
     if limit < 1:
-        return engine.scene.emission[patch].astype(np.float64)
+        if irradiance is not None:
+            irradiance[np.flatnonzero(gather)] = 0.0
+        return emit.astype(np.float64)
     tracer = engine.tracer
+    surface = engine.surface
     n = x.shape[0]
     w = max(1, min(n, engine.chunk))
     out = np.empty((n, 3))
@@ -77,9 +100,11 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     strat = np.zeros((n, 0, 5)) if strat is None else np.ascontiguousarray(strat, np.float64)
     points = (np.ascontiguousarray(x, dtype=np.float64),
               np.ascontiguousarray(normal, dtype=np.float64),
-              np.ascontiguousarray(patch, dtype=np.int64),
+              np.ascontiguousarray(rho, dtype=np.float64),
+              np.ascontiguousarray(emit, dtype=np.float64),
+              np.ascontiguousarray(gather, dtype=np.bool_),
               np.ascontiguousarray(stream, dtype=np.uint64),
-              *engine.tables["patch"], tracer.offset, RR_THRESHOLD,
+              tracer.offset, RR_THRESHOLD,
               out, live, depth, keys, rr_scale, thr, pos, nrm)
     s_row = np.empty(w, np.int64)
     s_org, s_dir = np.empty((w, 3), np.float32), np.empty((w, 3), np.float32)
@@ -87,25 +112,42 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     b_org, b_dir32 = np.empty((w, 3), np.float32), np.empty((w, 3), np.float32)
     b_dir, cos_b, u_rr = np.empty((w, 3)), np.empty(w), np.empty(w)
     b_far = np.empty(w, np.float32)
+    surf = engine.tables["surf"]
     lights = (*engine.tables["emitters"], tracer.offset, engine.emitters.far,
-              s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr)
-    shade = (*engine.tables["tri"], engine.tables["env"], tracer.offset)
+              s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
+              engine.tables["em_tri"], surf)
+    no_uv = np.zeros(w, np.float32)
     m, first = kernels.admit(0, 0, *points)
     while m > 0:
         k = kernels.begin_vertex(m, depth, keys, strat, live, pos, nrm, *lights)
-        occ = tracer.occluded32(s_org[:k], s_dir[:k], s_dist[:k])
-        prim, tfar = tracer.intersect32(b_org[:m], b_dir32[:m], b_far[:m])
+        if surface.cutouts:
+            occ = np.where(visible(tracer, surface, s_org[:k], s_dir[:k], s_dist[:k]), -1,
+                           0).astype(np.int32)
+        else:
+            occ = tracer.occluded32(s_org[:k], s_dir[:k], s_dist[:k])
+        if surface.textured:
+            far = b_far[:m].copy()
+            prim, tfar, hu, hv = tracer.intersect_uv(b_org[:m], b_dir32[:m], far)
+            if surface.cutouts:
+                through_cutouts(tracer, surface, b_org[:m], b_dir32[:m], far, prim, tfar, hu,
+                                hv)
+        else:
+            prim, tfar = tracer.intersect32(b_org[:m], b_dir32[:m], b_far[:m])
+            hu = hv = no_uv
         m = kernels.end_vertex(m, k, RR_DEPTH, limit, occ, s_row, s_w, prim, tfar, b_dir,
                                cos_b, u_rr, live, depth, thr, rr_scale, keys, pos, nrm, out,
-                               *shade)
+                               *engine.tables["tri"], engine.tables["env"], tracer.offset,
+                               hu, hv, surf)
         if first < n:
             m, first = kernels.admit(first, m, *points)
+    _finish_gather(out, rho, emit, gather, irradiance)
     return out
 
 
 def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                       stream: np.ndarray, max_bounces: int | None = None,
-                      strat: np.ndarray | None = None) -> np.ndarray:
+                      strat: np.ndarray | None = None, uv: np.ndarray | None = None,
+                      irradiance: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point (the numpy reference).
 
     Parameters
@@ -124,6 +166,10 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         Uniforms of the first ``D`` vertices (columns ``sampling.U_*``: emitter pick,
         emitter point, bounce direction), e.g. stratified over an element's samples; default
         and deeper: the per-path hash.
+    uv : (n, 2) float64, optional
+        Patch coordinates of the points (where textures are read; default: found from x).
+    irradiance : (n, 3) float64, optional
+        Receives the incident ``G`` (``B = E + rho G``) of points on textured albedo.
 
     Returns
     -------
@@ -131,8 +177,11 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         One-sample estimates of B at each point.
     """
     scene, tracer, em = engine.scene, engine.tracer, engine.emitters
-    out = scene.emission[patch].copy()
-    thr = scene.albedo[patch].copy()
+    surface = engine.surface
+    rho, emit, gather = surface.at_points(patch, uv, x)
+    g_rows = gather[:, None]
+    out = np.where(g_rows, 0.0, emit)
+    thr = np.where(g_rows, 1.0, rho)
     pos = x + tracer.offset * normal
     nrm = normal.copy()
     live = np.flatnonzero(max3(thr) > 0)
@@ -144,9 +193,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     # dark receiver at its first bounce (more variance, no saving worth having).
     rr_scale = 1.0 / (max3(thr) * RR_THRESHOLD)
     limit = MAX_BOUNCES if max_bounces is None else max_bounces
-    tri_albedo = scene.albedo[tracer.patch]
-    tri_emission = scene.emission[tracer.patch]
-    tri_glows = max3(tri_emission) > 0 if em.tri.size else None
+    tri_glows = engine.tables["tri"][3] if em.tri.size or np.any(em.tri_textured) else None
     has_env = bool(np.any(em.env > 0))
     for depth in range(limit):
         if live.size == 0:
@@ -157,12 +204,12 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         # next-event estimation
         ls = em.sample(pos, nrm, u_pick, u_l1, u_l2)
         if ls.rows.size:
-            lit = ~tracer.occluded(pos[ls.rows], ls.direction, ls.dist)
+            lit = engine.unoccluded(pos[ls.rows], ls.direction, ls.dist)
             vis = ls.rows[lit]
             out[live[vis]] += thr[vis] * ls.weight[lit]
         # one cosine-distributed bounce
         d, cos_x = cosine_hemisphere(nrm, u_b1, u_b2, frame)
-        tri, t = tracer.intersect(pos, d)
+        tri, t, hu, hv = engine.first_hits(pos, d)
         hit = tri >= 0
         tri_h = np.where(hit, tri, 0)
         ng = tracer.normal[tri_h]
@@ -177,11 +224,12 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
                 p_b = cos_x[g] / np.pi
                 p_l = em.bounce_pdf(tri[g], t[g], cos_y[g])
                 w_b = p_b / (p_b + p_l)
-                out[live[g]] += thr[g] * tri_emission[tri[g]] * w_b[:, None]
+                e_hit = surface.at_hits(1, tri[g], hu[g], hv[g], scene.emission)
+                out[live[g]] += thr[g] * e_hit * w_b[:, None]
         if max_bounces is not None and depth == limit - 1:
             break
         keep = np.flatnonzero(front)
-        thr = thr[keep] * tri_albedo[tri[keep]]
+        thr = thr[keep] * surface.at_hits(0, tri[keep], hu[keep], hv[keep], scene.albedo)
         q = np.minimum(1.0, max3(thr) * rr_scale[keep]) if depth >= RR_DEPTH else \
             np.ones(keep.size)
         go = u_rr[keep] < q
@@ -194,16 +242,20 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         frame = (tracer.tangent[hit_tri], tracer.bitangent[hit_tri])
         pos = pos[keep] + d[keep] * t[keep, None] + tracer.offset * nrm
         keys = keys[keep]
+    _finish_gather(out, rho, emit, gather, irradiance)
     return out
 
 
 def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                  stream: np.ndarray, progress=None, max_bounces: int | None = None,
-                 strat: np.ndarray | None = None) -> np.ndarray:
+                 strat: np.ndarray | None = None, uv: np.ndarray | None = None,
+                 irradiance: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths` over large point sets, in chunks, on ``engine.threads`` threads.
 
     The result does not depend on the chunking or the thread count: randomness comes from
     ``stream`` alone. ``progress(k)`` is called with the number of points done per chunk.
+    ``uv`` (n, 2) are the points' patch coordinates (for textures); ``irradiance`` (n, 3)
+    receives the incident light of points on textured albedo.
     """
     n = x.shape[0]
     out = np.zeros((n, 3))
@@ -216,8 +268,10 @@ def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nd
     def job(b):
         raise_if_interrupted()   # a signal USD swallowed stops the bake at the next chunk
         s = slice(*b)
+        irr = None if irradiance is None else irradiance[s]
         out[s] = trace_paths(engine, x[s], normal[s], patch[s], stream[s], max_bounces,
-                             None if strat is None else strat[s])
+                             None if strat is None else strat[s],
+                             None if uv is None else uv[s], irr)
         if progress is not None:
             progress(b[1] - b[0])
 

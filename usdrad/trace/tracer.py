@@ -225,6 +225,24 @@ class Tracer:
             self.rays += n
         return self._scene.run(origins, directions, dists=max_dist, query="OCCLUDED")
 
+    def intersect_uv(self, origins: np.ndarray, directions: np.ndarray,
+                     max_dist: np.ndarray | float = 1e30):
+        """Closest hits with their barycentrics, on the calling thread (textured scenes).
+
+        Returns ``tri`` (n,) int64 (-1: a miss), ``t``, ``u``, ``v`` (n,) float32 (Embree's
+        hit distance and the weights of the triangle's corners 1 and 2)."""
+        n = origins.shape[0]
+        if n == 0:
+            z = np.zeros(0, np.float32)
+            return np.zeros(0, np.int64), z, z.copy(), z.copy()
+        o = np.ascontiguousarray(origins, np.float32)
+        d = np.ascontiguousarray(directions, np.float32)
+        far = np.array(np.broadcast_to(np.asarray(max_dist, np.float32), (n,)), np.float32)
+        with self._lock:
+            self.rays += n
+        r = self._scene.run(o, d, dists=far, output=1)
+        return r["primID"].astype(np.int64), r["tfar"], r["u"], r["v"]
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True)

@@ -28,6 +28,10 @@ _TOPOLOGY_ARRAYS = ("cornerIndices", "cornerSharpnesses", "creaseIndices", "crea
 
 _PER_POINT = ("velocities", "accelerations")
 
+#: Colour primvars beside radiosity, written for prims with textured albedo only:
+#: ``B = E + rho * irradiance`` (docs/materials.md).
+IRRADIANCE = ("irradiance", "irradiance:stderr")
+
 
 @dataclass
 class PrimOutput:
@@ -99,7 +103,8 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
             source_face=scene.face[el.patch[rows]],
             point_weights=(v_patch[used], v_uv[used]),
             corner_weights=(np.repeat(el.patch[rows], vt.face_counts[rows]), vt.face_uv[corner_rows]),
-            extra={k: (pick(v, interp), interp) for k, (v, interp) in extra.items()})
+            extra={k: (pick(v, interp), interp) for k, (v, interp) in extra.items()
+                   if info.textured or k not in IRRADIANCE})
 
 
 def _ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -129,7 +134,7 @@ def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
     api = UsdGeom.PrimvarsAPI(src_mesh.GetPrim())
     dst_api = UsdGeom.PrimvarsAPI(prim)
     ours = {"radiosity", "radiosity:stderr", "radiosity:coeffs", "radiosity:coeffs:stderr",
-            "usdrad:sourceFace"}
+            "usdrad:sourceFace", *IRRADIANCE}
 
     def interp_values(val, interp):
         """Resampled (values, interpolation) or None when not resamplable."""
@@ -304,6 +309,11 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
     _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
                Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
     for name, (vals, interp) in out.extra.items():
+        if name in IRRADIANCE:
+            arr = np.nan_to_num(np.asarray(vals, np.float64), posinf=3e38).astype(np.float32)
+            _spec_attr(spec, f"primvars:{name}", t.Color3fArray, Vt.Vec3fArray.FromNumpy(arr),
+                       interp)
+            continue
         vals = np.ascontiguousarray(vals, np.float32)
         _spec_attr(spec, f"primvars:{name}", t.FloatArray, Vt.FloatArray.FromNumpy(vals.ravel()),
                    interp, element_size=int(np.prod(vals.shape[1:])) if vals.ndim > 1 else 1)
