@@ -176,7 +176,8 @@ def _sample_galerkin(engine, el, space, counts, seed, acc, lookup, scene, bar):
             batch = np.tile(batch_index(n, acc.batches), rows.size)
             tid = np.repeat(t_ids, n, axis=0)
             tw = matched_weights(t_vals * w[..., None], space.moments[rows], acc.batches)
-            rho = np.repeat(scene.albedo[sub.patch], n, axis=0)
+            rho, _, _ = engine.surface.at_points(np.repeat(sub.patch, n),
+                                                 mesh.element_uv(sub, st).reshape(-1, 2), x)
             r_rows, r_st = lookup(tri, y)
             ok = r_rows >= 0
             r_ids, r_vals = space.dofs(r_rows[ok], r_st[ok][:, None, :])
@@ -203,7 +204,8 @@ def _sample_collocation(engine, el, vt, space, free, counts_v, seed, acc, lookup
             scale = _batch_scale(n, acc.batches)[batch]
             tid = np.repeat(np.searchsorted(free, verts), n)[:, None]
             tw = (scale / n)[:, None]
-            rho = scene.albedo[np.repeat(patch[verts], n)]
+            rho, _, _ = engine.surface.at_points(np.repeat(patch[verts], n), None,
+                                                 np.repeat(x[verts], n, 0))
             r_rows, r_st = lookup(tri, y)
             ok = r_rows >= 0
             r_ids, r_vals = space.dofs(r_rows[ok], r_st[ok][:, None, :])

@@ -72,19 +72,19 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     ls = em.sample(pos, normal, uniform(stream, _D_LIGHT), uniform(stream, _D_LIGHT + 1),
                    uniform(stream, _D_LIGHT + 2))
     if ls.rows.size:                 # compact samples: only those that need a shadow ray
-        lit = ~tracer.occluded(pos[ls.rows], ls.direction, ls.dist)
+        lit = engine.unoccluded(pos[ls.rows], ls.direction, ls.dist)
         np.add.at(direct, ls.rows[lit], ls.weight[lit])
     d, cos_x = cosine_hemisphere(normal, uniform(stream, _D_BOUNCE),
                                  uniform(stream, _D_BOUNCE + 1))
-    tri, t = tracer.intersect(pos, d)
+    tri, t, hu, hv = engine.first_hits(pos, d)     # through cut-outs
     hit = tri >= 0
     th = np.where(hit, tri, 0)
     cos_y = -np.einsum("ij,ij->i", tracer.normal[th], d)
     front = np.flatnonzero(hit & (cos_y > 0))
     if np.any(em.env > 0):           # a dome light: escaping rays see its radiance
         direct[~hit] += np.pi * em.env
-    if em.tri.size and front.size:
-        e_hit = scene.emission[tracer.patch[tri[front]]]
+    if (em.tri.size or np.any(em.tri_textured)) and front.size:
+        e_hit = engine.surface.at_hits(1, tri[front], hu[front], hv[front], scene.emission)
         glow = e_hit.max(axis=1) > 0
         if np.any(glow):
             g = front[glow]
@@ -120,8 +120,14 @@ class GatherEstimator:
         self.clamp = clamp
         self._records = []          # (fine rows, coarse rows, rho * coarse stderr) per chunk
 
+    #: :func:`usdrad.methods.pathtrace.sample_chunk` may ask for the gathered light
+    gives_irradiance = True
+
     def __call__(self, engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
-                 stream: np.ndarray, progress=None) -> np.ndarray:
+                 stream: np.ndarray, progress=None, irradiance: np.ndarray | None = None,
+                 uv: np.ndarray | None = None) -> np.ndarray:
+        """One-sample B at points (n, 3); the gathered light ``B = E + rho G`` goes into
+        ``irradiance`` (n, 3) where given."""
         n = x.shape[0]
         out = np.zeros((n, 3))
         bounds = [(i, min(n, i + engine.chunk)) for i in range(0, n, engine.chunk)]
@@ -129,7 +135,10 @@ class GatherEstimator:
 
         def job(k):
             s = slice(*bounds[k])
-            out[s], recs[k] = self._chunk(engine, x[s], normal[s], patch[s], stream[s])
+            out[s], recs[k], g = self._chunk(engine, x[s], normal[s], patch[s], stream[s],
+                                             None if uv is None else uv[s])
+            if irradiance is not None:
+                irradiance[s] = g
             if progress is not None:
                 progress(bounds[k][1] - bounds[k][0])
 
@@ -143,10 +152,10 @@ class GatherEstimator:
             self._records.extend(recs)
         return out
 
-    def _chunk(self, engine, x, normal, patch, stream):
+    def _chunk(self, engine, x, normal, patch, stream, uv=None):
         scene = self.scene
         n = x.shape[0]
-        rho = scene.albedo[patch]
+        rho, emit, _ = engine.surface.at_points(patch, uv, x)
         gathered, front, tri, y = direct_and_bounce(engine, x, normal, stream)
         crow = np.full(n, -1, np.int64)
         cerr = np.zeros((n, 3))
@@ -162,12 +171,12 @@ class GatherEstimator:
             if self.fine is not None:
                 crow[f] = r
                 cerr[f] = rho[f] * self.coarse.evaluate_stderr(scene, self.cel, self.cvt, r, s)
-        out = scene.emission[patch] + rho * gathered
+        out = emit + rho * gathered
         rec = None
         if self.fine is not None:
             frow, _ = self.fine.locate(patch, invert_patch_map(scene, patch, x))
             rec = (frow, crow, cerr)
-        return out, rec
+        return out, rec, gathered
 
     def coarse_variance(self) -> np.ndarray:
         """Propagated coarse variance of each fine element's sample mean: (E_fine, 3).

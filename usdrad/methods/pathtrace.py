@@ -82,6 +82,11 @@ def sample_chunk(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int
         b = radiosity_at(*args, progress=progress, strat=strat.reshape(len(sub) * n, -1, 5),
                          uv=uv, irradiance=g)
         g = None if g is None else g.reshape(len(sub), n, 3)
+    elif irradiance and getattr(estimator, "gives_irradiance", False):
+        g = np.zeros((len(sub) * n, 3))
+        uv = mesh.element_uv(sub, st).reshape(-1, 2) if scene.textured else None
+        b = estimator(*args, progress=progress, irradiance=g, uv=uv)
+        g = g.reshape(len(sub), n, 3)
     else:
         b = estimator(*args, progress=progress)
     return st, w, b.reshape(len(sub), n, 3), g
@@ -175,7 +180,8 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
             mean, err = c @ mean[free], np.sqrt(c @ err[free] ** 2)
         return bases.VertexField(mean, err)
     proj = bases.make_projector(scene, el, vt, basis)
-    irr = wants_irradiance(scene) and (estimator is radiosity_at) and executor is None
+    irr = wants_irradiance(scene) and executor is None and (
+        estimator is radiosity_at or getattr(estimator, "gives_irradiance", False))
     proj_g = bases.make_projector(scene, el, vt, basis) if irr else None
     streams = element_streams(seed, el.patch, el.code)
     chunks = []
