@@ -151,11 +151,10 @@ def test_textured_floor_is_lambert_times_the_texture(tmp_path):
     # and the layer carries irradiance (colour, same interpolation) beside radiosity
     from pxr import Sdf
 
-    spec = Sdf.Layer.FindOrOpen(str(tmp_path / "out.usda")).GetPrimAtPath("/World/floor")
-    attr = spec.attributes["primvars:irradiance"]
+    layer = Sdf.Layer.FindOrOpen(str(tmp_path / "out.usda"))
+    attr = layer.GetPrimAtPath("/World/floor").attributes["primvars:irradiance"]
     assert str(attr.typeName) == "color3f[]" and attr.GetInfo("interpolation") == "uniform"
-    assert "primvars:irradiance" not in \
-        Sdf.Layer.FindOrOpen(str(tmp_path / "out.usda")).GetPrimAtPath("/World/lamp").attributes
+    assert "primvars:irradiance" not in layer.GetPrimAtPath("/World/lamp").attributes
 
 
 def test_emission_texture_emits_per_point_and_lights_by_its_power(tmp_path):
@@ -309,7 +308,7 @@ def test_compiled_paths_equal_the_numpy_reference_with_textures(tmp_path):
 
 def _one_textured(tmp_path, tex=None, st=FLOOR_ST, **extra):
     meshes = [dict(name="floor", faces=[square(0, 0, 0, 1.0)], albedo=(0.5, 0.5, 0.5), st=st,
-                   textures={"diffuseColor": dict(file="grad.png", **(tex or {}))}, **extra),
+                   textures={"diffuseColor": {"file": "grad.png", **(tex or {})}}, **extra),
               dict(name="lamp", faces=[LAMP], albedo=(0, 0, 0), emission=(2, 2, 2))]
     return write_stage(tmp_path / "bad.usda", meshes)
 
