@@ -32,9 +32,12 @@ import numpy as np
 from . import mesh
 from .bake import default_output
 from .bases import legendre
+from .bases.field import nodal_field
 from .bases.transfer import MeshField, project_reference, transfer
 from .color import LUMA
 from .errors import UsdradError
+from .scene import QUAD
+from .texture import patch_st
 from .usd import bakelayer
 from .usd.read import read_stage
 
@@ -292,6 +295,53 @@ def _legendre_evaluator(fallback, coeffs, counts, frames: Frames, degree: int, c
         return out
 
     return ev
+
+
+def textured_from_layer(layer) -> DisplayMesh | None:
+    """A uniform bake whose textured prims carry ``primvars:irradiance``, drawn at texel
+    resolution: ``B = E(x) + rho(x) * irradiance`` per pixel, with ``rho`` and ``E`` looked
+    up in the source's textures at the pixel's st; None when the layer has no irradiance
+    or is not a uniform bake (:func:`~usdrad.usd.bakelayer.field_from_layer`)."""
+    if not any("irradiance" in p.primvars for p in layer.baked):
+        return None
+    scene = read_stage(layer.source, time=layer.time)
+    if not scene.textured:
+        return None
+    try:
+        el, vt, fld = bakelayer.field_from_layer(layer, scene)
+    except UsdradError:
+        return None
+    irr = bakelayer.irradiance_from_layer(layer, scene, el, vt)
+    if irr is None:
+        return None
+    g = nodal_field(np.nan_to_num(irr), np.zeros_like(irr), fld.interpolation)
+    has = ~np.isnan(irr).any(axis=1)
+    quad = scene.kind == QUAD
+
+    def ev(face, st, slots, bary):
+        out = np.zeros((face.size, 3))
+        if not face.size:
+            return out
+        out[:] = fld.evaluate(scene, el, vt, face, st)
+        patch = el.patch[face]
+        rows = np.flatnonzero((scene.texture[patch, 0] >= 0) &
+                              (has[face] if fld.interpolation == "uniform" else True))
+        if rows.size:
+            f, p = face[rows], patch[rows]
+            uv = mesh.element_uv(el.take(f), st[rows][:, None, :])[:, 0]
+            tst = patch_st(quad, scene.st, p, uv)
+            rho = scene.textures.lookup(scene.texture[p, 0], tst)
+            emit = scene.emission[p].copy()
+            te = scene.texture[p, 1] >= 0
+            if np.any(te):
+                emit[te] = scene.textures.lookup(scene.texture[p[te], 1], tst[te])
+            out[rows] = emit + rho * g.evaluate(scene, el, vt, f, st[rows])
+        return out
+
+    points = mesh.vertex_points(scene, el, vt).x[:, 0]
+    return DisplayMesh(points, vt.face_counts, vt.face_indices, ev,
+                       layer.label() + ", texel resolution (E + rho x irradiance)",
+                       dict(layer.settings))
 
 
 def from_field(scene, el, vt, fld, label: str = "", settings: dict | None = None) -> DisplayMesh:
@@ -690,7 +740,7 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
                  exr: str | bool | None = True, camera: str | None = None, width: int = 512,
                  exposure: float = 0.0, operator: str = "clip", compare: bool = False,
                  coarse_level: int | None = None, edges: bool = False,
-                 time: float | None = None) -> Picture:
+                 time: float | None = None, textures: bool = True) -> Picture:
     """``usdrad render``: one bake, or a coarse | fine | difference comparison.
 
     Parameters
@@ -703,6 +753,9 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
         coarser). Two: a comparison (the one with fewer elements is "coarse").
     exr : str, bool or None
         EXR path; True for the PNG's path with ``.exr``; False/None for none.
+    textures : bool
+        Draw prims that carry ``primvars:irradiance`` at texel resolution
+        (:func:`textured_from_layer`; single uniform bakes), else element by element.
     """
     if operator not in TONEMAPS:
         raise UsdradError(f"unknown tone map {operator!r} ({', '.join(TONEMAPS)})")
@@ -724,7 +777,7 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
     exr_path = os.path.splitext(png)[0] + ".exr" if exr is True else (exr or None)
     layers = [bakelayer.read_bake(b, stage, time) for b in bakes]
     if not compare:
-        dm = from_layer(layers[0])
+        dm = (textured_from_layer(layers[0]) if textures else None) or from_layer(layers[0])
         cam = _camera(stage, camera, layers[0].time, [dm], layers[0].up_axis)
         return picture(dm, cam, png, exr_path, width, exposure, operator, edges)
     if len(layers) == 2:

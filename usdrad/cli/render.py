@@ -41,6 +41,9 @@ def register(sub) -> None:
     p.add_argument("--edges", action="store_true", help="overlay the element edges")
     p.add_argument("--time", type=float, default=None,
                    help="time code (default: the one the bake recorded)")
+    p.add_argument("--no-textures", action="store_true",
+                   help="draw textured prims element by element (default: at texel resolution, "
+                   "B = E + albedo x primvars:irradiance, where the bake wrote irradiance)")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing")
     p.set_defaults(func=_cmd)
 
@@ -50,7 +53,7 @@ def _cmd(args) -> int:
     pic = render_files(args.stage, args.bakes, args.output, exr=exr, camera=args.camera,
                        width=args.width, exposure=args.exposure, operator=args.tonemap,
                        compare=args.compare, coarse_level=args.coarse_level, edges=args.edges,
-                       time=args.time)
+                       time=args.time, textures=not args.no_textures)
     if not args.quiet:
         h, w = pic.images[0].alpha.shape
         wrote = pic.png + (f" and {pic.exr}" if pic.exr else "")

@@ -50,7 +50,8 @@ class BakedPrim:
     interpolation : str or None
     source_face : (F,) int64 or None
     primvars : dict
-        Further ``primvars:radiosity:*`` arrays: name -> (values (M, k), interpolation).
+        Further ``primvars:radiosity:*`` and ``primvars:irradiance*`` arrays: name ->
+        (values (M, k), interpolation).
     """
 
     path: str
@@ -353,9 +354,9 @@ def read_bake(bake_path: str, source: str | None = None, time: float | None = No
                 bp.source_face = _array(sf.ComputeFlattened(tc), np.int64)
             for other in api.GetPrimvars():
                 name = str(other.GetPrimvarName())
-                if name.startswith("radiosity:") and name != "radiosity:stderr" and \
-                        other.HasValue():
-                    k = max(int(other.GetElementSize()), 1)
+                if (name.startswith("radiosity:") and name != "radiosity:stderr" or
+                        name.startswith("irradiance")) and other.HasValue():
+                    k = 3 if name.startswith("irradiance") else max(int(other.GetElementSize()), 1)
                     vals = _array(other.ComputeFlattened(tc), np.float64)
                     bp.primvars[name] = (vals.reshape(-1, k), str(other.GetInterpolation()))
         prims.append(bp)
@@ -502,3 +503,21 @@ def field_from_layer(layer: BakeLayer, scene):
         raise UsdradError("the bake does not cover every element of the stage",
                           file=layer.path)
     return el, vt, nodal_field(values, stderr, interp)
+
+
+def irradiance_from_layer(layer: BakeLayer, scene, el, vt) -> np.ndarray | None:
+    """``primvars:irradiance`` of a uniform bake laid out like :func:`field_from_layer`'s
+    field: (M, 3), NaN on prims that carry none; None when no prim carries it."""
+    baked = [p for p in layer.baked if "irradiance" in p.primvars]
+    if not baked:
+        return None
+    interp = baked[0].primvars["irradiance"][1]
+    m = len(el) if interp == "uniform" else vt.n
+    ids = np.arange(m, dtype=np.float64)[:, None]
+    out = np.full((m, 3), np.nan)
+    by_path = {p.path: p for p in baked}
+    for o in prim_outputs(scene, el, vt, ids, ids, interp):
+        got = by_path.get(o.path)
+        if got is not None and len(got.primvars["irradiance"][0]) == len(o.radiosity):
+            out[o.radiosity[:, 0].astype(np.int64)] = got.primvars["irradiance"][0]
+    return out

@@ -233,7 +233,9 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     mats = []
 
     def assign(m, faces, where):
-        check_colors(m.albedo.constant, m.emission.constant, f"material {m.path}", path, where)
+        # checked as authored (radiance); the scene keeps exitance
+        check_colors(m.albedo.constant, m.emission.constant / np.pi, f"material {m.path}", path,
+                     where)
         albedo[faces], emission[faces] = m.albedo.constant, m.emission.constant
         if m.albedo.primvar:
             pc = display_color(mesh, nfaces, counts, time, m.albedo.primvar)
