@@ -210,7 +210,7 @@ def _checker_alpha(path, n=4):
 def test_cut_out_card_casts_the_shadow_of_its_alpha(tmp_path):
     """A card with a checkerboard opacity (threshold 0.5) between a near-point distant light
     and a floor: floor elements under opaque cells are black, the others rho * E exactly."""
-    from pxr import Gf, UsdGeom, UsdLux
+    from pxr import UsdGeom, UsdLux
 
     a = _checker_alpha(tmp_path / "mask.png")
 
@@ -227,7 +227,6 @@ def test_cut_out_card_casts_the_shadow_of_its_alpha(tmp_path):
                    textures={"opacity": dict(file="mask.png", output="a", wrapS="clamp",
                                              wrapT="clamp", sourceColorSpace="raw")})]
     path = write_stage(tmp_path / "card.usda", meshes, [sun])
-    _ = Gf
     res = usdrad.bake(path, write=False, level=2, samples=64, seed=4, progress=False)
     scene, el, f = res.scene, res.elements, res.field
     rows = np.flatnonzero(scene.prim[el.patch] == 0)

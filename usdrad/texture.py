@@ -182,8 +182,8 @@ def _wrap(i, n, mode):
 
 
 @njit(inline="always")
-def _bilinear(texels, off, w, h, s, t, ws, wt, c):
-    """Channel ``c`` of a bilinear lookup in one level (texel centres at (i + 0.5) / w)."""
+def _bilinear(texels, off, w, h, s, t, ws, wt):
+    """A bilinear RGBA lookup in one level (texel centres at (i + 0.5) / w): four floats."""
     x = s * w - 0.5
     y = (1.0 - t) * h - 0.5
     fx0 = math.floor(x)
@@ -191,7 +191,7 @@ def _bilinear(texels, off, w, h, s, t, ws, wt, c):
     fx = x - fx0
     fy = y - fy0
     i0, j0 = int(fx0), int(fy0)
-    acc = 0.0
+    a0 = a1 = a2 = a3 = 0.0
     for dj in range(2):
         j = _wrap(j0 + dj, h, wt)
         if j < 0:
@@ -201,9 +201,13 @@ def _bilinear(texels, off, w, h, s, t, ws, wt, c):
             i = _wrap(i0 + di, w, ws)
             if i < 0:
                 continue
-            wx = fx if di else 1.0 - fx
-            acc += wx * wy * texels[off + j * w + i, c]
-    return acc
+            wgt = (fx if di else 1.0 - fx) * wy
+            k = off + j * w + i
+            a0 += wgt * texels[k, 0]
+            a1 += wgt * texels[k, 1]
+            a2 += wgt * texels[k, 2]
+            a3 += wgt * texels[k, 3]
+    return a0, a1, a2, a3
 
 
 @njit(inline="always")
@@ -241,10 +245,7 @@ def lookup_1(texels, levels, images, bind_i, bind_f, udim, b, s, t, level):
         wt = bind_i[b, BI_WRAP_T] if ntiles == 0 else CLAMP
         if ntiles > 0:
             ws = CLAMP
-        v0 = _bilinear(texels, off, w, h, s2, t2, ws, wt, 0)
-        v1 = _bilinear(texels, off, w, h, s2, t2, ws, wt, 1)
-        v2 = _bilinear(texels, off, w, h, s2, t2, ws, wt, 2)
-        v3 = _bilinear(texels, off, w, h, s2, t2, ws, wt, 3)
+        v0, v1, v2, v3 = _bilinear(texels, off, w, h, s2, t2, ws, wt)
         v0 = v0 * bind_f[b, BF_SCALE] + bind_f[b, BF_BIAS]
         v1 = v1 * bind_f[b, BF_SCALE + 1] + bind_f[b, BF_BIAS + 1]
         v2 = v2 * bind_f[b, BF_SCALE + 2] + bind_f[b, BF_BIAS + 2]

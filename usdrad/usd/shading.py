@@ -467,11 +467,11 @@ class Shading:
         high = float(np.mean(np.any(v > ALBEDO_CLAMP, axis=1)))
         low = float(np.mean(np.any(v < 0, axis=1)))
         if high > 0:
-            warn.once(f"albedo-clamp:{mpath}", prim, f"{where}: {100 * high:.3g} % of texels give "
+            warn.once("albedo-clamp", prim, f"{where}: {100 * high:.3g} % of texels give "
                       f"albedo above {ALBEDO_CLAMP} (up to {float(v.max()):.4g}); clamped to "
                       f"{ALBEDO_CLAMP} (rho >= 1 never converges)")
         if low > 0:
-            warn.once(f"albedo-negative:{mpath}", prim, f"{where}: {100 * low:.3g} % of texels "
+            warn.once("albedo-negative", prim, f"{where}: {100 * low:.3g} % of texels "
                       "give a negative albedo; clamped to 0")
 
     def table(self) -> TextureTable | None:
