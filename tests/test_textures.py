@@ -120,10 +120,11 @@ def _floor_points(scene, el, order=8):
     return pts.x, qw, uv
 
 
-def test_textured_floor_is_lambert_times_the_texture(tmp_path):
+@pytest.mark.parametrize("method", ["pathtrace", "gather", "galerkin"])
+def test_textured_floor_is_lambert_times_the_texture(tmp_path, method):
     """Floor albedo from a texture (gradients in s and t, sRGB, clamp) under an emissive
     quad: each element's B is the element average of rho(x) E(x), E by Lambert's formula,
-    and its irradiance primvar the average of E(x)."""
+    and its irradiance primvar (pathtrace, gather) the average of E(x)."""
     tex = _gradient_png(tmp_path / "grad.png")
     L = 2.0
     meshes = [dict(name="floor", faces=[square(0, 0, 0, 1.0)], albedo=(0.5, 0.5, 0.5),
@@ -132,7 +133,7 @@ def test_textured_floor_is_lambert_times_the_texture(tmp_path):
               dict(name="lamp", faces=[LAMP], albedo=(0, 0, 0), emission=(L, L, L))]
     path = write_stage(tmp_path / "floor.usda", meshes)
     res = usdrad.bake(path, str(tmp_path / "out.usda"), level=2, samples=256, seed=1,
-                      progress=False)
+                      progress=False, method=method)
     scene, el = res.scene, res.elements
     floor = np.flatnonzero(scene.prim[el.patch] == 0)
     x, qw, uv = _floor_points(scene, el.take(floor))
@@ -144,10 +145,13 @@ def test_textured_floor_is_lambert_times_the_texture(tmp_path):
     want_e = (e * qw).sum(1) / qw.sum()
     b, se = res.field.values[floor], res.field.stderr[floor]
     assert np.all(np.abs(b - want_b) < Z * se + 1e-9), np.abs(b - want_b) / se
-    g, gse = res.field.extra["irradiance"][0][floor], res.field.extra["irradiance:stderr"][0][floor]
-    assert np.all(np.abs(g - want_e[:, None]) < Z * gse + 1e-9)
     # the texture shows: red and green vary across the floor by more than the noise
     assert np.ptp(b[:, 0] / b[:, 2]) > 0.5 and np.ptp(b[:, 1] / b[:, 2]) > 0.5
+    if method == "galerkin":
+        assert "irradiance" not in res.field.extra
+        return
+    g, gse = res.field.extra["irradiance"][0][floor], res.field.extra["irradiance:stderr"][0][floor]
+    assert np.all(np.abs(g - want_e[:, None]) < Z * gse + 1e-9)
     # and the layer carries irradiance (colour, same interpolation) beside radiosity
     from pxr import Sdf
 
