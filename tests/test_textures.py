@@ -108,7 +108,8 @@ def _gradient_png(path, size=(8, 16)):
     enc[..., 1] = 0.15 + 0.8 * t[:, None]
     enc[..., 2] = 0.5
     write_image(path, enc)
-    return srgb_decode(np.round(enc * 255) / 255)
+    # the 8-bit codes write_image stores (it rounds float32 values)
+    return srgb_decode(np.round(np.clip(enc.astype(np.float32), 0, 1) * np.float32(255)) / 255)
 
 
 def _floor_points(scene, el, order=8):
@@ -363,3 +364,119 @@ def test_texel_albedo_of_one_is_clamped_with_a_warning(tmp_path):
     res = usdrad.bake(_one_textured(tmp_path), write=False, level=0, samples=4, progress=False)
     _warned(res, "100 % of texels give albedo above 0.99", "clamped")
     assert np.all(res.field.values[0] < 0.99 * 3)
+
+
+# ------------------------------------------------------------------ networks
+
+def _lookup(scene, prim, col, st):
+    b = scene.texture[scene.prim == prim][0, col]
+    assert b >= 0
+    return scene.textures.lookup(np.full(len(st), b), np.asarray(st, float))
+
+
+def test_transform2d_token_varname_and_a_default_under_the_connection(tmp_path):
+    """UsdTransform2d between reader and texture (scale, rotation, translation), varname
+    authored as a token, and an authored diffuseColor of (1, 1, 1) under the live connection:
+    the bake is not refused and the texture, not the default, is the albedo."""
+    tex = _gradient_png(tmp_path / "grad.png")
+    path = _one_textured(tmp_path, dict(token=True, wrapS="repeat", wrapT="repeat",
+                                        transform=(90.0, (2.0, 1.0), (0.25, 0.0))))
+    from pxr import Gf, Usd, UsdShade
+
+    stage = Usd.Stage.Open(path)
+    UsdShade.Shader(stage.GetPrimAtPath("/World/Looks/m0/s")).GetInput("diffuseColor").Set(
+        Gf.Vec3f(1, 1, 1))
+    stage.GetRootLayer().Save()
+    scene = read_stage(path)
+    st = np.array([[0.1, 0.2], [0.3, 0.7], [0.8, 0.45]])
+    # in * scale * rotate(90) + translation: (s, t) -> (-t, 2 s) + (0.25, 0)
+    moved = np.stack([-st[:, 1] + 0.25, 2 * st[:, 0]], 1) % 1.0
+    np.testing.assert_allclose(_lookup(scene, 0, 0, st), _bilinear_ref(
+        tex, moved[:, 0], moved[:, 1], wrap="repeat"), atol=1e-6)
+    assert np.all(scene.albedo[scene.prim == 0] < 0.99)
+
+
+def _mtlx_stage(tmp_path, surface="ND_standard_surface_surfaceshader", mtlx_ref=False):
+    from pxr import Gf, Sdf, Usd, UsdShade
+
+    path = _one_textured(tmp_path)
+    stage = Usd.Stage.Open(path)
+    t = Sdf.ValueTypeNames
+    mat = UsdShade.Material.Define(stage, "/World/Looks/mx")
+    sh = UsdShade.Shader.Define(stage, "/World/Looks/mx/surf")
+    sh.CreateIdAttr(surface)
+    pbr = "open_pbr" in surface
+    sh.CreateInput("base_weight" if pbr else "base", t.Float).Set(0.8)
+    img = UsdShade.Shader.Define(stage, "/World/Looks/mx/img")
+    img.CreateIdAttr("ND_image_color3")
+    f = img.CreateInput("file", t.Asset)
+    f.Set("grad.png")
+    f.GetAttr().SetColorSpace("srgb_texture")
+    img.CreateInput("uaddressmode", t.String).Set("clamp")
+    img.CreateInput("vaddressmode", t.String).Set("clamp")
+    tc = UsdShade.Shader.Define(stage, "/World/Looks/mx/uv")
+    tc.CreateIdAttr("ND_texcoord_vector2")
+    img.CreateInput("texcoord", t.Float2).ConnectToSource(tc.CreateOutput("out", t.Float2))
+    bc = sh.CreateInput("base_color", t.Color3f)
+    bc.Set(Gf.Vec3f(1, 1, 1))
+    bc.ConnectToSource(img.CreateOutput("out", t.Color3f))
+    mat.CreateSurfaceOutput("mtlx").ConnectToSource(sh.CreateOutput("out", t.Token))
+    floor = stage.GetPrimAtPath("/World/floor")
+    UsdShade.MaterialBindingAPI(floor).Bind(mat)
+    if mtlx_ref:
+        lamp_mat = UsdShade.Material.Define(stage, "/World/Looks/ext")
+        lamp_mat.GetPrim().GetReferences().AddReference("library.mtlx", "/MaterialX/Materials/M")
+        UsdShade.MaterialBindingAPI(floor).Bind(lamp_mat)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize("surface", ["ND_standard_surface_surfaceshader",
+                                     "ND_open_pbr_surface_surfaceshader"])
+def test_materialx_image_drives_base_color_times_base(tmp_path, surface):
+    tex = _gradient_png(tmp_path / "grad.png")
+    scene = read_stage(_mtlx_stage(tmp_path, surface))
+    st = np.array([[0.2, 0.3], [0.9, 0.6]])
+    np.testing.assert_allclose(_lookup(scene, 0, 0, st), 0.8 * _bilinear_ref(
+        tex, st[:, 0], st[:, 1]), atol=1e-6)
+
+
+def test_a_mtlx_file_reference_warns_once_per_material(tmp_path):
+    _gradient_png(tmp_path / "grad.png")
+    path = _mtlx_stage(tmp_path, mtlx_ref=True)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        scene = read_stage(path)
+    w = [x for x in scene.warnings if "library.mtlx" in x]
+    assert len(w) == 1 and "/World/Looks/ext" in w[0] and "/World/floor" in w[0]
+    assert "UsdMtlx" in w[0] and "0.18 fallback" in w[0]
+
+
+def test_udim_tiles_are_read_by_their_st(tmp_path):
+    write_image(tmp_path / "tile.1001.png", np.full((2, 2, 3), 0.2))
+    write_image(tmp_path / "tile.1002.png", np.full((2, 2, 3), 0.6))
+    write_image(tmp_path / "tile.1011.png", np.full((2, 2, 3), 0.4))
+    scene = read_stage(_one_textured(tmp_path, dict(file="tile.<UDIM>.png",
+                                                    sourceColorSpace="raw")))
+    got = _lookup(scene, 0, 0, [[0.5, 0.5], [1.5, 0.5], [0.5, 1.5], [2.5, 0.5]])[:, 0]
+    np.testing.assert_allclose(got, [0.2, 0.6, 0.4, 0.0], atol=1e-6)   # tile 1003: black
+    assert len(scene.textures.files) == 3
+
+
+def test_st_of_a_wrong_type_warns_and_uses_the_fallback(tmp_path):
+    from pxr import Sdf, Usd, UsdGeom
+
+    _gradient_png(tmp_path / "grad.png")
+    path = _one_textured(tmp_path)
+    stage = Usd.Stage.Open(path)
+    prim = stage.GetPrimAtPath("/World/floor")
+    prim.RemoveProperty("primvars:st")
+    UsdGeom.PrimvarsAPI(prim).CreatePrimvar("st", Sdf.ValueTypeNames.IntArray,
+                                            UsdGeom.Tokens.faceVarying).Set([0, 1, 2, 3])
+    stage.GetRootLayer().Save()
+    scene = read_stage(path)
+    assert any("primvar 'st' is int[], not a float2" in w and "/World/Looks/m0" in w
+               for w in scene.warnings), scene.warnings
+    assert np.all(scene.st[scene.prim == 0] == 0)
