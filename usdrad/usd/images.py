@@ -23,8 +23,10 @@ import numpy as np
 import OpenImageIO as oiio
 from pxr import Ar
 
-#: Largest texture read (texels of level 0); bigger ones are refused with a warning.
-MAX_TEXELS = 1 << 26
+#: Largest texture file read (texels); bigger ones are refused with a warning.
+MAX_TEXELS = 1 << 27
+#: Largest level 0 kept (texels): a bigger image is box-filtered down to fit (with a warning).
+MAX_LOADED = 1 << 24
 UDIM = "<UDIM>"
 
 
@@ -59,6 +61,12 @@ def udim_tiles(authored: str, layer) -> dict[int, str]:
         if resolved:
             out[tile] = resolved
     return out
+
+
+def resolve_in_layer(authored: str, layer) -> str:
+    """A path anchored at ``layer`` (as USD anchors asset paths) and resolved: "" if absent."""
+    path = layer.ComputeAbsolutePath(authored) if layer is not None else authored
+    return str(Ar.GetResolver().Resolve(path)) if path else ""
 
 
 def _wrap_metadata(spec) -> tuple[str, str] | None:

@@ -48,8 +48,9 @@ from ..texture import (
     TextureTable,
     build_table,
     default_binding_row,
+    mip_pyramid,
 )
-from .images import UDIM, linearize, read_image, udim_tiles
+from .images import MAX_LOADED, UDIM, linearize, read_image, resolve_in_layer, udim_tiles
 from .warnings import Warnings
 
 #: Texel albedo is clamped to this (textures often hold 1.0 white; rho >= 1 never converges).
@@ -88,10 +89,20 @@ class Material:
 
 
 def _vec(v, n, default) -> np.ndarray:
+    """``v`` as n floats: a scalar repeats, a short vector is completed from ``default``,
+    anything unreadable (a wrong type) gives ``default``."""
+    d = np.resize(np.array(default, float).ravel(), n)
     if v is None:
-        return np.array(default, float)
-    a = np.array(v, float).ravel()
-    return np.full(n, float(a[0])) if a.size == 1 else a[:n]
+        return d
+    try:
+        a = np.array(v, float).ravel()
+    except (TypeError, ValueError):
+        return d
+    if a.size == 1:
+        return np.full(n, float(a[0]))
+    out = d.copy()
+    out[:min(n, a.size)] = a[:n]
+    return out
 
 
 def _fmt(v) -> str:
@@ -331,6 +342,9 @@ class Shading:
         asset = _value(node, "file")
         authored = asset.path if isinstance(asset, Sdf.AssetPath) else str(asset or "")
         resolved = asset.resolvedPath if isinstance(asset, Sdf.AssetPath) else ""
+        if authored and not resolved and UDIM not in authored and fin:
+            # a file authored as a string (not an asset): anchor it at its layer ourselves
+            resolved = resolve_in_layer(authored, _authoring_layer(fin.GetAttr()))
         meta_wrap = None
         if not authored:
             warn.once("no-file", prim, f"{where} names no file; using the texture's fallback "
@@ -421,6 +435,11 @@ class Shading:
             self._image_at[key] = (-1, None)
             return self._image_at[key]
         pix, _ = linearize(img, colorspace)
+        if pix.shape[0] * pix.shape[1] > MAX_LOADED:
+            h0, w0 = pix.shape[:2]
+            pix = next(lv for lv in mip_pyramid(pix) if lv.shape[0] * lv.shape[1] <= MAX_LOADED)
+            warn.once("downsampled", prim, f"{where}: texture file {resolved} is {w0} x {h0}; "
+                      f"usdrad reads it box-filtered to {pix.shape[1]} x {pix.shape[0]}")
         bad = ~np.isfinite(pix)
         if np.any(bad):
             warn.once(f"nan-texels:{resolved}", prim, f"{where}: texture file {resolved} has "
