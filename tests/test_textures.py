@@ -396,7 +396,8 @@ def test_transform2d_token_varname_and_a_default_under_the_connection(tmp_path):
     assert np.all(scene.albedo[scene.prim == 0] < 0.99)
 
 
-def _mtlx_stage(tmp_path, surface="ND_standard_surface_surfaceshader", mtlx_ref=False):
+def _mtlx_stage(tmp_path, surface="ND_standard_surface_surfaceshader", mtlx_ref=False,
+                multiply=None):
     from pxr import Gf, Sdf, Usd, UsdShade
 
     path = _one_textured(tmp_path)
@@ -419,7 +420,14 @@ def _mtlx_stage(tmp_path, surface="ND_standard_surface_surfaceshader", mtlx_ref=
     img.CreateInput("texcoord", t.Float2).ConnectToSource(tc.CreateOutput("out", t.Float2))
     bc = sh.CreateInput("base_color", t.Color3f)
     bc.Set(Gf.Vec3f(1, 1, 1))
-    bc.ConnectToSource(img.CreateOutput("out", t.Color3f))
+    out = img.CreateOutput("out", t.Color3f)
+    if multiply is not None:
+        mul = UsdShade.Shader.Define(stage, "/World/Looks/mx/mul")
+        mul.CreateIdAttr("ND_multiply_color3")
+        mul.CreateInput("in1", t.Color3f).ConnectToSource(out)
+        mul.CreateInput("in2", t.Color3f).Set(Gf.Vec3f(*multiply))
+        out = mul.CreateOutput("out", t.Color3f)
+    bc.ConnectToSource(out)
     mat.CreateSurfaceOutput("mtlx").ConnectToSource(sh.CreateOutput("out", t.Token))
     floor = stage.GetPrimAtPath("/World/floor")
     UsdShade.MaterialBindingAPI(floor).Bind(mat)
@@ -431,13 +439,16 @@ def _mtlx_stage(tmp_path, surface="ND_standard_surface_surfaceshader", mtlx_ref=
     return path
 
 
-@pytest.mark.parametrize("surface", ["ND_standard_surface_surfaceshader",
-                                     "ND_open_pbr_surface_surfaceshader"])
-def test_materialx_image_drives_base_color_times_base(tmp_path, surface):
+@pytest.mark.parametrize("surface,multiply", [
+    ("ND_standard_surface_surfaceshader", None), ("ND_open_pbr_surface_surfaceshader", None),
+    ("ND_standard_surface_surfaceshader", (0.5, 1.0, 0.25))])
+def test_materialx_image_drives_base_color_times_base(tmp_path, surface, multiply):
+    """An image node (through a constant multiply) into base_color, times base: the albedo."""
     tex = _gradient_png(tmp_path / "grad.png")
-    scene = read_stage(_mtlx_stage(tmp_path, surface))
+    scene = read_stage(_mtlx_stage(tmp_path, surface, multiply=multiply))
     st = np.array([[0.2, 0.3], [0.9, 0.6]])
-    np.testing.assert_allclose(_lookup(scene, 0, 0, st), 0.8 * _bilinear_ref(
+    k = 0.8 * np.asarray(multiply if multiply else (1.0, 1.0, 1.0))
+    np.testing.assert_allclose(_lookup(scene, 0, 0, st), k * _bilinear_ref(
         tex, st[:, 0], st[:, 1]), atol=1e-6)
 
 

@@ -57,8 +57,9 @@ from .warnings import Warnings
 ALBEDO_CLAMP = 0.99
 FALLBACK_ALBEDO = 0.18
 IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
-_TEXTURE_IDS = ("UsdUVTexture",)
+_TEXTURE_IDS = ("UsdUVTexture", "ND_UsdUVTexture", "ND_UsdUVTexture_23")
 _MTLX_IMAGE = ("ND_image_", "ND_tiledimage_")
+_PREVIEW_IDS = ("UsdPreviewSurface", "ND_UsdPreviewSurface_surfaceshader")
 _MTLX_ADDRESS = {"constant": "black", "clamp": "clamp", "periodic": "repeat", "mirror": "mirror"}
 
 
@@ -187,7 +188,7 @@ class Shading:
             return None
         sid = shader.GetIdAttr().Get() or ""
         ctx = (mpath, prim, warn)
-        if sid == "UsdPreviewSurface":
+        if sid in _PREVIEW_IDS:
             albedo = self._channel(shader, "diffuseColor", (FALLBACK_ALBEDO,) * 3, "albedo", ctx)
             emission = self._channel(shader, "emissiveColor", (0.0, 0.0, 0.0), "emission", ctx)
             opacity = self._opacity(shader, ctx)
@@ -225,8 +226,21 @@ class Shading:
             return Channel(scale * gain * _vec(src[1], 3, fallback))
         _, node, output = src
         nid = node.GetIdAttr().Get() or ""
-        if nid in _TEXTURE_IDS or nid.startswith(_MTLX_IMAGE):
+        if nid in _TEXTURE_IDS or nid.startswith(_MTLX_IMAGE + ("ND_UsdUVTexture",)):
             return self._texture(node, output, kind, scale * gain * np.ones(3), ctx, name)
+        if nid.startswith("ND_multiply_"):
+            # a texture times a constant: the constant joins the gain
+            feeds = [(k, _source(node.GetInput(k))) for k in ("in1", "in2")
+                     if node.GetInput(k)]
+            live = [k for k, f in feeds if f is not None and f[0] == "output"]
+            if len(live) == 1:
+                other = "in2" if live[0] == "in1" else "in1"
+                c = _vec(_value(node, other), 3, (1.0, 1.0, 1.0))
+                ch = self._channel(node, live[0], fallback, kind, ctx, gain=1.0)
+                ch.constant = ch.constant * gain * c
+                if ch.binding >= 0:
+                    self.bind_f[ch.binding][BF_GAIN:BF_GAIN + 3] *= gain * c
+                return ch
         if nid.startswith("UsdPrimvarReader_float3") or nid.startswith("ND_geompropvalue_color3"):
             var = _value(node, "varname" if nid.startswith("Usd") else "geomprop", "")
             fb = _vec(_value(node, "fallback" if nid.startswith("Usd") else "default"), 3,
@@ -298,7 +312,7 @@ class Shading:
         """A binding for a texture node's output feeding ``kind``."""
         mpath, prim, warn = ctx
         nid = node.GetIdAttr().Get() or ""
-        usd = nid in _TEXTURE_IDS
+        usd = nid in _TEXTURE_IDS or nid.startswith("ND_UsdUVTexture")
         where = f"{input_name} of material {mpath} ({node.GetPath()})"
         bi, bf = default_binding_row()
         if usd:
@@ -396,7 +410,7 @@ class Shading:
             return None, val, IDENTITY
         _, node, _ = src
         nid = node.GetIdAttr().Get() or ""
-        if nid == "UsdTransform2d":
+        if nid == "UsdTransform2d" or nid.startswith("ND_UsdTransform2d"):
             name, val, inner = self._st(node.GetInput("in"), True, where, ctx)
             sx, sy = _vec(_value(node, "scale"), 2, (1.0, 1.0))
             tx, ty = _vec(_value(node, "translation"), 2, (0.0, 0.0))
@@ -404,10 +418,12 @@ class Shading:
             c, s = math.cos(r), math.sin(r)
             outer = (c * sx, -s * sy, tx, s * sx, c * sy, ty)
             return name, val, _compose(outer, inner)
-        if nid.startswith("UsdPrimvarReader_float2") or nid.startswith("ND_geompropvalue_vector2"):
-            var = str(_value(node, "varname" if nid.startswith("Usd") else "geomprop", "") or "")
+        if nid.startswith(("UsdPrimvarReader_float2", "ND_UsdPrimvarReader_vector2",
+                           "ND_geompropvalue_vector2")):
+            usd_reader = "UsdPrimvarReader" in nid
+            var = str(_value(node, "varname" if usd_reader else "geomprop", "") or "")
             fb = tuple(float(x) for x in _vec(_value(
-                node, "fallback" if nid.startswith("Usd") else "default"), 2, (0.0, 0.0)))
+                node, "fallback" if usd_reader else "default"), 2, (0.0, 0.0)))
             if not var:
                 warn.once("no-varname", prim, f"{where}: {node.GetPath()} names no primvar "
                           f"(varname); the texture is read at its fallback st {_fmt(fb)}")
