@@ -491,3 +491,26 @@ def test_st_of_a_wrong_type_warns_and_uses_the_fallback(tmp_path):
     assert any("primvar 'st' is int[], not a float2" in w and "/World/Looks/m0" in w
                for w in scene.warnings), scene.warnings
     assert np.all(scene.st[scene.prim == 0] == 0)
+
+
+def test_render_draws_textured_prims_at_texel_resolution(tmp_path):
+    """One element per patch, so element by element the floor is one colour; at texel
+    resolution (E + rho x irradiance) its red follows the texture's s gradient across the
+    picture, and the mean matches the element's B (the irradiance is the same light)."""
+    from usdrad import render
+
+    _gradient_png(tmp_path / "grad.png")
+    path = _one_textured(tmp_path, dict(wrapS="clamp", wrapT="clamp"))
+    out = str(tmp_path / "bake.usda")
+    usdrad.bake(path, out, level=0, samples=64, seed=0, progress=False)
+    pics = [render.render_files(path, [out], str(tmp_path / f"{k}.png"), exr=False, width=96,
+                                textures=k == "tex") for k in ("tex", "flat")]
+    assert "texel resolution" in render.textured_from_layer(
+        render.bakelayer.read_bake(out, path)).label
+    floor = [p.images[0].face == 0 for p in pics]      # the floor's one face, drawn first
+    assert all(m.sum() > 500 for m in floor)
+    red = [p.images[0].radiance[..., 0][m] for p, m in zip(pics, floor)]
+    blue = [p.images[0].radiance[..., 2][m] for p, m in zip(pics, floor)]
+    assert np.ptp(red[1] / blue[1]) < 1e-5               # flat: one value per element
+    assert np.ptp(red[0] / blue[0]) > 1.0                # textured: the gradient shows
+    assert abs(np.mean(blue[0]) / np.mean(blue[1]) - 1) < 0.05
