@@ -175,6 +175,9 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     if src.empty or e == 0:
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="nothing emits"))
+    if np.any(engine.emitters.textured_rows() >= 0):
+        return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
+                               dict(autoChoice="pathtrace", autoReason="textured emission"))
     if per_el.sum() < MIN_AUTO_PATHS and target_error is None:
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="small bake"))

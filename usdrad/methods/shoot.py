@@ -126,9 +126,12 @@ class Shooter:
         else:
             self.dep.moments = np.zeros((batches, vt.n + 1, 3))
         tr = engine.tracer
+        if engine.surface is not None and np.any(engine.emitters.textured_rows() >= 0):
+            raise UsdradError("--method shoot does not emit from textured emission yet; use "
+                              "--method pathtrace", file=self.scene.source)
         self.tri = (np.ascontiguousarray(tr.normal),
                     np.ascontiguousarray(self.scene.albedo[tr.patch]),
-                    np.ascontiguousarray(tr.patch))
+                    np.ascontiguousarray(tr.patch), engine.tables["surf"])
 
     @property
     def particles(self) -> int:
@@ -160,11 +163,12 @@ class Shooter:
             pk = eng.packets
             scratch = pk.buffers()
             prim, tfar = np.empty(w, np.int32), np.empty(w, np.float32)
+            hu, hv = np.empty(w, np.float32), np.empty(w, np.float32)
             m, j = 0, first
             while True:
                 h, rays, m, j = fused.particles_loop(
                     pk.intersect16, pk.scene, scratch, m, j, last, key, sobol, MAX_BOUNCES,
-                    tracer.offset, state, emit_args, org32, dir32, far32, prim, tfar,
+                    tracer.offset, state, emit_args, org32, dir32, far32, prim, tfar, hu, hv,
                     (*self.tri, *self.leaf.tables), (hit_row, hit_st, hit_w), h)
                 tracer.count(rays)
                 if m == 0 and j >= last:
@@ -174,11 +178,12 @@ class Shooter:
         m, j = particles.emit(first, last, 0, key, sobol, *state, *emit_args)
         while m > 0:
             particles.to_float32(m, org, dirs, org32, dir32, far32)
-            prim, tfar = tracer.intersect32(org32[:m], dir32[:m], far32[:m])
+            prim, tfar, hu, hv = tracer.intersect_uv(org32[:m], dir32[:m], far32[:m])
+            prim = prim.astype(np.int32)
             if h + m > cap:
                 cap = 2 * (h + m)
                 hit_row, hit_st, hit_w = _grown(hit_row, hit_st, hit_w, h, cap)
-            m, h = particles.collide(m, prim, tfar, MAX_BOUNCES, tracer.offset, *state,
+            m, h = particles.collide(m, prim, tfar, hu, hv, MAX_BOUNCES, tracer.offset, *state,
                                      *self.tri, *self.leaf.tables, hit_row, hit_st, hit_w, h)
             if j < last:
                 m, j = particles.emit(j, last, m, key, sobol, *state, *emit_args)

@@ -20,31 +20,34 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 @njit(**_JIT)
 def paths_loop(i16, o16, scene, pk, n, limit, rr_depth, points, vertex, lights, rays, occ,
-               prim, tfar, shade):
+               prim, tfar, hu, hv, shade, shade_tail):
     """The path tracer's vertex loop for points ``0..n-1``.
 
     ``points`` are :func:`~usdrad.trace.kernels.admit`'s arguments after ``(first, m)``;
     ``vertex`` = ``(depth, keys, strat, live, pos, nrm)`` and ``lights`` the rest of
     :func:`~usdrad.trace.kernels.begin_vertex`'s; ``rays`` = ``(s_row, s_org, s_dir, s_dist,
     s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr)`` (the buffers among ``lights``' tail);
-    ``occ``, ``prim`` (W,) int32 and ``tfar`` (W,) float32 Embree's answers; ``shade`` the
-    tail of :func:`~usdrad.trace.kernels.end_vertex`'s arguments. ``pk`` = packet scratch
-    (:meth:`~usdrad.trace.packets.PacketScene.buffers`). Returns the rays traced.
+    ``occ``, ``prim`` (W,) int32, ``tfar``, ``hu``, ``hv`` (W,) float32 Embree's answers
+    (the hits' barycentrics for textures); :func:`~usdrad.trace.kernels.end_vertex` takes
+    ``shade`` after the path state and ``shade_tail`` after the barycentrics. ``pk`` =
+    packet scratch (:meth:`~usdrad.trace.packets.PacketScene.buffers`). Returns the rays
+    traced.
     """
     hf, hi, rf, ri, valid = pk
     depth, keys, strat, live, pos, nrm = vertex
     s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr = rays
-    out, thr, rr_scale = points[8], points[13], points[12]
+    out, rr_scale, thr = points[-8], points[-4], points[-3]
     count = 0
     m, first = kernels.admit(0, 0, *points)
     while m > 0:
         k = kernels.begin_vertex(m, depth, keys, strat, live, pos, nrm, *lights)
         packets.occluded(o16, scene, k, s_org, s_dir, s_dist, occ, rf, ri, valid)
-        packets.intersect(i16, scene, m, b_org, b_dir32, b_far, prim, tfar, hf, hi, valid)
+        packets.intersect(i16, scene, m, b_org, b_dir32, b_far, prim, tfar, hu, hv, hf, hi,
+                          valid)
         count += k + m
         m = kernels.end_vertex(m, k, rr_depth, limit, occ, s_row, s_w, prim, tfar, b_dir,
                                cos_b, u_rr, live, depth, thr, rr_scale, keys, pos, nrm, out,
-                               *shade)
+                               *shade, hu, hv, *shade_tail)
         if first < n:
             m, first = kernels.admit(first, m, *points)
     return count
@@ -52,7 +55,7 @@ def paths_loop(i16, o16, scene, pk, n, limit, rr_depth, points, vertex, lights, 
 
 @njit(**_JIT)
 def particles_loop(i16, scene, pk, m, j, last, key, sobol, limit, offset, state, emit_args,
-                   org32, dir32, far32, prim, tfar, collide_args, hits, h):
+                   org32, dir32, far32, prim, tfar, hu, hv, collide_args, hits, h):
     """One job's particles ``j..last-1`` (``m`` slots already in flight): emit into free
     slots, trace the slots' rays in packets, :func:`~usdrad.trace.particles.collide`, until
     all have ended.
@@ -77,10 +80,10 @@ def particles_loop(i16, scene, pk, m, j, last, key, sobol, limit, offset, state,
         if h + m > cap:
             return h, count, m, j
         particles.to_float32(m, org, dirs, org32, dir32, far32)
-        packets.intersect(i16, scene, m, org32, dir32, far32, prim, tfar, hf, hi, valid)
+        packets.intersect(i16, scene, m, org32, dir32, far32, prim, tfar, hu, hv, hf, hi, valid)
         count += m
-        m, h = particles.collide(m, prim, tfar, limit, offset, depth, keys, org, dirs, weight,
-                                 index, *collide_args, hit_row, hit_st, hit_w, h)
+        m, h = particles.collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs,
+                                 weight, index, *collide_args, hit_row, hit_st, hit_w, h)
         if j < last:
             m, j = particles.emit(j, last, m, key, sobol, depth, keys, org, dirs, weight,
                                   index, *emit_args)

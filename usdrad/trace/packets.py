@@ -36,7 +36,7 @@ W = 16
 RAY_WORDS, RAYHIT_WORDS = 12 * W, 21 * W
 #: Word offsets of the fields used, in units of W (SoA: lane j of field f at f * W + j).
 F_ORG, F_TNEAR, F_DIR, F_TIME, F_TFAR, F_MASK, F_ID, F_FLAGS = 0, 3, 4, 7, 8, 9, 10, 11
-F_PRIM, F_GEOM, F_INST = 17, 18, 19
+F_U, F_V, F_PRIM, F_GEOM, F_INST = 15, 16, 17, 18, 19
 INVALID = np.uint32(0xFFFFFFFF)
 
 RTC_GEOMETRY_TYPE_TRIANGLE = 0
@@ -152,10 +152,10 @@ class PacketScene:
 # ----------------------------------------------------------------------- compiled queries
 
 @njit(**_JIT)
-def intersect(fn, scene, n, org, dirs, far, prim, tfar, hf, hi, valid):
+def intersect(fn, scene, n, org, dirs, far, prim, tfar, u, v, hf, hi, valid):
     """Closest hits of rays ``0..n-1`` (float32 ``org``/``dirs`` (n, 3), ``far`` (n,)) in
-    packets of 16: ``prim`` (n,) int32 (-1: miss) and ``tfar`` (n,) float32, as embreex's
-    ``run(output=1)`` gives them (``far`` where nothing was hit)."""
+    packets of 16: ``prim`` (n,) int32 (-1: miss), ``tfar``, ``u``, ``v`` (n,) float32, as
+    embreex's ``run(output=1)`` gives them (``far`` where nothing was hit)."""
     for base in range(0, n, W):
         cnt = min(W, n - base)
         for j in range(W):
@@ -185,6 +185,8 @@ def intersect(fn, scene, n, org, dirs, far, prim, tfar, hf, hi, valid):
             g = hi[F_GEOM * W + j]
             prim[i] = -1 if g == INVALID else np.int32(hi[F_PRIM * W + j])
             tfar[i] = hf[F_TFAR * W + j]
+            u[i] = hf[F_U * W + j]
+            v[i] = hf[F_V * W + j]
 
 
 @njit(**_JIT)
@@ -286,11 +288,15 @@ def _compare_check(ps: PacketScene, tracer, rng: np.random.Generator) -> str | N
     d32 = np.ascontiguousarray(d, np.float32)
     far = np.full(n, 1e30, np.float32)
     counted = tracer.rays   # the check's rays are not the bake's
-    ref_prim, ref_t = tracer.intersect32(o32, d32, far.copy())
+    ref_prim, ref_t, ref_u, ref_v = tracer.intersect_uv(o32, d32, far.copy())
     hf, hi, rf, ri, valid = ps.buffers()
     prim, tf = np.empty(n, np.int32), np.empty(n, np.float32)
-    intersect(ps.intersect16, ps.scene, n, o32, d32, far, prim, tf, hf, hi, valid)
-    if not (np.array_equal(prim, ref_prim) and np.array_equal(tf, ref_t)):
+    u, v = np.empty(n, np.float32), np.empty(n, np.float32)
+    intersect(ps.intersect16, ps.scene, n, o32, d32, far, prim, tf, u, v, hf, hi, valid)
+    hit = ref_prim >= 0
+    same = (np.array_equal(prim, ref_prim) and np.array_equal(tf, ref_t)
+            and np.array_equal(u[hit], ref_u[hit]) and np.array_equal(v[hit], ref_v[hit]))
+    if not same:
         bad = int(np.sum((prim != ref_prim) | (tf != ref_t)))
         return f"{bad} of {n} closest hits differ from embreex's"
     dist = (np.where(ref_prim >= 0, ref_t, 1.0) * rng.uniform(0.5, 1.5, n)).astype(np.float32)

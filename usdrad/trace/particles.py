@@ -36,6 +36,7 @@ from ..sampling import (
 )
 from ..scene import QUAD, Scene
 from .lights import Emitters
+from .surface import MAX_LAYERS, TEX_ALBEDO, hit_value_1, passes_1
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 PI = math.pi
@@ -437,35 +438,55 @@ def locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level,
 
 
 @njit(**_JIT)
-def collide(m, prim, tfar, limit, offset, depth, keys, org, dirs, weight, index,
-            tri_normal, tri_albedo, tri_patch, kind, corners, inverse, codes, order, start,
-            lo_level, hi_level, grid_off, grid_rows, uvi, res, hit_row, hit_st, hit_w, h):
+def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight, index,
+            tri_normal, tri_albedo, tri_patch, surf, kind, corners, inverse, codes, order,
+            start, lo_level, hi_level, grid_off, grid_rows, uvi, res, hit_row, hit_st, hit_w,
+            h):
     """Score one step's hits and move the surviving particles on (compacted in place).
 
-    ``prim`` (m,) int32 and ``tfar`` (m,) float32 are Embree's answers for the slots'
-    rays. A front-face hit on a triangle of patch p appends ``(row, (s, t), rho w)`` at
-    ``h`` of the hit buffers ``hit_row`` (H,) int64, ``hit_st`` (H, 2), ``hit_w`` (H, 3)
-    (capacity at least ``h + m``). Survival ``q = max(rho)``, weight ``w rho / q``, a cosine
-    direction about the triangle's normal; a particle ends after ``limit`` hits.
+    ``prim`` (m,) int32, ``tfar``, ``hu``, ``hv`` (m,) float32 are Embree's answers for the
+    slots' rays (the barycentrics read textured albedo through ``surf``,
+    :meth:`usdrad.trace.surface.Surface.tables`). A hit on a cut-out (opacity below its
+    threshold) passes: the particle goes on from just past it, unchanged (at most
+    ``MAX_LAYERS`` times in a row, then the layer counts as opaque, as for rays). A
+    front-face hit on patch p appends ``(row, (s, t), rho w)`` at ``h`` of the hit buffers
+    ``hit_row`` (H,) int64, ``hit_st`` (H, 2), ``hit_w`` (H, 3) (capacity at least
+    ``h + m``). Survival ``q = max(rho)``, weight ``w rho / q``, a cosine direction about the
+    triangle's normal; a particle ends after ``limit`` hits. ``index`` carries the cut-out
+    layers passed since the last collision in its high bits.
 
     Returns ``(alive, h)``.
     """
+    tri_tex = surf[5]
     w = 0
     for i in range(m):
         tri = prim[i]
         if tri < 0:
             continue
         d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        t = np.float64(tfar[i])
+        y0, y1, y2 = org[i, 0] + d0 * t, org[i, 1] + d1 * t, org[i, 2] + d2 * t
+        layers = index[i] >> 40
+        if layers < MAX_LAYERS and passes_1(surf, tri, np.float64(hu[i]), np.float64(hv[i])):
+            depth[w] = depth[i]
+            keys[w] = keys[i]
+            index[w] = (index[i] & ((1 << 40) - 1)) | ((layers + 1) << 40)
+            weight[w, 0], weight[w, 1], weight[w, 2] = weight[i, 0], weight[i, 1], weight[i, 2]
+            org[w, 0], org[w, 1], org[w, 2] = y0 + offset * d0, y1 + offset * d1, y2 + offset * d2
+            dirs[w, 0], dirs[w, 1], dirs[w, 2] = d0, d1, d2
+            w += 1
+            continue
         g0, g1, g2 = tri_normal[tri, 0], tri_normal[tri, 1], tri_normal[tri, 2]
         if not -(g0 * d0 + g1 * d1 + g2 * d2) > 0:
             continue
-        t = np.float64(tfar[i])
-        y0, y1, y2 = org[i, 0] + d0 * t, org[i, 1] + d1 * t, org[i, 2] + d2 * t
-        r0, r1, r2 = tri_albedo[tri, 0], tri_albedo[tri, 1], tri_albedo[tri, 2]
+        if tri_tex[tri] & TEX_ALBEDO:
+            r0, r1, r2 = hit_value_1(surf, 0, tri, np.float64(hu[i]), np.float64(hv[i]))
+        else:
+            r0, r1, r2 = tri_albedo[tri, 0], tri_albedo[tri, 1], tri_albedo[tri, 2]
         a0, a1, a2 = weight[i, 0] * r0, weight[i, 1] * r1, weight[i, 2] * r2
         p = tri_patch[tri]
         row, s, tt = _locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start,
-                            lo_level, hi_level, grid_off, grid_rows, uvi, res)
+                             lo_level, hi_level, grid_off, grid_rows, uvi, res)
         if row >= 0:
             hit_row[h] = row
             hit_st[h, 0], hit_st[h, 1] = s, tt
@@ -481,7 +502,7 @@ def collide(m, prim, tfar, limit, offset, depth, keys, org, dirs, weight, index,
         n0, n1, n2 = _cosine_dir(g0, g1, g2, u_b1, u_b2)
         depth[w] = d_i
         keys[w] = keys[i]
-        index[w] = index[i]
+        index[w] = index[i] & ((1 << 40) - 1)
         weight[w, 0], weight[w, 1], weight[w, 2] = a0 / q, a1 / q, a2 / q
         org[w, 0], org[w, 1], org[w, 2] = y0 + offset * g0, y1 + offset * g1, y2 + offset * g2
         dirs[w, 0], dirs[w, 1], dirs[w, 2] = n0, n1, n2
