@@ -313,3 +313,64 @@ def test_nodal_shooting_is_never_negative_at_a_shadow_edge():
     b = usdrad.bake(f"{STAGES}/shadow_edge.usda", write=False, method="shoot",
                     basis="bilinear", level=3, samples=256, seed=16, progress=False)
     assert np.any(b.field.values < 0)   # the L2 projection overshoots where nodal does not
+
+
+# ------------------------------------------------------------------ textures
+
+def test_textured_albedo_is_read_at_every_hit(tmp_path):
+    """A floor whose albedo is a texture under an emissive quad: shooting deposits rho(y) w
+    with rho read at each hit, as path tracing reads it at each sample."""
+    from test_textures import FLOOR_ST, LAMP, _gradient_png
+
+    _gradient_png(tmp_path / "grad.png")
+    meshes = [dict(name="floor", faces=[square(0, 0, 0, 1.0)], albedo=(0.5, 0.5, 0.5),
+                   st=FLOOR_ST, textures={"diffuseColor": dict(
+                       file="grad.png", wrapS="clamp", wrapT="clamp", sourceColorSpace="sRGB")}),
+              dict(name="lamp", faces=[LAMP], albedo=(0, 0, 0), emission=(2.0, 2.0, 2.0))]
+    path = write_stage(tmp_path / "floor.usda", meshes)
+    kw = dict(write=False, level=2, progress=False)
+    s = usdrad.bake(path, method="shoot", samples=4096, seed=1, **kw)
+    p = usdrad.bake(path, method="pathtrace", samples=512, seed=2, **kw)
+    rows = _floor_rows(s)
+    for ch in range(3):
+        assert_agrees(s.field.values[rows, ch], s.field.stderr[rows, ch],
+                      p.field.values[rows, ch], p.field.stderr[rows, ch])
+    b = s.field.values[rows]
+    assert np.ptp(b[:, 0] / b[:, 2]) > 0.5   # the texture shows
+
+
+def test_particles_pass_cut_outs(tmp_path):
+    """A checkerboard cut-out card under a narrow sun: floor elements under opaque cells get
+    nothing (but the odd particle of the sun's 0.01 degree penumbra, 20 um wide, next to
+    their edge), the others rho E within the errors."""
+    from pxr import UsdGeom, UsdLux
+    from test_textures import FLOOR_ST, _checker_alpha
+
+    a = _checker_alpha(tmp_path / "mask.png")
+
+    def sun(stage):
+        light = UsdLux.DistantLight.Define(stage, "/World/sun")
+        light.CreateAngleAttr(0.01)
+        light.CreateIntensityAttr(3.0)
+        UsdGeom.Xformable(light).AddRotateXOp().Set(-90.0)
+
+    card = [(-0.5, 0.2, 0.5), (0.5, 0.2, 0.5), (0.5, 0.2, -0.5), (-0.5, 0.2, -0.5)]
+    meshes = [dict(name="floor", faces=[square(0, 0, 0, 1.0)], albedo=(0.5, 0.5, 0.5)),
+              dict(name="card", faces=[card], albedo=(0, 0, 0), st=FLOOR_ST,
+                   opacityThreshold=0.5,
+                   textures={"opacity": dict(file="mask.png", output="a", wrapS="clamp",
+                                             wrapT="clamp", sourceColorSpace="raw")})]
+    path = write_stage(tmp_path / "card.usda", meshes, [sun])
+    res = usdrad.bake(path, write=False, method="shoot", level=2, samples=4096, seed=4,
+                      progress=False)
+    scene, el, f = res.scene, res.elements, res.field
+    rows = np.flatnonzero(scene.prim[el.patch] == 0)
+    c = mesh.evaluate(scene, el.take(rows), np.full((rows.size, 1, 2), 0.5)).x[:, 0]
+    opaque = a[np.clip(((c[:, 2] + 0.5) * 4).astype(int), 0, 3),
+               np.clip(((c[:, 0] + 0.5) * 4).astype(int), 0, 3)] > 0.5
+    light = scene.lights[0]
+    e = light.radiance[0] * np.pi * (1 - light.cos_half**2)
+    assert opaque.sum() == 8
+    assert np.all(f.values[rows][opaque] < 1e-6 * 0.5 * e)
+    assert_agrees(f.values[rows][~opaque, 0], f.stderr[rows][~opaque, 0],
+                  np.full((~opaque).sum(), 0.5 * e))
