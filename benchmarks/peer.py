@@ -1,35 +1,31 @@
-"""usdrad against a general-purpose path tracer (Mitsuba 3) on the same per-element quantity.
+"""What a user sees: ``usdrad bake`` against Mitsuba 3 on the same cells, scored alike.
 
-    python benchmarks/peer.py [--level 2] [--samples 16 64 ... 32768] [--ref-samples 262144]
-        [--threads 2] [--variant llvm_ad_rgb] [--repeats 5]
+    python benchmarks/peer.py [--level 4] [--samples 64 256] [--mitsuba-samples 256 1024]
+        [--threads 2] [--repeats 3] [--ref-cache /tmp/peer_ref.npz] [--ref-samples 32768]
 
-Both see identical patches: the Mitsuba scene is built from usdrad's own reading of the stage
-(``read_stage`` -> the tracer's triangles, wound so the geometric normal is usdrad's front
-normal), diffuse BSDFs with the same albedos, emissive patches as area emitters of radiance
-``emission / pi``. The quantity is each element's mean radiosity B: usdrad estimates it with
-``sampled_field`` (constant basis); Mitsuba with its ``path`` integrator (``max_depth=-1``)
-from rays that start at ``x + eps * n`` on stratified points x of the element and point along
-``-n``, so each sample is the outgoing radiance L_o(x) and ``pi * L_o`` estimates B.
+The job (the issue's): radiosity averaged over each 16 x 16 cell (``--level 4``) of the
+Cornell box's floor, back, left and right walls, 1024 cells. usdrad bakes exactly those
+cells: a wrapper stage sublayers the box and marks every other prim ``usdrad:bake = false``
+(they still occlude and reflect), and the time is the wall time of ``usdrad.bake`` (reading,
+BVH, meshing, estimation, writing and validating the layer; warm: kernels compiled by a
+first bake), with its default method. Mitsuba (``llvm_ad_rgb``, ``path`` integrator,
+``max_depth = -1``) renders the same quantity: rays from ``x + eps n`` along ``-n`` at
+stratified points of every cell, ``pi L_o`` per sample (its warm time: point generation,
+``integrator.sample``, ``dr.eval`` and the reduction, compilation left out). Both are scored
+the same way: the per-channel RMS relative error of the cell means against a reference that
+neither run shares (usdrad path tracing, ``--ref-samples`` per cell, its own seed; cached in
+``--ref-cache``), cells darker than 1 % of the mean left out (under the blocks), and the time
+to 1 % is ``t (rms / 1 %)^2`` at each sample count (errors fall as 1/sqrt(work) there),
+medians over interleaved repeats. The load average is printed with every table.
 
-The reference is usdrad at ``--ref-samples`` per element (its own seed, independent of every
-timed run), checked against Mitsuba at ``--check-samples`` on ``--check-elements`` elements
-(z-scores of the luminance difference). Errors are the RMS over elements of the relative
-luminance error of element means (elements darker than 1 % of the mean are left out), pooled
-over repeats; ``rms`` subtracts the reference's own variance (its standard errors are known).
-Times are warm (scene built, kernels compiled, medians over repeats): usdrad's estimation on
-a prepared Engine, Mitsuba's point generation + ray set-up + ``integrator.sample`` +
-``dr.eval`` + reduction, less the JIT compilation DrJit reports in its kernel history. The
-time to 1 % is read off the log(time)-log(rms) line between the two measured points around
-it (extrapolated from the last three when none bracket it). Cold times (fresh process,
-imports, scene set-up and compilation included) are measured with ``--cold``.
+A Blender Cycles bake of the same cells is not run here (``bpy`` is not installed by this
+script); the issue's figures for it are quoted in ``docs/performance.md``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,32 +35,65 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 STAGE = os.path.join(os.path.dirname(HERE), "stages", "cornell_box.usda")
 LLVM = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
-LUMA = np.array([0.2126, 0.7152, 0.0722])
+CELLS = ("floor", "back_wall", "left_wall", "right_wall")
 REF_SEED = 90001
 DARK = 0.01
 
 
+def load() -> str:
+    return f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores"
+
+
 # ----------------------------------------------------------------------------- usdrad side
 
-def usdrad_setup(stage: str, level: int, threads: int):
-    from usdrad import mesh
-    from usdrad.trace import Engine
+def wrapper_stage(stage: str, cells, tmp: str) -> str:
+    """A stage over ``stage`` that bakes only the meshes named in ``cells`` (the others get
+    ``usdrad:bake = false``: they occlude and reflect, nothing is written for them)."""
+    from pxr import Sdf, Usd
+
     from usdrad.usd.read import read_stage
 
     scene = read_stage(stage)
-    if scene.lights:
-        raise SystemExit("peer.py compares emissive geometry only; this stage has UsdLux lights")
-    engine = Engine.build(scene, threads)
-    return scene, engine, mesh.uniform(scene, level)
+    out = os.path.join(tmp, "cells.usda")
+    st = Usd.Stage.CreateNew(out)
+    st.GetRootLayer().subLayerPaths.append(os.path.abspath(stage))
+    src = Sdf.Layer.FindOrOpen(stage)
+    for key in ("defaultPrim", "metersPerUnit", "upAxis"):   # not inherited via sublayers
+        if src.pseudoRoot.HasInfo(key):
+            st.GetRootLayer().pseudoRoot.SetInfo(key, src.pseudoRoot.GetInfo(key))
+    for p in scene.prims:
+        if p.path.rsplit("/", 1)[-1] not in cells:
+            prim = st.OverridePrim(p.path)
+            prim.AddAppliedSchema("RadiosityAPI")
+            prim.CreateAttribute("usdrad:bake", Sdf.ValueTypeNames.Bool).Set(False)
+    st.GetRootLayer().Save()
+    return out
 
 
-def usdrad_run(engine, el, n: int, seed: int):
-    """Element means (E, 3) and their standard errors, and the seconds taken."""
-    from usdrad.methods.pathtrace import sampled_field
+def usdrad_bake(stage: str, level: int, n: int, seed: int, threads: int, tmp: str,
+                method: str | None = None):
+    """Cell means (E, 3) of a real bake, its wall seconds and its provenance."""
+    import usdrad
 
-    t0 = time.perf_counter()
-    f = sampled_field(engine, el, None, "constant", n, seed)
-    return f.values, f.stderr, time.perf_counter() - t0
+    kw = dict(level=level, samples=n, seed=seed, threads=threads, progress=False)
+    if method:
+        kw["method"] = method
+    r = usdrad.bake(stage, os.path.join(tmp, "cells.radiosity.usda"), **kw)
+    return r.field.values, r.field.stderr, r.seconds, r
+
+
+def reference(stage: str, level: int, n: int, threads: int, cache: str | None):
+    """Path-traced cell means at ``n`` samples per cell (cached)."""
+    if cache and os.path.exists(cache):
+        d = np.load(cache)
+        if int(d["n"]) == n and int(d["level"]) == level:
+            return d["values"], d["stderr"]
+    with tempfile.TemporaryDirectory() as tmp:
+        v, e, t, _ = usdrad_bake(stage, level, n, REF_SEED, threads, tmp, method="pathtrace")
+    print(f"reference: {n} path samples per cell, {t:.0f} s ({load()})")
+    if cache:
+        np.savez(cache, values=v, stderr=e, n=n, level=level)
+    return v, e
 
 
 # ---------------------------------------------------------------------------- Mitsuba side
@@ -173,175 +202,90 @@ def mitsuba_run(mi, dr, ms, scene, el, eps: float, n: int, seed: int, max_paths:
 
 # ------------------------------------------------------------------------------- analysis
 
-def rel_errors(values, ref, ref_err):
-    """RMS relative luminance error (raw, reference-variance corrected) over lit elements."""
-    lum, r, re = values @ LUMA, ref @ LUMA, ref_err @ LUMA
-    lit = r > DARK * r.mean()
-    e2 = np.mean(((lum[lit] - r[lit]) / r[lit]) ** 2)
-    n2 = np.mean((re[lit] / r[lit]) ** 2)
-    return e2, n2, int(np.sum(~lit))
-
-
-def time_to(target: float, times, errs) -> tuple[float, float, str]:
-    """Time at ``target`` RMS on the log-log line: between the two measured points that
-    bracket it, else extrapolated from the line through the last three. Returns the time,
-    the slope of log error against log time there, and how it was found."""
-    lt, le = np.log(np.asarray(times)), np.log(np.asarray(errs))
-    k = np.flatnonzero((le[:-1] >= np.log(target)) & (le[1:] <= np.log(target)))
-    if k.size:
-        i = int(k[0])
-        b = (le[i + 1] - le[i]) / (lt[i + 1] - lt[i])
-        how = "interpolated"
-        a = le[i] - b * lt[i]
-    else:
-        b, a = np.polyfit(lt[-3:], le[-3:], 1)
-        how = "extrapolated"
-    return float(np.exp((np.log(target) - a) / b)), float(b), how
-
-
-def cold(args) -> int:
-    """One fresh-process run; prints a JSON line of its parts."""
-    t0 = time.perf_counter()
-    out = {}
-    scene, engine, el = usdrad_setup(args.stage, args.level, args.threads)
-    out["usdrad_import_setup"] = time.perf_counter() - t0
-    if args.cold == "usdrad":
-        out["run"] = usdrad_run(engine, el, args.samples[0], 5)[2]
-    else:
-        t1 = time.perf_counter()
-        mi, dr = mitsuba_import(args.variant, args.threads)
-        with tempfile.TemporaryDirectory() as tmp:
-            ms = mitsuba_scene(mi, scene, engine.tracer, tmp)
-        out["mitsuba_import_scene"] = time.perf_counter() - t1
-        parts = {}
-        t = mitsuba_run(mi, dr, ms, scene, el, engine.tracer.offset, args.samples[0], 5,
-                        parts=parts)[2]
-        out["run"], out["compile"] = t + parts["compile"], parts["compile"]
-    out["total_in_process"] = time.perf_counter() - t0
-    print(json.dumps(out))
-    return 0
+def rms_error(values, ref):
+    """Per-channel RMS relative error over lit cells (ref luminance above DARK x mean)."""
+    lum = ref @ np.array([0.2126, 0.7152, 0.0722])
+    lit = lum > DARK * lum.mean()
+    return float(np.sqrt(np.mean(((values[lit] - ref[lit]) / ref[lit]) ** 2))), int((~lit).sum())
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--stage", default=STAGE)
-    ap.add_argument("--level", type=int, default=2)
-    ap.add_argument("--samples", type=int, nargs="+",
-                    default=[16, 64, 256, 1024, 4096, 16384, 32768])
-    ap.add_argument("--ref-samples", type=int, default=1 << 18)
-    ap.add_argument("--check-elements", type=int, default=24)
-    ap.add_argument("--check-samples", type=int, default=1 << 16)
+    ap.add_argument("--level", type=int, default=4)
+    ap.add_argument("--samples", type=int, nargs="+", default=[64, 256],
+                    help="usdrad --samples per cell")
+    ap.add_argument("--mitsuba-samples", type=int, nargs="+", default=[256, 1024])
+    ap.add_argument("--ref-samples", type=int, default=1 << 15)
+    ap.add_argument("--ref-cache", default=None)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--variant", default="llvm_ad_rgb")
-    ap.add_argument("--repeats", type=int, default=5, help="(halved above 8192 samples)")
-    ap.add_argument("--target", type=float, default=0.01)
-    ap.add_argument("--cold", choices=["usdrad", "mitsuba"], help=argparse.SUPPRESS)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--methods", nargs="+", default=["auto", "pathtrace"],
+                    help="usdrad methods to time (auto is the default)")
     args = ap.parse_args(argv)
-    if args.cold:
-        return cold(args)
+    from usdrad import mesh
+    from usdrad.trace import Engine
+    from usdrad.usd.read import read_stage
 
-    scene, engine, el = usdrad_setup(args.stage, args.level, args.threads)
+    tmp = tempfile.mkdtemp()
+    stage = wrapper_stage(args.stage, CELLS, tmp)
+    print(f"# usdrad against Mitsuba on the {', '.join(CELLS)} cells at level {args.level}\n")
+    print(load() + "\n")
+    ref, ref_err = reference(stage, args.level, args.ref_samples, args.threads, args.ref_cache)
+    scene = read_stage(stage)
+    engine = Engine.build(scene, 1)
+    baked = np.flatnonzero([p.bake for p in scene.prims])
+    el = mesh.uniform(scene, args.level, np.flatnonzero(np.isin(scene.prim, baked)))
+    assert len(el) == ref.shape[0]
     try:
         mi, dr = mitsuba_import(args.variant, args.threads)
     except Exception as exc:  # noqa: BLE001 - fall back to the scalar variant and say so
         print(f"{args.variant} failed ({exc}); falling back to scalar_rgb")
         args.variant = "scalar_rgb"
         mi, dr = mitsuba_import(args.variant, args.threads)
-    tmp = tempfile.mkdtemp()
     ms = mitsuba_scene(mi, scene, engine.tracer, tmp)
     eps = engine.tracer.offset
-    print(f"# usdrad vs Mitsuba {mi.__version__} ({args.variant}), {os.path.basename(args.stage)}, "
-          f"level {args.level}: {len(el)} elements, {args.threads} threads each\n")
-    print(f"load average at start {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores\n")
-
-    t0 = time.perf_counter()
-    ref, ref_err, _ = usdrad_run(engine, el, args.ref_samples, REF_SEED)
-    t_ref = time.perf_counter() - t0
-    lum_r, lum_re = ref @ LUMA, ref_err @ LUMA
-    lit = lum_r > DARK * lum_r.mean()
-    print(f"reference: usdrad, {args.ref_samples} samples per element, {t_ref:.1f} s; median "
-          f"relative stderr {100 * np.median(lum_re[lit] / lum_r[lit]):.2f} %, "
-          f"{int(np.sum(~lit))} dark elements left out\n")
-
-    # Check the reference against Mitsuba on a subset.
-    sub_idx = np.unique(np.linspace(0, len(el) - 1, args.check_elements).astype(int))
-    sub = el.take(sub_idx)
-    mitsuba_run(mi, dr, ms, scene, sub, eps, 4, 1)   # compile
-    m, me, t_chk = mitsuba_run(mi, dr, ms, scene, sub, eps, args.check_samples, 77)
-    dz = (m @ LUMA - lum_r[sub_idx]) / np.sqrt((me @ LUMA) ** 2 + lum_re[sub_idx] ** 2)
-    rel = (m @ LUMA) / lum_r[sub_idx] - 1
-    ok = lit[sub_idx]
-    print(f"check: Mitsuba at {args.check_samples} samples on {len(sub_idx)} elements "
-          f"({t_chk:.1f} s): luminance z-scores mean {dz[ok].mean():+.2f}, rms "
-          f"{np.sqrt(np.mean(dz[ok] ** 2)):.2f}, max |z| {np.abs(dz[ok]).max():.2f}; mean "
-          f"relative difference {100 * rel[ok].mean():+.2f} % "
-          f"(+- {100 * rel[ok].std() / np.sqrt(ok.sum()):.2f} %)\n")
-
-    rows = {"usdrad": [], "mitsuba": []}
-    for n in args.samples:
-        usdrad_run(engine, el.take(np.arange(min(len(el), 8))), n, 1)
-        mitsuba_run(mi, dr, ms, scene, el, eps, n, 1)   # compile this wavefront size
-        for name in rows:
-            ts, e2s, inner = [], [], []
-            for rep in range(args.repeats if n < 8192 else max(1, args.repeats // 2)):
-                seed = 1000 * n + rep + 2
-                if name == "usdrad":
-                    v, _, t = usdrad_run(engine, el, n, seed)
-                    inner.append(t)
-                else:
-                    parts = {}
-                    v, _, t = mitsuba_run(mi, dr, ms, scene, el, eps, n, seed, parts=parts)
-                    inner.append(parts["mitsuba"])
-                e2, n2, _ = rel_errors(v, ref, ref_err)
-                ts.append(t)
-                e2s.append(e2)
-            e2 = float(np.mean(e2s))
-            rows[name].append((n, float(np.median(ts)), np.sqrt(e2), np.sqrt(max(e2 - n2, 1e-30)),
-                               float(np.median(inner))))
+    print(f"{len(el)} cells; Mitsuba {mi.__version__} ({args.variant}); {args.threads} threads "
+          f"each; reference median relative stderr "
+          f"{100 * np.median(ref_err[ref > 0] / ref[ref > 0]):.2f} %\n")
+    # warm both: usdrad's kernels compile (and cache) in the first bake, DrJit per size
+    for m in args.methods:
+        usdrad_bake(stage, args.level, 8, 1, args.threads, tmp, method=m)
+    for n in args.mitsuba_samples:
+        mitsuba_run(mi, dr, ms, scene, el, eps, n, 1)
+    rows = []
+    for rep in range(args.repeats):   # interleaved: each repeat runs everything once
+        for m in args.methods:
+            for n in args.samples:
+                v, _, t, r = usdrad_bake(stage, args.level, n, 1000 * rep + n, args.threads,
+                                         tmp, method=m)
+                e, dark = rms_error(v, ref)
+                rows.append((f"usdrad {m}", n, t, e, r.provenance.get("autoChoice", m)))
+        for n in args.mitsuba_samples:
+            v, _, t = mitsuba_run(mi, dr, ms, scene, el, eps, n, 1000 * rep + n + 7)
+            e, dark = rms_error(v, ref)
+            rows.append(("Mitsuba", n, t, e, args.variant))
         sys.stdout.flush()
-    print("| samples / element | usdrad s | usdrad rms (raw) | Mitsuba s (of which in Mitsuba) "
-          "| Mitsuba rms (raw) | time ratio M/u |\n|---:|---:|---:|---:|---:|---:|")
-    for (n, tu, ru, cu, _), (_, tm, rm, cm, im) in zip(rows["usdrad"], rows["mitsuba"]):
-        print(f"| {n} | {tu:.3f} | {100 * cu:.2f} % ({100 * ru:.2f}) | {tm:.3f} ({im:.3f}) | "
-              f"{100 * cm:.2f} % ({100 * rm:.2f}) | {tm / tu:.2f} |")
-    fits, model = {}, {}
-    for name, r in rows.items():
-        a = np.array(r)
-        fits[name] = time_to(args.target, a[:, 1], a[:, 3])
-        # the same from two stable fits: rms = c / sqrt(n) over all counts, and the time per
-        # sample of the two largest counts
-        c = float(np.exp(np.mean(np.log(a[:, 3]) + 0.5 * np.log(a[:, 0]))))
-        n_t = (c / args.target) ** 2
-        model[name] = (n_t, n_t * float(np.mean(a[-2:, 1] / a[-2:, 0])), c)
-    tu, tm = fits["usdrad"][0], fits["mitsuba"][0]
-    print("\nerror at equal samples, Mitsuba / usdrad: "
-          + ", ".join(f"{rm[3] / ru[3]:.2f}" for ru, rm in zip(rows["usdrad"], rows["mitsuba"])))
-    print(f"\ntime to {100 * args.target:g} % RMS (log-log): usdrad {tu:.3f} s "
-          f"({fits['usdrad'][2]}, slope {fits['usdrad'][1]:.2f}), Mitsuba {tm:.3f} s "
-          f"({fits['mitsuba'][2]}, slope {fits['mitsuba'][1]:.2f}); Mitsuba / usdrad = {tm / tu:.2f}")
-    mu, mm = model["usdrad"], model["mitsuba"]
-    print(f"\nfrom rms = c / sqrt(n) (c: usdrad {mu[2]:.2f}, Mitsuba {mm[2]:.2f}) and the time per "
-          f"sample at the two largest counts: {100 * args.target:g} % needs {mu[0]:.0f} vs "
-          f"{mm[0]:.0f} samples per element, {mu[1]:.2f} s vs {mm[1]:.2f} s; Mitsuba / usdrad = "
-          f"{mm[1] / mu[1]:.2f}")
-
-    n0 = args.samples[min(3, len(args.samples) - 1)]
-    colds = {}
-    for name in ("usdrad", "mitsuba"):
-        t0 = time.perf_counter()
-        res = subprocess.run([sys.executable, __file__, "--cold", name, "--stage", args.stage,
-                              "--level", str(args.level), "--samples", str(n0), "--threads",
-                              str(args.threads), "--variant", args.variant],
-                             capture_output=True, text=True, check=True)
-        wall = time.perf_counter() - t0
-        colds[name] = (wall, json.loads(res.stdout.strip().splitlines()[-1]))
-    warm = {name: dict((r[0], r[1]) for r in rows[name])[n0] for name in rows}
-    print(f"\ncold vs warm at {n0} samples per element (cold: fresh process, wall incl. "
-          "interpreter, imports, stage, scene set-up and first run; 'run' is the first run):\n")
-    print("| | cold wall s | cold first run s | warm run s |\n|---|---:|---:|---:|")
-    for name, (wall, parts) in colds.items():
-        print(f"| {name} | {wall:.2f} | {parts['run']:.3f} | {warm[name]:.3f} |")
-    print(f"\nload average at end {os.getloadavg()[0]:.2f}")
+    print(f"{dark} dark cells left out; {load()}\n")
+    print("| who | samples | wall s (median) | RMS error | time to 1 % (s) | note |\n"
+          "|---|---:|---:|---:|---:|---|")
+    best = {}
+    for who, n in dict.fromkeys((r[0], r[1]) for r in rows):
+        sel = [r for r in rows if r[0] == who and r[1] == n]
+        t = float(np.median([r[2] for r in sel]))
+        e = float(np.sqrt(np.mean([r[3] ** 2 for r in sel])))
+        t1 = float(np.median([r[2] * (r[3] / 0.01) ** 2 for r in sel]))
+        best[who] = min(best.get(who, np.inf), t1)
+        print(f"| {who} | {n} | {t:.2f} | {100 * e:.2f} % | {t1:.1f} | {sel[0][4]} |")
+    print("\ntime to 1 % RMS, best sample count each: " + ", ".join(
+        f"{k} {v:.1f} s" for k, v in best.items()))
+    if "Mitsuba" in best:
+        for k, v in best.items():
+            if k != "Mitsuba":
+                print(f"Mitsuba / {k} = {best['Mitsuba'] / v:.2f}")
+    print(f"\n{load()} at the end")
+    engine.close()
     return 0
 
 

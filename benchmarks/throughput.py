@@ -38,7 +38,7 @@ import numpy as np
 import usdrad
 from usdrad import mesh
 from usdrad.methods.pathtrace import sampled_field
-from usdrad.trace import Engine
+from usdrad.trace import Engine, packets
 from usdrad.usd.read import read_stage
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -111,6 +111,34 @@ def raw_rates(raw: RawEmbree, sets: dict, pool) -> dict:
         t0 = time.perf_counter()
         raw.run(o, d, t, name == "shadow", pool)
         out[name] = o.shape[0] / (time.perf_counter() - t0)
+    return out
+
+
+def packet_rates(ps, sets: dict, threads: int) -> dict:
+    """Rays/s of Embree's 16-wide packets called from compiled code on the same ray sets
+    (the physical limit of the bake's loops), ``threads`` chunks at once."""
+    out = {}
+    for name, (o, d, t) in sets.items():
+        n = o.shape[0]
+        bounds = np.linspace(0, n, threads + 1).astype(int)
+
+        def job(k, o=o, d=d, t=t, name=name, bounds=bounds):
+            lo, hi = bounds[k], bounds[k + 1]
+            pk = ps.buffers()
+            m = hi - lo
+            if name == "shadow":
+                packets.occluded(ps.occluded16, ps.scene, m, o[lo:hi], d[lo:hi], t[lo:hi],
+                                 np.empty(m, np.int32), pk[2], pk[3], pk[4])
+            else:
+                packets.intersect(ps.intersect16, ps.scene, m, o[lo:hi], d[lo:hi], t[lo:hi],
+                                  np.empty(m, np.int32), np.empty(m, np.float32),
+                                  np.empty(m, np.float32), np.empty(m, np.float32),
+                                  pk[0], pk[1], pk[4])
+
+        t0 = time.perf_counter()
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(job, range(threads)))
+        out[name] = n / (time.perf_counter() - t0)
     return out
 
 
@@ -256,7 +284,8 @@ def main(argv=None) -> int:
     print(f"load average at start {load:.2f} on {os.cpu_count()} cores; medians of "
           f"{args.repeats}; bake rays: {n_hit:,} closest-hit + {n_occ:,} occlusion\n")
     print("| threads | raw volume | raw surface | raw shadow | raw mix | bake | bake / raw mix "
-          "| bake / raw volume | in embreex |\n|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "| bake / raw volume | in embreex | packets mix | bake / packets mix |\n"
+          "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for th in args.threads:
         engine = Engine.build(scene, th)
         sampled_field(engine, el.take(np.arange(min(len(el), 64))), None, "constant",
@@ -264,22 +293,28 @@ def main(argv=None) -> int:
         rows = []
         with ThreadPoolExecutor(th) as pool:
             raw_rates(raw, {k: tuple(a[:BATCH] for a in v) for k, v in sets.items()}, pool)
-            for _ in range(args.repeats):   # interleaved, so both see the same load
+            for _ in range(args.repeats):   # interleaved, so all see the same load
                 r = raw_rates(raw, sets, pool if th > 1 else None)
+                pr = packet_rates(engine.packets, sets, th) if engine.packets else r
                 sec, rays, emb = timed_estimate(engine, el, args.samples, args.seed)
                 mix = (n_hit + n_occ) / (n_hit / r["surface"]
                                          + n_occ / r.get("shadow", r["surface"]))
+                pmix = (n_hit + n_occ) / (n_hit / pr["surface"]
+                                          + n_occ / pr.get("shadow", pr["surface"]))
                 rows.append((r["volume"], r["surface"], r.get("shadow", np.nan), mix,
                              rays / sec, sec, rays / sec / mix, rays / sec / r["volume"],
-                             emb / (th * sec)))
+                             emb / (th * sec), pmix, rays / sec / pmix))
         engine.close()
         m = np.median(np.array(rows), axis=0)
         print(f"| {th} | {m[0] / 1e6:.2f} M | {m[1] / 1e6:.2f} M | {m[2] / 1e6:.2f} M | "
               f"{m[3] / 1e6:.2f} M | {m[4] / 1e6:.2f} M ({m[5]:.2f} s) | {100 * m[6]:.1f} % | "
-              f"{100 * m[7]:.1f} % | {100 * m[8]:.0f} % |")
+              f"{100 * m[7]:.1f} % | {100 * m[8]:.0f} % | {m[9] / 1e6:.2f} M | "
+              f"{100 * m[10]:.1f} % |")
         sys.stdout.flush()
     print("\nRates are medians over repeats of per-repeat figures (ratios too); 'in embreex' "
-          "is the time inside embreex run calls over threads x wall of the estimation.")
+          "is the time inside embreex run calls over threads x wall of the estimation (the "
+          "bake traces in packets from compiled code now, so little of it is left there; "
+          "USDRAD_NO_PACKETS=1 measures the embreex loops).")
     print("\n### Parts of a bake (one run each, threads "
           f"{max(args.threads)})\n\n| part | s |\n|---|---:|")
     for k, v in stages_of_bake(args.stage, args.level, args.samples, max(args.threads)).items():
