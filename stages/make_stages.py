@@ -20,7 +20,19 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
+def _typed_parents(stage, path, schema):
+    """Define the untyped ancestors of ``path`` below the root as ``schema`` (Xform, Scope).
+
+    ``Define`` makes missing ancestors typeless ``def``s, and importers (Blender) drop the
+    parenting, unit and up-axis conversion of children under a typeless prim."""
+    for parent in Sdf.Path(path).GetParentPath().GetPrefixes():
+        prim = stage.GetPrimAtPath(parent)
+        if not prim or not prim.GetTypeName():
+            schema.Define(stage, parent)
+
+
 def _material(stage, path, diffuse, emissive=(0.0, 0.0, 0.0)):
+    _typed_parents(stage, path, UsdGeom.Scope)
     mat = UsdShade.Material.Define(stage, path)
     sh = UsdShade.Shader.Define(stage, path + "/Surface")
     sh.CreateIdAttr("UsdPreviewSurface")
@@ -39,6 +51,7 @@ def _mesh(stage, path, quads, material=None):
         for p in q:
             idx.append(len(pts))
             pts.append(Gf.Vec3f(*p))
+    _typed_parents(stage, path, UsdGeom.Xform)
     m = UsdGeom.Mesh.Define(stage, path)
     m.CreatePointsAttr(Vt.Vec3fArray(pts))
     m.CreateFaceVertexCountsAttr(Vt.IntArray([len(q) for q in quads]))
@@ -102,6 +115,7 @@ def cornell(rect_light: bool) -> None:
         xs = [p[0] for p in light]
         zs = [p[2] for p in light]
         y = light[0][1]
+        _typed_parents(stage, "/World/Lights/ceiling_light", UsdGeom.Xform)
         rl = UsdLux.RectLight.Define(stage, "/World/Lights/ceiling_light")
         lrad = data["surfaces"]["light"]["emitted_radiance_rgb"]
         rl.CreateWidthAttr(max(xs) - min(xs))
@@ -170,6 +184,7 @@ def instanced() -> None:
                                               (-2.5, 2, 0)]], white)
     wall.CreateOrientationAttr(UsdGeom.Tokens.leftHanded)
     # the asset: a unit crate with red sides and a blue top/bottom, bound per face
+    _typed_parents(stage, "/Prototypes/Crate", UsdGeom.Scope)
     UsdGeom.Xform.Define(stage, "/Prototypes/Crate")
     p = [(x - 0.5, y - 0.5, z) for z in (0, 1) for y in (0, 1) for x in (0, 1)]
     faces = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
@@ -181,12 +196,14 @@ def instanced() -> None:
     stage.GetPrimAtPath("/Prototypes").SetSpecifier(Sdf.SpecifierClass)
     for i, (pos, rot, scale) in enumerate([((0, 0, 0), 0, 1.0), ((1.2, 0.8, 0), 30, 0.6),
                                            ((-1.0, 1.2, 0), 60, 0.8)]):
+        _typed_parents(stage, f"/World/Crates/crate_{i}", UsdGeom.Xform)
         inst = UsdGeom.Xform.Define(stage, f"/World/Crates/crate_{i}")
         inst.GetPrim().GetReferences().AddInternalReference("/Prototypes/Crate")
         inst.GetPrim().SetInstanceable(True)
         inst.AddTranslateOp().Set(Gf.Vec3d(*pos))
         inst.AddRotateZOp().Set(float(rot))
         inst.AddScaleOp().Set(Gf.Vec3f(scale, scale, scale))
+    _typed_parents(stage, "/World/Lights/key", UsdGeom.Xform)
     disk = UsdLux.DiskLight.Define(stage, "/World/Lights/key")
     disk.CreateRadiusAttr(0.4)
     disk.CreateIntensityAttr(30.0)

@@ -20,6 +20,7 @@ from .plan import BakePlan, check_memory
 from .scene import Scene
 from .settings import BakeSettings
 from .trace import Engine
+from .usd import compose as usd_compose
 from .usd import read as usd_read
 from .usd import validate as usd_validate
 from .usd import write as usd_write
@@ -56,6 +57,8 @@ class BakeResult:
         What the layer records (settings, counts, method reports).
     parts : list of BakePart
         One per basis.
+    wrapper : Wrapper or None
+        The wrapper stage written for ``compose`` (:mod:`usdrad.usd.compose`).
     """
 
     output: str | None
@@ -70,6 +73,7 @@ class BakeResult:
     warnings: list[str] = field(default_factory=list)
     parts: list[BakePart] = field(default_factory=list)
     refinement: refine.AdaptiveReport | None = None
+    wrapper: usd_compose.Wrapper | None = None
 
     @property
     def n_elements(self) -> int:
@@ -144,6 +148,10 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     output = output or default_output(stage_path)
     if write:
         _check_output(stage_path, output)
+        if settings.compose:
+            usd_compose.check_output(settings.compose, stage_path, output)
+    elif settings.compose:
+        raise UsdradError("compose writes a wrapper around the written bake: it needs write=True")
     scene = usd_read.read_stage(stage_path, time=settings.time,
                             expand_instancers=settings.expand_instancers)
     plan = BakePlan.build(scene, settings)
@@ -175,6 +183,9 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     result.provenance = _provenance(result, stage_path, threads)
     if write:
         _write(result, stage_path, output)
+        if settings.compose:
+            result.wrapper = usd_compose.write_wrapper(output, settings.compose, stage_path,
+                                                       preview=settings.compose_preview)
         result.seconds = _time.perf_counter() - t0
     return result
 
@@ -232,5 +243,6 @@ def _write(result: BakeResult, stage_path: str, output: str) -> None:
 
     usd_write.write_bake(stage_path, output, result.scene, outs, prov, result.settings.time,
                      preview=result.settings.preview,
-                     check=check if result.settings.validate else None)
+                     check=check if result.settings.validate else None,
+                     warnings=result.warnings)
     result.provenance = prov

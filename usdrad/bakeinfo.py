@@ -5,6 +5,9 @@ moved or changed. Reported: the settings the baker stored in ``customLayerData['
 the source file and whether it changed since the bake (``sourceHash`` is the SHA-256 of the
 source's bytes at bake time), stage metadata, the preview variant, and per baked prim the
 element count, interpolation, radiosity range and relative standard error statistics.
+Given a wrapper stage (``usdrad compose``), it reports the bake the wrapper sublayers, and
+the stage metadata of the source that the wrapper lacks (a hand-written wrapper without
+``metersPerUnit`` shows the scene at USD's fallback 0.01 m per unit).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import numpy as np
 from .color import LUMA
 from .files import file_hash
 from .usd.bakelayer import read_contents
+from .usd.compose import Wrapper, read_wrapper
 
 
 @dataclass
@@ -68,6 +72,7 @@ class BakeInfo:
     meters_per_unit: float | None
     preview_variants: list[str]
     prims: list[PrimStats] = field(default_factory=list)
+    wrapper: Wrapper | None = None
 
     @property
     def elements(self) -> int:
@@ -106,9 +111,10 @@ def inspect_bake(path: str) -> BakeInfo:
     UsdradError
         When ``path`` is missing, unreadable, not USD, or not a usdrad bake layer.
     """
-    c = read_contents(path)
+    wrapper = read_wrapper(path)
+    c = read_contents(wrapper.bake if wrapper else path)
     s = c.settings
-    return BakeInfo(path=path, settings=s, source=s.get("source"),
+    return BakeInfo(path=c.path, settings=s, wrapper=wrapper, source=s.get("source"),
                     source_state=source_state(s.get("source"), s.get("sourceHash")),
                     up_axis=c.up_axis, meters_per_unit=c.meters_per_unit,
                     preview_variants=list(c.preview_prims),
@@ -129,6 +135,14 @@ def format_report(info: BakeInfo) -> str:
              "unknown": "no hash stored"}[info.source_state]
     lines = [f"bake       {info.path}",
              f"source     {info.source or '?'} ({state})"]
+    if info.wrapper is not None:
+        w = info.wrapper
+        meta = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
+                         for k, v in w.metadata.items())
+        lines.append(f"wrapper    {w.path} ({meta}; preview "
+                     f"{'selected' if w.preview else 'not selected'})")
+        lines.extend(f"           WARNING: {m}: viewers will get it wrong; write the wrapper "
+                     "with usdrad compose" for m in w.missing)
     keys = [("method", "method"), ("basis", "basis"), ("level", "level"),
             ("samples", "samples"), ("seed", "seed"), ("timeCode", "time"),
             ("threads", "threads"), ("version", "usdrad")]
@@ -173,6 +187,10 @@ def to_json(info: BakeInfo) -> dict:
                          for k, v in info.settings.items()},
             "upAxis": info.up_axis, "metersPerUnit": info.meters_per_unit,
             "previewVariants": info.preview_variants, "elements": info.elements,
+            "wrapper": None if info.wrapper is None else {
+                "path": info.wrapper.path, "source": info.wrapper.source,
+                "preview": info.wrapper.preview, "metadata": info.wrapper.metadata,
+                "missing": info.wrapper.missing},
             "prims": [{"path": p.path, "elements": p.elements, "points": p.points,
                        "sourceFaces": p.source_faces, "interpolation": p.interpolation,
                        "mean": [float(x) for x in p.mean], "luminanceMin": p.lum_min,

@@ -36,6 +36,7 @@ from .bases.transfer import MeshField, project_reference, transfer
 from .color import LUMA
 from .errors import UsdradError
 from .usd import bakelayer
+from .usd.compose import read_wrapper
 from .usd.read import read_stage
 
 #: Key value of the automatic exposure (Reinhard et al. 2002).
@@ -696,9 +697,10 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
     Parameters
     ----------
     stage : str
-        The source stage (cameras come from it).
+        The source stage (cameras come from it), or a wrapper stage (``usdrad compose``).
     bakes : list of str
-        No bake: ``<stem>.radiosity.usda`` beside the stage. One: a picture of it (with
+        Bake layers or wrappers. No bake: the wrapper ``stage`` itself, else
+        ``<stem>.radiosity.usda`` beside the stage. One: a picture of it (with
         ``compare``, against itself projected to ``coarse_level``, default two levels
         coarser). Two: a comparison (the one with fewer elements is "coarse").
     exr : str, bool or None
@@ -709,6 +711,8 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
     if width < 8 or width > 8192:
         raise UsdradError("--width must lie in 8..8192")
     bakes = list(bakes)
+    if not bakes and os.path.isfile(stage) and read_wrapper(stage) is not None:
+        bakes = [stage]   # a wrapper stage is its own bake
     if not bakes:
         guess = default_output(stage)
         if not os.path.exists(guess):

@@ -32,6 +32,7 @@ ALLOCATIONS = ("element", "area", "area-aware")
 SOLVERS = ("auto", "gauss-seidel", "jacobi")
 MAX_THREADS = 1024
 MAX_SEED = (1 << 64) - 1
+COMPOSE_EXTENSIONS = (".usda", ".usdc", ".usd")
 
 
 def parse_basis(basis: str) -> tuple[str, float | int | None]:
@@ -138,6 +139,11 @@ class BakeSettings:
         ``gather``: the coarse pass's uniform depth and samples per element.
     solver, solver_tolerance, max_iterations
         ``galerkin``: iterative solver, relative residual to reach, iteration cap.
+    compose : str or None
+        Also write the wrapper stage ``subLayers = [bake, source]`` with the source's stage
+        metadata here (:mod:`usdrad.usd.compose`; ``.usda``, ``.usdc`` or ``.usd``).
+    compose_preview : bool
+        Select the preview variant in that wrapper (needs ``compose`` and ``preview``).
     """
 
     method: str = "pathtrace"
@@ -164,6 +170,8 @@ class BakeSettings:
     solver: str = "auto"
     solver_tolerance: float = 1e-6
     max_iterations: int = 10_000
+    compose: str | None = None
+    compose_preview: bool = False
 
     def __post_init__(self):
         self._check()
@@ -214,11 +222,24 @@ class BakeSettings:
             raise UsdradError("--solver-tolerance must lie in (0, 1), got "
                               f"{self.solver_tolerance!r}")
         _int_in("max_iterations", self.max_iterations, 1, None)
+        self._check_compose()
         default = BakeSettings.__dataclass_fields__
         for name, method in METHOD_OPTIONS.items():
             if getattr(self, name) != default[name].default and self.method != method:
                 raise UsdradError(f"{_flag(name)} is an option of --method {method}, "
                                   f"not {self.method}")
+
+    def _check_compose(self) -> None:
+        if self.compose is not None and (not isinstance(self.compose, str) or
+                                         not self.compose.endswith(COMPOSE_EXTENSIONS)):
+            raise UsdradError("--compose must name a .usda, .usdc or .usd file, got "
+                              f"{self.compose!r}")
+        if not isinstance(self.compose_preview, bool):
+            raise UsdradError(f"--compose-preview is a switch (True or False), got "
+                              f"{self.compose_preview!r}")
+        if self.compose_preview and not (self.compose and self.preview):
+            raise UsdradError("--compose-preview selects the preview variant in the --compose "
+                              "wrapper: it needs --compose PATH and --preview")
 
     # ------------------------------------------------------------------ per prim
 

@@ -1,7 +1,8 @@
 """Command line: parses arguments and calls the importable API, nothing more.
 
-One module per subcommand (:mod:`~usdrad.cli.bake`, :mod:`~usdrad.cli.render`,
-:mod:`~usdrad.cli.report`, :mod:`~usdrad.cli.inspect`); this one runs them.
+One module per subcommand (:mod:`~usdrad.cli.bake`, :mod:`~usdrad.cli.compose`,
+:mod:`~usdrad.cli.render`, :mod:`~usdrad.cli.report`, :mod:`~usdrad.cli.inspect`); this one
+runs them.
 
 Exit codes: 0 ok, 2 user error (one line, no traceback), 1 internal error,
 130 / 143 interrupted by SIGINT / SIGTERM.
@@ -17,9 +18,9 @@ import sys
 from ..errors import BakeInterrupted, UsdradError, note_signal, raise_if_interrupted
 from ..usd import diagnostics
 from ..version import VERSION
-from . import bake, inspect, render, report
+from . import bake, compose, inspect, render, report
 
-SUBCOMMANDS = (bake, render, report, inspect)
+SUBCOMMANDS = (bake, compose, render, report, inspect)
 
 
 def build_parser() -> argparse.ArgumentParser:

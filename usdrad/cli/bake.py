@@ -9,6 +9,7 @@ from .. import distributed
 from ..bake import bake
 from ..errors import UsdradError
 from ..settings import ALLOCATIONS, BASIS_HELP, METHODS, NORMS, SOLVERS, BakeSettings
+from .compose import compose_line
 
 DEFAULT = BakeSettings()
 
@@ -73,6 +74,13 @@ def register(sub) -> None:
     p.add_argument("--preview", action="store_true",
                    help="add a variant set usdradPreview (off by default) whose 'radiosity' "
                    "variant binds a material showing the bake in any Hydra viewer")
+    p.add_argument("--compose", metavar="PATH",
+                   help="also write PATH, the stage to open: subLayers = [bake, STAGE] with "
+                   "STAGE's metersPerUnit, upAxis, defaultPrim and time codes (as usdrad "
+                   "compose does)")
+    p.add_argument("--compose-preview", action="store_true",
+                   help="select the preview variant in the --compose wrapper, so that a viewer "
+                   "shows the bake at once (implies --preview)")
     p.add_argument("--expand-instancers", action="store_true",
                    help="bake each PointInstancer instance as its own geometry (default: "
                    "instances only occlude and reflect light)")
@@ -113,7 +121,8 @@ def settings_from(args) -> BakeSettings:
     return BakeSettings(
         method=args.method, basis=args.basis, level=args.level, samples=args.samples,
         seed=args.seed, threads=args.threads, time=args.time, validate=not args.no_validate,
-        preview=args.preview, expand_instancers=args.expand_instancers, clamp=args.clamp,
+        preview=args.preview or args.compose_preview, compose=args.compose,
+        compose_preview=args.compose_preview, expand_instancers=args.expand_instancers, clamp=args.clamp,
         allocation=args.allocation, adaptive=args.adaptive, tolerance=args.tolerance,
         min_level=args.min_level, max_level=args.max_level, max_elements=args.max_elements,
         norm=args.norm, max_samples_factor=args.max_samples_factor,
@@ -134,6 +143,8 @@ def run(args) -> int:
         for w in res.warnings:
             print(f"usdrad: warning: {w}", file=sys.stderr)
         print(f"usdrad: wrote {res.output}", file=sys.stderr)
+        if res.wrapper is not None:
+            print(f"usdrad: wrote {compose_line(res.wrapper)}", file=sys.stderr)
         print(f"usdrad: {res.summary()}", file=sys.stderr)
         if res.refinement is not None:
             print(f"usdrad: {res.refinement.line()}", file=sys.stderr)

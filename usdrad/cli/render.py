@@ -14,10 +14,12 @@ def register(sub) -> None:
         "PNG for people (exposure, then clip or Reinhard, then sRGB) and a linear EXR of "
         "radiance B/pi with the bake settings in its metadata. Two bakes, or --compare, give "
         "coarse | fine | |difference| side by side.")
-    p.add_argument("stage", help="the source stage (cameras come from it)")
+    p.add_argument("stage", help="the source stage (cameras come from it), or the wrapper "
+                   "usdrad compose wrote")
     p.add_argument("bakes", nargs="*", metavar="BAKE",
-                   help="bake layer(s); none: <stem>.radiosity.usda beside the stage; two: "
-                   "compare them (fewer elements = coarse)")
+                   help="bake layer(s) or wrappers; none: STAGE itself when it is a wrapper, "
+                   "else <stem>.radiosity.usda beside the stage; two: compare them (fewer "
+                   "elements = coarse)")
     p.add_argument("-o", "--output", help="PNG to write (default: beside the bake, "
                    "<stem>.png or <stem>.compare.png)")
     p.add_argument("--exr", help="EXR to write (default: the PNG's path with .exr)")

@@ -1,7 +1,8 @@
 """Reading bake layers (and cameras) back from disk into numpy (pxr stays here).
 
-A bake layer composed over its source, ``subLayers = [bake, source]``, is the scene with
-baked lighting: the refined topology and ``primvars:radiosity`` on every baked mesh.
+A bake layer composed over its source, ``subLayers = [bake, source]`` (or the wrapper stage
+``usdrad compose`` writes, which reads the same), is the scene with baked lighting: the
+refined topology and ``primvars:radiosity`` on every baked mesh.
 :func:`read_bake` returns it as plain arrays per prim, in world space, with the settings the
 baker stored in ``customLayerData['usdrad']``. :func:`read_camera` turns a
 ``UsdGeom.Camera`` into a position, a view direction and a field of view.
@@ -26,6 +27,7 @@ from ..bases import nodal_field
 from ..errors import UsdradError
 from ..plan import BakePlan
 from ..settings import BakeSettings
+from .compose import read_wrapper
 from .stage import open_stage, tf_message
 from .write import prim_outputs
 
@@ -263,12 +265,19 @@ def read_contents(path: str) -> LayerContents:
 
 
 def compose(bake_path: str, source: str | None = None):
-    """``Usd.Stage`` of ``subLayers = [bake, source]``, stage metadata from the bake.
+    """``Usd.Stage`` of ``subLayers = [bake, source]``, stage metadata from the bake; or,
+    when ``bake_path`` is a wrapper (:mod:`usdrad.usd.compose`), the wrapper's own stage (its
+    source then replaces ``source``).
 
     Returns
     -------
     stage, source_path, settings
     """
+    wrapper = read_wrapper(bake_path)
+    if wrapper is not None:
+        open_stage(wrapper.path)
+        return (Usd.Stage.Open(wrapper.path, Usd.Stage.LoadAll), wrapper.source,
+                read_settings(wrapper.bake))
     settings = read_settings(bake_path)
     if not settings:
         raise UsdradError("not a usdrad bake layer (no customLayerData['usdrad'])",

@@ -12,6 +12,17 @@ Lambertian surface of radiosity ``B`` has radiance ``L = B / pi`` in every direc
 variant authors ``primvars:usdradRadiance = primvars:radiosity / pi`` (same interpolation)
 and the viewer, with no lights needed, draws the baked image a path tracer would.
 
+Exactly B / pi. Emission must be all a reader adds: the surface is black diffuse, black
+specular in the specular workflow, ``ior = 1`` (no Fresnel reflection: Blender turns a black
+``specularColor`` into a black specular *tint* and keeps the IOR, and an IOR of 1.5 made its
+Cycles pictures 1.4-1.9 % too bright), ``metallic = 0``, ``clearcoat = 0``, ``opacity = 1``.
+For viewers that only show colour attributes the variant also authors
+``primvars:displayColor`` = radiance: per face corner (``faceVarying``) for a uniform bake,
+because a per-face colour is not a colour attribute in Blender, the field's own
+interpolation otherwise. A mesh whose source authors its own ``displayColor`` keeps it (a
+variant opinion is weaker than the source's local one) and gets a warning; its preview
+material still shows the bake.
+
 Binding. The scene usually binds materials directly on its meshes, and a variant opinion is
 weaker than any local opinion of the same layer stack, so a direct binding authored in the
 variant would lose. The variant instead applies a collection ``usdradPreview`` (the baked
@@ -44,17 +55,27 @@ def _roots(paths: list[str]) -> dict[str, list[str]]:
     return groups
 
 
+#: UsdPreviewSurface inputs of the preview material (beside ``emissiveColor``): emission is
+#: all a reader adds (no diffuse, no specular lobe, no Fresnel at ior 1, opaque).
+SURFACE_INPUTS = {
+    "diffuseColor": (Sdf.ValueTypeNames.Color3f, Gf.Vec3f(0.0, 0.0, 0.0)),
+    "useSpecularWorkflow": (Sdf.ValueTypeNames.Int, 1),
+    "specularColor": (Sdf.ValueTypeNames.Color3f, Gf.Vec3f(0.0, 0.0, 0.0)),
+    "metallic": (Sdf.ValueTypeNames.Float, 0.0),
+    "roughness": (Sdf.ValueTypeNames.Float, 1.0),
+    "ior": (Sdf.ValueTypeNames.Float, 1.0),
+    "clearcoat": (Sdf.ValueTypeNames.Float, 0.0),
+    "opacity": (Sdf.ValueTypeNames.Float, 1.0),
+}
+
+
 def _material(stage, path: str):
     """The emissive-only UsdPreviewSurface reading :data:`RADIANCE_PRIMVAR`."""
     mat = UsdShade.Material.Define(stage, path)
     surf = UsdShade.Shader.Define(stage, path + "/Surface")
     surf.CreateIdAttr("UsdPreviewSurface")
-    black = Gf.Vec3f(0.0, 0.0, 0.0)
-    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(black)
-    # specular workflow with black specular: no highlight from scene lights on top of the bake
-    surf.CreateInput("useSpecularWorkflow", Sdf.ValueTypeNames.Int).Set(1)
-    surf.CreateInput("specularColor", Sdf.ValueTypeNames.Color3f).Set(black)
-    surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    for name, (type_name, value) in SURFACE_INPUTS.items():
+        surf.CreateInput(name, type_name).Set(value)
     reader = UsdShade.Shader.Define(stage, path + "/Radiance")
     reader.CreateIdAttr("UsdPrimvarReader_float3")
     reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set(RADIANCE_PRIMVAR)
@@ -66,17 +87,27 @@ def _material(stage, path: str):
     return mat
 
 
-def _radiance(stage, path: str) -> None:
-    """Author ``primvars:usdradRadiance = primvars:radiosity / pi`` on one baked mesh."""
-    api = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(path))
+def _radiance(stage, path: str, display_color: bool) -> None:
+    """Author ``primvars:usdradRadiance = primvars:radiosity / pi`` on one baked mesh, and
+    ``primvars:displayColor`` of the same radiance (per face corner for a uniform field)."""
+    prim = stage.GetPrimAtPath(path)
+    api = UsdGeom.PrimvarsAPI(prim)
     rad = api.GetPrimvar("radiosity")
-    values = np.asarray(rad.Get(), dtype=np.float64).reshape(-1, 3) / np.pi
-    pv = api.CreatePrimvar(RADIANCE_PRIMVAR, Sdf.ValueTypeNames.Color3fArray,
-                           rad.GetInterpolation())
-    pv.Set(Vt.Vec3fArray.FromNumpy(values.astype(np.float32)))
+    interp = rad.GetInterpolation()
+    values = (np.asarray(rad.Get(), dtype=np.float64).reshape(-1, 3) / np.pi).astype(np.float32)
+    pv = api.CreatePrimvar(RADIANCE_PRIMVAR, Sdf.ValueTypeNames.Color3fArray, interp)
+    pv.Set(Vt.Vec3fArray.FromNumpy(values))
+    if not display_color:
+        return
+    if interp == UsdGeom.Tokens.uniform:
+        counts = np.asarray(UsdGeom.Mesh(prim).GetFaceVertexCountsAttr().Get(), np.int64)
+        values, interp = np.repeat(values, counts, axis=0), UsdGeom.Tokens.faceVarying
+    dc = api.CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray, interp)
+    dc.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(values)))
 
 
-def author_preview(stage, bake_layer, written: list[str]) -> list[str]:
+def author_preview(stage, bake_layer, written: list[str],
+                   warnings: list[str] | None = None) -> list[str]:
     """Add the ``usdradPreview`` variant set over the baked meshes ``written``.
 
     Parameters
@@ -87,6 +118,8 @@ def author_preview(stage, bake_layer, written: list[str]) -> list[str]:
         The bake layer (receives the variant set).
     written : list of str
         Paths of the baked meshes (each carries ``primvars:radiosity``).
+    warnings : list of str, optional
+        Receives one line for meshes whose source authors ``primvars:displayColor``.
 
     Returns
     -------
@@ -94,9 +127,13 @@ def author_preview(stage, bake_layer, written: list[str]) -> list[str]:
         The prims that carry the variant set.
     """
     stage.SetEditTarget(Usd.EditTarget(bake_layer))
+    source = stage.GetRootLayer().identifier
     roots = []
     for root, meshes in sorted(_roots(written).items()):
         prim = stage.GetPrimAtPath(root)
+        # decided before the variant exists: a local displayColor would beat the variant's
+        own_colour = [p for p in meshes if UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(p))
+                      .GetPrimvar("displayColor").HasAuthoredValue()]
         vset = prim.GetVariantSets().AddVariantSet(VARIANT_SET)
         vset.AddVariant(VARIANT_OFF)
         vset.AddVariant(VARIANT_ON)
@@ -109,7 +146,12 @@ def author_preview(stage, bake_layer, written: list[str]) -> list[str]:
             UsdShade.MaterialBindingAPI.Apply(prim).Bind(
                 coll, mat, COLLECTION, UsdShade.Tokens.strongerThanDescendants)
             for path in meshes:
-                _radiance(stage, path)
+                _radiance(stage, path, display_color=path not in own_colour)
         vset.SetVariantSelection(VARIANT_OFF)
         roots.append(root)
+        if own_colour and warnings is not None:
+            more = f" (and {len(own_colour) - 1} more meshes)" if len(own_colour) > 1 else ""
+            warnings.append(f"{source}:{own_colour[0]}: the source authors "
+                            f"primvars:displayColor, which the preview variant cannot override"
+                            f"{more}; its preview material still shows the bake")
     return roots

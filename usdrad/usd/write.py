@@ -192,11 +192,13 @@ def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
 
 
 def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict,
-               time: float | None = None, preview: bool = False, check=None) -> list[str]:
+               time: float | None = None, preview: bool = False, check=None,
+               warnings: list[str] | None = None) -> list[str]:
     """Author the delta layer and move it into place atomically.
 
     ``check(tmp_path)`` runs on the finished temporary file before the rename and may raise
-    to abandon the write (the previous output, if any, stays). Returns the prim paths written.
+    to abandon the write (the previous output, if any, stays). ``warnings`` receives what
+    the preview variant has to say. Returns the prim paths written.
     """
     src_layer = Sdf.Layer.FindOrOpen(source)
     expanded = _expansion_layer(scene)
@@ -222,7 +224,7 @@ def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict
         _resample(scene, UsdGeom.Mesh(src_prim), out, stage.GetPrimAtPath(out.path), tc)
         written.append(out.path)
     if preview:
-        author_preview(stage, bake_layer, written)
+        author_preview(stage, bake_layer, written, warnings)
     _copy_metadata(src_layer, src_stage, bake_layer)
     data = dict(bake_layer.customLayerData)
     data["usdrad"] = _plain(provenance)
@@ -382,3 +384,7 @@ def _export_atomically(layer, output: str, check=None) -> None:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+#: The atomic export (a checked temporary file beside ``output``, renamed) for other writers.
+export_atomically = _export_atomically

@@ -1,0 +1,276 @@
+"""The wrapper stage that shows a bake: ``subLayers = [bake, source]`` plus the source's stage
+metadata (pxr stays here).
+
+Stage metadata (``metersPerUnit``, ``upAxis``, ``defaultPrim``, time codes, frames per
+second) is read from a stage's *root layer only*: a wrapper that only sublayers
+``[bake, source]`` gets USD's fallbacks (0.01 m per unit, Y up), whatever the source and the
+bake layer say, and importers then scale and orient the scene wrongly (Blender draws the
+Cornell box, authored in millimetres, ten times too big). :func:`write_wrapper` therefore
+copies them from the source into the wrapper, and can select the bake's preview variant
+(:mod:`usdrad.usd.preview`) there, so that a viewer opening the wrapper shows the bake with
+no further editing. :func:`read_wrapper` recognises a wrapper (written here or by hand) and
+says which of the source's metadata it lacks.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+from pxr import Sdf, Tf, UsdGeom
+
+from ..errors import UsdradError
+from ..files import file_hash
+from ..settings import COMPOSE_EXTENSIONS
+from ..version import VERSION
+from .preview import VARIANT_ON, VARIANT_SET
+from .stage import open_stage, tf_message
+from .write import check_output_dir, export_atomically
+
+#: ``customLayerData`` key of a wrapper written by :func:`write_wrapper`.
+WRAPPER_KEY = "usdradCompose"
+#: Root-layer metadata copied verbatim from the source when it authors them.
+COPIED_KEYS = ("startTimeCode", "endTimeCode", "timeCodesPerSecond", "framesPerSecond")
+
+
+@dataclass
+class Wrapper:
+    """A stage whose root layer sublayers a bake over its source.
+
+    Attributes
+    ----------
+    path, bake, source : str
+        Absolute paths of the wrapper, the bake layer and the source stage.
+    preview : bool
+        Whether the wrapper selects the bake's preview variant.
+    metadata : dict
+        Stage metadata the wrapper's root layer authors (``metersPerUnit``, ``upAxis``, ...).
+    missing : list of str
+        The source's stage metadata the wrapper lacks or contradicts, one phrase each
+        (``"metersPerUnit is 0.01 (fallback), the source's 0.001"``).
+    warnings : list of str
+        Other things worth saying (the source changed since the bake).
+    """
+
+    path: str
+    bake: str
+    source: str
+    preview: bool
+    metadata: dict
+    missing: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def default_output(bake: str) -> str:
+    """``<stem>.baked.usda`` beside the bake (``scene.radiosity.usda`` -> ``scene.baked.usda``)."""
+    stem = os.path.splitext(bake)[0]
+    return stem.removesuffix(".radiosity") + ".baked.usda"
+
+
+def _open_layer(path: str):
+    if not os.path.exists(path):
+        raise UsdradError("no such file", file=path)
+    if not os.path.isfile(path) or not os.access(path, os.R_OK):
+        raise UsdradError("not a readable file", file=path)
+    try:
+        layer = Sdf.Layer.FindOrOpen(path)
+    except Tf.ErrorException as exc:
+        msg, prim = tf_message(exc, path)
+        raise UsdradError(f"cannot parse USD: {msg}", file=path, prim=prim) from None
+    if layer is None:
+        raise UsdradError("cannot open as a USD layer", file=path)
+    return layer
+
+
+def _bake_settings(layer) -> dict:
+    return dict(layer.customLayerData.get("usdrad") or {})
+
+
+def stage_metadata(layer) -> dict:
+    """The stage metadata of the stage whose root layer is ``layer``.
+
+    ``metersPerUnit`` and ``upAxis`` always (USD's fallbacks where the layer authors none),
+    ``defaultPrim`` and the :data:`COPIED_KEYS` where authored."""
+    root = layer.pseudoRoot
+    out = {"metersPerUnit": float(root.GetInfo("metersPerUnit"))
+           if root.HasInfo("metersPerUnit") else float(UsdGeom.LinearUnits.centimeters),
+           "upAxis": str(root.GetInfo("upAxis")) if root.HasInfo("upAxis")
+           else str(UsdGeom.GetFallbackUpAxis())}
+    if layer.defaultPrim:
+        out["defaultPrim"] = str(layer.defaultPrim)
+    for key in COPIED_KEYS:
+        if root.HasInfo(key):
+            out[key] = float(root.GetInfo(key))
+    return out
+
+
+def preview_roots(bake_layer) -> list[str]:
+    """Prims of a bake layer that carry the preview variant set."""
+    roots = []
+
+    def visit(p):
+        if p.IsPrimPath() and not p.ContainsPrimVariantSelection():
+            spec = bake_layer.GetPrimAtPath(p)
+            if spec and VARIANT_SET in spec.variantSets:
+                roots.append(str(p))
+
+    bake_layer.Traverse(Sdf.Path.absoluteRootPath, visit)
+    return sorted(roots)
+
+
+def check_output(output: str, *others: str) -> str:
+    """Refuse a wrapper path that is not USD, would overwrite one of ``others`` (the bake,
+    the source) or lies in a missing or read-only directory. Returns it absolute."""
+    if os.path.splitext(output)[1] not in COMPOSE_EXTENSIONS:
+        raise UsdradError("the wrapper must end in .usda, .usdc or .usd", file=output)
+    out = os.path.abspath(output)
+    for other in others:
+        if other and (out == os.path.abspath(other) or (
+                os.path.exists(out) and os.path.exists(other) and os.path.samefile(out, other))):
+            raise UsdradError(f"the wrapper would overwrite {other}", file=output)
+    check_output_dir(output)
+    return out
+
+
+def _relative(target: str, output: str) -> str:
+    """``target`` as an asset path relative to the wrapper's folder (``./scene.usda``), so
+    that the three files can move together."""
+    rel = os.path.relpath(os.path.abspath(target), os.path.dirname(os.path.abspath(output)))
+    rel = rel.replace(os.sep, "/")
+    return rel if rel.startswith("../") else "./" + rel
+
+
+def _missing(layer, wanted: dict) -> list[str]:
+    """The stage metadata ``wanted`` (the source's) that the root layer ``layer`` lacks."""
+    have = stage_metadata(layer)
+    out = []
+    for key, value in wanted.items():
+        if have.get(key) == value:
+            continue
+        if key not in have:
+            said = "unset"
+        elif not layer.pseudoRoot.HasInfo(key) and key != "defaultPrim":
+            said = f"{have[key]} (USD's fallback)"
+        else:
+            said = str(have[key])
+        out.append(f"{key} is {said}, the source's is {value}")
+    return out
+
+
+def write_wrapper(bake: str, output: str | None = None, source: str | None = None,
+                  preview: bool = False) -> Wrapper:
+    """Write the wrapper stage that shows ``bake`` over ``source``.
+
+    Parameters
+    ----------
+    bake : str
+        A bake layer written by ``usdrad bake``.
+    output : str, optional
+        The wrapper to write (default :func:`default_output`); ``.usda``, ``.usdc``, ``.usd``.
+    source : str, optional
+        The stage it was baked from (default: the one the bake records).
+    preview : bool
+        Select the bake's ``usdradPreview`` variant (``radiosity``) in the wrapper; the bake
+        must have been made with ``--preview``.
+
+    Returns
+    -------
+    Wrapper
+
+    Raises
+    ------
+    UsdradError
+        One line naming the file: the bake is missing or not a bake layer, the source is
+        missing or broken, the output is not USD, would overwrite an input or cannot be
+        written, or ``preview`` is asked of a bake without the variant.
+    """
+    bake_layer = _open_layer(bake)
+    settings = _bake_settings(bake_layer)
+    if not settings:
+        raise UsdradError("not a usdrad bake layer (no customLayerData 'usdrad'); compose "
+                          "takes the layer usdrad bake wrote", file=bake)
+    source = source or settings.get("source")
+    if not source:
+        raise UsdradError("the bake does not name its source stage; pass it", file=bake)
+    if not os.path.exists(source):
+        raise UsdradError(f"the source stage {source} does not exist; pass it", file=bake)
+    open_stage(source)   # one clear line for a broken source
+    output = check_output(output or default_output(bake), bake, source)
+    roots = preview_roots(bake_layer)
+    if preview and not roots:
+        raise UsdradError("the bake has no preview variant: bake it with --preview", file=bake)
+    metadata = stage_metadata(Sdf.Layer.FindOrOpen(source))
+    layer = Sdf.Layer.CreateAnonymous("wrapper" + os.path.splitext(output)[1])
+    subs = [_relative(bake, output), _relative(source, output)]
+    layer.subLayerPaths = subs
+    root = layer.pseudoRoot
+    for key, value in metadata.items():
+        if key == "defaultPrim":
+            layer.defaultPrim = value
+        else:
+            root.SetInfo(key, value)
+    layer.documentation = (f"The bake {subs[0]} over its source {subs[1]}, with the source's "
+                           "stage metadata; written by usdrad compose")
+    layer.customLayerData = {WRAPPER_KEY: {"bake": subs[0], "source": subs[1],
+                                           "preview": bool(preview), "version": VERSION}}
+    if preview:
+        for path in roots:
+            Sdf.CreatePrimInLayer(layer, path).variantSelections[VARIANT_SET] = VARIANT_ON
+
+    def check(tmp: str) -> None:
+        found = read_wrapper(tmp)
+        if found is None or os.path.abspath(found.bake) != os.path.abspath(bake):
+            raise UsdradError("the written wrapper does not resolve its bake layer", file=output)
+
+    export_atomically(layer, output, check)
+    out = read_wrapper(output)
+    if settings.get("sourceHash") and file_hash(source) != settings["sourceHash"]:
+        out.warnings.append(f"{source}: the source changed since the bake (SHA-256 differs); "
+                            "the bake's topology may not fit it: re-bake")
+    return out
+
+
+def _resolve(layer, asset: str) -> str:
+    return os.path.abspath(Sdf.ComputeAssetPathRelativeToLayer(layer, asset))
+
+
+def read_wrapper(path: str) -> Wrapper | None:
+    """The wrapper at ``path``, or None when ``path`` is not one (a bake layer itself, or a
+    stage none of whose sublayers is a bake).
+
+    A wrapper's bake is its first sublayer that is a usdrad bake layer; its source is the
+    sublayer after it, else the source the bake records.
+
+    Raises
+    ------
+    UsdradError
+        When ``path`` is missing or not USD.
+    """
+    layer = _open_layer(path)
+    if _bake_settings(layer):
+        return None
+    subs = list(layer.subLayerPaths)
+    for i, asset in enumerate(subs):
+        sub = _resolve(layer, asset)
+        if not os.path.isfile(sub):
+            continue
+        try:
+            sub_layer = Sdf.Layer.FindOrOpen(sub)
+        except Tf.ErrorException:
+            continue
+        settings = _bake_settings(sub_layer) if sub_layer else {}
+        if not settings:
+            continue
+        source = _resolve(layer, subs[i + 1]) if i + 1 < len(subs) else \
+            os.path.abspath(str(settings.get("source", "")))
+        missing = []
+        if os.path.isfile(source):
+            try:
+                missing = _missing(layer, stage_metadata(Sdf.Layer.FindOrOpen(source)))
+            except Tf.ErrorException:
+                pass   # a broken source says so where it is opened
+        specs = [layer.GetPrimAtPath(r) for r in preview_roots(sub_layer)]
+        preview = any(s and s.variantSelections.get(VARIANT_SET) == VARIANT_ON for s in specs)
+        return Wrapper(os.path.abspath(path), sub, source, preview, stage_metadata(layer),
+                       missing)
+    return None
