@@ -189,12 +189,13 @@ def write_wrapper(bake: str, output: str | None = None, source: str | None = Non
     if not settings:
         raise UsdradError("not a usdrad bake layer (no customLayerData 'usdrad'); compose "
                           "takes the layer usdrad bake wrote", file=bake)
-    source = source or settings.get("source")
-    if not source:
-        raise UsdradError("the bake does not name its source stage; pass it", file=bake)
-    if not os.path.exists(source):
-        raise UsdradError(f"the source stage {source} does not exist; pass it", file=bake)
-    open_stage(source)   # one clear line for a broken source
+    if source is None:
+        source = settings.get("source")
+        if not source:
+            raise UsdradError("the bake does not name its source stage; pass it", file=bake)
+        if not os.path.exists(source):
+            raise UsdradError(f"the source stage {source} does not exist; pass it", file=bake)
+    open_stage(source)   # one clear line for a missing or broken source
     output = check_output(output or default_output(bake), bake, source)
     roots = preview_roots(bake_layer)
     if preview and not roots:
