@@ -7,6 +7,7 @@ from __future__ import annotations
 import glob
 import hashlib
 import os
+import re
 import shutil
 
 import numpy as np
@@ -311,3 +312,127 @@ def test_preview_keeps_a_source_display_color_and_says_so(tmp_path):
     np.testing.assert_allclose(np.asarray(floor.GetPrimvar("displayColor").Get(), float),
                                np.repeat(np.asarray(floor.GetPrimvar("radiosity").Get(), float),
                                          4, 0) / np.pi, rtol=1e-6)
+
+
+def _textured_box(tmp_path):
+    """The box with the floor's albedo from a 2 x 2 texture (sRGB PNG) through st."""
+    import OpenImageIO as oiio
+    from pxr import Sdf, Usd, UsdGeom, UsdShade, Vt
+
+    src = _box(tmp_path)
+    tex = tmp_path / "tex" / "albedo.png"
+    tex.parent.mkdir()
+    out = oiio.ImageOutput.create(str(tex))
+    out.open(str(tex), oiio.ImageSpec(2, 2, 3, "uint8"))
+    out.write_image(np.array([[[200, 100, 50], [50, 100, 200]],
+                              [[100, 200, 50], [150, 150, 150]]], np.uint8))
+    out.close()
+    layer = Sdf.Layer.FindOrOpen(src)
+    stage = Usd.Stage.Open(layer)
+    floor = stage.GetPrimAtPath("/World/floor")
+    UsdGeom.PrimvarsAPI(floor).CreatePrimvar(
+        "uv", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex).Set(
+        Vt.Vec2fArray([(0, 0), (1, 0), (1, 1), (0, 1)]))
+    mat = UsdShade.MaterialBindingAPI(floor).ComputeBoundMaterial()[0]
+    surf = mat.ComputeSurfaceSource()[0]
+    t = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("Albedo"))
+    t.CreateIdAttr("UsdUVTexture")
+    t.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("./tex/albedo.png")
+    t.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+    t.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set((0.5, 0.5, 0.5, 1))
+    r = UsdShade.Shader.Define(stage, mat.GetPath().AppendChild("St"))
+    r.CreateIdAttr("UsdPrimvarReader_float2")
+    r.CreateInput("varname", Sdf.ValueTypeNames.String).Set("uv")
+    t.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
+        r.CreateOutput("result", Sdf.ValueTypeNames.Float2))
+    surf.GetInput("diffuseColor").ConnectToSource(
+        t.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    layer.Save()
+    return src, str(tex)
+
+
+def test_textured_variant_appears_with_irradiance_and_multiplies_the_texture(tmp_path):
+    """What can be checked before textured bakes exist: a bake layer given
+    ``primvars:irradiance`` by hand gets the ``textured`` variant, whose floor material
+    multiplies the floor's texture (its file, st primvar, colour space, scale) by
+    ``irradiance / pi`` in MaterialX and keeps the exact B / pi emission as its universal
+    surface; a bake without irradiance has no such variant."""
+    from pxr import Sdf, Usd, UsdGeom, UsdShade, UsdValidation, Vt
+
+    src, tex = _textured_box(tmp_path)
+    bake = tmp_path / "b.usda"
+    usdrad.bake(src, str(bake), preview=True, **FAST)
+    baked = Usd.Stage.Open(compose.write_wrapper(str(bake)).path)
+    vset = baked.GetPrimAtPath("/World").GetVariantSets().GetVariantSet(preview.VARIANT_SET)
+    assert vset.GetVariantNames() == [preview.VARIANT_OFF, preview.VARIANT_ON]
+    plain = tmp_path / "plain.usda"
+    usdrad.bake(src, str(plain), **FAST)
+    layer = Sdf.Layer.FindOrOpen(str(plain))
+    irradiance = {}
+    for path in ("/World/floor", "/World/wall"):
+        spec = layer.GetPrimAtPath(path)
+        n = len(spec.attributes["primvars:radiosity"].default)
+        irradiance[path] = np.arange(3 * n, dtype=np.float32).reshape(n, 3) + 1
+        attr = Sdf.AttributeSpec(spec, "primvars:irradiance", Sdf.ValueTypeNames.Color3fArray)
+        attr.default = Vt.Vec3fArray.FromNumpy(irradiance[path])
+        attr.SetInfo("interpolation", "uniform")
+    stage = Usd.Stage.Open(Sdf.Layer.FindOrOpen(src), layer)
+    roots = preview.author_preview(stage, layer, ["/World/floor", "/World/wall", "/World/lamp"])
+    assert roots == ["/World"]
+    stage.SetEditTarget(stage.GetSessionLayer())
+    vset = stage.GetPrimAtPath("/World").GetVariantSets().GetVariantSet(preview.VARIANT_SET)
+    assert vset.GetVariantNames() == [preview.VARIANT_OFF, preview.VARIANT_ON,
+                                      preview.VARIANT_TEXTURED]
+    vset.SetVariantSelection(preview.VARIANT_TEXTURED)
+
+    def bound(path):
+        return UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(path)).ComputeBoundMaterial()[0]
+
+    mat = bound("/World/floor")
+    assert str(mat.GetPath()) == "/World/UsdradPreview/Textured0"
+    # the wall has irradiance but no texture, the lamp neither: both show B / pi
+    assert str(bound("/World/wall").GetPath()) == str(bound("/World/lamp").GetPath()) == \
+        "/World/UsdradPreview/Radiosity"
+    for path, irr in irradiance.items():
+        pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(path)).GetPrimvar("usdradIrradiance")
+        np.testing.assert_allclose(np.asarray(pv.Get(), float), irr / np.pi, rtol=1e-6)
+    universal = mat.ComputeSurfaceSource()[0]
+    assert universal.GetIdAttr().Get() == "UsdPreviewSurface"
+    assert universal.GetInput("emissiveColor").GetConnectedSources()[0][0].source.GetPrim() \
+        .GetAttribute("inputs:varname").Get() == preview.RADIANCE_PRIMVAR
+    mtlx = mat.ComputeSurfaceSource("mtlx")[0]
+    assert mtlx.GetIdAttr().Get() == "ND_UsdPreviewSurface_surfaceshader"
+    for key, (_, value) in preview.SURFACE_INPUTS.items():
+        assert mtlx.GetInput(key).Get() == value, key
+
+    def upstream(shader, name):
+        src_ = shader.GetInput(name).GetConnectedSources()[0][0].source
+        return UsdShade.Shader(src_.GetPrim())
+
+    add = upstream(mtlx, "emissiveColor")
+    assert add.GetIdAttr().Get() == "ND_add_color3"
+    assert tuple(add.GetInput("in2").Get()) == (0, 0, 0)         # the floor emits nothing
+    mul = upstream(add, "in1")
+    assert mul.GetIdAttr().Get() == "ND_multiply_color3"
+    irr_node = upstream(mul, "in2")
+    assert (irr_node.GetIdAttr().Get(), irr_node.GetInput("geomprop").Get()) == \
+        ("ND_geompropvalue_color3", "usdradIrradiance")
+    scaled = upstream(upstream(mul, "in1"), "in1")   # bias <- scale <- image
+    assert upstream(mul, "in1").GetIdAttr().Get() == "ND_add_color3"
+    assert tuple(scaled.GetInput("in2").Get()) == (0.5, 0.5, 0.5)
+    image = upstream(scaled, "in1")
+    assert image.GetIdAttr().Get() == "ND_image_color3"
+    assert image.GetInput("file").Get().path == tex
+    assert image.GetInput("file").GetAttr().GetColorSpace() == "srgb_texture"
+    st = upstream(image, "texcoord")
+    assert (st.GetIdAttr().Get(), st.GetInput("geomprop").Get()) == \
+        ("ND_geompropvalue_vector2", "uv")
+    # usd-core has no MaterialX plugin: its shader registry knows no ND_ node, and that is all
+    # UsdValidation has to say
+    ctx = UsdValidation.ValidationContext(
+        UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+    errors = [e.GetMessage() for e in ctx.Validate(stage)
+              if e.GetType() == UsdValidation.ValidationErrorType.Error]
+    assert errors and all(re.fullmatch(r"shaderId 'ND_\w+' specified on shader prim "
+                                       r"</World/UsdradPreview/Textured0/Mtlx\w+> not found "
+                                       r"in sdrRegistry\.", e) for e in errors), errors

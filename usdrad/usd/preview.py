@@ -23,6 +23,11 @@ interpolation otherwise. A mesh whose source authors its own ``displayColor`` ke
 variant opinion is weaker than the source's local one) and gets a warning; its preview
 material still shows the bake.
 
+Textures. When baked meshes carry ``primvars:irradiance`` (a bake of textured materials) and
+their material's diffuse colour is a texture, a third variant ``textured`` binds them a
+material that multiplies the texture by the irradiance at texel resolution for MaterialX
+readers and shows B / pi for the others (:mod:`usdrad.usd.textured_preview`).
+
 Binding. The scene usually binds materials directly on its meshes, and a variant opinion is
 weaker than any local opinion of the same layer stack, so a direct binding authored in the
 variant would lose. The variant instead applies a collection ``usdradPreview`` (the baked
@@ -37,9 +42,13 @@ from __future__ import annotations
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
+from . import textured_preview as textured
+
 VARIANT_SET = "usdradPreview"
 VARIANT_OFF = "off"
 VARIANT_ON = "radiosity"
+#: Offered when baked meshes carry ``primvars:irradiance`` (:mod:`.textured_preview`).
+VARIANT_TEXTURED = "textured"
 #: Primvar the preview material reads (radiance, B / pi).
 RADIANCE_PRIMVAR = "usdradRadiance"
 COLLECTION = "usdradPreview"
@@ -69,9 +78,10 @@ SURFACE_INPUTS = {
 }
 
 
-def _material(stage, path: str):
-    """The emissive-only UsdPreviewSurface reading :data:`RADIANCE_PRIMVAR`."""
-    mat = UsdShade.Material.Define(stage, path)
+def _emission_surface(stage, mat) -> None:
+    """The universal surface of ``mat``: the emission-only UsdPreviewSurface reading
+    :data:`RADIANCE_PRIMVAR`."""
+    path = str(mat.GetPath())
     surf = UsdShade.Shader.Define(stage, path + "/Surface")
     surf.CreateIdAttr("UsdPreviewSurface")
     for name, (type_name, value) in SURFACE_INPUTS.items():
@@ -84,7 +94,31 @@ def _material(stage, path: str):
     surf.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(result)
     mat.CreateSurfaceOutput().ConnectToSource(
         surf.CreateOutput("surface", Sdf.ValueTypeNames.Token))
+
+
+def _material(stage, path: str):
+    """The emissive-only preview material (B / pi)."""
+    mat = UsdShade.Material.Define(stage, path)
+    _emission_surface(stage, mat)
     return mat
+
+
+def _textured_material(stage, path: str, tex: textured.DiffuseTexture):
+    """B / pi for every reader, and the irradiance x texture form for MaterialX readers."""
+    mat = UsdShade.Material.Define(stage, path)
+    _emission_surface(stage, mat)
+    textured.author_mtlx_surface(stage, mat, tex, SURFACE_INPUTS)
+    return mat
+
+
+def _bind(stage, prim, name: str, mat, meshes: list[str]) -> None:
+    """Bind ``mat`` to ``meshes`` through the collection ``name`` on the root ``prim``,
+    stronger than the meshes' own bindings."""
+    coll = Usd.CollectionAPI.Apply(prim, name)
+    coll.CreateExpansionRuleAttr(Usd.Tokens.expandPrims)
+    coll.CreateIncludesRel().SetTargets(meshes)
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(
+        coll, mat, name, UsdShade.Tokens.strongerThanDescendants)
 
 
 def _radiance(stage, path: str, display_color: bool) -> None:
@@ -106,6 +140,38 @@ def _radiance(stage, path: str, display_color: bool) -> None:
     dc.Set(Vt.Vec3fArray.FromNumpy(np.ascontiguousarray(values)))
 
 
+def _textured_groups(stage, meshes: list[str]) -> dict:
+    """Meshes that carry irradiance and a textured diffuse colour, by texture."""
+    groups: dict = {}
+    for path in meshes:
+        prim = stage.GetPrimAtPath(path)
+        if textured.has_irradiance(prim):
+            tex = textured.diffuse_texture(prim)
+            if tex is not None:
+                groups.setdefault(tex, []).append(path)
+    return groups
+
+
+def _author_variant(stage, prim, root: str, meshes: list[str], own_colour: list[str],
+                    groups: dict) -> None:
+    """One variant's opinions (inside its edit context): the B / pi material bound to the
+    meshes outside ``groups``, one textured material per group of ``groups``, and the
+    radiance primvars."""
+    grouped = {p for g in groups.values() for p in g}
+    plain = [p for p in meshes if p not in grouped]
+    if plain:
+        _bind(stage, prim, COLLECTION, _material(stage, f"{root}/{MATERIAL_SCOPE}/Radiosity"),
+              plain)
+    for k, (tex, paths) in enumerate(sorted(groups.items(), key=lambda g: g[1])):
+        name = f"Textured{k}"
+        _bind(stage, prim, f"{COLLECTION}{name}",
+              _textured_material(stage, f"{root}/{MATERIAL_SCOPE}/{name}", tex), paths)
+    for path in meshes:
+        _radiance(stage, path, display_color=path not in own_colour)
+        if textured.has_irradiance(stage.GetPrimAtPath(path)):
+            textured.author_irradiance(stage.GetPrimAtPath(path))
+
+
 def author_preview(stage, bake_layer, written: list[str],
                    warnings: list[str] | None = None) -> list[str]:
     """Add the ``usdradPreview`` variant set over the baked meshes ``written``.
@@ -117,7 +183,8 @@ def author_preview(stage, bake_layer, written: list[str],
     bake_layer : Sdf.Layer
         The bake layer (receives the variant set).
     written : list of str
-        Paths of the baked meshes (each carries ``primvars:radiosity``).
+        Paths of the baked meshes (each carries ``primvars:radiosity``; those that also
+        carry ``primvars:irradiance`` get the ``textured`` variant).
     warnings : list of str, optional
         Receives one line for meshes whose source authors ``primvars:displayColor``.
 
@@ -134,19 +201,16 @@ def author_preview(stage, bake_layer, written: list[str],
         # decided before the variant exists: a local displayColor would beat the variant's
         own_colour = [p for p in meshes if UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(p))
                       .GetPrimvar("displayColor").HasAuthoredValue()]
+        groups = _textured_groups(stage, meshes)
         vset = prim.GetVariantSets().AddVariantSet(VARIANT_SET)
         vset.AddVariant(VARIANT_OFF)
-        vset.AddVariant(VARIANT_ON)
-        vset.SetVariantSelection(VARIANT_ON)
-        with vset.GetVariantEditContext():
-            mat = _material(stage, f"{root}/{MATERIAL_SCOPE}/Radiosity")
-            coll = Usd.CollectionAPI.Apply(prim, COLLECTION)
-            coll.CreateExpansionRuleAttr(Usd.Tokens.expandPrims)
-            coll.CreateIncludesRel().SetTargets(meshes)
-            UsdShade.MaterialBindingAPI.Apply(prim).Bind(
-                coll, mat, COLLECTION, UsdShade.Tokens.strongerThanDescendants)
-            for path in meshes:
-                _radiance(stage, path, display_color=path not in own_colour)
+        for variant, variant_groups in ((VARIANT_ON, {}), (VARIANT_TEXTURED, groups)):
+            if variant == VARIANT_TEXTURED and not groups:
+                continue
+            vset.AddVariant(variant)
+            vset.SetVariantSelection(variant)
+            with vset.GetVariantEditContext():
+                _author_variant(stage, prim, root, meshes, own_colour, variant_groups)
         vset.SetVariantSelection(VARIANT_OFF)
         roots.append(root)
         if own_colour and warnings is not None:
