@@ -1,7 +1,8 @@
 """Blender (bpy) as a real client: the steps of ``docs/consumers.md``, run as written.
 
 The docs' ``usdrad bake ... --compose ... --compose-preview`` command bakes the Cornell box
-(as written: constant; and with ``--basis bilinear`` appended), and their Python snippet
+(as written: constant, a uniform primvar; and with ``--basis bilinear`` and
+``--basis legendre:1`` appended: vertex and faceVarying), and their Python snippet
 imports each wrapper into Blender in a separate process (``tests/support/blender_client.py``
 under the Python that has ``bpy``: bpy 5.0 pins numpy < 2, so it lives in its own virtual
 environment, ``.venv-blender`` or ``$USDRAD_BLENDER_PYTHON``). Checked against pxr's reading
@@ -34,7 +35,8 @@ from usdrad import cli
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DOC = os.path.join(REPO, "docs", "consumers.md")
 CLIENT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "support", "blender_client.py")
-BASES = ("constant", "bilinear")
+#: One basis per interpolation: uniform, vertex, faceVarying.
+BASES = ("constant", "bilinear", "legendre:1")
 #: Render size of the Cycles check (pixels); each pixel is compared on its own.
 RENDER = (48, 48)
 
@@ -71,7 +73,7 @@ def client(tmp_path_factory):
     root = tmp_path_factory.mktemp("blender")
     jobs, wrappers = [], {}
     for basis in BASES:
-        d = root / basis
+        d = root / basis.replace(":", "")
         (d / "stages").mkdir(parents=True)
         shutil.copy(os.path.join(STAGES, "cornell_box.usda"), d / "stages")
         argv = shlex.split(command)[1:] + (["--basis", basis] if basis != "constant" else [])
@@ -84,7 +86,7 @@ def client(tmp_path_factory):
         wrapper = d / "stages" / "cornell_box.baked.usda"
         assert wrapper.exists()
         wrappers[basis] = str(wrapper)
-        jobs.append({"name": basis, "cwd": str(d), "render": list(RENDER)})
+        jobs.append({"name": basis.replace(":", ""), "cwd": str(d), "render": list(RENDER)})
     # the bake layer alone: only overs, nothing to import
     alone = root / "alone"
     alone.mkdir()
@@ -101,8 +103,9 @@ def client(tmp_path_factory):
     for job in jobs:
         with open(out / f"{job['name']}.json") as f:
             info = json.load(f)
-        got[job["name"]] = (info, dict(np.load(out / f"{job['name']}.npz")),
-                            str(out / f"{job['name']}.exr"))
+        key = next((b for b in BASES if b.replace(":", "") == job["name"]), job["name"])
+        got[key] = (info, dict(np.load(out / f"{job['name']}.npz")),
+                    str(out / f"{job['name']}.exr"))
     return wrappers, got
 
 
@@ -184,9 +187,11 @@ def test_attributes_arrive_on_their_domains_with_pxr_values(client, basis):
             assert attrs[pv] == [domain, "FLOAT_COLOR"], (name, pv)
             np.testing.assert_array_equal(arrays[f"{name}/attr/{pv}"][:, :3],
                                           values.reshape(-1, 3), err_msg=f"{name} {pv}")
-        assert attrs["radiosity"][0] == ("FACE" if basis == "constant" else "POINT")
+        interp = m["primvars"]["radiosity"][1]
+        assert interp == {"constant": "uniform", "bilinear": "vertex"}.get(basis, "faceVarying")
+        assert attrs["radiosity"][0] == DOMAIN[interp]
         # displayColor is a colour attribute the viewport can show (corner or point domain)
-        assert attrs["displayColor"][0] == ("CORNER" if basis == "constant" else "POINT")
+        assert attrs["displayColor"][0] == ("CORNER" if basis == "constant" else DOMAIN[interp])
         assert "displayColor" in info["meshes"][name]["color_attributes"]
         np.testing.assert_allclose(m["primvars"]["usdradRadiance"][0],
                                    m["primvars"]["radiosity"][0] / np.pi, rtol=1e-6)
