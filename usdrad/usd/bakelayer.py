@@ -275,9 +275,7 @@ def compose(bake_path: str, source: str | None = None):
     """
     wrapper = read_wrapper(bake_path)
     if wrapper is not None:
-        open_stage(wrapper.path)
-        return (Usd.Stage.Open(wrapper.path, Usd.Stage.LoadAll), wrapper.source,
-                read_settings(wrapper.bake))
+        return open_stage(wrapper.path), wrapper.source, read_settings(wrapper.bake)
     settings = read_settings(bake_path)
     if not settings:
         raise UsdradError("not a usdrad bake layer (no customLayerData['usdrad'])",
