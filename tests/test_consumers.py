@@ -132,6 +132,10 @@ def test_wrapper_selects_the_preview_variant_when_asked(cornell):
         mat = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/World/Geom/floor")) \
             .ComputeBoundMaterial()[0]
         assert (str(mat.GetPath()) == "/World/UsdradPreview/Radiosity") is ask
+    # rewritten in place within one process: read as it is now, not as first opened
+    for ask in (True, False, True):
+        assert compose.write_wrapper(str(bake), str(d / "same.usda"), preview=ask).preview is ask
+        assert compose.read_wrapper(str(d / "same.usda")).preview is ask
     plain = d / "plain.radiosity.usda"
     usdrad.bake(str(src), str(plain), **FAST)
     with pytest.raises(UsdradError, match="no preview variant: bake it with --preview"):

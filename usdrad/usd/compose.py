@@ -67,13 +67,27 @@ def default_output(bake: str) -> str:
     return stem.removesuffix(".radiosity") + ".baked.usda"
 
 
-def _open_layer(path: str):
+def _check_file(path: str) -> None:
     if not os.path.exists(path):
         raise UsdradError("no such file", file=path)
     if not os.path.isfile(path) or not os.access(path, os.R_OK):
         raise UsdradError("not a readable file", file=path)
+
+
+def _open_layer(path: str, metadata_only: bool = False):
+    """The layer at ``path`` as it is on disk now, or one clear UsdradError.
+
+    ``metadata_only`` reads the layer's metadata alone (``customLayerData``, stage metadata,
+    sublayers), cheap for a big layer; otherwise the registry's copy, reloaded if the file
+    changed since it was opened (a bake rewritten in the same process)."""
+    _check_file(path)
     try:
-        layer = Sdf.Layer.FindOrOpen(path)
+        if metadata_only:
+            layer = Sdf.Layer.OpenAsAnonymous(path, True)
+        else:
+            layer = Sdf.Layer.FindOrOpen(path)
+            if layer is not None:
+                layer.Reload()
     except Tf.ErrorException as exc:
         msg, prim = tf_message(exc, path)
         raise UsdradError(f"cannot parse USD: {msg}", file=path, prim=prim) from None
@@ -200,7 +214,7 @@ def write_wrapper(bake: str, output: str | None = None, source: str | None = Non
     roots = preview_roots(bake_layer)
     if preview and not roots:
         raise UsdradError("the bake has no preview variant: bake it with --preview", file=bake)
-    metadata = stage_metadata(Sdf.Layer.FindOrOpen(source))
+    metadata = _metadata_of(source)
     layer = Sdf.Layer.CreateAnonymous("wrapper" + os.path.splitext(output)[1])
     subs = [_relative(bake, output), _relative(source, output)]
     layer.subLayerPaths = subs
@@ -231,8 +245,19 @@ def write_wrapper(bake: str, output: str | None = None, source: str | None = Non
     return out
 
 
-def _resolve(layer, asset: str) -> str:
-    return os.path.abspath(Sdf.ComputeAssetPathRelativeToLayer(layer, asset))
+def _resolve(path: str, asset: str) -> str:
+    """An asset path of the layer at ``path``, as a file path."""
+    return os.path.abspath(asset if os.path.isabs(asset)
+                           else os.path.join(os.path.dirname(os.path.abspath(path)), asset))
+
+
+def _metadata_of(path: str) -> dict:
+    """:func:`stage_metadata` of the file at ``path``, or {} when it cannot be read."""
+    try:
+        return stage_metadata(Sdf.Layer.OpenAsAnonymous(path, True)) if os.path.isfile(path) \
+            else {}
+    except Tf.ErrorException:
+        return {}
 
 
 def read_wrapper(path: str) -> Wrapper | None:
@@ -240,38 +265,33 @@ def read_wrapper(path: str) -> Wrapper | None:
     stage none of whose sublayers is a bake).
 
     A wrapper's bake is its first sublayer that is a usdrad bake layer; its source is the
-    sublayer after it, else the source the bake records.
+    sublayer after it, else the source the bake records. Only layer metadata is read, but
+    for the wrapper's own prim specs (the preview selection).
 
     Raises
     ------
     UsdradError
         When ``path`` is missing or not USD.
     """
-    layer = _open_layer(path)
-    if _bake_settings(layer):
+    head = _open_layer(path, metadata_only=True)
+    if _bake_settings(head):
         return None
-    subs = list(layer.subLayerPaths)
+    subs = list(head.subLayerPaths)
     for i, asset in enumerate(subs):
-        sub = _resolve(layer, asset)
-        if not os.path.isfile(sub):
-            continue
+        sub = _resolve(path, asset)
         try:
-            sub_layer = Sdf.Layer.FindOrOpen(sub)
+            settings = _bake_settings(Sdf.Layer.OpenAsAnonymous(sub, True)) \
+                if os.path.isfile(sub) else {}
         except Tf.ErrorException:
-            continue
-        settings = _bake_settings(sub_layer) if sub_layer else {}
+            settings = {}
         if not settings:
             continue
-        source = _resolve(layer, subs[i + 1]) if i + 1 < len(subs) else \
+        source = _resolve(path, subs[i + 1]) if i + 1 < len(subs) else \
             os.path.abspath(str(settings.get("source", "")))
-        missing = []
-        if os.path.isfile(source):
-            try:
-                missing = _missing(layer, stage_metadata(Sdf.Layer.FindOrOpen(source)))
-            except Tf.ErrorException:
-                pass   # a broken source says so where it is opened
-        specs = [layer.GetPrimAtPath(r) for r in preview_roots(sub_layer)]
-        preview = any(s and s.variantSelections.get(VARIANT_SET) == VARIANT_ON for s in specs)
-        return Wrapper(os.path.abspath(path), sub, source, preview, stage_metadata(layer),
-                       missing)
+        wanted = _metadata_of(source)
+        full = Sdf.Layer.OpenAsAnonymous(path)
+        preview = any(spec.variantSelections.get(VARIANT_SET) == VARIANT_ON
+                      for spec in full.rootPrims)
+        return Wrapper(os.path.abspath(path), sub, source, preview, stage_metadata(head),
+                       _missing(head, wanted) if wanted else [])
     return None
