@@ -21,6 +21,7 @@ from .scene import Scene
 from .settings import BakeSettings
 from .trace import Engine
 from .usd import read as usd_read
+from .usd import stage as usd_stage
 from .usd import validate as usd_validate
 from .usd import write as usd_write
 from .version import VERSION
@@ -90,7 +91,9 @@ class BakeResult:
     def summary(self) -> str:
         return (f"{self.n_elements} elements, {self.rays:,} rays, "
                 f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
-                f"mean relative stderr {100 * self.mean_relative_stderr:.2f} %")
+                + (f"mean relative stderr {100 * self.mean_relative_stderr:.2f} %"
+                   if np.isfinite(self.mean_relative_stderr) else
+                   "mean relative stderr n/a (no value above zero)"))
 
 
 def default_output(stage_path: str, ext: str = ".usda") -> str:
@@ -106,13 +109,49 @@ def _progress_bar(total: int | None, enabled: bool | None, desc: str):
                 disable=None if enabled is None else not enabled, leave=False)
 
 
-def _check_output(stage_path: str, output: str) -> None:
+def _check_output(stage_path: str, output: str, stage) -> None:
+    """Refuse, before baking, an output that cannot be written or that is a file the stage
+    reads (the input, a sublayer, reference or payload, by any name or link)."""
+    if output.endswith(("/", os.sep)) or os.path.isdir(output):
+        raise UsdradError("is a directory; name the bake layer to write", file=output)
     if os.path.splitext(output)[1] not in (".usda", ".usdc", ".usd"):
         raise UsdradError("output must end in .usda, .usdc or .usd", file=output)
     if os.path.exists(stage_path) and os.path.exists(output) and \
             os.path.samefile(stage_path, output):
         raise UsdradError("output would overwrite the input stage", file=output)
+    if usd_stage.is_used_file(stage, output):
+        raise UsdradError(f"output would overwrite a layer that {stage_path} uses (a "
+                          "sublayer, reference or payload)", file=output)
     usd_write.check_output_dir(output)   # fail before baking, not after
+
+
+def _file_state(path: str) -> tuple:
+    st = os.stat(path)
+    return st.st_size, st.st_mtime_ns, st.st_ino
+
+
+def _check_unchanged(path: str, state: tuple, digest: str) -> None:
+    """The root layer still has the bytes that were hashed (USD maps .usdc files and reads
+    them as it goes): otherwise the recorded hash would not describe what was baked."""
+    try:
+        same = _file_state(path) == state or file_hash(path) == digest
+    except OSError:
+        same = False
+    if not same:
+        raise UsdradError("the file changed while it was being read; bake again", file=path)
+
+
+def _open_source(stage_path: str, settings: BakeSettings) -> tuple:
+    """The stage, the root layer's file state and SHA-256 before it was read, and composition
+    warnings (composition errors are refused unless validation is off)."""
+    usd_stage.open_layer(stage_path)      # clear errors for a missing or unreadable file first
+    state, digest = _file_state(stage_path), file_hash(stage_path)
+    stage = usd_stage.open_stage(stage_path)
+    problems = usd_stage.composition_errors(stage, stage_path)
+    if problems and settings.validate:
+        usd_stage.check_composition(stage, stage_path)
+    return stage, (state, digest), [f"{p} (baked without it: --no-validate)"
+                                    for p in problems]
 
 
 def bake(stage_path: str, output: str | None = None, settings: BakeSettings | None = None, *,
@@ -141,11 +180,14 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     if executor is not None and settings.method != "pathtrace":
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
+    stage, (source_state, source_hash), notes = _open_source(stage_path, settings)
     output = output or default_output(stage_path)
     if write:
-        _check_output(stage_path, output)
-    scene = usd_read.read_stage(stage_path, time=settings.time,
+        _check_output(stage_path, output, stage)
+    scene = usd_read.read_stage(stage_path, time=settings.time, stage=stage,
                             expand_instancers=settings.expand_instancers)
+    scene.warnings = notes + list(scene.warnings)
+    _check_unchanged(stage_path, source_state, source_hash)
     plan = BakePlan.build(scene, settings)
     check_memory(plan.element_bound(settings.max_elements), stage_path)
     threads = settings.threads or os.cpu_count() or 1
@@ -173,6 +215,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                         _time.perf_counter() - t0, settings, {}, list(scene.warnings),
                         parts=parts, refinement=report)
     result.provenance = _provenance(result, stage_path, threads)
+    result.provenance["sourceHash"] = source_hash
     if write:
         _write(result, stage_path, output)
         result.seconds = _time.perf_counter() - t0
@@ -216,9 +259,10 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
 
 def _write(result: BakeResult, stage_path: str, output: str) -> None:
     """The layer, validated over its source, moved into place."""
-    prov = dict(result.provenance, wallSeconds=round(result.seconds, 3),
-                meanRelativeStderr=result.mean_relative_stderr,
-                sourceHash=file_hash(stage_path))
+    prov = dict(result.provenance, wallSeconds=round(result.seconds, 3))
+    mrs = result.mean_relative_stderr
+    if np.isfinite(mrs):       # NaN (nothing lit) is never recorded
+        prov["meanRelativeStderr"] = mrs
     outs = [o for p in result.parts for o in usd_write.prim_outputs(
         result.scene, p.elements, p.vertices, p.field.values, p.field.stderr,
         p.field.interpolation, extra=p.field.extra)]

@@ -51,6 +51,18 @@ class PrimStats:
     lum_max: float
     rel_err_mean: float
     rel_err_max: float
+    #: Radiosity values that are NaN or infinite (usdrad never writes any).
+    bad_values: int = 0
+    #: Broken topology, or values that do not fit it; None when the prim is sound.
+    problem: str | None = None
+
+    def warnings(self) -> list[str]:
+        out = []
+        if self.bad_values:
+            out.append(f"{self.bad_values} radiosity values are NaN or infinite")
+        if self.problem:
+            out.append(self.problem)
+        return out
 
 
 @dataclass
@@ -84,10 +96,14 @@ def source_state(source: str | None, stored_hash: str | None) -> str:
 
 
 def _stats(path: str, values: np.ndarray, stderr: np.ndarray | None, interpolation: str,
-           faces: int, points: int, source_faces: int) -> PrimStats:
+           faces: int, points: int, source_faces: int, problem: str | None = None) -> PrimStats:
+    finite = np.all(np.isfinite(values), axis=1)
+    bad = int(np.count_nonzero(~finite))
+    values = values[finite]
+    stderr = stderr[finite] if stderr is not None and len(stderr) == len(finite) else None
     lum = values @ LUMA
     rel = np.full(0, np.nan)
-    if stderr is not None and len(stderr) == len(values):
+    if stderr is not None:
         ok = lum > 0
         rel = (stderr[ok] @ LUMA) / lum[ok]
     return PrimStats(path, faces, points, source_faces, interpolation,
@@ -95,7 +111,7 @@ def _stats(path: str, values: np.ndarray, stderr: np.ndarray | None, interpolati
                      float(lum.min(initial=np.inf)) if len(lum) else float("nan"),
                      float(lum.max(initial=-np.inf)) if len(lum) else float("nan"),
                      float(rel.mean()) if rel.size else float("nan"),
-                     float(rel.max()) if rel.size else float("nan"))
+                     float(rel.max()) if rel.size else float("nan"), bad, problem)
 
 
 def inspect_bake(path: str) -> BakeInfo:
@@ -113,7 +129,7 @@ def inspect_bake(path: str) -> BakeInfo:
                     up_axis=c.up_axis, meters_per_unit=c.meters_per_unit,
                     preview_variants=list(c.preview_prims),
                     prims=[_stats(p.path, p.radiosity, p.stderr, p.interpolation, p.faces,
-                                  p.points, p.source_faces) for p in c.prims])
+                                  p.points, p.source_faces, p.problem) for p in c.prims])
 
 
 def _yes(v) -> str:
@@ -163,6 +179,10 @@ def format_report(info: BakeInfo) -> str:
             lines.append(f"{p.path:<{w}}  {p.elements:>8,}  {p.source_faces:>5}  "
                          f"{p.interpolation:<8}  {rgb:<24}  {rng:<21}  "
                          f"{100 * p.rel_err_mean:>11.2f}%  {100 * p.rel_err_max:>7.2f}%")
+    broken = [(p.path, w) for p in info.prims for w in p.warnings()]
+    if broken:
+        lines.append("")
+        lines += [f"WARNING    {path}: {w}" for path, w in broken]
     return "\n".join(lines)
 
 
@@ -177,4 +197,5 @@ def to_json(info: BakeInfo) -> dict:
                        "sourceFaces": p.source_faces, "interpolation": p.interpolation,
                        "mean": [float(x) for x in p.mean], "luminanceMin": p.lum_min,
                        "luminanceMax": p.lum_max, "relErrMean": p.rel_err_mean,
-                       "relErrMax": p.rel_err_max} for p in info.prims]}
+                       "relErrMax": p.rel_err_max, "problems": p.warnings()}
+                      for p in info.prims]}

@@ -1,6 +1,9 @@
-"""User-facing errors: one line naming the file and prim, no traceback."""
+"""User-facing errors: one line naming the file and prim, no traceback; and the signal state
+of a command (a signal stops it until its outputs are committed, and changes nothing after)."""
 
 from __future__ import annotations
+
+from contextlib import contextmanager
 
 
 class UsdradError(Exception):
@@ -40,17 +43,85 @@ class BakeInterrupted(BaseException):
 
 #: Signal received and not yet acted on (see :func:`raise_if_interrupted`).
 _pending: int | None = None
+#: Depth of :func:`signals_deferred` blocks: while > 0 a signal is noted, not raised.
+_deferred = 0
+#: Depth of :func:`intermediate_outputs` blocks: outputs committed inside are not the
+#: command's last word (``usdrad report --save-reference``).
+_intermediate = 0
+#: Outputs moved into place by this command (:func:`note_committed`).
+_committed: list[str] = []
+#: Whether the command's own outputs are in place: it has done what it was asked, and a
+#: late signal no longer stops it.
+_done = [False]
 
 
 def note_signal(signum: int | None) -> None:
-    """Remember a signal (None forgets). The handler also raises BakeInterrupted at once,
-    but an exception raised inside Python code that USD's C++ calls (it imports its Python
-    modules lazily) is turned into a USD error and lost; the note survives that."""
+    """Remember a signal (None forgets it, and every committed output with it: a new command
+    starts). The handler also raises BakeInterrupted at once, but an exception raised inside
+    Python code that USD's C++ calls (it imports its Python modules lazily) is turned into a
+    USD error and lost; the note survives that."""
     global _pending
     _pending = signum
+    if signum is None:
+        _committed.clear()
+        _done[0] = False
+
+
+def on_signal(signum: int) -> None:
+    """What a SIGINT/SIGTERM handler does: note the signal, and stop the command with
+    BakeInterrupted unless its outputs are being (or have been) moved into place."""
+    note_signal(signum)
+    if _deferred == 0 and not _done[0]:
+        raise BakeInterrupted(signum)
+
+
+@contextmanager
+def signals_deferred():
+    """A block that a signal does not cut short: it is noted and acted on by the next
+    :func:`raise_if_interrupted` (a block that commits outputs calls none after them)."""
+    global _deferred
+    _deferred += 1
+    try:
+        yield
+    finally:
+        _deferred -= 1
+
+
+@contextmanager
+def intermediate_outputs():
+    """Outputs committed inside this block are on the way, not the command's result: a
+    signal after them still stops the command (and the message names them)."""
+    global _intermediate
+    _intermediate += 1
+    try:
+        yield
+    finally:
+        _intermediate -= 1
+
+
+def note_committed(paths) -> None:
+    """Record outputs that are now complete and in place."""
+    _committed.extend(str(p) for p in paths)
+    if _intermediate == 0 and _committed:
+        _done[0] = True
+
+
+def committed() -> list[str]:
+    """Outputs this command has moved into place (see :func:`note_committed`)."""
+    return list(_committed)
+
+
+def finished() -> bool:
+    """Whether the command's own outputs are in place (a signal now changes nothing)."""
+    return _done[0]
+
+
+def pending_signal() -> int | None:
+    return _pending
 
 
 def raise_if_interrupted() -> None:
-    """Raise BakeInterrupted if a signal came in, e.g. before the output is renamed."""
-    if _pending is not None:
+    """Raise BakeInterrupted if a signal came in, e.g. before the output is renamed; once
+    the command's outputs are in place a signal is only remembered (it has succeeded)."""
+    if _pending is not None and not _done[0]:
         raise BakeInterrupted(_pending)

@@ -23,6 +23,7 @@ How a picture is made:
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -35,12 +36,15 @@ from .bases import legendre
 from .bases.transfer import MeshField, project_reference, transfer
 from .color import LUMA
 from .errors import UsdradError
+from .files import Outputs, check_output
 from .usd import bakelayer
 from .usd.read import read_stage
 
 #: Key value of the automatic exposure (Reinhard et al. 2002).
 KEY = 0.18
 TONEMAPS = ("clip", "reinhard")
+#: ``--exposure`` range in stops (2^64 either way is beyond any display).
+MAX_EXPOSURE = 64
 
 
 # --------------------------------------------------------------------------- display meshes
@@ -499,13 +503,14 @@ def _metadata(settings: dict, extra: dict) -> dict:
 
 
 def write_image(path: str, pixels: np.ndarray, meta: dict, channels: list[str] | None = None,
-                half: bool = False) -> None:
-    """Write ``pixels`` (H, W, C) with OpenImageIO: uint8 for PNG, float for EXR."""
+                half: bool = False, name: str | None = None) -> None:
+    """Write ``pixels`` (H, W, C) with OpenImageIO: uint8 for PNG, float for EXR.
+    ``name`` is the path errors name (the output a temporary ``path`` stands for)."""
     import OpenImageIO as oiio
 
     d = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(d):
-        raise UsdradError("output directory does not exist", file=path)
+        raise UsdradError("output directory does not exist", file=name or path)
     h, w, c = pixels.shape
     is_png = path.lower().endswith(".png")
     fmt = oiio.UINT8 if is_png else (oiio.HALF if half else oiio.FLOAT)
@@ -518,9 +523,10 @@ def write_image(path: str, pixels: np.ndarray, meta: dict, channels: list[str] |
         spec.attribute(k, v if isinstance(v, (int, float, str)) else str(v))
     out = oiio.ImageOutput.create(path)
     if out is None:
-        raise UsdradError(f"cannot write this image format: {oiio.geterror()}", file=path)
+        raise UsdradError(f"cannot write this image format: {oiio.geterror()}",
+                          file=name or path)
     if not out.open(path, spec):
-        raise UsdradError(f"cannot write image: {out.geterror()}", file=path)
+        raise UsdradError(f"cannot write image: {out.geterror()}", file=name or path)
     data = np.ascontiguousarray(pixels)
     if is_png:
         data = np.clip(np.round(data * 255.0), 0, 255).astype(np.uint8)
@@ -529,7 +535,7 @@ def write_image(path: str, pixels: np.ndarray, meta: dict, channels: list[str] |
     ok = out.write_image(data)
     out.close()
     if not ok:
-        raise UsdradError(f"cannot write image: {out.geterror()}", file=path)
+        raise UsdradError(f"cannot write image: {out.geterror()}", file=name or path)
 
 
 def read_image(path: str) -> tuple[np.ndarray, dict, list[str]]:
@@ -557,6 +563,8 @@ class Picture:
     images: list[Image]
     scale: float
     difference: np.ndarray | None = None
+    #: What the bakes hold that could not be drawn as it is (NaN values, broken topology).
+    warnings: list[str] = field(default_factory=list)
 
 
 def picture(dm: DisplayMesh, camera, png: str, exr: str | None = None, width: int = 512,
@@ -571,10 +579,13 @@ def picture(dm: DisplayMesh, camera, png: str, exr: str | None = None, width: in
     extra = dict(camera=camera.path or "auto", vfov=float(camera.vfov), tonemap=operator,
                  exposureScale=float(scale), exposure=float(exposure), label=dm.label,
                  units="radiance = radiosity / pi (linear, scene units)")
-    write_image(png, rgb, _metadata(dm.settings, extra))
-    if exr:
-        pix = np.concatenate([img.radiance, img.alpha[..., None]], -1)
-        write_image(exr, pix, _metadata(dm.settings, extra), ["R", "G", "B", "A"])
+    with Outputs() as outs:
+        write_image(outs.temporary(png), rgb, _metadata(dm.settings, extra), name=png)
+        if exr:
+            pix = np.concatenate([img.radiance, img.alpha[..., None]], -1)
+            write_image(outs.temporary(exr), pix, _metadata(dm.settings, extra),
+                        ["R", "G", "B", "A"], name=exr)
+        outs.commit()
     return Picture(png, exr, [img], scale)
 
 
@@ -640,12 +651,14 @@ def comparison(coarse: DisplayMesh, fine: DisplayMesh, camera, png: str, exr: st
                  units="radiance = radiosity / pi (linear, scene units)")
     meta = _metadata(fine.settings, extra)
     meta["usdrad:coarseBake"] = json.dumps(coarse.settings, sort_keys=True, default=str)
-    write_image(png, rgba[..., :3], meta)
-    if exr:
-        pix = np.concatenate([ic.radiance, fi.radiance, np.nan_to_num(diff)[..., None],
-                              fi.alpha[..., None]], -1)
-        chans = ["coarse.R", "coarse.G", "coarse.B", "R", "G", "B", "difference.Y", "A"]
-        write_image(exr, pix, meta, chans)
+    with Outputs() as outs:
+        write_image(outs.temporary(png), rgba[..., :3], meta, name=png)
+        if exr:
+            pix = np.concatenate([ic.radiance, fi.radiance, np.nan_to_num(diff)[..., None],
+                                  fi.alpha[..., None]], -1)
+            chans = ["coarse.R", "coarse.G", "coarse.B", "R", "G", "B", "difference.Y", "A"]
+            write_image(outs.temporary(exr), pix, meta, chans, name=exr)
+        outs.commit()
     return Picture(png, exr, [ic, fi], scale, diff)
 
 
@@ -708,6 +721,13 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
         raise UsdradError(f"unknown tone map {operator!r} ({', '.join(TONEMAPS)})")
     if width < 8 or width > 8192:
         raise UsdradError("--width must lie in 8..8192")
+    if not (math.isfinite(exposure) and abs(exposure) <= MAX_EXPOSURE):
+        raise UsdradError(f"--exposure must be a number of stops in -{MAX_EXPOSURE}.."
+                          f"{MAX_EXPOSURE}, got {exposure}")
+    if time is not None and not math.isfinite(time):
+        raise UsdradError(f"--time must be a finite time code, got {time}")
+    if coarse_level is not None and not 0 <= coarse_level <= mesh.MAX_LEVEL:
+        raise UsdradError(f"--coarse-level must lie in 0..{mesh.MAX_LEVEL}, got {coarse_level}")
     bakes = list(bakes)
     if not bakes:
         guess = default_output(stage)
@@ -722,11 +742,20 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
     if not png.lower().endswith(".png"):
         raise UsdradError("output must end in .png (the EXR goes beside it)", file=png)
     exr_path = os.path.splitext(png)[0] + ".exr" if exr is True else (exr or None)
+    if exr_path and not exr_path.lower().endswith(".exr"):
+        raise UsdradError("the EXR must end in .exr", file=exr_path)
+    for path in [png] + ([exr_path] if exr_path else []):
+        check_output(path)
+    if exr_path and os.path.realpath(exr_path) == os.path.realpath(png):
+        raise UsdradError("the PNG and the EXR are the same file", file=png)
     layers = [bakelayer.read_bake(b, stage, time) for b in bakes]
+    problems = [p for L in layers for p in L.problems]
     if not compare:
         dm = from_layer(layers[0])
         cam = _camera(stage, camera, layers[0].time, [dm], layers[0].up_axis)
-        return picture(dm, cam, png, exr_path, width, exposure, operator, edges)
+        pic = picture(dm, cam, png, exr_path, width, exposure, operator, edges)
+        pic.warnings = problems
+        return pic
     if len(layers) == 2:
         layers.sort(key=lambda L: int(L.settings.get("elements", 0) or 0))
         coarse, fine = from_layer(layers[0]), from_layer(layers[1])
@@ -736,5 +765,7 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
         lv = int(layers[0].settings.get("elementsMaxLevel", 6)) if lv == "auto" else int(lv)
         coarse = coarsened(layers[0], max(lv - 2, 0) if coarse_level is None else coarse_level)
     cam = _camera(stage, camera, layers[-1].time, [fine], layers[-1].up_axis)
-    return comparison(coarse, fine, cam, png, exr_path, min(width, 4096), exposure, operator,
-                      edges)
+    pic = comparison(coarse, fine, cam, png, exr_path, min(width, 4096), exposure, operator,
+                     edges)
+    pic.warnings = problems
+    return pic

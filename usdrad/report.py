@@ -31,8 +31,11 @@ from .bake import bake
 from .bases import Field
 from .bases.transfer import MeshField, Transfer, element_means, project_reference, transfer
 from .color import LUMA
-from .errors import UsdradError
+from .errors import UsdradError, intermediate_outputs
+from .files import Outputs, check_output
 from .usd import bakelayer
+from .settings import MAX_SAMPLES, MAX_SEED, BakeSettings
+from .usd import stage as usd_stage
 from .usd.read import read_stage
 
 #: Samples-per-element advantage of the reference over the most accurate sweep point.
@@ -184,10 +187,18 @@ def reference_settings(levels, samples, level: int | None = None,
     """(level, samples) of the automatic reference for a sweep."""
     lmax, smax = max(levels), max(samples)
     level = min(lmax + 1, mesh.MAX_LEVEL) if level is None else int(level)
-    if level < lmax:
-        raise UsdradError(f"--reference-level {level} is coarser than the sweep's level {lmax}")
+    if not lmax <= level <= mesh.MAX_LEVEL:
+        raise UsdradError(f"--reference-level must lie in {lmax}..{mesh.MAX_LEVEL} (the "
+                          f"sweep's finest level {lmax} or finer), got {level}")
     if ref_samples is None:
         ref_samples = max(1, math.ceil(REF_FACTOR * smax / 4 ** (level - lmax)))
+        if ref_samples > MAX_SAMPLES:
+            raise UsdradError(f"the automatic reference would need {ref_samples:,} samples per "
+                              f"element (more than {MAX_SAMPLES:,}): lower --samples, or set "
+                              "--reference-level / --reference-samples")
+    elif not 1 <= int(ref_samples) <= MAX_SAMPLES:
+        raise UsdradError(f"--reference-samples must be an integer in 1..{MAX_SAMPLES}, "
+                          f"got {ref_samples}")
     return level, int(ref_samples)
 
 
@@ -198,10 +209,11 @@ def make_reference(stage: str, levels, samples, *, level: int | None = None,
     """Bake the reference: path traced, constant basis (see :func:`reference_settings`)."""
     level, ref_samples = reference_settings(levels, samples, level, ref_samples)
     # a seed far from the sweep's, so the reference's noise is independent of it
-    rseed = int(seed) + 7919
-    res = bake(stage, save, method="pathtrace", basis="constant", level=level,
-               samples=ref_samples, seed=rseed, threads=threads, time=time, progress=False,
-               write=save is not None, validate=False)
+    rseed = (int(seed) + 7919) % (MAX_SEED + 1)
+    with intermediate_outputs():    # the saved reference is on the way to the report
+        res = bake(stage, save, method="pathtrace", basis="constant", level=level,
+                   samples=ref_samples, seed=rseed, threads=threads, time=time,
+                   progress=False, write=save is not None, validate=False)
     if bar is not None:
         bar.update(len(res.elements) * ref_samples)
     desc = (f"pathtrace, constant, level {level}, {ref_samples} samples/element, seed {rseed} "
@@ -296,8 +308,12 @@ def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
     bases = list(bases or DEFAULTS["bases"])
     levels = sorted(int(v) for v in (levels or DEFAULTS["levels"]))
     samples = sorted(int(v) for v in (samples or DEFAULTS["samples"]))
-    if min(samples) < 1 or min(levels) < 0:
-        raise UsdradError("--samples must be >= 1 and --levels >= 0")
+    for what, values, lo, hi in (("levels", levels, 0, mesh.MAX_LEVEL),
+                                 ("samples", samples, 1, MAX_SAMPLES)):
+        bad = [v for v in values if not lo <= v <= hi]
+        if bad:
+            raise UsdradError(f"--{what} must be integers in {lo}..{hi}, got {bad[0]}")
+    BakeSettings(seed=seed, threads=threads, time=time)   # the shared flags' own checks
     t0 = _time.perf_counter()
     scene = read_stage(stage, time=time)
     n_patches = int(sum(1 for p in scene.prim if scene.prims[p].bake))
@@ -418,6 +434,50 @@ def summary(report: Report) -> str:
             lines.append(f"slope {m} (pooled over bases and levels): {slope:+.3f}")
     lines.append(f"total {report.seconds:.1f} s")
     return "\n".join(lines)
+
+
+#: Chart formats (matplotlib's, by extension).
+CHART_FORMATS = (".png", ".svg", ".pdf")
+
+
+def check_outputs(stage: str, files: dict, save_reference: str | None = None) -> None:
+    """Refuse, before the sweep, outputs that cannot be written or that would overwrite a
+    file the stage reads: ``files`` maps ``csv``, ``markdown``, ``chart`` to paths."""
+    paths = list(files.values()) + ([save_reference] if save_reference else [])
+    for path in paths:
+        check_output(path)
+    if "chart" in files and os.path.splitext(files["chart"])[1].lower() not in CHART_FORMATS:
+        raise UsdradError(f"the chart must end in {', '.join(CHART_FORMATS)}",
+                          file=files["chart"])
+    real = [os.path.realpath(p) for p in paths]
+    for i, p in enumerate(real):
+        if p in real[:i]:
+            raise UsdradError("named for two outputs", file=paths[i])
+    st = usd_stage.open_stage(stage)
+    for path in paths:
+        if usd_stage.is_used_file(st, path):
+            raise UsdradError(f"output would overwrite a file that {stage} reads", file=path)
+
+
+def write_files(report: Report, files: dict) -> list[str]:
+    """CSV, Markdown and chart, written beside their places and moved in together: an
+    interrupted or failed report leaves the previous set as it was. Returns the paths."""
+    with Outputs() as outs:
+        tmp = {k: outs.temporary(p) for k, p in files.items()}
+        for key, fn in (("csv", write_csv), ("chart", write_chart)):
+            if key in files:
+                _guarded(files[key], fn, report, tmp[key])
+        if "markdown" in files:
+            _guarded(files["markdown"], write_markdown, report, tmp["markdown"],
+                     files.get("chart"))
+        return outs.commit()
+
+
+def _guarded(path: str, fn, *args) -> None:
+    try:
+        fn(*args)
+    except OSError as exc:
+        raise UsdradError(f"cannot write: {exc.strerror or exc}", file=path) from None
 
 
 def write_csv(report: Report, path: str) -> None:

@@ -185,7 +185,7 @@ class Scene:
     @property
     def diagonal(self) -> float:
         lo, hi = self.bounds
-        return float(max(np.linalg.norm(hi - lo), 1e-12))
+        return float(max(np.linalg.norm(hi - lo), 1e-300))
 
     def has_emitters(self) -> bool:
         return bool(self.lights) or bool(np.any(self.emission > 0))

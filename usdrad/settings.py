@@ -79,8 +79,8 @@ def _int_in(name: str, v, lo: int, hi: int | None, what: str = "", optional=Fals
     if v is None and optional:
         return
     if not _is_int(v) or v < lo or (hi is not None and v > hi):
-        top = f"..{hi}" if hi is not None else " or more"
-        raise UsdradError(f"{_flag(name)} must be an integer in {lo}{top}{what}, got {v!r}")
+        span = f"in {lo}..{hi}" if hi is not None else f"of {lo} or more"
+        raise UsdradError(f"{_flag(name)} must be an integer {span}{what}, got {v!r}")
 
 
 def _choice(name: str, v, options) -> None:

@@ -4,7 +4,8 @@ One module per subcommand (:mod:`~usdrad.cli.bake`, :mod:`~usdrad.cli.render`,
 :mod:`~usdrad.cli.report`, :mod:`~usdrad.cli.inspect`); this one runs them.
 
 Exit codes: 0 ok, 2 user error (one line, no traceback), 1 internal error,
-130 / 143 interrupted by SIGINT / SIGTERM.
+130 / 143 interrupted by SIGINT / SIGTERM before any output was moved into place (once the
+outputs are in place the command has succeeded: a later signal gives 0 and a note).
 """
 
 from __future__ import annotations
@@ -14,7 +15,16 @@ import os
 import signal
 import sys
 
-from ..errors import BakeInterrupted, UsdradError, note_signal, raise_if_interrupted
+from ..errors import (
+    BakeInterrupted,
+    UsdradError,
+    committed,
+    finished,
+    note_signal,
+    on_signal,
+    pending_signal,
+    raise_if_interrupted,
+)
 from ..usd import diagnostics
 from ..version import VERSION
 from . import bake, inspect, render, report
@@ -34,8 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _on_signal(signum, frame):
-    note_signal(signum)
-    raise BakeInterrupted(signum)
+    on_signal(signum)
+
+
+def _name(signum: int) -> str:
+    return "SIGINT" if signum == signal.SIGINT else "SIGTERM"
 
 
 def _run(args) -> int:
@@ -56,19 +69,38 @@ def _run(args) -> int:
     return rc
 
 
-def main(argv=None) -> int:
+def main(argv=None, *, restore_signals: bool = True) -> int:
+    """Run one command; returns its exit status.
+
+    ``restore_signals=False`` (the ``usdrad`` executable) leaves SIGINT and SIGTERM ignored
+    afterwards instead of restoring the previous handlers: the command is over, and a
+    signal while the interpreter shuts down must not turn a success into a failure."""
     note_signal(None)
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
         args = build_parser().parse_args(argv)
-        return _run(args)
+        rc = _run(args)
+        late = pending_signal()
+        if late is not None and finished():
+            print(f"usdrad: {_name(late)} came after {', '.join(committed())} was complete "
+                  "and in place; nothing was lost", file=sys.stderr)
+        return rc
     except UsdradError as exc:
         print(f"usdrad: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError:
+        print("usdrad: error: out of memory (the address-space limit or the machine's memory "
+              "is too small for this request; lower --level or --samples)", file=sys.stderr)
+        return 2
     except BakeInterrupted as exc:
-        name = "SIGINT" if exc.signum == signal.SIGINT else "SIGTERM"
-        print(f"usdrad: interrupted by {name}; nothing written, previous output left intact",
-              file=sys.stderr)
+        if finished():     # the signal came after the outputs were in place: a success
+            print(f"usdrad: {_name(exc.signum)} came after {', '.join(committed())} was "
+                  "complete and in place; nothing was lost", file=sys.stderr)
+            return 0
+        done = committed()
+        print(f"usdrad: interrupted by {_name(exc.signum)}; " + (
+            f"wrote only {', '.join(done)}, nothing else" if done else
+            "nothing written, previous output left intact"), file=sys.stderr)
         return 128 + exc.signum
     except BrokenPipeError:
         return 1
@@ -80,9 +112,14 @@ def main(argv=None) -> int:
         return 1
     finally:
         for s, handler in previous.items():   # main() may run inside a longer-lived process
-            signal.signal(s, handler)
+            signal.signal(s, handler if restore_signals else signal.SIG_IGN)
         note_signal(None)
 
 
+def entry() -> int:
+    """The ``usdrad`` executable (and ``python -m usdrad``, ``python -m usdrad.cli``)."""
+    return main(restore_signals=False)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

@@ -52,6 +52,8 @@ def _cmd(args) -> int:
                        compare=args.compare, coarse_level=args.coarse_level, edges=args.edges,
                        time=args.time)
     if not args.quiet:
+        for w in pic.warnings:
+            print(f"usdrad: warning: {w}", file=sys.stderr)
         h, w = pic.images[0].alpha.shape
         wrote = pic.png + (f" and {pic.exr}" if pic.exr else "")
         print(f"usdrad: wrote {wrote} ({w}x{h}{' per panel' if len(pic.images) > 1 else ''}, "

@@ -18,11 +18,11 @@ def _names(values) -> list[str]:
     return out
 
 
-def _ints(values, what: str) -> list[int]:
+def _ints(values, what: str, example: str) -> list[int]:
     try:
         return [int(v) for v in _names(values)]
     except ValueError:
-        raise UsdradError(f"--{what} takes integers, e.g. --{what} 16,64,256") from None
+        raise UsdradError(f"--{what} takes integers, e.g. --{what} {example}") from None
 
 
 def register(sub) -> None:
@@ -67,24 +67,15 @@ def register(sub) -> None:
     p.set_defaults(func=_cmd)
 
 
-def _write(path: str, fn, *args) -> None:
-    try:
-        fn(*args)
-    except OSError as exc:
-        raise UsdradError(f"cannot write: {exc.strerror or exc}", file=path) from None
-
-
 def _cmd(args) -> int:
     stem = os.path.splitext(args.stage)[0] + ".report"
     files = {} if args.no_files else {
         "csv": args.csv or stem + ".csv", "markdown": args.markdown or stem + ".md",
         "chart": args.chart or stem + ".png"}
-    for path in files.values():
-        d = os.path.dirname(os.path.abspath(path))
-        if not os.path.isdir(d):
-            raise UsdradError("output directory does not exist", file=path)
-    rep = report.sweep(args.stage, _names(args.methods), _names(args.bases),
-                       _ints(args.levels, "levels"), _ints(args.samples, "samples"),
+    levels = _ints(args.levels, "levels", "1,2,3")
+    samples = _ints(args.samples, "samples", "16,64,256")
+    report.check_outputs(args.stage, files, args.save_reference)
+    rep = report.sweep(args.stage, _names(args.methods), _names(args.bases), levels, samples,
                        reference=args.reference, reference_level=args.reference_level,
                        reference_samples=args.reference_samples,
                        save_reference=args.save_reference, seed=args.seed,
@@ -93,9 +84,6 @@ def _cmd(args) -> int:
     print()
     print(report.summary(rep))
     if files:
-        _write(files["csv"], report.write_csv, rep, files["csv"])
-        _write(files["chart"], report.write_chart, rep, files["chart"])
-        _write(files["markdown"], report.write_markdown, rep, files["markdown"], files["chart"])
-        print(f"usdrad: wrote {files['csv']}, {files['markdown']}, {files['chart']}",
-              file=sys.stderr)
+        wrote = report.write_files(rep, files)
+        print(f"usdrad: wrote {', '.join(wrote)}", file=sys.stderr)
     return 0

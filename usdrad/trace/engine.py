@@ -9,6 +9,7 @@ import numpy as np
 
 from ..sampling import max3
 from ..scene import Scene
+from .frame import tracing_scene
 from .lights import Emitters
 from .tracer import Tracer
 
@@ -37,6 +38,9 @@ class Engine:
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:
+        """The engine of ``scene`` in its tracing frame (:func:`usdrad.trace.frame.tracing_scene`:
+        ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are)."""
+        scene = tracing_scene(scene)
         tracer = Tracer(scene, threads=1)
         emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
                             tracer.offset)

@@ -84,6 +84,8 @@ class BakeLayer:
     prims: list[BakedPrim]
     time: float | None = None
     up_axis: str = "Y"
+    #: What could not be read as it should (broken topology, NaN values): one line each.
+    problems: list[str] = field(default_factory=list)
 
     @property
     def baked(self) -> list[BakedPrim]:
@@ -185,6 +187,8 @@ class LayerPrim:
     faces: int
     points: int
     source_faces: int
+    #: What is wrong with the prim's bake (broken topology, values that do not fit it), or None.
+    problem: str | None = None
 
 
 @dataclass
@@ -254,11 +258,20 @@ def read_contents(path: str) -> LayerContents:
         pts = _spec_array(spec, "points", 3)
         sf = _spec_array(spec, "primvars:usdrad:sourceFace")
         interp = spec.attributes["primvars:radiosity"].GetInfo("interpolation") or "constant"
+        idx = _spec_array(spec, "faceVertexIndices")
+        problem = None
+        if counts is not None and idx is not None and pts is not None:
+            problem = topology_problem(pts, counts.astype(np.int64), idx.astype(np.int64))
+            want = {"uniform": len(counts), "vertex": len(pts), "varying": len(pts),
+                    "faceVarying": len(idx), "constant": 1}.get(str(interp))
+            if problem is None and want is not None and len(rad) != want:
+                problem = (f"primvars:radiosity has {len(rad)} values but {interp} "
+                           f"interpolation needs {want}")
         out.prims.append(LayerPrim(str(spec.path), rad,
                                    _spec_array(spec, "primvars:radiosity:stderr", 3),
                                    str(interp), 0 if counts is None else len(counts),
                                    0 if pts is None else len(pts),
-                                   0 if sf is None else len(np.unique(sf))))
+                                   0 if sf is None else len(np.unique(sf)), problem))
     return out
 
 
@@ -330,12 +343,23 @@ def read_bake(bake_path: str, source: str | None = None, time: float | None = No
     tc, time = _time_code(settings, time)
     cache = UsdGeom.XformCache(tc)
     prims = []
+    problems = []
     for prim in _visible_meshes(stage, tc):
         m = UsdGeom.Mesh(prim)
-        pts = _array(m.GetPointsAttr().Get(tc), np.float64, 3)
-        counts = _array(m.GetFaceVertexCountsAttr().Get(tc), np.int64)
-        indices = _array(m.GetFaceVertexIndicesAttr().Get(tc), np.int64)
-        if pts.size == 0 or counts.size == 0 or counts.sum() != indices.size:
+        why = None
+        try:
+            pts = _array(m.GetPointsAttr().Get(tc), np.float64, 3)
+            counts = _array(m.GetFaceVertexCountsAttr().Get(tc), np.int64)
+            indices = _array(m.GetFaceVertexIndicesAttr().Get(tc), np.int64)
+        except (ValueError, TypeError):
+            pts = counts = indices = np.zeros(0)
+            why = "points, faceVertexCounts or faceVertexIndices are not arrays of numbers"
+        if why is None and pts.size and counts.size:
+            why = topology_problem(pts, counts, indices)
+        if why is not None:
+            problems.append(f"{bake_path}:{prim.GetPath()}: {why}; not drawn")
+            continue
+        if pts.size == 0 or counts.size == 0:
             continue
         mat = np.array(cache.GetLocalToWorldTransform(prim), np.float64).reshape(4, 4)
         world = pts @ mat[:3, :3] + mat[3, :3]
@@ -358,11 +382,30 @@ def read_bake(bake_path: str, source: str | None = None, time: float | None = No
                     k = max(int(other.GetElementSize()), 1)
                     vals = _array(other.ComputeFlattened(tc), np.float64)
                     bp.primvars[name] = (vals.reshape(-1, k), str(other.GetInterpolation()))
+        if bp.radiosity is not None:
+            bad = int(np.count_nonzero(~np.all(np.isfinite(bp.radiosity), axis=1)))
+            if bad:
+                problems.append(f"{bake_path}:{bp.path}: {bad} of {len(bp.radiosity)} "
+                                "primvars:radiosity values are NaN or infinite (drawn black)")
         prims.append(bp)
     if not any(p.radiosity is not None for p in prims):
-        raise UsdradError("no mesh carries primvars:radiosity", file=bake_path)
+        raise UsdradError("no mesh carries primvars:radiosity" + (
+            f" that can be read ({problems[0]})" if problems else ""), file=bake_path)
     return BakeLayer(os.path.abspath(bake_path), source, settings, prims, time,
-                     str(UsdGeom.GetStageUpAxis(stage)))
+                     str(UsdGeom.GetStageUpAxis(stage)), problems)
+
+
+def topology_problem(points: np.ndarray, counts: np.ndarray, indices: np.ndarray) -> str | None:
+    """What is wrong with a mesh's topology (points (n, 3)), or None."""
+    if np.any(counts < 0):
+        return f"faceVertexCounts hold a negative count {int(counts.min())}"
+    if int(counts.sum()) != indices.size:
+        return (f"faceVertexCounts sum to {int(counts.sum())} but there are {indices.size} "
+                "faceVertexIndices")
+    if indices.size and (indices.min() < 0 or indices.max() >= len(points)):
+        return (f"faceVertexIndices reach {int(indices.min())}..{int(indices.max())} but the "
+                f"mesh has {len(points)} points")
+    return None
 
 
 def list_cameras(stage) -> list[str]:
@@ -496,6 +539,14 @@ def field_from_layer(layer: BakeLayer, scene):
                               "the stage (was the stage edited after the bake?)",
                               file=layer.path)
         rows = out.radiosity[:, 0].astype(np.int64)
+        for name, arr in (("primvars:radiosity", got.radiosity),
+                          ("primvars:radiosity:stderr", got.stderr)):
+            if arr is not None and len(arr) != len(rows):
+                raise UsdradError(f"{name} has {len(arr)} values but its {interp} topology "
+                                  f"needs {len(rows)}", file=layer.path, prim=out.path)
+        if not np.all(np.isfinite(got.radiosity)):
+            raise UsdradError("primvars:radiosity holds NaN or infinite values",
+                              file=layer.path, prim=out.path)
         values[rows] = got.radiosity
         stderr[rows] = got.stderr if got.stderr is not None else np.nan
     if np.isnan(values).any():

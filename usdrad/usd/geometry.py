@@ -1,5 +1,5 @@
-"""Meshes as patches: triangles and convex quads directly, other polygons triangulated;
-smoothing groups, topology checks and per-face materials."""
+"""Meshes as patches: triangles and convex quads directly, other polygons triangulated
+(:mod:`usdrad.usd.polygons`); smoothing groups, topology checks and per-face materials."""
 
 from __future__ import annotations
 
@@ -13,72 +13,12 @@ from scipy.sparse.csgraph import connected_components
 from ..errors import UsdradError
 from ..scene import QUAD, TRI, PrimInfo, Scene
 from .materials import FALLBACK_ALBEDO, check_colors, display_color, material_colors
+from .polygons import triangulate
+from .values import array_of
 from .warnings import Warnings
 from .xform import matrix, xform_points, xform_varying
 
 CREASE_DEGREES = 30.0
-
-
-def ear_clip(p2: np.ndarray) -> list[tuple[int, int, int]]:
-    """Triangulate a simple polygon given counter-clockwise 2D points (n, 2)."""
-    idx = list(range(len(p2)))
-    tris = []
-
-    def area2(a, b, c):
-        return (p2[b, 0] - p2[a, 0]) * (p2[c, 1] - p2[a, 1]) - (p2[c, 0] - p2[a, 0]) * (
-            p2[b, 1] - p2[a, 1])
-
-    guard = 0
-    while len(idx) > 3 and guard < 10 * len(p2) ** 2:
-        guard += 1
-        n = len(idx)
-        clipped = False
-        for i in range(n):
-            a, b, c = idx[(i - 1) % n], idx[i], idx[(i + 1) % n]
-            if area2(a, b, c) <= 0:
-                continue
-            inside = False
-            for j in idx:
-                if j in (a, b, c):
-                    continue
-                if area2(a, b, j) >= 0 and area2(b, c, j) >= 0 and area2(c, a, j) >= 0:
-                    inside = True
-                    break
-            if not inside:
-                tris.append((a, b, c))
-                idx.pop(i)
-                clipped = True
-                break
-        if not clipped:
-            break
-    if len(idx) == 3 and area2(*idx) > 0:
-        tris.append(tuple(idx))
-    return tris
-
-
-def polygon_patches(pw: np.ndarray) -> list[tuple[int, int, int]]:
-    """Triangles (corner indices) covering a polygon of world points (n, 3)."""
-    n = len(pw)
-    nrm = np.zeros(3)
-    for i in range(n):
-        a, b = pw[i], pw[(i + 1) % n]
-        nrm += np.array([(a[1] - b[1]) * (a[2] + b[2]), (a[2] - b[2]) * (a[0] + b[0]),
-                         (a[0] - b[0]) * (a[1] + b[1])])
-    ln = np.linalg.norm(nrm)
-    if ln <= 0:
-        return []
-    nrm /= ln
-    t = np.cross(nrm, [1.0, 0, 0] if abs(nrm[0]) < 0.9 else [0, 1.0, 0])
-    t /= np.linalg.norm(t)
-    b = np.cross(nrm, t)
-    p2 = np.stack([(pw - pw[0]) @ t, (pw - pw[0]) @ b], 1)
-    # drop repeated points, which ear clipping cannot use
-    scale = max(np.ptp(p2, axis=0).max(), 1e-300)
-    keep = [i for i in range(n) if np.linalg.norm(p2[i] - p2[(i + 1) % n]) > 1e-12 * scale]
-    if len(keep) < 3:
-        return []
-    tris = ear_clip(p2[keep])
-    return [(keep[a], keep[b], keep[c]) for a, b, c in tris]
 
 
 class Builder:
@@ -185,13 +125,17 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     if pts is None or counts is None or indices is None or len(counts) == 0:
         warn.once("empty-mesh", ppath, "mesh has no points or faces; skipped")
         return
-    pts = np.array(pts, dtype=np.float64).reshape(-1, 3)
-    counts = np.array(counts, dtype=np.int64)
-    indices = np.array(indices, dtype=np.int64)
+    pts = array_of(pts, np.float64, "points", path, ppath, width=3)
+    counts = array_of(counts, np.int64, "faceVertexCounts", path, ppath)
+    indices = array_of(indices, np.int64, "faceVertexIndices", path, ppath)
     if not np.all(np.isfinite(pts)):
         bad = int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])
         raise UsdradError(f"point {bad} is NaN or infinite", file=path, prim=ppath)
-    if counts.sum() != len(indices) or np.any(counts < 0):
+    if np.any(counts < 0):
+        bad = int(np.flatnonzero(counts < 0)[0])
+        raise UsdradError(f"faceVertexCounts[{bad}] is {int(counts[bad])}: a face cannot have "
+                          "a negative number of corners", file=path, prim=ppath)
+    if counts.sum() != len(indices):
         raise UsdradError(f"faceVertexCounts sum to {int(counts.sum())} but there are "
                           f"{len(indices)} faceVertexIndices", file=path, prim=ppath)
     if len(indices) and indices.min() < 0:
@@ -215,6 +159,10 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     if np.linalg.det(m[:3, :3]) < 0:
         sign = -sign
     pw = xform_points(pts, m)
+    if not np.all(np.isfinite(pw)):
+        bad = int(np.flatnonzero(~np.all(np.isfinite(pw), axis=1))[0])
+        raise UsdradError(f"the transform takes point {bad} to infinity (world coordinates "
+                          "beyond float64)", file=path, prim=ppath)
 
     # materials per face
     albedo = np.full((nfaces, 3), FALLBACK_ALBEDO)
@@ -270,17 +218,18 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
         corner_fv.append(fv[good])
         faces_of.append(quad_f[good])
         poly_f += list(quad_f[~good])
-    # everything else by ear clipping
+    # everything else triangulated (convex: ring halving; others: earcut)
     extra_fv, extra_faces = [], []
     for f in sorted(poly_f):
         base = offsets[f]
-        for a, bb, c in polygon_patches(pw[indices[base: base + counts[f]]]):
-            extra_fv.append([base + a, base + bb, base + c, base + c])
-            extra_faces.append(f)
+        t = triangulate(pw[indices[base: base + counts[f]]])
+        if t.size:
+            extra_fv.append(base + t[:, [0, 1, 2, 2]])
+            extra_faces.append(np.full(len(t), f, np.int64))
     if extra_fv:
-        kinds.append(np.full(len(extra_fv), TRI))
-        corner_fv.append(np.array(extra_fv, dtype=np.int64))
-        faces_of.append(np.array(extra_faces, dtype=np.int64))
+        kinds.append(np.full(sum(len(t) for t in extra_fv), TRI))
+        corner_fv.append(np.concatenate(extra_fv))
+        faces_of.append(np.concatenate(extra_faces))
     if not kinds:
         warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
         return

@@ -8,8 +8,14 @@ from pxr import UsdGeom, UsdLux
 from ..color import blackbody_rgb
 from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, SphereLight
+from .values import array_of, number
 from .warnings import Warnings
 from .xform import matrix, xform_dirs, xform_points
+
+
+#: Largest ``inputs:exposure`` accepted: 2^512 times any intensity stays far inside float64
+#: (radiance times areas and sample weights must not overflow).
+MAX_EXPOSURE = 512
 
 
 def usdlux_radiance(intensity: float, exposure: float, color, normalize: bool, area: float,
@@ -19,14 +25,48 @@ def usdlux_radiance(intensity: float, exposure: float, color, normalize: bool, a
     With ``normalize`` the radiance is divided by the light's world-space ``area``, so its power
     does not change with its size. ``diffuse`` is UsdLux's multiplier for diffuse response.
     """
-    rad = float(intensity) * 2.0 ** float(exposure) * np.asarray(color, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore"):
+        rad = float(intensity) * np.exp2(float(exposure)) * np.asarray(color, dtype=np.float64)
     if temperature is not None:
         rad = rad * blackbody_rgb(temperature)
     if normalize:
-        rad = rad / max(area, 1e-300)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            rad = rad / area if area > 0 else np.zeros(3)
     return rad * float(diffuse)
 
+
+def _power(light) -> float:
+    """Luminance power of a light in scene units (0: it lights nothing)."""
+    lum = float(np.max(light.radiance)) if np.all(np.isfinite(light.radiance)) else np.inf
+    if isinstance(light, (RectLight, DiskLight, SphereLight)):
+        return lum * light.area
+    if isinstance(light, DistantLight):
+        return lum * light.solid_angle
+    return lum
+
+
 def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
+    """The analytic emitter of a UsdLux light, None for one usdrad skips (a warning says why).
+
+    A light that emits nothing (intensity 0, a 0 x 0 rect, a sphere of radius 0) is skipped
+    with a warning, like a material whose emissiveColor is 0: a stage left with no emitter
+    with power is refused by the reader."""
+    light = _read_light(prim, path, time, warn, area_scale)
+    if light is None:
+        return None
+    power = _power(light)
+    if not np.isfinite(power) or not np.all(np.isfinite(light.radiance)):
+        raise UsdradError("light radiance overflows (intensity x 2^exposure x color, divided "
+                          "by its area with normalize, is beyond float64)", file=path,
+                          prim=str(prim.GetPath()))
+    if not power > 0:
+        warn.once("no-power", str(prim.GetPath()), f"{prim.GetTypeName()} emits nothing "
+                  "(zero intensity, colour, exposure or size); skipped")
+        return None
+    return light
+
+
+def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):
     ppath = str(prim.GetPath())
     m = matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
     lt = UsdLux.LightAPI(prim)
@@ -35,34 +75,52 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
         v = attr.Get(time) if attr else None
         return default if v is None else v
 
-    intensity = float(get(lt.GetIntensityAttr(), 1.0))
-    exposure = float(get(lt.GetExposureAttr(), 0.0))
-    color = np.array(get(lt.GetColorAttr(), (1.0, 1.0, 1.0)), float)
+    def num(attr, default):
+        v = get(attr, default)
+        return v if v is default else number(v, attr.GetName(), path, ppath)
+
+    intensity = num(lt.GetIntensityAttr(), 1.0)
+    exposure = num(lt.GetExposureAttr(), 0.0)
+    color = array_of(get(lt.GetColorAttr(), (1.0, 1.0, 1.0)), np.float64, "inputs:color", path,
+                     ppath).reshape(-1)
+    if color.shape != (3,) or not np.all(np.isfinite(color)):
+        raise UsdradError(f"inputs:color must be one finite RGB colour, got {color.tolist()}",
+                          file=path, prim=ppath)
     normalize = bool(get(lt.GetNormalizeAttr(), False))
-    diffuse = float(get(lt.GetDiffuseAttr(), 1.0))
+    diffuse = num(lt.GetDiffuseAttr(), 1.0)
     temp = None
     if bool(get(lt.GetEnableColorTemperatureAttr(), False)):
-        temp = float(get(lt.GetColorTemperatureAttr(), 6500.0))
-    if not (np.isfinite(intensity) and np.isfinite(exposure) and np.all(np.isfinite(color))):
-        raise UsdradError("light intensity, exposure or color is NaN or infinite", file=path,
-                          prim=ppath)
+        temp = num(lt.GetColorTemperatureAttr(), 6500.0)
     if intensity < 0 or np.any(color < 0):
         raise UsdradError("negative light intensity or color", file=path, prim=ppath)
-    inv_t = np.linalg.inv(m[:3, :3]).T
+    if exposure > MAX_EXPOSURE:
+        raise UsdradError(f"inputs:exposure {exposure:g} overflows the light's radiance "
+                          f"(2^{exposure:g}; at most {MAX_EXPOSURE} stops)", file=path, prim=ppath)
     centre = xform_points(np.zeros((1, 3)), m)[0]
 
+    def size(attr, default):
+        v = num(attr, default)
+        if v < 0:
+            raise UsdradError(f"{attr.GetName()} is negative ({v:g})", file=path, prim=ppath)
+        return v
+
     def emit_normal():
-        n = np.array([0.0, 0.0, -1.0]) @ inv_t  # normals transform by M^-T
+        if np.linalg.det(m[:3, :3]) == 0:      # a light flattened to nothing: no power
+            return np.array([0.0, 0.0, -1.0])
+        n = np.array([0.0, 0.0, -1.0]) @ np.linalg.inv(m[:3, :3]).T  # normals go by M^-T
         return n / np.linalg.norm(n)
 
     if prim.IsA(UsdLux.DistantLight):
-        angle = float(get(UsdLux.DistantLight(prim).GetAngleAttr(), 0.53))
+        angle = size(UsdLux.DistantLight(prim).GetAngleAttr(), 0.53)
         cos_half = float(np.cos(np.radians(np.clip(angle, 1e-4, 360.0)) / 2))
         emit = xform_dirs(np.array([[0.0, 0.0, -1.0]]), m)[0]
         solid = 2 * np.pi * (1 - cos_half)
         # normalize divides by the disk's solid angle: intensity becomes normal irradiance
         rad = usdlux_radiance(intensity, exposure, color, normalize, solid, temp, diffuse)
-        return DistantLight(ppath, -emit / np.linalg.norm(emit), cos_half, rad)
+        ln = float(np.linalg.norm(emit))
+        if not ln > 0:
+            rad = np.zeros(3)                   # a transform that collapses its direction
+        return DistantLight(ppath, -emit / (ln if ln > 0 else 1.0), cos_half, rad)
     if prim.IsA(UsdLux.DomeLight):
         if UsdLux.DomeLight(prim).GetTextureFileAttr().Get(time):
             warn.once("dome-texture", ppath, "DomeLight texture ignored: usdrad lights with its "
@@ -71,8 +129,8 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
                                                 diffuse))
     if prim.IsA(UsdLux.RectLight):
         rl = UsdLux.RectLight(prim)
-        w = float(get(rl.GetWidthAttr(), 1.0))
-        h = float(get(rl.GetHeightAttr(), 1.0))
+        w = size(rl.GetWidthAttr(), 1.0)
+        h = size(rl.GetHeightAttr(), 1.0)
         au = xform_dirs(np.array([[w / 2, 0, 0]]), m)[0]
         av = xform_dirs(np.array([[0, h / 2, 0]]), m)[0]
         area = 4 * np.linalg.norm(np.cross(au, av))
@@ -82,7 +140,7 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
         return RectLight(ppath, centre, au, av, emit_normal(), rad)
     if prim.IsA(UsdLux.DiskLight):
         dl = UsdLux.DiskLight(prim)
-        r = float(get(dl.GetRadiusAttr(), 0.5))
+        r = size(dl.GetRadiusAttr(), 0.5)
         au = xform_dirs(np.array([[r, 0, 0]]), m)[0]
         av = xform_dirs(np.array([[0, r, 0]]), m)[0]
         area = np.pi * np.linalg.norm(np.cross(au, av))
@@ -93,7 +151,7 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
         warn.once("point-light", ppath, "SphereLight with treatAsPoint is a point light, which "
                   "usdrad does not support; skipped")
         return None
-    r = float(get(sl.GetRadiusAttr(), 0.5))
+    r = size(sl.GetRadiusAttr(), 0.5)
     scale = abs(np.linalg.det(m[:3, :3])) ** (1.0 / 3.0)
     radius = r * scale
     area = 4 * np.pi * radius**2

@@ -99,13 +99,25 @@ def read_stage(path: str, time: float | None = None, stage=None,
     if not stage.GetPseudoRoot().GetChildren():
         raise UsdradError("stage is empty (it defines no prims)", file=path)
     if not any(p.bake for p in scene.prims):
-        others = [f"{k[6:]} at {v[0]}" for k, v in warn.seen.items() if k.startswith("gprim:")]
-        raise UsdradError("no visible UsdGeom.Mesh prims to bake" + (
-            " (PointInstancer instances are occluders only; --expand-instancers bakes them)"
-            if scene.prims else f" (found only {', '.join(others)}: not supported)"
-            if others else ""), file=path)
+        raise UsdradError(_nothing_to_bake(scene, warn), file=path)
     if not scene.has_emitters():
+        dark = warn.seen.get("no-power", [])
         raise UsdradError("no emitters: add an emissive material (emissiveColor) or a UsdLux "
-                          "Rect, Disk, Sphere, Distant or Dome light; nothing would be lit",
-                          file=path)
+                          "Rect, Disk, Sphere, Distant or Dome light; nothing would be lit" + (
+                              f" ({len(dark)} light{'s' if len(dark) > 1 else ''} emit nothing, "
+                              f"e.g. {dark[0]})" if dark else ""), file=path)
     return scene
+
+
+def _nothing_to_bake(scene: Scene, warn: Warnings) -> str:
+    """Why a stage has no mesh to bake, in the words that fit it."""
+    opted_out = [p.path for p in scene.prims if p.settings.get("bake") is False]
+    instanced = [p.path for p in scene.prims if p.bake is False and p.path not in opted_out]
+    others = [f"{k[6:]} at {v[0]}" for k, v in warn.seen.items() if k.startswith("gprim:")]
+    if opted_out and not instanced:
+        return (f"no mesh to bake: every mesh sets usdrad:bake = false (e.g. {opted_out[0]})")
+    if instanced:
+        return ("no visible UsdGeom.Mesh prims to bake (PointInstancer instances are occluders "
+                "only; --expand-instancers bakes them)")
+    return "no visible UsdGeom.Mesh prims to bake" + (
+        f" (found only {', '.join(others)}: not supported)" if others else "")

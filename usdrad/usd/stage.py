@@ -1,26 +1,35 @@
-"""Opening stages: every way a file can fail to open or compose becomes one clear line."""
+"""Opening stages: every way a file can fail to open or compose becomes one clear line.
+
+Also what a stage is made of: the files of every layer it uses (an output must never be one
+of them) and its composition errors (missing sublayers, references and payloads, cycles),
+each named by the input file, the prim and the asset.
+"""
 
 from __future__ import annotations
 
 import os
 import re
 
-from pxr import Sdf, Tf, Usd
+from pxr import Pcp, Sdf, Tf, Usd
 
 from ..errors import UsdradError
 from .schema import register as register_schema
 
 
-def open_stage(path: str):
-    """Open a stage read-only, turning every way it can fail into one clear line."""
-    register_schema()
-
+def _check_path(path: str) -> None:
+    if path.endswith(("/", os.sep)) and os.path.isfile(path.rstrip("/" + os.sep)):
+        raise UsdradError("names a file but ends in '/'; drop the slash", file=path)
     if not os.path.exists(path):
         raise UsdradError("no such file", file=path)
     if os.path.isdir(path):
         raise UsdradError("is a directory, not a USD file", file=path)
     if not os.access(path, os.R_OK):
         raise UsdradError("file is not readable (permission denied)", file=path)
+
+
+def open_layer(path: str):
+    """The layer at ``path`` alone (no composition), or one clear UsdradError."""
+    _check_path(path)
     try:
         layer = Sdf.Layer.FindOrOpen(path)
     except Tf.ErrorException as exc:
@@ -28,6 +37,13 @@ def open_stage(path: str):
         raise UsdradError(f"cannot parse USD: {msg}", file=path, prim=prim) from None
     if layer is None:
         raise UsdradError("cannot open as a USD layer", file=path)
+    return layer
+
+
+def open_stage(path: str):
+    """Open a stage read-only, turning every way it can fail into one clear line."""
+    register_schema()
+    layer = open_layer(path)
     try:
         stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
     except Tf.ErrorException as exc:
@@ -36,16 +52,129 @@ def open_stage(path: str):
     return stage
 
 
-def tf_message(exc: Exception, path: str) -> tuple[str, str | None]:
-    """(message, prim) from a Tf.ErrorException: the first error's commentary without C++
-    namespaces or the file's own path, and the prim it names, if any."""
+#: Parser internals USD puts in its messages: C++ namespaces, PEGTL grammar rules.
+_INTERNAL = re.compile(r"pxrInternal_v\w*?__pxrReserved__\w*::|\b\w+::")
+
+
+def _commentary(exc: Exception) -> str:
+    """The first Tf error's own words (no C++ function or source file), or the text."""
+    for err in getattr(exc, "args", ()):
+        text = getattr(err, "commentary", None)
+        if isinstance(text, str) and text.strip():
+            return text
     text = str(exc).strip()
     m = re.search(r"Error in '[^']*' at line \d+ in file [^:]* : '(.*?)'\s*(?:Error in|$)", text,
                   re.S)
-    msg = (m.group(1) if m else text.splitlines()[0] if text else type(exc).__name__).strip()
-    msg = re.sub(r"pxrInternal_v\w+?__pxrReserved__::", "", msg)
+    return m.group(1) if m else ""
+
+
+def tf_message(exc: Exception, path: str) -> tuple[str, str | None]:
+    """(message, prim) from a Tf.ErrorException: the first error's commentary without C++
+    namespaces, grammar rules or the file's own path, and the prim it names, if any."""
+    msg = _commentary(exc).strip()
     for p in (os.path.abspath(path), path):
-        msg = msg.replace(p + ":", "line ", 1) if msg.startswith(p + ":") else msg
+        if msg.startswith(p + ":"):
+            msg = "line " + msg[len(p) + 1:]
+            break
     msg = re.sub(r"^line (\d+):(\d+): ", r"line \1, column \2: ", msg)
+    # "parse error matching <grammar rule> at '...'": the rule is the parser's, not the user's
+    msg = re.sub(r"parse error matching .*? at '", "parse error at '", msg, flags=re.S)
+    if "parse error matching" in msg:
+        msg = msg[:msg.index("parse error matching")] + "parse error"
+    msg = _INTERNAL.sub("", msg)
+    msg = msg.replace(f"@{os.path.abspath(path)}@", "the file").replace(
+        f"<{os.path.abspath(path)}>", "the file")
+    msg = " ".join(msg.split()).replace(" at '' in ", " at the end of the file in ")
+    if not msg.strip(" '\""):
+        msg = "the file is truncated or corrupt"
     prim = re.search(r"in <(/[^>.]*)", msg)
-    return " ".join(msg.split())[:300], prim.group(1) if prim else None
+    return msg[:300], prim.group(1) if prim else None
+
+
+# --------------------------------------------------------------------------- what a stage uses
+
+def _file_of(layer) -> str | None:
+    """The file on disk behind a layer (the package for a layer inside a .usdz)."""
+    if layer.anonymous:
+        return None
+    real = layer.realPath or ""
+    if not real:
+        return None
+    outer, _ = _split_package(real)
+    return os.path.realpath(outer)
+
+
+def _split_package(path: str) -> tuple[str, str]:
+    """``pkg.usdz[inner.usdc]`` -> (``pkg.usdz``, ``inner.usdc``); plain paths unchanged."""
+    m = re.fullmatch(r"(.*?)\[(.*)\]", path)
+    return (m.group(1), m.group(2)) if m else (path, "")
+
+
+def layer_files(stage) -> list[str]:
+    """Real paths of every file a stage's composition reads: root layer, sublayers,
+    references, payloads (loaded), value clips, packages."""
+    out = []
+    for layer in stage.GetUsedLayers():
+        f = _file_of(layer)
+        if f and f not in out:
+            out.append(f)
+    return out
+
+
+def is_used_file(stage, path: str) -> bool:
+    """Whether ``path`` is (or is a link to, or another name of) a file the stage reads."""
+    real = os.path.realpath(path)
+    files = layer_files(stage)
+    if real in files:
+        return True
+    if os.path.exists(path):
+        for f in files:
+            try:
+                if os.path.exists(f) and os.path.samefile(f, path):
+                    return True
+            except OSError:
+                continue
+    return False
+
+
+# --------------------------------------------------------------------------- composition
+
+_LAYER_STACK = re.compile(r"@[^@]*@(?:,@anon:[^@]*@)+")
+
+
+def _clean_pcp(text: str, path: str) -> str:
+    text = _LAYER_STACK.sub("", text)
+    text = re.sub(r"@anon:[^@]*@", "", text)
+    return " ".join(text.replace("\n", " ").split()).rstrip(" .")
+
+
+def composition_errors(stage, path: str) -> list[UsdradError]:
+    """Every composition error of a stage as a UsdradError naming the input file, the prim
+    and, for a missing asset, the asset and the arc that asked for it."""
+    out = []
+    seen = set()
+    for e in stage.GetCompositionErrors():
+        site = getattr(e, "rootSite", None)
+        prim = str(site.path) if site is not None and site.path != Sdf.Path.absoluteRootPath \
+            else None
+        text = _clean_pcp(str(e), path)
+        if isinstance(e, Pcp.ErrorArcCycle):
+            text = "composition cycle: " + re.sub(r"^Cycle detected:\s*", "", text)
+        elif isinstance(e, Pcp.ErrorSublayerCycle):
+            text = "sublayer cycle: " + text
+        elif isinstance(e, (Pcp.ErrorInvalidAssetPath, Pcp.ErrorInvalidSublayerPath)):
+            text = "missing or unreadable asset: " + text
+        key = (prim, text)
+        if key not in seen:
+            seen.add(key)
+            out.append(UsdradError(text, file=path, prim=prim))
+    return out
+
+
+def check_composition(stage, path: str) -> None:
+    """Raise the first composition error of a stage (with a count of the others)."""
+    errors = composition_errors(stage, path)
+    if errors:
+        first = errors[0]
+        more = f" (and {len(errors) - 1} more composition errors)" if len(errors) > 1 else ""
+        raise UsdradError(first.message + more, file=first.file, prim=first.prim)

@@ -4,19 +4,19 @@ Each baked mesh is overridden at its own path with the refined topology and
 ``primvars:radiosity`` (+ ``:stderr``, ``usdrad:sourceFace``). Face subsets are remapped,
 stale primvars resampled onto the new topology (or blocked when they cannot be), and stage
 metadata copied. The layer is exported to a temporary file beside the output and renamed,
-so a crash never leaves a half-written layer and the input is never touched.
+so a crash never leaves a half-written layer and the input is never touched
+(:mod:`usdrad.files`: short temporary names, stale ones of killed runs removed).
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
-from .. import mesh
+from .. import files, mesh
 from ..errors import UsdradError, raise_if_interrupted
 from ..scene import QUAD, Scene
 from .preview import author_preview
@@ -326,7 +326,7 @@ def _copy_metadata(src_layer, src_stage, bake_layer):
 
 
 def _plain(d):
-    """Provenance as USD dictionary values (no numpy scalars, no None)."""
+    """Provenance as USD dictionary values (no numpy scalars, no None, no NaN)."""
     out = {}
     for k, v in d.items():
         if v is None:
@@ -336,7 +336,8 @@ def _plain(d):
         elif isinstance(v, (np.integer, bool)):
             out[k] = int(v) if not isinstance(v, bool) else v
         elif isinstance(v, (np.floating, float)):
-            out[k] = float(v)
+            if np.isfinite(v):      # NaN and inf are never recorded: readers take them as data
+                out[k] = float(v)
         elif isinstance(v, (list, tuple)):
             out[k] = [str(x) for x in v]
         else:
@@ -345,25 +346,15 @@ def _plain(d):
 
 
 def check_output_dir(output: str) -> str:
-    """The output's directory, or UsdradError when it is missing or not writable."""
-    d = os.path.dirname(os.path.abspath(output)) or "."
-    if not os.path.isdir(d):
-        raise UsdradError("output directory does not exist", file=output)
-    if not os.access(d, os.W_OK):
-        raise UsdradError("output directory is not writable", file=output)
-    return d
+    """The output's directory, or UsdradError when the output cannot be written there
+    (:func:`usdrad.files.check_output`)."""
+    return files.check_output(output)
 
 
 def _export_atomically(layer, output: str, check=None) -> None:
-    d = check_output_dir(output)
-    ext = os.path.splitext(output)[1]
-    try:
-        fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(output) + ".", suffix=ext, dir=d)
-    except OSError as exc:
-        raise UsdradError(f"cannot write in the output directory ({exc.strerror})",
-                          file=output) from None
-    os.close(fd)
-    try:
+    check_output_dir(output)
+    with files.Outputs() as outs:
+        tmp = outs.temporary(output)
         raise_if_interrupted()
         try:
             ok = layer.Export(tmp)
@@ -373,12 +364,4 @@ def _export_atomically(layer, output: str, check=None) -> None:
             raise UsdradError("could not write the layer", file=output)
         if check is not None:
             check(tmp)
-        # mkstemp creates 0600; give the layer the permissions a plain file would get
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        raise_if_interrupted()   # the last moment a signal can still stop the write
-        os.replace(tmp, output)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        outs.commit()
