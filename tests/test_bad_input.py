@@ -112,8 +112,8 @@ ERRORS = [
     ("directory", lambda d: (os.mkdir(d / "dir.usda"), str(d / "dir.usda"))[1], [],
      r"{src}: is a directory, not a USD file"),
     ("malformed usda", _text("bad.usda", MALFORMED), [],
-     r"{src}:/World/m: cannot parse USD: line 5, column 1: parse error matching "
-     r"Sdf_TextFileFormatParser::TupleValueClose at '\}' in </World/m\.points>"),
+     r"{src}:/World/m: cannot parse USD: line 5, column 1: parse error at '\}' in "
+     r"</World/m\.points>"),
     ("corrupt usdc", _text("bad.usdc", b"PXR-USDC\x00\x01garbage" * 10), [],
      r"{src}: cannot parse USD: Sdf crate file corrupt, possibly truncated: .*"),
     ("not USD at all", _text("notes.usda", "hello, world\n"), [],

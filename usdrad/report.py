@@ -33,8 +33,8 @@ from .bases.transfer import MeshField, Transfer, element_means, project_referenc
 from .color import LUMA
 from .errors import UsdradError, intermediate_outputs
 from .files import Outputs, check_output
-from .usd import bakelayer
 from .settings import MAX_SAMPLES, MAX_SEED, BakeSettings
+from .usd import bakelayer
 from .usd import stage as usd_stage
 from .usd.read import read_stage
 
@@ -187,9 +187,10 @@ def reference_settings(levels, samples, level: int | None = None,
     """(level, samples) of the automatic reference for a sweep."""
     lmax, smax = max(levels), max(samples)
     level = min(lmax + 1, mesh.MAX_LEVEL) if level is None else int(level)
-    if not lmax <= level <= mesh.MAX_LEVEL:
-        raise UsdradError(f"--reference-level must lie in {lmax}..{mesh.MAX_LEVEL} (the "
-                          f"sweep's finest level {lmax} or finer), got {level}")
+    if level < lmax:
+        raise UsdradError(f"--reference-level {level} is coarser than the sweep's level {lmax}")
+    if level > mesh.MAX_LEVEL:
+        raise UsdradError(f"--reference-level must be at most {mesh.MAX_LEVEL}, got {level}")
     if ref_samples is None:
         ref_samples = max(1, math.ceil(REF_FACTOR * smax / 4 ** (level - lmax)))
         if ref_samples > MAX_SAMPLES:

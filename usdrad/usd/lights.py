@@ -12,7 +12,6 @@ from .values import array_of, number
 from .warnings import Warnings
 from .xform import matrix, xform_dirs, xform_points
 
-
 #: Largest ``inputs:exposure`` accepted: 2^512 times any intensity stays far inside float64
 #: (radiance times areas and sample weights must not overflow).
 MAX_EXPOSURE = 512

@@ -1,21 +1,23 @@
-"""Triangulating polygons of any size: convex ones by halving their vertex ring (O(n)),
-others with mapbox earcut (C++). Vectorised numpy throughout, so a face of 100,000 corners
-reads in a fraction of a second.
+"""Triangulating polygons of any size. Small ones (up to :data:`EAR_CLIP_MAX` corners) are
+ear-clipped as usdrad always did: only ears wound like the normal are cut, which covers
+concave faces and keeps a bow-tie's lobe that faces the normal. Bigger convex ones are cut by
+halving their corner ring (O(n), well-shaped triangles), other big ones by mapbox earcut
+(C++): a face of 100,000 corners reads in a fraction of a second (pure-Python ear clipping
+took hours).
 
 A polygon is projected onto the plane of its Newell normal, counter-clockwise; repeated
-points are dropped. A self-intersecting polygon (a bow-tie) keeps only the triangles of its
-counter-clockwise lobes, as a renderer that fills by the non-zero rule facing the normal
-would show it: the lobes wound the other way face away and are left out.
+points are dropped.
 """
 
 from __future__ import annotations
 
 import mapbox_earcut
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 
-#: Winding numbers of earcut's triangles are checked (O(n^2)) up to this many corners: enough
-#: for hand-made n-gons; larger polygons are taken to be simple.
-WINDING_CHECK_MAX = 256
+#: Polygons up to this many corners are ear-clipped exactly as usdrad always did (so existing
+#: bakes keep their meshes, bow-ties included); larger ones by ring halving or earcut.
+EAR_CLIP_MAX = 32
 
 
 def newell_normal(pw: np.ndarray) -> np.ndarray:
@@ -31,16 +33,28 @@ def _area2(p2: np.ndarray, t: np.ndarray) -> np.ndarray:
     return (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
 
 
+#: A polygon whose area is within this fraction of its convex hull's counts as convex (a
+#: float32 circle's corners wobble by float32 rounding; a 1e-6 share of area is far below
+#: anything a bake resolves).
+CONVEX_SLACK = 1e-6
+
+
 def is_convex(p2: np.ndarray) -> bool:
-    """Whether a polygon (n, 2) is convex and counter-clockwise, winding once."""
+    """Whether a polygon (n, 2) is convex (to :data:`CONVEX_SLACK` of its area) and
+    counter-clockwise, winding once."""
     e = np.roll(p2, -1, axis=0) - p2
     f = np.roll(e, -1, axis=0)
-    cross = e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0]
-    dot = np.einsum("ij,ij->i", e, f)
-    if np.any(cross < 0):
+    turn = float(np.sum(np.arctan2(e[:, 0] * f[:, 1] - e[:, 1] * f[:, 0],
+                                   np.einsum("ij,ij->i", e, f))))
+    if abs(turn - 2 * np.pi) > 1e-6:
         return False
-    turn = float(np.sum(np.arctan2(cross, dot)))
-    return abs(turn - 2 * np.pi) < 1e-6
+    x, y = p2[:, 0], p2[:, 1]
+    area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+    try:
+        hull = float(ConvexHull(p2).volume)
+    except QhullError:
+        return False
+    return area >= hull * (1 - CONVEX_SLACK)
 
 
 def ring_triangles(m: int) -> np.ndarray:
@@ -58,14 +72,32 @@ def ring_triangles(m: int) -> np.ndarray:
     return np.concatenate(out).astype(np.int64)
 
 
-def winding_numbers(p2: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Winding number of the polygon (n, 2) around each point (k, 2): (k,) int."""
-    a = p2[None, :, :] - q[:, None, :]
-    b = np.roll(p2, -1, axis=0)[None, :, :] - q[:, None, :]
-    cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    up = (a[..., 1] <= 0) & (b[..., 1] > 0) & (cross > 0)
-    down = (a[..., 1] > 0) & (b[..., 1] <= 0) & (cross < 0)
-    return np.sum(up, axis=1) - np.sum(down, axis=1)
+def ear_clip(p2: np.ndarray) -> np.ndarray:
+    """Triangles (k, 3) cut from a polygon (n, 2) as counter-clockwise ears holding no other
+    corner, until none is left: lobes wound clockwise are never cut."""
+    idx = list(range(len(p2)))
+    tris = []
+
+    def area2(a, b, c):
+        return (p2[b, 0] - p2[a, 0]) * (p2[c, 1] - p2[a, 1]) - (p2[c, 0] - p2[a, 0]) * (
+            p2[b, 1] - p2[a, 1])
+
+    while len(idx) > 3:
+        n = len(idx)
+        for i in range(n):
+            a, b, c = idx[(i - 1) % n], idx[i], idx[(i + 1) % n]
+            if area2(a, b, c) <= 0:
+                continue
+            if not any(area2(a, b, j) >= 0 and area2(b, c, j) >= 0 and area2(c, a, j) >= 0
+                       for j in idx if j not in (a, b, c)):
+                tris.append((a, b, c))
+                idx.pop(i)
+                break
+        else:
+            break
+    if len(idx) == 3 and area2(*idx) > 0:
+        tris.append(tuple(idx))
+    return np.array(tris, np.int64).reshape(-1, 3)
 
 
 def triangulate(pw: np.ndarray) -> np.ndarray:
@@ -91,15 +123,14 @@ def triangulate(pw: np.ndarray) -> np.ndarray:
     if keep.size < 3:
         return none
     q = p2[keep]
-    if is_convex(q):
+    if len(q) <= EAR_CLIP_MAX:
+        tris = ear_clip(q)
+    elif is_convex(q):
         tris = ring_triangles(len(q))
     else:
         tris = mapbox_earcut.triangulate_float64(
             np.ascontiguousarray(q), np.array([len(q)], np.uint32)).astype(np.int64)
         tris = tris.reshape(-1, 3)
-        if tris.size and len(q) <= WINDING_CHECK_MAX:
-            centre = q[tris].mean(axis=1)
-            tris = tris[winding_numbers(q, centre) > 0]
     a2 = _area2(q, tris)
     tris = np.where((a2 < 0)[:, None], tris[:, [0, 2, 1]], tris)
     tris = tris[np.abs(a2) > 0]

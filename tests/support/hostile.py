@@ -1,0 +1,108 @@
+"""What the reliability tests share: small stages a careless or hostile user might hand
+over, a way to run a command and read back its exit status and stderr lines, and snapshots
+of a directory's bytes (a failure must leave every file as it was)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import subprocess
+import sys
+
+from .stages import square, write_stage
+
+LAMP = {"name": "lamp", "faces": [square(0, 1, 0, 0.5, "y", flip=True)], "albedo": (0, 0, 0),
+        "emission": (4, 4, 4)}
+FLOOR = {"name": "floor", "faces": [square(0, 0, 0, 2, "y")], "albedo": (0.5, 0.5, 0.5)}
+#: The cheapest bake that still traces: one element per face, two samples.
+FAST = ["--level", "0", "--samples", "2"]
+
+GEO = """#usda 1.0
+(
+    defaultPrim = "World"
+    metersPerUnit = 1
+    upAxis = "Y"
+)
+def Xform "World"
+{
+    def Mesh "floor"
+    {
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(-1, 0, 1), (1, 0, 1), (1, 0, -1), (-1, 0, -1)]
+        uniform token subdivisionScheme = "none"
+        color3f[] primvars:displayColor = [(0.5, 0.5, 0.5)]
+    }
+    def DomeLight "sky"
+    {
+    }
+}
+"""
+
+
+def good_stage(d) -> str:
+    """A floor under an emissive lamp: ``d/scene.usda``."""
+    return write_stage(os.path.join(d, "scene.usda"), [FLOOR, LAMP])
+
+
+def write(path, text: str) -> str:
+    with open(path, "w") as f:
+        f.write(text)
+    return str(path)
+
+
+def composed_stage(d, arc: str) -> tuple[str, str]:
+    """``shot.usda`` that uses ``geo.usda`` through ``arc`` (sublayer, reference, payload):
+    returns (shot, geo)."""
+    geo = write(os.path.join(d, "geo.usda"), GEO)
+    head = '#usda 1.0\n(\n    defaultPrim = "World"\n    metersPerUnit = 1\n    upAxis = "Y"\n'
+    if arc == "sublayer":
+        text = head + '    subLayers = [@geo.usda@]\n)\n'
+    else:
+        key = "references" if arc == "reference" else "payload"
+        text = head + f')\ndef "World" (\n    prepend {key} = @geo.usda@</World>\n)\n{{\n}}\n'
+    return write(os.path.join(d, "shot.usda"), text), geo
+
+
+def snapshot(d) -> dict:
+    """Every file under ``d`` with its SHA-256 (None where unreadable)."""
+    out = {}
+    for root, _, files in os.walk(d):
+        for f in files:
+            p = os.path.join(root, f)
+            try:
+                with open(p, "rb") as fh:
+                    out[p] = hashlib.sha256(fh.read()).hexdigest()
+            except OSError:
+                out[p] = None
+    return out
+
+
+def run(args, timeout=300, preexec_fn=None, env=None, cwd=None) -> tuple[int, list[str], str]:
+    """``usdrad ARGS`` in a fresh process: (exit status, stderr lines, stdout)."""
+    r = subprocess.run([sys.executable, "-m", "usdrad.cli", *map(str, args)],
+                       capture_output=True, text=True, timeout=timeout, preexec_fn=preexec_fn,
+                       env=env, cwd=cwd)
+    return r.returncode, r.stderr.strip().splitlines(), r.stdout
+
+
+def main(capfd, args) -> tuple[int, list[str]]:
+    """``usdrad ARGS`` in this process: (exit status, stderr lines)."""
+    from usdrad import cli
+
+    capfd.readouterr()
+    rc = cli.main([str(a) for a in args])
+    return rc, capfd.readouterr().err.strip().splitlines()
+
+
+def one_error(rc, lines, pattern=None) -> str:
+    """The single ``usdrad: error:`` line of a refused command (exit 2, no traceback)."""
+    import re
+
+    assert rc == 2, lines
+    assert len(lines) == 1, lines
+    assert lines[0].startswith("usdrad: error: "), lines
+    assert "Traceback" not in lines[0] and "internal error" not in lines[0], lines
+    if pattern is not None:
+        assert re.search(pattern, lines[0]), (pattern, lines[0])
+    return lines[0]

@@ -1,0 +1,184 @@
+"""Silently wrong results: each of these once gave exit 0 and a plausible bake, picture or
+report that was wrong. Scenes of any size float32 can hold bake the same radiosity (the
+unit of length does not matter to it) or are refused naming their extent; lights with no
+power are treated like an emissive colour of 0; NaN is never recorded; bad flags are
+refused; render and inspect say when a bake holds NaN or broken topology."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import warnings
+
+import numpy as np
+import pytest
+from support.hostile import FAST, GEO, good_stage, main, one_error, snapshot, write
+from support.stages import STAGES
+
+import usdrad
+from usdrad.usd import bakelayer
+
+
+def _scaled(d, scale):
+    shutil.copy(os.path.join(STAGES, "cornell_box.usda"), os.path.join(d, "cornell_box.usda"))
+    return write(os.path.join(d, f"scaled_{scale:g}.usda"), f"""#usda 1.0
+(
+    defaultPrim = "S"
+    metersPerUnit = 1
+    upAxis = "Y"
+)
+def Xform "S" (
+    prepend references = @cornell_box.usda@
+)
+{{
+    double3 xformOp:scale = ({scale!r}, {scale!r}, {scale!r})
+    uniform token[] xformOpOrder = ["xformOp:scale"]
+}}
+""")
+
+
+def _bake_values(path):
+    r = usdrad.bake(path, write=False, level=1, samples=16, seed=3, progress=False)
+    return r.field.values, r.field.stderr
+
+
+@pytest.fixture(scope="module")
+def unit_box(tmp_path_factory):
+    return _bake_values(_scaled(str(tmp_path_factory.mktemp("unit")), 1.0))
+
+
+@pytest.mark.parametrize("scale", [1e20, 1e30, 1e-20, 1e-30])
+def test_scaled_scenes_bake_the_same_radiosity(tmp_path, unit_box, scale):
+    """z-test of the scene-wide mean and per element against the unit-size box (radiosity
+    has no unit of length)."""
+    v1, s1 = unit_box
+    v, s = _bake_values(_scaled(str(tmp_path), scale))
+    assert v.shape == v1.shape and np.all(np.isfinite(v))
+    se = np.sqrt(s**2 + s1**2)
+    lit = se > 0
+    z = (v - v1)[lit] / se[lit]
+    assert np.sqrt(np.mean(z**2)) < 1.5, np.sqrt(np.mean(z**2))
+    mean_se = np.sqrt(np.sum(se**2)) / se.size
+    assert abs(np.mean(v - v1)) < 4 * mean_se + 1e-9
+    assert np.all(np.abs(v - v1)[~lit] < 1e-6 * np.abs(v1).max())   # exact ones stay exact
+
+
+def test_a_scene_beyond_what_can_be_traced_is_refused_naming_its_extent(tmp_path, capfd):
+    src = _scaled(str(tmp_path), 1e70)
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + r": scene extent [\d.e+]+ \(from .* to .*\) lies "
+              r"outside what usdrad can trace")
+
+
+# ------------------------------------------------------------------- lights without power
+
+def _lit_by(d, light):
+    return write(os.path.join(d, "lit.usda"), GEO.replace(
+        '    def DomeLight "sky"\n    {\n    }\n', light))
+
+
+ZERO = [
+    ("intensity 0", 'def RectLight "L" {\n float inputs:intensity = 0\n }\n'),
+    ("0 x 0 rect, normalize", 'def RectLight "L" {\n float inputs:width = 0\n float '
+     'inputs:height = 0\n bool inputs:normalize = 1\n }\n'),
+    ("radius-0 sphere", 'def SphereLight "L" {\n float inputs:radius = 0\n }\n'),
+    ("exposure -2000", 'def DomeLight "L" {\n float inputs:exposure = -2000\n }\n'),
+]
+
+
+@pytest.mark.parametrize("name,light", ZERO, ids=[z[0] for z in ZERO])
+def test_lights_without_power_are_no_emitters(tmp_path, capfd, name, light):
+    src = _lit_by(str(tmp_path), light)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # no numpy RuntimeWarning either
+        rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + r": no emitters: .*\(1 light emit nothing, e\.g\. "
+              r"/World/L\)")
+
+
+def test_a_light_without_power_beside_one_with_power_is_named(tmp_path, capfd):
+    src = _lit_by(str(tmp_path), 'def RectLight "L" {\n float inputs:intensity = 0\n }\n'
+                  '    def DomeLight "sky" {\n }\n')
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    assert rc == 0, lines
+    assert f"usdrad: warning: {src}:/World/L: RectLight emits nothing (zero intensity, " \
+        "colour, exposure or size); skipped" in lines
+
+
+def test_nan_is_never_recorded(tmp_path, capfd):
+    """Nothing baked is lit (a distant light shining on the floor's back): every value is 0
+    and the mean relative stderr has no value; it is left out, not written as nan."""
+    src = _lit_by(str(tmp_path), 'def DistantLight "sun" {\n float3 xformOp:rotateXYZ = '
+                  '(90, 0, 0)\n uniform token[] xformOpOrder = ["xformOp:rotateXYZ"]\n }\n')
+    out = tmp_path / "out.usda"
+    rc, lines = main(capfd, ["bake", src, "-o", out, *FAST])
+    assert rc == 0, lines
+    assert "mean relative stderr n/a" in lines[-1]
+    text = out.read_text()
+    assert not re.search(r"\bnan\b|\binf\b", text, re.I)
+    s = bakelayer.read_settings(str(out))
+    assert "meanRelativeStderr" not in s and np.all(np.isfinite(
+        [v for v in s.values() if isinstance(v, float)]))
+    rc, lines = main(capfd, ["inspect", out, "--json"])
+    assert rc == 0
+
+
+@pytest.mark.parametrize("flag,value", [("--time", "nan"), ("--time", "inf"),
+                                        ("--threads", "-1"), ("--tolerance", "-1"),
+                                        ("--tolerance", "nan"), ("--max-elements", "0"),
+                                        ("--max-elements", "-5"),
+                                        ("--max-samples-factor", "0"),
+                                        ("--max-samples-factor", "-1")])
+def test_bad_flag_values_are_refused(tmp_path, capfd, flag, value):
+    src = good_stage(str(tmp_path))
+    before = snapshot(tmp_path)
+    adaptive = ["--adaptive"] if flag in ("--tolerance", "--max-elements",
+                                         "--max-samples-factor") else []
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST, *adaptive,
+                             flag, value])
+    one_error(rc, lines, "^usdrad: error: " + re.escape(flag) + " must be ")
+    assert snapshot(tmp_path) == before
+
+
+# ------------------------------------------------------------------- broken bakes, drawn
+
+def _broken_bake(d, capfd, how):
+    from pxr import Sdf, Vt
+
+    src = good_stage(d)
+    bake = os.path.join(d, "out.usda")
+    assert main(capfd, ["bake", src, "-o", bake, "--level", "1", "--samples", "2", "-q"])[0] == 0
+    layer = Sdf.Layer.FindOrOpen(bake)
+    if how == "nan":
+        attr = layer.GetAttributeAtPath("/World/floor.primvars:radiosity")
+        vals = np.array(attr.default, np.float32)
+        vals[:2] = np.nan
+        attr.default = Vt.Vec3fArray.FromNumpy(vals)
+    else:
+        attr = layer.GetAttributeAtPath("/World/floor.faceVertexCounts")
+        attr.default = Vt.IntArray(list(attr.default)[:-1])
+    layer.Save()
+    return src, bake
+
+
+@pytest.mark.parametrize("how,pattern", [
+    ("nan", r"/World/floor: 2 of 4 primvars:radiosity values are NaN or infinite"),
+    ("topology", r"/World/floor: faceVertexCounts sum to \d+ but there are \d+ "
+     r"faceVertexIndices; not drawn")])
+def test_render_and_inspect_say_when_a_bake_is_broken(tmp_path, capfd, how, pattern):
+    src, bake = _broken_bake(str(tmp_path), capfd, how)
+    rc, lines = main(capfd, ["render", src, bake, "-o", tmp_path / "r.png", "--width", "32"])
+    assert rc == 0, lines
+    assert any(ln.startswith("usdrad: warning: ") and re.search(pattern, ln) for ln in lines), \
+        lines
+    capfd.readouterr()
+    from usdrad import cli
+
+    assert cli.main(["inspect", bake, "--json"]) == 0
+    info = json.loads(capfd.readouterr().out)
+    floor = next(p for p in info["prims"] if p["path"] == "/World/floor")
+    assert floor["problems"], floor
+    assert cli.main(["inspect", bake]) == 0
+    assert "WARNING    /World/floor: " in capfd.readouterr().out
