@@ -1,4 +1,5 @@
-"""Property test: random meshes never crash the reader or the writer.
+"""Property tests: random meshes never crash the reader or the writer; random command lines
+and small random stages never end in an internal error (exit 1) or a traceback.
 
 A random mesh (any point count, NaN / inf coordinates, repeated and out-of-range indices,
 faces of 0 to 7 corners, holes, either orientation, odd albedo and emission) sits beside a
@@ -11,10 +12,12 @@ import os
 import tempfile
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import usdrad
+from usdrad import cli
 from usdrad.errors import UsdradError
 from usdrad.usd import validate as usdvalidate
 from usdrad.usd.read import read_stage
@@ -114,3 +117,183 @@ def test_random_meshes_never_crash_reader_or_writer(m):
         assert np.all(np.isfinite(res.field.values))
         assert usdvalidate.validate(out, src) == []
         assert open(src, "rb").read() == before
+
+
+# --------------------------------------------------------------------------- the command line
+
+#: Hostile values for each flag; the valid ones among them are cheap (a bake stays < 1 s).
+HOSTILE_INT = ["-1", "0", str(2**63), str(2**64), str(-2**70), "1e3", "nan", "abc", ""]
+FLAG_VALUES = {
+    "bake": {
+        "--level": ["0", "1", "auto", *HOSTILE_INT], "--samples": ["1", "2", *HOSTILE_INT],
+        "--seed": ["0", str(2**64 - 1), *HOSTILE_INT], "--threads": ["1", "2", *HOSTILE_INT],
+        "--time": ["0", "nan", "inf", "-inf", "1e308", "x"],
+        "--basis": ["constant", "bilinear", "legendre:1", "legendre:9", "haar:2", "haar:0.1",
+                    "cubic", ""],
+        "--method": ["pathtrace", "gather", "galerkin", "magic"],
+        "--tolerance": ["0.1", "-1", "nan", "inf", "0"],
+        "--min-level": ["0", "1", *HOSTILE_INT], "--max-level": ["1", "2", *HOSTILE_INT],
+        "--max-elements": ["4", *HOSTILE_INT], "--max-samples-factor": ["2", *HOSTILE_INT],
+        "--coarse-level": ["0", *HOSTILE_INT], "--allocation": ["element", "area", "x"],
+        "--workers": ["0", "-1"], "--norm": ["local", "mean", "x"],
+        "--solver": ["auto", "jacobi", "x"],
+    },
+    "report": {
+        "--levels": ["0", "0,1", "-1", "99", "abc", "1,,x"],
+        "--samples": ["2", "2,3", "0", str(2**63), "abc"],
+        "--methods": ["pathtrace", "magic"], "--bases": ["constant", "cubic"],
+        "--reference-level": ["1", "-3", "99", "x"], "--reference-samples": ["4", "0", "x"],
+        "--seed": ["0", "-1", str(2**64)], "--threads": ["1", "-1"],
+        "--time": ["0", "nan", "inf"],
+    },
+    "render": {
+        "--width": ["16", "-1", "0", str(2**40), "x"], "--exposure": ["0", "nan", "inf",
+                                                                      "5000", "-5000"],
+        "--time": ["nan", "inf", "0"], "--coarse-level": ["0", "-1", "99"],
+        "--camera": ["/nope", "not a path", ""], "--tonemap": ["clip", "x"],
+    },
+}
+SWITCHES = {"bake": ["--adaptive", "--clamp", "--no-validate", "--preview",
+                     "--expand-instancers"],
+            "report": ["--no-files"], "render": ["--compare", "--edges", "--no-exr"]}
+
+
+@st.composite
+def command_lines(draw):
+    cmd = draw(st.sampled_from(sorted(FLAG_VALUES)))
+    flags = draw(st.lists(st.sampled_from(sorted(FLAG_VALUES[cmd])), max_size=4, unique=True))
+    args = [x for f in flags for x in (f, draw(st.sampled_from(FLAG_VALUES[cmd][f])))]
+    args += draw(st.lists(st.sampled_from(SWITCHES[cmd]), max_size=2, unique=True))
+    return cmd, args
+
+
+@pytest.fixture(scope="module")
+def fuzz_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fuzz_cli")
+    src = _stage_text(d, 'def RectLight "L" {\n float inputs:intensity = 5\n'
+                      ' float3 xformOp:translate = (0, 2, 0)\n'
+                      ' float3 xformOp:rotateXYZ = (-90, 0, 0)\n'
+                      ' uniform token[] xformOpOrder = ["xformOp:translate", '
+                      '"xformOp:rotateXYZ"]\n }\n')
+    assert cli.main(["bake", src, "--level", "1", "--samples", "2", "-q"]) == 0
+    return d, src
+
+
+def _stage_text(d, light, floor_extra="", scale=1.0):
+    text = f"""#usda 1.0
+(
+    defaultPrim = "World"
+    metersPerUnit = 1
+    upAxis = "Y"
+)
+def Xform "World"
+{{
+    double3 xformOp:scale = ({scale!r}, {scale!r}, {scale!r})
+    uniform token[] xformOpOrder = ["xformOp:scale"]
+    def Mesh "floor"
+    {{
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(-1, 0, 1), (1, 0, 1), (1, 0, -1), (-1, 0, -1)]
+        uniform token subdivisionScheme = "none"
+        color3f[] primvars:displayColor = [(0.5, 0.5, 0.5)]
+        {floor_extra}
+    }}
+    {light}
+}}
+"""
+    path = os.path.join(str(d), "scene.usda")
+    with open(path, "w") as f:
+        f.write(text)
+    return path
+
+
+def _exit(argv) -> int:
+    try:
+        return cli.main(argv)
+    except SystemExit as exc:        # argparse refusing a flag: its own exit 2 and usage
+        return int(exc.code or 0)
+
+
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(command_lines())
+def test_random_flags_never_crash(fuzz_dir, capfd, line):
+    d, src = fuzz_dir
+    cmd, args = line
+    target = {"bake": [src, "-o", os.path.join(str(d), "out.usda")],
+              "report": [src, "--csv", os.path.join(str(d), "r.csv"), "--markdown",
+                         os.path.join(str(d), "r.md"), "--chart", os.path.join(str(d), "r.png")],
+              "render": [src, os.path.join(str(d), "scene.radiosity.usda"), "-o",
+                         os.path.join(str(d), "r.png")]}[cmd]
+    if cmd == "render" and "--width" not in args:
+        args = args + ["--width", "16"]
+    if cmd == "bake" and "--level" not in args:
+        args = args + ["--level", "0"]
+    if cmd == "bake" and "--samples" not in args:
+        args = args + ["--samples", "2"]
+    if cmd == "report":
+        args = (["--levels", "0"] if "--levels" not in args else []) + \
+            (["--samples", "2"] if "--samples" not in args else []) + args
+    before = open(src, "rb").read()
+    capfd.readouterr()
+    rc = _exit([cmd, *target, *args])
+    err = capfd.readouterr().err
+    assert rc in (0, 2), (cmd, args, err)
+    assert "Traceback" not in err and "internal error" not in err, (cmd, args, err)
+    assert open(src, "rb").read() == before
+
+
+LIGHT_KINDS = ["RectLight", "DiskLight", "SphereLight", "DistantLight", "DomeLight"]
+LIGHT_ATTRS = {
+    "float inputs:intensity": ["0", "1", "-1", "1e38", "nan", "inf"],
+    "float inputs:exposure": ["0", "2000", "-2000", "nan"],
+    "string inputs:intensity": ['"bright"'],
+    "color3f inputs:color": ["(1, 1, 1)", "(0, 0, 0)", "(-1, 0, 0)", "(nan, 1, 1)"],
+    "float inputs:width": ["0", "1", "-1", "1e30"], "float inputs:height": ["0", "1"],
+    "float inputs:radius": ["0", "0.5", "-1"], "bool inputs:normalize": ["0", "1"],
+    "float inputs:angle": ["0", "0.5", "-5", "400"],
+}
+FLOOR_EXTRA = ["", 'bool usdrad:bake = false', 'string usdrad:basis = "cubic"',
+               'int usdrad:samples = -3', 'int[] holeIndices = [0]',
+               'uniform token orientation = "leftHanded"',
+               'rel material:binding = </Nope>']
+
+
+@st.composite
+def light_stages(draw):
+    kind = draw(st.sampled_from(LIGHT_KINDS))
+    attrs = draw(st.lists(st.sampled_from(sorted(LIGHT_ATTRS)), max_size=3, unique=True))
+    body = "\n".join(f" {a} = {draw(st.sampled_from(LIGHT_ATTRS[a]))}" for a in attrs)
+    light = (f'def {kind} "L" {{\n{body}\n float3 xformOp:translate = (0, 2, 0)\n'
+             f' float3 xformOp:rotateXYZ = (-90, 0, 0)\n uniform token[] xformOpOrder = '
+             f'["xformOp:translate", "xformOp:rotateXYZ"]\n }}')
+    scale = draw(st.sampled_from([1.0, 1e-30, 1e30, 1e-70, 1e70, 0.0, -1.0]))
+    return light, draw(st.sampled_from(FLOOR_EXTRA)), scale
+
+
+@settings(max_examples=40, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(light_stages())
+def test_random_small_stages_never_crash(tmp_path_factory, capfd, stage):
+    light, extra, scale = stage
+    d = tmp_path_factory.mktemp("fuzz_stage")
+    src = _stage_text(d, light, extra, scale)
+    if "usdrad:" in extra:      # RadiosityAPI attributes are read where the schema is applied
+        text = open(src).read().replace('def Mesh "floor"',
+                                        'def Mesh "floor" (prepend apiSchemas = '
+                                        '["RadiosityAPI"])')
+        open(src, "w").write(text)
+    before = open(src, "rb").read()
+    out = os.path.join(str(d), "out.usda")
+    capfd.readouterr()
+    rc = _exit(["bake", src, "-o", out, "--level", "0", "--samples", "2"])
+    err = capfd.readouterr().err
+    assert rc in (0, 2), (stage, err)
+    assert "Traceback" not in err and "internal error" not in err, (stage, err)
+    assert "RuntimeWarning" not in err, (stage, err)
+    assert open(src, "rb").read() == before
+    if rc == 0:
+        assert "nan" not in open(out).read().lower().replace("nano", "")
+    else:
+        assert not os.path.exists(out) and len(err.strip().splitlines()) == 1, err
