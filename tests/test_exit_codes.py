@@ -188,6 +188,10 @@ def _none_baked(d):
     ).replace('def Mesh "floor"', 'def Mesh "floor" (prepend apiSchemas = ["RadiosityAPI"])'))
 
 
+def _no_default_prim(d):
+    return write(os.path.join(d, "nodef.usda"), GEO.replace('    defaultPrim = "World"\n', ""))
+
+
 def _trailing_slash(d):
     return good_stage(d) + "/"
 
@@ -202,6 +206,9 @@ MESSAGES = [
      r"{src}:/World/floor: usdrad:basis unknown basis 'cubic'"),
     ("every mesh opted out", _none_baked, [],
      r"{src}: no mesh to bake: every mesh sets usdrad:bake = false \(e\.g\. /World/floor\)"),
+    ("validation error of the input itself", _no_default_prim, [],
+     r"{src}: the input fails UsdValidation: MissingDefaultPrim: Stage with root layer "
+     r"<[^>]*nodef\.usda>"),
     ("samples 10^12", good_stage, ["--samples", "1000000000000"],
      r"^usdrad: error: --samples must be an integer in 1\.\.\d+, got 1000000000000$"),
 ]

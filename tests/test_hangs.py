@@ -15,8 +15,6 @@ import textwrap
 import numpy as np
 import pytest
 
-from usdrad.usd.polygons import triangulate
-
 SUPPORT = os.path.join(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -62,6 +60,8 @@ def test_a_big_ngon_reads_in_bounded_time(tmp_path, shape, n):
 
 
 def test_concave_polygons_are_covered_exactly():
+    from usdrad.usd.polygons import triangulate
+
     # an L shape and a comb, counter-clockwise in the x-z plane seen from +y
     comb = [(0, 0), (5, 0), (5, 3), (4, 3), (4, 1), (3, 1), (3, 3), (2, 3), (2, 1), (1, 1),
             (1, 3), (0, 3)]
@@ -80,6 +80,8 @@ def test_a_bow_tie_is_clipped_as_before():
     """Self-intersecting faces keep the ear clipping they always had: only ears wound like the
     normal are cut. (0,0) (4,0) (0,1) (1,1): the edges cross at (0.8, 0.8); one ear of area 2
     faces the normal and holds no other corner, the clockwise lobe is never cut."""
+    from usdrad.usd.polygons import triangulate
+
     p2 = np.array([(0, 0), (4, 0), (0, 1), (1, 1)], float)
     pw = np.stack([p2[:, 0], np.zeros(4), -p2[:, 1]], 1)
     t = triangulate(pw)

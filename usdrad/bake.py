@@ -270,9 +270,13 @@ def _write(result: BakeResult, stage_path: str, output: str) -> None:
     def check(tmp: str) -> None:
         errors = usd_validate.validate(tmp, stage_path)
         if errors:
+            # an error the input has on its own is the input's, not the bake's
+            own = usd_validate.source_errors(stage_path)
+            blame, what = (stage_path, "the input fails UsdValidation") if own else \
+                (output, "UsdValidation failed on the bake")
+            errors = own or errors
             more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-            raise UsdradError(f"UsdValidation failed on the bake: {errors[0]}{more}",
-                              file=output)
+            raise UsdradError(f"{what}: {errors[0]}{more}", file=blame)
 
     usd_write.write_bake(stage_path, output, result.scene, outs, prov, result.settings.time,
                      preview=result.settings.preview,

@@ -207,7 +207,7 @@ def _corner_evaluator(values: np.ndarray, per: str, indices: np.ndarray, frames:
     return ev
 
 
-def _layer_values(prim) -> tuple[np.ndarray, str]:
+def _layer_values(prim, file: str | None = None) -> tuple[np.ndarray, str]:
     """(values, interpolation) of a baked prim, checked against its topology."""
     n, f, k = len(prim.points), len(prim.counts), len(prim.indices)
     want = {"uniform": f, "vertex": n, "varying": n, "faceVarying": k, "constant": 1}
@@ -215,7 +215,7 @@ def _layer_values(prim) -> tuple[np.ndarray, str]:
     if interp not in want or len(prim.radiosity) != want[interp]:
         raise UsdradError(f"primvars:radiosity has {len(prim.radiosity)} values, which does not "
                           f"fit {interp} interpolation ({f} faces, {n} points)",
-                          prim=prim.path)
+                          file=file, prim=prim.path)
     return prim.radiosity, interp
 
 
@@ -249,7 +249,7 @@ def from_layer(layer) -> DisplayMesh:
         if prim.radiosity is None:
             vals.append(np.zeros((k, 3)))
             continue
-        v, interp = _layer_values(prim)
+        v, interp = _layer_values(prim, layer.path)
         if interp == "uniform":
             vals.append(np.repeat(v, prim.counts, axis=0))
         elif interp in ("vertex", "varying"):

@@ -17,12 +17,28 @@ def validate(output: str, source: str) -> list[str]:
             root.pseudoRoot.SetInfo(key, bake_layer.pseudoRoot.GetInfo(key))
     if bake_layer.defaultPrim:
         root.defaultPrim = bake_layer.defaultPrim
-    stage = Usd.Stage.Open(root)
+    names = {root.identifier: "the bake composed over its source",
+             os.path.abspath(output): "the bake", output: "the bake"}
+    return stage_errors(Usd.Stage.Open(root), names)
+
+
+def source_errors(source: str) -> list[str]:
+    """UsdValidation errors of the input stage on its own (one line each)."""
+    return stage_errors(Usd.Stage.Open(source))
+
+
+def stage_errors(stage, names: dict | None = None) -> list[str]:
+    """UsdValidation errors of a stage, one line each; ``names`` replaces layer identifiers
+    in the messages (the anonymous composition root, a temporary file) with what they are."""
     ctx = UsdValidation.ValidationContext(
         UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
     errors = []
     for e in ctx.Validate(stage):
         if e.GetType() == UsdValidation.ValidationErrorType.Error:
             sites = ", ".join(str(s.GetPrim().GetPath()) for s in e.GetSites() if s.GetPrim())
-            errors.append(f"{e.GetName()}: {e.GetMessage()} {sites}".strip())
+            msg = f"{e.GetName()}: {e.GetMessage()} {sites}".strip()
+            for ident, name in sorted((names or {}).items(), key=lambda kv: -len(kv[0])):
+                msg = msg.replace(f"<{ident}>", name).replace(f"@{ident}@", name).replace(
+                    ident, name)
+            errors.append(msg)
     return errors
