@@ -215,7 +215,7 @@ def _exit(argv) -> int:
         return int(exc.code or 0)
 
 
-@settings(max_examples=60, deadline=None, derandomize=True,
+@settings(max_examples=150, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(command_lines())
 def test_random_flags_never_crash(fuzz_dir, capfd, line):

@@ -54,7 +54,7 @@ def test_a_live_process_keeps_its_temporary(tmp_path, capfd):
     src = good_stage(str(tmp_path))
     sleeper = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])
     try:
-        host = files._HOST
+        host = getattr(files, "_HOST", "000000")
         live = tmp_path / f".usdrad-{host}-{sleeper.pid}-abcdef.usda"
         dead = tmp_path / f".usdrad-{host}-{_dead_pid()}-ghijkl.usda"
         usd_sibling = tmp_path / f".usdrad-{host}-{_dead_pid()}-mnopqr.Xy12Zq"

@@ -316,7 +316,9 @@ def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
             raise UsdradError(f"--{what} must be integers in {lo}..{hi}, got {bad[0]}")
     BakeSettings(seed=seed, threads=threads, time=time)   # the shared flags' own checks
     t0 = _time.perf_counter()
-    scene = read_stage(stage, time=time)
+    source = usd_stage.open_stage(stage)
+    usd_stage.check_composition(source, stage)   # the sweep's bakes skip validation
+    scene = read_stage(stage, time=time, stage=source)
     n_patches = int(sum(1 for p in scene.prim if scene.prims[p].bake))
     points = [(m, b, lv, s) for m in methods for b in bases for lv in levels for s in samples]
     work = sum(n_patches * 4**lv * s for _, _, lv, s in points)

@@ -26,7 +26,7 @@ from ..bases import nodal_field
 from ..errors import UsdradError
 from ..plan import BakePlan
 from ..settings import BakeSettings
-from .stage import open_stage, tf_message
+from .stage import composition_errors, open_stage, tf_message
 from .write import prim_outputs
 
 
@@ -343,7 +343,7 @@ def read_bake(bake_path: str, source: str | None = None, time: float | None = No
     tc, time = _time_code(settings, time)
     cache = UsdGeom.XformCache(tc)
     prims = []
-    problems = []
+    problems = [str(e) for e in composition_errors(stage, source)]
     for prim in _visible_meshes(stage, tc):
         m = UsdGeom.Mesh(prim)
         why = None
