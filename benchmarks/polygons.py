@@ -3,8 +3,17 @@ them now (ring halving for convex faces, mapbox earcut for others).
 
     python benchmarks/polygons.py            # medians of 3 runs, with the load average
 
-Ear clipping is O(n^2) to O(n^3) in pure Python; it is timed only up to 4,000 corners (hours
-beyond). ``usdrad.usd.polygons.triangulate`` is timed up to 100,000 corners.
+Ear clipping is O(n^2) to O(n^3) in pure Python; it is timed only up to 1,000 corners (a
+4,000-corner circle took 221 s, at load average 5.7 on 2 cores shared). ``triangulate`` is
+timed up to 100,000 corners. Measured (2 cores shared, load average 5.7, median of 3):
+
+    corners  shape    ear clip s   now s
+       1000  circle         8.84   0.019
+       4000  circle       220.75   0.028
+      20000  circle            -   0.357   (ring halving)
+     100000  circle            -   1.062
+     100000  wavy              -   5.833   (earcut; r = 1 + 0.3 sin 7t)
+     100000  star              -  19.808   (earcut; 50,000 spikes: its worst case here)
 """
 
 from __future__ import annotations
@@ -16,6 +25,10 @@ import time
 import numpy as np
 
 from usdrad.usd.polygons import ear_clip, triangulate
+
+
+#: Ear clipping is timed up to this many corners (4,000 took 221 s at load average 5.7).
+EAR_CLIP_UP_TO = 1000
 
 
 def shapes(n):
@@ -42,7 +55,7 @@ def main():
         for name, pw in shapes(n):
             now = median_time(lambda pw=pw: triangulate(pw))
             old = "-"
-            if n <= 4000 and name == "circle":
+            if n <= EAR_CLIP_UP_TO and name == "circle":
                 p2 = np.stack([pw[:, 0], -pw[:, 2]], 1)
                 old = f"{median_time(lambda p2=p2: ear_clip(p2), runs=1):.2f}"
             print(f"{n:>8}  {name:<7}  {old:>10}  {now:>8.3f}  {len(triangulate(pw))}")
