@@ -126,3 +126,19 @@ def test_level_9_under_an_address_space_limit_is_a_clean_exit_2(tmp_path):
     one_error(rc, lines, r"elements would need about [\d.]+ GiB but only [\d.]+ GiB is "
               r"available; lower --level|out of memory")
     assert snapshot(tmp_path) == before
+
+
+def test_running_out_of_memory_anywhere_is_a_clean_exit_2(tmp_path, capfd, monkeypatch):
+    """What the memory guard cannot foresee (another process taking the memory meanwhile)
+    still ends in one line, not an internal error."""
+    from usdrad import mesh
+
+    def exhausted(*a, **k):
+        raise MemoryError
+
+    monkeypatch.setattr(mesh, "uniform", exhausted)
+    src = good_stage(str(tmp_path))
+    before = snapshot(tmp_path)
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, r"out of memory")
+    assert snapshot(tmp_path) == before

@@ -168,7 +168,9 @@ def composition_errors(stage, path: str) -> list[UsdradError]:
         if key not in seen:
             seen.add(key)
             out.append(UsdradError(text, file=path, prim=prim))
-    return out
+    # USD reports them in the order its threads composed the prims: sort, so the same stage
+    # always names the same first error
+    return sorted(out, key=lambda e: (e.prim or "", e.message))
 
 
 def check_composition(stage, path: str) -> None:
