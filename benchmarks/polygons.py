@@ -26,7 +26,6 @@ import numpy as np
 
 from usdrad.usd.polygons import ear_clip, triangulate
 
-
 #: Ear clipping is timed up to this many corners (4,000 took 221 s at load average 5.7).
 EAR_CLIP_UP_TO = 1000
 
