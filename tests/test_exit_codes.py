@@ -14,6 +14,8 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
+import sys
 
 import pytest
 from support.hostile import FAST, GEO, good_stage, main, one_error, snapshot, write
@@ -39,6 +41,23 @@ def test_signal_after_the_rename_is_a_success(tmp_path, capfd, monkeypatch, sign
     assert out.exists() and bakelayer.read_settings(str(out))["samples"] == 2
     assert lines[-1] == f"usdrad: {name} came after {out} was complete and in place; " \
         "nothing was lost"
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_signal_as_the_process_ends_is_a_success(tmp_path, signum):
+    """The real window: the signal comes as soon as ``usdrad: wrote`` is printed, while the
+    summary prints and Python shuts down (about 0.2 s): exit 0, the output complete."""
+    src = good_stage(str(tmp_path))
+    out = tmp_path / "out.usda"
+    proc = subprocess.Popen([sys.executable, "-m", "usdrad.cli", "bake", src, "-o", str(out),
+                             *FAST], stderr=subprocess.PIPE, text=True)
+    sent = False
+    for line in proc.stderr:
+        if line.startswith("usdrad: wrote") and not sent:
+            proc.send_signal(signum)
+            sent = True
+    assert proc.wait(60) == 0 and sent
+    assert bakelayer.read_settings(str(out))["samples"] == 2
 
 
 def test_report_interrupted_while_writing_leaves_the_previous_set(tmp_path, capfd,
