@@ -504,7 +504,8 @@ def test_validation_errors_fail_the_bake_and_no_validate_skips(tmp_path, capfd):
     rc = cli.main(["bake", src, "-o", str(out), "--level", "0", "--samples", "2"])
     err = capfd.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1
-    assert err[0].startswith(f"usdrad: error: {out}: UsdValidation failed on the bake: ")
+    # the error is the source's own: blamed on the source, not on the unwritten output
+    assert err[0].startswith(f"usdrad: error: {src}: the input fails UsdValidation: ")
     assert "MaterialBinding" in err[0]
     assert not out.exists() and sorted(os.listdir(tmp_path)) == ["bad.usda"]
     assert cli.main(["bake", src, "-o", str(out), "--level", "0", "--samples", "2",
