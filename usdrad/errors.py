@@ -52,7 +52,7 @@ _intermediate = 0
 _committed: list[str] = []
 #: Whether the command's own outputs are in place: it has done what it was asked, and a
 #: late signal no longer stops it.
-_done = [False]
+_done = False
 
 
 def note_signal(signum: int | None) -> None:
@@ -60,18 +60,18 @@ def note_signal(signum: int | None) -> None:
     starts). The handler also raises BakeInterrupted at once, but an exception raised inside
     Python code that USD's C++ calls (it imports its Python modules lazily) is turned into a
     USD error and lost; the note survives that."""
-    global _pending
+    global _pending, _done
     _pending = signum
     if signum is None:
         _committed.clear()
-        _done[0] = False
+        _done = False
 
 
 def on_signal(signum: int) -> None:
     """What a SIGINT/SIGTERM handler does: note the signal, and stop the command with
     BakeInterrupted unless its outputs are being (or have been) moved into place."""
     note_signal(signum)
-    if _deferred == 0 and not _done[0]:
+    if _deferred == 0 and not _done:
         raise BakeInterrupted(signum)
 
 
@@ -101,9 +101,10 @@ def intermediate_outputs():
 
 def note_committed(paths) -> None:
     """Record outputs that are now complete and in place."""
+    global _done
     _committed.extend(str(p) for p in paths)
     if _intermediate == 0 and _committed:
-        _done[0] = True
+        _done = True
 
 
 def committed() -> list[str]:
@@ -113,7 +114,7 @@ def committed() -> list[str]:
 
 def finished() -> bool:
     """Whether the command's own outputs are in place (a signal now changes nothing)."""
-    return _done[0]
+    return _done
 
 
 def pending_signal() -> int | None:
@@ -123,5 +124,5 @@ def pending_signal() -> int | None:
 def raise_if_interrupted() -> None:
     """Raise BakeInterrupted if a signal came in, e.g. before the output is renamed; once
     the command's outputs are in place a signal is only remembered (it has succeeded)."""
-    if _pending is not None and not _done[0]:
+    if _pending is not None and not _done:
         raise BakeInterrupted(_pending)

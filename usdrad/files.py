@@ -103,7 +103,9 @@ def temporary_beside(output: str) -> str:
     (formats are chosen by extension) and return its path; stale ones are removed first."""
     d = os.path.dirname(os.path.abspath(output))
     remove_stale_temporaries(d)
-    ext = os.path.splitext(output)[1][:7]
+    ext = os.path.splitext(output)[1]
+    if not re.fullmatch(r"\.[0-9A-Za-z]{1,6}", ext):   # formats go by extension; others need none
+        ext = ".tmp"
     for _ in range(16):
         token = "".join(secrets.choice("0123456789abcdefghijklmnopqrstuvwxyz") for _ in range(6))
         path = os.path.join(d, f"{TEMP_PREFIX}{_HOST}-{os.getpid()}-{token}{ext}")
