@@ -91,9 +91,15 @@ class BakeResult:
     def summary(self) -> str:
         return (f"{self.n_elements} elements, {self.rays:,} rays, "
                 f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
-                + (f"mean relative stderr {100 * self.mean_relative_stderr:.2f} %"
-                   if np.isfinite(self.mean_relative_stderr) else
-                   "mean relative stderr n/a (no value above zero)"))
+                + _stderr_words(self.mean_relative_stderr))
+
+
+def _stderr_words(mrs: float) -> str:
+    if np.isfinite(mrs):
+        return f"mean relative stderr {100 * mrs:.2f} %"
+    if np.isnan(mrs):
+        return "mean relative stderr n/a (no value above zero)"
+    return "mean relative stderr unknown (too few samples per element to estimate it)"
 
 
 def default_output(stage_path: str, ext: str = ".usda") -> str:
