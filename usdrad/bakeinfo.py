@@ -5,6 +5,9 @@ moved or changed. Reported: the settings the baker stored in ``customLayerData['
 the source file and whether it changed since the bake (``sourceHash`` is the SHA-256 of the
 source's bytes at bake time), stage metadata, the preview variant, and per baked prim the
 element count, interpolation, radiosity range and relative standard error statistics.
+Given a wrapper stage (``usdrad compose``), it reports the bake the wrapper sublayers, and
+the stage metadata of the source that the wrapper lacks (a hand-written wrapper without
+``metersPerUnit`` shows the scene at USD's fallback 0.01 m per unit).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import numpy as np
 from .color import LUMA
 from .files import file_hash
 from .usd.bakelayer import read_contents
+from .usd.compose import Wrapper, read_wrapper
 
 
 @dataclass
@@ -51,6 +55,18 @@ class PrimStats:
     lum_max: float
     rel_err_mean: float
     rel_err_max: float
+    #: Radiosity values that are NaN or infinite (usdrad never writes any).
+    bad_values: int = 0
+    #: Broken topology, or values that do not fit it; None when the prim is sound.
+    problem: str | None = None
+
+    def warnings(self) -> list[str]:
+        out = []
+        if self.bad_values:
+            out.append(f"{self.bad_values} radiosity values are NaN or infinite")
+        if self.problem:
+            out.append(self.problem)
+        return out
 
 
 @dataclass
@@ -68,6 +84,7 @@ class BakeInfo:
     meters_per_unit: float | None
     preview_variants: list[str]
     prims: list[PrimStats] = field(default_factory=list)
+    wrapper: Wrapper | None = None
 
     @property
     def elements(self) -> int:
@@ -84,10 +101,14 @@ def source_state(source: str | None, stored_hash: str | None) -> str:
 
 
 def _stats(path: str, values: np.ndarray, stderr: np.ndarray | None, interpolation: str,
-           faces: int, points: int, source_faces: int) -> PrimStats:
+           faces: int, points: int, source_faces: int, problem: str | None = None) -> PrimStats:
+    finite = np.all(np.isfinite(values), axis=1)
+    bad = int(np.count_nonzero(~finite))
+    values = values[finite]
+    stderr = stderr[finite] if stderr is not None and len(stderr) == len(finite) else None
     lum = values @ LUMA
     rel = np.full(0, np.nan)
-    if stderr is not None and len(stderr) == len(values):
+    if stderr is not None:
         ok = lum > 0
         rel = (stderr[ok] @ LUMA) / lum[ok]
     return PrimStats(path, faces, points, source_faces, interpolation,
@@ -95,7 +116,7 @@ def _stats(path: str, values: np.ndarray, stderr: np.ndarray | None, interpolati
                      float(lum.min(initial=np.inf)) if len(lum) else float("nan"),
                      float(lum.max(initial=-np.inf)) if len(lum) else float("nan"),
                      float(rel.mean()) if rel.size else float("nan"),
-                     float(rel.max()) if rel.size else float("nan"))
+                     float(rel.max()) if rel.size else float("nan"), bad, problem)
 
 
 def inspect_bake(path: str) -> BakeInfo:
@@ -106,14 +127,15 @@ def inspect_bake(path: str) -> BakeInfo:
     UsdradError
         When ``path`` is missing, unreadable, not USD, or not a usdrad bake layer.
     """
-    c = read_contents(path)
+    wrapper = read_wrapper(path)
+    c = read_contents(wrapper.bake if wrapper else path)
     s = c.settings
-    return BakeInfo(path=path, settings=s, source=s.get("source"),
+    return BakeInfo(path=c.path, settings=s, wrapper=wrapper, source=s.get("source"),
                     source_state=source_state(s.get("source"), s.get("sourceHash")),
                     up_axis=c.up_axis, meters_per_unit=c.meters_per_unit,
                     preview_variants=list(c.preview_prims),
                     prims=[_stats(p.path, p.radiosity, p.stderr, p.interpolation, p.faces,
-                                  p.points, p.source_faces) for p in c.prims])
+                                  p.points, p.source_faces, p.problem) for p in c.prims])
 
 
 def _yes(v) -> str:
@@ -129,6 +151,14 @@ def format_report(info: BakeInfo) -> str:
              "unknown": "no hash stored"}[info.source_state]
     lines = [f"bake       {info.path}",
              f"source     {info.source or '?'} ({state})"]
+    if info.wrapper is not None:
+        w = info.wrapper
+        meta = ", ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}"
+                         for k, v in w.metadata.items())
+        lines.append(f"wrapper    {w.path} ({meta}; preview "
+                     f"{'selected' if w.preview else 'not selected'})")
+        lines.extend(f"           WARNING: {m}: viewers will get it wrong; write the wrapper "
+                     "with usdrad compose" for m in w.missing)
     keys = [("method", "method"), ("basis", "basis"), ("level", "level"),
             ("samples", "samples"), ("seed", "seed"), ("timeCode", "time"),
             ("threads", "threads"), ("version", "usdrad")]
@@ -163,6 +193,10 @@ def format_report(info: BakeInfo) -> str:
             lines.append(f"{p.path:<{w}}  {p.elements:>8,}  {p.source_faces:>5}  "
                          f"{p.interpolation:<8}  {rgb:<24}  {rng:<21}  "
                          f"{100 * p.rel_err_mean:>11.2f}%  {100 * p.rel_err_max:>7.2f}%")
+    broken = [(p.path, w) for p in info.prims for w in p.warnings()]
+    if broken:
+        lines.append("")
+        lines += [f"WARNING    {path}: {w}" for path, w in broken]
     return "\n".join(lines)
 
 
@@ -173,8 +207,13 @@ def to_json(info: BakeInfo) -> dict:
                          for k, v in info.settings.items()},
             "upAxis": info.up_axis, "metersPerUnit": info.meters_per_unit,
             "previewVariants": info.preview_variants, "elements": info.elements,
+            "wrapper": None if info.wrapper is None else {
+                "path": info.wrapper.path, "source": info.wrapper.source,
+                "preview": info.wrapper.preview, "metadata": info.wrapper.metadata,
+                "missing": info.wrapper.missing},
             "prims": [{"path": p.path, "elements": p.elements, "points": p.points,
                        "sourceFaces": p.source_faces, "interpolation": p.interpolation,
                        "mean": [float(x) for x in p.mean], "luminanceMin": p.lum_min,
                        "luminanceMax": p.lum_max, "relErrMean": p.rel_err_mean,
-                       "relErrMax": p.rel_err_max} for p in info.prims]}
+                       "relErrMax": p.rel_err_max, "problems": p.warnings()}
+                      for p in info.prims]}

@@ -14,10 +14,12 @@ def register(sub) -> None:
         "PNG for people (exposure, then clip or Reinhard, then sRGB) and a linear EXR of "
         "radiance B/pi with the bake settings in its metadata. Two bakes, or --compare, give "
         "coarse | fine | |difference| side by side.")
-    p.add_argument("stage", help="the source stage (cameras come from it)")
+    p.add_argument("stage", help="the source stage (cameras come from it), or the wrapper "
+                   "usdrad compose wrote")
     p.add_argument("bakes", nargs="*", metavar="BAKE",
-                   help="bake layer(s); none: <stem>.radiosity.usda beside the stage; two: "
-                   "compare them (fewer elements = coarse)")
+                   help="bake layer(s) or wrappers; none: STAGE itself when it is a wrapper, "
+                   "else <stem>.radiosity.usda beside the stage; two: compare them (fewer "
+                   "elements = coarse)")
     p.add_argument("-o", "--output", help="PNG to write (default: beside the bake, "
                    "<stem>.png or <stem>.compare.png)")
     p.add_argument("--exr", help="EXR to write (default: the PNG's path with .exr)")
@@ -55,6 +57,8 @@ def _cmd(args) -> int:
                        compare=args.compare, coarse_level=args.coarse_level, edges=args.edges,
                        time=args.time, textures=not args.no_textures)
     if not args.quiet:
+        for w in pic.warnings:
+            print(f"usdrad: warning: {w}", file=sys.stderr)
         h, w = pic.images[0].alpha.shape
         wrote = pic.png + (f" and {pic.exr}" if pic.exr else "")
         print(f"usdrad: wrote {wrote} ({w}x{h}{' per panel' if len(pic.images) > 1 else ''}, "

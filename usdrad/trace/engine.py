@@ -10,6 +10,7 @@ import numpy as np
 from ..sampling import max3
 from ..scene import Scene
 from . import packets
+from .frame import tracing_scene
 from .lights import Emitters
 from .surface import TEX_EMISSION, Surface, through_cutouts, visible
 from .tracer import Tracer
@@ -44,6 +45,9 @@ class Engine:
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:
+        """The engine of ``scene`` in its tracing frame (:func:`usdrad.trace.frame.tracing_scene`:
+        ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are)."""
+        scene = tracing_scene(scene)
         tracer = Tracer(scene, threads=1)
         surface = Surface.build(scene, tracer.triangles, tracer.patch)
         emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
@@ -90,6 +94,6 @@ class Engine:
 
     def close(self) -> None:
         self.tracer.close()
-        if self.packets is not None:
-            self.packets.close()
-            self.packets = None
+        # the packet scene is released when the last tracing job lets go of it (a job still
+        # running on another thread, e.g. after an interrupt, keeps it alive)
+        self.packets = None

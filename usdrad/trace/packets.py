@@ -140,6 +140,9 @@ class PacketScene:
         hit, ray = aligned(RAYHIT_WORDS), aligned(RAY_WORDS)
         return (hit.view(np.float32), hit, ray.view(np.float32), ray, np.zeros(W, np.int32))
 
+    def __del__(self):
+        self.close()
+
     def close(self) -> None:
         if getattr(self, "scene", 0):
             self.lib.rtcReleaseScene(self.scene)
