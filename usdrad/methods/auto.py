@@ -38,6 +38,7 @@ from ..trace import Engine, particles
 from . import shoot
 from .pathtrace import sampled_field
 from .rounds import (
+    MAX_GROWTH,
     MIN_ROUND_SAMPLES,
     Budget,
     ElementEstimate,
@@ -237,8 +238,16 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
             todo = np.flatnonzero(rel > target_error)
             if todo.size == 0 or budget.left() <= 0:
                 break
-            need = pilot.v[todo] * (1.0 / target_var[todo] - prec_s[todo]) * 1.15 - est_p.n[todo]
-            need = np.maximum(np.ceil(need), MIN_ROUND_SAMPLES)
+            # one sample's relative variance: measured where the element has path samples
+            lum, err = est_p.mean[todo] @ LUMA, est_p.stderr[todo] @ LUMA
+            with np.errstate(divide="ignore", invalid="ignore"):
+                meas = err**2 * est_p.n[todo] / lum**2
+            v = np.where((est_p.n[todo] > 1) & np.isfinite(meas) & (lum > 0), meas,
+                         pilot.v[todo])
+            need = v * (1.0 / target_var[todo] - prec_s[todo]) * 1.15 - est_p.n[todo]
+            # at least doubling: a model that is wrong costs a few rounds, not hundreds
+            need = np.maximum(np.ceil(need), np.maximum(est_p.n[todo], MIN_ROUND_SAMPLES))
+            need = np.minimum(need, np.maximum(MAX_GROWTH * est_p.n[todo], 4 * MIN_ROUND_SAMPLES))
             if max_samples is not None:
                 need = np.minimum(need, max_samples - est_p.n[todo])
             keep = need > 0

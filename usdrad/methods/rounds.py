@@ -31,6 +31,9 @@ ROUND_SALT = 0x70A5
 #: are themselves estimates): fewer rounds, little waste.
 OVERSHOOT = 1.15
 
+#: Most a round may multiply an element's samples by.
+MAX_GROWTH = 4
+
 #: Fewest samples a top-up round gives an element (smaller rounds cost more than they save).
 MIN_ROUND_SAMPLES = 8
 
@@ -170,6 +173,10 @@ def pathtrace_rounds(engine: Engine, el: mesh.Elements, est: ElementEstimate, se
         left = budget.left()
         if left <= 0:
             break
+        # at most MAX_GROWTH times the samples so far: the rate of the round is measured
+        # before a big one is asked for (and a wrong error model costs a round, not hours)
+        need = np.minimum(need, np.maximum(MAX_GROWTH * est.n[rows], MIN_ROUND_SAMPLES)
+                          ).astype(np.int64)
         if rate is not None and need.sum() > rate * left:   # the time left buys this much
             need = np.maximum((need * (rate * left / need.sum())).astype(np.int64), 1)
         t0 = time.perf_counter()
