@@ -276,6 +276,7 @@ def main(argv=None) -> int:
     raw = RawEmbree(probe.tracer.buffers)
     sets = ray_sets(probe.tracer, scene, args.rays, np.random.default_rng(args.seed))
     el = mesh.uniform(scene, args.level)
+    probe.packets = None   # the mix is counted at the embreex calls (the same rays)
     n_hit, n_occ = bake_mix(probe, el, args.samples, args.seed)
     probe.close()
     load = os.getloadavg()[0]
