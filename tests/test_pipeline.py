@@ -491,26 +491,65 @@ def test_centimetres_and_metres_bake_the_same(tmp_path):
 
 # ----------------------------------------------------------------------------- validation
 
-def test_validation_errors_fail_the_bake_and_no_validate_skips(tmp_path, capfd):
-    """A source whose binding lacks MaterialBindingAPI fails UsdValidation."""
+def _unbound_source(tmp_path):
+    """A source whose binding lacks MaterialBindingAPI: it fails UsdValidation on its own."""
     from pxr import Usd, UsdShade
 
     src = _animated_stage(tmp_path / "bad.usda", None)
     stage = Usd.Stage.Open(src)
-    prim = stage.GetPrimAtPath("/World/floor")
-    prim.RemoveAPI(UsdShade.MaterialBindingAPI)
+    stage.GetPrimAtPath("/World/floor").RemoveAPI(UsdShade.MaterialBindingAPI)
     stage.GetRootLayer().Save()
+    return src
+
+
+def test_a_source_with_its_own_validation_error_bakes_with_one_warning(tmp_path, capfd):
+    src = _unbound_source(tmp_path)
+    assert usdvalidate.source_errors(src)                   # the source alone is invalid
     out = tmp_path / "bad.radiosity.usda"
     rc = cli.main(["bake", src, "-o", str(out), "--level", "0", "--samples", "2"])
     err = capfd.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1
-    assert err[0].startswith(f"usdrad: error: {out}: UsdValidation failed on the bake: ")
-    assert "MaterialBinding" in err[0]
-    assert not out.exists() and sorted(os.listdir(tmp_path)) == ["bad.usda"]
+    assert rc == 0 and out.exists()
+    warn = [e for e in err if "UsdValidation" in e]
+    assert len(warn) == 1, err
+    assert warn[0].startswith(f"usdrad: warning: {src}: 1 UsdValidation error pre-existing "
+                              f"in {src} (first: ")
+    assert "MaterialBinding" in warn[0] and "--no-validate" not in warn[0]
+    # the composed result has exactly the source's error and none of its own
+    assert usdvalidate.introduced(usdvalidate.validate(str(out), src),
+                                  usdvalidate.source_errors(src)) == []
+    assert len(usdvalidate.validate(str(out), src)) == 1
+
+
+def test_an_error_the_bake_layer_introduces_is_refused(tmp_path, capfd, monkeypatch):
+    """A bake layer that binds a material without MaterialBindingAPI (a writer bug made on
+    purpose): refused with one line naming the source and the prim, nothing written;
+    --no-validate writes it anyway."""
+    from pxr import Sdf
+
+    from usdrad.usd import write as usdwrite
+
+    src = _animated_stage(tmp_path / "good.usda", None)
+    assert usdvalidate.source_errors(src) == []
+    copy = usdwrite._copy_metadata
+
+    def buggy(src_layer, src_stage, bake_layer):
+        copy(src_layer, src_stage, bake_layer)
+        spec = Sdf.CreatePrimInLayer(bake_layer, "/World")
+        rel = Sdf.RelationshipSpec(spec, "material:binding")
+        rel.targetPathList.Prepend("/World/Looks/m0")
+
+    monkeypatch.setattr(usdwrite, "_copy_metadata", buggy)
+    out = tmp_path / "good.radiosity.usda"
+    rc = cli.main(["bake", src, "-o", str(out), "--level", "0", "--samples", "2"])
+    err = capfd.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1, err
+    assert err[0].startswith(f"usdrad: error: {src}:/World: UsdValidation: the bake layer "
+                             "would introduce an error the source does not have: ")
+    assert "MaterialBinding" in err[0] and "--no-validate" in err[0]
+    assert not out.exists() and sorted(os.listdir(tmp_path)) == ["good.usda"]
     assert cli.main(["bake", src, "-o", str(out), "--level", "0", "--samples", "2",
                      "--no-validate", "-q"]) == 0
-    assert out.exists()
-    assert usdvalidate.validate(str(out), src)                          # still invalid
+    assert out.exists() and usdvalidate.validate(str(out), src)      # still invalid
 
 
 def test_every_bundled_stage_bakes_valid(tmp_path):

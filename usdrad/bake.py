@@ -148,6 +148,11 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                             expand_instancers=settings.expand_instancers)
     plan = BakePlan.build(scene, settings)
     check_memory(plan.element_bound(settings.max_elements), stage_path)
+    # the source's own validation errors, found before a single ray is traced
+    source_errors = usd_validate.source_errors(stage_path) if write and settings.validate \
+        else []
+    if source_errors:
+        scene.warnings.append(usd_validate.pre_existing_warning(stage_path, source_errors))
     threads = settings.threads or os.cpu_count() or 1
     engine = Engine.build(scene, threads)
     bar = _progress_bar(None if settings.adaptive else plan.path_count(), progress, "bake")
@@ -174,7 +179,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                         parts=parts, refinement=report)
     result.provenance = _provenance(result, stage_path, threads)
     if write:
-        _write(result, stage_path, output)
+        _write(result, stage_path, output, source_errors)
         result.seconds = _time.perf_counter() - t0
     return result
 
@@ -214,8 +219,10 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
     return out
 
 
-def _write(result: BakeResult, stage_path: str, output: str) -> None:
-    """The layer, validated over its source, moved into place."""
+def _write(result: BakeResult, stage_path: str, output: str,
+           source_errors: list[str] | None = None) -> None:
+    """The layer, validated over its source, moved into place: refused only for the
+    UsdValidation errors it introduces (``source_errors``: those of the source alone)."""
     prov = dict(result.provenance, wallSeconds=round(result.seconds, 3),
                 meanRelativeStderr=result.mean_relative_stderr,
                 sourceHash=file_hash(stage_path))
@@ -224,11 +231,14 @@ def _write(result: BakeResult, stage_path: str, output: str) -> None:
         p.field.interpolation, extra=p.field.extra)]
 
     def check(tmp: str) -> None:
-        errors = usd_validate.validate(tmp, stage_path)
+        errors = usd_validate.introduced(usd_validate.validate(tmp, stage_path),
+                                         source_errors or [])
         if errors:
             more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-            raise UsdradError(f"UsdValidation failed on the bake: {errors[0]}{more}",
-                              file=output)
+            raise UsdradError(f"UsdValidation: the bake layer would introduce an error the "
+                              f"source does not have: {errors[0]}{more}; nothing written "
+                              f"(--no-validate writes it anyway)", file=stage_path,
+                              prim=usd_validate.error_prim(errors[0]))
 
     usd_write.write_bake(stage_path, output, result.scene, outs, prov, result.settings.time,
                      preview=result.settings.preview,
