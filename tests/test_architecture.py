@@ -20,6 +20,7 @@ STAGES = {
     "usdrad.version": 0, "usdrad.errors": 0, "usdrad.color": 0, "usdrad.scene": 0,
     "usdrad.settings": 0, "usdrad.files": 0,
     "usdrad.sampling": 1,
+    "usdrad.surface": 1,                 # curved patches: subdivision, implicit prims
     "usdrad.usd": 2,                     # reading: stage -> Scene
     "usdrad.mesh": 3,
     "usdrad.trace": 4,

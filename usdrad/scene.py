@@ -15,6 +15,11 @@ import numpy as np
 QUAD = 4
 TRI = 3
 
+#: How a patch maps its (u,v) domain to 3D (``Scene.surface``): from its corners (bilinear
+#: quads, affine triangles), by a patch tree of B-splines (subdivision surfaces), or as an
+#: implicit prim's exact surface.
+FLAT, SPLINE, SHAPE = 0, 1, 2
+
 
 @dataclass
 class PrimInfo:
@@ -31,7 +36,10 @@ class PrimInfo:
     instance_root : str or None
         Path of the instanceable ancestor to de-instance in the bake layer.
     double_sided : bool
-        Source ``doubleSided``; only the front side is baked.
+        Source ``doubleSided``: both sides are baked (the back into
+        ``primvars:radiosity:back``).
+    xform : (4, 4) float64 or None
+        Local-to-world matrix (row-vector convention) the patches were placed with.
     """
 
     path: str
@@ -40,6 +48,7 @@ class PrimInfo:
     instance_root: str | None = None
     double_sided: bool = False
     settings: dict = field(default_factory=dict)
+    xform: np.ndarray | None = None
 
 
 @dataclass
@@ -115,6 +124,41 @@ class DomeLight:
 
 
 @dataclass
+class Curved:
+    """Control data of the curved patches of a scene (plain numpy).
+
+    Attributes
+    ----------
+    node_child : (N, 4) int64
+        Patch-tree nodes: children in quadtree order, -1 at leaves.
+    node_leaf : (N,) int64
+        Leaf index of each leaf node (-1 for inner nodes).
+    ctrl : (L, 16, 3) float64
+        World-space B-spline control points of each leaf (point (i, j) at ``4 j + i``).
+    ctrl_local : (L, 16, 3) float64
+        The same in the prim's local space (what the writer authors).
+    shape : (S, SHAPE_FIELDS) float64
+        Implicit patches' parameters (:mod:`usdrad.surface.shapes`), in the prim's space.
+    shape_xform : (S, 4, 4) float64
+        Local-to-world matrix of each implicit patch (row-vector convention).
+    hull : (H, 3) float64
+        World points whose bounding box holds every curved patch (a B-spline lies in the
+        hull of its control points; implicit patches add points of their exact bounds).
+    stencils : dict
+        Per prim index: ``(leaf offset, PatchTrees)``, for resampling vertex data.
+    """
+
+    node_child: np.ndarray
+    node_leaf: np.ndarray
+    ctrl: np.ndarray
+    ctrl_local: np.ndarray
+    shape: np.ndarray
+    shape_xform: np.ndarray
+    hull: np.ndarray
+    stencils: dict = field(default_factory=dict)
+
+
+@dataclass
 class Scene:
     """All patches of a stage, in world space.
 
@@ -144,6 +188,17 @@ class Scene:
     group : (P,) int64
         Smoothing group: patches of one group share vertices, so continuous bases are
         continuous across them; creases and material changes start a new group.
+    surface : (P,) int8 or None
+        ``FLAT`` (None: all flat), ``SPLINE`` or ``SHAPE`` (see :class:`Curved`).
+    surface_ref : (P,) int64 or None
+        Root node (``SPLINE``) or shape row (``SHAPE``) of each curved patch.
+    curved : Curved or None
+    corner_key : (P, 4, 4) int64 or None
+        Canonical vertex key ``(type, a, b, c)`` of each patch corner, and
+    edge_key : (P, 4, 4) int64 or None
+        of each patch edge ``(A, B, t0, t1)`` (the edge runs from ``t0`` to ``t1``, in
+        ``mesh.RES`` units, along ``A -> B``), for patches that are parts of a source face
+        (an n-sided face of a subdivision or bilinear mesh); None: from ``points``.
     """
 
     kind: np.ndarray
@@ -165,6 +220,22 @@ class Scene:
     up_axis: str = "Y"
     warnings: list[str] = field(default_factory=list)
     skipped_faces: int = 0
+    surface: np.ndarray | None = None
+    surface_ref: np.ndarray | None = None
+    curved: Curved | None = None
+    corner_key: np.ndarray | None = None
+    edge_key: np.ndarray | None = None
+
+    @property
+    def surfaces(self) -> np.ndarray:
+        """``surface`` with None read as all ``FLAT``: (P,) int8."""
+        return np.zeros(self.n_patches, np.int8) if self.surface is None else self.surface
+
+    def curved_patches(self, patch: np.ndarray) -> np.ndarray:
+        """Which of ``patch`` (k,) are curved: (k,) bool."""
+        if self.surface is None:
+            return np.zeros(np.shape(patch), bool)
+        return self.surface[patch] != FLAT
 
     @property
     def n_patches(self) -> int:
@@ -174,6 +245,8 @@ class Scene:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) of all patch corners and lights, each (3,)."""
         pts = [self.corners.reshape(-1, 3)]
+        if self.curved is not None and len(self.curved.hull):
+            pts.append(self.curved.hull)
         for light in self.lights:
             if hasattr(light, "center"):
                 pts.append(np.atleast_2d(light.center))

@@ -9,6 +9,7 @@ from .geometry import (
                        centroids,
                        corner_count,
                        corner_reference,
+                       curved_map,
                        element_uv,
                        evaluate,
                        patch_map,
@@ -16,12 +17,14 @@ from .geometry import (
                        quadrature,
                        reference_area,
                        reference_samples,
+                       surface_map,
 )
 from .quadtree import MAX_LEVEL, RES, Elements, children, refine, roots, uniform
 from .topology import VertexTable, balance, vertex_keys, vertex_points, vertices
 
 __all__ = ["MAX_LEVEL", "RES", "Elements", "Points", "VertexTable", "areas", "balance",
-           "centroids", "children", "corner_count", "corner_reference", "element_uv",
+           "centroids", "children", "corner_count", "corner_reference", "curved_map", "element_uv",
            "evaluate", "patch_map", "planar_patches", "quadrature", "reference_area",
-           "reference_samples", "refine", "roots", "uniform", "vertex_keys", "vertex_points",
+           "reference_samples", "refine", "roots", "surface_map", "uniform", "vertex_keys",
+           "vertex_points",
            "vertices"]

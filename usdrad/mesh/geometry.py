@@ -1,7 +1,9 @@
 """Elements mapped back to 3D: positions, normals, area densities, areas, quadrature.
 
 Within an element a reference coordinate (s,t) (unit square, or the unit right triangle)
-maps affinely to (u,v), which maps to 3D bilinearly (quad) or affinely (triangle).
+maps affinely to (u,v), which maps to 3D bilinearly (quad) or affinely (triangle), or, on a
+curved patch (a subdivision surface or an implicit prim), by its exact map
+(:func:`curved_map`).
 """
 
 from __future__ import annotations
@@ -11,7 +13,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..sampling import square_to_triangle
-from ..scene import QUAD, TRI, Scene
+from ..scene import FLAT, QUAD, SHAPE, SPLINE, TRI, Scene
+from ..surface.evaluate import evaluate_splines
+from ..surface.shapes import evaluate_shapes
 from .quadtree import RES, Elements
 
 #: Quadrature points evaluated at once by :func:`areas` (bounds its working memory).
@@ -90,6 +94,58 @@ def _patch_map_kind(is_quad: bool, corners: np.ndarray, uv: np.ndarray):
     return x, xu, xv
 
 
+def curved_map(scene: Scene, patch: np.ndarray, uv: np.ndarray, local: bool = False):
+    """Position and tangents on curved patches (``scene.surface`` not FLAT).
+
+    Parameters
+    ----------
+    patch : (m,) int64
+    uv : (m, 2) float64
+    local : bool
+        In the prim's own space (what the writer authors) instead of world space.
+
+    Returns
+    -------
+    x, xu, xv : (m, 3) float64
+    """
+    cv = scene.curved
+    sf = scene.surface[patch]
+    ref = scene.surface_ref[patch]
+    out = [np.zeros((patch.size, 3)) for _ in range(3)]
+    spl = np.flatnonzero(sf == SPLINE)
+    if spl.size:
+        got = evaluate_splines(ref[spl], uv[spl], cv.node_child, cv.node_leaf,
+                               cv.ctrl_local if local else cv.ctrl)
+        for o, g in zip(out, got):
+            o[spl] = g
+    shp = np.flatnonzero(sf == SHAPE)
+    if shp.size:
+        got = evaluate_shapes(ref[shp], uv[shp], cv.shape, cv.shape_xform, world=not local)
+        for o, g in zip(out, got):
+            o[shp] = g
+    return tuple(out)
+
+
+def surface_map(scene: Scene, patch: np.ndarray, uv: np.ndarray, local: bool = False):
+    """Position and tangents of patch points, flat and curved: ``patch`` (E,), ``uv``
+    (E, q, 2) -> three (E, q, 3) (:func:`patch_map` where every patch is flat)."""
+    corners = (scene.corners_local if local else scene.corners)[patch]
+    kind = scene.kind[patch]
+    curved = scene.curved_patches(patch)
+    if not np.any(curved):
+        return patch_map(kind, corners, uv)
+    out = [np.empty(uv.shape[:-1] + (3,)) for _ in range(3)]
+    flat = ~curved
+    if np.any(flat):
+        for o, part in zip(out, patch_map(kind[flat], corners[flat], uv[flat])):
+            o[flat] = part
+    q = uv.shape[1]
+    got = curved_map(scene, np.repeat(patch[curved], q), uv[curved].reshape(-1, 2), local)
+    for o, part in zip(out, got):
+        o[curved] = part.reshape(-1, q, 3)
+    return tuple(out)
+
+
 @dataclass
 class Points:
     """Points on elements.
@@ -113,9 +169,7 @@ def evaluate(scene: Scene, el: Elements, st: np.ndarray, local: bool = False) ->
     if st.ndim == 2:
         st = np.broadcast_to(st, (len(el),) + st.shape)
     uv = element_uv(el, st)
-    kind = scene.kind[el.patch]
-    corners = (scene.corners_local if local else scene.corners)[el.patch]
-    x, xu, xv = patch_map(kind, corners, uv)
+    x, xu, xv = surface_map(scene, el.patch, uv, local)
     c = el.uvi.astype(np.float64) / RES
     a = c[:, 1] - c[:, 0]
     b = c[:, 3] - c[:, 0]
@@ -177,15 +231,19 @@ def planar_patches(scene: Scene, patches: np.ndarray | None = None) -> np.ndarra
     """Whether each patch (all, or the indices ``patches`` (k,)) is planar enough for the
     midpoint area rule: (P,) or (k,) bool.
 
-    Triangles always; quads whose 4th corner lies within 1e-6 of their extent of the plane of
-    the other three (float32 input points): the rule's relative error is then O(1e-12).
+    Flat triangles always; flat quads whose 4th corner lies within 1e-6 of their extent of
+    the plane of the other three (float32 input points): the rule's relative error is then
+    O(1e-12). Curved patches never.
     """
     c = scene.corners if patches is None else scene.corners[patches]
     kind = scene.kind if patches is None else scene.kind[patches]
     n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
     fold = np.abs(np.einsum("ij,ij->i", c[:, 3] - c[:, 0], n))
     size = np.einsum("ij,ij->i", n, n) ** 0.5 * np.abs(c - c[:, :1]).max(axis=(1, 2))
-    return (kind != QUAD) | (fold <= 1e-6 * np.maximum(size, 1e-300))
+    flat = (kind != QUAD) | (fold <= 1e-6 * np.maximum(size, 1e-300))
+    if scene.surface is not None:
+        flat &= scene.surfaces[slice(None) if patches is None else patches] == FLAT
+    return flat
 
 
 def centroids(scene: Scene, el: Elements) -> Points:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..scene import QUAD, Scene
+from .geometry import curved_map
 from .quadtree import RES, Elements
 
 #: Most Gauss-Newton steps for the bilinear inverse (quadratic convergence: a handful).
@@ -52,6 +53,15 @@ def invert_patch_map(scene: Scene, patch: np.ndarray, p: np.ndarray) -> np.ndarr
         Clipped to the patch domain (the unit square, or the unit right triangle).
     """
     n = patch.shape[0]
+    curved = scene.curved_patches(patch)
+    if np.any(curved):
+        uv = np.zeros((n, 2))
+        flat = np.flatnonzero(~curved)
+        if flat.size:
+            uv[flat] = invert_patch_map(scene, patch[flat], p[flat])
+        cur = np.flatnonzero(curved)
+        uv[cur] = _invert_curved(scene, patch[cur], p[cur])
+        return uv
     c = scene.corners[patch]
     quad = scene.kind[patch] == QUAD
     uv = np.zeros((n, 2))
@@ -83,6 +93,44 @@ def invert_patch_map(scene: Scene, patch: np.ndarray, p: np.ndarray) -> np.ndarr
     over = ~quad & (uv.sum(axis=1) > 1.0)
     if np.any(over):
         uv[over] /= uv[over].sum(axis=1, keepdims=True)
+    return uv
+
+
+#: Seeds per side of the grid that starts the curved inverse.
+CURVED_SEEDS = 5
+
+
+def _clip_domain(uv: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    uv = np.clip(uv, 0.0, 1.0)
+    over = tri & (uv.sum(axis=1) > 1.0)
+    if np.any(over):
+        uv[over] /= uv[over].sum(axis=1, keepdims=True)
+    return uv
+
+
+def _invert_curved(scene: Scene, patch: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """(u,v) of points on curved patches: the nearest of a small grid of seeds, then
+    Gauss-Newton steps on ``|x(u,v) - p|^2`` kept inside the domain."""
+    n = patch.size
+    tri = scene.kind[patch] != QUAD
+    g = (np.arange(CURVED_SEEDS) + 0.5) / CURVED_SEEDS
+    su, sv = np.meshgrid(g, g, indexing="ij")
+    seeds = np.stack([su.ravel(), sv.ravel()], 1)
+    m = len(seeds)
+    cand = np.tile(seeds, (n, 1))
+    cand = _clip_domain(cand, np.repeat(tri, m))
+    x = curved_map(scene, np.repeat(patch, m), cand)[0]
+    d = np.linalg.norm(x.reshape(n, m, 3) - p[:, None], axis=2)
+    uv = cand.reshape(n, m, 2)[np.arange(n), np.argmin(d, axis=1)]
+    live = np.arange(n)
+    for _ in range(2 * NEWTON_STEPS):
+        if live.size == 0:
+            break
+        x, xu, xv = curved_map(scene, patch[live], uv[live])
+        du, dv = _solve_tangent(xu, xv, p[live] - x)
+        step = np.stack([du, dv], 1)
+        uv[live] = _clip_domain(uv[live] + step, tri[live])
+        live = live[np.abs(du) + np.abs(dv) > 1e-13]
     return uv
 
 

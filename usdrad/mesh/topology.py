@@ -65,15 +65,26 @@ def vertex_keys(scene: Scene, patch: np.ndarray, uvi: np.ndarray) -> np.ndarray:
     nv = np.where(quad, 4, 3)
     rows = np.arange(len(patch))
     is_corner = corner >= 0
-    out["type"][is_corner] = 0
-    out["a"][is_corner] = pts[rows[is_corner], corner[is_corner]]
-    out["b"][is_corner] = 0
-    out["c"][is_corner] = 0
     is_edge = (edge_start >= 0) & ~is_corner
     r = rows[is_edge]
-    pa = pts[r, edge_start[is_edge]]
-    pb = pts[r, (edge_start[is_edge] + 1) % nv[is_edge]]
     t = tpar[is_edge]
+    if scene.corner_key is None:
+        out["type"][is_corner] = 0
+        out["a"][is_corner] = pts[rows[is_corner], corner[is_corner]]
+        out["b"][is_corner] = 0
+        out["c"][is_corner] = 0
+        pa = pts[r, edge_start[is_edge]]
+        pb = pts[r, (edge_start[is_edge] + 1) % nv[is_edge]]
+    else:
+        # canonical keys: a patch may be part of a source face (an n-gon's corner patch)
+        ck = scene.corner_key[patch[is_corner], corner[is_corner]]
+        out["type"][is_corner] = ck[:, 0]
+        out["a"][is_corner] = ck[:, 1]
+        out["b"][is_corner] = ck[:, 2]
+        out["c"][is_corner] = np.where(ck[:, 0] == 1, ck[:, 3] * (RES // 2), 0)
+        ek = scene.edge_key[patch[r], edge_start[is_edge]]
+        pa, pb = ek[:, 0], ek[:, 1]
+        t = (ek[:, 2] * RES + t * (ek[:, 3] - ek[:, 2])) // 2
     swap = pa > pb
     out["type"][is_edge] = 1
     out["a"][is_edge] = np.where(swap, pb, pa)

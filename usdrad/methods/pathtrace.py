@@ -17,6 +17,7 @@ from ..bases.bilinear import field_from_nodal, nodal_targets
 from ..errors import UsdradError
 from ..sampling import grid_shape, stratified_square, vertex_uniforms
 from ..scene import Scene
+from ..surface.evaluate import kernel_tables
 from ..trace import (
     Engine,
     element_streams,
@@ -111,7 +112,7 @@ def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int,
                             mesh.RES, np.ascontiguousarray(scene.kind, dtype=np.int64),
                             np.ascontiguousarray(scene.corners, dtype=np.float64),
                             np.ascontiguousarray(scene.sign, dtype=np.float64),
-                            st, x, normal, jac, paths)
+                            st, x, normal, jac, paths, kernel_tables(scene))
     return st, x, normal, jac, paths
 
 

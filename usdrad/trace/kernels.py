@@ -32,6 +32,8 @@ from ..sampling import (
     stratified_square_1,
     tangent_frame_1,
 )
+from ..surface.evaluate import spline_point
+from ..surface.shapes import world_point
 
 _SCALE32 = 1.0 / 4294967296.0
 PI = math.pi
@@ -311,9 +313,18 @@ def _patch_point(quad, corners, p, c, u, v):
     return q0 + u * e1 + v * e2, e1, e2
 
 
+@njit(inline="always")
+def _curved_point(p, u, v, surface, surface_ref, node_child, node_leaf, ctrl, shape,
+                  shape_xform):
+    """Point and tangents of a curved patch (as ``mesh.geometry.curved_map``)."""
+    if surface[p] == 1:
+        return spline_point(surface_ref[p], u, v, node_child, node_leaf, ctrl)
+    return world_point(surface_ref[p], u, v, shape, shape_xform)
+
+
 @njit(**_JIT)
 def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, x, normal, jac,
-                    paths):
+                    paths, curved):
     """Stratified sample points on elements and their path streams, in one pass.
 
     The compiled twin of ``stratified_square`` + ``reference_samples`` + ``evaluate`` +
@@ -327,6 +338,9 @@ def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, 
     streams : (E,) uint64; patch : (E,) int64; uvi : (E, 4, 2) int64; res : int
         Element streams, patches and dyadic corners (``uv = uvi / res``).
     kind : (P,) int64 (4: quad, 3: triangle); corners : (P, 4, 3) float64; sign : (P,) float64
+    curved : tuple
+        ``(surface (P,) int64, surface_ref (P,) int64, node_child, node_leaf, ctrl, shape,
+        shape_xform)`` (:class:`usdrad.scene.Curved`); ``surface`` 0 is a flat patch.
 
     Outputs
     -------
@@ -334,6 +348,7 @@ def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, 
     paths : (E, n) uint64 path streams.
     """
     cols, rows = grid
+    surface, surface_ref, node_child, node_leaf, ctrl, shape, shape_xform = curved
     keyed = np.empty(n)
     order = np.empty(n, np.int64)
     for e in range(streams.shape[0]):
@@ -352,9 +367,14 @@ def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, 
                 st[e, i, 0], st[e, i, 1] = s, t
             u = c0u + s * au + t * bu
             v = c0v + s * av + t * bv
-            x0, xu0, xv0 = _patch_point(quad, corners, p, 0, u, v)
-            x1, xu1, xv1 = _patch_point(quad, corners, p, 1, u, v)
-            x2, xu2, xv2 = _patch_point(quad, corners, p, 2, u, v)
+            if surface[p] != 0:
+                x0, x1, x2, xu0, xu1, xu2, xv0, xv1, xv2 = _curved_point(
+                    p, u, v, surface, surface_ref, node_child, node_leaf, ctrl, shape,
+                    shape_xform)
+            else:
+                x0, xu0, xv0 = _patch_point(quad, corners, p, 0, u, v)
+                x1, xu1, xv1 = _patch_point(quad, corners, p, 1, u, v)
+                x2, xu2, xv2 = _patch_point(quad, corners, p, 2, u, v)
             x[e, i, 0], x[e, i, 1], x[e, i, 2] = x0, x1, x2
             xs = (xu0 * au + xv0 * av, xu1 * au + xv1 * av, xu2 * au + xv2 * av)
             xt = (xu0 * bu + xv0 * bv, xu1 * bu + xv1 * bv, xu2 * bu + xv2 * bv)

@@ -3,7 +3,9 @@
 Every patch is tessellated into triangles for the BVH. Planar patches need two (quads) or
 one (triangles); a non-planar bilinear quad is tessellated finely enough that the
 triangles stay within a small fraction of the ray offset of the true surface, so points
-sampled on the bilinear surface never start behind their own triangles.
+sampled on the bilinear surface never start behind their own triangles. Curved patches
+(subdivision surfaces, implicit prims) get the coarsest uniform grid whose triangles stay
+within :data:`CURVED_TOLERANCE` of the ray offset from the exact surface.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
+from .. import mesh
 from ..sampling import orthonormal_frame
 from ..scene import QUAD, Scene
 
@@ -22,11 +25,21 @@ from ..scene import QUAD, Scene
 OFFSET_FRACTION = 1e-4
 
 
+#: Curved patches: the tessellation's distance from the surface, as a fraction of the ray
+#: offset (a sample point offset along its normal stays in front of the triangles).
+CURVED_TOLERANCE = 0.25
+
+
+#: Finest grid of a curved patch (cells per side).
+CURVED_MAX_GRID = 64
+
+
 def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Triangles of all patches: vertices (T, 3, 3), owning patch (T,) and the scene-wide
     source point of each triangle corner (T, 3), -1 for points a folded quad's grid adds."""
     c = scene.corners
-    quad = scene.kind == QUAD
+    curved = scene.curved_patches(np.arange(scene.n_patches))
+    quad = (scene.kind == QUAD) & ~curved
     # Distance of corner 3 from the plane of corners 0, 1, 2 bounds the bilinear fold.
     n = np.cross(c[:, 1] - c[:, 0], c[:, 2] - c[:, 0])
     nn = np.linalg.norm(n, axis=1)
@@ -43,7 +56,7 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, 
         tris.append(np.stack([c[pq][:, [0, 1, 2]], c[pq][:, [0, 2, 3]]], 1).reshape(-1, 3, 3))
         owner.append(np.repeat(pq, 2))
         ids.append(np.stack([pid[pq][:, [0, 1, 2]], pid[pq][:, [0, 2, 3]]], 1).reshape(-1, 3))
-    tr = np.flatnonzero(~quad)
+    tr = np.flatnonzero(~quad & ~curved)
     if tr.size:
         tris.append(c[tr][:, [0, 1, 2]])
         owner.append(tr)
@@ -61,10 +74,75 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, 
         tris.append(t)
         owner.append(np.full(t.shape[0], p))
         ids.append(np.full((t.shape[0], 3), -1, np.int64))
+    if np.any(curved):
+        t, o = _curved_tessellation(scene, np.flatnonzero(curved), CURVED_TOLERANCE * offset)
+        tris.append(t)
+        owner.append(o)
+        ids.append(np.full((t.shape[0], 3), -1, np.int64))
     if not tris:
         return np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((0, 3), np.int64)
     return (np.concatenate(tris), np.concatenate(owner).astype(np.int64),
             np.concatenate(ids).astype(np.int64))
+
+
+def _grid(k: int, quad: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A uniform (u,v) grid of ``k`` cells a side: points (m, 2), triangles (t, 3) into them
+    (counter-clockwise in (u,v)), and each triangle's centroid (t, 2)."""
+    g = np.arange(k + 1) / k
+    if quad:
+        u, v = np.meshgrid(g, g, indexing="ij")
+        pts = np.stack([u.ravel(), v.ravel()], 1)
+        i, j = np.meshgrid(np.arange(k), np.arange(k), indexing="ij")
+        a = (i * (k + 1) + j).ravel()
+        b, c, d = a + (k + 1), a + (k + 1) + 1, a + 1
+        tri = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    else:
+        ii, jj = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+        keep = (ii + jj) <= k
+        index = -np.ones((k + 1, k + 1), np.int64)
+        index[keep] = np.arange(int(keep.sum()))
+        pts = np.stack([ii[keep] / k, jj[keep] / k], 1)
+        up = [(index[i, j], index[i + 1, j], index[i, j + 1])
+              for i in range(k) for j in range(k - i)]
+        down = [(index[i + 1, j], index[i + 1, j + 1], index[i, j + 1])
+                for i in range(k) for j in range(k - i - 1)]
+        tri = np.array(up + down, np.int64).reshape(-1, 3)
+    return pts, tri, pts[tri].mean(axis=1)
+
+
+def _curved_tessellation(scene: Scene, patches: np.ndarray, tol: float):
+    """Triangles of curved patches (T, 3, 3) and their owners (T,), patch by patch: per patch
+    the coarsest grid (1, 2, 4, ... cells a side) whose triangles' centroids lie within
+    ``tol`` of the surface point of the same (u,v)."""
+    out_t: dict[int, np.ndarray] = {}
+    todo = patches
+    k = 1
+    while todo.size:
+        left = []
+        for quad in (True, False):
+            sel = todo[(scene.kind[todo] == QUAD) == quad]
+            if sel.size == 0:
+                continue
+            pts, tri, cen = _grid(k, quad)
+            step = max(1, (1 << 20) // (len(pts) + len(cen)))
+            for lo in range(0, sel.size, step):
+                part = sel[lo:lo + step]
+                x = mesh.curved_map(scene, np.repeat(part, len(pts)),
+                                    np.tile(pts, (part.size, 1)))[0].reshape(part.size, -1, 3)
+                y = mesh.curved_map(scene, np.repeat(part, len(cen)),
+                                    np.tile(cen, (part.size, 1)))[0].reshape(part.size, -1, 3)
+                dev = np.linalg.norm(x[:, tri].mean(axis=2) - y, axis=2).max(axis=1)
+                done = (dev <= tol) | (k >= CURVED_MAX_GRID)
+                for p, xs in zip(part[done], x[done]):
+                    out_t[int(p)] = xs[tri]
+                left.append(part[~done])
+        todo = np.concatenate(left) if left else np.zeros(0, np.int64)
+        k *= 2
+    keys = sorted(out_t)
+    return (np.concatenate([out_t[p] for p in keys]),
+            np.concatenate([np.full(len(out_t[p]), p, np.int64) for p in keys]))
+
+
 
 
 def _scene_points(scene: Scene) -> np.ndarray:

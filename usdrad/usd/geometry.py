@@ -11,8 +11,9 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..errors import UsdradError
-from ..scene import QUAD, TRI, PrimInfo, Scene
+from ..scene import QUAD, TRI, Curved, PrimInfo, Scene
 from .materials import FALLBACK_ALBEDO, check_colors, display_color, material_colors
+from .subdivision import read_subdivision, scheme
 from .warnings import Warnings
 from .xform import matrix, xform_points, xform_varying
 
@@ -82,23 +83,70 @@ def polygon_patches(pw: np.ndarray) -> list[tuple[int, int, int]]:
 
 
 class Builder:
-    """Accumulates patches of all prims."""
+    """Accumulates patches of all prims (and the control data of curved ones)."""
 
     def __init__(self):
         self.cols = defaultdict(list)
         self.prims: list[PrimInfo] = []
         self.skipped = 0
         self.group_base = 0
+        self.curved = defaultdict(list)   # node_child, node_leaf, ctrl, ctrl_local, shape, ...
+        self.stencils: dict = {}
+        self.n_patches = 0
+        self.keyed = []                   # (first patch, corner_key, edge_key) given by prims
 
     def add(self, **arrays):
+        n = len(arrays["kind"])
+        arrays.setdefault("surface", np.zeros(n, np.int8))
+        arrays.setdefault("surface_ref", np.zeros(n, np.int64))
+        if "corner_key" in arrays:
+            self.keyed.append((self.n_patches, arrays.pop("corner_key"),
+                               arrays.pop("edge_key")))
         for k, v in arrays.items():
             self.cols[k].append(v)
+        self.n_patches += n
+
+    @property
+    def n_nodes(self) -> int:
+        return sum(len(a) for a in self.curved["node_leaf"])
+
+    @property
+    def n_leaves(self) -> int:
+        return sum(len(a) for a in self.curved["ctrl"])
+
+    @property
+    def n_shapes(self) -> int:
+        return sum(len(a) for a in self.curved["shape"])
+
+    def _curved(self) -> Curved | None:
+        c = self.curved
+        if not c["node_leaf"] and not c["shape"]:
+            return None
+
+        def cat(k, shape):
+            return np.concatenate(c[k]) if c[k] else np.zeros(shape)
+
+        return Curved(node_child=cat("node_child", (0, 4)).astype(np.int64),
+                      node_leaf=cat("node_leaf", (0,)).astype(np.int64),
+                      ctrl=cat("ctrl", (0, 16, 3)), ctrl_local=cat("ctrl_local", (0, 16, 3)),
+                      shape=cat("shape", (0, 16)), shape_xform=cat("shape_xform", (0, 4, 4)),
+                      hull=cat("hull", (0, 3)), stencils=self.stencils)
 
     def scene(self, **kw) -> Scene:
         def cat(k, shape, dtype):
             parts = self.cols.get(k)
             return np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
 
+        curved = self._curved()
+        extra = {}
+        if curved is not None:
+            extra = dict(surface=cat("surface", (0,), np.int8),
+                         surface_ref=cat("surface_ref", (0,), np.int64), curved=curved)
+        if self.keyed:
+            ck, ek = default_keys(cat("kind", (0,), np.int8), cat("points", (0, 4), np.int64))
+            for at, c, e in self.keyed:
+                ck[at:at + len(c)], ek[at:at + len(e)] = c, e
+            extra.update(corner_key=ck, edge_key=ek)
         return Scene(
             kind=cat("kind", (0,), np.int8), corners=cat("corners", (0, 4, 3), np.float64),
             corners_local=cat("corners_local", (0, 4, 3), np.float64),
@@ -106,7 +154,20 @@ class Builder:
             emission=cat("emission", (0, 3), np.float64), prim=cat("prim", (0,), np.int32),
             face=cat("face", (0,), np.int32), points=cat("points", (0, 4), np.int64),
             fvert=cat("fvert", (0, 4), np.int64), group=cat("group", (0,), np.int64),
-            prims=self.prims, skipped_faces=self.skipped, **kw)
+            prims=self.prims, skipped_faces=self.skipped, **extra, **kw)
+
+
+def default_keys(kind: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Canonical vertex keys of patches that are whole source faces (``Scene.corner_key``,
+    ``Scene.edge_key``): corner k is source point ``points[k]``, edge k runs over the whole
+    source edge from ``points[k]`` to the next corner (halves 0 to 2)."""
+    n = len(kind)
+    ck = np.zeros((n, 4, 4), np.int64)
+    ck[:, :, 1] = points
+    nv = np.where(np.asarray(kind) == QUAD, 4, 3)
+    nxt = points[np.arange(n)[:, None], (np.arange(4)[None] + 1) % nv[:, None]]
+    ek = np.stack([points, nxt, np.zeros_like(points), np.full_like(points, 2)], -1)
+    return ck, ek
 
 
 def smoothing_groups(points: np.ndarray, kind: np.ndarray, normal: np.ndarray,
@@ -243,6 +304,18 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     offsets = np.concatenate([[0], np.cumsum(counts)])
     active = np.ones(nfaces, bool)
     active[holes[(holes >= 0) & (holes < nfaces)]] = False
+    subdiv = scheme(mesh, time)
+    if subdiv == UsdGeom.Tokens.catmullClark:
+        info = PrimInfo(ppath, nfaces, bake=bake, instance_root=instance_root,
+                        double_sided=double_sided, settings=dict(settings or {}), xform=m)
+        if read_subdivision(b, mesh, path=path, ppath=ppath, time=time, warn=warn, pts=pts,
+                            pw=pw, counts=counts, indices=indices, active=active,
+                            albedo=albedo, emission=emission, sign=sign, info=info):
+            _double_sided_note(warn, ppath, double_sided)
+            return
+    elif subdiv == UsdGeom.Tokens.loop:
+        warn.once("loop", ppath, "loop subdivision is not supported; baked as its control "
+                  "cage (written with subdivisionScheme none, so its shape changes)")
     check_topology(counts, indices, offsets, active, warn, ppath)
     prim_index = len(b.prims)
 
@@ -322,7 +395,11 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
           group=groups + b.group_base)
     b.group_base += int(groups.max()) + 1
     b.prims.append(PrimInfo(ppath, nfaces, bake=bake, instance_root=instance_root,
-                            double_sided=double_sided, settings=dict(settings or {})))
+                            double_sided=double_sided, settings=dict(settings or {}), xform=m))
+    _double_sided_note(warn, ppath, double_sided)
+
+
+def _double_sided_note(warn: Warnings, ppath: str, double_sided: bool) -> None:
     if double_sided:
         warn.once("double-sided", ppath, "mesh is doubleSided; usdrad bakes the front side only "
                   "(the back is treated as black)")

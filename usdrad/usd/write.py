@@ -18,8 +18,9 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from .. import mesh
 from ..errors import UsdradError, raise_if_interrupted
-from ..scene import QUAD, Scene
+from ..scene import Scene
 from .preview import author_preview
+from .resample import blend, corner_matrix, fv_to_points, point_matrix, skin
 
 # Attributes whose meaning is tied to the source topology and that cannot be resampled.
 _TOPOLOGY_ARRAYS = ("cornerIndices", "cornerSharpnesses", "creaseIndices", "creaseLengths",
@@ -45,17 +46,8 @@ class PrimOutput:
     point_weights: tuple        # (patch (n,), uv (n, 2)) for resampling per-point data
     corner_weights: tuple       # (patch (sum counts,), uv (sum counts, 2)) per face corner
     extra: dict                 # name -> (values, interpolation) further primvars
-
-
-def _weights(scene: Scene, patch: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Source face-vertex offsets (k, 4) and weights (k, 4) of patch points."""
-    u, v = uv[:, 0], uv[:, 1]
-    quad = scene.kind[patch] == QUAD
-    wq = np.stack([(1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v], 1)
-    wt = np.stack([1 - u - v, u, v, np.zeros_like(u)], 1)
-    w = np.where(quad[:, None], wq, wt)
-    fv = scene.fvert[patch]
-    return np.where(fv >= 0, fv, 0), np.where(fv >= 0, w, 0.0)
+    prim_index: int = -1        # index into scene.prims
+    normals: np.ndarray | None = None   # (n, 3) local limit normals of curved surfaces
 
 
 def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: np.ndarray,
@@ -73,6 +65,9 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
     vpts = mesh.vertex_points(scene, el, vt, local=True)
     v_patch = el.patch[vt.home_element]
     v_uv = vpts.uv[:, 0]
+    curved_prims = set(np.unique(scene.prim[scene.curved_patches(np.arange(scene.n_patches))])
+                       .tolist())
+    world_normal = mesh.vertex_points(scene, el, vt).normal[:, 0] if curved_prims else None
     bounds = np.searchsorted(el_prim[order], np.arange(len(scene.prims) + 1))
     for p, info in enumerate(scene.prims):
         if not info.bake:
@@ -92,6 +87,11 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
                 return a[used]
             return a[corner_rows]
 
+        normals = None
+        if p in curved_prims:
+            m3 = np.eye(3) if info.xform is None else info.xform[:3, :3]
+            normals = world_normal[used] @ m3.T
+            normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
         yield PrimOutput(
             path=info.path, instance_root=info.instance_root,
             points=vpts.x[used, 0], counts=vt.face_counts[rows], indices=local,
@@ -99,7 +99,8 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
             source_face=scene.face[el.patch[rows]],
             point_weights=(v_patch[used], v_uv[used]),
             corner_weights=(np.repeat(el.patch[rows], vt.face_counts[rows]), vt.face_uv[corner_rows]),
-            extra={k: (pick(v, interp), interp) for k, (v, interp) in extra.items()})
+            extra={k: (pick(v, interp), interp) for k, (v, interp) in extra.items()},
+            prim_index=p, normals=normals)
 
 
 def _ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -120,44 +121,59 @@ def _vt_array(type_name, arr):
         return None
 
 
+#: UsdSkel's influences: resampled together (:func:`usdrad.usd.resample.skin`).
+_SKIN = ("skel:jointIndices", "skel:jointWeights")
+
+
 def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
-    """Re-author (or block) every source primvar and per-point attribute on the new topology."""
+    """Re-author (or block) every source primvar and per-point attribute on the new topology.
+
+    Each of a primvar's ``elementSize`` values is resampled as a channel of its own; a
+    primvar whose array does not fit its interpolation and element size is blocked (the
+    reader has warned)."""
     counts = np.array(src_mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int64)
     indices = np.array(src_mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int64)
-    pw_fv, pw_w = _weights(scene, *out.point_weights)
-    cw_fv, cw_w = _weights(scene, *out.corner_weights)
+    n_points = len(src_mesh.GetPointsAttr().Get(time) or [])
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     api = UsdGeom.PrimvarsAPI(src_mesh.GetPrim())
     dst_api = UsdGeom.PrimvarsAPI(prim)
     ours = {"radiosity", "radiosity:stderr", "radiosity:coeffs", "radiosity:coeffs:stderr",
-            "usdrad:sourceFace"}
+            "radiosity:back", "radiosity:back:stderr", "usdrad:sourceFace"}
+    cache: dict = {}
 
-    def interp_values(val, interp):
-        """Resampled (values, interpolation) or None when not resamplable."""
+    def matrix(interp):
+        if interp not in cache:
+            pp, puv = out.point_weights
+            if interp == UsdGeom.Tokens.vertex:
+                cache[interp] = point_matrix(scene, out.prim_index, pp, puv, start, counts,
+                                             indices, n_points)
+            elif interp == UsdGeom.Tokens.varying:
+                f2p = fv_to_points(indices, n_points)
+                cache[interp] = (corner_matrix(scene, pp, puv, start, counts, indices.size)
+                                 @ f2p).tocsr()
+            else:
+                cp, cuv = out.corner_weights
+                cache[interp] = corner_matrix(scene, cp, cuv, start, counts, indices.size)
+        return cache[interp]
+
+    expected = {UsdGeom.Tokens.vertex: n_points, UsdGeom.Tokens.varying: n_points,
+                UsdGeom.Tokens.faceVarying: indices.size, UsdGeom.Tokens.uniform: counts.size}
+
+    def elements(val, interp, k):
+        """The values as (count, k, ...) rows, or None when they do not fit."""
         a = np.asarray(val)
-        if a.dtype.kind not in "fiu" or a.ndim == 0:
+        if a.dtype.kind not in "fiu" or a.ndim == 0 or interp not in expected:
             return None
-        is_int = a.dtype.kind in "iu"
+        if len(a) % k or len(a) // k != expected[interp]:
+            return None
+        return a.reshape((len(a) // k, k) + a.shape[1:])
 
-        def mix(idx, w):
-            v = a[idx]
-            if is_int:  # integers are not blended: take the dominant corner
-                return a[np.take_along_axis(idx, np.argmax(w, 1)[:, None], 1)[:, 0]]
-            return np.einsum("kc,kc...->k...", w, v.astype(np.float64)).astype(a.dtype)
-
-        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
-            if len(a) <= indices.max(initial=-1):
-                return None
-            return mix(indices[pw_fv], pw_w), interp
-        if interp == UsdGeom.Tokens.faceVarying:
-            if len(a) != len(indices):
-                return None
-            return mix(cw_fv, cw_w), interp
+    def resampled(rows, interp):
         if interp == UsdGeom.Tokens.uniform:
-            if len(a) != len(counts):
-                return None
-            return a[out.source_face], interp
-        return None
+            return rows[out.source_face]
+        return blend(rows, matrix(interp))
 
+    skin_src = {}
     for pv in api.GetPrimvars():
         name = pv.GetPrimvarName()
         if name in ours or not pv.HasAuthoredValue():
@@ -165,30 +181,73 @@ def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
         interp = pv.GetInterpolation()
         if interp == UsdGeom.Tokens.constant:
             continue
+        k = max(int(pv.GetElementSize()), 1)
         dst = dst_api.CreatePrimvar(name, pv.GetTypeName(), interp)
-        got = interp_values(pv.ComputeFlattened(time), interp)
-        arr = _vt_array(pv.GetTypeName(), got[0]) if got else None
+        if pv.IsIndexed():
+            dst.BlockIndices()
+        rows = elements(pv.ComputeFlattened(time), interp, k)
+        if name in _SKIN and rows is not None:
+            skin_src[name] = (dst, rows, interp, k)
+            continue
+        got = resampled(rows, interp) if rows is not None else None
+        arr = _vt_array(pv.GetTypeName(), got.reshape((-1,) + got.shape[2:])) \
+            if got is not None else None
         if arr is None:
             dst.GetAttr().Block()
         else:
             dst.GetAttr().Set(arr)
-        if pv.IsIndexed():
-            dst.BlockIndices()
-    normals = src_mesh.GetNormalsAttr()
-    if normals.HasAuthoredValue():
-        got = interp_values(normals.Get(time), src_mesh.GetNormalsInterpolation())
-        arr = _vt_array(Sdf.ValueTypeNames.Normal3fArray, got[0]) if got else None
+            if k > 1:
+                dst.SetElementSize(k)
+    _resample_skin(skin_src, matrix)
+    if out.normals is not None:
+        # curved surfaces: normals of the limit (exact) surface, whatever the source had
         dst = UsdGeom.Mesh(prim).CreateNormalsAttr()
-        if arr is None:
-            dst.Block()
-        else:
-            n = np.asarray(got[0], np.float64)
-            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
-            dst.Set(_vt_array(Sdf.ValueTypeNames.Normal3fArray, n.astype(np.float32)))
+        dst.Set(_vt_array(Sdf.ValueTypeNames.Normal3fArray, out.normals.astype(np.float32)))
+        UsdGeom.Mesh(prim).SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+        _block_normal_primvar(api, dst_api)
+    else:
+        normals = src_mesh.GetNormalsAttr()
+        if normals.HasAuthoredValue():
+            ninterp = src_mesh.GetNormalsInterpolation()
+            rows = elements(normals.Get(time), ninterp, 1)
+            got = resampled(rows, ninterp)[:, 0] if rows is not None else None
+            dst = UsdGeom.Mesh(prim).CreateNormalsAttr()
+            if got is None:
+                dst.Block()
+            else:
+                n = np.asarray(got, np.float64)
+                n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-30)
+                dst.Set(_vt_array(Sdf.ValueTypeNames.Normal3fArray, n.astype(np.float32)))
     for name in _PER_POINT:
         a = src_mesh.GetPrim().GetAttribute(name)
         if a and a.HasAuthoredValue():
             prim.GetAttribute(name).Block()
+
+
+def _block_normal_primvar(api, dst_api) -> None:
+    """``primvars:normals`` wins over ``normals``: block a source one under authored limit
+    normals."""
+    pv = api.GetPrimvar("normals")
+    if pv and pv.HasAuthoredValue():
+        dst_api.GetPrimvar("normals").GetAttr().Block()
+
+
+def _resample_skin(found: dict, matrix) -> None:
+    """Joint influences resampled together so that weights stay normalised."""
+    if set(found) != set(_SKIN):
+        for dst, *_ in found.values():   # one without the other: blocked
+            dst.GetAttr().Block()
+        return
+    (di, ri, ii, ki), (dw, rw, iw, kw) = found[_SKIN[0]], found[_SKIN[1]]
+    if ii != iw or ki != kw or ii == UsdGeom.Tokens.uniform:
+        di.GetAttr().Block()
+        dw.GetAttr().Block()
+        return
+    idx, wts = skin(ri.reshape(len(ri), -1), rw.reshape(len(rw), -1), matrix(ii))
+    di.GetAttr().Set(Vt.IntArray.FromNumpy(np.ascontiguousarray(idx.ravel(), np.int32)))
+    dw.GetAttr().Set(Vt.FloatArray.FromNumpy(np.ascontiguousarray(wts.ravel(), np.float32)))
+    di.SetElementSize(ki)
+    dw.SetElementSize(kw)
 
 
 def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict,

@@ -1,0 +1,249 @@
+"""Subdivision meshes read as patches of their limit surface (Catmull-Clark).
+
+``subdivisionScheme`` falls back to ``catmullClark`` when unauthored, so a Mesh is a
+subdivision surface unless it says ``none``. Its creasing tags (``creaseIndices``/
+``creaseLengths``/``creaseSharpnesses``, ``cornerIndices``/``cornerSharpnesses``), holes,
+``interpolateBoundary`` and ``triangleSubdivisionRule`` become the tags of a
+:class:`~usdrad.surface.halfedge.Mesh`, whose patch trees (:mod:`usdrad.surface.tree`) give
+every control face (every corner of an n-sided face) an exact (u,v) patch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pxr import UsdGeom
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from ..errors import UsdradError
+from ..scene import QUAD, SPLINE, PrimInfo
+from ..surface.evaluate import evaluate_splines
+from ..surface.halfedge import INFINITE, Mesh, TopologyError
+from ..surface.tree import build
+from .warnings import Warnings
+
+CORNERS_UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+
+
+def scheme(mesh: UsdGeom.Mesh, time) -> str:
+    """The mesh's subdivision scheme (USD's fallback is catmullClark)."""
+    return str(mesh.GetSubdivisionSchemeAttr().Get(time) or UsdGeom.Tokens.catmullClark)
+
+
+def _array(attr, time, dtype):
+    v = attr.Get(time) if attr else None
+    return np.array(v if v is not None else [], dtype)
+
+
+def creasing(mesh: UsdGeom.Mesh, time, n_points: int, halfedge_key: np.ndarray, path: str,
+             prim: str, warn: Warnings) -> tuple[np.ndarray, np.ndarray]:
+    """Sharpness per half-edge (H,) and per point (n,) from the creasing attributes.
+
+    ``halfedge_key`` (H,) is ``min(a, b) * n + max(a, b)`` of each half-edge's points.
+    Raises UsdradError for arrays that contradict each other or reach past the points.
+    """
+    ci = _array(mesh.GetCreaseIndicesAttr(), time, np.int64)
+    cl = _array(mesh.GetCreaseLengthsAttr(), time, np.int64)
+    cs = _array(mesh.GetCreaseSharpnessesAttr(), time, np.float64)
+    he = np.zeros(halfedge_key.size)
+    if ci.size or cl.size or cs.size:
+        if np.any(cl < 2) or cl.sum() != ci.size:
+            raise UsdradError(f"creaseLengths {cl.tolist()[:8]} do not add up to the "
+                              f"{ci.size} creaseIndices (each crease needs 2 or more points)",
+                              file=path, prim=prim)
+        if ci.size and (ci.min() < 0 or ci.max() >= n_points):
+            bad = int(ci[(ci < 0) | (ci >= n_points)][0])
+            raise UsdradError(f"creaseIndices hold point {bad} but the mesh has {n_points} "
+                              "points", file=path, prim=prim)
+        per_edge = int((cl - 1).sum())
+        if cs.size not in (cl.size, per_edge):
+            raise UsdradError(f"creaseSharpnesses has {cs.size} values; expected one per "
+                              f"crease ({cl.size}) or one per crease edge ({per_edge})",
+                              file=path, prim=prim)
+        if not np.all(np.isfinite(cs)) or np.any(cs < 0):
+            raise UsdradError("creaseSharpnesses must be finite and non-negative",
+                              file=path, prim=prim)
+        start = np.concatenate([[0], np.cumsum(cl)[:-1]])
+        a = np.concatenate([ci[s:s + n - 1] for s, n in zip(start, cl)])
+        b = np.concatenate([ci[s + 1:s + n] for s, n in zip(start, cl)])
+        sharp = cs if cs.size == per_edge else np.repeat(cs, cl - 1)
+        key = np.minimum(a, b) * n_points + np.maximum(a, b)
+        order = np.argsort(halfedge_key, kind="stable")
+        sk = halfedge_key[order]
+        pos = np.searchsorted(sk, key)
+        found = (pos < sk.size) & (sk[np.minimum(pos, sk.size - 1)] == key)
+        if not np.all(found):
+            i = int(np.flatnonzero(~found)[0])
+            warn.once("crease-edge", prim, f"{int((~found).sum())} crease edges are not edges "
+                      f"of the mesh (first: points {int(a[i])}, {int(b[i])}); ignored")
+        hit = np.zeros(halfedge_key.size)
+        for k, s in zip(key[found], sharp[found]):
+            lo = np.searchsorted(sk, k)
+            hi = np.searchsorted(sk, k, side="right")
+            hit[order[lo:hi]] = np.maximum(hit[order[lo:hi]], s)
+        he = hit
+    vi = _array(mesh.GetCornerIndicesAttr(), time, np.int64)
+    vsh = _array(mesh.GetCornerSharpnessesAttr(), time, np.float64)
+    vert = np.zeros(n_points)
+    if vi.size or vsh.size:
+        if vi.size != vsh.size:
+            raise UsdradError(f"cornerIndices has {vi.size} values but cornerSharpnesses "
+                              f"{vsh.size}", file=path, prim=prim)
+        if vi.min() < 0 or vi.max() >= n_points:
+            bad = int(vi[(vi < 0) | (vi >= n_points)][0])
+            raise UsdradError(f"cornerIndices hold point {bad} but the mesh has {n_points} "
+                              "points", file=path, prim=prim)
+        if not np.all(np.isfinite(vsh)) or np.any(vsh < 0):
+            raise UsdradError("cornerSharpnesses must be finite and non-negative",
+                              file=path, prim=prim)
+        np.maximum.at(vert, vi, vsh)
+    return he, vert
+
+
+def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warnings,
+                     pts: np.ndarray, pw: np.ndarray, counts: np.ndarray, indices: np.ndarray,
+                     active: np.ndarray, albedo: np.ndarray, emission: np.ndarray, sign: float,
+                     info: PrimInfo) -> bool:
+    """Add the limit-surface patches of a Catmull-Clark mesh to ``b``.
+
+    Returns False (after a warning) when the mesh cannot be subdivided (non-manifold edges,
+    inconsistent winding, faces of fewer than three points): the caller bakes its control
+    cage instead.
+    """
+    n = len(pts)
+    if np.any(counts < 3):
+        warn.once("subdiv-cage", ppath, f"{int(np.sum(counts < 3))} faces have fewer than "
+                  "three points: the subdivision surface is undefined; baked as its control "
+                  "cage (written with subdivisionScheme none, so its shape changes)")
+        return False
+    me = Mesh(counts, indices, n, np.zeros(indices.size), np.zeros(n))
+    try:
+        me.check_manifold()
+        repeated = _repeated_points(me)
+        if repeated:
+            raise TopologyError(f"{repeated} faces use a point twice")
+    except TopologyError as exc:
+        warn.once("subdiv-cage", ppath, f"{exc}: the subdivision surface is undefined; baked "
+                  "as its control cage (written with subdivisionScheme none, so its shape "
+                  "changes)")
+        return False
+    key = np.minimum(me.verts, me.dest) * n + np.maximum(me.verts, me.dest)
+    he_sharp, vert_sharp = creasing(mesh, time, n, key, path, ppath, warn)
+    boundary = str(mesh.GetInterpolateBoundaryAttr().Get(time) or
+                   UsdGeom.Tokens.edgeAndCorner)
+    holes = ~active
+    _, n_faces_at = me.vertex_valence()
+    on_boundary = np.zeros(n, bool)
+    on_boundary[me.edges[me.edge_faces == 1].ravel()] = True
+    if boundary == UsdGeom.Tokens.edgeAndCorner:
+        vert_sharp = np.where(on_boundary & (n_faces_at == 1), INFINITE, vert_sharp)
+    elif boundary == UsdGeom.Tokens.none:
+        # OpenSubdiv: faces at the boundary become holes (they still shape their neighbours)
+        holes = holes | np.bincount(me.face, weights=on_boundary[me.verts],
+                                    minlength=me.n_faces).astype(bool)
+    me = Mesh(counts, indices, n, he_sharp, vert_sharp)
+    tri_smooth = str(mesh.GetTriangleSubdivisionRuleAttr().Get(time) or "") == "smooth"
+    tree = build(me, holes, tri_smooth=tri_smooth)
+    if tree.n_patches == 0:
+        warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
+        return False
+
+    ctrl = tree.control_points(pw)
+    ctrl_local = tree.control_points(pts)
+    node0, leaf0 = b.n_nodes, b.n_leaves
+    node_child = np.where(tree.node_child >= 0, tree.node_child + node0, -1)
+    node_leaf = np.where(tree.node_leaf >= 0, tree.node_leaf + leaf0, -1)
+    root = tree.root + node0
+    p_count = tree.n_patches
+    cuv = np.tile(CORNERS_UV, (p_count, 1))
+    roots4 = np.repeat(tree.root, 4)
+    corners = evaluate_splines(roots4, cuv, tree.node_child, tree.node_leaf, ctrl)[0]
+    corners_local = evaluate_splines(roots4, cuv, tree.node_child, tree.node_leaf,
+                                     ctrl_local)[0]
+
+    face = tree.patch_face
+    sub = tree.patch_corner
+    offsets = me.start
+    is_quad = sub < 0
+    fv = np.where(is_quad[:, None], offsets[face][:, None] + np.arange(4)[None],
+                  np.where(np.arange(4)[None] == 0, (offsets[face] + np.maximum(sub, 0))[:, None],
+                           -1))
+    point_ids = np.where(fv >= 0, indices[np.maximum(fv, 0)], -1)
+    corner_key, edge_key = None, None
+    if not np.all(is_quad):
+        corner_key, edge_key = _polygon_keys(me, face, sub, point_ids, n)
+    groups = _groups(me, albedo, emission)
+    prim_index = len(b.prims)
+    add = dict(kind=np.full(p_count, QUAD, np.int8), corners=corners.reshape(-1, 4, 3),
+               corners_local=corners_local.reshape(-1, 4, 3), sign=np.full(p_count, sign),
+               albedo=albedo[face], emission=emission[face],
+               prim=np.full(p_count, prim_index), face=face, points=point_ids, fvert=fv,
+               group=groups[face] + b.group_base,
+               surface=np.full(p_count, SPLINE, np.int8), surface_ref=root)
+    if corner_key is not None:
+        add.update(corner_key=corner_key, edge_key=edge_key)
+    b.add(**add)
+    b.curved["node_child"].append(node_child)
+    b.curved["node_leaf"].append(node_leaf)
+    b.curved["ctrl"].append(ctrl)
+    b.curved["ctrl_local"].append(ctrl_local)
+    b.curved["hull"].append(ctrl.reshape(-1, 3))
+    b.stencils[prim_index] = (leaf0, tree)
+    b.group_base += int(groups.max()) + 1
+    info.settings["subdivision"] = {
+        "scheme": "catmullClark", "endCaps": tree.end_caps,
+        "faceVaryingLinearInterpolation": str(
+            mesh.GetFaceVaryingLinearInterpolationAttr().Get(time) or "cornersPlus1")}
+    b.prims.append(info)
+    return True
+
+
+def _repeated_points(me: Mesh) -> int:
+    """Faces that use one point at two corners."""
+    key = me.face * me.n + me.verts
+    return int(np.unique(me.face[np.flatnonzero(np.diff(np.sort(key)) == 0)]).size)
+
+
+def _groups(me: Mesh, albedo: np.ndarray, emission: np.ndarray) -> np.ndarray:
+    """Smoothing groups of control faces: joined across edges that are not infinitely sharp
+    between faces of one material: (F,)."""
+    h = np.flatnonzero((me.twin >= 0) & (me.he_sharp < INFINITE))
+    i, j = me.face[h], me.face[me.twin[h]]
+    ok = np.all(albedo[i] == albedo[j], axis=1) & np.all(emission[i] == emission[j], axis=1)
+    f = me.n_faces
+    adj = coo_matrix((np.ones(int(ok.sum())), (i[ok], j[ok])), shape=(f, f))
+    return connected_components(adj, directed=False)[1].astype(np.int64)
+
+
+def _polygon_keys(me: Mesh, face: np.ndarray, sub: np.ndarray, point_ids: np.ndarray,
+                  n_points: int):
+    """Canonical vertex keys (``Scene.corner_key``/``edge_key``) of the patches: whole faces
+    as usual; the patch at corner k of an n-sided face has corners v_k, the midpoint of edge
+    (v_k, v_k+1), the face centre and the midpoint of edge (v_k-1, v_k). Face centres and
+    the face's inner edges get ids past the points (point ids, then faces, then edges)."""
+    p = face.size
+    nxt = np.roll(point_ids, -1, axis=1)
+    ck = np.zeros((p, 4, 4), np.int64)
+    ck[:, :, 1] = point_ids
+    ek = np.stack([point_ids, nxt, np.zeros_like(point_ids), np.full_like(point_ids, 2)], -1)
+    poly = np.flatnonzero(sub >= 0)
+    f, k = face[poly], sub[poly]
+    cnt = me.counts[f]
+    h = me.start[f] + k
+    hp = me.start[f] + (k - 1) % cnt
+    v, vn, vp = me.verts[h], me.dest[h], me.verts[hp]
+    centre = n_points + f
+    e_out = n_points + me.n_faces + me.edge[h]
+    e_in = n_points + me.n_faces + me.edge[hp]
+    ck[poly, 0] = np.stack([np.zeros_like(v), v, np.zeros_like(v), np.zeros_like(v)], 1)
+    ck[poly, 1] = np.stack([np.ones_like(v), np.minimum(v, vn), np.maximum(v, vn),
+                            np.ones_like(v)], 1)
+    ck[poly, 2] = np.stack([np.zeros_like(v), centre, np.zeros_like(v), np.zeros_like(v)], 1)
+    ck[poly, 3] = np.stack([np.ones_like(v), np.minimum(vp, v), np.maximum(vp, v),
+                            np.ones_like(v)], 1)
+    z, two, one = np.zeros_like(v), np.full_like(v, 2), np.ones_like(v)
+    ek[poly, 0] = np.stack([v, vn, z, one], 1)
+    ek[poly, 1] = np.stack([e_out, centre, z, two], 1)
+    ek[poly, 2] = np.stack([centre, e_in, z, two], 1)
+    ek[poly, 3] = np.stack([vp, v, one, two], 1)
+    return ck, ek
