@@ -80,7 +80,7 @@ def _no_meshes(d):
 
     stage = Usd.Stage.CreateNew(str(d / "scene.usda"))
     UsdGeom.Xform.Define(stage, "/World")
-    UsdGeom.Sphere.Define(stage, "/World/ball")
+    UsdGeom.BasisCurves.Define(stage, "/World/hair")
     stage.GetRootLayer().Save()
     return str(d / "scene.usda")
 
@@ -121,8 +121,8 @@ ERRORS = [
     ("empty stage", _text("empty.usda", "#usda 1.0\n"), [],
      r"{src}: stage is empty \(it defines no prims\)"),
     ("no meshes", _no_meshes, [],
-     r"{src}: no visible UsdGeom.Mesh prims to bake \(found only Sphere at /World/ball: "
-     r"not supported\)"),
+     r"{src}: no visible UsdGeom.Mesh or implicit prims to bake \(found only BasisCurves at "
+     r"/World/hair: not supported\)"),
     ("no emitters", _stage([FLOOR]), [],
      r"{src}: no emitters: add an emissive material \(emissiveColor\) or a UsdLux .*light; "
      r"nothing would be lit"),

@@ -372,6 +372,7 @@ def _instancer_stage(path, hide=None, with_instancer=True):
         box.CreateFaceVertexCountsAttr([4] * 5)
         box.CreateFaceVertexIndicesAttr([4, 5, 6, 7, 0, 1, 5, 4, 1, 2, 6, 5, 2, 3, 7, 6,
                                          3, 0, 4, 7])
+        box.CreateSubdivisionSchemeAttr("none")     # a box, not its limit surface
         UsdShade.MaterialBindingAPI.Apply(box.GetPrim()).Bind(
             UsdShade.Material(stage.GetPrimAtPath("/World/Looks/m0")))
         pi.CreatePrototypesRel().SetTargets([Sdf.Path("/World/PI/Protos/Box")])

@@ -70,6 +70,8 @@ class BakeResult:
     warnings: list[str] = field(default_factory=list)
     parts: list[BakePart] = field(default_factory=list)
     refinement: refine.AdaptiveReport | None = None
+    #: the back sides of double-sided prims, one part per front part that has any
+    back_parts: list[BakePart] = field(default_factory=list)
 
     @property
     def n_elements(self) -> int:
@@ -170,13 +172,14 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
         parts = [_estimate_part(engine, el, plan, settings, basis, bar, executor,
                                 probe_field if settings.adaptive else None)
                  for basis in plan.bases()]
+        back_parts = _back_parts(engine, parts, plan, settings, bar, executor)
     finally:
         bar.close()
         engine.close()
     result = BakeResult(output if write else None, scene, parts[0].elements,
                         parts[0].vertices, parts[0].field, engine.tracer.rays,
                         _time.perf_counter() - t0, settings, {}, list(scene.warnings),
-                        parts=parts, refinement=report)
+                        parts=parts, refinement=report, back_parts=back_parts)
     result.provenance = _provenance(result, stage_path, threads)
     if write:
         _write(result, stage_path, output, source_errors)
@@ -204,6 +207,35 @@ def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: 
     return BakePart(basis, sub, vt, fld)
 
 
+def _back_parts(engine: Engine, parts: list[BakePart], plan: BakePlan, settings: BakeSettings,
+                bar, executor) -> list[BakePart]:
+    """The back sides of double-sided prims: the front parts' own elements (so the values
+    lay out as the front's), estimated from the flipped side by path tracing, whatever
+    ``settings.method`` (gather and Galerkin look front sides up)."""
+    scene = engine.scene
+    sided = np.array([p.double_sided and p.bake for p in scene.prims] + [False], bool)
+    if not np.any(sided):
+        return []
+    back = engine.back_sides()
+    defaults = BakeSettings()
+    traced = settings.replace(method="pathtrace", coarse_level=None, coarse_samples=None,
+                              solver=defaults.solver, solver_tolerance=defaults.solver_tolerance,
+                              max_iterations=defaults.max_iterations)
+    out = []
+    for part in parts:
+        rows = np.flatnonzero(sided[scene.prim[part.elements.patch]])
+        if rows.size == 0:
+            continue
+        sub = part.elements.take(rows)
+        vt = mesh.vertices(back.scene, sub)
+        n = plan.samples[sub.patch]
+        fld = methods.estimate(back, sub, vt, traced.replace(basis=part.basis),
+                               samples=int(n[0]) if np.all(n == n[0]) else n, bar=bar,
+                               executor=executor)
+        out.append(BakePart(part.basis, sub, vt, fld))
+    return out
+
+
 def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
     s = result.settings
     out = dict(version=VERSION, source=os.path.abspath(stage_path), **s.provenance(),
@@ -214,6 +246,8 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
         out["refinement"] = result.refinement.line()
     if len(result.parts) > 1:
         out["bases"] = ", ".join(p.basis for p in result.parts)
+    if result.back_parts:
+        out["backElements"] = sum(len(p.elements) for p in result.back_parts)
     for p in result.parts:   # method reports: solver iterations and residual, coarse pass, ...
         out.update(p.field.info)
     return out
@@ -229,6 +263,11 @@ def _write(result: BakeResult, stage_path: str, output: str,
     outs = [o for p in result.parts for o in usd_write.prim_outputs(
         result.scene, p.elements, p.vertices, p.field.values, p.field.stderr,
         p.field.interpolation, extra=p.field.extra)]
+    by_path = {o.path: o for o in outs}
+    for p in result.back_parts:
+        for o in usd_write.prim_outputs(result.scene, p.elements, p.vertices, p.field.values,
+                                        p.field.stderr, p.field.interpolation):
+            by_path[o.path].back = (o.radiosity, o.stderr)
 
     def check(tmp: str) -> None:
         errors = usd_validate.introduced(usd_validate.validate(tmp, stage_path),

@@ -63,3 +63,39 @@ def square(cx, cy, cz, size, axis="y", flip=False):
     else:
         f = [(cx, cy - h, cz - h), (cx, cy + h, cz - h), (cx, cy + h, cz + h), (cx, cy - h, cz + h)]
     return f[::-1] if flip else f
+
+
+def implicit_stage(path, type_name, albedo=0.5, dome=1.0, translate=(0.3, -0.2, 0.1),
+                   **attrs):
+    """One implicit prim ``/World/shape`` (``attrs``: its parameters) of diffuse ``albedo``
+    under a white DomeLight of radiance ``dome`` (Z up, metres)."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    prim = stage.DefinePrim("/World/shape", type_name)
+    for k, v in attrs.items():
+        prim.GetAttribute(k).Set(v)
+    UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(*translate))
+    mat = UsdShade.Material.Define(stage, "/World/Looks/m")
+    sh = UsdShade.Shader.Define(stage, "/World/Looks/m/s")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(albedo, albedo,
+                                                                            albedo))
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat)
+    UsdLux.DomeLight.Define(stage, "/World/Sky").CreateIntensityAttr(float(dome))
+    stage.GetRootLayer().Save()
+    return str(path)
+
+
+def composed(bake, source):
+    """``subLayers = [bake, source]`` as a stage."""
+    from pxr import Sdf, Usd
+
+    root = Sdf.Layer.CreateAnonymous("compose.usda")
+    root.subLayerPaths = [str(bake), str(source)]
+    return Usd.Stage.Open(root)

@@ -137,6 +137,7 @@ class ShapePatches:
     params : (P, SHAPE_FIELDS) float64   rows for curved patches (zeros for flat ones)
     corners : (P, 4, 3) float64   exact corner points (triangles repeat corner 2)
     points : (P, 4) int64   corner point ids shared by neighbouring patches (-1: none)
+    piece : (P,) int64   smooth pieces (a cylinder's side and caps meet at creases)
     """
 
     kind: np.ndarray
@@ -144,15 +145,18 @@ class ShapePatches:
     params: np.ndarray
     corners: np.ndarray
     points: np.ndarray
+    piece: np.ndarray
 
 
 class _Builder:
     def __init__(self):
-        self.rows, self.ids = [], []
+        self.rows, self.ids, self.pieces = [], [], []
+        self.piece = 0
 
     def add(self, kind, params, ids, flat_corners=None):
         self.rows.append((kind, params, flat_corners))
         self.ids.append(list(ids) + ([ids[-1]] if kind == TRI else []))
+        self.pieces.append(self.piece)
 
     def finish(self) -> ShapePatches:
         p = len(self.rows)
@@ -172,7 +176,7 @@ class _Builder:
                 corners[i] = flat
         pts = np.array(self.ids, np.int64)
         pts[kind == TRI, 3] = -1
-        return ShapePatches(kind, curved, params, corners, pts)
+        return ShapePatches(kind, curved, params, corners, pts, np.array(self.pieces, np.int64))
 
 
 def _frame(axis: str) -> np.ndarray:
@@ -271,8 +275,10 @@ def cylinder(radius_bottom: float, radius_top: float, height: float, axis: str =
                              radius_top), [bottom[k], bottom[k1], top[k1], top[k]])
     if not side_only:
         if radius_bottom > 0:
+            b.piece = 1
             _cap(b, lo, f, radius_bottom, bottom, 9, up=False)
         if radius_top > 0:
+            b.piece = 2
             _cap(b, -lo, f, radius_top, top, 13, up=True)
     return b.finish()
 
@@ -321,6 +327,7 @@ def box_patches(size: float) -> ShapePatches:
             loc = [o, o + eu, o + eu + ev, o + ev]
             ids = [corner.setdefault(tuple(int(x) for x in p), len(corner)) for p in loc]
             b.add(QUAD, None, ids, h * np.array(loc))
+            b.piece += 1
     return b.finish()
 
 

@@ -238,14 +238,16 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
 def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
                live, depth, thr, rr_scale, keys, pos, nrm, out,
                tri_normal, tri_albedo, tri_emission, tri_glows,
-               sel_over_area, env, offset):
+               sel_over_area, tri_two_sided, env, offset):
     """Score one vertex's light and move the surviving paths to their next vertex.
 
     ``occluded`` (k,) int32 from Embree (>= 0: blocked); ``prim`` (m,) int32 and ``tfar``
     (m,) float32 the bounce hits. Path state (``live`` (m,) rows of ``out``, ``depth``,
     ``thr`` (m, 3), ``rr_scale``, ``keys``, ``pos``, ``nrm``) is compacted in place; per
     triangle: ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
-    ``tri_glows`` (T,) bool, ``sel_over_area`` (T,). ``env`` (3,) dome radiance (zero: none).
+    ``tri_glows`` (T,) bool, ``sel_over_area`` (T,), ``tri_two_sided`` (T,) bool (a hit on the
+    back of a double-sided triangle reflects from its back, which emits nothing). ``env``
+    (3,) dome radiance (zero: none).
     Roulette applies from vertex ``rr_depth`` on; a path ends after scoring vertex
     ``limit - 1``.
 
@@ -270,10 +272,13 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
         d0, d1, d2 = b_dir[i, 0], b_dir[i, 1], b_dir[i, 2]
         g0, g1, g2 = tri_normal[tri, 0], tri_normal[tri, 1], tri_normal[tri, 2]
         cos_y = -(g0 * d0 + g1 * d1 + g2 * d2)
+        side = 1.0
         if not cos_y > 0:
-            continue
+            if not (tri_two_sided[tri] and cos_y < 0):
+                continue
+            side = -1.0          # the back of a double-sided surface
         t = np.float64(tfar[i])
-        if tri_glows[tri]:
+        if tri_glows[tri] and side > 0:
             p_b = cos_b[i] / PI
             p_l = sel_over_area[tri] * t * t / cos_y
             w_b = p_b / (p_b + p_l)
@@ -294,7 +299,7 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
         depth[w] = d_i + 1
         keys[w] = keys[i]
         for c in range(3):
-            nc = tri_normal[tri, c]
+            nc = side * tri_normal[tri, c]
             pos[w, c] = pos[i, c] + b_dir[i, c] * t + offset * nc
             nrm[w, c] = nc
         w += 1

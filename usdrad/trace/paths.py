@@ -147,6 +147,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     tri_albedo = scene.albedo[tracer.patch]
     tri_emission = scene.emission[tracer.patch]
     tri_glows = max3(tri_emission) > 0 if em.tri.size else None
+    two_sided = engine.tables["tri"][5] if "tri" in engine.tables else \
+        np.zeros(tracer.patch.size, bool)
     has_env = bool(np.any(em.env > 0))
     for depth in range(limit):
         if live.size == 0:
@@ -168,6 +170,9 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         ng = tracer.normal[tri_h]
         cos_y = -dot3(ng, d)
         front = hit & (cos_y > 0)
+        # the back of a double-sided surface reflects (and emits nothing)
+        back = hit & (cos_y < 0) & two_sided[tri_h]
+        ng = np.where(back[:, None], -ng, ng)
         if has_env:  # rays that leave the scene see the dome: pi * L_env per unit throughput
             gone = ~hit
             out[live[gone]] += thr[gone] * (np.pi * em.env)
@@ -180,7 +185,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
                 out[live[g]] += thr[g] * tri_emission[tri[g]] * w_b[:, None]
         if max_bounces is not None and depth == limit - 1:
             break
-        keep = np.flatnonzero(front)
+        keep = np.flatnonzero(front | back)
         thr = thr[keep] * tri_albedo[tri[keep]]
         q = np.minimum(1.0, max3(thr) * rr_scale[keep]) if depth >= RR_DEPTH else \
             np.ones(keep.size)
@@ -192,6 +197,10 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         hit_tri = tri[keep]
         nrm = ng[keep]
         frame = (tracer.tangent[hit_tri], tracer.bitangent[hit_tri])
+        flipped = back[keep]
+        if np.any(flipped):
+            t_b, b_b = orthonormal_frame(nrm[flipped])
+            frame[0][flipped], frame[1][flipped] = t_b, b_b
         pos = pos[keep] + d[keep] * t[keep, None] + tracer.offset * nrm
         keys = keys[keep]
     return out

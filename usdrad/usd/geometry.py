@@ -311,7 +311,6 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
         if read_subdivision(b, mesh, path=path, ppath=ppath, time=time, warn=warn, pts=pts,
                             pw=pw, counts=counts, indices=indices, active=active,
                             albedo=albedo, emission=emission, sign=sign, info=info):
-            _double_sided_note(warn, ppath, double_sided)
             return
     elif subdiv == UsdGeom.Tokens.loop:
         warn.once("loop", ppath, "loop subdivision is not supported; baked as its control "
@@ -396,10 +395,3 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     b.group_base += int(groups.max()) + 1
     b.prims.append(PrimInfo(ppath, nfaces, bake=bake, instance_root=instance_root,
                             double_sided=double_sided, settings=dict(settings or {}), xform=m))
-    _double_sided_note(warn, ppath, double_sided)
-
-
-def _double_sided_note(warn: Warnings, ppath: str, double_sided: bool) -> None:
-    if double_sided:
-        warn.once("double-sided", ppath, "mesh is doubleSided; usdrad bakes the front side only "
-                  "(the back is treated as black)")

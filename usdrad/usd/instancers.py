@@ -6,6 +6,7 @@ import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
 from .geometry import Builder, read_mesh
+from .implicit import is_implicit, read_implicit
 from .warnings import Warnings
 from .xform import instance_root, matrix, xform_varying
 
@@ -33,7 +34,7 @@ def prototype_meshes(root, tc) -> list:
             continue
         if p.IsA(UsdGeom.PointInstancer):
             it.PruneChildren()   # nested instancers are not read
-        elif p.IsA(UsdGeom.Mesh):
+        elif p.IsA(UsdGeom.Mesh) or is_implicit(p):
             out.append(p)
     return out
 
@@ -82,6 +83,7 @@ def read_instancer(b: Builder, prim, path: str, tc, warn: Warnings, expand: bool
                                        "prototype": target, "xform": mi,
                                        "xformable": root.IsA(UsdGeom.Xformable)}} \
                     if expand else None
-                read_mesh(b, m, path, tc, warn, expand, instance_root(prim) if expand else None,
-                           xform=r @ mi @ pi_world, out_path=out if expand else None,
-                           settings=settings)
+                reader = read_mesh if m.IsA(UsdGeom.Mesh) else read_implicit
+                reader(b, m, path, tc, warn, expand, instance_root(prim) if expand else None,
+                       xform=r @ mi @ pi_world, out_path=out if expand else None,
+                       settings=settings)

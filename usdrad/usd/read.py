@@ -15,6 +15,7 @@ from ..errors import UsdradError
 from ..scene import Scene
 from ..settings import BakeSettings
 from .geometry import Builder, read_mesh
+from .implicit import is_implicit, read_implicit
 from .instancers import prototype_roots, read_instancer
 from .lights import read_light
 from .schema import prim_settings
@@ -74,10 +75,11 @@ def read_stage(path: str, time: float | None = None, stage=None,
         if prim.IsA(UsdGeom.PointInstancer):
             instancers.append(prim)
             it.PruneChildren()
-        elif prim.IsA(UsdGeom.Mesh):
+        elif prim.IsA(UsdGeom.Mesh) or is_implicit(prim):
             settings = BakeSettings.prim_overrides(prim_settings(prim), path, spath)
-            read_mesh(b, prim, path, tc, warn, bool(settings.get("bake", True)),
-                       instance_root(prim), settings=settings)
+            reader = read_mesh if prim.IsA(UsdGeom.Mesh) else read_implicit
+            reader(b, prim, path, tc, warn, bool(settings.get("bake", True)),
+                   instance_root(prim), settings=settings)
         elif any(prim.IsA(t) for t in (UsdLux.RectLight, UsdLux.DiskLight, UsdLux.SphereLight,
                                         UsdLux.DistantLight, UsdLux.DomeLight)):
             lt = read_light(prim, path, tc, warn, area_scale)
@@ -91,7 +93,8 @@ def read_stage(path: str, time: float | None = None, stage=None,
                       "skipped")
         elif prim.IsA(UsdGeom.Gprim):
             warn.once(f"gprim:{prim.GetTypeName()}", spath,
-                      f"{prim.GetTypeName()} is not supported (only Mesh is baked); skipped")
+                      f"{prim.GetTypeName()} is not supported (Mesh, Sphere, Cube, Cylinder, "
+                      "Cone, Capsule and Plane are); skipped")
     for prim in instancers:
         read_instancer(b, prim, path, tc, warn, expand_instancers)
     scene = b.scene(lights=lights, source=path, time=time, meters_per_unit=mpu, up_axis=str(up))
@@ -100,7 +103,7 @@ def read_stage(path: str, time: float | None = None, stage=None,
         raise UsdradError("stage is empty (it defines no prims)", file=path)
     if not any(p.bake for p in scene.prims):
         others = [f"{k[6:]} at {v[0]}" for k, v in warn.seen.items() if k.startswith("gprim:")]
-        raise UsdradError("no visible UsdGeom.Mesh prims to bake" + (
+        raise UsdradError("no visible UsdGeom.Mesh or implicit prims to bake" + (
             " (PointInstancer instances are occluders only; --expand-instancers bakes them)"
             if scene.prims else f" (found only {', '.join(others)}: not supported)"
             if others else ""), file=path)

@@ -19,6 +19,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 from .. import mesh
 from ..errors import UsdradError, raise_if_interrupted
 from ..scene import Scene
+from .implicit import TYPES as IMPLICIT_TYPES
 from .preview import author_preview
 from .resample import blend, corner_matrix, fv_to_points, point_matrix, skin
 
@@ -48,6 +49,7 @@ class PrimOutput:
     extra: dict                 # name -> (values, interpolation) further primvars
     prim_index: int = -1        # index into scene.prims
     normals: np.ndarray | None = None   # (n, 3) local limit normals of curved surfaces
+    back: tuple | None = None   # (values, stderr) of a double-sided prim's back, as radiosity
 
 
 def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: np.ndarray,
@@ -342,6 +344,10 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
     """Refined topology, radiosity primvars, cleared topology arrays and remapped subsets."""
     t = Sdf.ValueTypeNames
     spec = Sdf.CreatePrimInLayer(layer, out.path)
+    src = src_stage.GetPrimAtPath(out.path)
+    if src and src.GetTypeName() in IMPLICIT_TYPES:
+        # a stronger def Mesh wins the prim's type: the implicit prim becomes its mesh
+        spec.specifier, spec.typeName = Sdf.SpecifierDef, "Mesh"
     pts = out.points.astype(np.float32)
     _spec_attr(spec, "points", t.Point3fArray, Vt.Vec3fArray.FromNumpy(pts))
     _spec_attr(spec, "faceVertexCounts", t.IntArray,
@@ -351,7 +357,6 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
     _spec_attr(spec, "extent", t.Float3Array, Vt.Vec3fArray(
         [Gf.Vec3f(*pts.min(0).tolist()), Gf.Vec3f(*pts.max(0).tolist())]))
     _spec_attr(spec, "subdivisionScheme", t.Token, UsdGeom.Tokens.none, uniform=True)
-    src = src_stage.GetPrimAtPath(out.path)
     for name in _TOPOLOGY_ARRAYS:
         a = src.GetAttribute(name) if src else None
         if a and a.HasAuthoredValue():
@@ -360,6 +365,13 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
     err = Vt.Vec3fArray.FromNumpy(np.nan_to_num(out.stderr, posinf=3e38).astype(np.float32))
     _spec_attr(spec, "primvars:radiosity", t.Color3fArray, rad, out.interpolation)
     _spec_attr(spec, "primvars:radiosity:stderr", t.Color3fArray, err, out.interpolation)
+    if out.back is not None:
+        b_rad, b_err = out.back
+        _spec_attr(spec, "primvars:radiosity:back", t.Color3fArray,
+                   Vt.Vec3fArray.FromNumpy(b_rad.astype(np.float32)), out.interpolation)
+        _spec_attr(spec, "primvars:radiosity:back:stderr", t.Color3fArray,
+                   Vt.Vec3fArray.FromNumpy(np.nan_to_num(b_err, posinf=3e38).astype(np.float32)),
+                   out.interpolation)
     _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
                Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
     for name, (vals, interp) in out.extra.items():

@@ -1,0 +1,207 @@
+"""Subdivision surfaces: exact limit positions, agreement with uniform refinement, OpenSubdiv's
+creasing rules worked by hand, the end caps' stated bound, and bakes that keep the shape."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from support.subdiv import cube_mesh, mesh_of, uniform_limit
+
+from usdrad.surface.catmark import limit_rows, refine
+from usdrad.surface.evaluate import evaluate_splines
+from usdrad.surface.halfedge import INFINITE, TopologyError
+from usdrad.surface.tree import build
+
+
+def _eval(tree, ctrl, patch, uv):
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    return evaluate_splines(np.full(len(uv), tree.root[patch]), uv, tree.node_child,
+                            tree.node_leaf, ctrl)
+
+
+def _grid_mesh(n=4, sharp=None, corners=None, **kw):
+    """An n x n grid of quads over a bumpy height field, points numbered i * (n+1) + j."""
+    xs = np.arange(n + 1)
+    x, y = np.meshgrid(xs, xs, indexing="ij")
+    p = np.stack([x.ravel(), y.ravel(), np.sin(1.3 * x.ravel() + y.ravel())], 1).astype(float)
+    faces = [[i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1,
+              i * (n + 1) + j + 1] for i in range(n) for j in range(n)]
+    m = mesh_of(faces, (n + 1) ** 2, edge_sharp=sharp, vert_sharp=corners)
+    return m, p
+
+
+def test_cube_limit_corners_and_face_centres_are_exact():
+    """Catmull-Clark of the cube [-1, 1]^3: the corner limit is (1/2, 1/2, 1/2) (valence 3:
+    (9 v + 4 sum e + sum d) / 24) and the face centre lies at 68/81 = 0.8395061...
+    (the limit mask at the level-1 face point)."""
+    m, p = cube_mesh()
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    for patch in range(6):
+        x, _, _ = _eval(tree, ctrl, patch, [[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]])
+        np.testing.assert_allclose(np.abs(x[:4]), 0.5, atol=1e-14)
+        np.testing.assert_allclose(np.sort(np.abs(x[4])), [0, 0, 68 / 81], atol=1e-14)
+    assert abs(68 / 81 - 0.8395061728) < 1e-10
+
+
+@pytest.mark.parametrize("name,depth", [("cube", 6), ("octahedron", 6), ("grid", 6),
+                                        ("grid-edge-only", 6), ("crease", 6), ("dart", 4),
+                                        ("semi-sharp", 6), ("corners", 6)])
+def test_patch_trees_agree_with_uniform_refinement(name, depth):
+    """Every dyadic point of level 4 evaluates to the limit of the vertex that four steps of
+    uniform refinement put there (B-spline leaves and end-cap corners alike). A dart (a
+    crease that ends inside) takes the smooth limit mask, as in OpenSubdiv, which is exact
+    only at the level it is applied: that case isolates to depth 4."""
+    if name == "cube":
+        m, p = cube_mesh()
+    elif name == "octahedron":
+        p = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+        m = mesh_of([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5],
+                     [3, 1, 5], [0, 3, 5]], 6)
+    elif name == "grid":
+        m, p = _grid_mesh(corners={0: INFINITE, 4: INFINITE, 20: INFINITE, 24: INFINITE})
+    elif name == "grid-edge-only":
+        m, p = _grid_mesh()
+    elif name == "crease":
+        m, p = _grid_mesh(sharp={(5, 6): INFINITE, (6, 7): INFINITE, (7, 8): INFINITE,
+                                 (8, 9): INFINITE},
+                          corners={0: INFINITE, 4: INFINITE, 20: INFINITE, 24: INFINITE})
+    elif name == "dart":
+        m, p = _grid_mesh(sharp={(5, 6): INFINITE, (6, 7): INFINITE, (7, 8): INFINITE})
+    elif name == "semi-sharp":
+        m, p = _grid_mesh(sharp={(6, 7): 2.5, (7, 8): 1.0, (7, 12): 0.5})
+    else:
+        m, p = _grid_mesh(corners={6: 3.0, 12: INFINITE, 18: 0.5})
+    ref = uniform_limit(m, p, 4)
+    tree = build(m, depth=depth)
+    ctrl = tree.control_points(p)
+    for patch in range(tree.n_patches):
+        n = ref[patch].shape[0] - 1
+        iu, iv = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        x, _, _ = _eval(tree, ctrl, patch, np.stack([iu.ravel() / n, iv.ravel() / n], 1))
+        assert np.all(np.isfinite(ref[patch]))
+        np.testing.assert_allclose(x, ref[patch].reshape(-1, 3), atol=1e-12)
+
+
+def test_a_lone_quad_with_sharp_corners_is_its_bilinear_patch():
+    """interpolateBoundary edgeAndCorner on one quad: the boundary is sharp, the four
+    corners are sharp, and the limit is exactly the bilinear patch of its points."""
+    p = np.array([[0, 0, 0], [2, 0, 0.5], [2, 1, -0.3], [0, 1.5, 0.2]], float)
+    m = mesh_of([[0, 1, 2, 3]], 4, vert_sharp={k: INFINITE for k in range(4)})
+    tree = build(m)
+    assert tree.end_caps == 0 and tree.n_leaves == 1          # one regular corner patch
+    ctrl = tree.control_points(p)
+    uv = np.random.default_rng(0).random((200, 2))
+    x, _, _ = _eval(tree, ctrl, 0, uv)
+    u, v = uv[:, :1], uv[:, 1:]
+    bil = (1 - u) * (1 - v) * p[0] + u * (1 - v) * p[1] + u * v * p[2] + (1 - u) * v * p[3]
+    np.testing.assert_allclose(x, bil, atol=1e-13)
+
+
+def test_crease_rules_worked_by_hand():
+    """OpenSubdiv's rules on a straight infinitely sharp crease through a planar grid
+    lifted at one crease vertex: the crease vertex refines to 3/4 v + (a + b)/8, a crease
+    edge to its midpoint, and the limit of a crease vertex is (a + 4 v + b) / 6."""
+    m, p = _grid_mesh(sharp={(5, 6): INFINITE, (6, 7): INFINITE, (7, 8): INFINITE,
+                             (8, 9): INFINITE})
+    p[:, 2] = 0.0
+    p[7, 2] = 1.0                                          # a bump on the crease
+    r = refine(m, np.arange(m.n_faces))
+    q = r.matrix @ p
+    nf, ne = m.n_faces, m.edges.shape[0]
+    # child vertices: face points, edge points, vertex points (each in order of first use)
+    v_order = list(dict.fromkeys(m.verts.tolist()))
+    e_order = list(dict.fromkeys(m.edge.tolist()))
+
+    def vertex_point(v):
+        return q[nf + ne + v_order.index(v)]
+
+    np.testing.assert_allclose(vertex_point(7), 0.75 * p[7] + 0.125 * (p[6] + p[8]),
+                               atol=1e-15)
+    # a smooth vertex off the crease: (n-2)/n v + sum(e)/n^2 + sum(F)/n^2, n = 4
+    faces12 = [f for f in range(nf) if 12 in m.verts[m.start[f]:m.start[f] + 4]]
+    cen = sum(p[m.verts[m.start[f]:m.start[f] + 4]].mean(0) for f in faces12)
+    np.testing.assert_allclose(vertex_point(12), 0.5 * p[12] + p[[7, 11, 13, 17]].sum(0) / 16
+                               + cen / 16, atol=1e-15)
+    # the crease edge (6, 7) refines to its midpoint
+    e = [k for k in range(ne) if set(m.edges[k].tolist()) == {6, 7}][0]
+    np.testing.assert_allclose(q[nf + e_order.index(e)], 0.5 * (p[6] + p[7]), atol=1e-15)
+    # the limit at the crease vertex
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    lim = (p[6] + 4 * p[7] + p[8]) / 6
+    # point 7 = (1, 2) is corner 3 of face (1, 1) (points 6, 11, 12, 7) and corner 0 of
+    # face (1, 2)
+    patch = 1 * 4 + 2
+    x, _, _ = _eval(tree, ctrl, patch, [[0, 0]])
+    np.testing.assert_allclose(x[0], lim, atol=1e-14)
+
+
+def test_semi_sharp_edge_of_sharpness_one_is_a_crease_for_one_step():
+    """Sharpness 1 on the whole middle row: one crease step (the fractional weight of the
+    transition is 1), then smooth; the limit at its vertex is the smooth limit of the
+    level-1 points, which the hand-made level-1 mesh reproduces."""
+    sharp = {(5, 6): 1.0, (6, 7): 1.0, (7, 8): 1.0, (8, 9): 1.0}
+    m, p = _grid_mesh(sharp=sharp)
+    m_inf, _ = _grid_mesh(sharp={k: INFINITE for k in sharp})
+    r1, r_inf = refine(m, np.arange(m.n_faces)), refine(m_inf, np.arange(m.n_faces))
+    # one step: the same points as an infinitely sharp crease
+    np.testing.assert_allclose(r1.matrix @ p, r_inf.matrix @ p, atol=1e-15)
+    # then smooth: every child edge along the row has sharpness 0
+    assert np.all(r1.child.edge_sharp[r1.child.edge_faces == 2] == 0)
+    lim_ref = limit_rows(r1.child, np.arange(r1.child.n)) @ (r1.matrix @ p)
+    tree = build(m, depth=6)
+    ctrl = tree.control_points(p)
+    x, _, _ = _eval(tree, ctrl, 6, [[0, 0]])        # face (1, 2) starts at point 7
+    assert np.min(np.linalg.norm(lim_ref - x[0], axis=1)) < 1e-13
+
+
+def test_corner_sharpness_pins_the_limit_to_the_point():
+    m, p = _grid_mesh(corners={12: INFINITE})
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    x, _, _ = _eval(tree, ctrl, 10, [[0, 0]])        # face (2, 2) starts at point 12
+    np.testing.assert_allclose(x[0], p[12], atol=1e-14)
+
+
+def _star(n, rings=3):
+    """A disk of quads around one vertex of valence n (boundary outside)."""
+    pts, idx = [[0, 0, 0.3]], {}
+    for r in range(1, rings + 1):
+        for k in range(2 * n):
+            a = np.pi * k / n
+            idx[(r, k)] = len(pts)
+            pts.append([r * np.cos(a), r * np.sin(a), 0.3 * np.cos(3 * a) / r])
+    faces = [[0, idx[(1, 2 * k)], idx[(1, 2 * k + 1)], idx[(1, (2 * k + 2) % (2 * n))]]
+             for k in range(n)]
+    for r in range(1, rings):
+        for k in range(2 * n):
+            faces.append([idx[(r, k)], idx[(r + 1, k)], idx[(r + 1, (k + 1) % (2 * n))],
+                          idx[(r, (k + 1) % (2 * n))]])
+    return mesh_of(faces, len(pts)), np.array(pts)
+
+
+@pytest.mark.parametrize("valence,bound", [(3, 2e-6), (5, 3e-5), (6, 8e-5), (8, 2e-4)])
+def test_end_caps_lie_within_the_stated_bound(valence, bound):
+    """Near an extraordinary vertex the limit is no polynomial: at the isolation depth (10)
+    the last nodes are bilinear patches through exact limit points. Against depth 16 their
+    points lie within ``bound`` of the mesh's extent (docs/geometry.md states it)."""
+    m, p = _star(valence)
+    size = np.ptp(p, axis=0).max()
+    fine = build(m, depth=16)
+    coarse = build(m)
+    cf, cc = fine.control_points(p), coarse.control_points(p)
+    uv = np.random.default_rng(valence).random((4000, 2)) * 4 * 2.0 ** -10
+    err = 0.0
+    for patch in range(valence):
+        a, _, _ = _eval(coarse, cc, patch, uv)
+        b, _, _ = _eval(fine, cf, patch, uv)
+        err = max(err, float(np.linalg.norm(a - b, axis=1).max()))
+    assert err / size < bound
+    assert err > 0                      # the caps are an approximation, and it is measured
+
+
+def test_non_manifold_meshes_are_refused():
+    m = mesh_of([[0, 1, 2, 3], [0, 1, 4, 5], [1, 0, 6, 7]], 8)
+    with pytest.raises(TopologyError, match="non-manifold"):
+        m.check_manifold()
