@@ -130,7 +130,8 @@ def test_a_thin_card_transmits_nothing(tmp_path):
     np.testing.assert_allclose(b0[0], RHO_CARD * np.pi, atol=1e-5)
     np.testing.assert_allclose(f1[0], f0[0], atol=1e-5)        # top: exactly the sky
     sun = [light for light in lit.scene.lights if type(light).__name__ == "DistantLight"][0]
-    extra = RHO_CARD * sun.solid_angle * sun.radiance[0]
+    # irradiance of a disk of angular radius a at normal incidence: L pi sin^2 a
+    extra = RHO_CARD * sun.radiance[0] * np.pi * (1 - sun.cos_half ** 2)
     assert extra > 0.1
     assert np.all(np.abs(b1[0] - b0[0] - extra) <= 4.5 * b1[1] + 1e-9 * extra)
 
