@@ -25,9 +25,14 @@ from ..scene import QUAD, Scene
 OFFSET_FRACTION = 1e-4
 
 
-#: Curved patches: the tessellation's distance from the surface, as a fraction of the ray
-#: offset (a sample point offset along its normal stays in front of the triangles).
+#: Curved patches: how far the surface may lie *behind* the tessellation (on the side its
+#: points are offset to), as a fraction of the ray offset, so that a sample point offset
+#: along its normal stays in front of the triangles (concave regions).
 CURVED_TOLERANCE = 0.25
+
+
+#: ... and how far from it on either side, in ray offsets (what other surfaces see).
+CURVED_VISIBILITY = 2.0
 
 
 #: Finest grid of a curved patch (cells per side).
@@ -75,7 +80,8 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, 
         owner.append(np.full(t.shape[0], p))
         ids.append(np.full((t.shape[0], 3), -1, np.int64))
     if np.any(curved):
-        t, o = _curved_tessellation(scene, np.flatnonzero(curved), CURVED_TOLERANCE * offset)
+        t, o = _curved_tessellation(scene, np.flatnonzero(curved), CURVED_TOLERANCE * offset,
+                                    CURVED_VISIBILITY * offset)
         tris.append(t)
         owner.append(o)
         ids.append(np.full((t.shape[0], 3), -1, np.int64))
@@ -110,10 +116,14 @@ def _grid(k: int, quad: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pts, tri, pts[tri].mean(axis=1)
 
 
-def _curved_tessellation(scene: Scene, patches: np.ndarray, tol: float):
+def _curved_tessellation(scene: Scene, patches: np.ndarray, behind: float, apart: float):
     """Triangles of curved patches (T, 3, 3) and their owners (T,), patch by patch: per patch
-    the coarsest grid (1, 2, 4, ... cells a side) whose triangles' centroids lie within
-    ``tol`` of the surface point of the same (u,v)."""
+    the coarsest grid (1, 2, 4, ... cells a side) whose triangles the surface lies at most
+    ``behind`` behind (on the side sample points are offset to: both for double-sided
+    prims) and at most ``apart`` from on either side, measured along each triangle's
+    normal at its (u,v) centroid and edge midpoints (a tangential slide of the
+    parametrisation moves no point off the surface)."""
+    sided = np.array([p.double_sided for p in scene.prims] + [False], bool)
     out_t: dict[int, np.ndarray] = {}
     todo = patches
     k = 1
@@ -124,15 +134,25 @@ def _curved_tessellation(scene: Scene, patches: np.ndarray, tol: float):
             if sel.size == 0:
                 continue
             pts, tri, cen = _grid(k, quad)
-            step = max(1, (1 << 20) // (len(pts) + len(cen)))
+            probe = np.concatenate([cen, 0.5 * (pts[tri[:, 0]] + pts[tri[:, 1]]),
+                                    0.5 * (pts[tri[:, 1]] + pts[tri[:, 2]]),
+                                    0.5 * (pts[tri[:, 2]] + pts[tri[:, 0]])])
+            step = max(1, (1 << 20) // (len(pts) + len(probe)))
             for lo in range(0, sel.size, step):
                 part = sel[lo:lo + step]
                 x = mesh.curved_map(scene, np.repeat(part, len(pts)),
                                     np.tile(pts, (part.size, 1)))[0].reshape(part.size, -1, 3)
-                y = mesh.curved_map(scene, np.repeat(part, len(cen)),
-                                    np.tile(cen, (part.size, 1)))[0].reshape(part.size, -1, 3)
-                dev = np.linalg.norm(x[:, tri].mean(axis=2) - y, axis=2).max(axis=1)
-                done = (dev <= tol) | (k >= CURVED_MAX_GRID)
+                y = mesh.curved_map(scene, np.repeat(part, len(probe)),
+                                    np.tile(probe, (part.size, 1)))[0].reshape(part.size, -1, 3)
+                tv = x[:, tri]                                   # (p, t, 3, 3)
+                nrm = np.cross(tv[:, :, 1] - tv[:, :, 0], tv[:, :, 2] - tv[:, :, 0])
+                nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-300)
+                nrm = np.tile(nrm, (1, 4, 1)) * scene.sign[part][:, None, None]
+                base = np.tile(tv[:, :, 0], (1, 4, 1))
+                h = np.einsum("ptc,ptc->pt", y - base, nrm)     # > 0: surface in front
+                back = np.where(sided[scene.prim[part]][:, None], np.abs(h), -h).max(axis=1)
+                done = ((back <= behind) & (np.abs(h).max(axis=1) <= apart)) | \
+                    (k >= CURVED_MAX_GRID)
                 for p, xs in zip(part[done], x[done]):
                     out_t[int(p)] = xs[tri]
                 left.append(part[~done])
