@@ -13,6 +13,8 @@ from scipy.sparse.csgraph import connected_components
 from ..errors import UsdradError
 from ..scene import QUAD, TRI, Curved, PrimInfo, Scene
 from .materials import FALLBACK_ALBEDO, check_colors, display_color, material_colors
+from .primvars import check_primvars
+from .skinning import skinned_points
 from .subdivision import read_subdivision, scheme
 from .warnings import Warnings
 from .xform import matrix, xform_points, xform_varying
@@ -267,6 +269,8 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
         warn.once("animated", ppath, "topology, points or transform are time-varying; baking "
                   "at one time code (the bake layer's values win over the animation)")
     nfaces = len(counts)
+    if bake:
+        check_primvars(mesh, time, len(pts), nfaces, len(indices), warn, ppath)
     holes = np.array(mesh.GetHoleIndicesAttr().Get(time) or [], dtype=np.int64)
     left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
     double_sided = bool(mesh.GetDoubleSidedAttr().Get(time))
@@ -276,6 +280,9 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     if np.linalg.det(m[:3, :3]) < 0:
         sign = -sign
     pw = xform_points(pts, m)
+    posed = skinned_points(prim, pts, time, ppath, warn) if xform is None else None
+    if posed is not None:     # lit where the skeleton puts it; the writer keeps rest points
+        pw = posed
 
     # materials per face
     albedo = np.full((nfaces, 3), FALLBACK_ALBEDO)
