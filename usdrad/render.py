@@ -171,6 +171,12 @@ class DisplayMesh:
     label: str = ""
     settings: dict = field(default_factory=dict)
     frames: Frames | None = None
+    #: (F,) bool: faces drawn flat and marked (PointInstancer instances that were not baked)
+    flat: np.ndarray | None = None
+    #: the back sides of double-sided faces: ``back_evaluate`` as ``evaluate``, for the faces
+    #: where ``back`` (F,) is true and the camera sees their back
+    back_evaluate: Callable | None = None
+    back: np.ndarray | None = None
 
     def __post_init__(self):
         if self.frames is None:
@@ -228,7 +234,7 @@ def from_layer(layer) -> DisplayMesh:
     (``primvars:radiosity:coeffs``), so the polynomial shows inside every face; every other
     layout from ``primvars:radiosity`` as its interpolation says.
     """
-    pts, counts, idx, vals, coeffs = [], [], [], [], []
+    pts, counts, idx, vals, coeffs, backs, has_back, flat = [], [], [], [], [], [], [], []
     offset = 0
     degree = _legendre_degree(layer.settings.get("basis"))
     for prim in layer.prims:
@@ -237,6 +243,15 @@ def from_layer(layer) -> DisplayMesh:
         counts.append(prim.counts)
         idx.append(prim.indices + offset)
         offset += n
+        flat.append(np.full(f, prim.instance_of is not None))
+        back = prim.primvars.get("radiosity:back")
+        if back is not None and prim.radiosity is not None and \
+                back[0].shape == prim.radiosity.shape and back[1] == prim.interpolation:
+            backs.append(_corner_values(back[0], back[1], prim))
+            has_back.append(np.ones(f, bool))
+        else:
+            backs.append(None)
+            has_back.append(np.zeros(f, bool))
         c = prim.primvars.get("radiosity:coeffs") if degree is not None else None
         if c is not None and c[1] == "uniform" and len(c[0]) == f and c[0].shape[1] % 3 == 0:
             coeffs.append(c[0].reshape(f, -1, 3))
@@ -246,14 +261,7 @@ def from_layer(layer) -> DisplayMesh:
             vals.append(np.zeros((k, 3)))
             continue
         v, interp = _layer_values(prim)
-        if interp == "uniform":
-            vals.append(np.repeat(v, prim.counts, axis=0))
-        elif interp in ("vertex", "varying"):
-            vals.append(v[prim.indices])
-        elif interp == "constant":
-            vals.append(np.repeat(v, k, axis=0))
-        else:
-            vals.append(v)
+        vals.append(_corner_values(v, interp, prim))
     # every layout is brought to one value per face corner; uniform faces have equal corners
     points = np.concatenate(pts)
     counts_all = np.concatenate(counts)
@@ -263,8 +271,25 @@ def from_layer(layer) -> DisplayMesh:
     if any(c is not None for c in coeffs):
         ev = _legendre_evaluator(ev, coeffs, counts, frames, degree,
                                  bool(layer.settings.get("clamp", False)))
+    back_ev, back = None, None
+    if any(b is not None for b in backs):
+        corner = [b if b is not None else v for b, v in zip(backs, vals)]
+        back_ev = _corner_evaluator(np.concatenate(corner), "faceVarying", indices, frames)
+        back = np.concatenate(has_back)
     return DisplayMesh(points, counts_all, indices, ev, layer.label(), dict(layer.settings),
-                       frames)
+                       frames, flat=np.concatenate(flat), back_evaluate=back_ev, back=back)
+
+
+def _corner_values(v: np.ndarray, interp: str, prim) -> np.ndarray:
+    """Values of any layout as one per face corner (uniform faces have equal corners)."""
+    k = len(prim.indices)
+    if interp == "uniform":
+        return np.repeat(v, prim.counts, axis=0)
+    if interp in ("vertex", "varying"):
+        return v[prim.indices]
+    if interp == "constant":
+        return np.repeat(v, k, axis=0)
+    return v
 
 
 def _legendre_evaluator(fallback, coeffs, counts, frames: Frames, degree: int, clamp: bool):
@@ -398,8 +423,36 @@ class Image:
     face: np.ndarray
 
 
-def shade(dm: DisplayMesh, raster: Raster, tri_face: np.ndarray, tris: np.ndarray) -> Image:
-    """Evaluate the display mesh's field at every covered pixel."""
+def face_normals(points: np.ndarray, counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """Newell normal of every face (unnormalised): (F, 3)."""
+    counts = np.asarray(counts, np.int64)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    face = np.repeat(np.arange(counts.size), counts)
+    nxt = start[face] + (np.arange(indices.size) - start[face] + 1) % counts[face]
+    a, b = points[indices], points[indices[nxt]]
+    terms = np.stack([(a[:, 1] - b[:, 1]) * (a[:, 2] + b[:, 2]),
+                      (a[:, 2] - b[:, 2]) * (a[:, 0] + b[:, 0]),
+                      (a[:, 0] - b[:, 0]) * (a[:, 1] + b[:, 1])], 1)
+    out = np.zeros((counts.size, 3))
+    np.add.at(out, face, terms)
+    return out
+
+
+def seen_from_behind(dm: DisplayMesh, camera) -> np.ndarray:
+    """Faces whose back the camera sees: (F,) bool."""
+    n = face_normals(dm.points, dm.counts, dm.indices)
+    counts = np.asarray(dm.counts, np.int64)
+    face = np.repeat(np.arange(counts.size), counts)
+    centre = np.zeros((counts.size, 3))
+    np.add.at(centre, face, dm.points[dm.indices])
+    centre /= np.maximum(counts, 1)[:, None]
+    return np.einsum("ij,ij->i", n, centre - np.asarray(camera.position)) > 0
+
+
+def shade(dm: DisplayMesh, raster: Raster, tri_face: np.ndarray, tris: np.ndarray,
+          camera=None) -> Image:
+    """Evaluate the display mesh's field at every covered pixel (the back sides' field where
+    the camera sees the back of a double-sided face)."""
     h, w = raster.tri.shape
     cov = raster.tri >= 0
     t = raster.tri[cov]
@@ -408,6 +461,11 @@ def shade(dm: DisplayMesh, raster: Raster, tri_face: np.ndarray, tris: np.ndarra
     bary = raster.bary[cov]
     st = np.einsum("mk,mkd->md", bary, dm.frames.st[slots])
     vals = dm.evaluate(face, st, slots, bary)
+    if dm.back_evaluate is not None and camera is not None:
+        from_behind = (dm.back & seen_from_behind(dm, camera))[face]
+        if np.any(from_behind):
+            vals[from_behind] = dm.back_evaluate(face[from_behind], st[from_behind],
+                                                 slots[from_behind], bary[from_behind])
     rad = np.zeros((h, w, 3), np.float32)
     rad[cov] = (vals / np.pi).astype(np.float32)
     face_img = np.full((h, w), -1, np.int64)
@@ -437,7 +495,7 @@ def render_mesh(dm: DisplayMesh, camera, width: int, height: int) -> Image:
     tris, tri_face = fan(dm.counts)
     camera = fit_clipping(camera, dm.points)
     raster = rasterize(dm.points, dm.indices[tris], camera, width, height)
-    return shade(dm, raster, tri_face, tris)
+    return shade(dm, raster, tri_face, tris, camera)
 
 
 # --------------------------------------------------------------------------- tone mapping
@@ -467,6 +525,25 @@ def tonemap(radiance: np.ndarray, scale: float, operator: str = "clip") -> np.nd
     elif operator != "clip":
         raise UsdradError(f"unknown tone map {operator!r} ({', '.join(TONEMAPS)})")
     return srgb_encode(x)
+
+
+#: Grey of the faces drawn flat (not baked), and of the stripes that mark them.
+FLAT_GREY, FLAT_STRIPE = 0.55, 0.3
+
+
+def mark_flat(rgb: np.ndarray, face: np.ndarray, flat: np.ndarray | None) -> np.ndarray:
+    """Faces that were not baked (``flat`` (F,) bool) drawn flat grey with diagonal stripes,
+    so no one mistakes them for a bake: ``rgb`` (H, W, 3) display values."""
+    if flat is None or not np.any(flat):
+        return rgb
+    m = (face >= 0) & flat[np.maximum(face, 0)]
+    h, w = face.shape
+    ii, jj = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    stripe = ((ii + jj) // 4) % 3 == 0
+    out = rgb.copy()
+    out[m] = FLAT_GREY
+    out[m & stripe] = FLAT_STRIPE
+    return out
 
 
 def edge_mask(face: np.ndarray) -> np.ndarray:
@@ -557,6 +634,8 @@ class Picture:
     images: list[Image]
     scale: float
     difference: np.ndarray | None = None
+    #: PointInstancer instances drawn flat and marked (not baked)
+    flat_instances: int = 0
 
 
 def picture(dm: DisplayMesh, camera, png: str, exr: str | None = None, width: int = 512,
@@ -565,7 +644,7 @@ def picture(dm: DisplayMesh, camera, png: str, exr: str | None = None, width: in
     height = max(1, int(round(width / camera.aspect)))
     img = render_mesh(dm, camera, width, height)
     scale = auto_exposure(img.radiance, img.alpha) * 2.0**exposure
-    rgb = tonemap(img.radiance, scale, operator)
+    rgb = mark_flat(tonemap(img.radiance, scale, operator), img.face, dm.flat)
     if edges:
         rgb = overlay_edges(rgb, img.face)
     extra = dict(camera=camera.path or "auto", vfov=float(camera.vfov), tonemap=operator,
@@ -599,8 +678,8 @@ def comparison(coarse: DisplayMesh, fine: DisplayMesh, camera, png: str, exr: st
     both = (ic.alpha > 0) & (fi.alpha > 0)
     diff = np.where(both, np.abs((fi.radiance - ic.radiance) @ LUMA), np.nan).astype(np.float32)
     panels = []
-    for img in (ic, fi):
-        rgb = tonemap(img.radiance, scale, operator)
+    for img, dm in ((ic, coarse), (fi, fine)):
+        rgb = mark_flat(tonemap(img.radiance, scale, operator), img.face, dm.flat)
         panels.append(overlay_edges(rgb, img.face) if edges else rgb)
     titles = titles or (f"coarse: {coarse.label}", f"fine: {fine.label}")
     finite = diff[np.isfinite(diff)]
@@ -726,7 +805,9 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
     if not compare:
         dm = from_layer(layers[0])
         cam = _camera(stage, camera, layers[0].time, [dm], layers[0].up_axis)
-        return picture(dm, cam, png, exr_path, width, exposure, operator, edges)
+        pic = picture(dm, cam, png, exr_path, width, exposure, operator, edges)
+        pic.flat_instances = layers[0].unbaked_instances
+        return pic
     if len(layers) == 2:
         layers.sort(key=lambda L: int(L.settings.get("elements", 0) or 0))
         coarse, fine = from_layer(layers[0]), from_layer(layers[1])

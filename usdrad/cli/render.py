@@ -56,4 +56,7 @@ def _cmd(args) -> int:
         wrote = pic.png + (f" and {pic.exr}" if pic.exr else "")
         print(f"usdrad: wrote {wrote} ({w}x{h}{' per panel' if len(pic.images) > 1 else ''}, "
               f"exposure x{pic.scale:.3g}, {args.tonemap})", file=sys.stderr)
+        if pic.flat_instances:
+            print(f"usdrad: {pic.flat_instances} PointInstancer instances drawn flat and striped "
+                  "(not baked; usdrad bake --expand-instancers bakes them)", file=sys.stderr)
     return 0

@@ -51,6 +51,8 @@ class BakedPrim:
     source_face : (F,) int64 or None
     primvars : dict
         Further ``primvars:radiosity:*`` arrays: name -> (values (M, k), interpolation).
+    instance_of : str or None
+        For a PointInstancer instance drawn from its prototype (not baked): the instancer.
     """
 
     path: str
@@ -63,6 +65,7 @@ class BakedPrim:
     interpolation: str | None = None
     source_face: np.ndarray | None = None
     primvars: dict = field(default_factory=dict)
+    instance_of: str | None = None
 
 
 @dataclass
@@ -88,6 +91,11 @@ class BakeLayer:
     @property
     def baked(self) -> list[BakedPrim]:
         return [p for p in self.prims if p.radiosity is not None]
+
+    @property
+    def unbaked_instances(self) -> int:
+        """PointInstancer instances drawn from their prototypes, not baked."""
+        return len({p.path.split("]")[0] for p in self.prims if p.instance_of})
 
     def label(self) -> str:
         """A short human description: ``constant, level 3, 64 spp, pathtrace``."""
@@ -293,18 +301,63 @@ def _time_code(settings: dict, time: float | None):
     return (Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)), time
 
 
-def _visible_meshes(stage, tc):
+def _visible_meshes(stage, tc, instancers: list | None = None):
+    """Visible meshes; PointInstancers (and their prototypes) go to ``instancers``."""
+    protos = {str(t) for p in Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies())
+              if p.IsA(UsdGeom.PointInstancer)
+              for t in UsdGeom.PointInstancer(p).GetPrototypesRel().GetForwardedTargets()}
     it = iter(Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies()))
     for prim in it:
         if not prim.IsA(UsdGeom.Imageable):
             continue
         img = UsdGeom.Imageable(prim)
         if img.ComputeVisibility(tc) == UsdGeom.Tokens.invisible or \
-                img.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
+                img.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy) or \
+                str(prim.GetPath()) in protos:
             it.PruneChildren()
             continue
-        if prim.IsA(UsdGeom.Mesh):
+        if prim.IsA(UsdGeom.PointInstancer):
+            if instancers is not None:
+                instancers.append(prim)
+            it.PruneChildren()
+        elif prim.IsA(UsdGeom.Mesh):
             yield prim
+
+
+def _instances(prim, tc) -> list[BakedPrim]:
+    """Every instance of a PointInstancer as a world-space copy of its prototype's meshes
+    (flat: they are not baked)."""
+    pi = UsdGeom.PointInstancer(prim)
+    xfs = pi.ComputeInstanceTransformsAtTime(tc, tc, UsdGeom.PointInstancer.IncludeProtoXform,
+                                             UsdGeom.PointInstancer.ApplyMask) or []
+    ids = np.array(pi.GetProtoIndicesAttr().Get(tc) or [], np.int64)
+    mask = np.array(pi.ComputeMaskAtTime(tc) or [True] * len(ids), bool)
+    ids = ids[mask][:len(xfs)]
+    stage = prim.GetStage()
+    world = np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(tc)).reshape(4, 4)
+    cache = UsdGeom.XformCache(tc)
+    out = []
+    for k, target in enumerate(pi.GetPrototypesRel().GetForwardedTargets()):
+        root = stage.GetPrimAtPath(target)
+        if not root:
+            continue
+        inv = np.linalg.inv(np.array(cache.GetLocalToWorldTransform(root)).reshape(4, 4))
+        for m in Usd.PrimRange(root, Usd.TraverseInstanceProxies(Usd.PrimIsActive)):
+            if not m.IsA(UsdGeom.Mesh):
+                continue
+            mesh = UsdGeom.Mesh(m)
+            pts = _array(mesh.GetPointsAttr().Get(tc), np.float64, 3)
+            counts = _array(mesh.GetFaceVertexCountsAttr().Get(tc), np.int64)
+            indices = _array(mesh.GetFaceVertexIndicesAttr().Get(tc), np.int64)
+            if pts.size == 0 or counts.sum() != indices.size:
+                continue
+            rel = np.array(cache.GetLocalToWorldTransform(m)).reshape(4, 4) @ inv
+            for i, xf in zip(np.flatnonzero(ids == k), np.asarray(xfs)[ids == k]):
+                mat = rel @ np.array(xf).reshape(4, 4) @ world
+                out.append(BakedPrim(f"{prim.GetPath()}[{i}]{str(m.GetPath())[len(str(target)):]}",
+                                     pts @ mat[:3, :3] + mat[3, :3], pts, counts, indices,
+                                     instance_of=str(prim.GetPath())))
+    return out
 
 
 def _array(value, dtype, width=None) -> np.ndarray:
@@ -330,7 +383,8 @@ def read_bake(bake_path: str, source: str | None = None, time: float | None = No
     tc, time = _time_code(settings, time)
     cache = UsdGeom.XformCache(tc)
     prims = []
-    for prim in _visible_meshes(stage, tc):
+    instancers = []
+    for prim in _visible_meshes(stage, tc, instancers):
         m = UsdGeom.Mesh(prim)
         pts = _array(m.GetPointsAttr().Get(tc), np.float64, 3)
         counts = _array(m.GetFaceVertexCountsAttr().Get(tc), np.int64)
@@ -359,6 +413,8 @@ def read_bake(bake_path: str, source: str | None = None, time: float | None = No
                     vals = _array(other.ComputeFlattened(tc), np.float64)
                     bp.primvars[name] = (vals.reshape(-1, k), str(other.GetInterpolation()))
         prims.append(bp)
+    for prim in instancers:
+        prims += _instances(prim, tc)
     if not any(p.radiosity is not None for p in prims):
         raise UsdradError("no mesh carries primvars:radiosity", file=bake_path)
     return BakeLayer(os.path.abspath(bake_path), source, settings, prims, time,
