@@ -85,6 +85,29 @@ def _no_meshes(d):
     return str(d / "scene.usda")
 
 
+def _subdiv(**attrs):
+    """The floor as a catmullClark mesh with extra attributes (creases, corners)."""
+    def build(d):
+        def fn(m):
+            m.GetSubdivisionSchemeAttr().Set("catmullClark")
+            for name, value in attrs.items():
+                m.GetPrim().GetAttribute(name).Set(value)
+        return _edit_floor(_good(d), fn)
+    return build
+
+
+def _ball(radius):
+    def build(d):
+        from pxr import Usd, UsdGeom
+
+        src = _good(d)
+        stage = Usd.Stage.Open(src)
+        UsdGeom.Sphere.Define(stage, "/World/ball").GetRadiusAttr().Set(radius)
+        stage.GetRootLayer().Save()
+        return src
+    return build
+
+
 def _display_color(d):
     from pxr import Gf, Usd, UsdGeom, UsdShade
 
@@ -161,6 +184,22 @@ ERRORS = [
      r"{src}: 536,870,912 elements would need about [0-9.]+ GiB but only [0-9.]+ GiB is available; "
      r"lower --level"),
     ("samples < 1", _good, ["--samples", "0"], r"--samples must be an integer in 1\.\.\d+, got 0"),
+    ("crease index out of range", _subdiv(creaseIndices=[0, 9], creaseLengths=[2],
+                                          creaseSharpnesses=[2.0]), [],
+     r"{src}:/World/floor: creaseIndices hold point 9 but the mesh has 4 points"),
+    ("crease lengths", _subdiv(creaseIndices=[0, 1, 2], creaseLengths=[2],
+                               creaseSharpnesses=[2.0]), [],
+     r"{src}:/World/floor: creaseLengths \[2\] do not add up to the 3 creaseIndices \(each "
+     r"crease needs 2 or more points\)"),
+    ("crease sharpness NaN", _subdiv(creaseIndices=[0, 1], creaseLengths=[2],
+                                     creaseSharpnesses=[float("nan")]), [],
+     r"{src}:/World/floor: creaseSharpnesses must be finite and non-negative"),
+    ("corner index out of range", _subdiv(cornerIndices=[7], cornerSharpnesses=[1.0]), [],
+     r"{src}:/World/floor: cornerIndices hold point 7 but the mesh has 4 points"),
+    ("sphere radius 0", _ball(0.0), [],
+     r"{src}:/World/ball: radius must be a finite positive number, got 0\.0"),
+    ("sphere radius NaN", _ball(float("nan")), [],
+     r"{src}:/World/ball: radius must be a finite positive number, got nan"),
 ]
 
 
@@ -237,6 +276,40 @@ def test_unwritable_output_directory(tmp_path):
                  before, tmp_path)
 
 
+def _subdivided(build):
+    def wrapped(d):
+        src = build(d)
+
+        def fn(m):
+            m.GetSubdivisionSchemeAttr().Set("catmullClark")
+        return _edit_floor(src, fn)
+    return wrapped
+
+
+def _skinned_floor(d, joint_indices):
+    """A lamp over a floor bound to a one-joint skeleton with the given joint indices."""
+    from pxr import Gf, Usd, UsdGeom, UsdSkel
+
+    src = write_stage(d / "scene.usda", [LAMP])
+    stage = Usd.Stage.Open(src)
+    UsdSkel.Root.Define(stage, "/World/Rig")
+    m = UsdGeom.Mesh.Define(stage, "/World/Rig/floor")
+    m.CreatePointsAttr([Gf.Vec3f(*p) for p in square(0, 0, 0, 2, "y")])
+    m.CreateFaceVertexCountsAttr([4])
+    m.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    m.CreateSubdivisionSchemeAttr("none")
+    skel = UsdSkel.Skeleton.Define(stage, "/World/Rig/Skel")
+    skel.CreateJointsAttr(["root"])
+    skel.CreateBindTransformsAttr([Gf.Matrix4d(1)])
+    skel.CreateRestTransformsAttr([Gf.Matrix4d(1)])
+    b = UsdSkel.BindingAPI.Apply(m.GetPrim())
+    b.CreateSkeletonRel().SetTargets([skel.GetPath()])
+    b.CreateJointIndicesPrimvar(False, 1).Set(joint_indices)
+    b.CreateJointWeightsPrimvar(False, 1).Set([1.0] * len(joint_indices))
+    stage.GetRootLayer().Save()
+    return src
+
+
 # --------------------------------------------------------------- survivable geometry problems
 
 WARNINGS = [
@@ -253,7 +326,20 @@ WARNINGS = [
     ("inconsistent winding", _welded([[0, 3, 2, 1], [1, 4, 5, 2]], pts=PTS[:6]),
      r"{src}:/World/floor: 1 edges join faces of opposite winding \(inconsistent "
      r"orientation\); each face is baked on its own front side", 0),
+    ("non-manifold subdivision mesh", _subdivided(_welded([[0, 3, 2, 1], [1, 2, 5, 4],
+                                                          [1, 6, 7, 2]])),
+     r"{src}:/World/floor: 1 edges are shared by more than two faces \(non-manifold\): the "
+     r"subdivision surface is undefined; baked as its control cage \(written with "
+     r"subdivisionScheme none, so its shape changes\)", 0),
+    ("crease edge that is no edge", _subdiv(creaseIndices=[0, 2], creaseLengths=[2],
+                                            creaseSharpnesses=[3.0]),
+     r"{src}:/World/floor: 1 crease edges are not edges of the mesh \(first: points 0, 2\); "
+     r"ignored", 0),
+    ("joint indices out of range", lambda d: _skinned_floor(d, [5] * 4),
+     r"{src}:/World/Rig/floor: skel:jointIndices reach joint 5 but the skeleton has 1 "
+     r"joints; baked at its rest points", 0),
 ]
+
 
 
 @pytest.mark.parametrize("name,build,expected,skipped", WARNINGS, ids=[w[0] for w in WARNINGS])

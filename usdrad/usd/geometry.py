@@ -312,6 +312,7 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     active = np.ones(nfaces, bool)
     active[holes[(holes >= 0) & (holes < nfaces)]] = False
     subdiv = scheme(mesh, time)
+    cage_warned = False
     if subdiv == UsdGeom.Tokens.catmullClark:
         info = PrimInfo(ppath, nfaces, bake=bake, instance_root=instance_root,
                         double_sided=double_sided, settings=dict(settings or {}), xform=m)
@@ -319,10 +320,12 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
                             pw=pw, counts=counts, indices=indices, active=active,
                             albedo=albedo, emission=emission, sign=sign, info=info):
             return
+        cage_warned = True       # the fallback's warning already named the topology
     elif subdiv == UsdGeom.Tokens.loop:
         warn.once("loop", ppath, "loop subdivision is not supported; baked as its control "
                   "cage (written with subdivisionScheme none, so its shape changes)")
-    check_topology(counts, indices, offsets, active, warn, ppath)
+    if not cage_warned:
+        check_topology(counts, indices, offsets, active, warn, ppath)
     prim_index = len(b.prims)
 
     kinds, corner_fv = [], []   # per patch: kind, 4 face-vertex offsets (absolute)
