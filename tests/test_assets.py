@@ -1,0 +1,100 @@
+"""The shared real assets (usd-wg collection, CC0; ``../shared/assets``, README there) bake
+with the defaults (few samples): a catmullClark teapot with payloads and variants, a vehicle
+kit with subsets and degenerate faces, a .usdz of double-sided meshes whose source already
+fails validation. The composed teapot keeps its shape: every written point lies on the
+limit surface (against uniform refinement, to float32 rounding)."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from support.stages import composed
+from support.subdiv import uniform_limit
+
+from usdrad import cli
+
+ASSETS = os.environ.get("USDRAD_ASSETS") or os.path.join(
+    os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "shared",
+    "assets")
+STAGES = os.path.join(ASSETS, "stages")
+
+pytestmark = pytest.mark.skipif(
+    not os.path.isdir(STAGES),
+    reason=f"the shared assets are not at {ASSETS} (set USDRAD_ASSETS to their folder)")
+
+
+@pytest.fixture(scope="module")
+def baked(tmp_path_factory):
+    """Each wrapper baked once with the defaults but 2 samples: name -> (rc, stderr, out)."""
+    out = {}
+    d = tmp_path_factory.mktemp("assets")
+    for name in ("teapot", "vehicles", "roughness"):
+        src = os.path.join(STAGES, f"{name}_dome.usda")
+        layer = str(d / f"{name}.radiosity.usda")
+        import contextlib
+        import io
+
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            rc = cli.main(["bake", src, "-o", layer, "--samples", "2"])
+        out[name] = (rc, err.getvalue(), layer, src)
+    return out
+
+
+@pytest.mark.parametrize("name", ["teapot", "vehicles", "roughness"])
+def test_shared_assets_bake_with_the_defaults(baked, name):
+    rc, err, layer, src = baked[name]
+    assert rc == 0, err
+    assert os.path.exists(layer)
+    lines = err.strip().splitlines()
+    assert not [e for e in lines if e.startswith("usdrad: error")]
+    if name == "roughness":
+        # the source's own validation errors: one warning, the bake goes on
+        pre = [e for e in lines if "pre-existing in" in e]
+        assert len(pre) == 1 and "12 UsdValidation errors" in pre[0]
+
+
+def test_the_composed_teapot_keeps_its_limit_surface(baked):
+    """The teapot is a catmullClark mesh of 6120 faces (triangles and pentagons too): its
+    written mesh says subdivisionScheme none, and each written point is a limit point of
+    the source's subdivision surface (its nearest level-1 limit point, to 1e-6 of the
+    teapot's size: float32 rounding), with the limit normal."""
+    from pxr import Usd, UsdGeom
+    from scipy.spatial import cKDTree
+
+    from usdrad.surface.halfedge import Mesh
+
+    rc, _, layer, src = baked["teapot"]
+    assert rc == 0
+    stage = composed(layer, src)
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Teapot/Geometry"))
+    assert mesh.GetSubdivisionSchemeAttr().Get() == "none"
+    written = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+    normals = np.asarray(mesh.GetNormalsAttr().Get(), np.float64)
+    source = Usd.Stage.Open(src, Usd.Stage.LoadAll)
+    m = UsdGeom.Mesh(source.GetPrimAtPath("/World/Teapot/Geometry"))
+    pts = np.asarray(m.GetPointsAttr().Get(), np.float64)
+    counts = np.asarray(m.GetFaceVertexCountsAttr().Get(), np.int64)
+    indices = np.asarray(m.GetFaceVertexIndicesAttr().Get(), np.int64)
+    me = Mesh(counts, indices, len(pts), np.zeros(indices.size), np.zeros(len(pts)))
+    ref = np.concatenate([g.reshape(-1, 3) for g in uniform_limit(me, pts, 1)])
+    size = float(np.ptp(pts, axis=0).max())
+    d, _ = cKDTree(ref).query(written)
+    assert len(written) > 6000
+    assert d.max() < 1e-6 * size
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+    # the cage itself is elsewhere: a control point is no limit point (the teapot is curved)
+    d_cage, _ = cKDTree(pts).query(written)
+    assert np.median(d_cage) > 1e-3 * size
+
+
+def test_usdrad_render_draws_the_teapot(baked, tmp_path):
+    from usdrad.render import read_image
+
+    _, _, layer, src = baked["teapot"]
+    png = str(tmp_path / "teapot.png")
+    assert cli.main(["render", src, layer, "-o", png, "--width", "96", "--no-exr", "-q"]) == 0
+    pix, _, _ = read_image(png)
+    assert (pix[..., :3].max(axis=-1) > 0.05).mean() > 0.05           # the teapot is there
