@@ -29,6 +29,7 @@ STAGES = {
     "usdrad.refine": 7,
     "usdrad.plan": 8,
     "usdrad.usd.write": 9, "usdrad.usd.preview": 9, "usdrad.usd.validate": 9,
+    "usdrad.usd.resample": 9,
     "usdrad.bake": 10,
     "usdrad.distributed": 11,
     "usdrad.usd.bakelayer": 12,          # reading bakes back
