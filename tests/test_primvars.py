@@ -8,6 +8,11 @@ import pytest
 from support.stages import composed
 
 import usdrad
+from usdrad.surface.evaluate import evaluate_splines
+from usdrad.surface.halfedge import Mesh
+from usdrad.surface.tree import build
+from usdrad.usd.read import read_stage
+from usdrad.usd.resample import fvar_matrix, weld_fvar
 
 A = np.array([[0.3, -1.2, 2.0, 0.5], [1.1, 0.4, -0.7, 2.2], [-0.5, 0.9, 0.1, -1.3]])
 B = np.array([0.25, -2.0, 1.5, 0.75])
@@ -154,3 +159,91 @@ def test_a_skinned_mesh_skins_identically_after_the_bake_and_is_lit_in_its_pose(
     assert np.all(w >= 0)
     i = np.asarray(query.GetJointIndicesPrimvar().Get()).reshape(-1, 2)
     assert i.min() >= 0 and i.max() <= 1
+
+
+def _fvar_stage(path, mode, seam=False):
+    """A perturbed 3 x 3 grid of quads (catmullClark, z = 0) whose faceVarying ``st`` is the
+    points' (x, y); with ``seam`` the faces right of x index 2 get (x + 10, y) instead (a
+    seam along the column of points 8..11)."""
+    from pxr import Sdf, Usd, UsdGeom, UsdLux, Vt
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    xs = np.arange(4, dtype=float)
+    x, y = np.meshgrid(xs, xs, indexing="ij")
+    pts = np.stack([x.ravel() + 0.3 * np.sin(3 * y.ravel()), y.ravel() + 0.25 * np.cos(
+        2 * x.ravel()), 0 * x.ravel()], 1)
+    faces = [[i * 4 + j, (i + 1) * 4 + j, (i + 1) * 4 + j + 1, i * 4 + j + 1]
+             for i in range(3) for j in range(3)]
+    m = UsdGeom.Mesh.Define(stage, "/World/grid")
+    m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    m.CreateFaceVertexCountsAttr([4] * 9)
+    m.CreateFaceVertexIndicesAttr([k for f in faces for k in f])
+    m.CreateFaceVaryingLinearInterpolationAttr(mode)
+    st = []
+    for fi, f in enumerate(faces):
+        shift = 10.0 if seam and fi // 3 >= 2 else 0.0
+        st += [(pts[k, 0] + shift, pts[k, 1]) for k in f]
+    pv = UsdGeom.PrimvarsAPI(m).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                              UsdGeom.Tokens.faceVarying)
+    pv.Set(Vt.Vec2fArray.FromNumpy(np.array(st, np.float32)))
+    UsdLux.DomeLight.Define(stage, "/World/Sky")
+    stage.GetRootLayer().Save()
+    return str(path), pts, faces
+
+
+@pytest.mark.parametrize("mode", ["cornersPlus1", "none", "all"])
+def test_face_varying_data_without_seams_follow_the_limit_or_stay_linear(tmp_path, mode):
+    """No seam: the face-varying mesh is the mesh itself, so (smooth modes) st = (x, y) of the
+    limit surface at every written point; linear interpolation (``all``) is bilinear in each
+    face instead, which the perturbed grid tells apart."""
+    from pxr import UsdGeom
+
+    src, _, _ = _fvar_stage(tmp_path / "f.usda", mode)
+    out = tmp_path / "f.radiosity.usda"
+    usdrad.bake(src, str(out), level=2, samples=1, progress=False)
+    stage = composed(out, src)
+    m = UsdGeom.Mesh(stage.GetPrimAtPath("/World/grid"))
+    p = np.asarray(m.GetPointsAttr().Get(), np.float64)
+    idx = np.asarray(m.GetFaceVertexIndicesAttr().Get())
+    st = np.asarray(UsdGeom.PrimvarsAPI(m).GetPrimvar("st").Get(), np.float64)
+    err = np.abs(st - p[idx, :2]).max()
+    if mode == "all":
+        assert err > 1e-2
+    else:
+        assert err < 2e-5
+
+
+def test_face_varying_seams_refine_by_the_mode(tmp_path):
+    """Along a seam OpenSubdiv's modes differ: ``boundaries`` makes every seam value a
+    corner, so st runs linearly between the seam's values; ``none`` refines the seam as a
+    smooth boundary, as the left half cut off on its own (``interpolateBoundary edgeOnly``)
+    refines its boundary."""
+    t = np.linspace(0, 1, 9)
+    got = {}
+    for mode in ("boundaries", "none"):
+        src, pts, faces = _fvar_stage(tmp_path / f"{mode}.usda", mode, seam=True)
+        scene = read_stage(src)
+        counts = np.full(9, 4)
+        indices = np.array([k for f in faces for k in f])
+        st = np.array([(pts[k, 0] + (10.0 if fi // 3 >= 2 else 0.0), pts[k, 1])
+                       for fi, f in enumerate(faces) for k in f])
+        ids = weld_fvar(indices, st)
+        # face (1, 1) (patch 4): its edge u = 1 lies on the seam, from point 9 to point 10
+        patch = np.full(t.size, 4)
+        uv = np.stack([np.ones_like(t), t], 1)
+        w = fvar_matrix(scene, 0, patch, uv, counts, indices, ids, mode)
+        first = np.full(ids.max() + 1, -1)
+        first[ids[::-1]] = np.arange(ids.size)[::-1]
+        got[mode] = np.asarray(w @ st[first])
+    lerp = (1 - t)[:, None] * pts[9, :2] + t[:, None] * pts[10, :2]
+    np.testing.assert_allclose(got["boundaries"], lerp, atol=1e-12)
+    left = Mesh(np.full(6, 4), np.array([k for f in faces[:6] for k in f]), 16,
+                np.zeros(24), np.zeros(16))
+    tree = build(left)
+    ctrl = tree.control_points(pts)                       # z = 0: the (x, y) of the limit
+    half, _, _ = evaluate_splines(np.full(t.size, tree.root[4]), uv, tree.node_child,
+                                  tree.node_leaf, ctrl)
+    np.testing.assert_allclose(got["none"], half[:, :2], atol=1e-12)
+    assert np.abs(got["none"] - lerp).max() > 1e-3

@@ -17,6 +17,8 @@ import scipy.sparse as sp
 
 from ..scene import QUAD, SPLINE, Scene
 from ..surface.evaluate import stencil_weights
+from ..surface.tree import build
+from .subdivision import fvar_mesh
 
 
 def corner_matrix(scene: Scene, patch: np.ndarray, uv: np.ndarray, start: np.ndarray,
@@ -79,7 +81,7 @@ def point_matrix(scene: Scene, prim: int, patch: np.ndarray, uv: np.ndarray,
     primvars); a flat mesh's the bilinear or linear weights of :func:`corner_matrix`."""
     if scene.curved is not None and prim in scene.curved.stencils and \
             np.all(scene.surfaces[patch] == SPLINE):
-        offset, tree = scene.curved.stencils[prim]
+        offset, tree, _ = scene.curved.stencils[prim]
         leaf, w = stencil_weights(scene.surface_ref[patch], uv, scene.curved.node_child,
                                   scene.curved.node_leaf)
         local = leaf - offset
@@ -91,6 +93,42 @@ def point_matrix(scene: Scene, prim: int, patch: np.ndarray, uv: np.ndarray,
         return out
     return (corner_matrix(scene, patch, uv, start, counts, indices.size) @
             fv_to_points(indices, n_points)).tocsr()
+
+
+def fvar_matrix(scene: Scene, prim: int, patch: np.ndarray, uv: np.ndarray,
+                counts: np.ndarray, indices: np.ndarray, fvar: np.ndarray, mode: str):
+    """Weights of patch points over a subdivision mesh's face-varying values (n_fvar
+    columns, ``fvar`` (H,) numbering each face-vertex's value) as OpenSubdiv refines them in
+    ``mode`` (``faceVaryingLinearInterpolation``): the limit of the face-varying mesh's own
+    patch trees. None for ``all`` (linear: :func:`corner_matrix`) or a flat prim."""
+    if mode == "all" or scene.curved is None or prim not in scene.curved.stencils:
+        return None
+    _, _, tags = scene.curved.stencils[prim]
+    n_fvar = int(fvar.max(initial=-1)) + 1
+    tree = build(fvar_mesh(counts, indices, fvar, n_fvar, tags, mode), tags.holes,
+                 tri_smooth=tags.tri_smooth)
+    leaf, w = stencil_weights(tree.root[patch_index(scene, prim, patch)], uv,
+                              tree.node_child, tree.node_leaf)
+    rows = np.repeat(np.arange(patch.size), 16)
+    cols = (16 * leaf[:, None] + np.arange(16)[None]).ravel()
+    q = sp.csr_matrix((w.ravel(), (rows, cols)), shape=(patch.size, tree.stencil.shape[0]))
+    return (q @ tree.stencil).tocsr()
+
+
+def patch_index(scene: Scene, prim: int, patch: np.ndarray) -> np.ndarray:
+    """Index of scene patches (k,) among their prim's own patches (the patch trees' order)."""
+    first = int(np.flatnonzero(scene.prim == prim)[0])
+    return patch - first
+
+
+def weld_fvar(indices: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Number face-vertex values (H, ...) per point: equal values at one point share a
+    number, so seams are where neighbouring faces disagree: (H,) int64."""
+    rows = np.ascontiguousarray(values.reshape(len(values), -1))
+    key = np.concatenate([indices[:, None].astype(np.float64).view(np.uint64),
+                          rows.astype(np.float64).view(np.uint64)], axis=1)
+    _, inverse = np.unique(key, axis=0, return_inverse=True)
+    return inverse.ravel().astype(np.int64)
 
 
 def blend(values: np.ndarray, weights: sp.csr_matrix) -> np.ndarray:

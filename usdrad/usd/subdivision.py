@@ -10,6 +10,8 @@ every control face (every corner of an n-sided face) an exact (u,v) patch.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from pxr import UsdGeom
 from scipy.sparse import coo_matrix
@@ -23,6 +25,18 @@ from ..surface.tree import build
 from .warnings import Warnings
 
 CORNERS_UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+
+
+@dataclass
+class SubdivisionTags:
+    """What a subdivision mesh's face-varying data are refined with besides their own
+    topology: the creases (per face-vertex), corners (per point), holes (per face) and the
+    triangle rule."""
+
+    he_sharp: np.ndarray
+    vert_sharp: np.ndarray
+    holes: np.ndarray
+    tri_smooth: bool
 
 
 def scheme(mesh: UsdGeom.Mesh, time) -> str:
@@ -188,7 +202,8 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     b.curved["ctrl"].append(ctrl)
     b.curved["ctrl_local"].append(ctrl_local)
     b.curved["hull"].append(ctrl.reshape(-1, 3))
-    b.stencils[prim_index] = (leaf0, tree)
+    b.stencils[prim_index] = (leaf0, tree, SubdivisionTags(me.he_sharp, me.vert_sharp, holes,
+                                                          tri_smooth))
     b.group_base += int(groups.max()) + 1
     info.settings["subdivision"] = {
         "scheme": "catmullClark", "endCaps": tree.end_caps,
@@ -196,6 +211,51 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
             mesh.GetFaceVaryingLinearInterpolationAttr().Get(time) or "cornersPlus1")}
     b.prims.append(info)
     return True
+
+
+#: faceVaryingLinearInterpolation values (UsdGeom tokens, OpenSubdiv's FVAR_LINEAR_*).
+FVAR_MODES = ("none", "cornersOnly", "cornersPlus1", "cornersPlus2", "boundaries", "all")
+
+
+def fvar_mesh(counts: np.ndarray, indices: np.ndarray, fvar: np.ndarray, n_fvar: int,
+              tags: SubdivisionTags, mode: str) -> Mesh:
+    """The face-varying topology of data over a subdivision mesh, tagged for its linear
+    interpolation ``mode`` as OpenSubdiv does.
+
+    ``fvar`` (H,) numbers each face-vertex's value (an indexed primvar's indices, or values
+    welded per point): the faces stay, values that differ across an edge make a seam, which
+    refines as a boundary. Creases and corners are the mesh's. ``mode`` sharpens values:
+    ``cornersOnly`` those used by one face on a seam, ``cornersPlus1`` also every value of a
+    point split into more than two, ``cornersPlus2`` also both values of a point split in two
+    where one is such a corner, ``boundaries`` every value on a seam or boundary; ``none``
+    none (smooth along seams). ``all`` is linear and needs no mesh.
+    """
+    vs = np.zeros(n_fvar)
+    np.maximum.at(vs, fvar, tags.vert_sharp[indices])
+    me = Mesh(counts, fvar, n_fvar, tags.he_sharp, vs)
+    seam = np.zeros(n_fvar, bool)
+    seam[me.edges[me.edge_faces == 1].ravel()] = True
+    span = np.bincount(fvar, minlength=n_fvar)               # faces using each value
+    point = np.zeros(n_fvar, np.int64)
+    point[fvar] = indices
+    per_point = np.bincount(point[np.unique(fvar)], minlength=int(indices.max(initial=0)) + 1)
+    corner = seam & (span == 1)
+    sharpen = np.zeros(n_fvar, bool)
+    if mode in ("cornersOnly", "cornersPlus1", "cornersPlus2"):
+        sharpen |= corner
+    if mode in ("cornersPlus1", "cornersPlus2"):
+        sharpen |= seam & (per_point[point] > 2)
+    if mode == "cornersPlus2":
+        two = seam & (per_point[point] == 2)
+        has_corner = np.zeros(per_point.size, bool)
+        has_corner[point[corner & two]] = True
+        sharpen |= two & has_corner[point]
+    if mode == "boundaries":
+        sharpen |= seam
+    if np.any(sharpen):
+        vs = np.where(sharpen, INFINITE, vs)
+        me = Mesh(counts, fvar, n_fvar, tags.he_sharp, vs)
+    return me
 
 
 def _repeated_points(me: Mesh) -> int:

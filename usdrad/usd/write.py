@@ -21,7 +21,15 @@ from ..errors import UsdradError, raise_if_interrupted
 from ..scene import Scene
 from .implicit import TYPES as IMPLICIT_TYPES
 from .preview import author_preview
-from .resample import blend, corner_matrix, fv_to_points, point_matrix, skin
+from .resample import (
+    blend,
+    corner_matrix,
+    fv_to_points,
+    fvar_matrix,
+    point_matrix,
+    skin,
+    weld_fvar,
+)
 
 # Attributes whose meaning is tied to the source topology and that cannot be resampled.
 _TOPOLOGY_ARRAYS = ("cornerIndices", "cornerSharpnesses", "creaseIndices", "creaseLengths",
@@ -175,6 +183,27 @@ def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
             return rows[out.source_face]
         return blend(rows, matrix(interp))
 
+    info = scene.prims[out.prim_index] if out.prim_index >= 0 else None
+    fvar_mode = (info.settings.get("subdivision") or {}).get(
+        "faceVaryingLinearInterpolation") if info is not None else None
+
+    def face_varying(pv, rows):
+        """A subdivision mesh's face-varying data as OpenSubdiv interpolates them (None:
+        linear, as the other layouts)."""
+        if fvar_mode in (None, "all"):
+            return None
+        ids = np.asarray(pv.GetIndices(time), np.int64) if pv.IsIndexed() else \
+            weld_fvar(indices, rows)
+        if ids.size != indices.size:
+            return None
+        cp, cuv = out.corner_weights
+        w = fvar_matrix(scene, out.prim_index, cp, cuv, counts, indices, ids, fvar_mode)
+        if w is None:
+            return None
+        first = np.full(int(ids.max(initial=-1)) + 1, -1, np.int64)
+        first[ids[::-1]] = np.arange(ids.size)[::-1]
+        return blend(rows[first], w)
+
     skin_src = {}
     for pv in api.GetPrimvars():
         name = pv.GetPrimvarName()
@@ -191,7 +220,11 @@ def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
         if name in _SKIN and rows is not None:
             skin_src[name] = (dst, rows, interp, k)
             continue
-        got = resampled(rows, interp) if rows is not None else None
+        got = None
+        if rows is not None and interp == UsdGeom.Tokens.faceVarying:
+            got = face_varying(pv, rows)
+        if got is None and rows is not None:
+            got = resampled(rows, interp)
         arr = _vt_array(pv.GetTypeName(), got.reshape((-1,) + got.shape[2:])) \
             if got is not None else None
         if arr is None:
