@@ -205,3 +205,56 @@ def test_non_manifold_meshes_are_refused():
     m = mesh_of([[0, 1, 2, 3], [0, 1, 4, 5], [1, 0, 6, 7]], 8)
     with pytest.raises(TopologyError, match="non-manifold"):
         m.check_manifold()
+
+
+def test_triangle_subdivision_rule_smooth_weights_a_triangles_centre():
+    """OpenSubdiv's ``smooth`` triangle rule at level 0: an edge between a triangle and a
+    quad refines to 0.14 (a + b) + 0.36 (F_tri + F_quad) (face weight (0.47 + 0.25) / 2)."""
+    p = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.5], [0, 1, 0], [0.5, -1, 0.3]], float)
+    m = mesh_of([[0, 1, 2, 3], [1, 0, 4]], 5)
+    e = [k for k in range(m.edges.shape[0]) if set(m.edges[k].tolist()) == {0, 1}][0]
+    order = list(dict.fromkeys(m.edge.tolist()))
+    f_quad, f_tri = p[[0, 1, 2, 3]].mean(0), p[[1, 0, 4]].mean(0)
+    smooth = refine(m, np.arange(2), tri_smooth=True).matrix @ p
+    plain = refine(m, np.arange(2)).matrix @ p
+    # the edge (0, 1) is interior: both faces share it
+    np.testing.assert_allclose(smooth[2 + order.index(e)],
+                               0.14 * (p[0] + p[1]) + 0.36 * (f_quad + f_tri), atol=1e-15)
+    np.testing.assert_allclose(plain[2 + order.index(e)],
+                               0.25 * (p[0] + p[1] + f_quad + f_tri), atol=1e-15)
+
+
+def test_holes_shape_their_neighbours_but_are_not_patches():
+    m, p = _grid_mesh()
+    holes = np.zeros(16, bool)
+    holes[5] = True
+    tree = build(m, holes)
+    assert tree.n_patches == 15 and 5 not in tree.patch_face.tolist()
+    full = build(m)
+    a, b = tree.control_points(p), full.control_points(p)
+    uv = np.random.default_rng(1).random((50, 2))
+    # a face next to the hole evaluates as in the full mesh: the hole still shapes it
+    x, _, _ = _eval(tree, a, int(np.flatnonzero(tree.patch_face == 6)[0]), uv)
+    y, _, _ = _eval(full, b, 6, uv)
+    np.testing.assert_allclose(x, y, atol=1e-13)
+
+
+def test_interpolate_boundary_none_makes_boundary_faces_holes(tmp_path):
+    """OpenSubdiv with interpolateBoundary none: faces at the boundary are holes (they shape
+    the others and are not surface); a 4 x 4 grid keeps its inner 2 x 2 faces."""
+    from pxr import Usd, UsdGeom, UsdLux, Vt
+
+    from usdrad.usd.read import read_stage
+
+    path = str(tmp_path / "g.usda")
+    stage = Usd.Stage.CreateNew(path)
+    m_, p = _grid_mesh()
+    mesh = UsdGeom.Mesh.Define(stage, "/grid")
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(p.astype(np.float32)))
+    mesh.CreateFaceVertexCountsAttr([4] * 16)
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(m_.verts.astype(np.int32)))
+    mesh.CreateInterpolateBoundaryAttr("none")
+    UsdLux.DomeLight.Define(stage, "/sky")
+    stage.GetRootLayer().Save()
+    scene = read_stage(path)
+    assert sorted(scene.face.tolist()) == [5, 6, 9, 10]
