@@ -35,8 +35,9 @@ CURVED_TOLERANCE = 0.25
 CURVED_VISIBILITY = 2.0
 
 
-#: Finest grid of a curved patch (cells per side).
-CURVED_MAX_GRID = 64
+#: Finest grid of a curved patch (cells per side; a large, strongly curved patch, such as a
+#: subdivided cube's face, needs 128).
+CURVED_MAX_GRID = 256
 
 
 def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
