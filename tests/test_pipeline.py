@@ -595,3 +595,31 @@ def test_radiosity_at_ignores_chunking_and_threads():
         results.append(radiosity_at(eng, x, n, patch, stream))
         eng.close()
     assert results[0].tobytes() == results[1].tobytes() == results[2].tobytes()
+
+
+def test_render_draws_every_pointinstancer_instance(tmp_path, capfd):
+    """Occluder instances are drawn flat and striped (counted on stderr); expanded ones lit."""
+    from usdrad import render
+    from usdrad.usd import bakelayer
+
+    src = _instancer_stage(tmp_path / "pi.usda")
+    for expand in (False, True):
+        out = tmp_path / f"pi{int(expand)}.radiosity.usda"
+        _bake(src, out, level=1, samples=4, expand_instancers=expand)
+        layer = bakelayer.read_bake(str(out))
+        assert layer.unbaked_instances == (0 if expand else 3)
+        dm = render.from_layer(layer)
+        cam = bakelayer.auto_camera(dm.points.min(0), dm.points.max(0), "Z")
+        img = render.render_mesh(dm, cam, 96, 96)
+        flat = dm.flat[np.maximum(img.face, 0)] & (img.face >= 0)
+        if expand:
+            assert not flat.any()
+        else:
+            assert flat.sum() > 50                        # the boxes are drawn
+            png = str(tmp_path / "pi.png")
+            capfd.readouterr()
+            assert cli.main(["render", src, str(out), "-o", png, "--width", "64",
+                             "--no-exr"]) == 0
+            err = capfd.readouterr().err
+            assert "3 PointInstancer instances drawn flat and striped (not baked; usdrad bake "\
+                "--expand-instancers bakes them)" in err

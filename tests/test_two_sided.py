@@ -154,3 +154,27 @@ def test_back_hits_agree_between_kernel_and_numpy(tmp_path, compiled):
     ref = trace_paths_numpy(eng, x, n, el.patch, streams)
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
     assert radiosity_at is not None
+
+
+def test_render_shows_the_back_of_a_double_sided_card_from_behind(tmp_path):
+    """Seen from above the card shows its top (rho pi L / pi), from below its underside."""
+    from usdrad import render
+    from usdrad.usd import bakelayer
+    from usdrad.usd.bakelayer import CameraView
+
+    src = _card_stage(tmp_path / "c.usda", floor=False)
+    out = tmp_path / "c.radiosity.usda"
+    lit = _card_stage(tmp_path / "l.usda", light_below=2000.0, floor=False)
+    out_lit = tmp_path / "l.radiosity.usda"
+    usdrad.bake(src, str(out), level=1, samples=16, progress=False)
+    res = usdrad.bake(lit, str(out_lit), level=1, samples=16, progress=False)
+    front, back = _sides(res, "card")
+    dm = render.from_layer(bakelayer.read_bake(str(out_lit)))
+    for z, want in ((4.0, front[0].mean()), (-4.0, back[0].mean())):
+        cam = CameraView(np.array([0.1, 0.2, z]), np.array([0, 0, -np.sign(z)]),
+                         np.array([0, 1.0, 0]), 30.0)
+        img = render.render_mesh(dm, cam, 48, 48)
+        seen = img.radiance[img.alpha > 0][:, 0]
+        assert seen.size > 200
+        np.testing.assert_allclose(seen.mean(), want / np.pi, rtol=1e-4)
+    assert back[0].mean() > 1.02 * front[0].mean()       # the two views differ

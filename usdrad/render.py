@@ -245,9 +245,11 @@ def from_layer(layer) -> DisplayMesh:
         offset += n
         flat.append(np.full(f, prim.instance_of is not None))
         back = prim.primvars.get("radiosity:back")
-        if back is not None and prim.radiosity is not None and \
-                back[0].shape == prim.radiosity.shape and back[1] == prim.interpolation:
-            backs.append(_corner_values(back[0], back[1], prim))
+        back_values = back[0].reshape(-1, 3) if back is not None and back[0].size % 3 == 0 \
+            else None
+        if back_values is not None and prim.radiosity is not None and \
+                back_values.shape == prim.radiosity.shape and back[1] == prim.interpolation:
+            backs.append(_corner_values(back_values, back[1], prim))
             has_back.append(np.ones(f, bool))
         else:
             backs.append(None)
