@@ -258,3 +258,44 @@ def test_interpolate_boundary_none_makes_boundary_faces_holes(tmp_path):
     stage.GetRootLayer().Save()
     scene = read_stage(path)
     assert sorted(scene.face.tolist()) == [5, 6, 9, 10]
+
+
+def test_a_convex_limit_surface_under_a_dome_and_its_written_points(tmp_path):
+    """The catmullClark cube [-1, 1]^3 is convex: under a uniform dome B = rho pi L on every
+    element (z-test; only |J| varies), its written mesh says subdivisionScheme none, and
+    every written point is a limit point (level-2 uniform refinement, to float32)."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+    from scipy.spatial import cKDTree
+    from support.stages import composed
+
+    import usdrad
+
+    path = str(tmp_path / "cube.usda")
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    me, p = cube_mesh()
+    m = UsdGeom.Mesh.Define(stage, "/World/cube")          # subdivisionScheme unauthored
+    m.CreatePointsAttr([Gf.Vec3f(*q) for q in p])
+    m.CreateFaceVertexCountsAttr([4] * 6)
+    m.CreateFaceVertexIndicesAttr([int(k) for k in me.verts])
+    mat = UsdShade.Material.Define(stage, "/World/m")
+    sh = UsdShade.Shader.Define(stage, "/World/m/s")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.6, 0.6, 0.6))
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(mat)
+    UsdLux.DomeLight.Define(stage, "/World/Sky").CreateIntensityAttr(1.0)
+    stage.GetRootLayer().Save()
+    out = tmp_path / "cube.radiosity.usda"
+    res = usdrad.bake(path, str(out), level=2, samples=16, progress=False)
+    b, se = res.field.values[:, 0], res.field.stderr[:, 0]
+    assert np.all(np.abs(b - 0.6 * np.pi) <= 4.5 * se + 1e-5)
+    c = composed(out, path)
+    mesh = UsdGeom.Mesh(c.GetPrimAtPath("/World/cube"))
+    assert mesh.GetSubdivisionSchemeAttr().Get() == "none"
+    written = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+    ref = np.concatenate([g.reshape(-1, 3) for g in uniform_limit(me, p, 2)])
+    d, _ = cKDTree(ref).query(written)
+    assert len(written) == 98 and d.max() < 1e-6
+    assert abs(np.abs(written).max() - 68 / 81) < 1e-6             # the face centres
