@@ -276,6 +276,14 @@ def test_unwritable_output_directory(tmp_path):
                  before, tmp_path)
 
 
+def _subdiv_scheme(name):
+    def build(d):
+        def fn(m):
+            m.GetSubdivisionSchemeAttr().Set(name)
+        return _edit_floor(_good(d), fn)
+    return build
+
+
 def _subdivided(build):
     def wrapped(d):
         src = build(d)
@@ -335,6 +343,9 @@ WARNINGS = [
                                             creaseSharpnesses=[3.0]),
      r"{src}:/World/floor: 1 crease edges are not edges of the mesh \(first: points 0, 2\); "
      r"ignored", 0),
+    ("loop subdivision", _subdiv_scheme("loop"),
+     r"{src}:/World/floor: loop subdivision is not supported; baked as its control cage "
+     r"\(written with subdivisionScheme none, so its shape changes\)", 0),
     ("joint indices out of range", lambda d: _skinned_floor(d, [5] * 4),
      r"{src}:/World/Rig/floor: skel:jointIndices reach joint 5 but the skeleton has 1 "
      r"joints; baked at its rest points", 0),
