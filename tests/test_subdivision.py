@@ -299,3 +299,32 @@ def test_a_convex_limit_surface_under_a_dome_and_its_written_points(tmp_path):
     d, _ = cKDTree(ref).query(written)
     assert len(written) == 98 and d.max() < 1e-6
     assert abs(np.abs(written).max() - 68 / 81) < 1e-6             # the face centres
+
+
+@pytest.mark.parametrize("budget,expect", [(200, "isolated to depth 2 instead of 10"),
+                                           (100, "baked as its control cage")])
+def test_a_mesh_past_the_leaf_budget_is_isolated_less_or_baked_as_its_cage(
+        tmp_path, monkeypatch, budget, expect):
+    """Dense subdivision meshes (a triangle mesh without subdivisionScheme none is
+    catmullClark) must not blow up: past the budget the depth drops, then the cage is baked,
+    each with one warning."""
+    from pxr import Gf, Usd, UsdGeom, UsdLux
+
+    from usdrad.usd import subdivision
+    from usdrad.usd.read import read_stage
+
+    monkeypatch.setattr(subdivision, "LEAF_BUDGET", budget)
+    path = str(tmp_path / "c.usda")
+    stage = Usd.Stage.CreateNew(path)
+    me, p = cube_mesh()
+    m = UsdGeom.Mesh.Define(stage, "/cube")
+    m.CreatePointsAttr([Gf.Vec3f(*q) for q in p])
+    m.CreateFaceVertexCountsAttr([4] * 6)
+    m.CreateFaceVertexIndicesAttr([int(k) for k in me.verts])
+    UsdLux.DomeLight.Define(stage, "/sky")
+    stage.GetRootLayer().Save()
+    scene = read_stage(path)
+    warn = [w for w in scene.warnings if "/cube" in w]
+    assert len(warn) == 1 and expect in warn[0], warn
+    curved = scene.curved_patches(np.arange(scene.n_patches))
+    assert np.all(curved) if budget == 200 else not np.any(curved)

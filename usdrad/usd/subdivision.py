@@ -21,8 +21,12 @@ from ..errors import UsdradError
 from ..scene import QUAD, SPLINE, PrimInfo
 from ..surface.evaluate import evaluate_splines
 from ..surface.halfedge import INFINITE, Mesh, TopologyError
-from ..surface.tree import build
+from ..surface.tree import DEPTH, build
 from .warnings import Warnings
+
+#: Most patch-tree leaves of one mesh (each about 3 KiB with its stencil): past it the
+#: isolation depth is lowered, and past that the control cage is baked (see ``_depth``).
+LEAF_BUDGET = 400_000
 
 CORNERS_UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
 
@@ -157,7 +161,10 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
                                     minlength=me.n_faces).astype(bool)
     me = Mesh(counts, indices, n, he_sharp, vert_sharp)
     tri_smooth = str(mesh.GetTriangleSubdivisionRuleAttr().Get(time) or "") == "smooth"
-    tree = build(me, holes, tri_smooth=tri_smooth)
+    depth = _depth(me, holes, warn, ppath)
+    if depth == 0:
+        return False
+    tree = build(me, holes, depth=depth, tri_smooth=tri_smooth)
     if tree.n_patches == 0:
         warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
         return False
@@ -256,6 +263,39 @@ def fvar_mesh(counts: np.ndarray, indices: np.ndarray, fvar: np.ndarray, n_fvar:
         vs = np.where(sharpen, INFINITE, vs)
         me = Mesh(counts, fvar, n_fvar, tags.he_sharp, vs)
     return me
+
+
+def estimated_leaves(me: Mesh, holes: np.ndarray, depth: int) -> int:
+    """Patch-tree leaves a mesh will need, about: one per patch, plus three a level (and the
+    last end cap) for every patch corner at an irregular point (valence other than 4, on a
+    boundary, sharp or at a sharp edge) and every centre of an n-sided face."""
+    live = ~holes
+    n_e, n_f = me.vertex_valence()
+    cnt, _, _, _ = me.vertex_sharp_edges()
+    irregular = (n_e != 4) | (n_f != 4) | (cnt > 0) | (me.vert_sharp > 0)
+    corners = int(np.count_nonzero(irregular[me.verts] & live[me.face]))
+    poly = live & (me.counts != 4)
+    patches = int(np.count_nonzero(live & (me.counts == 4)) + me.counts[poly].sum())
+    return patches + (3 * depth + 1) * (corners + int(me.counts[poly].sum()))
+
+
+def _depth(me: Mesh, holes: np.ndarray, warn: Warnings, ppath: str) -> int:
+    """The isolation depth within :data:`LEAF_BUDGET` (0: bake the cage, after a warning)."""
+    if estimated_leaves(me, holes, DEPTH) <= LEAF_BUDGET:
+        return DEPTH
+    for depth in range(DEPTH - 1, 0, -1):
+        if estimated_leaves(me, holes, depth) <= LEAF_BUDGET:
+            warn.once("subdiv-depth", ppath, f"{me.n_faces} control faces with many "
+                      f"irregular points: isolated to depth {depth} instead of {DEPTH} (points "
+                      f"inside its end caps, 2^-{depth} of a face at each, lie further from "
+                      "the limit surface; written points of levels up to "
+                      f"{depth} stay exact)")
+            return depth
+    warn.once("subdiv-cage", ppath, f"the limit surface of {me.n_faces} control faces needs "
+              f"about {estimated_leaves(me, holes, 1):,} patches, past usdrad's budget of "
+              f"{LEAF_BUDGET:,}; baked as its control cage (written with subdivisionScheme "
+              "none, so its shape changes; author subdivisionScheme none on dense meshes)")
+    return 0
 
 
 def _repeated_points(me: Mesh) -> int:
