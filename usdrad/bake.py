@@ -207,6 +207,10 @@ def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: 
     return BakePart(basis, sub, vt, fld)
 
 
+#: Added to the seed for the back sides of double-sided prims.
+BACK_SEED = 0x9E3779B97F4A7C15
+
+
 def _back_parts(engine: Engine, parts: list[BakePart], plan: BakePlan, settings: BakeSettings,
                 bar, executor) -> list[BakePart]:
     """The back sides of double-sided prims: the front parts' own elements (so the values
@@ -218,9 +222,11 @@ def _back_parts(engine: Engine, parts: list[BakePart], plan: BakePlan, settings:
         return []
     back = engine.back_sides()
     defaults = BakeSettings()
+    # a seed of their own: the back's noise is not the front's
     traced = settings.replace(method="pathtrace", coarse_level=None, coarse_samples=None,
                               solver=defaults.solver, solver_tolerance=defaults.solver_tolerance,
-                              max_iterations=defaults.max_iterations)
+                              max_iterations=defaults.max_iterations,
+                              seed=(settings.seed + BACK_SEED) % (1 << 64))
     out = []
     for part in parts:
         rows = np.flatnonzero(sided[scene.prim[part.elements.patch]])
