@@ -225,9 +225,6 @@ MESSAGES = [
      r"{src}:/World/floor: usdrad:basis unknown basis 'cubic'"),
     ("every mesh opted out", _none_baked, [],
      r"{src}: no mesh to bake: every mesh sets usdrad:bake = false \(e\.g\. /World/floor\)"),
-    ("validation error of the input itself", _no_default_prim, [],
-     r"{src}: the input fails UsdValidation: MissingDefaultPrim: Stage with root layer "
-     r"<[^>]*nodef\.usda>"),
     ("samples 10^12", good_stage, ["--samples", "1000000000000"],
      r"^usdrad: error: --samples must be an integer in 1\.\.\d+, got 1000000000000$"),
 ]
@@ -245,6 +242,20 @@ def test_refusals_name_the_right_thing(tmp_path, capfd, name, build, extra, patt
     one_error(rc, lines, pattern.replace("{src}", re.escape(src)).replace(
         "{dir}", re.escape(str(tmp_path))))
     assert snapshot(tmp_path) == before
+
+
+def test_a_validation_error_of_the_input_itself_is_the_inputs(tmp_path, capfd):
+    """The source's own UsdValidation error is said once, blamed on the source file (not on
+    an anonymous layer or the output), and the bake goes on."""
+    src = _no_default_prim(str(tmp_path))
+    out = tmp_path / "out.usda"
+    rc, lines = main(capfd, ["bake", src, *FAST, "-o", str(out)])
+    assert rc == 0 and out.exists(), lines
+    warn = [ln for ln in lines if "UsdValidation" in ln]
+    assert len(warn) == 1 and "anon:" not in warn[0], lines
+    assert re.match(f"^usdrad: warning: {re.escape(src)}: 1 UsdValidation error pre-existing in "
+                    f"{re.escape(src)} \\(first: MissingDefaultPrim: Stage with root layer "
+                    f"<{re.escape(src)}>", warn[0]), warn[0]
 
 
 @pytest.mark.parametrize("flag,value,hint", [("--levels", "abc", "1,2,3"),

@@ -75,6 +75,8 @@ class BakeResult:
     parts: list[BakePart] = field(default_factory=list)
     refinement: refine.AdaptiveReport | None = None
     wrapper: usd_compose.Wrapper | None = None
+    #: the back sides of double-sided prims, one part per front part that has any
+    back_parts: list[BakePart] = field(default_factory=list)
 
     @property
     def n_elements(self) -> int:
@@ -204,6 +206,11 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     _check_unchanged(stage_path, source_state, source_hash)
     plan = BakePlan.build(scene, settings)
     check_memory(plan.element_bound(settings.max_elements), stage_path)
+    # the source's own validation errors, found before a single ray is traced
+    source_errors = usd_validate.source_errors(stage_path) if write and settings.validate \
+        else []
+    if source_errors:
+        scene.warnings.append(usd_validate.pre_existing_warning(stage_path, source_errors))
     threads = settings.threads or os.cpu_count() or 1
     engine = Engine.build(scene, threads)
     bar = _progress_bar(None if settings.adaptive else plan.path_count(), progress, "bake")
@@ -221,17 +228,18 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
         parts = [_estimate_part(engine, el, plan, settings, basis, bar, executor,
                                 probe_field if settings.adaptive else None)
                  for basis in plan.bases()]
+        back_parts = _back_parts(engine, parts, plan, settings, bar, executor)
     finally:
         bar.close()
         engine.close()
     result = BakeResult(output if write else None, scene, parts[0].elements,
                         parts[0].vertices, parts[0].field, engine.tracer.rays,
                         _time.perf_counter() - t0, settings, {}, list(scene.warnings),
-                        parts=parts, refinement=report)
+                        parts=parts, refinement=report, back_parts=back_parts)
     result.provenance = _provenance(result, stage_path, threads)
     result.provenance["sourceHash"] = source_hash
     if write:
-        _write(result, stage_path, output)
+        _write(result, stage_path, output, source_errors)
         if settings.compose:
             result.wrapper = usd_compose.write_wrapper(output, settings.compose, stage_path,
                                                        preview=settings.compose_preview)
@@ -259,6 +267,41 @@ def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: 
     return BakePart(basis, sub, vt, fld)
 
 
+#: Added to the seed for the back sides of double-sided prims.
+BACK_SEED = 0x9E3779B97F4A7C15
+
+
+def _back_parts(engine: Engine, parts: list[BakePart], plan: BakePlan, settings: BakeSettings,
+                bar, executor) -> list[BakePart]:
+    """The back sides of double-sided prims: the front parts' own elements (so the values
+    lay out as the front's), estimated from the flipped side by path tracing, whatever
+    ``settings.method`` (gather and Galerkin look front sides up)."""
+    scene = engine.scene
+    sided = np.array([p.double_sided and p.bake for p in scene.prims] + [False], bool)
+    if not np.any(sided):
+        return []
+    back = engine.back_sides()
+    defaults = BakeSettings()
+    # a seed of their own: the back's noise is not the front's
+    traced = settings.replace(method="pathtrace", coarse_level=None, coarse_samples=None,
+                              solver=defaults.solver, solver_tolerance=defaults.solver_tolerance,
+                              max_iterations=defaults.max_iterations,
+                              seed=(settings.seed + BACK_SEED) % (1 << 64))
+    out = []
+    for part in parts:
+        rows = np.flatnonzero(sided[scene.prim[part.elements.patch]])
+        if rows.size == 0:
+            continue
+        sub = part.elements.take(rows)
+        vt = mesh.vertices(back.scene, sub)
+        n = plan.samples[sub.patch]
+        fld = methods.estimate(back, sub, vt, traced.replace(basis=part.basis),
+                               samples=int(n[0]) if np.all(n == n[0]) else n, bar=bar,
+                               executor=executor)
+        out.append(BakePart(part.basis, sub, vt, fld))
+    return out
+
+
 def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
     s = result.settings
     out = dict(version=VERSION, source=os.path.abspath(stage_path), **s.provenance(),
@@ -269,13 +312,17 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
         out["refinement"] = result.refinement.line()
     if len(result.parts) > 1:
         out["bases"] = ", ".join(p.basis for p in result.parts)
+    if result.back_parts:
+        out["backElements"] = sum(len(p.elements) for p in result.back_parts)
     for p in result.parts:   # method reports: solver iterations and residual, coarse pass, ...
         out.update(p.field.info)
     return out
 
 
-def _write(result: BakeResult, stage_path: str, output: str) -> None:
-    """The layer, validated over its source, moved into place."""
+def _write(result: BakeResult, stage_path: str, output: str,
+           source_errors: list[str] | None = None) -> None:
+    """The layer, validated over its source, moved into place: refused only for the
+    UsdValidation errors it introduces (``source_errors``: those of the source alone)."""
     prov = dict(result.provenance, wallSeconds=round(result.seconds, 3))
     mrs = result.mean_relative_stderr
     if np.isfinite(mrs):       # NaN (nothing lit) is never recorded
@@ -283,17 +330,22 @@ def _write(result: BakeResult, stage_path: str, output: str) -> None:
     outs = [o for p in result.parts for o in usd_write.prim_outputs(
         result.scene, p.elements, p.vertices, p.field.values, p.field.stderr,
         p.field.interpolation, extra=p.field.extra)]
+    by_path = {o.path: o for o in outs}
+    for p in result.back_parts:
+        for o in usd_write.prim_outputs(result.scene, p.elements, p.vertices, p.field.values,
+                                        p.field.stderr, p.field.interpolation):
+            by_path[o.path].back = (o.radiosity, o.stderr)
 
     def check(tmp: str) -> None:
-        errors = usd_validate.validate(tmp, stage_path)
+        errors = usd_validate.introduced(usd_validate.validate(tmp, stage_path),
+                                         source_errors or [])
         if errors:
-            # an error the input has on its own is the input's, not the bake's
-            own = usd_validate.source_errors(stage_path)
-            blame, what = (stage_path, "the input fails UsdValidation") if own else \
-                (output, "UsdValidation failed on the bake")
-            errors = own or errors
             more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
-            raise UsdradError(f"{what}: {errors[0]}{more}", file=blame)
+            first = usd_validate.readable(errors[0], f"the bake composed over {stage_path}")
+            raise UsdradError(f"UsdValidation: the bake layer would introduce an error the "
+                              f"source does not have: {first}{more}; nothing written "
+                              f"(--no-validate writes it anyway)", file=stage_path,
+                              prim=usd_validate.error_prim(errors[0]))
 
     usd_write.write_bake(stage_path, output, result.scene, outs, prov, result.settings.time,
                      preview=result.settings.preview,

@@ -194,6 +194,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     rr_scale = 1.0 / (max3(thr) * RR_THRESHOLD)
     limit = MAX_BOUNCES if max_bounces is None else max_bounces
     tri_glows = engine.tables["tri"][3] if em.tri.size or np.any(em.tri_textured) else None
+    two_sided = engine.tables["tri"][5]
     has_env = bool(np.any(em.env > 0))
     for depth in range(limit):
         if live.size == 0:
@@ -215,6 +216,9 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         ng = tracer.normal[tri_h]
         cos_y = -dot3(ng, d)
         front = hit & (cos_y > 0)
+        # the back of a double-sided surface reflects (and emits nothing)
+        back = hit & (cos_y < 0) & two_sided[tri_h]
+        ng = np.where(back[:, None], -ng, ng)
         if has_env:  # rays that leave the scene see the dome: pi * L_env per unit throughput
             gone = ~hit
             out[live[gone]] += thr[gone] * (np.pi * em.env)
@@ -228,7 +232,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
                 out[live[g]] += thr[g] * e_hit * w_b[:, None]
         if max_bounces is not None and depth == limit - 1:
             break
-        keep = np.flatnonzero(front)
+        keep = np.flatnonzero(front | back)
         thr = thr[keep] * surface.at_hits(0, tri[keep], hu[keep], hv[keep], scene.albedo)
         q = np.minimum(1.0, max3(thr) * rr_scale[keep]) if depth >= RR_DEPTH else \
             np.ones(keep.size)
@@ -240,6 +244,10 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         hit_tri = tri[keep]
         nrm = ng[keep]
         frame = (tracer.tangent[hit_tri], tracer.bitangent[hit_tri])
+        flipped = back[keep]
+        if np.any(flipped):
+            t_b, b_b = orthonormal_frame(nrm[flipped])
+            frame[0][flipped], frame[1][flipped] = t_b, b_b
         pos = pos[keep] + d[keep] * t[keep, None] + tracer.offset * nrm
         keys = keys[keep]
     _finish_gather(out, rho, emit, gather, irradiance)

@@ -94,6 +94,7 @@ class Surface:
     tri_tex : (T,) int8
         :data:`TEX_ALBEDO` | :data:`TEX_EMISSION` | :data:`TEX_OPACITY` bits per triangle.
     table : TextureTable
+    dark : (P,) bool or None
     """
 
     scene: Scene
@@ -101,6 +102,9 @@ class Surface:
     tri_uv: np.ndarray
     tri_tex: np.ndarray
     table: TextureTable
+    #: (P,) bool or None: patches whose sample points emit nothing (the back sides of
+    #: double-sided surfaces, which emit from the front only)
+    dark: np.ndarray | None = None
 
     @classmethod
     def build(cls, scene: Scene, triangles: np.ndarray, tri_patch: np.ndarray) -> Surface:
@@ -146,19 +150,17 @@ class Surface:
         rho = s.albedo[patch]
         emit = s.emission[patch]
         textured = s.texture[patch, 0] >= 0
-        if not self.textured:
-            return rho, emit, textured
-        tex = s.texture[patch]
-        if not np.any(tex[:, :2] >= 0):
-            return rho, emit, textured
-        if uv is None:
-            uv = invert_patch_map(s, patch, x)
-        args = (np.ascontiguousarray(s.kind == QUAD), np.ascontiguousarray(s.st, np.float64),
-                np.ascontiguousarray(s.texture, np.int64), *self.table.arrays)
-        p64 = np.ascontiguousarray(patch, np.int64)
-        uv = np.ascontiguousarray(uv, np.float64)
-        _point_values(*args, 0, p64, uv, rho)
-        _point_values(*args, 1, p64, uv, emit)
+        if self.textured and np.any(s.texture[patch, :2] >= 0):
+            if uv is None:
+                uv = invert_patch_map(s, patch, x)
+            args = (np.ascontiguousarray(s.kind == QUAD), np.ascontiguousarray(s.st, np.float64),
+                    np.ascontiguousarray(s.texture, np.int64), *self.table.arrays)
+            p64 = np.ascontiguousarray(patch, np.int64)
+            uv = np.ascontiguousarray(uv, np.float64)
+            _point_values(*args, 0, p64, uv, rho)
+            _point_values(*args, 1, p64, uv, emit)
+        if self.dark is not None:
+            emit[self.dark[patch]] = 0.0
         return rho, emit, textured
 
     def at_hits(self, col: int, tri: np.ndarray, hu: np.ndarray, hv: np.ndarray,

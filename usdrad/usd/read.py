@@ -15,6 +15,7 @@ from ..errors import UsdradError
 from ..scene import Scene
 from ..settings import BakeSettings
 from .geometry import Builder, read_mesh
+from .implicit import is_implicit, read_implicit
 from .instancers import prototype_roots, read_instancer
 from .lights import read_light
 from .schema import prim_settings
@@ -74,10 +75,11 @@ def read_stage(path: str, time: float | None = None, stage=None,
         if prim.IsA(UsdGeom.PointInstancer):
             instancers.append(prim)
             it.PruneChildren()
-        elif prim.IsA(UsdGeom.Mesh):
+        elif prim.IsA(UsdGeom.Mesh) or is_implicit(prim):
             settings = BakeSettings.prim_overrides(prim_settings(prim), path, spath)
-            read_mesh(b, prim, path, tc, warn, bool(settings.get("bake", True)),
-                       instance_root(prim), settings=settings)
+            reader = read_mesh if prim.IsA(UsdGeom.Mesh) else read_implicit
+            reader(b, prim, path, tc, warn, bool(settings.get("bake", True)),
+                   instance_root(prim), settings=settings)
         elif any(prim.IsA(t) for t in (UsdLux.RectLight, UsdLux.DiskLight, UsdLux.SphereLight,
                                         UsdLux.DistantLight, UsdLux.DomeLight)):
             lt = read_light(prim, path, tc, warn, area_scale)
@@ -91,7 +93,8 @@ def read_stage(path: str, time: float | None = None, stage=None,
                       "skipped")
         elif prim.IsA(UsdGeom.Gprim):
             warn.once(f"gprim:{prim.GetTypeName()}", spath,
-                      f"{prim.GetTypeName()} is not supported (only Mesh is baked); skipped")
+                      f"{prim.GetTypeName()} is not supported (Mesh, Sphere, Cube, Cylinder, "
+                      "Cone, Capsule and Plane are); skipped")
     for prim in instancers:
         read_instancer(b, prim, path, tc, warn, expand_instancers)
     scene = b.scene(lights=lights, source=path, time=time, meters_per_unit=mpu, up_axis=str(up))
@@ -117,7 +120,7 @@ def _nothing_to_bake(scene: Scene, warn: Warnings) -> str:
     if opted_out and not instanced:
         return (f"no mesh to bake: every mesh sets usdrad:bake = false (e.g. {opted_out[0]})")
     if instanced:
-        return ("no visible UsdGeom.Mesh prims to bake (PointInstancer instances are occluders "
-                "only; --expand-instancers bakes them)")
-    return "no visible UsdGeom.Mesh prims to bake" + (
+        return ("no visible UsdGeom.Mesh or implicit prims to bake (PointInstancer instances "
+                "are occluders only; --expand-instancers bakes them)")
+    return "no visible UsdGeom.Mesh or implicit prims to bake" + (
         f" (found only {', '.join(others)}: not supported)" if others else "")
