@@ -291,7 +291,9 @@ def test_inspect_of_garbage_and_truncated_bakes_speaks_plainly(tmp_path, capfd, 
         if rc == 0:
             continue
         line = one_error(rc, lines)
-        reason = line.split(f"{bad}: ", 1)[1]
+        where = re.match(f"^usdrad: error: {re.escape(str(bad))}(:/[^:]+)?: (.*)$", line)
+        assert where, line   # the file (and the prim the parser names), then the reason
+        reason = where.group(2)
         assert "::" not in reason and "pxrInternal" not in reason and ".cpp" not in reason, line
         assert "Error in" not in reason, line
         assert len(reason.strip(" '\":")) > 12 and not reason.endswith(": '"), line

@@ -20,7 +20,7 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
-from pxr import Gf, Sdf, Tf, Usd, UsdGeom
+from pxr import Gf, Sdf, Usd, UsdGeom
 
 from .. import mesh
 from ..bases import nodal_field
@@ -28,7 +28,7 @@ from ..errors import UsdradError
 from ..plan import BakePlan
 from ..settings import BakeSettings
 from .compose import read_wrapper
-from .stage import composition_errors, open_stage, tf_message
+from .stage import composition_errors, open_layer, open_stage
 from .write import prim_outputs
 
 
@@ -152,22 +152,6 @@ def _plain(value):
     if isinstance(value, (list, tuple)):
         return [_plain(v) for v in value]
     return value
-
-
-def open_layer(path: str):
-    """The layer at ``path`` alone (no composition), or one clear UsdradError."""
-    if not os.path.exists(path):
-        raise UsdradError("no such file", file=path)
-    if not os.path.isfile(path) or not os.access(path, os.R_OK):
-        raise UsdradError("not a readable file", file=path)
-    try:
-        layer = Sdf.Layer.FindOrOpen(path)
-    except Tf.ErrorException as exc:
-        msg, _ = tf_message(exc, path)
-        raise UsdradError(f"cannot parse USD: {msg}", file=path) from None
-    if layer is None:
-        raise UsdradError("cannot open as a USD layer", file=path)
-    return layer
 
 
 def read_settings(bake_path: str) -> dict:

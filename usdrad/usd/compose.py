@@ -24,7 +24,7 @@ from ..files import file_hash
 from ..settings import COMPOSE_EXTENSIONS
 from ..version import VERSION
 from .preview import VARIANT_ON, VARIANT_SET
-from .stage import open_stage, tf_message
+from .stage import open_layer, open_stage
 from .write import check_output_dir, export_atomically
 
 #: ``customLayerData`` key of a wrapper written by :func:`write_wrapper`.
@@ -65,35 +65,6 @@ def default_output(bake: str) -> str:
     """``<stem>.baked.usda`` beside the bake (``scene.radiosity.usda`` -> ``scene.baked.usda``)."""
     stem = os.path.splitext(bake)[0]
     return stem.removesuffix(".radiosity") + ".baked.usda"
-
-
-def _check_file(path: str) -> None:
-    if not os.path.exists(path):
-        raise UsdradError("no such file", file=path)
-    if not os.path.isfile(path) or not os.access(path, os.R_OK):
-        raise UsdradError("not a readable file", file=path)
-
-
-def _open_layer(path: str, metadata_only: bool = False):
-    """The layer at ``path`` as it is on disk now, or one clear UsdradError.
-
-    ``metadata_only`` reads the layer's metadata alone (``customLayerData``, stage metadata,
-    sublayers), cheap for a big layer; otherwise the registry's copy, reloaded if the file
-    changed since it was opened (a bake rewritten in the same process)."""
-    _check_file(path)
-    try:
-        if metadata_only:
-            layer = Sdf.Layer.OpenAsAnonymous(path, True)
-        else:
-            layer = Sdf.Layer.FindOrOpen(path)
-            if layer is not None:
-                layer.Reload()
-    except Tf.ErrorException as exc:
-        msg, prim = tf_message(exc, path)
-        raise UsdradError(f"cannot parse USD: {msg}", file=path, prim=prim) from None
-    if layer is None:
-        raise UsdradError("cannot open as a USD layer", file=path)
-    return layer
 
 
 def _bake_settings(layer) -> dict:
@@ -198,7 +169,7 @@ def write_wrapper(bake: str, output: str | None = None, source: str | None = Non
         missing or broken, the output is not USD, would overwrite an input or cannot be
         written, or ``preview`` is asked of a bake without the variant.
     """
-    bake_layer = _open_layer(bake)
+    bake_layer = open_layer(bake, fresh=True)
     settings = _bake_settings(bake_layer)
     if not settings:
         raise UsdradError("not a usdrad bake layer (no customLayerData 'usdrad'); compose "
@@ -273,7 +244,7 @@ def read_wrapper(path: str) -> Wrapper | None:
     UsdradError
         When ``path`` is missing or not USD.
     """
-    head = _open_layer(path, metadata_only=True)
+    head = open_layer(path, metadata_only=True)
     if _bake_settings(head):
         return None
     subs = list(head.subLayerPaths)

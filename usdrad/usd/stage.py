@@ -27,11 +27,20 @@ def _check_path(path: str) -> None:
         raise UsdradError("file is not readable (permission denied)", file=path)
 
 
-def open_layer(path: str):
-    """The layer at ``path`` alone (no composition), or one clear UsdradError."""
+def open_layer(path: str, metadata_only: bool = False, fresh: bool = False):
+    """The layer at ``path`` alone (no composition), or one clear UsdradError.
+
+    ``metadata_only`` reads the layer's metadata alone (``customLayerData``, stage metadata,
+    sublayers): cheap for a big layer. ``fresh`` reloads the registry's copy if the file
+    changed since it was opened (a layer rewritten in the same process)."""
     _check_path(path)
     try:
-        layer = Sdf.Layer.FindOrOpen(path)
+        if metadata_only:
+            layer = Sdf.Layer.OpenAsAnonymous(path, True)
+        else:
+            layer = Sdf.Layer.FindOrOpen(path)
+            if layer is not None and fresh:
+                layer.Reload()
     except Tf.ErrorException as exc:
         msg, prim = tf_message(exc, path)
         raise UsdradError(f"cannot parse USD: {msg}", file=path, prim=prim) from None
