@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-ASSETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared",
-                      "assets", "stages")
+ASSETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests", "assets",
+                      "stages")
 STAGES = ("teapot_dome", "vehicles_dome", "roughness_dome")
 
 

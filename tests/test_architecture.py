@@ -20,6 +20,7 @@ STAGES = {
     "usdrad.version": 0, "usdrad.errors": 0, "usdrad.color": 0, "usdrad.scene": 0,
     "usdrad.settings": 0, "usdrad.files": 0,
     "usdrad.sampling": 1, "usdrad.texture": 1,
+    "usdrad.surface": 1,                 # curved patches: subdivision, implicit prims
     "usdrad.usd": 2,                     # reading: stage -> Scene
     "usdrad.mesh": 3,
     "usdrad.trace": 4,
@@ -29,6 +30,7 @@ STAGES = {
     "usdrad.plan": 8,
     "usdrad.usd.write": 9, "usdrad.usd.preview": 9, "usdrad.usd.validate": 9,
     "usdrad.usd.compose": 9, "usdrad.usd.textured_preview": 9,
+    "usdrad.usd.resample": 9,
     "usdrad.bake": 10,
     "usdrad.distributed": 11,
     "usdrad.usd.bakelayer": 12,          # reading bakes back

@@ -176,6 +176,9 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     if src.empty or e == 0:
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="nothing emits"))
+    if np.any(engine.scene.curved_patches(np.arange(engine.scene.n_patches))):
+        return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
+                               dict(autoChoice="pathtrace", autoReason="curved patches"))
     if np.any(engine.emitters.textured_rows() >= 0):
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="textured emission"))

@@ -38,6 +38,7 @@ from ..color import LUMA
 from ..errors import UsdradError, raise_if_interrupted
 from ..scene import QUAD
 from ..trace import Engine, fused, particles
+from ..trace.engine import two_sided_triangles
 from ..trace.paths import MAX_BOUNCES
 from .rounds import Budget
 
@@ -129,9 +130,15 @@ class Shooter:
         if engine.surface is not None and np.any(engine.emitters.textured_rows() >= 0):
             raise UsdradError("--method shoot does not emit from textured emission yet; use "
                               "--method pathtrace", file=self.scene.source)
+        if np.any(self.scene.curved_patches(np.arange(self.scene.n_patches))):
+            raise UsdradError("--method shoot does not locate hits on curved (subdivision or "
+                              "implicit) patches yet; use --method pathtrace",
+                              file=self.scene.source)
         self.tri = (np.ascontiguousarray(tr.normal),
                     np.ascontiguousarray(self.scene.albedo[tr.patch]),
-                    np.ascontiguousarray(tr.patch), engine.tables["surf"])
+                    np.ascontiguousarray(tr.patch),
+                    np.ascontiguousarray(two_sided_triangles(self.scene, tr.patch)),
+                    engine.tables["surf"])
 
     @property
     def particles(self) -> int:

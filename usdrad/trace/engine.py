@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -22,6 +22,12 @@ def use_compiled() -> bool:
     return os.environ.get("USDRAD_NO_JIT", "") in ("", "0")
 
 
+def two_sided_triangles(scene: Scene, patch: np.ndarray) -> np.ndarray:
+    """Whether each BVH triangle (owned by ``patch`` (T,)) belongs to a double-sided prim."""
+    sided = np.array([p.double_sided for p in scene.prims] + [False], bool)
+    return sided[scene.prim[patch]] if patch.size else np.zeros(0, bool)
+
+
 @dataclass
 class Engine:
     """A scene ready for queries: the BVH and the emitter distribution, built once."""
@@ -37,11 +43,11 @@ class Engine:
     tables: dict = field(default_factory=dict, repr=False)
     #: trace with the compiled kernels (False: the numpy reference, :func:`use_compiled`)
     compiled: bool = True
+    #: albedo, emission and cut-outs at points and hits (textures)
+    surface: Surface | None = None
     #: the same triangles as an Embree scene the compiled loops query in packets (None:
     #: embreex only; :func:`usdrad.trace.packets.open_scene`)
     packets: packets.PacketScene | None = None
-    #: albedo, emission and cut-outs at points and hits (textures)
-    surface: Surface | None = None
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:
@@ -60,7 +66,8 @@ class Engine:
             tri=(np.ascontiguousarray(tracer.normal),
                  np.ascontiguousarray(scene.albedo[tracer.patch]), tri_emission,
                  np.ascontiguousarray(glows),
-                 np.ascontiguousarray(emitters.sel_over_area)),
+                 np.ascontiguousarray(emitters.sel_over_area),
+                 np.ascontiguousarray(two_sided_triangles(scene, tracer.patch))),
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
             surf=surface.tables())
         compiled = use_compiled()
@@ -91,6 +98,19 @@ class Engine:
         return visible(self.tracer, self.surface, np.ascontiguousarray(origins, np.float32),
                        np.ascontiguousarray(directions, np.float32),
                        np.ascontiguousarray(dist, np.float32))
+
+    def back_sides(self) -> Engine:
+        """The same BVH and emitters seen from the back of every double-sided patch: their
+        normals flipped and their emission zero (double-sided surfaces emit from the front
+        only), for estimating the back sides' radiosity."""
+        scene = self.scene
+        ds = two_sided_triangles(scene, np.arange(scene.n_patches))
+        back = replace(scene, sign=np.where(ds, -scene.sign, scene.sign))
+        # only the back sides' own points are dark: hits on the front of another
+        # double-sided emitter still see its emission (constant or textured)
+        surface = replace(self.surface, dark=ds)
+        return Engine(back, self.tracer, self.emitters, self.threads, self.chunk, self.tables,
+                      self.compiled, surface, packets=self.packets)
 
     def close(self) -> None:
         self.tracer.close()

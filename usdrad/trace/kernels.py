@@ -32,6 +32,8 @@ from ..sampling import (
     stratified_square_1,
     tangent_frame_1,
 )
+from ..surface.evaluate import spline_point
+from ..surface.shapes import world_point
 from .surface import hit_value_1
 
 _SCALE32 = 1.0 / 4294967296.0
@@ -249,16 +251,18 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
 def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
                live, depth, thr, rr_scale, keys, pos, nrm, out,
                tri_normal, tri_albedo, tri_emission, tri_glows,
-               sel_over_area, env, offset, hit_u, hit_v, surf):
+               sel_over_area, tri_two_sided, env, offset, hit_u, hit_v, surf):
     """Score one vertex's light and move the surviving paths to their next vertex.
 
     ``occluded`` (k,) int32 from Embree (>= 0: blocked); ``prim`` (m,) int32 and ``tfar``
     (m,) float32 the bounce hits. Path state (``live`` (m,) rows of ``out``, ``depth``,
     ``thr`` (m, 3), ``rr_scale``, ``keys``, ``pos``, ``nrm``) is compacted in place; per
     triangle: ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
-    ``tri_glows`` (T,) bool, ``sel_over_area`` (T,). ``env`` (3,) dome radiance (zero: none).
-    Triangles whose albedo or emission is a texture (``surf``'s ``tri_tex`` bits) read it at
-    the hit's barycentrics ``hit_u``, ``hit_v`` (m,) float32.
+    ``tri_glows`` (T,) bool, ``sel_over_area`` (T,), ``tri_two_sided`` (T,) bool (a hit on the
+    back of a double-sided triangle reflects from its back, which emits nothing). ``env``
+    (3,) dome radiance (zero: none). Triangles whose albedo or emission is a texture
+    (``surf``'s ``tri_tex`` bits) read it at the hit's barycentrics ``hit_u``, ``hit_v``
+    (m,) float32.
     Roulette applies from vertex ``rr_depth`` on; a path ends after scoring vertex
     ``limit - 1``.
 
@@ -283,11 +287,14 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
         d0, d1, d2 = b_dir[i, 0], b_dir[i, 1], b_dir[i, 2]
         g0, g1, g2 = tri_normal[tri, 0], tri_normal[tri, 1], tri_normal[tri, 2]
         cos_y = -(g0 * d0 + g1 * d1 + g2 * d2)
+        side = 1.0
         if not cos_y > 0:
-            continue
+            if not (tri_two_sided[tri] and cos_y < 0):
+                continue
+            side = -1.0          # the back of a double-sided surface
         t = np.float64(tfar[i])
         tex = surf[5][tri]
-        if tri_glows[tri]:
+        if tri_glows[tri] and side > 0:
             p_b = cos_b[i] / PI
             p_l = sel_over_area[tri] * t * t / cos_y
             w_b = p_b / (p_b + p_l)
@@ -319,7 +326,7 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
         depth[w] = d_i + 1
         keys[w] = keys[i]
         for c in range(3):
-            nc = tri_normal[tri, c]
+            nc = side * tri_normal[tri, c]
             pos[w, c] = pos[i, c] + b_dir[i, c] * t + offset * nc
             nrm[w, c] = nc
         w += 1
@@ -338,9 +345,18 @@ def _patch_point(quad, corners, p, c, u, v):
     return q0 + u * e1 + v * e2, e1, e2
 
 
+@njit(inline="always")
+def _curved_point(p, u, v, surface, surface_ref, node_child, node_leaf, ctrl, shape,
+                  shape_xform):
+    """Point and tangents of a curved patch (as ``mesh.geometry.curved_map``)."""
+    if surface[p] == 1:
+        return spline_point(surface_ref[p], u, v, node_child, node_leaf, ctrl)
+    return world_point(surface_ref[p], u, v, shape, shape_xform)
+
+
 @njit(**_JIT)
 def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, x, normal, jac,
-                    paths):
+                    paths, curved):
     """Stratified sample points on elements and their path streams, in one pass.
 
     The compiled twin of ``stratified_square`` + ``reference_samples`` + ``evaluate`` +
@@ -354,6 +370,9 @@ def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, 
     streams : (E,) uint64; patch : (E,) int64; uvi : (E, 4, 2) int64; res : int
         Element streams, patches and dyadic corners (``uv = uvi / res``).
     kind : (P,) int64 (4: quad, 3: triangle); corners : (P, 4, 3) float64; sign : (P,) float64
+    curved : tuple
+        ``(surface (P,) int64, surface_ref (P,) int64, node_child, node_leaf, ctrl, shape,
+        shape_xform)`` (:class:`usdrad.scene.Curved`); ``surface`` 0 is a flat patch.
 
     Outputs
     -------
@@ -361,6 +380,7 @@ def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, 
     paths : (E, n) uint64 path streams.
     """
     cols, rows = grid
+    surface, surface_ref, node_child, node_leaf, ctrl, shape, shape_xform = curved
     keyed = np.empty(n)
     order = np.empty(n, np.int64)
     for e in range(streams.shape[0]):
@@ -379,9 +399,14 @@ def element_samples(n, grid, streams, patch, uvi, res, kind, corners, sign, st, 
                 st[e, i, 0], st[e, i, 1] = s, t
             u = c0u + s * au + t * bu
             v = c0v + s * av + t * bv
-            x0, xu0, xv0 = _patch_point(quad, corners, p, 0, u, v)
-            x1, xu1, xv1 = _patch_point(quad, corners, p, 1, u, v)
-            x2, xu2, xv2 = _patch_point(quad, corners, p, 2, u, v)
+            if surface[p] != 0:
+                x0, x1, x2, xu0, xu1, xu2, xv0, xv1, xv2 = _curved_point(
+                    p, u, v, surface, surface_ref, node_child, node_leaf, ctrl, shape,
+                    shape_xform)
+            else:
+                x0, xu0, xv0 = _patch_point(quad, corners, p, 0, u, v)
+                x1, xu1, xv1 = _patch_point(quad, corners, p, 1, u, v)
+                x2, xu2, xv2 = _patch_point(quad, corners, p, 2, u, v)
             x[e, i, 0], x[e, i, 1], x[e, i, 2] = x0, x1, x2
             xs = (xu0 * au + xv0 * av, xu1 * au + xv1 * av, xu2 * au + xv2 * av)
             xt = (xu0 * bu + xv0 * bv, xu1 * bu + xv1 * bv, xu2 * bu + xv2 * bv)

@@ -439,7 +439,7 @@ def locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level,
 
 @njit(**_JIT)
 def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight, index,
-            tri_normal, tri_albedo, tri_patch, surf, kind, corners, inverse, codes, order,
+            tri_normal, tri_albedo, tri_patch, tri_two_sided, surf, kind, corners, inverse, codes, order,
             start, lo_level, hi_level, grid_off, grid_rows, uvi, res, hit_row, hit_st, hit_w,
             h):
     """Score one step's hits and move the surviving particles on (compacted in place).
@@ -451,7 +451,8 @@ def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight
     ``MAX_LAYERS`` times in a row, then the layer counts as opaque, as for rays). A
     front-face hit on patch p appends ``(row, (s, t), rho w)`` at ``h`` of the hit buffers
     ``hit_row`` (H,) int64, ``hit_st`` (H, 2), ``hit_w`` (H, 3) (capacity at least
-    ``h + m``). Survival ``q = max(rho)``, weight ``w rho / q``, a cosine direction about the
+    ``h + m``); a hit on the back of a double-sided triangle (``tri_two_sided`` (T,) bool)
+    bounces without a deposit. Survival ``q = max(rho)``, weight ``w rho / q``, a cosine direction about the
     triangle's normal; a particle ends after ``limit`` hits. ``index`` carries the cut-out
     layers passed since the last collision in its high bits.
 
@@ -477,8 +478,15 @@ def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight
             w += 1
             continue
         g0, g1, g2 = tri_normal[tri, 0], tri_normal[tri, 1], tri_normal[tri, 2]
-        if not -(g0 * d0 + g1 * d1 + g2 * d2) > 0:
-            continue
+        cos_y = -(g0 * d0 + g1 * d1 + g2 * d2)
+        front = cos_y > 0
+        if not front:
+            if not (tri_two_sided[tri] and cos_y < 0):
+                continue
+            # the back of a double-sided surface reflects (its radiosity is the back side's,
+            # path-traced apart): the particle bounces about the flipped normal, deposits
+            # nothing on the front's elements
+            g0, g1, g2 = -g0, -g1, -g2
         if tri_tex[tri] & TEX_ALBEDO:
             r0, r1, r2 = hit_value_1(surf, 0, tri, np.float64(hu[i]), np.float64(hv[i]))
         else:
@@ -487,7 +495,7 @@ def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight
         p = tri_patch[tri]
         row, s, tt = _locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start,
                              lo_level, hi_level, grid_off, grid_rows, uvi, res)
-        if row >= 0:
+        if row >= 0 and front:
             hit_row[h] = row
             hit_st[h, 0], hit_st[h, 1] = s, tt
             hit_w[h, 0], hit_w[h, 1], hit_w[h, 2] = a0, a1, a2

@@ -11,10 +11,13 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..errors import UsdradError
-from ..scene import QUAD, TRI, PrimInfo, Scene
+from ..scene import QUAD, TRI, Curved, PrimInfo, Scene
 from .materials import FALLBACK_ALBEDO, check_colors, display_color
 from .polygons import triangulate
+from .primvars import check_primvars
 from .shading import Shading, face_vertex_st
+from .skinning import skinned_points
+from .subdivision import read_subdivision, scheme
 from .values import array_of
 from .warnings import Warnings
 from .xform import matrix, xform_points, xform_varying
@@ -23,7 +26,7 @@ CREASE_DEGREES = 30.0
 
 
 class Builder:
-    """Accumulates patches of all prims."""
+    """Accumulates patches of all prims (and the control data of curved ones)."""
 
     def __init__(self):
         self.cols = defaultdict(list)
@@ -31,16 +34,65 @@ class Builder:
         self.skipped = 0
         self.group_base = 0
         self.shading: Shading | None = None
+        self.curved = defaultdict(list)   # node_child, node_leaf, ctrl, ctrl_local, shape, ...
+        self.stencils: dict = {}
+        self.n_patches = 0
+        self.keyed = []                   # (first patch, corner_key, edge_key) given by prims
 
     def add(self, **arrays):
+        n = len(arrays["kind"])
+        arrays.setdefault("surface", np.zeros(n, np.int8))
+        arrays.setdefault("surface_ref", np.zeros(n, np.int64))
+        arrays.setdefault("texture", np.full((n, 3), -1, np.int64))
+        arrays.setdefault("st", np.zeros((n, 4, 2)))
+        if "corner_key" in arrays:
+            self.keyed.append((self.n_patches, arrays.pop("corner_key"),
+                               arrays.pop("edge_key")))
         for k, v in arrays.items():
             self.cols[k].append(v)
+        self.n_patches += n
+
+    @property
+    def n_nodes(self) -> int:
+        return sum(len(a) for a in self.curved["node_leaf"])
+
+    @property
+    def n_leaves(self) -> int:
+        return sum(len(a) for a in self.curved["ctrl"])
+
+    @property
+    def n_shapes(self) -> int:
+        return sum(len(a) for a in self.curved["shape"])
+
+    def _curved(self) -> Curved | None:
+        c = self.curved
+        if not c["node_leaf"] and not c["shape"]:
+            return None
+
+        def cat(k, shape):
+            return np.concatenate(c[k]) if c[k] else np.zeros(shape)
+
+        return Curved(node_child=cat("node_child", (0, 4)).astype(np.int64),
+                      node_leaf=cat("node_leaf", (0,)).astype(np.int64),
+                      ctrl=cat("ctrl", (0, 16, 3)), ctrl_local=cat("ctrl_local", (0, 16, 3)),
+                      shape=cat("shape", (0, 16)), shape_xform=cat("shape_xform", (0, 4, 4)),
+                      hull=cat("hull", (0, 3)), stencils=self.stencils)
 
     def scene(self, **kw) -> Scene:
         def cat(k, shape, dtype):
             parts = self.cols.get(k)
             return np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
 
+        curved = self._curved()
+        extra = {}
+        if curved is not None:
+            extra = dict(surface=cat("surface", (0,), np.int8),
+                         surface_ref=cat("surface_ref", (0,), np.int64), curved=curved)
+        if self.keyed:
+            ck, ek = default_keys(cat("kind", (0,), np.int8), cat("points", (0, 4), np.int64))
+            for at, c, e in self.keyed:
+                ck[at:at + len(c)], ek[at:at + len(e)] = c, e
+            extra.update(corner_key=ck, edge_key=ek)
         return Scene(
             kind=cat("kind", (0,), np.int8), corners=cat("corners", (0, 4, 3), np.float64),
             corners_local=cat("corners_local", (0, 4, 3), np.float64),
@@ -50,7 +102,21 @@ class Builder:
             fvert=cat("fvert", (0, 4), np.int64), group=cat("group", (0,), np.int64),
             prims=self.prims, skipped_faces=self.skipped,
             st=cat("st", (0, 4, 2), np.float64), texture=cat("texture", (0, 3), np.int64),
-            textures=self.shading.table() if self.shading is not None else None, **kw)
+            textures=self.shading.table() if self.shading is not None else None,
+            **extra, **kw)
+
+
+def default_keys(kind: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Canonical vertex keys of patches that are whole source faces (``Scene.corner_key``,
+    ``Scene.edge_key``): corner k is source point ``points[k]``, edge k runs over the whole
+    source edge from ``points[k]`` to the next corner (halves 0 to 2)."""
+    n = len(kind)
+    ck = np.zeros((n, 4, 4), np.int64)
+    ck[:, :, 1] = points
+    nv = np.where(np.asarray(kind) == QUAD, 4, 3)
+    nxt = points[np.arange(n)[:, None], (np.arange(4)[None] + 1) % nv[:, None]]
+    ek = np.stack([points, nxt, np.zeros_like(points), np.full_like(points, 2)], -1)
+    return ck, ek
 
 
 def smoothing_groups(points: np.ndarray, kind: np.ndarray, normal: np.ndarray,
@@ -154,6 +220,8 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
         warn.once("animated", ppath, "topology, points or transform are time-varying; baking "
                   "at one time code (the bake layer's values win over the animation)")
     nfaces = len(counts)
+    if bake:
+        check_primvars(mesh, time, len(pts), nfaces, len(indices), warn, ppath)
     holes = np.array(mesh.GetHoleIndicesAttr().Get(time) or [], dtype=np.int64)
     left = mesh.GetOrientationAttr().Get(time) == UsdGeom.Tokens.leftHanded
     double_sided = bool(mesh.GetDoubleSidedAttr().Get(time))
@@ -167,6 +235,9 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
         bad = int(np.flatnonzero(~np.all(np.isfinite(pw), axis=1))[0])
         raise UsdradError(f"the transform takes point {bad} to infinity (world coordinates "
                           "beyond float64)", file=path, prim=ppath)
+    posed = skinned_points(prim, pts, time, ppath, warn) if xform is None else None
+    if posed is not None:     # lit where the skeleton puts it; the writer keeps rest points
+        pw = posed
 
     # materials per face
     albedo = np.full((nfaces, 3), FALLBACK_ALBEDO)
@@ -210,7 +281,27 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     offsets = np.concatenate([[0], np.cumsum(counts)])
     active = np.ones(nfaces, bool)
     active[holes[(holes >= 0) & (holes < nfaces)]] = False
-    check_topology(counts, indices, offsets, active, warn, ppath)
+    subdiv = scheme(mesh, time)
+    cage_warned = False
+    if subdiv == UsdGeom.Tokens.catmullClark:
+        info = PrimInfo(ppath, bake=bake, instance_root=instance_root,
+                        double_sided=double_sided, settings=dict(settings or {}), xform=m)
+
+        def textures(face, fvert, sub):
+            return material_textures(mesh, mats, face_mat, face, fvert, indices, counts, time,
+                                     warn, sub)
+
+        if read_subdivision(b, mesh, path=path, ppath=ppath, time=time, warn=warn, pts=pts,
+                            pw=pw, counts=counts, indices=indices, active=active,
+                            albedo=albedo, emission=emission, sign=sign, info=info,
+                            textures=textures):
+            return
+        cage_warned = True       # the fallback's warning already named the topology
+    elif subdiv == UsdGeom.Tokens.loop:
+        warn.once("loop", ppath, "loop subdivision is not supported; baked as its control "
+                  "cage (written with subdivisionScheme none, so its shape changes)")
+    if not cage_warned:
+        check_topology(counts, indices, offsets, active, warn, ppath)
     prim_index = len(b.prims)
 
     kinds, corner_fv = [], []   # per patch: kind, 4 face-vertex offsets (absolute)
@@ -291,17 +382,19 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
           group=groups + b.group_base, texture=tex, st=st)
     b.group_base += int(groups.max()) + 1
     b.prims.append(PrimInfo(ppath, bake=bake, instance_root=instance_root,
-                            double_sided=double_sided, settings=dict(settings or {}),
+                            double_sided=double_sided, settings=dict(settings or {}), xform=m,
                             textured=bool(np.any(tex[:, 0] >= 0))))
-    if double_sided:
-        warn.once("double-sided", ppath, "mesh is doubleSided; usdrad bakes the front side only "
-                  "(the back is treated as black)")
 
 
-def material_textures(mesh, mats, face_mat, face, fvert, indices, counts, time, warn):
+def material_textures(mesh, mats, face_mat, face, fvert, indices, counts, time, warn,
+                      sub=None):
     """Per patch: texture bindings (P, 3) (albedo, emission, opacity; -1: constant) and corner
     texture coordinates (P, 4, 2), from the materials ``mats`` of the faces (``face_mat``
-    (F,) indexes them) and the st primvar each material's textures read."""
+    (F,) indexes them) and the st primvar each material's textures read. A patch with
+    ``sub`` (P,) >= 0 is the part at corner ``sub`` of its n-sided face (a subdivision
+    surface's quad about that corner: the corner, the midpoint of its outgoing edge, the face
+    centre, the midpoint of its incoming edge); -1 or None: the patch's own corners
+    ``fvert``."""
     p = face.size
     tex = np.full((p, 3), -1, np.int64)
     st = np.zeros((p, 4, 2))
@@ -321,5 +414,27 @@ def material_textures(mesh, mats, face_mat, face, fvert, indices, counts, time, 
             continue
         fv_st = face_vertex_st(mesh, lead.st, lead.st_value, indices, counts, time, warn,
                                f"material {m.path}")
-        st[rows] = fv_st[fvert[rows]]
+        st[rows] = corner_st(fv_st, fvert[rows], face[rows],
+                             None if sub is None else sub[rows], counts)
     return tex, st
+
+
+def corner_st(fv_st: np.ndarray, fvert: np.ndarray, face: np.ndarray, sub, counts: np.ndarray):
+    """Texture coordinates (k, 4, 2) at the corners of ``k`` patches from the face-vertex
+    values ``fv_st`` (K, 2): at their face-vertices ``fvert`` (k, 4), or for patches about
+    corner ``sub`` (k,) of an n-sided face, at that corner, its edges' midpoints and the face
+    centre (the means of the face-vertex values: st is bilinear over each part)."""
+    st = fv_st[np.maximum(fvert, 0)]
+    poly = np.flatnonzero(sub >= 0) if sub is not None else np.zeros(0, np.int64)
+    if poly.size:
+        start = np.concatenate([[0], np.cumsum(counts)])
+        f, c = face[poly], counts[face[poly]]
+        k = sub[poly]
+        here = fv_st[start[f] + k]
+        nxt = fv_st[start[f] + (k + 1) % c]
+        prev = fv_st[start[f] + (k - 1) % c]
+        sums = np.add.reduceat(fv_st, start[:-1][counts > 0], axis=0)
+        centre = np.zeros((counts.size, 2))
+        centre[counts > 0] = sums / counts[counts > 0, None]
+        st[poly] = np.stack([here, 0.5 * (here + nxt), centre[f], 0.5 * (prev + here)], 1)
+    return st
