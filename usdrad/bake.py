@@ -18,7 +18,7 @@ from .errors import UsdradError
 from .files import file_hash
 from .plan import BakePlan, check_memory
 from .scene import Scene
-from .settings import BakeSettings
+from .settings import USDC_ELEMENTS, BakeSettings
 from .trace import Engine
 from .usd import compose as usd_compose
 from .usd import read as usd_read
@@ -60,6 +60,9 @@ class BakeResult:
         One per basis.
     wrapper : Wrapper or None
         The wrapper stage written for ``compose`` (:mod:`usdrad.usd.compose`).
+    phases : dict
+        Seconds of each phase: ``read``, ``plan``, ``bvh``, ``mesh``, ``estimate`` (tracing
+        and projection), ``write``, ``validate``.
     """
 
     output: str | None
@@ -75,6 +78,7 @@ class BakeResult:
     parts: list[BakePart] = field(default_factory=list)
     refinement: refine.AdaptiveReport | None = None
     wrapper: usd_compose.Wrapper | None = None
+    phases: dict = field(default_factory=dict)
     #: the back sides of double-sided prims, one part per front part that has any
     back_parts: list[BakePart] = field(default_factory=list)
 
@@ -94,10 +98,34 @@ class BakeResult:
         ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
         return float(np.mean(err[ok] / lum[ok])) if np.any(ok) else float("nan")
 
+    def target_met(self) -> tuple[int, int] | None:
+        """Elements whose relative standard error (luminance) meets ``--target-error``, and
+        how many there are; None without a target."""
+        t = self.settings.target_error
+        if t is None:
+            return None
+        met = total = 0
+        for p in self.parts:
+            lum, err = p.field.values @ LUMA, p.field.stderr @ LUMA
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = np.where(lum > 0, err / lum, np.where(err > 0, np.inf, 0.0))
+            met += int(np.sum(rel <= t))
+            total += rel.size
+        return met, total
+
     def summary(self) -> str:
-        return (f"{self.n_elements} elements, {self.rays:,} rays, "
+        line = (f"{self.n_elements} elements, {self.rays:,} rays, "
                 f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
                 + _stderr_words(self.mean_relative_stderr))
+        met = self.target_met()
+        if met is not None:
+            line += (f"; target {100 * self.settings.target_error:g} % met by {met[0]} of "
+                     f"{met[1]} values")
+        return line
+
+    def phase_line(self) -> str:
+        """Seconds per phase, in order: ``read 0.12 s, plan 0.00 s, ...``."""
+        return ", ".join(f"{k} {v:.2f} s" for k, v in self.phases.items())
 
 
 def _stderr_words(mrs: float) -> str:
@@ -111,6 +139,30 @@ def _stderr_words(mrs: float) -> str:
 def default_output(stage_path: str, ext: str = ".usda") -> str:
     """``<stem>.radiosity.usda`` beside the stage."""
     return os.path.splitext(stage_path)[0] + ".radiosity" + ext
+
+
+def default_format(n_elements: int) -> str:
+    """The layer format of an unnamed output: text up to ``USDC_ELEMENTS`` elements, binary
+    crate above (five times smaller, and far quicker to write and read)."""
+    return ".usdc" if n_elements > USDC_ELEMENTS else ".usda"
+
+
+class _Phases:
+    """Seconds per phase of a bake, and the phase shown on the progress bar."""
+
+    def __init__(self, bar=None):
+        self.seconds: dict[str, float] = {}
+        self.bar = bar
+        self._t = _time.perf_counter()
+
+    def done(self, name: str) -> None:
+        now = _time.perf_counter()
+        self.seconds[name] = self.seconds.get(name, 0.0) + now - self._t
+        self._t = now
+
+    def show(self, name: str) -> None:
+        if self.bar is not None:
+            self.bar.set_description(name, refresh=True)
 
 
 def _progress_bar(total: int | None, enabled: bool | None, desc: str):
@@ -176,7 +228,8 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     stage_path : str
         Input stage (never modified).
     output : str, optional
-        Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside it.
+        Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside it
+        (``.usdc`` when the bake has more than ``USDC_ELEMENTS`` elements).
     settings : BakeSettings, optional
         What to bake (default: the defaults); ``keywords`` override single settings, e.g.
         ``bake("scene.usda", samples=64, basis="bilinear")`` (see :class:`BakeSettings`).
@@ -189,34 +242,49 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     """
     t0 = _time.perf_counter()
     settings = BakeSettings.from_keywords(settings, **keywords)
-    if executor is not None and settings.method != "pathtrace":
+    if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
+    phases = _Phases()
     stage, (source_state, source_hash), notes = _open_source(stage_path, settings)
-    output = output or default_output(stage_path)
-    if write:
-        _check_output(stage_path, output, stage)
-        if settings.compose:
-            usd_compose.check_output(settings.compose, stage_path, output)
-    elif settings.compose:
-        raise UsdradError("compose writes a wrapper around the written bake: it needs write=True")
+
+    def check_output(out):
+        if write:
+            _check_output(stage_path, out, stage)
+            if settings.compose:
+                usd_compose.check_output(settings.compose, stage_path, out)
+        elif settings.compose:
+            raise UsdradError("compose writes a wrapper around the written bake: it needs "
+                              "write=True")
+
+    if output is not None:
+        check_output(output)
     scene = usd_read.read_stage(stage_path, time=settings.time, stage=stage,
                             expand_instancers=settings.expand_instancers)
     scene.warnings = notes + list(scene.warnings)
     _check_unchanged(stage_path, source_state, source_hash)
+    phases.done("read")
     plan = BakePlan.build(scene, settings)
-    check_memory(plan.element_bound(settings.max_elements), stage_path)
+    bound = plan.element_bound(settings.max_elements)
+    check_memory(bound, stage_path)
+    if output is None:   # the format follows the bake's size
+        output = default_output(stage_path, default_format(bound))
+        check_output(output)
     # the source's own validation errors, found before a single ray is traced
     source_errors = usd_validate.source_errors(stage_path) if write and settings.validate \
         else []
     if source_errors:
         scene.warnings.append(usd_validate.pre_existing_warning(stage_path, source_errors))
+    phases.done("plan")
     threads = settings.threads or os.cpu_count() or 1
     engine = Engine.build(scene, threads)
+    phases.done("bvh")
     bar = _progress_bar(None if settings.adaptive else plan.path_count(), progress, "bake")
+    phases.bar = bar
     report = None
     try:
         if settings.adaptive:
+            phases.show("adaptive")
             el, probe_field, report = refine.adaptive(
                 engine, plan.patches, samples=plan.samples, tolerance=plan.tolerance,
                 min_level=plan.min_level, max_level=plan.max_level,
@@ -225,21 +293,25 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                 max_samples=plan.samples * settings.max_samples_factor)
         else:
             el = mesh.uniform(scene, plan.level, plan.patches)
+        phases.done("adaptive" if settings.adaptive else "mesh")
+        phases.show("estimate")
         parts = [_estimate_part(engine, el, plan, settings, basis, bar, executor,
                                 probe_field if settings.adaptive else None)
                  for basis in plan.bases()]
         back_parts = _back_parts(engine, parts, plan, settings, bar, executor)
+        phases.done("estimate")
     finally:
         bar.close()
         engine.close()
     result = BakeResult(output if write else None, scene, parts[0].elements,
                         parts[0].vertices, parts[0].field, engine.tracer.rays,
                         _time.perf_counter() - t0, settings, {}, list(scene.warnings),
-                        parts=parts, refinement=report, back_parts=back_parts)
+                        parts=parts, refinement=report, back_parts=back_parts,
+                        phases=phases.seconds)
     result.provenance = _provenance(result, stage_path, threads)
     result.provenance["sourceHash"] = source_hash
     if write:
-        _write(result, stage_path, output, source_errors)
+        _write(result, stage_path, output, phases, source_errors)
         if settings.compose:
             result.wrapper = usd_compose.write_wrapper(output, settings.compose, stage_path,
                                                        preview=settings.compose_preview)
@@ -256,7 +328,8 @@ def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: 
     if settings.adaptive and basis != "constant":
         sub = mesh.balance(scene, sub)   # continuous bases want 2:1 trees
     vt = mesh.vertices(scene, sub)
-    if probe_field is not None and basis == "constant" and settings.method == "pathtrace":
+    if (probe_field is not None and basis == "constant" and settings.method in ("pathtrace", "auto")
+            and settings.target_error is None):
         # the adaptive probes already estimated every leaf's mean
         return BakePart(basis, sub, vt, ElementField(probe_field.values[rows],
                                                      probe_field.stderr[rows]))
@@ -295,7 +368,12 @@ def _back_parts(engine: Engine, parts: list[BakePart], plan: BakePlan, settings:
         sub = part.elements.take(rows)
         vt = mesh.vertices(back.scene, sub)
         n = plan.samples[sub.patch]
-        fld = methods.estimate(back, sub, vt, traced.replace(basis=part.basis),
+        s = traced.replace(basis=part.basis)
+        if s.target_error is not None and part.basis.partition(":")[0] not in ("constant",
+                                                                               "haar"):
+            # path-traced rounds need element bases: these back sides keep --samples
+            s = s.replace(target_error=None, time_limit=None, max_samples=None)
+        fld = methods.estimate(back, sub, vt, s,
                                samples=int(n[0]) if np.all(n == n[0]) else n, bar=bar,
                                executor=executor)
         out.append(BakePart(part.basis, sub, vt, fld))
@@ -319,11 +397,17 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
     return out
 
 
-def _write(result: BakeResult, stage_path: str, output: str,
+def _write(result: BakeResult, stage_path: str, output: str, phases: _Phases,
            source_errors: list[str] | None = None) -> None:
     """The layer, validated over its source, moved into place: refused only for the
     UsdValidation errors it introduces (``source_errors``: those of the source alone)."""
-    prov = dict(result.provenance, wallSeconds=round(result.seconds, 3))
+    # the phases before writing (writing and validation happen after this is set)
+    prov = dict(result.provenance, wallSeconds=round(result.seconds, 3),
+                phaseSeconds={k: round(v, 3) for k, v in result.phases.items()})
+    met = result.target_met()
+    if met is not None:
+        prov["targetMet"] = met[0]
+        prov["targetValues"] = met[1]
     mrs = result.mean_relative_stderr
     if np.isfinite(mrs):       # NaN (nothing lit) is never recorded
         prov["meanRelativeStderr"] = mrs
@@ -337,8 +421,10 @@ def _write(result: BakeResult, stage_path: str, output: str,
             by_path[o.path].back = (o.radiosity, o.stderr)
 
     def check(tmp: str) -> None:
+        phases.done("write")
         errors = usd_validate.introduced(usd_validate.validate(tmp, stage_path),
                                          source_errors or [])
+        phases.done("validate")
         if errors:
             more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
             first = usd_validate.readable(errors[0], f"the bake composed over {stage_path}")
@@ -351,4 +437,6 @@ def _write(result: BakeResult, stage_path: str, output: str,
                      preview=result.settings.preview,
                      check=check if result.settings.validate else None,
                      warnings=result.warnings)
+    phases.done("write")   # (after validation: the rename into place)
+    result.phases = phases.seconds
     result.provenance = prov

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..sampling import max3
 from ..scene import Scene
+from . import packets
 from .frame import tracing_scene
 from .lights import Emitters
 from .surface import TEX_EMISSION, Surface, through_cutouts, visible
@@ -44,6 +45,9 @@ class Engine:
     compiled: bool = True
     #: albedo, emission and cut-outs at points and hits (textures)
     surface: Surface | None = None
+    #: the same triangles as an Embree scene the compiled loops query in packets (None:
+    #: embreex only; :func:`usdrad.trace.packets.open_scene`)
+    packets: packets.PacketScene | None = None
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:
@@ -66,8 +70,10 @@ class Engine:
                  np.ascontiguousarray(two_sided_triangles(scene, tracer.patch))),
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
             surf=surface.tables())
+        compiled = use_compiled()
         return cls(scene, tracer, emitters, max(1, int(threads)), tables=tables,
-                   compiled=use_compiled(), surface=surface)
+                   compiled=compiled, surface=surface,
+                   packets=packets.open_scene(tracer) if compiled else None)
 
     def first_hits(self, origins: np.ndarray, directions: np.ndarray):
         """Closest opaque hits of rays (n, 3) through cut-outs: ``tri`` (n,) int64 (-1: a
@@ -104,7 +110,10 @@ class Engine:
         # double-sided emitter still see its emission (constant or textured)
         surface = replace(self.surface, dark=ds)
         return Engine(back, self.tracer, self.emitters, self.threads, self.chunk, self.tables,
-                      self.compiled, surface)
+                      self.compiled, surface, packets=self.packets)
 
     def close(self) -> None:
         self.tracer.close()
+        # the packet scene is released when the last tracing job lets go of it (a job still
+        # running on another thread, e.g. after an interrupt, keeps it alive)
+        self.packets = None

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import raise_if_interrupted
 from ..sampling import PATH_SALT, combine, cosine_hemisphere, dot3, max3, orthonormal_frame, path_uniforms
-from . import kernels
+from . import fused, kernels
 from .engine import Engine
 from .surface import through_cutouts, visible
 
@@ -117,6 +117,19 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
               engine.tables["em_tri"], surf)
     no_uv = np.zeros(w, np.float32)
+    if engine.packets is not None and not surface.cutouts:
+        # the whole loop compiled, Embree in packets (cut-outs trace on through Python)
+        pk = engine.packets
+        occ, prim, tfar = np.empty(w, np.int32), np.empty(w, np.int32), np.empty(w, np.float32)
+        hu, hv = np.zeros(w, np.float32), np.zeros(w, np.float32)
+        tracer.count(fused.paths_loop(
+            pk.intersect16, pk.occluded16, pk.scene, pk.buffers(), n, limit, RR_DEPTH, points,
+            (depth, keys, strat, live, pos, nrm), lights,
+            (s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr),
+            occ, prim, tfar, hu, hv,
+            (*engine.tables["tri"], engine.tables["env"], tracer.offset), (surf,)))
+        _finish_gather(out, rho, emit, gather, irradiance)
+        return out
     m, first = kernels.admit(0, 0, *points)
     while m > 0:
         k = kernels.begin_vertex(m, depth, keys, strat, live, pos, nrm, *lights)

@@ -324,6 +324,11 @@ class Tracer:
             self.rays += n
         return self._scene.run(origins, directions, dists=max_dist, query="OCCLUDED")
 
+    def count(self, n: int) -> None:
+        """Add ``n`` rays traced elsewhere (Embree packets from compiled code)."""
+        with self._lock:
+            self.rays += int(n)
+
     def intersect_uv(self, origins: np.ndarray, directions: np.ndarray,
                      max_dist: np.ndarray | float = 1e30):
         """Closest hits with their barycentrics, on the calling thread (textured scenes).
