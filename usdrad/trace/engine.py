@@ -55,7 +55,7 @@ class Engine:
         ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are)."""
         scene = tracing_scene(scene)
         tracer = Tracer(scene, threads=1)
-        surface = Surface.build(scene, tracer.triangles, tracer.patch)
+        surface = Surface.build(scene, tracer.patch, tracer.uv)
         emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
                             tracer.offset, surface)
         tri_emission = np.ascontiguousarray(scene.emission[tracer.patch])

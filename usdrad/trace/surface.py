@@ -107,7 +107,9 @@ class Surface:
     dark: np.ndarray | None = None
 
     @classmethod
-    def build(cls, scene: Scene, triangles: np.ndarray, tri_patch: np.ndarray) -> Surface:
+    def build(cls, scene: Scene, tri_patch: np.ndarray, corner_uv: np.ndarray) -> Surface:
+        """``tri_patch`` (T,): the tracer's triangle -> patch map; ``corner_uv`` (T, 3, 2):
+        its triangles' corners in patch coordinates (exact, from the tessellation's grids)."""
         t = tri_patch.shape[0]
         tri_uv = np.zeros((t, 3, 2))
         tri_tex = np.zeros(t, np.int8)
@@ -118,9 +120,7 @@ class Surface:
                        + tex[:, 2] * TEX_OPACITY).astype(np.int8)
             rows = np.flatnonzero(tri_tex)
             if rows.size:
-                pts = triangles[rows].reshape(-1, 3)
-                uv = invert_patch_map(scene, np.repeat(tri_patch[rows], 3), pts)
-                tri_uv[rows] = uv.reshape(-1, 3, 2)
+                tri_uv[rows] = corner_uv[rows]
         return cls(scene, np.ascontiguousarray(tri_patch, np.int64), tri_uv, tri_tex, table)
 
     @property

@@ -40,9 +40,10 @@ CURVED_VISIBILITY = 2.0
 CURVED_MAX_GRID = 256
 
 
-def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Triangles of all patches: vertices (T, 3, 3), owning patch (T,) and the scene-wide
-    source point of each triangle corner (T, 3), -1 for points a folded quad's grid adds."""
+def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, ...]:
+    """Triangles of all patches: vertices (T, 3, 3), owning patch (T,), the scene-wide
+    source point of each triangle corner (T, 3) (-1 for points a folded quad's or a curved
+    patch's grid adds) and each corner's patch coordinates (T, 3, 2)."""
     c = scene.corners
     curved = scene.curved_patches(np.arange(scene.n_patches))
     quad = (scene.kind == QUAD) & ~curved
@@ -55,22 +56,29 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, 
     k = np.ceil(np.sqrt(fold / (4.0 * 0.05 * offset))).astype(np.int64)
     k = np.clip(k, 1, 64)
     pid = _scene_points(scene)
-    tris, owner, ids = [], [], []
+    tris, owner, ids, uvs = [], [], [], []
+    unit = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     planar_quad = quad & (k == 1)
     pq = np.flatnonzero(planar_quad)
     if pq.size:
         tris.append(np.stack([c[pq][:, [0, 1, 2]], c[pq][:, [0, 2, 3]]], 1).reshape(-1, 3, 3))
         owner.append(np.repeat(pq, 2))
         ids.append(np.stack([pid[pq][:, [0, 1, 2]], pid[pq][:, [0, 2, 3]]], 1).reshape(-1, 3))
+        uvs.append(np.tile(unit[[0, 1, 2, 0, 2, 3]].reshape(2, 3, 2), (pq.size, 1, 1)))
     tr = np.flatnonzero(~quad & ~curved)
     if tr.size:
         tris.append(c[tr][:, [0, 1, 2]])
         owner.append(tr)
         ids.append(pid[tr][:, :3])
+        uvs.append(np.tile(unit[[0, 1, 3]], (tr.size, 1, 1)))
     for p in np.flatnonzero(quad & (k > 1)):
         kk = int(k[p])
         g = np.linspace(0.0, 1.0, kk + 1)
         u, v = np.meshgrid(g, g, indexing="ij")
+        w = np.stack([u, v], -1)
+        uvs.append(np.concatenate([
+            np.stack([w[:-1, :-1], w[1:, :-1], w[1:, 1:]], -2).reshape(-1, 3, 2),
+            np.stack([w[:-1, :-1], w[1:, 1:], w[:-1, 1:]], -2).reshape(-1, 3, 2)]))
         u, v = u[..., None], v[..., None]
         x = ((1 - u) * (1 - v) * c[p, 0] + u * (1 - v) * c[p, 1] + u * v * c[p, 2]
              + (1 - u) * v * c[p, 3])
@@ -81,15 +89,17 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, np.ndarray, 
         owner.append(np.full(t.shape[0], p))
         ids.append(np.full((t.shape[0], 3), -1, np.int64))
     if np.any(curved):
-        t, o = _curved_tessellation(scene, np.flatnonzero(curved), CURVED_TOLERANCE * offset,
-                                    CURVED_VISIBILITY * offset)
+        t, o, w = _curved_tessellation(scene, np.flatnonzero(curved),
+                                       CURVED_TOLERANCE * offset, CURVED_VISIBILITY * offset)
         tris.append(t)
+        uvs.append(w)
         owner.append(o)
         ids.append(np.full((t.shape[0], 3), -1, np.int64))
     if not tris:
-        return np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((0, 3), np.int64)
+        return (np.zeros((0, 3, 3)), np.zeros(0, np.int64), np.zeros((0, 3), np.int64),
+                np.zeros((0, 3, 2)))
     return (np.concatenate(tris), np.concatenate(owner).astype(np.int64),
-            np.concatenate(ids).astype(np.int64))
+            np.concatenate(ids).astype(np.int64), np.concatenate(uvs))
 
 
 def _grid(k: int, quad: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -118,7 +128,8 @@ def _grid(k: int, quad: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def _curved_tessellation(scene: Scene, patches: np.ndarray, behind: float, apart: float):
-    """Triangles of curved patches (T, 3, 3) and their owners (T,), patch by patch: per patch
+    """Triangles of curved patches (T, 3, 3), their owners (T,) and their corners' (u,v)
+    (T, 3, 2), patch by patch: per patch
     the coarsest grid (1, 2, 4, ... cells a side) whose triangles the surface lies at most
     ``behind`` behind (on the side sample points are offset to: both for double-sided
     prims) and at most ``apart`` from on either side, measured along each triangle's
@@ -126,6 +137,7 @@ def _curved_tessellation(scene: Scene, patches: np.ndarray, behind: float, apart
     parametrisation moves no point off the surface)."""
     sided = np.array([p.double_sided for p in scene.prims] + [False], bool)
     out_t: dict[int, np.ndarray] = {}
+    out_uv: dict[int, np.ndarray] = {}
     todo = patches
     k = 1
     while todo.size:
@@ -156,12 +168,14 @@ def _curved_tessellation(scene: Scene, patches: np.ndarray, behind: float, apart
                     (k >= CURVED_MAX_GRID)
                 for p, xs in zip(part[done], x[done]):
                     out_t[int(p)] = xs[tri]
+                    out_uv[int(p)] = pts[tri]
                 left.append(part[~done])
         todo = np.concatenate(left) if left else np.zeros(0, np.int64)
         k *= 2
     keys = sorted(out_t)
     return (np.concatenate([out_t[p] for p in keys]),
-            np.concatenate([np.full(len(out_t[p]), p, np.int64) for p in keys]))
+            np.concatenate([np.full(len(out_t[p]), p, np.int64) for p in keys]),
+            np.concatenate([out_uv[p] for p in keys]))
 
 
 
@@ -217,6 +231,8 @@ class Tracer:
         BVH triangles in world space.
     patch : (T,) int64
         Patch that owns each triangle.
+    uv : (T, 3, 2) float64
+        Patch coordinates (u,v) of each triangle corner (exact: the grids are made in (u,v)).
     normal : (T, 3) float64
         Unit front normal of each triangle (the owning patch's orientation).
     tangent, bitangent : (T, 3) float64
@@ -232,7 +248,7 @@ class Tracer:
 
     def __init__(self, scene: Scene, threads: int | None = None, batch: int = 1 << 16):
         self.offset = OFFSET_FRACTION * scene.diagonal
-        self.triangles, self.patch, ids = _tessellation(scene, self.offset)
+        self.triangles, self.patch, ids, self.uv = _tessellation(scene, self.offset)
         e1 = self.triangles[:, 1] - self.triangles[:, 0]
         e2 = self.triangles[:, 2] - self.triangles[:, 0]
         cr = np.cross(e1, e2)
