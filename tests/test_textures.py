@@ -25,7 +25,7 @@ from usdrad.methods import pathtrace
 from usdrad.texture import BLACK, CLAMP, MIRROR, REPEAT, build_table, default_binding_row
 from usdrad.trace import Engine, element_streams
 from usdrad.trace.paths import trace_paths_compiled, trace_paths_numpy
-from usdrad.usd.images import srgb_decode
+from usdrad.usd.images import Image, linearize, srgb_decode
 from usdrad.usd.read import read_stage
 
 Z = 4.5
@@ -90,6 +90,21 @@ def test_srgb_decoding_is_the_iec_curve_and_mip_levels_average():
     lv1 = table.image_level(0, 1)
     padded = np.concatenate([img, img[-1:]], 0)
     np.testing.assert_allclose(lv1, padded.reshape(3, 2, 3, 2, 4).mean(axis=(1, 3)), rtol=1e-6)
+
+
+@pytest.mark.parametrize("scale", [np.float32(1 / 255), None])
+def test_8bit_srgb_table_gives_the_curve_texel_by_texel(scale):
+    """The 8-bit decode table equals the power curve bit for bit, whichever rounding the
+    reader used for k/255; texels that are not 256 levels (None: noise added) take the
+    curve itself."""
+    rng = np.random.default_rng(5)
+    k = rng.integers(0, 256, (64, 48, 4)).astype(np.float32)
+    px = k * scale if scale is not None else rng.random((64, 48, 4), np.float32)
+    img = Image(px, None, 4, True, "")
+    out, decoded = linearize(img, "auto")
+    assert decoded
+    assert np.array_equal(out[..., :3], srgb_decode(px[..., :3]).astype(np.float32))
+    assert np.array_equal(out[..., 3], px[..., 3])
 
 
 # ------------------------------------------------------------------ exact bakes

@@ -154,5 +154,19 @@ def linearize(img: Image, colorspace: str) -> tuple[np.ndarray, bool]:
     if not srgb:
         return img.pixels, False
     out = img.pixels.copy()
-    out[..., :3] = srgb_decode(out[..., :3]).astype(np.float32)
+    out[..., :3] = _decode_srgb_rgb(out[..., :3], img.bits8)
     return out, True
+
+
+def _decode_srgb_rgb(rgb: np.ndarray, bits8: bool) -> np.ndarray:
+    """sRGB-decoded ``rgb`` (H, W, 3) float32. An 8-bit source holds at most 256 distinct
+    values (about k/255, to the reader's rounding): they are decoded once, through a table
+    of the values the texels actually hold, when each level k holds one value (the same
+    numbers as a power per texel, far cheaper)."""
+    if bits8:
+        k = np.rint(rgb * np.float32(255.0)).clip(0, 255).astype(np.uint8)
+        levels = np.zeros(256, np.float32)
+        levels[k] = rgb
+        if np.array_equal(levels[k], rgb):
+            return srgb_decode(levels).astype(np.float32)[k]
+    return srgb_decode(rgb).astype(np.float32)
