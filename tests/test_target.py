@@ -10,6 +10,7 @@ from support.stages import STAGES
 import usdrad
 from usdrad.color import LUMA
 from usdrad.errors import UsdradError
+from usdrad.methods.rounds import ElementEstimate
 from usdrad.settings import BakeSettings
 
 CORNELL = f"{STAGES}/cornell_box.usda"
@@ -94,3 +95,16 @@ def test_unnamed_output_of_a_big_bake_is_crate(tmp_path, monkeypatch):
     r = usdrad.bake(str(src), method="pathtrace", level=0, samples=4, progress=False,
                     validate=False)
     assert r.output.endswith(".radiosity.usda")
+
+
+def test_pooling_a_one_sample_round_keeps_the_spread_finite():
+    """A round of one sample per element (no error of its own: inf) pools into the variance
+    of all the samples together, exactly as if they had been drawn in one go."""
+    rng = np.random.default_rng(8)
+    first, extra = rng.random((3, 5, 3)), rng.random((1, 5, 3))
+    est = ElementEstimate(first.mean(0), first.std(0, ddof=1) / np.sqrt(3), np.full(5, 3.0))
+    est.pool(np.arange(5), ElementEstimate(extra[0], np.full((5, 3), np.inf), np.ones(5)))
+    both = np.concatenate([first, extra])
+    np.testing.assert_allclose(est.mean, both.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(est.stderr, both.std(0, ddof=1) / 2.0, rtol=1e-12)
+    assert np.array_equal(est.n, np.full(5, 4.0))

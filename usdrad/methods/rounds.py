@@ -84,7 +84,7 @@ class ElementEstimate:
         m1, m2 = self.mean[rows], other.mean
         mean = (n1 * m1 + n2 * m2) / n
         v1 = np.where(np.isfinite(self.stderr[rows]), self.stderr[rows] ** 2 * n1, 0.0)
-        v2 = other.stderr**2 * n2
+        v2 = np.where(np.isfinite(other.stderr), other.stderr**2 * n2, 0.0)
         ss = ((n1 - 1).clip(0) * v1 + (n2 - 1).clip(0) * v2
               + n1 * (m1 - mean) ** 2 + n2 * (m2 - mean) ** 2)
         var = ss / np.maximum(n - 1, 1)
