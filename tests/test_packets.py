@@ -12,6 +12,8 @@ import pytest
 from support.stages import STAGES
 
 import usdrad
+from usdrad import mesh
+from usdrad.methods.pathtrace import sampled_field
 from usdrad.trace import Engine, packets
 from usdrad.usd.read import read_stage
 
@@ -31,7 +33,7 @@ def test_packets_open_on_embreex_s_own_library(cornell):
 @pytest.mark.parametrize("name", ["cornell_box", "instanced", "shadow_edge"])
 def test_packets_answer_as_embreex_does(name):
     eng = Engine.build(read_stage(f"{STAGES}/{name}.usda"))
-    assert packets._compare_check(eng.packets, eng.tracer, np.random.default_rng(9)) is None
+    assert packets._compare_check(eng.tracer, np.random.default_rng(9)) is None
     eng.close()
 
 
@@ -86,3 +88,12 @@ def test_switched_off_by_the_environment(monkeypatch):
     r = usdrad.bake(f"{STAGES}/furnace.usda", write=False, level=1, samples=8, progress=False)
     assert np.all(np.isfinite(r.field.values))
     eng.close()
+
+
+def test_a_bake_on_packets_never_builds_embreex_s_scene(cornell):
+    """embreex copies buffers element by element through Python (seconds for big scenes):
+    with packets checked and open, a path-traced estimate leaves it unbuilt."""
+    assert cornell.packets is not None and cornell.tracer._embree is None
+    el = mesh.uniform(cornell.scene, 1)
+    sampled_field(cornell, el, None, "constant", 4, seed=2)
+    assert cornell.tracer._embree is None

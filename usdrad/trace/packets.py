@@ -25,7 +25,11 @@ import os
 import warnings
 
 import numpy as np
-from embreex import rtcore  # the extension module that links libembree4
+from embreex import (
+    rtcore,  # the extension module that links libembree4
+    rtcore_scene,
+)
+from embreex.mesh_construction import TriangleMesh
 from numba import njit
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
@@ -271,46 +275,61 @@ def _canary_check(ps: PacketScene, o: np.ndarray, d: np.ndarray,
     return None
 
 
-def _compare_check(ps: PacketScene, tracer, rng: np.random.Generator) -> str | None:
-    """CHECK_RAYS random rays from surface points: closest hits and occlusion equal to
-    embreex's answers bit for bit."""
+#: Most triangles of the scene the build-time comparison traces (embreex builds its scene
+#: one element at a time through Python: the whole scene would cost seconds).
+CHECK_TRIANGLES = 4096
+
+
+def _compare_check(tracer, rng: np.random.Generator) -> str | None:
+    """CHECK_RAYS random rays from points on up to CHECK_TRIANGLES of the tracer's triangles,
+    traced in a packet scene and an embreex scene of those triangles: closest hits and
+    occlusion must agree bit for bit (the same code builds the bake's packet scene)."""
     tri = tracer.triangles
     if tri.shape[0] == 0:
         return None
-    n = CHECK_RAYS
-    idx = rng.integers(0, tri.shape[0], n)
-    a, b = rng.random(n), rng.random(n)
-    flip = a + b > 1
-    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
-    t = tri[idx]
-    x = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
-    x = x + tracer.offset * tracer.normal[idx]
-    d = rng.normal(size=(n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    o32 = np.ascontiguousarray(x, np.float32)
-    d32 = np.ascontiguousarray(d, np.float32)
-    far = np.full(n, 1e30, np.float32)
-    counted = tracer.rays   # the check's rays are not the bake's
-    ref_prim, ref_t, ref_u, ref_v = tracer.intersect_uv(o32, d32, far.copy())
-    hf, hi, rf, ri, valid = ps.buffers()
-    prim, tf = np.empty(n, np.int32), np.empty(n, np.float32)
-    u, v = np.empty(n, np.float32), np.empty(n, np.float32)
-    intersect(ps.intersect16, ps.scene, n, o32, d32, far, prim, tf, u, v, hf, hi, valid)
-    hit = ref_prim >= 0
-    same = (np.array_equal(prim, ref_prim) and np.array_equal(tf, ref_t)
-            and np.array_equal(u[hit], ref_u[hit]) and np.array_equal(v[hit], ref_v[hit]))
-    if not same:
-        bad = int(np.sum((prim != ref_prim) | (tf != ref_t)))
-        return f"{bad} of {n} closest hits differ from embreex's"
-    dist = (np.where(ref_prim >= 0, ref_t, 1.0) * rng.uniform(0.5, 1.5, n)).astype(np.float32)
-    ref_occ = tracer.occluded32(o32, d32, dist.copy())
-    tracer.rays = counted
-    occ = np.empty(n, np.int32)
-    occluded(ps.occluded16, ps.scene, n, o32, d32, dist, occ, rf, ri, valid)
-    if not np.array_equal(occ >= 0, np.asarray(ref_occ) >= 0):
-        return f"{int(np.sum((occ >= 0) != (np.asarray(ref_occ) >= 0)))} of {n} occlusion " \
-               "answers differ from embreex's"
-    return None
+    m = min(CHECK_TRIANGLES, tri.shape[0])
+    keep = np.sort(rng.choice(tri.shape[0], m, replace=False))
+    sub = np.ascontiguousarray(tri[keep], np.float32)
+    ref = rtcore_scene.EmbreeScene()
+    ref_mesh = TriangleMesh(ref, sub.reshape(-1, 3), np.arange(3 * m, dtype=np.int32).reshape(m, 3))
+    ps = PacketScene(sub.reshape(-1, 3), np.arange(3 * m, dtype=np.uint32).reshape(m, 3))
+    try:
+        n = CHECK_RAYS
+        idx = rng.integers(0, m, n)
+        a, b = rng.random(n), rng.random(n)
+        flip = a + b > 1
+        a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+        t = tri[keep[idx]]
+        x = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+        x = x + tracer.offset * tracer.normal[keep[idx]]
+        d = rng.normal(size=(n, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        o32 = np.ascontiguousarray(x, np.float32)
+        d32 = np.ascontiguousarray(d, np.float32)
+        far = np.full(n, 1e30, np.float32)
+        r = ref.run(o32, d32, dists=far.copy(), output=1)
+        ref_prim, ref_t, ref_u, ref_v = r["primID"], r["tfar"], r["u"], r["v"]
+        hf, hi, rf, ri, valid = ps.buffers()
+        prim, tf = np.empty(n, np.int32), np.empty(n, np.float32)
+        u, v = np.empty(n, np.float32), np.empty(n, np.float32)
+        intersect(ps.intersect16, ps.scene, n, o32, d32, far, prim, tf, u, v, hf, hi, valid)
+        hit = ref_prim >= 0
+        same = (np.array_equal(prim, ref_prim) and np.array_equal(tf, ref_t)
+                and np.array_equal(u[hit], ref_u[hit]) and np.array_equal(v[hit], ref_v[hit]))
+        if not same:
+            bad = int(np.sum((prim != ref_prim) | (tf != ref_t)))
+            return f"{bad} of {n} closest hits differ from embreex's"
+        dist = (np.where(hit, ref_t, 1.0) * rng.uniform(0.5, 1.5, n)).astype(np.float32)
+        ref_occ = np.asarray(ref.run(o32, d32, dists=dist.copy(), query="OCCLUDED")) >= 0
+        occ = np.empty(n, np.int32)
+        occluded(ps.occluded16, ps.scene, n, o32, d32, dist, occ, rf, ri, valid)
+        if not np.array_equal(occ >= 0, ref_occ):
+            return f"{int(np.sum((occ >= 0) != ref_occ))} of {n} occlusion answers differ " \
+                   "from embreex's"
+        return None
+    finally:
+        ps.close()
+        del ref_mesh
 
 
 def open_scene(tracer, seed: int = 0) -> PacketScene | None:
@@ -330,7 +349,7 @@ def open_scene(tracer, seed: int = 0) -> PacketScene | None:
         k = int(np.argmax(tracer.area))
         o = tri[k].mean(axis=0) + 10 * tracer.offset * tracer.normal[k]
         d = -tracer.normal[k]
-        why = _canary_check(ps, o, d) or _compare_check(ps, tracer, rng)
+        why = _canary_check(ps, o, d) or _compare_check(tracer, rng)
     if why is not None:
         ps.close()
         _warn(f"Embree packets failed a check ({why}); tracing with embreex")

@@ -257,14 +257,31 @@ class Tracer:
             self.normal = np.nan_to_num(cr / (2.0 * self.area[:, None]))
         self.normal *= scene.sign[self.patch][:, None]
         self.tangent, self.bitangent = orthonormal_frame(self.normal)
-        self._scene = rtcore_scene.EmbreeScene()
         self.buffers = embree_buffers(self.triangles, ids)
-        self._mesh = TriangleMesh(self._scene, *self.buffers)
+        self._embree = None
+        self._embree_lock = threading.Lock()
         self.threads = max(1, int(threads or 1))
         self.batch = batch
         self.rays = 0
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    @property
+    def _scene(self):
+        """embreex's scene of :attr:`buffers`, built on first use: embreex copies buffers one
+        element at a time through Python indexing (about 25 us a triangle, 8 s for 300k), and
+        a bake that traces with Embree packets never needs it."""
+        if self._embree is None:
+            with self._embree_lock:
+                if self._embree is None:
+                    scene = rtcore_scene.EmbreeScene()
+                    self._mesh = TriangleMesh(scene, *self.buffers)
+                    self._embree = scene
+        return self._embree
+
+    @_scene.setter
+    def _scene(self, scene) -> None:
+        self._embree = scene
 
     def _run(self, origins, directions, dists, query):
         o = np.array(origins, dtype=np.float32, order="C")
