@@ -124,6 +124,27 @@ class DomeLight:
 
 
 @dataclass
+class Refined:
+    """A prim baked as flat triangles of a refined control mesh (Loop subdivision): its
+    patches, in order, are these triangles, and what the writer resamples follows from them.
+
+    Attributes
+    ----------
+    tris : (T, 3) int64
+        Rows of ``stencil`` at each triangle's corners.
+    bary : (T, 3, 3) float64
+        Each corner in barycentric coordinates of its control face's three corners (data
+        linear over a face: ``varying``, ``faceVarying``).
+    stencil : (n_k, n) scipy.sparse.csr_matrix
+        Values at the refined points (their limit) from the source points (``vertex`` data).
+    """
+
+    tris: np.ndarray
+    bary: np.ndarray
+    stencil: object
+
+
+@dataclass
 class Curved:
     """Control data of the curved patches of a scene (plain numpy).
 
@@ -208,6 +229,8 @@ class Scene:
         of each patch edge ``(A, B, t0, t1)`` (the edge runs from ``t0`` to ``t1``, in
         ``mesh.RES`` units, along ``A -> B``), for patches that are parts of a source face
         (an n-sided face of a subdivision or bilinear mesh); None: from ``points``.
+    refined : dict
+        Prim index -> :class:`Refined` for prims baked as refined triangles (Loop meshes).
     """
 
     kind: np.ndarray
@@ -237,6 +260,7 @@ class Scene:
     curved: Curved | None = None
     corner_key: np.ndarray | None = None
     edge_key: np.ndarray | None = None
+    refined: dict = field(default_factory=dict)
 
     def __post_init__(self):
         p = self.kind.shape[0]

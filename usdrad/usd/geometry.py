@@ -17,7 +17,7 @@ from .polygons import triangulate
 from .primvars import check_primvars
 from .shading import Shading, face_vertex_st
 from .skinning import skinned_points
-from .subdivision import read_subdivision, scheme
+from .subdivision import read_loop, read_subdivision, scheme
 from .values import array_of
 from .warnings import Warnings
 from .xform import matrix, xform_points, xform_varying
@@ -36,6 +36,7 @@ class Builder:
         self.shading: Shading | None = None
         self.curved = defaultdict(list)   # node_child, node_leaf, ctrl, ctrl_local, shape, ...
         self.stencils: dict = {}
+        self.refined: dict = {}           # prim index -> Refined (Loop meshes)
         self.n_patches = 0
         self.keyed = []                   # (first patch, corner_key, edge_key) given by prims
 
@@ -103,7 +104,7 @@ class Builder:
             prims=self.prims, skipped_faces=self.skipped,
             st=cat("st", (0, 4, 2), np.float64), texture=cat("texture", (0, 3), np.int64),
             textures=self.shading.table() if self.shading is not None else None,
-            **extra, **kw)
+            refined=self.refined, **extra, **kw)
 
 
 def default_keys(kind: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -283,7 +284,7 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     active[holes[(holes >= 0) & (holes < nfaces)]] = False
     subdiv = scheme(mesh, time)
     cage_warned = False
-    if subdiv == UsdGeom.Tokens.catmullClark:
+    if subdiv in (UsdGeom.Tokens.catmullClark, UsdGeom.Tokens.loop):
         info = PrimInfo(ppath, bake=bake, instance_root=instance_root,
                         double_sided=double_sided, settings=dict(settings or {}), xform=m)
 
@@ -291,15 +292,12 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
             return material_textures(mesh, mats, face_mat, face, fvert, indices, counts, time,
                                      warn, sub)
 
-        if read_subdivision(b, mesh, path=path, ppath=ppath, time=time, warn=warn, pts=pts,
-                            pw=pw, counts=counts, indices=indices, active=active,
-                            albedo=albedo, emission=emission, sign=sign, info=info,
-                            textures=textures):
+        read = read_subdivision if subdiv == UsdGeom.Tokens.catmullClark else read_loop
+        if read(b, mesh, path=path, ppath=ppath, time=time, warn=warn, pts=pts, pw=pw,
+                counts=counts, indices=indices, active=active, albedo=albedo,
+                emission=emission, sign=sign, info=info, textures=textures):
             return
         cage_warned = True       # the fallback's warning already named the topology
-    elif subdiv == UsdGeom.Tokens.loop:
-        warn.once("loop", ppath, "loop subdivision is not supported; baked as its control "
-                  "cage (written with subdivisionScheme none, so its shape changes)")
     if not cage_warned:
         check_topology(counts, indices, offsets, active, warn, ppath)
     prim_index = len(b.prims)

@@ -4,7 +4,9 @@ Every written point (or face corner) is a linear combination of source data: bil
 (quads) or linear (triangles) weights over its source face's corners for ``varying`` and
 ``faceVarying`` data and for ``vertex`` data of flat meshes; the limit stencil of the
 subdivision surface for ``vertex`` data of a subdivision mesh (the limit of the primvar,
-as a renderer would interpolate it). Each of a primvar's ``elementSize`` values per point is
+as a renderer would interpolate it). A Loop mesh's triangles are parts of their control
+faces: face data are linear over the control face, vertex data the limit stencils of the
+triangle's corners blended linearly. Each of a primvar's ``elementSize`` values per point is
 a channel of its own; integers take the dominant source instead of a blend; skinning
 influences (``skel:jointIndices``/``skel:jointWeights``) are blended per joint, the strongest
 kept and renormalised (:func:`skin`).
@@ -35,6 +37,12 @@ def corner_matrix(scene: Scene, patch: np.ndarray, uv: np.ndarray, start: np.nda
     wq = np.stack([(1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v], 1)
     wt = np.stack([1 - u - v, u, v, np.zeros_like(u)], 1)
     w = np.where(quad[:, None], wq, wt)
+    for prim, ref in scene.refined.items():
+        # triangles of a refined control face: their corners' barycentrics in it
+        sel = np.flatnonzero(scene.prim[patch] == prim)
+        if sel.size:
+            b = ref.bary[patch_index(scene, prim, patch[sel])]
+            w[sel, :3] = np.einsum("mc,mcj->mj", wt[sel, :3], b)
     fv = scene.fvert[patch]
     whole = fv[:, 1] >= 0
     rows, cols, vals = [], [], []
@@ -78,7 +86,18 @@ def point_matrix(scene: Scene, prim: int, patch: np.ndarray, uv: np.ndarray,
     """Weights of patch points over the source's points for ``vertex`` data: (m, n_points).
 
     A subdivision mesh's points carry the limit stencil (what a renderer does with vertex
-    primvars); a flat mesh's the bilinear or linear weights of :func:`corner_matrix`."""
+    primvars); a flat mesh's the bilinear or linear weights of :func:`corner_matrix`; a
+    prim baked as refined triangles (Loop) the linear blend of its corners' limit stencils."""
+    if prim in scene.refined:
+        ref = scene.refined[prim]
+        corners = ref.tris[patch_index(scene, prim, patch)]            # (m, 3)
+        u, v = uv[:, 0], uv[:, 1]
+        w = np.stack([1 - u - v, u, v], 1)
+        q = sp.csr_matrix((w.ravel(), (np.repeat(np.arange(patch.size), 3), corners.ravel())),
+                          shape=(patch.size, ref.stencil.shape[0]))
+        out = (q @ ref.stencil).tocsr()
+        out.eliminate_zeros()
+        return out
     if scene.curved is not None and prim in scene.curved.stencils and \
             np.all(scene.surfaces[patch] == SPLINE):
         offset, tree, _ = scene.curved.stencils[prim]

@@ -1,11 +1,13 @@
-"""Subdivision meshes read as patches of their limit surface (Catmull-Clark).
+"""Subdivision meshes read as patches of their limit surface (Catmull-Clark, Loop).
 
 ``subdivisionScheme`` falls back to ``catmullClark`` when unauthored, so a Mesh is a
 subdivision surface unless it says ``none``. Its creasing tags (``creaseIndices``/
 ``creaseLengths``/``creaseSharpnesses``, ``cornerIndices``/``cornerSharpnesses``), holes,
 ``interpolateBoundary`` and ``triangleSubdivisionRule`` become the tags of a
 :class:`~usdrad.surface.halfedge.Mesh`, whose patch trees (:mod:`usdrad.surface.tree`) give
-every control face (every corner of an n-sided face) an exact (u,v) patch.
+every control face (every corner of an n-sided face) an exact (u,v) patch. Loop meshes
+(``subdivisionScheme = "loop"``, triangles only) are flat triangles of uniform Loop
+refinement with their corners on the limit surface (:mod:`usdrad.surface.loop`).
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from ..errors import UsdradError
-from ..scene import QUAD, SPLINE, PrimInfo
+from ..scene import QUAD, SPLINE, TRI, PrimInfo, Refined
+from ..surface import loop
 from ..surface.evaluate import evaluate_splines
 from ..surface.halfedge import INFINITE, Mesh, TopologyError
 from ..surface.tree import DEPTH, build
@@ -118,25 +121,18 @@ def creasing(mesh: UsdGeom.Mesh, time, n_points: int, halfedge_key: np.ndarray, 
     return he, vert
 
 
-def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warnings,
-                     pts: np.ndarray, pw: np.ndarray, counts: np.ndarray, indices: np.ndarray,
-                     active: np.ndarray, albedo: np.ndarray, emission: np.ndarray, sign: float,
-                     info: PrimInfo, textures=None) -> bool:
-    """Add the limit-surface patches of a Catmull-Clark mesh to ``b``.
-
-    ``textures(face, fvert, sub)`` gives the patches' texture bindings (P, 3) and corner st
-    (P, 4, 2) (:func:`usdrad.usd.geometry.material_textures`); None: untextured.
-
-    Returns False (after a warning) when the mesh cannot be subdivided (non-manifold edges,
-    inconsistent winding, faces of fewer than three points): the caller bakes its control
-    cage instead.
-    """
-    n = len(pts)
+def control_mesh(mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warnings, n: int,
+                 counts: np.ndarray, indices: np.ndarray, active: np.ndarray):
+    """The control mesh of a subdivision Mesh with its creasing tags and holes: (Mesh, holes
+    (F,) bool), ``interpolateBoundary`` applied (``edgeAndCorner``: boundary points of one
+    face are infinitely sharp; ``none``: faces at the boundary become holes, as in
+    OpenSubdiv). None (after a warning) when the surface is undefined (non-manifold edges,
+    inconsistent winding, faces of fewer than three points or using a point twice)."""
     if np.any(counts < 3):
         warn.once("subdiv-cage", ppath, f"{int(np.sum(counts < 3))} faces have fewer than "
                   "three points: the subdivision surface is undefined; baked as its control "
                   "cage (written with subdivisionScheme none, so its shape changes)")
-        return False
+        return None
     me = Mesh(counts, indices, n, np.zeros(indices.size), np.zeros(n))
     try:
         me.check_manifold()
@@ -147,7 +143,7 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
         warn.once("subdiv-cage", ppath, f"{exc}: the subdivision surface is undefined; baked "
                   "as its control cage (written with subdivisionScheme none, so its shape "
                   "changes)")
-        return False
+        return None
     key = np.minimum(me.verts, me.dest) * n + np.maximum(me.verts, me.dest)
     he_sharp, vert_sharp = creasing(mesh, time, n, key, path, ppath, warn)
     boundary = str(mesh.GetInterpolateBoundaryAttr().Get(time) or
@@ -162,7 +158,27 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
         # OpenSubdiv: faces at the boundary become holes (they still shape their neighbours)
         holes = holes | np.bincount(me.face, weights=on_boundary[me.verts],
                                     minlength=me.n_faces).astype(bool)
-    me = Mesh(counts, indices, n, he_sharp, vert_sharp)
+    return Mesh(counts, indices, n, he_sharp, vert_sharp), holes
+
+
+def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warnings,
+                     pts: np.ndarray, pw: np.ndarray, counts: np.ndarray, indices: np.ndarray,
+                     active: np.ndarray, albedo: np.ndarray, emission: np.ndarray, sign: float,
+                     info: PrimInfo, textures=None) -> bool:
+    """Add the limit-surface patches of a Catmull-Clark mesh to ``b``.
+
+    ``textures(face, fvert, sub)`` gives the patches' texture bindings (P, 3) and corner st
+    (P, 4, 2) (:func:`usdrad.usd.geometry.material_textures`); None: untextured.
+
+    Returns False (after a warning) when the mesh cannot be subdivided (non-manifold edges,
+    inconsistent winding, faces of fewer than three points): the caller bakes its control
+    cage instead.
+    """
+    tagged = control_mesh(mesh, path=path, ppath=ppath, time=time, warn=warn, n=len(pts),
+                          counts=counts, indices=indices, active=active)
+    if tagged is None:
+        return False
+    me, holes = tagged
     tri_smooth = str(mesh.GetTriangleSubdivisionRuleAttr().Get(time) or "") == "smooth"
     depth = _depth(me, holes, warn, ppath)
     if depth == 0:
@@ -195,7 +211,7 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     point_ids = np.where(fv >= 0, indices[np.maximum(fv, 0)], -1)
     corner_key, edge_key = None, None
     if not np.all(is_quad):
-        corner_key, edge_key = _polygon_keys(me, face, sub, point_ids, n)
+        corner_key, edge_key = _polygon_keys(me, face, sub, point_ids, len(pts))
     groups = _groups(me, albedo, emission)
     prim_index = len(b.prims)
     add = dict(kind=np.full(p_count, QUAD, np.int8), corners=corners.reshape(-1, 4, 3),
@@ -224,6 +240,79 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
             mesh.GetFaceVaryingLinearInterpolationAttr().Get(time) or "cornersPlus1")}
     b.prims.append(info)
     return True
+
+
+def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warnings,
+              pts: np.ndarray, pw: np.ndarray, counts: np.ndarray, indices: np.ndarray,
+              active: np.ndarray, albedo: np.ndarray, emission: np.ndarray, sign: float,
+              info: PrimInfo, textures=None) -> bool:
+    """Add a Loop mesh to ``b`` as flat triangles on its limit surface
+    (:func:`usdrad.surface.loop.surface`: uniform Loop steps, every point moved to its limit,
+    the level chosen within :data:`~usdrad.surface.loop.TOLERANCE` of the mesh's extent and
+    :data:`~usdrad.surface.loop.TRIANGLE_BUDGET`).
+
+    ``textures(face, fvert, sub)`` gives the texture bindings (P, 3) and corner st (P, 4, 2)
+    of whole faces (:func:`usdrad.usd.geometry.material_textures`); the triangles' st are
+    linear in their control face. Returns False (after one warning) when Loop cannot refine
+    the mesh (faces that are not triangles, as OpenSubdiv refuses them, or an undefined
+    surface): the caller bakes its control cage instead.
+    """
+    if np.any(counts != 3):
+        warn.once("subdiv-cage", ppath, f"{int(np.sum(counts != 3))} faces are not triangles "
+                  "but loop subdivision needs triangles; baked as its control cage (written "
+                  "with subdivisionScheme none, so its shape changes)")
+        return False
+    tagged = control_mesh(mesh, path=path, ppath=ppath, time=time, warn=warn, n=len(pts),
+                          counts=counts, indices=indices, active=active)
+    if tagged is None:
+        return False
+    me, holes = tagged
+    surf = loop.surface(me, pw, holes)
+    if surf.levels < loop.MAX_LEVELS and not surf.bound <= loop.TOLERANCE * _extent(pw):
+        warn.once("loop-budget", ppath, f"{me.n_faces:,} control faces: refined {surf.levels} "
+                  f"Loop steps ({surf.tris.shape[0]:,} triangles, usdrad's budget is "
+                  f"{loop.TRIANGLE_BUDGET:,}); points inside its triangles lie up to "
+                  + (f"{surf.bound:.3g}" if np.isfinite(surf.bound) else "an unmeasured "
+                     "distance") + " from the limit surface (written corners are on it)")
+    x = np.asarray(surf.stencil @ pw)
+    x_local = np.asarray(surf.stencil @ pts)
+    tris = surf.tris
+    keep = np.linalg.norm(np.cross(x[tris[:, 1]] - x[tris[:, 0]], x[tris[:, 2]] - x[tris[:, 0]]),
+                          axis=1) > 1e-12 * max(_extent(pw), 1e-300) ** 2
+    if not np.any(keep):
+        warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
+        return False
+    tris, face, bary = tris[keep], surf.face[keep], surf.bary[keep]
+    t = tris.shape[0]
+    corner = tris[:, [0, 1, 2, 2]]
+    start = me.start[face]
+    fvert = start[:, None] + np.array([0, 1, 2, 2])[None]
+    groups = _groups(me, albedo, emission)
+    prim_index = len(b.prims)
+    add = dict(kind=np.full(t, TRI, np.int8), corners=x[corner], corners_local=x_local[corner],
+               sign=np.full(t, sign), albedo=albedo[face], emission=emission[face],
+               prim=np.full(t, prim_index), face=face,
+               points=np.where(np.arange(4)[None] < 3, corner, -1),
+               fvert=np.where(np.arange(4)[None] < 3, fvert, -1),
+               group=groups[face] + b.group_base)
+    if textures is not None:
+        tex, st = textures(face, fvert, None)
+        st3 = np.einsum("tcj,tjd->tcd", bary, st[:, :3])
+        add["texture"], add["st"] = tex, st3[:, [0, 1, 2, 2]]
+        info.textured = bool(np.any(tex[:, 0] >= 0))
+    b.add(**add)
+    b.refined[prim_index] = Refined(tris, bary, surf.stencil)
+    b.group_base += int(groups.max()) + 1
+    info.settings["subdivision"] = {
+        "scheme": "loop", "levels": surf.levels, "triangles": t,
+        "limitDistance": float(surf.bound) if np.isfinite(surf.bound) else -1.0}
+    b.prims.append(info)
+    return True
+
+
+def _extent(points: np.ndarray) -> float:
+    """Diagonal of the points' bounding box."""
+    return float(np.linalg.norm(np.ptp(points, axis=0))) if len(points) else 0.0
 
 
 #: faceVaryingLinearInterpolation values (UsdGeom tokens, OpenSubdiv's FVAR_LINEAR_*).
