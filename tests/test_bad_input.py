@@ -343,9 +343,10 @@ WARNINGS = [
                                             creaseSharpnesses=[3.0]),
      r"{src}:/World/floor: 1 crease edges are not edges of the mesh \(first: points 0, 2\); "
      r"ignored", 0),
-    ("loop subdivision", _subdiv_scheme("loop"),
-     r"{src}:/World/floor: loop subdivision is not supported; baked as its control cage "
-     r"\(written with subdivisionScheme none, so its shape changes\)", 0),
+    ("loop subdivision of quads", _subdiv_scheme("loop"),
+     r"{src}:/World/floor: 1 faces are not triangles but loop subdivision needs triangles; "
+     r"baked as its control cage \(written with subdivisionScheme none, so its shape "
+     r"changes\)", 0),
     ("joint indices out of range", lambda d: _skinned_floor(d, [5] * 4),
      r"{src}:/World/Rig/floor: skel:jointIndices reach joint 5 but the skeleton has 1 "
      r"joints; baked at its rest points", 0),

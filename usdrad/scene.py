@@ -137,11 +137,21 @@ class Refined:
         linear over a face: ``varying``, ``faceVarying``).
     stencil : (n_k, n) scipy.sparse.csr_matrix
         Values at the refined points (their limit) from the source points (``vertex`` data).
+    levels : int
+        Uniform refinement steps taken.
+    index : (T,) int64
+        Each triangle's index among all faces of that level (face-varying data refine their
+        own mesh the same way and pick these).
+    tags : object
+        The control mesh's creasing tags (``usdrad.usd.subdivision.SubdivisionTags``).
     """
 
     tris: np.ndarray
     bary: np.ndarray
     stencil: object
+    levels: int = 0
+    index: np.ndarray | None = None
+    tags: object = None
 
 
 @dataclass

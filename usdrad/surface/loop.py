@@ -284,6 +284,8 @@ class LoopSurface:
         Estimated distance of the triangles from the limit surface (:func:`flatness`), in the
         units of the points the level was chosen with; NaN when not measured (the next level
         is past 4 times the budget).
+    index : (T,) int64
+        Each triangle's index among the level's faces (``4^k f + ...``, :class:`LoopStep`).
     """
 
     levels: int
@@ -292,18 +294,23 @@ class LoopSurface:
     bary: np.ndarray
     stencil: sp.csr_matrix
     bound: float
+    index: np.ndarray
 
 
 def surface(mesh: Mesh, points: np.ndarray, holes: np.ndarray | None = None, *,
-            tolerance: float = TOLERANCE, budget: int = TRIANGLE_BUDGET,
-            max_levels: int = MAX_LEVELS, levels: int | None = None) -> LoopSurface:
+            tolerance: float | None = None, budget: int | None = None,
+            max_levels: int | None = None, levels: int | None = None) -> LoopSurface:
     """Flat triangles on the limit of a Loop mesh (all faces triangles, manifold).
 
     ``points`` (n, 3) choose the level: the smallest whose :func:`flatness` is within
     ``tolerance`` of the points' extent, stopping at ``max_levels`` or before the live
-    triangles would pass ``budget``. ``levels`` fixes it instead. ``holes`` (F,) bool: faces
-    that shape their neighbours but are not part of the surface.
+    triangles would pass ``budget`` (None: :data:`TOLERANCE`, :data:`MAX_LEVELS`,
+    :data:`TRIANGLE_BUDGET`). ``levels`` fixes it instead. ``holes`` (F,) bool: faces that
+    shape their neighbours but are not part of the surface.
     """
+    tolerance = TOLERANCE if tolerance is None else tolerance
+    budget = TRIANGLE_BUDGET if budget is None else budget
+    max_levels = MAX_LEVELS if max_levels is None else max_levels
     f0 = mesh.n_faces
     holes = np.zeros(f0, bool) if holes is None else np.asarray(holes, bool)
     live0 = int(np.count_nonzero(~holes))
@@ -338,4 +345,4 @@ def surface(mesh: Mesh, points: np.ndarray, holes: np.ndarray | None = None, *,
     h = mesh.start[live][:, None] + np.arange(3)[None]
     stencil = (limit_rows(mesh) @ s_mat).tocsr()
     stencil.eliminate_zeros()
-    return LoopSurface(k, mesh.verts[h], face[live], bary[live], stencil, bound)
+    return LoopSurface(k, mesh.verts[h], face[live], bary[live], stencil, bound, live)

@@ -18,6 +18,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..scene import QUAD, SPLINE, Scene
+from ..surface import loop
 from ..surface.evaluate import stencil_weights
 from ..surface.tree import build
 from .subdivision import fvar_mesh
@@ -119,7 +120,22 @@ def fvar_matrix(scene: Scene, prim: int, patch: np.ndarray, uv: np.ndarray,
     """Weights of patch points over a subdivision mesh's face-varying values (n_fvar
     columns, ``fvar`` (H,) numbering each face-vertex's value) as OpenSubdiv refines them in
     ``mode`` (``faceVaryingLinearInterpolation``): the limit of the face-varying mesh's own
-    patch trees. None for ``all`` (linear: :func:`corner_matrix`) or a flat prim."""
+    patch trees (of a Loop mesh: the limit of its own uniform Loop refinement, blended
+    linearly over each triangle). None for ``all`` (linear: :func:`corner_matrix`) or a flat
+    prim."""
+    if mode != "all" and prim in scene.refined:
+        ref = scene.refined[prim]
+        n_fvar = int(fvar.max(initial=-1)) + 1
+        fm, s_mat, _, _ = loop.uniform(fvar_mesh(counts, indices, fvar, n_fvar, ref.tags, mode),
+                                       ref.levels)
+        rows = loop.limit_rows(fm) @ s_mat
+        corners = fm.verts[3 * ref.index[patch_index(scene, prim, patch)][:, None] +
+                           np.arange(3)[None]]
+        u, v = uv[:, 0], uv[:, 1]
+        w = np.stack([1 - u - v, u, v], 1)
+        q = sp.csr_matrix((w.ravel(), (np.repeat(np.arange(patch.size), 3), corners.ravel())),
+                          shape=(patch.size, fm.n))
+        return (q @ rows).tocsr()
     if mode == "all" or scene.curved is None or prim not in scene.curved.stencils:
         return None
     _, _, tags = scene.curved.stencils[prim]

@@ -252,10 +252,12 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     :data:`~usdrad.surface.loop.TRIANGLE_BUDGET`).
 
     ``textures(face, fvert, sub)`` gives the texture bindings (P, 3) and corner st (P, 4, 2)
-    of whole faces (:func:`usdrad.usd.geometry.material_textures`); the triangles' st are
-    linear in their control face. Returns False (after one warning) when Loop cannot refine
-    the mesh (faces that are not triangles, as OpenSubdiv refuses them, or an undefined
-    surface): the caller bakes its control cage instead.
+    of whole faces (:func:`usdrad.usd.geometry.material_textures`); the triangles' st for
+    texture lookups are linear in their control face (the written ``faceVarying`` primvars
+    are refined by Loop's rules: :func:`usdrad.usd.resample.fvar_matrix`). Returns False
+    (after one warning) when Loop cannot refine the mesh (faces that are not triangles, as
+    OpenSubdiv refuses them, or an undefined surface): the caller bakes its control cage
+    instead.
     """
     if np.any(counts != 3):
         warn.once("subdiv-cage", ppath, f"{int(np.sum(counts != 3))} faces are not triangles "
@@ -267,7 +269,7 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     if tagged is None:
         return False
     me, holes = tagged
-    surf = loop.surface(me, pw, holes)
+    surf = loop.surface(me, pw, holes, budget=loop.TRIANGLE_BUDGET)
     if surf.levels < loop.MAX_LEVELS and not surf.bound <= loop.TOLERANCE * _extent(pw):
         warn.once("loop-budget", ppath, f"{me.n_faces:,} control faces: refined {surf.levels} "
                   f"Loop steps ({surf.tris.shape[0]:,} triangles, usdrad's budget is "
@@ -282,6 +284,9 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     if not np.any(keep):
         warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
         return False
+    if not np.all(keep):
+        warn.once("degenerate", ppath, f"{int(np.sum(~keep))} degenerate or zero-area faces "
+                  "skipped")
     tris, face, bary = tris[keep], surf.face[keep], surf.bary[keep]
     t = tris.shape[0]
     corner = tris[:, [0, 1, 2, 2]]
@@ -301,11 +306,14 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
         add["texture"], add["st"] = tex, st3[:, [0, 1, 2, 2]]
         info.textured = bool(np.any(tex[:, 0] >= 0))
     b.add(**add)
-    b.refined[prim_index] = Refined(tris, bary, surf.stencil)
+    b.refined[prim_index] = Refined(tris, bary, surf.stencil, surf.levels, surf.index[keep],
+                                    SubdivisionTags(me.he_sharp, me.vert_sharp, holes, False))
     b.group_base += int(groups.max()) + 1
     info.settings["subdivision"] = {
         "scheme": "loop", "levels": surf.levels, "triangles": t,
-        "limitDistance": float(surf.bound) if np.isfinite(surf.bound) else -1.0}
+        "limitDistance": float(surf.bound) if np.isfinite(surf.bound) else -1.0,
+        "faceVaryingLinearInterpolation": str(
+            mesh.GetFaceVaryingLinearInterpolationAttr().Get(time) or "cornersPlus1")}
     b.prims.append(info)
     return True
 
