@@ -288,3 +288,52 @@ def test_a_loop_mesh_of_quads_warns_once_and_bakes_its_cage(tmp_path):
                     "needs triangles; baked as its control cage (written with "
                     "subdivisionScheme none, so its shape changes)"]
     assert scene.n_patches == 2 and not scene.refined
+
+
+@pytest.mark.parametrize("boundary", ["edgeAndCorner", "edgeOnly", "none"])
+def test_interpolate_boundary_as_for_catmull_clark(tmp_path, boundary):
+    """``edgeAndCorner``: a boundary point of one face is a sharp corner (its limit is
+    itself); ``edgeOnly``: it is a crease point, (a + 4 v + b) / 6; ``none``: faces at the
+    boundary are holes (the 4 x 4 lattice keeps its inner 2 x 2 squares' 8 triangles, each
+    refined to 4^k)."""
+    from pxr import Usd, UsdGeom
+
+    from usdrad.usd.read import read_stage
+
+    n = 4
+    m, p = _lattice(n, height=lambda i, j: np.cos(i) * np.sin(j))
+    faces = m.verts.reshape(-1, 3).tolist()
+    src = _loop_stage(tmp_path / "lat.usda", faces, p)
+    stage = Usd.Stage.Open(src)
+    UsdGeom.Mesh(stage.GetPrimAtPath("/World/shape")).CreateInterpolateBoundaryAttr(boundary)
+    stage.Save()
+    scene = read_stage(src)
+    ref = scene.refined[0]
+    lim = np.asarray(ref.stencil @ p)       # refined vertices keep the control points' ids
+    corner = n * (n + 1)                    # point (n, 0): one face
+    a, b = (n - 1) * (n + 1), n * (n + 1) + 1
+    if boundary == "edgeAndCorner":
+        np.testing.assert_allclose(lim[corner], p[corner], atol=1e-15)
+    elif boundary == "edgeOnly":
+        np.testing.assert_allclose(lim[corner], (p[a] + 4 * p[corner] + p[b]) / 6, atol=1e-15)
+    else:
+        inner = [2 * (a_ * n + b_) + t for a_ in (1, 2) for b_ in (1, 2) for t in (0, 1)]
+        assert sorted(set(scene.face.tolist())) == inner
+        assert scene.n_patches == 8 * 4 ** ref.levels
+
+
+def test_a_loop_mesh_past_the_triangle_budget_warns_once(tmp_path, monkeypatch):
+    """Past the triangle budget the level stops short of the tolerance, with one warning
+    that states the (measured) bound; the octahedron at a budget of 200: 2 steps, 128
+    triangles, bound 0.0341 (twice the largest midpoint gap, 0.01707...)."""
+    from usdrad.usd.read import read_stage
+
+    monkeypatch.setattr(loop, "TRIANGLE_BUDGET", 200)
+    src = _loop_stage(tmp_path / "o.usda", OCTA_F, OCTA_P)
+    scene = read_stage(src)
+    warn = [w for w in scene.warnings if "/World/shape" in w]
+    assert warn == [f"{src}:/World/shape: 8 control faces: refined 2 Loop steps (128 "
+                    "triangles, usdrad's budget is 200); points inside its triangles lie up "
+                    "to 0.0341 from the limit surface (written corners are on it)"]
+    assert scene.n_patches == 128
+    assert scene.prims[0].settings["subdivision"]["levels"] == 2
