@@ -187,7 +187,8 @@ def test_the_level_meets_the_tolerance_within_the_budget():
     """The automatic level is the first whose bound is within TOLERANCE of the extent (the
     octahedron: 5 steps, 8192 triangles); a smaller budget stops earlier; holes' triangles
     are not part of the surface; a mesh past the budget at once stays at level 0 with its
-    points on the limit and no measurement (no refinement at all)."""
+    points on the limit, its bound measured on a sample (here one triangle, whose gap is
+    the largest: all are alike)."""
     m = mesh_of(OCTA_F, 6)
     extent = np.linalg.norm(np.ptp(OCTA_P, axis=0))
     surf = loop.surface(m, OCTA_P)
@@ -200,8 +201,25 @@ def test_the_level_meets_the_tolerance_within_the_budget():
     h = loop.surface(m, OCTA_P, holes, budget=200)
     assert h.tris.shape[0] == 7 * 16 and not np.any(h.face == 3)
     dense = loop.surface(m, OCTA_P, budget=1)
-    assert dense.levels == 0 and np.isnan(dense.bound)
+    assert dense.levels == 0 and dense.sampled == 1
+    assert dense.bound == pytest.approx(loop.surface(m, OCTA_P, levels=0).bound, rel=1e-12)
     np.testing.assert_allclose(dense.stencil @ OCTA_P, OCTA_P * 24 / 55, atol=1e-15)
+
+
+def test_the_sampled_bound_refines_only_two_rings_and_agrees_with_the_whole():
+    """Past the budget the bound is measured on every s-th triangle's two-ring, cropped:
+    with every triangle sampled it equals the whole mesh's to the last bit (boundaries and
+    a crease included, so the crop reads no point it lacks), and a sparse sample stays at or
+    under it."""
+    m, p = _lattice(24, height=lambda i, j: 3 * np.sin(0.3 * i) * np.cos(0.2 * j),
+                    edge_sharp={(k * 25 + 12, (k + 1) * 25 + 12): 10.0 for k in range(24)})
+    live = np.ones(m.n_faces, bool)
+    step = loop.refine(m)
+    whole = loop.flatness(m, step, loop.limit_rows(step.child) @ (step.matrix @ p), live)
+    got, n = loop.sampled_flatness(m, p, live, 10 ** 9)
+    assert n == m.n_faces and got == whole
+    got, n = loop.sampled_flatness(m, p, live, 20_000)
+    assert n < m.n_faces / 5 and 0 < got <= whole
 
 
 def _loop_stage(path, faces, p, scheme="loop", st=None):

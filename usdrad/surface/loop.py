@@ -38,6 +38,7 @@ import scipy.sparse as sp
 
 from .catmark import CORNER, CREASE, DART, SMOOTH, _coo, _sharp_ends, vertex_rule
 from .halfedge import Mesh, decrement
+from .tree import _crop, _ring
 
 #: Distance to the limit surface aimed at, as a fraction of the mesh's extent (diagonal).
 TOLERANCE = 1e-3
@@ -262,6 +263,25 @@ def flatness(mesh: Mesh, step: LoopStep, limit: np.ndarray, live: np.ndarray) ->
     return float(2.0 * gap.max())
 
 
+def sampled_flatness(mesh: Mesh, x: np.ndarray, live: np.ndarray, budget: int):
+    """:func:`flatness` of a mesh too big to refine whole, on every s-th live triangle:
+    only their two-ring (every point a step of theirs reads) is cropped and refined, to
+    about ``budget`` triangles. ``x`` (n, 3) positions, ``live`` (F,) bool. Returns (bound,
+    number of triangles sampled)."""
+    faces = np.flatnonzero(live)
+    if faces.size == 0:
+        return 0.0, 0
+    # a two-ring holds about 40 triangles; its step, 4 times that
+    stride = max(1, int(np.ceil(faces.size * 160 / max(budget, 1))))
+    sample = faces[::stride]
+    sub, kept, face_map = _crop(mesh, _ring(mesh, _ring(mesh, sample)))
+    step = refine(sub)
+    xc = step.matrix @ x[kept]
+    mine = np.zeros(sub.n_faces, bool)
+    mine[face_map[sample]] = True
+    return flatness(sub, step, limit_rows(step.child) @ xc, mine), int(sample.size)
+
+
 @dataclass
 class LoopSurface:
     """A Loop mesh baked as flat triangles whose corners lie on its limit surface.
@@ -282,10 +302,12 @@ class LoopSurface:
         and ``vertex`` primvars alike).
     bound : float
         Estimated distance of the triangles from the limit surface (:func:`flatness`), in the
-        units of the points the level was chosen with; NaN when not measured (the next level
-        is past 4 times the budget).
+        units of the points the level was chosen with; past the budget (the next level over 4
+        times it) measured on a sample of the triangles (:func:`sampled_flatness`).
     index : (T,) int64
         Each triangle's index among the level's faces (``4^k f + ...``, :class:`LoopStep`).
+    sampled : int
+        Live triangles whose edges ``bound`` was measured on (all of them within the budget).
     """
 
     levels: int
@@ -295,6 +317,7 @@ class LoopSurface:
     stencil: sp.csr_matrix
     bound: float
     index: np.ndarray
+    sampled: int
 
 
 def surface(mesh: Mesh, points: np.ndarray, holes: np.ndarray | None = None, *,
@@ -329,8 +352,10 @@ def surface(mesh: Mesh, points: np.ndarray, holes: np.ndarray | None = None, *,
             step = refine(mesh)
             xc = step.matrix @ x
             bound = flatness(mesh, step, limit_rows(step.child) @ xc, live)
+            sampled = int(np.count_nonzero(live))
         else:
-            step, bound = None, float("nan")
+            step = None
+            bound, sampled = sampled_flatness(mesh, x, live, budget)
         done = last if levels is not None else (
             k >= max_levels or live0 * 4 ** (k + 1) > budget or bound <= tolerance * extent)
         if done:
@@ -345,4 +370,5 @@ def surface(mesh: Mesh, points: np.ndarray, holes: np.ndarray | None = None, *,
     h = mesh.start[live][:, None] + np.arange(3)[None]
     stencil = (limit_rows(mesh) @ s_mat).tocsr()
     stencil.eliminate_zeros()
-    return LoopSurface(k, mesh.verts[h], face[live], bary[live], stencil, bound, live)
+    return LoopSurface(k, mesh.verts[h], face[live], bary[live], stencil, bound, live,
+                       sampled)

@@ -271,11 +271,13 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     me, holes = tagged
     surf = loop.surface(me, pw, holes, budget=loop.TRIANGLE_BUDGET)
     if surf.levels < loop.MAX_LEVELS and not surf.bound <= loop.TOLERANCE * _extent(pw):
+        sample = "" if surf.sampled >= surf.tris.shape[0] else \
+            f" (measured on {surf.sampled:,} of them)"
         warn.once("loop-budget", ppath, f"{me.n_faces:,} control faces: refined {surf.levels} "
                   f"Loop steps ({surf.tris.shape[0]:,} triangles, usdrad's budget is "
                   f"{loop.TRIANGLE_BUDGET:,}); points inside its triangles lie up to "
-                  + (f"{surf.bound:.3g}" if np.isfinite(surf.bound) else "an unmeasured "
-                     "distance") + " from the limit surface (written corners are on it)")
+                  f"{surf.bound:.3g}{sample} from the limit surface (written corners are on "
+                  "it)")
     x = np.asarray(surf.stencil @ pw)
     x_local = np.asarray(surf.stencil @ pts)
     tris = surf.tris
@@ -311,7 +313,7 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     b.group_base += int(groups.max()) + 1
     info.settings["subdivision"] = {
         "scheme": "loop", "levels": surf.levels, "triangles": t,
-        "limitDistance": float(surf.bound) if np.isfinite(surf.bound) else -1.0,
+        "limitDistance": float(surf.bound), "limitDistanceSampled": surf.sampled,
         "faceVaryingLinearInterpolation": str(
             mesh.GetFaceVaryingLinearInterpolationAttr().Get(time) or "cornersPlus1")}
     b.prims.append(info)
