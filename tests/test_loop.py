@@ -351,7 +351,8 @@ def test_a_loop_mesh_past_the_triangle_budget_warns_once(tmp_path, monkeypatch):
     scene = read_stage(src)
     warn = [w for w in scene.warnings if "/World/shape" in w]
     assert warn == [f"{src}:/World/shape: 8 control faces: refined 2 Loop steps (128 "
-                    "triangles, usdrad's budget is 200); points inside its triangles lie up "
-                    "to 0.0341 from the limit surface (written corners are on it)"]
+                    "triangles; usdrad stops at 6 steps or 200 triangles); points inside its "
+                    "triangles lie up to 0.0341 from the limit surface (written corners are "
+                    "on it)"]
     assert scene.n_patches == 128
     assert scene.prims[0].settings["subdivision"]["levels"] == 2

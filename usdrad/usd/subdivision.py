@@ -270,12 +270,13 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
         return False
     me, holes = tagged
     surf = loop.surface(me, pw, holes, budget=loop.TRIANGLE_BUDGET)
-    if surf.levels < loop.MAX_LEVELS and not surf.bound <= loop.TOLERANCE * _extent(pw):
+    if not surf.bound <= loop.TOLERANCE * _extent(pw):
         sample = "" if surf.sampled >= surf.tris.shape[0] else \
             f" (measured on {surf.sampled:,} of them)"
         warn.once("loop-budget", ppath, f"{me.n_faces:,} control faces: refined {surf.levels} "
-                  f"Loop steps ({surf.tris.shape[0]:,} triangles, usdrad's budget is "
-                  f"{loop.TRIANGLE_BUDGET:,}); points inside its triangles lie up to "
+                  f"Loop steps ({surf.tris.shape[0]:,} triangles; usdrad stops at "
+                  f"{loop.MAX_LEVELS} steps or {loop.TRIANGLE_BUDGET:,} triangles); points "
+                  "inside its triangles lie up to "
                   f"{surf.bound:.3g}{sample} from the limit surface (written corners are on "
                   "it)")
     x = np.asarray(surf.stencil @ pw)
