@@ -1,6 +1,7 @@
-"""What a user sees: ``usdrad bake`` against Mitsuba 3 on the same cells, scored alike.
+"""What a user sees: ``usdrad bake`` against Mitsuba 3 and a Blender Cycles bake, scored alike.
 
     python benchmarks/peer.py [--level 4] [--samples 64 256] [--mitsuba-samples 256 1024]
+        [--cycles-samples 128 512] [--blender-python PATH] [--cycles-check SPP]
         [--threads 2] [--repeats 3] [--ref-cache /tmp/peer_ref.npz] [--ref-samples 32768]
 
 The job (the issue's): radiosity averaged over each 16 x 16 cell (``--level 4``) of the
@@ -11,15 +12,31 @@ BVH, meshing, estimation, writing and validating the layer; warm: kernels compil
 first bake), with its default method. Mitsuba (``llvm_ad_rgb``, ``path`` integrator,
 ``max_depth = -1``) renders the same quantity: rays from ``x + eps n`` along ``-n`` at
 stratified points of every cell, ``pi L_o`` per sample (its warm time: point generation,
-``integrator.sample``, ``dr.eval`` and the reduction, compilation left out). Both are scored
-the same way: the per-channel RMS relative error of the cell means against a reference that
-neither run shares (usdrad path tracing, ``--ref-samples`` per cell, its own seed; cached in
-``--ref-cache``), cells darker than 1 % of the mean left out (under the blocks), and the time
-to 1 % is ``t (rms / 1 %)^2`` at each sample count (errors fall as 1/sqrt(work) there),
-medians over interleaved repeats. The load average is printed with every table.
+``integrator.sample``, ``dr.eval`` and the reduction, compilation left out).
 
-A Blender Cycles bake of the same cells is not run here (``bpy`` is not installed by this
-script); the issue's figures for it are quoted in ``docs/performance.md``.
+Cycles (``--blender-python``, default ``$USDRAD_BLENDER_PYTHON``: a Python with ``bpy``, an
+optional extra kept in its own environment since bpy pins numpy < 2) bakes the same cells in
+a subprocess (``benchmarks/cycles_bake.py``, started once and kept warm; arrays go through
+.npz files in a temporary folder): ``bpy.ops.wm.usd_import`` of the wrapper stage, a pure
+Diffuse BSDF with usdrad's albedos on every surface, a front-only Emission of strength 1 x
+radiance (usdrad's emission / pi), a black world, max bounces 1024, no clamping, light
+threshold 0, no adaptive sampling or denoising. Each measured wall is re-meshed as usdrad's
+own element grid (:func:`cell_grid`: the corners of its level-``--level`` quadtree cells,
+UV = their patch (u, v)) and baked (DIFFUSE, direct + indirect + colour, the outgoing
+radiance B / pi) into a float image of ``--cycles-pixels`` (4) x 4 texels per cell; a cell's
+B is pi times the area-weighted mean of its texels (:func:`cell_texels`). The time is the
+``bpy.ops.object.bake`` call alone, warm (scene built, a first 1-sample bake done), per
+1024 cells (both compute the same cells here; the time would be scaled per element if not).
+``--cycles-check SPP`` first bakes once at SPP and prints, per wall, the ratio of Cycles'
+mean to the reference's (the scale check). Without a Blender Python it says so in one line
+and runs the rest.
+
+All are scored the same way: the per-channel RMS relative error of the cell means against
+a reference that no run shares (usdrad path tracing, ``--ref-samples`` per cell, its own
+seed; cached in ``--ref-cache``), cells darker than 1 % of the mean left out (under the
+blocks), and the time to 1 % is ``t (rms / 1 %)^2`` at each sample count (errors fall as
+1/sqrt(work) there), medians over interleaved repeats. The load average is printed with
+every table.
 """
 
 from __future__ import annotations
@@ -200,7 +217,182 @@ def mitsuba_run(mi, dr, ms, scene, el, eps: float, n: int, seed: int, max_paths:
     return mean, se, total - jit
 
 
+# ----------------------------------------------------------------------------- Cycles side
+
+CYCLES_SCRIPT = os.path.join(HERE, "cycles_bake.py")
+
+
+def cell_grid(scene, el):
+    """usdrad's element grid of one patch as a quad mesh: points (V, 3) in the prim's local
+    space (the shared corners of ``el``, all on that patch), faces (E, 4) into them in
+    element order, wound so their normal is usdrad's front normal, and the UV of each face
+    corner (E, 4, 2): the patch (u, v) of that corner."""
+    from usdrad import mesh
+
+    patch = int(el.patch[0])
+    assert np.all(el.patch == patch), "one patch per grid"
+    keys, inv = np.unique(el.uvi.reshape(-1, 2), axis=0, return_inverse=True)
+    uv = keys.astype(np.float64) / mesh.RES
+    x, _, _ = mesh.surface_map(scene, np.array([patch]), uv[None], local=True)
+    faces = inv.reshape(-1, 4)
+    face_uv = el.uvi.astype(np.float64) / mesh.RES
+    if scene.sign[patch] < 0:      # left-handed: the front is x_v x x_u
+        faces, face_uv = faces[:, ::-1], face_uv[:, ::-1]
+    return x[0], faces, face_uv
+
+
+def cell_texels(scene, el, res: int, pixels: int):
+    """Where each element's ``pixels`` x ``pixels`` texels lie in a ``res`` x ``res`` image of
+    its patch's (u, v) square (row 0 is v = 0): flat texel indices (E, pixels**2) and weights
+    (E, pixels**2) summing to 1 per element (the area density at each texel centre, so the
+    weighted mean of the texels is the midpoint rule of the element's area mean)."""
+    from usdrad import mesh
+
+    c = (np.arange(pixels) + 0.5) / pixels
+    st = np.stack(np.meshgrid(c, c, indexing="ij"), -1).reshape(-1, 2)
+    pts = mesh.evaluate(scene, el, st)
+    ij = np.floor(pts.uv * res).astype(np.int64)
+    if ij.min() < 0 or ij.max() >= res:
+        raise ValueError("texel outside the image: elements do not tile the (u, v) square")
+    w = pts.jac / pts.jac.sum(axis=1, keepdims=True)
+    return ij[..., 1] * res + ij[..., 0], w
+
+
+def cycles_cell_means(images: dict, cells: dict):
+    """Cell means (E, 3) of usdrad's B from the baked images (the DIFFUSE pass with direct,
+    indirect and colour is the outgoing radiance B / pi of a Lambertian surface)."""
+    parts = []
+    for name, (rows, idx, w) in cells.items():
+        img = images[name].reshape(-1, 3).astype(np.float64)
+        parts.append((rows, np.pi * np.einsum("et,etc->ec", w, img[idx])))
+    n = sum(len(r) for r, _ in parts)
+    out = np.empty((n, 3))
+    for rows, v in parts:
+        out[rows] = v
+    return out
+
+
+class Cycles:
+    """A Blender Python running ``cycles_bake.py``: the scene built once, bakes on request."""
+
+    def __init__(self, python: str, stage: str, scene, el, threads: int, pixels: int, tmp: str):
+        import json
+        import subprocess
+
+        names = [p.path.rsplit("/", 1)[-1] for p in scene.prims]
+        if len(set(names)) != len(names):
+            raise ValueError("prim names are not unique (Blender objects are named by them)")
+        prims = {}
+        for i, name in enumerate(names):
+            pp = np.flatnonzero(scene.prim == i)
+            alb, emi = scene.albedo[pp], scene.emission[pp]
+            if np.ptp(alb, axis=0).max() > 0 or np.ptp(emi, axis=0).max() > 0 or \
+                    np.ptp(scene.sign[pp]) > 0:
+                raise ValueError(f"{name}: one albedo, emission and handedness per prim only")
+            prims[name] = {"albedo": alb[0].tolist(), "radiance": (emi[0] / np.pi).tolist(),
+                           "flip": bool(scene.sign[pp[0]] < 0)}
+        arrays, measured, self.cells = {}, {}, {}
+        for p in np.unique(el.patch):
+            rows = np.flatnonzero(el.patch == p)
+            name = names[scene.prim[p]]
+            if np.count_nonzero(scene.prim == scene.prim[p]) != 1:
+                raise ValueError(f"{name}: a measured prim must be one patch (its UV square)")
+            sub = el.take(rows)
+            if np.ptp(sub.level) > 0:
+                raise ValueError(f"{name}: uniform levels only")
+            res = pixels << int(sub.level[0])
+            pts, faces, uv = cell_grid(scene, sub)
+            arrays[f"{name}:points"], arrays[f"{name}:faces"], arrays[f"{name}:uv"] = pts, faces, uv
+            measured[name] = [res, res]
+            idx, w = cell_texels(scene, sub, res, pixels)
+            self.cells[name] = (rows, idx, w)
+        base = os.path.join(tmp, "cycles_setup")
+        np.savez(base + ".npz", **arrays)
+        with open(base + ".json", "w") as f:
+            json.dump({"stage": os.path.abspath(stage), "threads": threads, "prims": prims,
+                       "measured": measured}, f)
+        self.tmp, self.count = tmp, 0
+        self.log = open(os.path.join(tmp, "cycles.log"), "w")
+        self.proc = subprocess.Popen([python, CYCLES_SCRIPT, base + ".json"], text=True,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=self.log)
+        self.info = self._answer()
+
+    def _answer(self) -> dict:
+        import json
+
+        tail = []
+        for line in self.proc.stdout:
+            if line.startswith("CYCLES "):
+                return json.loads(line[7:])
+            tail = (tail + [line.rstrip()])[-5:]
+        self.log.flush()
+        err = open(self.log.name).read().strip().splitlines()[-5:]
+        raise RuntimeError("the Blender side stopped: " + " | ".join(tail + err))
+
+    def bake(self, samples: int, seed: int):
+        """Cell means (E, 3) of one bake at ``samples`` per texel and its wall seconds."""
+        import json
+
+        self.count += 1
+        out = os.path.join(self.tmp, f"cycles{self.count}.npz")
+        self.proc.stdin.write(json.dumps({"samples": samples, "seed": seed, "out": out}) + "\n")
+        self.proc.stdin.flush()
+        ans = self._answer()
+        d = np.load(ans["out"])
+        return cycles_cell_means({k: d[k] for k in self.cells}, self.cells), float(ans["seconds"])
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait(timeout=60)
+        self.log.close()
+
+
+def start_cycles(python: str | None, stage: str, scene, el, threads: int, pixels: int, tmp: str):
+    """The Cycles peer, or None with one line saying why not."""
+    if not python:
+        print("Cycles: left out (no Blender Python: --blender-python or $USDRAD_BLENDER_PYTHON)")
+        return None
+    if not os.path.exists(python):
+        print(f"Cycles: left out ({python} does not exist)")
+        return None
+    try:
+        return Cycles(python, stage, scene, el, threads, pixels, tmp)
+    except Exception as exc:  # noqa: BLE001 - the peer is optional: say why and run the rest
+        print(f"Cycles: left out ({type(exc).__name__}: {exc})")
+        return None
+
+
 # ------------------------------------------------------------------------------- analysis
+
+def cycles_check(cy, spp: int, scene, el, ref, ref_err):
+    """One long Cycles bake against the reference: per prim, the ratio of the area-weighted
+    means (noise averages out over a wall) with its standard error, and the cell RMS."""
+    from usdrad import mesh
+
+    t0 = time.perf_counter()
+    v, t = cy.bake(spp, 77)
+    a = mesh.areas(scene, el)
+    print(f"Cycles scale check: {spp} samples per texel, bake {t:.1f} s "
+          f"({time.perf_counter() - t0:.1f} s with the exchange; {load()})\n")
+    print("| prim | Cycles / reference, R | G | B |\n|---|---:|---:|---:|")
+    for p in np.unique(el.patch):
+        m = el.patch == p
+        w = a[m] / a[m].sum()
+        r = w @ ref[m]
+        q = (w @ v[m]) / r
+        se = np.sqrt((w ** 2) @ (ref_err[m] ** 2)) / r    # the reference's part of the noise
+        name = scene.prims[scene.prim[p]].path.rsplit("/", 1)[-1]
+        print(f"| {name} | " + " | ".join(f"{x:.4f} ± {s:.4f}" for x, s in zip(q, se)) + " |")
+    e, _ = rms_error(v, ref)
+    lum = ref @ np.array([0.2126, 0.7152, 0.0722])
+    lit = lum > DARK * lum.mean()
+    floor = np.sqrt(np.mean((ref_err[lit] / ref[lit]) ** 2))
+    print(f"\ncell RMS against the reference {100 * e:.2f} % (the reference's own noise: "
+          f"{100 * floor:.2f} %)\n")
+    sys.stdout.flush()
+
 
 def rms_error(values, ref):
     """Per-channel RMS relative error over lit cells (ref luminance above DARK x mean)."""
@@ -223,6 +415,14 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--methods", nargs="+", default=["auto", "pathtrace"],
                     help="usdrad methods to time (auto is the default)")
+    ap.add_argument("--blender-python", default=os.environ.get("USDRAD_BLENDER_PYTHON"),
+                    help="a Python with bpy for the Cycles bake (default $USDRAD_BLENDER_PYTHON)")
+    ap.add_argument("--cycles-samples", type=int, nargs="+", default=[128, 512],
+                    help="Cycles samples per texel")
+    ap.add_argument("--cycles-pixels", type=int, default=4, help="texels per element side")
+    ap.add_argument("--cycles-check", type=int, default=0, metavar="SPP",
+                    help="first check Cycles' scale: one bake at SPP against the reference")
+    ap.add_argument("--no-mitsuba", action="store_true")
     args = ap.parse_args(argv)
     from usdrad import mesh
     from usdrad.trace import Engine
@@ -230,7 +430,7 @@ def main(argv=None) -> int:
 
     tmp = tempfile.mkdtemp()
     stage = wrapper_stage(args.stage, CELLS, tmp)
-    print(f"# usdrad against Mitsuba on the {', '.join(CELLS)} cells at level {args.level}\n")
+    print(f"# usdrad against Mitsuba and Cycles on the {', '.join(CELLS)} cells at level {args.level}\n")
     print(load() + "\n")
     ref, ref_err = reference(stage, args.level, args.ref_samples, args.threads, args.ref_cache)
     scene = read_stage(stage)
@@ -238,18 +438,32 @@ def main(argv=None) -> int:
     baked = np.flatnonzero([p.bake for p in scene.prims])
     el = mesh.uniform(scene, args.level, np.flatnonzero(np.isin(scene.prim, baked)))
     assert len(el) == ref.shape[0]
-    try:
-        mi, dr = mitsuba_import(args.variant, args.threads)
-    except Exception as exc:  # noqa: BLE001 - fall back to the scalar variant and say so
-        print(f"{args.variant} failed ({exc}); falling back to scalar_rgb")
-        args.variant = "scalar_rgb"
-        mi, dr = mitsuba_import(args.variant, args.threads)
-    ms = mitsuba_scene(mi, scene, engine.tracer, tmp)
-    eps = engine.tracer.offset
-    print(f"{len(el)} cells; Mitsuba {mi.__version__} ({args.variant}); {args.threads} threads "
-          f"each; reference median relative stderr "
-          f"{100 * np.median(ref_err[ref > 0] / ref[ref > 0]):.2f} %\n")
-    # warm both: usdrad's kernels compile (and cache) in the first bake, DrJit per size
+    if args.no_mitsuba:
+        args.mitsuba_samples = []
+        peers = "no Mitsuba"
+    else:
+        try:
+            mi, dr = mitsuba_import(args.variant, args.threads)
+        except Exception as exc:  # noqa: BLE001 - fall back to the scalar variant and say so
+            print(f"{args.variant} failed ({exc}); falling back to scalar_rgb")
+            args.variant = "scalar_rgb"
+            mi, dr = mitsuba_import(args.variant, args.threads)
+        ms = mitsuba_scene(mi, scene, engine.tracer, tmp)
+        eps = engine.tracer.offset
+        peers = f"Mitsuba {mi.__version__} ({args.variant})"
+    cy = start_cycles(args.blender_python, stage, scene, el, args.threads, args.cycles_pixels,
+                      tmp)
+    if cy is None:
+        args.cycles_samples = []
+    else:
+        peers += (f"; Blender {cy.info['version']} Cycles bake, {args.cycles_pixels}x"
+                  f"{args.cycles_pixels} texels per cell")
+    print(f"{len(el)} cells; {peers}; {args.threads} threads each; reference median relative "
+          f"stderr {100 * np.median(ref_err[ref > 0] / ref[ref > 0]):.2f} %\n")
+    if cy is not None and args.cycles_check:
+        cycles_check(cy, args.cycles_check, scene, el, ref, ref_err)
+    # warm all: usdrad's kernels compile (and cache) in the first bake, DrJit per size;
+    # Cycles' scene was synced and its BVH built by a first 1-sample bake
     for m in args.methods:
         usdrad_bake(stage, args.level, 8, 1, args.threads, tmp, method=m)
     for n in args.mitsuba_samples:
@@ -266,6 +480,10 @@ def main(argv=None) -> int:
             v, _, t = mitsuba_run(mi, dr, ms, scene, el, eps, n, 1000 * rep + n + 7)
             e, dark = rms_error(v, ref)
             rows.append(("Mitsuba", n, t, e, args.variant))
+        for n in args.cycles_samples:
+            v, t = cy.bake(n, 1000 * rep + n + 13)
+            e, dark = rms_error(v, ref)
+            rows.append(("Cycles", n, t * len(el) / len(v), e, "bake call"))
         sys.stdout.flush()
     print(f"{dark} dark cells left out; {load()}\n")
     print("| who | samples | wall s (median) | RMS error | time to 1 % (s) | note |\n"
@@ -280,11 +498,13 @@ def main(argv=None) -> int:
         print(f"| {who} | {n} | {t:.2f} | {100 * e:.2f} % | {t1:.1f} | {sel[0][4]} |")
     print("\ntime to 1 % RMS, best sample count each: " + ", ".join(
         f"{k} {v:.1f} s" for k, v in best.items()))
-    if "Mitsuba" in best:
-        for k, v in best.items():
-            if k != "Mitsuba":
-                print(f"Mitsuba / {k} = {best['Mitsuba'] / v:.2f}")
+    for peer in ("Mitsuba", "Cycles"):
+        if peer in best:
+            print(", ".join(f"{peer} / {k} = {best[peer] / v:.2f}" for k, v in best.items()
+                            if k.startswith("usdrad")))
     print(f"\n{load()} at the end")
+    if cy is not None:
+        cy.close()
     engine.close()
     return 0
 
