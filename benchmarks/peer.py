@@ -366,7 +366,7 @@ def start_cycles(python: str | None, stage: str, scene, el, threads: int, pixels
 
 # ------------------------------------------------------------------------------- analysis
 
-def cycles_check(cy, spp: int, scene, el, ref, ref_err):
+def cycles_check(cy, spp: int, scene, el, ref, ref_err, cut):
     """One long Cycles bake against the reference: per prim, the ratio of the area-weighted
     means (noise averages out over a wall) with its standard error, and the cell RMS."""
     from usdrad import mesh
@@ -385,20 +385,43 @@ def cycles_check(cy, spp: int, scene, el, ref, ref_err):
         se = np.sqrt((w ** 2) @ (ref_err[m] ** 2)) / r    # the reference's part of the noise
         name = scene.prims[scene.prim[p]].path.rsplit("/", 1)[-1]
         print(f"| {name} | " + " | ".join(f"{x:.4f} ± {s:.4f}" for x, s in zip(q, se)) + " |")
-    e, _ = rms_error(v, ref)
     lum = ref @ np.array([0.2126, 0.7152, 0.0722])
     lit = lum > DARK * lum.mean()
-    floor = np.sqrt(np.mean((ref_err[lit] / ref[lit]) ** 2))
-    print(f"\ncell RMS against the reference {100 * e:.2f} % (the reference's own noise: "
-          f"{100 * floor:.2f} %)\n")
+    for label, keep in (("all lit cells", lit), (f"without the {int(cut.sum())} cut cells",
+                                                  lit & ~cut)):
+        e, _ = rms_error(v, ref, keep)
+        floor = np.sqrt(np.mean((ref_err[keep] / ref[keep]) ** 2))
+        print(f"cell RMS against the reference, {label}: {100 * e:.2f} % (the reference's own "
+              f"noise: {100 * floor:.2f} %)")
+    print()
     sys.stdout.flush()
 
 
-def rms_error(values, ref):
-    """Per-channel RMS relative error over lit cells (ref luminance above DARK x mean)."""
+def rms_error(values, ref, keep=None):
+    """Per-channel RMS relative error over lit cells (ref luminance above DARK x mean), and
+    only those where ``keep`` (E,) is true when given; also the count of dark cells."""
     lum = ref @ np.array([0.2126, 0.7152, 0.0722])
     lit = lum > DARK * lum.mean()
-    return float(np.sqrt(np.mean(((values[lit] - ref[lit]) / ref[lit]) ** 2))), int((~lit).sum())
+    m = lit if keep is None else lit & keep
+    return float(np.sqrt(np.mean(((values[m] - ref[m]) / ref[m]) ** 2))), int((~lit).sum())
+
+
+def cut_cells(scene, el, tracer, k: int = 32):
+    """Cells that an occluder stands on (the blocks' footprints on the floor): of k x k points
+    on the cell, some but not all see a back face along their normal (they lie inside a
+    closed object). Cycles bakes such cells biased: its bake jitters each texel's sample
+    over the central half of the texel only (Blender's bake differentials are half a texel),
+    so a texel's lit sliver at a block's foot is missed or over-weighted."""
+    from usdrad import mesh
+
+    c = (np.arange(k) + 0.5) / k
+    st = np.stack(np.meshgrid(c, c, indexing="ij"), -1).reshape(-1, 2)
+    pts = mesh.evaluate(scene, el, st)
+    x, n = pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3)
+    tri, _ = tracer.intersect(x + tracer.offset * n, n)
+    back = (tri >= 0) & (np.einsum("ij,ij->i", n, tracer.normal[np.maximum(tri, 0)]) > 0)
+    frac = back.reshape(len(el), -1).mean(axis=1)
+    return (frac > 0) & (frac < 1)
 
 
 def main(argv=None) -> int:
@@ -460,8 +483,9 @@ def main(argv=None) -> int:
                   f"{args.cycles_pixels} texels per cell")
     print(f"{len(el)} cells; {peers}; {args.threads} threads each; reference median relative "
           f"stderr {100 * np.median(ref_err[ref > 0] / ref[ref > 0]):.2f} %\n")
+    cut = cut_cells(scene, el, engine.tracer)
     if cy is not None and args.cycles_check:
-        cycles_check(cy, args.cycles_check, scene, el, ref, ref_err)
+        cycles_check(cy, args.cycles_check, scene, el, ref, ref_err, cut)
     # warm all: usdrad's kernels compile (and cache) in the first bake, DrJit per size;
     # Cycles' scene was synced and its BVH built by a first 1-sample bake
     for m in args.methods:
@@ -475,33 +499,41 @@ def main(argv=None) -> int:
                 v, _, t, r = usdrad_bake(stage, args.level, n, 1000 * rep + n, args.threads,
                                          tmp, method=m)
                 e, dark = rms_error(v, ref)
-                rows.append((f"usdrad {m}", n, t, e, r.provenance.get("autoChoice", m)))
+                rows.append((f"usdrad {m}", n, t, e, r.provenance.get("autoChoice", m),
+                             rms_error(v, ref, ~cut)[0]))
         for n in args.mitsuba_samples:
             v, _, t = mitsuba_run(mi, dr, ms, scene, el, eps, n, 1000 * rep + n + 7)
             e, dark = rms_error(v, ref)
-            rows.append(("Mitsuba", n, t, e, args.variant))
+            rows.append(("Mitsuba", n, t, e, args.variant, rms_error(v, ref, ~cut)[0]))
         for n in args.cycles_samples:
             v, t = cy.bake(n, 1000 * rep + n + 13)
             e, dark = rms_error(v, ref)
-            rows.append(("Cycles", n, t * len(el) / len(v), e, "bake call"))
+            rows.append(("Cycles", n, t * len(el) / len(v), e, "bake call",
+                         rms_error(v, ref, ~cut)[0]))
         sys.stdout.flush()
-    print(f"{dark} dark cells left out; {load()}\n")
-    print("| who | samples | wall s (median) | RMS error | time to 1 % (s) | note |\n"
-          "|---|---:|---:|---:|---:|---|")
-    best = {}
+    print(f"{dark} dark cells left out; 'clear': also without the {int(cut.sum())} cells a "
+          f"block stands on; {load()}\n")
+    print("| who | samples | wall s (median) | RMS error | time to 1 % (s) | RMS, clear cells "
+          "| time to 1 %, clear (s) | note |\n|---|---:|---:|---:|---:|---:|---:|---|")
+    best, best_clear = {}, {}
     for who, n in dict.fromkeys((r[0], r[1]) for r in rows):
         sel = [r for r in rows if r[0] == who and r[1] == n]
         t = float(np.median([r[2] for r in sel]))
         e = float(np.sqrt(np.mean([r[3] ** 2 for r in sel])))
+        ec = float(np.sqrt(np.mean([r[5] ** 2 for r in sel])))
         t1 = float(np.median([r[2] * (r[3] / 0.01) ** 2 for r in sel]))
+        tc = float(np.median([r[2] * (r[5] / 0.01) ** 2 for r in sel]))
         best[who] = min(best.get(who, np.inf), t1)
-        print(f"| {who} | {n} | {t:.2f} | {100 * e:.2f} % | {t1:.1f} | {sel[0][4]} |")
-    print("\ntime to 1 % RMS, best sample count each: " + ", ".join(
-        f"{k} {v:.1f} s" for k, v in best.items()))
-    for peer in ("Mitsuba", "Cycles"):
-        if peer in best:
-            print(", ".join(f"{peer} / {k} = {best[peer] / v:.2f}" for k, v in best.items()
-                            if k.startswith("usdrad")))
+        best_clear[who] = min(best_clear.get(who, np.inf), tc)
+        print(f"| {who} | {n} | {t:.2f} | {100 * e:.2f} % | {t1:.1f} | {100 * ec:.2f} % | "
+              f"{tc:.1f} | {sel[0][4]} |")
+    for label, b in (("all lit cells", best), ("clear cells", best_clear)):
+        print(f"\ntime to 1 % RMS ({label}), best sample count each: " + ", ".join(
+            f"{k} {v:.1f} s" for k, v in b.items()))
+        for peer in ("Mitsuba", "Cycles"):
+            if peer in b:
+                print(", ".join(f"{peer} / {k} = {b[peer] / v:.2f}" for k, v in b.items()
+                                if k.startswith("usdrad")))
     print(f"\n{load()} at the end")
     if cy is not None:
         cy.close()
