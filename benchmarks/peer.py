@@ -51,7 +51,8 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 STAGE = os.path.join(os.path.dirname(HERE), "stages", "cornell_box.usda")
-LLVM = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
+LLVM_GLOBS = ("/usr/lib/x86_64-linux-gnu/libLLVM-19.so*", "/usr/lib/x86_64-linux-gnu/libLLVM.so.19*",
+              "/usr/lib/llvm-19/lib/libLLVM*.so*")
 CELLS = ("floor", "back_wall", "left_wall", "right_wall")
 REF_SEED = 90001
 DARK = 0.01
@@ -115,9 +116,21 @@ def reference(stage: str, level: int, n: int, threads: int, cache: str | None):
 
 # ---------------------------------------------------------------------------- Mitsuba side
 
+def find_llvm() -> str | None:
+    """libLLVM 19 as Debian/Ubuntu's libllvm19 installs it (DrJit crashes on LLVM 15)."""
+    import glob
+
+    for pattern in LLVM_GLOBS:
+        found = sorted(glob.glob(pattern))
+        if found:
+            return found[0]
+    return None
+
+
 def mitsuba_import(variant: str, threads: int):
-    if variant.startswith("llvm") and os.path.exists(LLVM):
-        os.environ.setdefault("DRJIT_LIBLLVM_PATH", LLVM)
+    llvm = find_llvm()
+    if variant.startswith("llvm") and llvm:
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", llvm)
     import drjit as dr
     import mitsuba as mi
 
@@ -510,6 +523,9 @@ def main(argv=None) -> int:
             e, dark = rms_error(v, ref)
             rows.append(("Cycles", n, t * len(el) / len(v), e, "bake call",
                          rms_error(v, ref, ~cut)[0]))
+        for r in rows[-(len(rows) // (rep + 1)):]:     # progress, on stderr
+            print(f"repeat {rep + 1}: {r[0]} {r[1]}: {r[2]:.2f} s, RMS {100 * r[3]:.2f} % "
+                  f"({100 * r[5]:.2f} % clear); {load()}", file=sys.stderr, flush=True)
         sys.stdout.flush()
     print(f"{dark} dark cells left out; 'clear': also without the {int(cut.sum())} cells a "
           f"block stands on; {load()}\n")
