@@ -35,8 +35,11 @@ All are scored the same way: the per-channel RMS relative error of the cell mean
 a reference that no run shares (usdrad path tracing, ``--ref-samples`` per cell, its own
 seed; cached in ``--ref-cache``), cells darker than 1 % of the mean left out (under the
 blocks), and the time to 1 % is ``t (rms / 1 %)^2`` at each sample count (errors fall as
-1/sqrt(work) there), medians over interleaved repeats. The load average is printed with
-every table.
+1/sqrt(work) there), medians over interleaved repeats. Each is scored twice: on all lit
+cells, and on the *clear* ones, without the cells a block stands on (:func:`cut_cells`):
+Blender's bake jitters a texel's samples over the central half of each side only, so
+Cycles bakes those cells biased (up to -100 %, not falling with samples; 47 floor cells
+here). The load average is printed with every table; progress goes to stderr.
 """
 
 from __future__ import annotations
