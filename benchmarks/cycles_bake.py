@@ -15,8 +15,9 @@ and colour: outgoing radiance of the Lambertian surface; ``peer.py`` multiplies 
 Cycles: CPU, ``threads`` threads, max bounces 1024 of every kind, no clamping, light
 threshold 0, no adaptive sampling, no denoising.
 
-Then one request per stdin line, JSON ``{"samples": n, "seed": s, "out": path}``: one bake of
-every measured prim at ``n`` samples per texel; ``path`` (.npz) gets each prim's image as
+Then one request per stdin line, JSON ``{"samples": n, "seed": s, "out": path}`` (and
+optionally ``"shift": [du, dv]``, the UVs moved by that many texels): one bake of every
+measured prim at ``n`` samples per texel; ``path`` (.npz) gets each prim's image as
 ``(H, W, 3)`` float32 (row 0 is v = 0) and ``seconds``, the wall time of the
 ``bpy.ops.object.bake`` call alone. Each answer is one stdout line ``CYCLES {json}``; an
 empty line or end of input stops the script.
@@ -31,6 +32,9 @@ import time
 
 import bpy
 import numpy as np
+
+#: Measured prim -> (its grid mesh, the loops' unshifted UVs (L, 2), image size (W, H)).
+GRIDS: dict = {}
 
 
 def log(msg: str) -> None:
@@ -108,6 +112,9 @@ def build(setup: dict, arrays) -> dict:
             res = setup["measured"][name]
             ob.data = grid_mesh(name + "_cells", arrays[f"{name}:points"],
                                 arrays[f"{name}:faces"], arrays[f"{name}:uv"])
+            base = np.empty(len(ob.data.loops) * 2, np.float32)
+            ob.data.uv_layers["UVMap"].data.foreach_get("uv", base)
+            GRIDS[name] = (ob.data, base.reshape(-1, 2).astype(np.float64), res)
             image = bpy.data.images.new(name + "_bake", res[0], res[1], alpha=False,
                                         float_buffer=True)
             image.colorspace_settings.name = "Non-Color"
@@ -153,6 +160,14 @@ def build(setup: dict, arrays) -> dict:
     return images
 
 
+def shift_uv(shift) -> None:
+    """Move every measured mesh's UVs by ``shift`` texels (from their (u, v))."""
+    for me, base, res in GRIDS.values():
+        uv = base + np.asarray(shift, np.float64) / np.asarray(res, np.float64)
+        me.uv_layers["UVMap"].data.foreach_set("uv", uv.astype(np.float32).ravel())
+        me.update()
+
+
 def run_bake(images: dict, samples: int, seed: int) -> tuple[dict, float]:
     scene = bpy.context.scene
     scene.cycles.samples = int(samples)
@@ -183,6 +198,7 @@ def main(argv) -> int:
         if not line.strip():
             break
         req = json.loads(line)
+        shift_uv(req.get("shift", (0.0, 0.0)))
         imgs, seconds = run_bake(images, req["samples"], req["seed"])
         np.savez(req["out"], seconds=seconds, **imgs)
         print("CYCLES " + json.dumps({"out": req["out"], "seconds": seconds}), flush=True)

@@ -346,17 +346,29 @@ class Cycles:
         err = open(self.log.name).read().strip().splitlines()[-5:]
         raise RuntimeError("the Blender side stopped: " + " | ".join(tail + err))
 
-    def bake(self, samples: int, seed: int):
-        """Cell means (E, 3) of one bake at ``samples`` per texel and its wall seconds."""
+    def bake(self, samples: int, seed: int, shifts: bool = False):
+        """Cell means (E, 3) of one bake at ``samples`` per texel and its wall seconds.
+
+        ``shifts``: four bakes of ``samples / 4`` instead, the UVs moved by (+-1/4, +-1/4)
+        texel, averaged: Blender's bake jitters over the central half of each texel side,
+        and the four shifted halves tile the texel (seconds: the four bake calls)."""
         import json
 
-        self.count += 1
-        out = os.path.join(self.tmp, f"cycles{self.count}.npz")
-        self.proc.stdin.write(json.dumps({"samples": samples, "seed": seed, "out": out}) + "\n")
-        self.proc.stdin.flush()
-        ans = self._answer()
-        d = np.load(ans["out"])
-        return cycles_cell_means({k: d[k] for k in self.cells}, self.cells), float(ans["seconds"])
+        offsets = [(a, b) for a in (-0.25, 0.25) for b in (-0.25, 0.25)] if shifts else [(0, 0)]
+        n = max(1, samples // len(offsets))
+        acc, seconds = None, 0.0
+        for k, off in enumerate(offsets):
+            self.count += 1
+            out = os.path.join(self.tmp, f"cycles{self.count}.npz")
+            req = {"samples": n, "seed": seed + 7919 * k, "out": out, "shift": off}
+            self.proc.stdin.write(json.dumps(req) + "\n")
+            self.proc.stdin.flush()
+            ans = self._answer()
+            d = np.load(ans["out"])
+            v = cycles_cell_means({key: d[key] for key in self.cells}, self.cells)
+            acc = v if acc is None else acc + v
+            seconds += float(ans["seconds"])
+        return acc / len(offsets), seconds
 
     def close(self):
         if self.proc.poll() is None:
@@ -382,13 +394,13 @@ def start_cycles(python: str | None, stage: str, scene, el, threads: int, pixels
 
 # ------------------------------------------------------------------------------- analysis
 
-def cycles_check(cy, spp: int, scene, el, ref, ref_err, cut):
+def cycles_check(cy, spp: int, scene, el, ref, ref_err, cut, shifts=False):
     """One long Cycles bake against the reference: per prim, the ratio of the area-weighted
     means (noise averages out over a wall) with its standard error, and the cell RMS."""
     from usdrad import mesh
 
     t0 = time.perf_counter()
-    v, t = cy.bake(spp, 77)
+    v, t = cy.bake(spp, 77, shifts)
     a = mesh.areas(scene, el)
     print(f"Cycles scale check: {spp} samples per texel, bake {t:.1f} s "
           f"({time.perf_counter() - t0:.1f} s with the exchange; {load()})\n")
@@ -461,6 +473,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles-pixels", type=int, default=4, help="texels per element side")
     ap.add_argument("--cycles-check", type=int, default=0, metavar="SPP",
                     help="first check Cycles' scale: one bake at SPP against the reference")
+    ap.add_argument("--cycles-shifts", action="store_true",
+                    help="each Cycles bake as four of a quarter of the samples, UVs moved by "
+                         "+-1/4 texel (covers whole texels; see cut_cells)")
     ap.add_argument("--no-mitsuba", action="store_true")
     args = ap.parse_args(argv)
     from usdrad import mesh
@@ -501,7 +516,7 @@ def main(argv=None) -> int:
           f"stderr {100 * np.median(ref_err[ref > 0] / ref[ref > 0]):.2f} %\n")
     cut = cut_cells(scene, el, engine.tracer)
     if cy is not None and args.cycles_check:
-        cycles_check(cy, args.cycles_check, scene, el, ref, ref_err, cut)
+        cycles_check(cy, args.cycles_check, scene, el, ref, ref_err, cut, args.cycles_shifts)
     # warm all: usdrad's kernels compile (and cache) in the first bake, DrJit per size;
     # Cycles' scene was synced and its BVH built by a first 1-sample bake
     for m in args.methods:
@@ -522,9 +537,10 @@ def main(argv=None) -> int:
             e, dark = rms_error(v, ref)
             rows.append(("Mitsuba", n, t, e, args.variant, rms_error(v, ref, ~cut)[0]))
         for n in args.cycles_samples:
-            v, t = cy.bake(n, 1000 * rep + n + 13)
+            v, t = cy.bake(n, 1000 * rep + n + 13, args.cycles_shifts)
             e, dark = rms_error(v, ref)
-            rows.append(("Cycles", n, t * len(el) / len(v), e, "bake call",
+            rows.append(("Cycles", n, t * len(el) / len(v), e,
+                         "4 shifted bake calls" if args.cycles_shifts else "bake call",
                          rms_error(v, ref, ~cut)[0]))
         for r in rows[-(len(rows) // (rep + 1)):]:     # progress, on stderr
             print(f"repeat {rep + 1}: {r[0]} {r[1]}: {r[2]:.2f} s, RMS {100 * r[3]:.2f} % "
