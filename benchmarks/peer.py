@@ -2,6 +2,7 @@
 
     python benchmarks/peer.py [--level 4] [--samples 64 256] [--mitsuba-samples 256 1024]
         [--cycles-samples 128 512] [--blender-python PATH] [--cycles-check SPP]
+        [--cycles-shifts] [--no-mitsuba]
         [--threads 2] [--repeats 3] [--ref-cache /tmp/peer_ref.npz] [--ref-samples 32768]
 
 The job (the issue's): radiosity averaged over each 16 x 16 cell (``--level 4``) of the
@@ -39,7 +40,10 @@ blocks), and the time to 1 % is ``t (rms / 1 %)^2`` at each sample count (errors
 cells, and on the *clear* ones, without the cells a block stands on (:func:`cut_cells`):
 Blender's bake jitters a texel's samples over the central half of each side only, so
 Cycles bakes those cells biased (up to -100 %, not falling with samples; 47 floor cells
-here). The load average is printed with every table; progress goes to stderr.
+here). ``--cycles-shifts`` bakes each Cycles measurement as four bakes of a quarter of the
+samples with the UVs moved by (+-1/4, +-1/4) texel (the shifted central halves tile each
+texel; the four calls are timed), which removes most of that bias. The load average is
+printed with every table; progress goes to stderr.
 """
 
 from __future__ import annotations
