@@ -328,18 +328,27 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
         corner_fv.append(fv[good])
         faces_of.append(quad_f[good])
         poly_f += list(quad_f[~good])
-    # everything else triangulated (convex: ring halving; others: earcut)
+    # everything else triangulated (convex: ring halving; others: earcut); quads with one
+    # collapsed edge (a repeated corner) are their triangle, without the per-face loop
     extra_fv, extra_faces = [], []
-    for f in sorted(poly_f):
+    poly_f = np.array(sorted(poly_f), np.int64)
+    collapsed = _collapsed_quads(pw, indices, offsets, counts, poly_f)
+    if collapsed is not None:
+        extra_faces.append(poly_f[collapsed[0]])
+        extra_fv.append(offsets[poly_f[collapsed[0]]][:, None] + collapsed[1][:, [0, 1, 2, 2]])
+        poly_f = np.delete(poly_f, collapsed[0])
+    for f in poly_f:
         base = offsets[f]
         t = triangulate(pw[indices[base: base + counts[f]]])
         if t.size:
             extra_fv.append(base + t[:, [0, 1, 2, 2]])
             extra_faces.append(np.full(len(t), f, np.int64))
     if extra_fv:
-        kinds.append(np.full(sum(len(t) for t in extra_fv), TRI))
-        corner_fv.append(np.concatenate(extra_fv))
-        faces_of.append(np.concatenate(extra_faces))
+        ef = np.concatenate(extra_faces)
+        order = np.argsort(ef, kind="stable")   # in face order, as one loop would give them
+        kinds.append(np.full(ef.size, TRI))
+        corner_fv.append(np.concatenate(extra_fv)[order])
+        faces_of.append(ef[order])
     if not kinds:
         warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
         return
@@ -384,6 +393,34 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     b.prims.append(PrimInfo(ppath, bake=bake, instance_root=instance_root,
                             double_sided=double_sided, settings=dict(settings or {}), xform=m,
                             textured=bool(np.any(tex[:, 0] >= 0))))
+
+
+def _collapsed_quads(pw, indices, offsets, counts, faces):
+    """Among ``faces`` (k,), the quads with exactly one edge of zero length (a repeated
+    corner) whose other three corners make a clear triangle: (rows into ``faces``, their
+    three kept corners (r, 3) in order), as :func:`triangulate` would cut them; None if
+    there are none. Exported models have thousands (a sphere's poles as quads), and the
+    per-face loop costs about a millisecond each."""
+    quad = np.flatnonzero(counts[faces] == 4)
+    if quad.size == 0:
+        return None
+    q = pw[indices[offsets[faces[quad]][:, None] + np.arange(4)]]       # (r, 4, 3)
+    nxt = np.roll(q, -1, axis=1)
+    same = np.all(q == nxt, axis=2)                                     # edge k collapsed
+    one = np.flatnonzero(same.sum(axis=1) == 1)
+    if one.size == 0:
+        return None
+    drop = np.argmax(same[one], axis=1)
+    keep = np.sort(np.where(np.arange(4)[None] == drop[:, None], 9,
+                            np.arange(4)[None]), axis=1)[:, :3]
+    t = q[one[:, None], keep]                                           # (r, 3, 3)
+    size = np.max(np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2), axis=1)
+    short = np.min(np.linalg.norm(t - np.roll(t, 1, axis=1), axis=2), axis=1)
+    area = np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1)
+    clear = (short > 1e-6 * size) & (area > 1e-6 * size * size)
+    if not np.any(clear):
+        return None
+    return quad[one[clear]], keep[clear].astype(np.int64)
 
 
 def material_textures(mesh, mats, face_mat, face, fvert, indices, counts, time, warn,
