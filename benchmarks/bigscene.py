@@ -109,7 +109,7 @@ def triangle_count(counts: np.ndarray) -> int:
 def write_stage(folder: str, scale: float = 1.0) -> dict:
     """The chess set in ``folder``: ``pieces.usdc`` (one prototype per piece type) and
     ``chess.usda`` (board, table, 32 referencing pieces, lights). Returns counts."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, Vt
+    from pxr import Gf, Usd, UsdGeom, UsdLux, Vt
 
     def mesh(stage, path, pts, counts, indices, color=None, uniform=None):
         m = UsdGeom.Mesh.Define(stage, path)
@@ -223,7 +223,8 @@ def child(spec: dict) -> dict:
         prof = cProfile.Profile()
         prof.enable()
     t0 = time.perf_counter()
-    res = usdrad.bake(spec["stage"], out, threads=spec.get("threads"), progress=False)
+    kw = {"samples": spec["samples"]} if spec.get("samples") else {}
+    res = usdrad.bake(spec["stage"], out, threads=spec.get("threads"), progress=False, **kw)
     wall = time.perf_counter() - t0
     if prof is not None:
         prof.disable()
@@ -264,6 +265,8 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--scale", type=float, default=1.0, help="triangles per piece x this")
     ap.add_argument("--usda", action="store_true", help="also one bake named .usda")
+    ap.add_argument("--samples", type=int, default=None,
+                    help="not the defaults: --samples N (e.g. 1 to time the other phases)")
     ap.add_argument("--profile", help="cProfile of one extra bake into this file")
     ap.add_argument("--keep", help="generate the stage in this folder and keep it")
     ap.add_argument("--child", help=argparse.SUPPRESS)
@@ -277,13 +280,14 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         info = write_stage(folder, args.scale)
         gen = time.perf_counter() - t0
+        what = f"samples {args.samples}" if args.samples else "defaults"
         print(f"# Big scene: a chess set ({info['triangles']:,} triangles, {info['faces']:,} "
               f"faces, {info['meshes']} meshes, {info['pieces']} referencing pieces; generated "
-              f"in {gen:.1f} s); defaults, threads {args.threads or os.cpu_count()}; load "
+              f"in {gen:.1f} s); {what}, threads {args.threads or os.cpu_count()}; load "
               f"average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores\n")
         print("| run | elements | rays | wall s | phases s | rays/s (estimate) | peak MiB | "
               "output MB | load |\n|---|---:|---:|---:|---|---:|---:|---:|---:|")
-        base = dict(stage=info["stage"], threads=args.threads)
+        base = dict(stage=info["stage"], threads=args.threads, samples=args.samples)
         runs = []
         for k in range(args.repeats):
             r = run_child(base)
