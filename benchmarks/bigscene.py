@@ -292,11 +292,11 @@ def main(argv=None) -> int:
         for k in range(args.repeats):
             r = run_child(base)
             runs.append(r)
-            print(row(f"defaults #{k + 1}", r))
+            print(row(f"{what} #{k + 1}", r))
             sys.stdout.flush()
         if args.usda:
             r = run_child(dict(base, output=os.path.join(folder, "chess.bake.usda")))
-            print(row("defaults, -o .usda", r))
+            print(row(f"{what}, -o .usda", r))
         if args.profile:
             r = run_child(dict(base, profile=os.path.abspath(args.profile)))
             print(row("profiled (cProfile)", r))
