@@ -83,3 +83,23 @@ def test_albedo_at_or_above_one_is_refused(tmp_path):
         dict(name="m", faces=[square(0, 0, 0, 1)], albedo=(1.0, 0.5, 0.5), emission=(1, 1, 1))])
     with pytest.raises(UsdradError, match=r"a\.usda:/World/m: .*albedo .* outside \[0, 1\)"):
         usdread.read_stage(path)
+
+
+def test_quads_with_a_repeated_corner_read_as_the_loop_cuts_them(tmp_path, monkeypatch):
+    from usdrad.usd import geometry
+
+    dart = [(0, 0, 0), (2, 0, 0), (0.5, 0, 0.5), (0, 0, 2)][::-1]   # concave: the loop
+    pinched = [(5, 0, 0), (5, 0, 1), (6, 0, 1), (6, 0, 1)]          # corner 2 repeated
+    path = write_stage(tmp_path / "p.usda", [
+        dict(name="m", faces=[pinched, dart, square(9, 0, 0, 1), pinched[1:] + pinched[:1]],
+             albedo=(.5, .5, .5), emission=(1, 1, 1))])
+    fast = usdread.read_stage(path)
+    monkeypatch.setattr(geometry, "_collapsed_quads", lambda *a: None)
+    slow = usdread.read_stage(path)
+    for name in ("kind", "corners", "face", "points", "fvert"):
+        assert np.array_equal(getattr(fast, name), getattr(slow, name)), name
+    tri = fast.face == 0
+    assert tri.sum() == 1 and fast.kind[tri][0] == 3
+    assert mesh.areas(fast, mesh.roots(fast).take(np.flatnonzero(tri))).sum() == \
+        pytest.approx(0.5)
+    assert fast.face.tolist() == [2, 0, 1, 1, 3]   # convex quads first, then the cut faces in order
