@@ -46,7 +46,8 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 
 @njit(inline="always")
-def _search_right(cdf, u):
+def search_right(cdf, u):
+    """First index of the sorted ``cdf`` (n,) whose value exceeds ``u`` (bisection)."""
     lo, hi = 0, cdf.shape[0]
     while lo < hi:
         mid = (lo + hi) >> 1
@@ -146,7 +147,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
         x0, x1, x2 = pos[i, 0], pos[i, 1], pos[i, 2]
         n0, n1, n2 = nrm[i, 0], nrm[i, 1], nrm[i, 2]
         if count > 0:
-            pick = min(_search_right(cdf, u_pick), count - 1)
+            pick = min(search_right(cdf, u_pick), count - 1)
             ok = False
             dist = 0.0
             w0 = w1 = w2 = l0 = l1 = l2 = 0.0

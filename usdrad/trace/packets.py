@@ -158,31 +158,40 @@ class PacketScene:
 
 # ----------------------------------------------------------------------- compiled queries
 
+@njit(inline="always")
+def _load(f, i, base, org, dirs, far, valid, n):
+    """Rays ``base..base+15`` (those below ``n``) into the SoA packet (``f`` float32 and
+    ``i`` uint32 views of it), the other lanes masked off: how many are live."""
+    cnt = min(W, n - base)
+    for j in range(W):
+        if j < cnt:
+            r = base + j
+            valid[j] = -1
+            f[F_ORG * W + j] = org[r, 0]
+            f[(F_ORG + 1) * W + j] = org[r, 1]
+            f[(F_ORG + 2) * W + j] = org[r, 2]
+            f[F_DIR * W + j] = dirs[r, 0]
+            f[(F_DIR + 1) * W + j] = dirs[r, 1]
+            f[(F_DIR + 2) * W + j] = dirs[r, 2]
+            f[F_TFAR * W + j] = far[r]
+        else:
+            valid[j] = 0
+        f[F_TNEAR * W + j] = 0.0
+        f[F_TIME * W + j] = 0.0
+        i[F_MASK * W + j] = INVALID
+        i[F_ID * W + j] = 0
+        i[F_FLAGS * W + j] = 0
+    return cnt
+
+
 @njit(**_JIT)
 def intersect(fn, scene, n, org, dirs, far, prim, tfar, u, v, hf, hi, valid):
     """Closest hits of rays ``0..n-1`` (float32 ``org``/``dirs`` (n, 3), ``far`` (n,)) in
     packets of 16: ``prim`` (n,) int32 (-1: miss), ``tfar``, ``u``, ``v`` (n,) float32, as
     embreex's ``run(output=1)`` gives them (``far`` where nothing was hit)."""
     for base in range(0, n, W):
-        cnt = min(W, n - base)
+        cnt = _load(hf, hi, base, org, dirs, far, valid, n)
         for j in range(W):
-            if j < cnt:
-                i = base + j
-                valid[j] = -1
-                hf[F_ORG * W + j] = org[i, 0]
-                hf[(F_ORG + 1) * W + j] = org[i, 1]
-                hf[(F_ORG + 2) * W + j] = org[i, 2]
-                hf[F_DIR * W + j] = dirs[i, 0]
-                hf[(F_DIR + 1) * W + j] = dirs[i, 1]
-                hf[(F_DIR + 2) * W + j] = dirs[i, 2]
-                hf[F_TFAR * W + j] = far[i]
-            else:
-                valid[j] = 0
-            hf[F_TNEAR * W + j] = 0.0
-            hf[F_TIME * W + j] = 0.0
-            hi[F_MASK * W + j] = INVALID
-            hi[F_ID * W + j] = 0
-            hi[F_FLAGS * W + j] = 0
             hi[F_GEOM * W + j] = INVALID
             hi[F_PRIM * W + j] = INVALID
             hi[F_INST * W + j] = INVALID
@@ -201,25 +210,7 @@ def occluded(fn, scene, n, org, dirs, far, out, rf, ri, valid):
     """Occlusion of rays ``0..n-1`` within ``far`` in packets of 16: ``out`` (n,) int32,
     0 where blocked and -1 where free (embreex's ``run(query="OCCLUDED")``)."""
     for base in range(0, n, W):
-        cnt = min(W, n - base)
-        for j in range(W):
-            if j < cnt:
-                i = base + j
-                valid[j] = -1
-                rf[F_ORG * W + j] = org[i, 0]
-                rf[(F_ORG + 1) * W + j] = org[i, 1]
-                rf[(F_ORG + 2) * W + j] = org[i, 2]
-                rf[F_DIR * W + j] = dirs[i, 0]
-                rf[(F_DIR + 1) * W + j] = dirs[i, 1]
-                rf[(F_DIR + 2) * W + j] = dirs[i, 2]
-                rf[F_TFAR * W + j] = far[i]
-            else:
-                valid[j] = 0
-            rf[F_TNEAR * W + j] = 0.0
-            rf[F_TIME * W + j] = 0.0
-            ri[F_MASK * W + j] = INVALID
-            ri[F_ID * W + j] = 0
-            ri[F_FLAGS * W + j] = 0
+        cnt = _load(rf, ri, base, org, dirs, far, valid, n)
         fn(valid.ctypes.data, scene, rf.ctypes.data, 0)
         for j in range(cnt):
             out[base + j] = 0 if rf[F_TFAR * W + j] < 0 else -1

@@ -35,6 +35,7 @@ from ..sampling import (
     tangent_frame_1,
 )
 from ..scene import QUAD, Scene
+from .kernels import search_right
 from .lights import Emitters
 from .surface import MAX_LAYERS, TEX_ALBEDO, hit_value_1, passes_1
 
@@ -145,18 +146,6 @@ def job_key(seed: int, job: int) -> np.uint64:
 
 
 @njit(inline="always")
-def _search_right(cdf, u):
-    lo, hi = 0, cdf.shape[0]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if cdf[mid] <= u:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@njit(inline="always")
 def _cosine_dir(n0, n1, n2, u1, u2):
     r = math.sqrt(u1)
     cp, sp = cos_sin_2pi_1(u2)
@@ -198,7 +187,7 @@ def emit(first, last, m, key, sobol, depth, keys, org, dirs, weight, index,
         u_pick = owen_sobol_1d(sobol[0], idx)
         u1, u2 = owen_sobol_2d_1(sobol[1], idx)
         u3, u4 = owen_sobol_2d_1(sobol[2], idx)
-        pick = min(_search_right(cdf, u_pick), count - 1)
+        pick = min(search_right(cdf, u_pick), count - 1)
         k = kind[pick]
         inv_p = 1.0 / prob[pick]
         if k <= S_DISK:
