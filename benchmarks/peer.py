@@ -469,7 +469,7 @@ def main(argv=None) -> int:
     ap.add_argument("--variant", default="llvm_ad_rgb")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--methods", nargs="+", default=["auto", "pathtrace"],
-                    help="usdrad methods to time (auto is the default)")
+                    help="usdrad methods to time (pathtrace is the default)")
     ap.add_argument("--blender-python", default=os.environ.get("USDRAD_BLENDER_PYTHON"),
                     help="a Python with bpy for the Cycles bake (default $USDRAD_BLENDER_PYTHON)")
     ap.add_argument("--cycles-samples", type=int, nargs="+", default=[128, 512],

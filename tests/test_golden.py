@@ -60,7 +60,7 @@ def read_primvars(path):
     return out
 
 
-#: Bakes of the default method (``auto``) large enough that it shoots and mixes:
+#: Bakes of ``--method auto`` large enough that it shoots and mixes:
 #: (stage, basis, level, samples); baselines ``<stage>.auto.radiosity.usda``.
 AUTO_CASES = [
     ("cornell_box", "constant", 3, 256),
@@ -75,10 +75,10 @@ def test_bake_matches_baseline(tmp_path, generate_ref, stage, basis, level):
 
 
 @pytest.mark.parametrize("stage,basis,level,samples", AUTO_CASES)
-def test_default_method_matches_baseline(tmp_path, generate_ref, stage, basis, level, samples):
-    """The default mixes shooting and path tracing here (recorded in the layer)."""
-    _check_golden(tmp_path, generate_ref, stage, ".auto", basis=basis, level=level,
-                  samples=samples)
+def test_auto_method_matches_baseline(tmp_path, generate_ref, stage, basis, level, samples):
+    """auto mixes shooting and path tracing here (recorded in the layer)."""
+    _check_golden(tmp_path, generate_ref, stage, ".auto", method="auto", basis=basis,
+                  level=level, samples=samples)
     from pxr import Sdf
 
     data = Sdf.Layer.FindOrOpen(os.path.join(BASELINE, f"{stage}.auto.radiosity.usda")

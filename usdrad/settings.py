@@ -161,7 +161,7 @@ class BakeSettings:
         Select the preview variant in that wrapper (needs ``compose`` and ``preview``).
     """
 
-    method: str = "auto"
+    method: str = "pathtrace"
     basis: str = "constant"
     level: int | str = "auto"
     samples: int = 256

@@ -49,13 +49,15 @@ def register(sub) -> None:
                    f"value dropped (uniform primvar plus every level in primvars:radiosity:coeffs). "
                    f"One of {BASIS_HELP}. Default: %(default)s")
     p.add_argument("--method", default=DEFAULT.method, choices=METHODS,
-                   help="auto: shooting and path tracing, picked or mixed per element by the "
-                   "efficiency two short pilots measure; shoot: particles from the emitters, "
-                   "deposited where they land (--samples particles per element); "
-                   "pathtrace: path tracing at every sample; gather: a coarse path-traced "
-                   "bake (--coarse-level), then direct light plus one bounce that looks the "
-                   "coarse solution up; galerkin: element-to-element transport by cosine rays, "
-                   "solved iteratively (bilinear-nodal: collocation). Default: %(default)s")
+                   help="pathtrace: path tracing at every sample; auto: shooting and path "
+                   "tracing, picked or mixed per element by the efficiency two short pilots "
+                   "measure (faster in closed bright rooms, slower in open scenes and on "
+                   "small elements: docs/methods.md); shoot: particles from the emitters, "
+                   "deposited where they land (--samples particles per element); gather: "
+                   "a coarse path-traced bake (--coarse-level), then direct light plus one "
+                   "bounce that looks the coarse solution up; galerkin: element-to-element "
+                   "transport by cosine rays, solved iteratively (bilinear-nodal: "
+                   "collocation). Default: %(default)s")
     p.add_argument("--coarse-level", type=int, default=None,
                    help="gather: depth of the coarse mesh (default: per patch, two levels above "
                    "its fine elements)")

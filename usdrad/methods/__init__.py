@@ -5,9 +5,10 @@ A method is a function ``estimate(engine, el, vt, *, basis, samples, seed, bar, 
 :data:`usdrad.settings.METHODS`); its options come from
 :meth:`usdrad.settings.BakeSettings.method_options`.
 
-* ``auto`` (:mod:`~usdrad.methods.auto`, the default): shooting and path tracing picked or
+* ``auto`` (:mod:`~usdrad.methods.auto`): shooting and path tracing picked or
   mixed per element by the efficiency two short pilots measure;
-* ``pathtrace`` (:mod:`~usdrad.methods.pathtrace`): path-traced B at stratified points;
+* ``pathtrace`` (:mod:`~usdrad.methods.pathtrace`, the default): path-traced B at stratified
+  points;
 * ``gather`` (:mod:`~usdrad.methods.gather`): one bounce over a coarse path-traced solution;
 * ``galerkin`` (:mod:`~usdrad.methods.galerkin`): transport matrix by cosine rays, solved;
 * ``shoot`` (:mod:`~usdrad.methods.shoot`): particles from the emitters, deposited where

@@ -1,4 +1,4 @@
-"""``--method auto`` (the default): shooting and path tracing, picked or mixed per element by
+"""``--method auto``: shooting and path tracing, picked or mixed per element by
 their measured efficiency.
 
 Two short pilots (independent of the bake: their samples only inform the plan) measure, per
