@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+from support.stages import composed, diffuse_material
 from support.subdiv import mesh_of
 
 from usdrad.surface import loop
@@ -223,7 +224,7 @@ def test_the_sampled_bound_refines_only_two_rings_and_agrees_with_the_whole():
 
 
 def _loop_stage(path, faces, p, scheme="loop", st=None):
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, "Z")
@@ -240,12 +241,7 @@ def _loop_stage(path, faces, p, scheme="loop", st=None):
     if st is not None:
         api.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
                           UsdGeom.Tokens.faceVarying).Set([Gf.Vec2f(*map(float, s)) for s in st])
-    mat = UsdShade.Material.Define(stage, "/World/m")
-    sh = UsdShade.Shader.Define(stage, "/World/m/s")
-    sh.CreateIdAttr("UsdPreviewSurface")
-    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.6, 0.6, 0.6))
-    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-    UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(mat)
+    diffuse_material(stage, m.GetPrim(), [0.6] * 3, "/World/m")
     UsdLux.DomeLight.Define(stage, "/World/Sky").CreateIntensityAttr(1.0)
     stage.GetRootLayer().Save()
     return str(path)
@@ -259,7 +255,6 @@ def test_a_loop_stage_bakes_on_its_limit_surface(tmp_path):
     face-varying st = (x, y) of the points refines as the points do (st = written x, y)."""
     from pxr import UsdGeom
     from scipy.spatial import cKDTree
-    from support.stages import composed
 
     from usdrad.usd.bakelayer import read_bake
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support.stages import composed, diffuse_material
 from support.subdiv import cube_mesh, mesh_of, uniform_limit
 
 from usdrad.surface.catmark import limit_rows, refine
@@ -264,9 +265,8 @@ def test_a_convex_limit_surface_under_a_dome_and_its_written_points(tmp_path):
     """The catmullClark cube [-1, 1]^3 is convex: under a uniform dome B = rho pi L on every
     element (z-test; only |J| varies), its written mesh says subdivisionScheme none, and
     every written point is a limit point (level-2 uniform refinement, to float32)."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+    from pxr import Gf, Usd, UsdGeom, UsdLux
     from scipy.spatial import cKDTree
-    from support.stages import composed
 
     import usdrad
 
@@ -279,12 +279,7 @@ def test_a_convex_limit_surface_under_a_dome_and_its_written_points(tmp_path):
     m.CreatePointsAttr([Gf.Vec3f(*q) for q in p])
     m.CreateFaceVertexCountsAttr([4] * 6)
     m.CreateFaceVertexIndicesAttr([int(k) for k in me.verts])
-    mat = UsdShade.Material.Define(stage, "/World/m")
-    sh = UsdShade.Shader.Define(stage, "/World/m/s")
-    sh.CreateIdAttr("UsdPreviewSurface")
-    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.6, 0.6, 0.6))
-    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-    UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(mat)
+    diffuse_material(stage, m.GetPrim(), [0.6] * 3, "/World/m")
     UsdLux.DomeLight.Define(stage, "/World/Sky").CreateIntensityAttr(1.0)
     stage.GetRootLayer().Save()
     out = tmp_path / "cube.radiosity.usda"

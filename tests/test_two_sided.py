@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from support.stages import diffuse_material
 
 import usdrad
 from usdrad import mesh
@@ -18,7 +19,7 @@ def _card_stage(path, card_up=True, light_below=0.0, double=True, floor=True):
     """A double-sided card (2 x 2, at height 1) over a single-sided floor (6 x 6), under a
     white dome; ``card_up``: the card's front faces +z; ``light_below``: a DistantLight
     shining straight up (use without the floor, which would block it)."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+    from pxr import Gf, Usd, UsdGeom, UsdLux
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, "Z")
@@ -33,12 +34,7 @@ def _card_stage(path, card_up=True, light_below=0.0, double=True, floor=True):
         m.CreateFaceVertexIndicesAttr([0, 1, 2, 3] if up else [0, 3, 2, 1])
         m.CreateSubdivisionSchemeAttr("none")
         m.CreateDoubleSidedAttr(double)
-        mat = UsdShade.Material.Define(stage, f"/World/Looks/{name}")
-        sh = UsdShade.Shader.Define(stage, f"/World/Looks/{name}/s")
-        sh.CreateIdAttr("UsdPreviewSurface")
-        sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*[albedo] * 3))
-        mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-        UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(mat)
+        diffuse_material(stage, m.GetPrim(), [albedo] * 3, f"/World/Looks/{name}")
 
     quad("card", 1.0, 1.0, card_up, double, RHO_CARD)
     if floor:

@@ -8,6 +8,21 @@ STAGES = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.ab
                       "stages")
 
 
+def diffuse_material(stage, prim, albedo, path="/World/Looks/m"):
+    """A UsdPreviewSurface of diffuse ``albedo`` (3,) at ``path``, bound to ``prim``: its
+    shader, for more inputs."""
+    from pxr import Gf, Sdf, UsdShade
+
+    mat = UsdShade.Material.Define(stage, path)
+    sh = UsdShade.Shader.Define(stage, f"{path}/s")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(
+        Gf.Vec3f(*map(float, albedo)))
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat)
+    return sh
+
+
 def write_stage(path, meshes, lights=(), mpu=1.0, up="Y"):
     """Write a stage of quad/triangle meshes with UsdPreviewSurface materials.
 
@@ -23,7 +38,7 @@ def write_stage(path, meshes, lights=(), mpu=1.0, up="Y"):
         ``transform`` (rotation, scale (2,), translation (2,))); ``opacityThreshold``.
     lights : list of callables ``f(stage)`` authoring UsdLux prims.
     """
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, up)
@@ -43,10 +58,7 @@ def write_stage(path, meshes, lights=(), mpu=1.0, up="Y"):
         mesh.CreateSubdivisionSchemeAttr("none")
         if "orientation" in m:
             mesh.CreateOrientationAttr(m["orientation"])
-        mat = UsdShade.Material.Define(stage, f"/World/Looks/m{i}")
-        sh = UsdShade.Shader.Define(stage, f"/World/Looks/m{i}/s")
-        sh.CreateIdAttr("UsdPreviewSurface")
-        sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*m["albedo"]))
+        sh = diffuse_material(stage, mesh.GetPrim(), m["albedo"], f"/World/Looks/m{i}")
         if "emission" in m:
             sh.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(
                 Gf.Vec3f(*m["emission"]))
@@ -59,8 +71,6 @@ def write_stage(path, meshes, lights=(), mpu=1.0, up="Y"):
                 float(m["opacityThreshold"]))
         for name, tex in m.get("textures", {}).items():
             _texture(stage, sh, f"/World/Looks/m{i}", name, tex)
-        mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
     for f in lights:
         f(stage)
     stage.GetRootLayer().Save()
@@ -140,7 +150,7 @@ def implicit_stage(path, type_name, albedo=0.5, dome=1.0, translate=(0.3, -0.2, 
                    **attrs):
     """One implicit prim ``/World/shape`` (``attrs``: its parameters) of diffuse ``albedo``
     under a white DomeLight of radiance ``dome`` (Z up, metres)."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+    from pxr import Gf, Usd, UsdGeom, UsdLux
 
     stage = Usd.Stage.CreateNew(str(path))
     UsdGeom.SetStageUpAxis(stage, "Z")
@@ -151,13 +161,7 @@ def implicit_stage(path, type_name, albedo=0.5, dome=1.0, translate=(0.3, -0.2, 
     for k, v in attrs.items():
         prim.GetAttribute(k).Set(v)
     UsdGeom.Xformable(prim).AddTranslateOp().Set(Gf.Vec3d(*translate))
-    mat = UsdShade.Material.Define(stage, "/World/Looks/m")
-    sh = UsdShade.Shader.Define(stage, "/World/Looks/m/s")
-    sh.CreateIdAttr("UsdPreviewSurface")
-    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(albedo, albedo,
-                                                                            albedo))
-    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-    UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat)
+    diffuse_material(stage, prim, [albedo] * 3)
     UsdLux.DomeLight.Define(stage, "/World/Sky").CreateIntensityAttr(float(dome))
     stage.GetRootLayer().Save()
     return str(path)

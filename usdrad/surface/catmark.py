@@ -50,23 +50,6 @@ def vertex_rule(count: np.ndarray, vert_sharp: np.ndarray) -> np.ndarray:
     return np.where(vert_sharp > 0, CORNER, rule)
 
 
-def _sharp_ends(mesh: Mesh, edge_sharp: np.ndarray, verts: np.ndarray):
-    """Number of edges with ``edge_sharp > 0`` at each of ``verts`` and the other ends of the
-    first two: (k,), (k, 2)."""
-    e = np.flatnonzero(edge_sharp > 0)
-    v = np.concatenate([mesh.edges[e, 0], mesh.edges[e, 1]])
-    w = np.concatenate([mesh.edges[e, 1], mesh.edges[e, 0]])
-    cnt = np.bincount(v, minlength=mesh.n)
-    order = np.argsort(v, kind="stable")
-    v, w = v[order], w[order]
-    first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
-    rank = np.arange(v.size) - first[v]
-    ends = np.full((mesh.n, 2), -1, np.int64)
-    keep = rank < 2
-    ends[v[keep], rank[keep]] = w[keep]
-    return cnt[verts], ends[verts]
-
-
 @dataclass
 class Adjacency:
     """Per-vertex incidence of a mesh as flat lists.
@@ -234,9 +217,9 @@ def refine(mesh: Mesh, faces: np.ndarray, tri_smooth: bool = False) -> Refinemen
 
     # vertex points: parent rule, child rule, blended where they differ
     vs = mesh.vert_sharp[v_used]
-    p_cnt, p_ends = _sharp_ends(mesh, mesh.edge_sharp, v_used)
+    p_cnt, p_ends = mesh.sharp_ends(mesh.edge_sharp, v_used)
     child_edge_sharp = decrement(mesh.edge_sharp)
-    c_cnt, c_ends = _sharp_ends(mesh, child_edge_sharp, v_used)
+    c_cnt, c_ends = mesh.sharp_ends(child_edge_sharp, v_used)
     p_rule = vertex_rule(p_cnt, vs)
     c_rule = vertex_rule(c_cnt, decrement(vs))
     # a smooth/dart parent keeps the smooth mask (OpenSubdiv returns at once)
@@ -290,7 +273,7 @@ def limit_rows(mesh: Mesh, verts: np.ndarray) -> sp.csr_matrix:
 
 def _limit_unique(mesh: Mesh, verts: np.ndarray) -> sp.csr_matrix:
     adj = Adjacency.of(mesh)
-    cnt, ends = _sharp_ends(mesh, mesh.edge_sharp, verts)
+    cnt, ends = mesh.sharp_ends(mesh.edge_sharp, verts)
     rule = vertex_rule(cnt, mesh.vert_sharp[verts])
     nfc = adj.n_faces[verts]
     rule = np.where(((rule == SMOOTH) | (rule == DART)) & (nfc == 2), CORNER, rule)

@@ -116,18 +116,15 @@ class Mesh:
         nf = np.bincount(self.verts, minlength=self.n)
         return ne, nf
 
-    def vertex_sharp_edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per vertex: the number of incident sharp edges (sharpness > 0), of infinitely sharp
-        ones, of semi-sharp ones, and the other ends of its first two sharp edges (-1 where
-        fewer): (n,), (n,), (n,), (n, 2)."""
-        s = self.edge_sharp
-        sharp = np.flatnonzero(s > 0)
+    def sharp_ends(self, edge_sharp: np.ndarray, verts: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Per vertex (of ``verts`` (k,), all when None): the number of incident edges with
+        ``edge_sharp`` (e,) > 0 and the other ends of its first two (-1 where fewer):
+        (k,), (k, 2)."""
+        sharp = np.flatnonzero(edge_sharp > 0)
         v = np.concatenate([self.edges[sharp, 0], self.edges[sharp, 1]])
         w = np.concatenate([self.edges[sharp, 1], self.edges[sharp, 0]])
-        es = np.concatenate([s[sharp], s[sharp]])
         cnt = np.bincount(v, minlength=self.n)
-        inf = np.bincount(v[es >= INFINITE], minlength=self.n)
-        semi = cnt - inf
         order = np.argsort(v, kind="stable")
         v, w = v[order], w[order]
         first = np.concatenate([[0], np.cumsum(cnt)[:-1]])
@@ -135,4 +132,12 @@ class Mesh:
         ends = np.full((self.n, 2), -1, np.int64)
         keep = rank < 2
         ends[v[keep], rank[keep]] = w[keep]
-        return cnt, inf, semi, ends
+        return (cnt, ends) if verts is None else (cnt[verts], ends[verts])
+
+    def vertex_sharp_edges(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per vertex: the number of incident sharp edges (sharpness > 0), of infinitely sharp
+        ones, of semi-sharp ones, and the other ends of its first two sharp edges (-1 where
+        fewer): (n,), (n,), (n,), (n, 2)."""
+        cnt, ends = self.sharp_ends(self.edge_sharp)
+        inf = np.bincount(self.edges[self.edge_sharp >= INFINITE].ravel(), minlength=self.n)
+        return cnt, inf, cnt - inf, ends

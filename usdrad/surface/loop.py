@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .catmark import CORNER, CREASE, DART, SMOOTH, _coo, _sharp_ends, vertex_rule
+from .catmark import CORNER, CREASE, DART, SMOOTH, _coo, vertex_rule
 from .halfedge import Mesh, decrement
 from .tree import _crop, _ring
 
@@ -159,9 +159,8 @@ def refine(mesh: Mesh) -> LoopStep:
 
     # vertex points: parent rule, child rule, blended where they differ (as catmark)
     vs = mesh.vert_sharp
-    allv = np.arange(n)
-    p_cnt, p_ends = _sharp_ends(mesh, mesh.edge_sharp, allv)
-    c_cnt, c_ends = _sharp_ends(mesh, decrement(mesh.edge_sharp), allv)
+    p_cnt, p_ends = mesh.sharp_ends(mesh.edge_sharp)
+    c_cnt, c_ends = mesh.sharp_ends(decrement(mesh.edge_sharp))
     p_rule = vertex_rule(p_cnt, vs)
     c_rule = vertex_rule(c_cnt, decrement(vs))
     unused = n_faces == 0
@@ -213,7 +212,7 @@ def child_bary(bary: np.ndarray) -> np.ndarray:
 def limit_rows(mesh: Mesh) -> sp.csr_matrix:
     """Limit positions of every vertex as rows over ``mesh``'s vertices: (n, n)."""
     n = mesh.n
-    cnt, ends = _sharp_ends(mesh, mesh.edge_sharp, np.arange(n))
+    cnt, ends = mesh.sharp_ends(mesh.edge_sharp)
     rule = vertex_rule(cnt, mesh.vert_sharp)
     n_faces = np.bincount(mesh.verts, minlength=n).astype(np.float64)
     sm = (rule == SMOOTH) | (rule == DART)
