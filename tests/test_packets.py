@@ -49,6 +49,22 @@ def test_canaries_catch_a_struct_larger_than_assumed(cornell):
     assert "RTCRayHit16" in packets._canary_check(ps, o, -tr.normal[k], bad16)
 
 
+def test_packet_scratch_is_aligned_and_shadow_packets_have_a_ray_hit_s_room(cornell):
+    # Embree 4 without native 16-wide packets (AVX2 CPUs) runs rtcOccluded16 lane by lane
+    # on the packet read as an RTCRayHit16 and writes it back whole: the 576 bytes after the
+    # RTCRay16 must be the packet's own, or two threads corrupt each other's heap (seen as
+    # crashes and differing bakes on an AMD EPYC)
+    hf, hi, rf, ri, valid = cornell.packets.buffers()
+    for view, words in ((hi, packets.RAYHIT_WORDS), (ri, packets.RAYHIT_WORDS),
+                        (valid, packets.W)):
+        assert view.ctypes.data % 64 == 0
+        base = view.base
+        while getattr(base, "base", None) is not None:
+            base = base.base
+        assert base.ctypes.data + base.nbytes - view.ctypes.data >= 4 * words
+    assert ri.shape == (packets.RAY_WORDS,) and rf.ctypes.data == ri.ctypes.data
+
+
 def test_a_failed_check_falls_back_to_embreex_with_one_warning(monkeypatch):
     monkeypatch.setattr(packets, "_compare_check", lambda *a: "7 of 4096 closest hits differ")
     packets._warned.clear()

@@ -48,6 +48,7 @@ RTC_BUFFER_TYPE_INDEX, RTC_BUFFER_TYPE_VERTEX = 0, 1
 RTC_FORMAT_UINT3, RTC_FORMAT_FLOAT3 = 0x5003, 0x9003
 RTC_SCENE_FLAG_ROBUST = 1 << 2
 RTC_DEVICE_PROPERTY_VERSION = 0
+RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED = 34
 
 #: Rays of the build-time comparison with embreex.
 CHECK_RAYS = 4096
@@ -96,6 +97,9 @@ class PacketScene:
         cacheable).
     version : int
         ``rtcGetDeviceProperty(device, VERSION)``, e.g. 40400.
+    native16 : bool
+        Whether this CPU runs 16-wide packets natively (AVX-512); else Embree traces them
+        lane by lane (see :meth:`buffers`).
     """
 
     def __init__(self, vertices: np.ndarray, indices: np.ndarray):
@@ -107,6 +111,8 @@ class PacketScene:
         if not 40000 <= self.version < 50000:
             lib.rtcReleaseDevice(self.device)
             raise RuntimeError(f"Embree {self.version} is not version 4")
+        self.native16 = bool(lib.rtcGetDeviceProperty(
+            self.device, RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED))
         self.scene = lib.rtcNewScene(self.device)
         lib.rtcSetSceneFlags(self.scene, RTC_SCENE_FLAG_ROBUST)
         v = np.ascontiguousarray(vertices, dtype=np.float32)
@@ -135,14 +141,25 @@ class PacketScene:
 
     def buffers(self) -> tuple:
         """Scratch packets for one thread: RTCRayHit16 and RTCRay16 as float32 and uint32
-        views of 64-byte aligned memory, and the ``valid`` mask (16,) int32."""
+        views of 64-byte aligned memory, and the ``valid`` mask (16,) int32, 64-byte aligned
+        as Embree asks.
+
+        The RTCRay16 view lies at the start of a whole RTCRayHit16: where the CPU has no
+        native 16-wide path (AVX2, e.g. AMD EPYC), Embree 4's ``rtcOccluded16`` reads each
+        valid lane as a ray *with hit* and writes it back, so it rewrites the 576 bytes
+        after an RTCRay16 with what they held when it read them. On memory of its own that
+        is harmless; on a neighbour's heap memory another thread may have changed it in the
+        meantime (heap corruption and wrong answers, seen under two threads).
+        """
         def aligned(words):
             raw = np.zeros(words + 16, np.uint32)
             off = (-raw.ctypes.data % 64) // 4
             return raw[off:off + words]
 
-        hit, ray = aligned(RAYHIT_WORDS), aligned(RAY_WORDS)
-        return (hit.view(np.float32), hit, ray.view(np.float32), ray, np.zeros(W, np.int32))
+        hit = aligned(RAYHIT_WORDS)
+        ray = aligned(RAYHIT_WORDS)[:RAY_WORDS]
+        valid = aligned(W).view(np.int32)
+        return (hit.view(np.float32), hit, ray.view(np.float32), ray, valid)
 
     def __del__(self):
         self.close()
