@@ -127,10 +127,10 @@ def packet_rates(ps, sets: dict, threads: int) -> dict:
             pk = ps.buffers()
             m = hi - lo
             if name == "shadow":
-                packets.occluded(ps.occluded16, ps.scene, m, o[lo:hi], d[lo:hi], t[lo:hi],
+                packets.occluded(ps.occluded, ps.scene, m, o[lo:hi], d[lo:hi], t[lo:hi],
                                  np.empty(m, np.int32), pk[2], pk[3], pk[4])
             else:
-                packets.intersect(ps.intersect16, ps.scene, m, o[lo:hi], d[lo:hi], t[lo:hi],
+                packets.intersect(ps.intersect, ps.scene, m, o[lo:hi], d[lo:hi], t[lo:hi],
                                   np.empty(m, np.int32), np.empty(m, np.float32),
                                   np.empty(m, np.float32), np.empty(m, np.float32),
                                   pk[0], pk[1], pk[4])

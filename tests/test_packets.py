@@ -37,32 +37,62 @@ def test_packets_answer_as_embreex_does(name):
     eng.close()
 
 
-def test_canaries_catch_a_struct_larger_than_assumed(cornell):
-    tr, ps = cornell.tracer, cornell.packets
-    k = int(np.argmax(tr.area))
-    o = tr.triangles[k].mean(axis=0) + 10 * tr.offset * tr.normal[k]
-    assert packets._canary_check(ps, o, -tr.normal[k]) is None
-    # an RTCRayHit assumed to end before geomID: Embree's write of it lands in the canaries
-    bad = (18,) + packets.SIZES[1:]
-    assert "past the 72 bytes" in packets._canary_check(ps, o, -tr.normal[k], bad)
-    bad16 = packets.SIZES[:2] + (17 * packets.W,) + packets.SIZES[3:]
-    assert "RTCRayHit16" in packets._canary_check(ps, o, -tr.normal[k], bad16)
+@pytest.mark.parametrize("width", packets.WIDTHS)
+def test_canaries_catch_a_struct_larger_than_assumed(cornell, width):
+    tr = cornell.tracer
+    ps = packets.PacketScene(*tr.buffers, width=width)
+    try:
+        k = int(np.argmax(tr.area))
+        o = tr.triangles[k].mean(axis=0) + 10 * tr.offset * tr.normal[k]
+        sizes = packets.struct_sizes(width)
+        assert packets._canary_check(ps, o, -tr.normal[k]) is None
+        # an RTCRayHit assumed to end before geomID: Embree's write of it lands in the canaries
+        bad = (18,) + sizes[1:]
+        assert "past the 72 bytes" in packets._canary_check(ps, o, -tr.normal[k], bad)
+        bad_n = sizes[:2] + (17 * width,) + sizes[3:]
+        assert f"RTCRayHit{width}" in packets._canary_check(ps, o, -tr.normal[k], bad_n)
+    finally:
+        ps.close()
 
 
-def test_packet_scratch_is_aligned_and_shadow_packets_have_a_ray_hit_s_room(cornell):
-    # Embree 4 without native 16-wide packets (AVX2 CPUs) runs rtcOccluded16 lane by lane
-    # on the packet read as an RTCRayHit16 and writes it back whole: the 576 bytes after the
-    # RTCRay16 must be the packet's own, or two threads corrupt each other's heap (seen as
+@pytest.mark.parametrize("width", packets.WIDTHS)
+def test_both_widths_answer_as_embreex_does(monkeypatch, width):
+    monkeypatch.setenv("USDRAD_PACKET_WIDTH", str(width))
+    eng = Engine.build(read_stage(f"{STAGES}/cornell_box.usda"))
+    try:
+        assert eng.packets is not None and eng.packets.width == width
+        assert packets._compare_check(eng.tracer, np.random.default_rng(3)) is None
+    finally:
+        eng.close()
+
+
+def test_the_width_is_the_cpu_s_native_one(cornell):
+    ps = cornell.packets
+    assert ps.width in packets.WIDTHS
+    if ps.native[16]:
+        assert ps.width == 16
+    elif ps.native[8]:
+        assert ps.width == 8
+
+
+@pytest.mark.parametrize("width", packets.WIDTHS)
+def test_packet_scratch_is_aligned_and_shadow_packets_have_a_ray_hit_s_room(cornell, width):
+    # Embree 4 without a native path of the packet's width runs rtcOccludedN lane by lane
+    # on the packet read as an RTCRayHitN and writes it back whole: the 36 N bytes after the
+    # RTCRayN must be the packet's own, or two threads corrupt each other's heap (seen as
     # crashes and differing bakes on an AMD EPYC)
-    hf, hi, rf, ri, valid = cornell.packets.buffers()
-    for view, words in ((hi, packets.RAYHIT_WORDS), (ri, packets.RAYHIT_WORDS),
-                        (valid, packets.W)):
+    w = width
+    ps = packets.PacketScene(*cornell.tracer.buffers, width=width)
+    hf, hi, rf, ri, valid = ps.buffers()
+    ps.close()
+    for view, words in ((hi, packets.RAYHIT_FIELDS * w), (ri, packets.RAYHIT_FIELDS * w),
+                        (valid, w)):
         assert view.ctypes.data % 64 == 0
         base = view.base
         while getattr(base, "base", None) is not None:
             base = base.base
         assert base.ctypes.data + base.nbytes - view.ctypes.data >= 4 * words
-    assert ri.shape == (packets.RAY_WORDS,) and rf.ctypes.data == ri.ctypes.data
+    assert ri.shape == (packets.RAY_FIELDS * w,) and rf.ctypes.data == ri.ctypes.data
 
 
 def test_a_failed_check_falls_back_to_embreex_with_one_warning(monkeypatch):
@@ -80,21 +110,26 @@ def test_a_failed_check_falls_back_to_embreex_with_one_warning(monkeypatch):
 
 @pytest.mark.parametrize("method", ["pathtrace", "shoot"])
 def test_bakes_are_identical_with_and_without_packets(tmp_path, method):
-    """The compiled loops with packets and the Python loops over embreex give the same
-    numbers (a fresh process for each: the switch is read when an engine is built)."""
+    """The compiled loops with packets of either width and the Python loops over embreex
+    give the same numbers (a fresh process for each: the switches are read when an engine
+    is built)."""
     code = ("import sys, numpy as np, usdrad; r = usdrad.bake(sys.argv[1], write=False, "
             f"method='{method}', level=3, samples=32, seed=4, progress=False); "
             "np.save(sys.argv[2], np.concatenate([r.field.values, r.field.stderr])); "
             "print(r.rays)")
     out = {}
-    for flag in ("0", "1"):
-        env = dict(os.environ, USDRAD_NO_PACKETS=flag)
-        path = str(tmp_path / f"{flag}.npy")
+    runs = {"off": dict(USDRAD_NO_PACKETS="1"),
+            **{str(w): dict(USDRAD_NO_PACKETS="0", USDRAD_PACKET_WIDTH=str(w))
+               for w in packets.WIDTHS}}
+    for name, flags in runs.items():
+        env = dict(os.environ, **flags)
+        path = str(tmp_path / f"{name}.npy")
         rays = subprocess.run([sys.executable, "-c", code, f"{STAGES}/cornell_box.usda", path],
                               env=env, capture_output=True, text=True, check=True).stdout
-        out[flag] = (np.load(path), int(rays.split()[-1]))
-    assert np.array_equal(out["0"][0], out["1"][0])
-    assert out["0"][1] == out["1"][1]   # and the same rays
+        out[name] = (np.load(path), int(rays.split()[-1]))
+    for w in packets.WIDTHS:
+        assert np.array_equal(out[str(w)][0], out["off"][0])
+        assert out[str(w)][1] == out["off"][1]   # and the same rays
 
 
 def test_switched_off_by_the_environment(monkeypatch):

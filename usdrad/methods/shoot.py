@@ -174,7 +174,7 @@ class Shooter:
             m, j = 0, first
             while True:
                 h, rays, m, j = fused.particles_loop(
-                    pk.intersect16, pk.scene, scratch, m, j, last, key, sobol, MAX_BOUNCES,
+                    pk.intersect, pk.scene, scratch, m, j, last, key, sobol, MAX_BOUNCES,
                     tracer.offset, state, emit_args, org32, dir32, far32, prim, tfar, hu, hv,
                     (*self.tri, *self.leaf.tables), (hit_row, hit_st, hit_w), h)
                 tracer.count(rays)

@@ -4,18 +4,19 @@ embreex traces one ray at a time behind a Python call per batch. Here the tracer
 buffers (:attr:`usdrad.trace.tracer.Tracer.buffers`) become a second Embree scene, built
 through ctypes on the ``libembree4`` that embreex's extension module links (found through
 that module, so no path is hard-coded), with ``RTC_SCENE_FLAG_ROBUST`` as embreex sets it.
-Numba ``nogil`` functions fill SoA packets of 16 rays (``valid`` masks for the tail) and call
-``rtcIntersect16`` / ``rtcOccluded16`` directly, so a whole tracing job - every vertex of
-every path, or every step of every particle - runs in compiled code with no Python between
-Embree calls.
+Numba ``nogil`` functions fill SoA packets of 16 rays, or 8 where the CPU runs 8 but not 16
+natively (AVX2), with ``valid`` masks for the tail, and call ``rtcIntersect16`` /
+``rtcOccluded16`` (``...8``) directly, so a whole tracing job - every vertex of every path,
+or every step of every particle - runs in compiled code with no Python between Embree calls.
 
 Embree's structs beyond the documented fields depend on its build
 (``RTC_MAX_INSTANCE_LEVEL_COUNT``, ``instPrimID``), so :func:`open_scene` checks the library
 when the tracer is built: version 4.x from ``rtcGetDeviceProperty``; canary words after one
-``RTCRayHit`` (96 bytes), one ``RTCRay`` (48), one ``RTCRayHit16`` (1344) and one ``RTCRay16``
-(768), none of which a hit may overwrite; and 4096 random closest-hit and occlusion rays
+``RTCRayHit`` (96 bytes), one ``RTCRay`` (48), one ``RTCRayHitN`` (84 N) and one ``RTCRayN``
+(48 N), none of which a hit may overwrite; and 4096 random closest-hit and occlusion rays
 whose answers must equal embreex's bit for bit. When any check fails, or
 ``USDRAD_NO_PACKETS=1``, tracing stays on embreex (one warning says why).
+``USDRAD_PACKET_WIDTH=8`` or ``16`` overrides the width (for measurements).
 """
 
 from __future__ import annotations
@@ -34,11 +35,12 @@ from numba import njit
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
-#: Packet width (``rtcIntersect16``).
-W = 16
-#: Words (4 bytes) of one RTCRay16 and one RTCRayHit16: 12 ray fields, then 9 hit fields.
-RAY_WORDS, RAYHIT_WORDS = 12 * W, 21 * W
-#: Word offsets of the fields used, in units of W (SoA: lane j of field f at f * W + j).
+#: Packet widths Embree offers from 8 up (``rtcIntersect8``, ``rtcIntersect16``).
+WIDTHS = (8, 16)
+#: Fields (4-byte words per lane) of an RTCRayN and an RTCRayHitN: 12 ray fields, then 9
+#: hit fields.
+RAY_FIELDS, RAYHIT_FIELDS = 12, 21
+#: Field offsets (SoA: lane j of field f at f * width + j).
 F_ORG, F_TNEAR, F_DIR, F_TIME, F_TFAR, F_MASK, F_ID, F_FLAGS = 0, 3, 4, 7, 8, 9, 10, 11
 F_U, F_V, F_PRIM, F_GEOM, F_INST = 15, 16, 17, 18, 19
 INVALID = np.uint32(0xFFFFFFFF)
@@ -48,6 +50,7 @@ RTC_BUFFER_TYPE_INDEX, RTC_BUFFER_TYPE_VERTEX = 0, 1
 RTC_FORMAT_UINT3, RTC_FORMAT_FLOAT3 = 0x5003, 0x9003
 RTC_SCENE_FLAG_ROBUST = 1 << 2
 RTC_DEVICE_PROPERTY_VERSION = 0
+RTC_DEVICE_PROPERTY_NATIVE_RAY8_SUPPORTED = 33
 RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED = 34
 
 #: Rays of the build-time comparison with embreex.
@@ -76,8 +79,8 @@ def _library():
         "rtcReleaseGeometry": (None, [u64]),
         "rtcIntersect1": (None, [u64, u64, u64]),
         "rtcOccluded1": (None, [u64, u64, u64]),
-        "rtcIntersect16": (None, [u64, u64, u64, u64]),
-        "rtcOccluded16": (None, [u64, u64, u64, u64]),
+        **{f"rtc{q}{w}": (None, [u64, u64, u64, u64])
+           for q in ("Intersect", "Occluded") for w in WIDTHS},
     }
     for name, (res, args) in proto.items():
         f = getattr(lib, name)
@@ -92,17 +95,20 @@ class PacketScene:
     ----------
     scene : int
         The RTCScene handle.
-    intersect16, occluded16 : ctypes functions
-        Passed to the compiled kernels as arguments (first-class functions: the kernels stay
-        cacheable).
+    width : int
+        Rays per packet: 16 where the CPU runs 16-wide packets natively (AVX-512), else 8
+        where it runs 8 (AVX2), else 16.
+    intersect, occluded : ctypes functions
+        ``rtcIntersect<width>``, ``rtcOccluded<width>``, passed to the compiled kernels as
+        arguments (first-class functions: the kernels stay cacheable).
     version : int
         ``rtcGetDeviceProperty(device, VERSION)``, e.g. 40400.
-    native16 : bool
-        Whether this CPU runs 16-wide packets natively (AVX-512); else Embree traces them
-        lane by lane (see :meth:`buffers`).
+    native : dict
+        ``{8: bool, 16: bool}``: which widths this CPU runs natively; Embree traces the
+        others lane by lane (see :meth:`buffers`).
     """
 
-    def __init__(self, vertices: np.ndarray, indices: np.ndarray):
+    def __init__(self, vertices: np.ndarray, indices: np.ndarray, width: int | None = None):
         lib = self.lib = _library()
         self.device = lib.rtcNewDevice(None)
         if not self.device:
@@ -111,8 +117,11 @@ class PacketScene:
         if not 40000 <= self.version < 50000:
             lib.rtcReleaseDevice(self.device)
             raise RuntimeError(f"Embree {self.version} is not version 4")
-        self.native16 = bool(lib.rtcGetDeviceProperty(
-            self.device, RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED))
+        self.native = {8: bool(lib.rtcGetDeviceProperty(
+                           self.device, RTC_DEVICE_PROPERTY_NATIVE_RAY8_SUPPORTED)),
+                       16: bool(lib.rtcGetDeviceProperty(
+                           self.device, RTC_DEVICE_PROPERTY_NATIVE_RAY16_SUPPORTED))}
+        self.width = width or (8 if self.native[8] and not self.native[16] else 16)
         self.scene = lib.rtcNewScene(self.device)
         lib.rtcSetSceneFlags(self.scene, RTC_SCENE_FLAG_ROBUST)
         v = np.ascontiguousarray(vertices, dtype=np.float32)
@@ -137,28 +146,30 @@ class PacketScene:
         if err:
             self.close()
             raise RuntimeError(f"Embree error {err} building the scene")
-        self.intersect16, self.occluded16 = lib.rtcIntersect16, lib.rtcOccluded16
+        self.intersect = getattr(lib, f"rtcIntersect{self.width}")
+        self.occluded = getattr(lib, f"rtcOccluded{self.width}")
 
     def buffers(self) -> tuple:
-        """Scratch packets for one thread: RTCRayHit16 and RTCRay16 as float32 and uint32
-        views of 64-byte aligned memory, and the ``valid`` mask (16,) int32, 64-byte aligned
-        as Embree asks.
+        """Scratch packets for one thread: RTCRayHitN and RTCRayN (N = :attr:`width`) as
+        float32 and uint32 views of 64-byte aligned memory, and the ``valid`` mask (N,)
+        int32, 64-byte aligned as Embree asks.
 
-        The RTCRay16 view lies at the start of a whole RTCRayHit16: where the CPU has no
-        native 16-wide path (AVX2, e.g. AMD EPYC), Embree 4's ``rtcOccluded16`` reads each
-        valid lane as a ray *with hit* and writes it back, so it rewrites the 576 bytes
-        after an RTCRay16 with what they held when it read them. On memory of its own that
-        is harmless; on a neighbour's heap memory another thread may have changed it in the
-        meantime (heap corruption and wrong answers, seen under two threads).
+        The RTCRayN view lies at the start of a whole RTCRayHitN: where the CPU has no
+        native path of that width, Embree 4's ``rtcOccludedN`` reads each valid lane as a
+        ray *with hit* and writes it back, so it rewrites the 36 N bytes after an RTCRayN
+        with what they held when it read them. On memory of its own that is harmless; on a
+        neighbour's heap memory another thread may have changed it in the meantime (heap
+        corruption and wrong answers, seen under two threads on an AVX2 CPU).
         """
         def aligned(words):
             raw = np.zeros(words + 16, np.uint32)
             off = (-raw.ctypes.data % 64) // 4
             return raw[off:off + words]
 
-        hit = aligned(RAYHIT_WORDS)
-        ray = aligned(RAYHIT_WORDS)[:RAY_WORDS]
-        valid = aligned(W).view(np.int32)
+        w = self.width
+        hit = aligned(RAYHIT_FIELDS * w)
+        ray = aligned(RAYHIT_FIELDS * w)[:RAY_FIELDS * w]
+        valid = aligned(w).view(np.int32)
         return (hit.view(np.float32), hit, ray.view(np.float32), ray, valid)
 
     def __del__(self):
@@ -177,8 +188,10 @@ class PacketScene:
 
 @njit(inline="always")
 def _load(f, i, base, org, dirs, far, valid, n):
-    """Rays ``base..base+15`` (those below ``n``) into the SoA packet (``f`` float32 and
-    ``i`` uint32 views of it), the other lanes masked off: how many are live."""
+    """Rays ``base..base+W-1`` (those below ``n``; ``W`` = ``valid.shape[0]``) into the SoA
+    packet (``f`` float32 and ``i`` uint32 views of it), the other lanes masked off: how
+    many are live."""
+    W = valid.shape[0]
     cnt = min(W, n - base)
     for j in range(W):
         if j < cnt:
@@ -204,8 +217,10 @@ def _load(f, i, base, org, dirs, far, valid, n):
 @njit(**_JIT)
 def intersect(fn, scene, n, org, dirs, far, prim, tfar, u, v, hf, hi, valid):
     """Closest hits of rays ``0..n-1`` (float32 ``org``/``dirs`` (n, 3), ``far`` (n,)) in
-    packets of 16: ``prim`` (n,) int32 (-1: miss), ``tfar``, ``u``, ``v`` (n,) float32, as
-    embreex's ``run(output=1)`` gives them (``far`` where nothing was hit)."""
+    packets of ``valid.shape[0]``: ``prim`` (n,) int32 (-1: miss), ``tfar``, ``u``, ``v``
+    (n,) float32, as embreex's ``run(output=1)`` gives them (``far`` where nothing was
+    hit)."""
+    W = valid.shape[0]
     for base in range(0, n, W):
         cnt = _load(hf, hi, base, org, dirs, far, valid, n)
         for j in range(W):
@@ -224,8 +239,10 @@ def intersect(fn, scene, n, org, dirs, far, prim, tfar, u, v, hf, hi, valid):
 
 @njit(**_JIT)
 def occluded(fn, scene, n, org, dirs, far, out, rf, ri, valid):
-    """Occlusion of rays ``0..n-1`` within ``far`` in packets of 16: ``out`` (n,) int32,
-    0 where blocked and -1 where free (embreex's ``run(query="OCCLUDED")``)."""
+    """Occlusion of rays ``0..n-1`` within ``far`` in packets of ``valid.shape[0]``:
+    ``out`` (n,) int32, 0 where blocked and -1 where free (embreex's
+    ``run(query="OCCLUDED")``)."""
+    W = valid.shape[0]
     for base in range(0, n, W):
         cnt = _load(rf, ri, base, org, dirs, far, valid, n)
         fn(valid.ctypes.data, scene, rf.ctypes.data, 0)
@@ -235,15 +252,18 @@ def occluded(fn, scene, n, org, dirs, far, out, rf, ri, valid):
 
 # ----------------------------------------------------------------------- build-time checks
 
-#: The struct sizes assumed, in words: RTCRayHit, RTCRay, RTCRayHit16, RTCRay16.
-SIZES = (24, 12, RAYHIT_WORDS, RAY_WORDS)
+def struct_sizes(width: int) -> tuple:
+    """The struct sizes assumed, in words: RTCRayHit, RTCRay, RTCRayHitN, RTCRayN."""
+    return (24, 12, RAYHIT_FIELDS * width, RAY_FIELDS * width)
 
 
 def _canary_check(ps: PacketScene, o: np.ndarray, d: np.ndarray,
-                  sizes: tuple = SIZES) -> str | None:
+                  sizes: tuple | None = None) -> str | None:
     """Trace one ray that hits (origin ``o``, direction ``d``) as a single ray and as a
-    packet, each struct (``sizes`` words) followed by canary words: None if none was
-    touched."""
+    packet of ``ps.width``, each struct (``sizes`` words, default :func:`struct_sizes`)
+    followed by canary words: None if none was touched."""
+    W = ps.width
+    sizes = struct_sizes(W) if sizes is None else sizes
     canary = np.uint32(0xA5C3E1F7)
     lib = ps.lib
     for words, packet, hit in zip(sizes, (False, False, True, True), (True, False, True, False)):
@@ -270,13 +290,13 @@ def _canary_check(ps: PacketScene, o: np.ndarray, d: np.ndarray,
                         b[k * lanes + j] = INVALID if k >= 17 else 0
         if packet:
             valid = np.full(W, -1, np.int32)
-            fn = lib.rtcIntersect16 if hit else lib.rtcOccluded16
+            fn = ps.intersect if hit else ps.occluded
             fn(valid.ctypes.data, ps.scene, b.ctypes.data, 0)
         else:
             fn = lib.rtcIntersect1 if hit else lib.rtcOccluded1
             fn(ps.scene, b.ctypes.data, 0)
         if not np.all(b[words:] == canary):
-            what = ("RTCRayHit" if hit else "RTCRay") + ("16" if packet else "")
+            what = ("RTCRayHit" if hit else "RTCRay") + (str(W) if packet else "")
             return f"Embree wrote past the {4 * words} bytes assumed for {what}"
         if hit and b[F_GEOM * lanes] == INVALID:
             return "the canary ray missed"
@@ -300,7 +320,8 @@ def _compare_check(tracer, rng: np.random.Generator) -> str | None:
     sub = np.ascontiguousarray(tri[keep], np.float32)
     ref = rtcore_scene.EmbreeScene()
     ref_mesh = TriangleMesh(ref, sub.reshape(-1, 3), np.arange(3 * m, dtype=np.int32).reshape(m, 3))
-    ps = PacketScene(sub.reshape(-1, 3), np.arange(3 * m, dtype=np.uint32).reshape(m, 3))
+    ps = PacketScene(sub.reshape(-1, 3), np.arange(3 * m, dtype=np.uint32).reshape(m, 3),
+                     _width())
     try:
         n = CHECK_RAYS
         idx = rng.integers(0, m, n)
@@ -320,7 +341,7 @@ def _compare_check(tracer, rng: np.random.Generator) -> str | None:
         hf, hi, rf, ri, valid = ps.buffers()
         prim, tf = np.empty(n, np.int32), np.empty(n, np.float32)
         u, v = np.empty(n, np.float32), np.empty(n, np.float32)
-        intersect(ps.intersect16, ps.scene, n, o32, d32, far, prim, tf, u, v, hf, hi, valid)
+        intersect(ps.intersect, ps.scene, n, o32, d32, far, prim, tf, u, v, hf, hi, valid)
         hit = ref_prim >= 0
         same = (np.array_equal(prim, ref_prim) and np.array_equal(tf, ref_t)
                 and np.array_equal(u[hit], ref_u[hit]) and np.array_equal(v[hit], ref_v[hit]))
@@ -330,7 +351,7 @@ def _compare_check(tracer, rng: np.random.Generator) -> str | None:
         dist = (np.where(hit, ref_t, 1.0) * rng.uniform(0.5, 1.5, n)).astype(np.float32)
         ref_occ = np.asarray(ref.run(o32, d32, dists=dist.copy(), query="OCCLUDED")) >= 0
         occ = np.empty(n, np.int32)
-        occluded(ps.occluded16, ps.scene, n, o32, d32, dist, occ, rf, ri, valid)
+        occluded(ps.occluded, ps.scene, n, o32, d32, dist, occ, rf, ri, valid)
         if not np.array_equal(occ >= 0, ref_occ):
             return f"{int(np.sum((occ >= 0) != ref_occ))} of {n} occlusion answers differ " \
                    "from embreex's"
@@ -346,8 +367,8 @@ def open_scene(tracer, seed: int = 0) -> PacketScene | None:
     if os.environ.get("USDRAD_NO_PACKETS", "") not in ("", "0"):
         return None
     try:
-        ps = PacketScene(*tracer.buffers)
-    except (OSError, AttributeError, RuntimeError) as exc:
+        ps = PacketScene(*tracer.buffers, width=_width())
+    except (OSError, AttributeError, RuntimeError, ValueError) as exc:
         _warn(f"Embree packets unavailable ({exc}); tracing with embreex")
         return None
     rng = np.random.default_rng(seed)
@@ -363,6 +384,16 @@ def open_scene(tracer, seed: int = 0) -> PacketScene | None:
         _warn(f"Embree packets failed a check ({why}); tracing with embreex")
         return None
     return ps
+
+
+def _width() -> int | None:
+    """``USDRAD_PACKET_WIDTH`` (8 or 16), or None: the CPU's native width."""
+    w = os.environ.get("USDRAD_PACKET_WIDTH", "")
+    if w in ("", "0"):
+        return None
+    if w not in ("8", "16"):
+        raise ValueError(f"USDRAD_PACKET_WIDTH must be 8 or 16, not {w!r}")
+    return int(w)
 
 
 def _warn(message: str) -> None:

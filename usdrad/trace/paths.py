@@ -123,7 +123,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
         occ, prim, tfar = np.empty(w, np.int32), np.empty(w, np.int32), np.empty(w, np.float32)
         hu, hv = np.zeros(w, np.float32), np.zeros(w, np.float32)
         tracer.count(fused.paths_loop(
-            pk.intersect16, pk.occluded16, pk.scene, pk.buffers(), n, limit, RR_DEPTH, points,
+            pk.intersect, pk.occluded, pk.scene, pk.buffers(), n, limit, RR_DEPTH, points,
             (depth, keys, strat, live, pos, nrm), lights,
             (s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr),
             occ, prim, tfar, hu, hv,
