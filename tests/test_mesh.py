@@ -94,6 +94,34 @@ def _two_unit_squares():
                  group=np.zeros(2, np.int64), prims=[PrimInfo("/p")])
 
 
+def test_hanging_node_search_skips_only_elements_no_finer_one_can_touch(monkeypatch):
+    """The search's prefilter (a finer element in the own patch or in a patch sharing a
+    source point) prunes elements and changes nothing: the same table as searching every
+    edge, on patches refined at random and far apart."""
+    from support.stages import STAGES
+
+    from usdrad.usd.read import read_stage
+
+    search_all = lambda scene, el: np.ones(len(el), bool)  # noqa: E731
+    pruned = 0
+    for name in ("cornell_box", "instanced", "concave_corner"):
+        scene = read_stage(f"{STAGES}/{name}.usda")
+        rng = np.random.default_rng(5)
+        el = mesh.roots(scene)
+        for _ in range(3):
+            el = mesh.refine(scene, el, rng.random(len(el)) < 0.15)
+        near = topology._finer_nearby(scene, el)
+        pruned += int(np.sum(~near & (el.level < el.level.max())))
+        a = mesh.vertices(scene, el)
+        monkeypatch.setattr(topology, "_finer_nearby", search_all)
+        b = mesh.vertices(scene, el)
+        monkeypatch.undo()
+        assert a.hanging.size > 0
+        for f in a.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert pruned > 0   # the prefilter did skip elements the old search walked
+
+
 def test_vertices_shared_across_patches_of_one_group():
     s = _two_unit_squares()
     vt = mesh.vertices(s, mesh.uniform(s, 2))

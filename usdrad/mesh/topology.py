@@ -218,6 +218,25 @@ def _same_keys(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return same
 
 
+def _finer_nearby(scene: Scene, el: Elements) -> np.ndarray:
+    """Whether a finer element may touch each element: (E,) bool.
+
+    A vertex inside an element's edge is a corner of a finer element of the same patch
+    (a ``type 2`` key) or, on the patch's boundary, of one on a patch with the same source
+    edge (a ``type 1`` key of its two source points). So only elements whose own patch, or
+    a patch sharing a source point with it, holds a finer element need the hanging-node
+    search: on dense meshes of one element per face that is almost none. Valid where patch
+    corners are source points (``scene.corner_key`` is None)."""
+    pmax = np.full(scene.n_patches, -1, np.int64)
+    np.maximum.at(pmax, el.patch, el.level)
+    pts = scene.points
+    valid = pts >= 0
+    ptmax = np.full(int(pts.max()) + 1 if valid.any() else 1, -1, np.int64)
+    np.maximum.at(ptmax, pts[valid], np.broadcast_to(pmax[:, None], pts.shape)[valid])
+    near = np.maximum(pmax, np.where(valid, ptmax[np.maximum(pts, 0)], -1).max(axis=1))
+    return el.level < near[el.patch]
+
+
 def vertices(scene: Scene, el: Elements) -> VertexTable:
     """Weld element corners into shared vertices and find hanging nodes."""
     ne = len(el)
@@ -240,6 +259,8 @@ def vertices(scene: Scene, el: Elements) -> VertexTable:
     # none, and a uniform mesh skips the search.
     top = int(el.level.max()) if ne else 0
     keep = (k_idx < nv[e_idx]) & (el.level[e_idx] < top)
+    if scene.corner_key is None and ne:
+        keep &= _finer_nearby(scene, el)[e_idx]
     e_idx, k_idx = e_idx[keep], k_idx[keep]
     a_uv = el.uvi[e_idx, k_idx]
     b_uv = el.uvi[e_idx, (k_idx + 1) % nv[e_idx]]
