@@ -295,26 +295,29 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
             side = -1.0          # the back of a double-sided surface
         t = np.float64(tfar[i])
         tex = surf[5][tri]
-        if tri_glows[tri] and side > 0:
+        d_i = depth[i]
+        glow = tri_glows[tri] and side > 0
+        e0, e1, e2 = tri_emission[tri, 0], tri_emission[tri, 1], tri_emission[tri, 2]
+        r0, r1, r2 = tri_albedo[tri, 0], tri_albedo[tri, 1], tri_albedo[tri, 2]
+        # textured emission (col 1) and albedo (col 0) through one call site: the lookup is
+        # inlined wherever it is called, and each copy costs seconds of compilation
+        for col in range(1, -1, -1):
+            if (tex & 2 and glow) if col == 1 else (tex & 1 and d_i < limit - 1):
+                v0, v1, v2 = hit_value_1(surf, col, tri, np.float64(hit_u[i]),
+                                         np.float64(hit_v[i]))
+                if col == 1:
+                    e0, e1, e2 = v0, v1, v2
+                else:
+                    r0, r1, r2 = v0, v1, v2
+        if glow:
             p_b = cos_b[i] / PI
             p_l = sel_over_area[tri] * t * t / cos_y
             w_b = p_b / (p_b + p_l)
-            if tex & 2:
-                e0, e1, e2 = hit_value_1(surf, 1, tri, np.float64(hit_u[i]),
-                                         np.float64(hit_v[i]))
-                out[o, 0] += thr[i, 0] * e0 * w_b
-                out[o, 1] += thr[i, 1] * e1 * w_b
-                out[o, 2] += thr[i, 2] * e2 * w_b
-            else:
-                for c in range(3):
-                    out[o, c] += thr[i, c] * tri_emission[tri, c] * w_b
-        d_i = depth[i]
+            out[o, 0] += thr[i, 0] * e0 * w_b
+            out[o, 1] += thr[i, 1] * e1 * w_b
+            out[o, 2] += thr[i, 2] * e2 * w_b
         if d_i >= limit - 1:
             continue
-        if tex & 1:
-            r0, r1, r2 = hit_value_1(surf, 0, tri, np.float64(hit_u[i]), np.float64(hit_v[i]))
-        else:
-            r0, r1, r2 = tri_albedo[tri, 0], tri_albedo[tri, 1], tri_albedo[tri, 2]
         a0 = thr[i, 0] * r0
         a1 = thr[i, 1] * r1
         a2 = thr[i, 2] * r2
