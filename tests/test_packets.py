@@ -33,7 +33,7 @@ def test_packets_open_on_embreex_s_own_library(cornell):
 @pytest.mark.parametrize("name", ["cornell_box", "instanced", "shadow_edge"])
 def test_packets_answer_as_embreex_does(name):
     eng = Engine.build(read_stage(f"{STAGES}/{name}.usda"))
-    assert packets._compare_check(eng.tracer, np.random.default_rng(9)) is None
+    assert packets._compare_check(eng.tracer, np.random.default_rng(9), eng.packets.width) is None
     eng.close()
 
 
@@ -61,7 +61,7 @@ def test_both_widths_answer_as_embreex_does(monkeypatch, width):
     eng = Engine.build(read_stage(f"{STAGES}/cornell_box.usda"))
     try:
         assert eng.packets is not None and eng.packets.width == width
-        assert packets._compare_check(eng.tracer, np.random.default_rng(3)) is None
+        assert packets._compare_check(eng.tracer, np.random.default_rng(3), width) is None
     finally:
         eng.close()
 

@@ -299,10 +299,12 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
         glow = tri_glows[tri] and side > 0
         e0, e1, e2 = tri_emission[tri, 0], tri_emission[tri, 1], tri_emission[tri, 2]
         r0, r1, r2 = tri_albedo[tri, 0], tri_albedo[tri, 1], tri_albedo[tri, 2]
+        read_e = glow and tex & 2 != 0
+        read_r = tex & 1 != 0 and d_i < limit - 1
         # textured emission (col 1) and albedo (col 0) through one call site: the lookup is
         # inlined wherever it is called, and each copy costs seconds of compilation
         for col in range(1, -1, -1):
-            if (tex & 2 and glow) if col == 1 else (tex & 1 and d_i < limit - 1):
+            if read_e if col == 1 else read_r:
                 v0, v1, v2 = hit_value_1(surf, col, tri, np.float64(hit_u[i]),
                                          np.float64(hit_v[i]))
                 if col == 1:

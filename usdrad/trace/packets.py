@@ -308,10 +308,11 @@ def _canary_check(ps: PacketScene, o: np.ndarray, d: np.ndarray,
 CHECK_TRIANGLES = 4096
 
 
-def _compare_check(tracer, rng: np.random.Generator) -> str | None:
+def _compare_check(tracer, rng: np.random.Generator, width: int) -> str | None:
     """CHECK_RAYS random rays from points on up to CHECK_TRIANGLES of the tracer's triangles,
-    traced in a packet scene and an embreex scene of those triangles: closest hits and
-    occlusion must agree bit for bit (the same code builds the bake's packet scene)."""
+    traced in a packet scene of packets ``width`` wide (the bake's) and an embreex scene of
+    those triangles: closest hits and occlusion must agree bit for bit (the same code builds
+    the bake's packet scene)."""
     tri = tracer.triangles
     if tri.shape[0] == 0:
         return None
@@ -320,8 +321,7 @@ def _compare_check(tracer, rng: np.random.Generator) -> str | None:
     sub = np.ascontiguousarray(tri[keep], np.float32)
     ref = rtcore_scene.EmbreeScene()
     ref_mesh = TriangleMesh(ref, sub.reshape(-1, 3), np.arange(3 * m, dtype=np.int32).reshape(m, 3))
-    ps = PacketScene(sub.reshape(-1, 3), np.arange(3 * m, dtype=np.uint32).reshape(m, 3),
-                     _width())
+    ps = PacketScene(sub.reshape(-1, 3), np.arange(3 * m, dtype=np.uint32).reshape(m, 3), width)
     try:
         n = CHECK_RAYS
         idx = rng.integers(0, m, n)
@@ -378,7 +378,7 @@ def open_scene(tracer, seed: int = 0) -> PacketScene | None:
         k = int(np.argmax(tracer.area))
         o = tri[k].mean(axis=0) + 10 * tracer.offset * tracer.normal[k]
         d = -tracer.normal[k]
-        why = _canary_check(ps, o, d) or _compare_check(tracer, rng)
+        why = _canary_check(ps, o, d) or _compare_check(tracer, rng, ps.width)
     if why is not None:
         ps.close()
         _warn(f"Embree packets failed a check ({why}); tracing with embreex")
