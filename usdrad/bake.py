@@ -263,6 +263,8 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                             expand_instancers=settings.expand_instancers)
     scene.warnings = notes + list(scene.warnings)
     _check_unchanged(stage_path, source_state, source_hash)
+    if write:   # what the writer could not author is refused before a ray is traced
+        usd_write.check_writable(stage_path, scene)
     phases.done("read")
     plan = BakePlan.build(scene, settings)
     bound = plan.element_bound(settings.max_elements)

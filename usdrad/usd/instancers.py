@@ -63,6 +63,10 @@ def read_instancer(b: Builder, prim, path: str, tc, warn: Warnings, expand: bool
         warn.once("pointinstancer", ppath, f"{int(mask.sum())} PointInstancer instances are "
                   "occluders only (traced, not baked); --expand-instancers bakes them")
     pi_world = matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(tc))
+    # the copies' container is the instancer's sibling: its transform is the instancer's
+    # world transform relative to their parent (no !resetXformStack!: Blender 5.0 ignores it)
+    pi_local = pi_world @ np.linalg.inv(
+        matrix(UsdGeom.Xformable(prim).ComputeParentToWorldTransform(tc)))
     container = str(Sdf.Path(ppath).GetParentPath().AppendChild(prim.GetName() + "_usdradExpanded"))
     for k, target in enumerate(targets):
         root = stage.GetPrimAtPath(target)
@@ -79,7 +83,7 @@ def read_instancer(b: Builder, prim, path: str, tc, warn: Warnings, expand: bool
             for m, r in zip(meshes, rel):
                 out = inst + str(m.GetPath())[len(target):]
                 settings = {"expand": {"instancer": ppath, "container": container,
-                                       "instancer_xform": pi_world, "instance": inst,
+                                       "instancer_xform": pi_local, "instance": inst,
                                        "prototype": target, "xform": mi,
                                        "xformable": root.IsA(UsdGeom.Xformable)}} \
                     if expand else None

@@ -299,19 +299,13 @@ def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict
     to abandon the write (the previous output, if any, stays). ``warnings`` receives what
     the preview variant has to say. Returns the prim paths written.
     """
-    src_layer = Sdf.Layer.FindOrOpen(source)
-    expanded = _expansion_layer(scene)
-    # expanded instancers are new prims: read them through the expansion layer too
-    src_stage = Usd.Stage.Open(src_layer, expanded) if expanded else Usd.Stage.Open(src_layer)
-    bake_layer = Sdf.Layer.CreateAnonymous("bake" + os.path.splitext(output)[1])
-    if expanded:
-        bake_layer.TransferContent(expanded)
-    tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
     outputs = list(outputs)
+    src_layer, src_stage, bake_layer = _base_layer(
+        source, scene, [o.path for o in outputs], [o.instance_root for o in outputs],
+        os.path.splitext(output)[1])
+    tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
     # Big arrays go in as Sdf specs in one change block: no recomposition per attribute.
     with Sdf.ChangeBlock():
-        for root in sorted({o.instance_root for o in outputs if o.instance_root}):
-            Sdf.CreatePrimInLayer(bake_layer, root).instanceable = False
         for out in outputs:
             _author_topology(bake_layer, src_stage, out, tc)
     # Resampling reads the composed result through the Usd API, outside the change block.
@@ -332,22 +326,75 @@ def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict
     return written
 
 
+def _base_layer(source: str, scene: Scene, paths, roots, ext: str = ".usda"):
+    """``(src_layer, src_stage, bake_layer)``: the bake layer before any primvar, holding the
+    expanded instancers' prims and ``instanceable = false`` on the instances ``roots`` and on
+    every instance above a prim in ``paths`` (an instance proxy cannot be edited: nested
+    instances and instanceable prototypes of expanded instancers too); ``src_stage`` composes
+    the source with the expanded prims and ``roots`` de-instanced."""
+    src_layer = Sdf.Layer.FindOrOpen(source)
+    expanded = _expansion_layer(scene)
+    roots = set(r for r in roots if r)
+    if roots:
+        expanded = expanded or Sdf.Layer.CreateAnonymous("expand.usda")
+        with Sdf.ChangeBlock():
+            for root in roots:
+                Sdf.CreatePrimInLayer(expanded, root).instanceable = False
+    # expanded instancers are new prims: read them through the expansion layer too
+    src_stage = Usd.Stage.Open(src_layer, expanded) if expanded else Usd.Stage.Open(src_layer)
+    bake_layer = Sdf.Layer.CreateAnonymous("bake" + ext)
+    if expanded:
+        bake_layer.TransferContent(expanded)
+    for path in paths:
+        prim = src_stage.GetPrimAtPath(path)
+        # every instance on the way up, nested ones and instanceable prototypes included
+        while prim and prim.IsInstanceProxy():
+            prim = prim.GetParent()
+            if prim.IsInstance():
+                roots.add(str(prim.GetPath()))
+    with Sdf.ChangeBlock():
+        for root in sorted(roots):
+            Sdf.CreatePrimInLayer(bake_layer, root).instanceable = False
+    return src_layer, src_stage, bake_layer
+
+
+def check_writable(source: str, scene: Scene) -> None:
+    """Raise :class:`UsdradError` before a ray is traced when a baked prim could not be
+    authored (it would still be an instance proxy, or would not exist, in the composed
+    bake): only for scenes with instance proxies or expanded instancers."""
+    baked = [p for p in scene.prims if p.bake]
+    if not any(p.instance_root or "expand" in p.settings for p in baked):
+        return
+    src_layer, _, bake_layer = _base_layer(source, scene, [p.path for p in baked],
+                                           [p.instance_root for p in baked])
+    stage = Usd.Stage.Open(src_layer, bake_layer)
+    for p in baked:
+        prim = stage.GetPrimAtPath(p.path)
+        if not prim or prim.IsInstanceProxy():
+            raise UsdradError(
+                "cannot write the bake here: the prim " + (
+                    "stays an instance proxy after de-instancing (authoring to an instance "
+                    "proxy is not allowed)" if prim else "does not compose in the bake layer")
+                + "; nothing baked", file=source, prim=p.path)
+
+
 def _expansion_layer(scene: Scene):
     """Prims that replace PointInstancer instances (``--expand-instancers``), or None.
 
     Each expanded instance is a ``def`` referencing its prototype (so materials, subsets and
     primvars come along) with the instance transform; they sit under a sibling of the
-    instancer that carries the instancer's world transform, and the instancer is hidden."""
+    instancer that carries the instancer's world transform relative to their parent (no
+    ``!resetXformStack!``), and the instancer is hidden."""
     expand = [p.settings["expand"] for p in scene.prims if p.bake and "expand" in p.settings]
     if not expand:
         return None
     t = Sdf.ValueTypeNames
     layer = Sdf.Layer.CreateAnonymous("expand.usda")
 
-    def xform(spec, m, reset=False):
+    def xform(spec, m):
+        # relative to the parent, never !resetXformStack! (Blender 5.0 ignores it)
         _spec_attr(spec, "xformOp:transform", t.Matrix4d, Gf.Matrix4d(np.asarray(m).tolist()))
-        order = ["!resetXformStack!", "xformOp:transform"] if reset else ["xformOp:transform"]
-        _spec_attr(spec, "xformOpOrder", t.TokenArray, order, uniform=True)
+        _spec_attr(spec, "xformOpOrder", t.TokenArray, ["xformOp:transform"], uniform=True)
 
     with Sdf.ChangeBlock():
         for e in expand:
@@ -356,7 +403,7 @@ def _expansion_layer(scene: Scene):
             if not layer.GetPrimAtPath(e["container"]):
                 spec = Sdf.CreatePrimInLayer(layer, e["container"])
                 spec.specifier, spec.typeName = Sdf.SpecifierDef, "Xform"
-                xform(spec, e["instancer_xform"], reset=True)
+                xform(spec, e["instancer_xform"])
                 pi = Sdf.CreatePrimInLayer(layer, e["instancer"])
                 _spec_attr(pi, "visibility", t.Token, UsdGeom.Tokens.invisible)
             spec = Sdf.CreatePrimInLayer(layer, e["instance"])
