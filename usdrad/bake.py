@@ -218,6 +218,29 @@ def _open_source(stage_path: str, settings: BakeSettings) -> tuple:
                                     for p in problems]
 
 
+def bake_time(stage_path: str, settings: BakeSettings, stage=None) -> tuple:
+    """``(time, record, note)``: the time code to bake at, what the layer records about it
+    (``timeCodeFrom``, ``animatedAttributes``) and a warning line for an animated stage baked
+    at a time it chose (None otherwise).
+
+    ``settings.time`` wins; without it, the time a viewer shows first: the stage's
+    ``startTimeCode`` (or its first time sample) when it animates or states a start, else
+    the default time (:func:`usdrad.usd.read.viewer_time`)."""
+    stage = stage or usd_stage.open_stage(stage_path)
+    t, why, n, example = usd_read.viewer_time(stage)
+    record = {"animatedAttributes": n} if n else {}
+    if settings.time is not None:
+        return settings.time, dict(record, timeCodeFrom="--time"), None
+    if t is None:
+        return None, dict(record, timeCodeFrom="default"), None
+    note = None
+    if n:
+        note = (f"{stage_path}: the stage animates ({n} time-sampled attribute"
+                f"{'s' if n > 1 else ''}, e.g. {example}); baked at time code {t:g}, its {why}"
+                f" (the frame a viewer shows first; --time bakes another)")
+    return t, dict(record, timeCodeFrom=why), note
+
+
 def bake(stage_path: str, output: str | None = None, settings: BakeSettings | None = None, *,
          write: bool = True, progress: bool | None = None, executor=None,
          **keywords) -> BakeResult:
@@ -247,6 +270,9 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                           f"not {settings.method!r}")
     phases = _Phases()
     stage, (source_state, source_hash), notes = _open_source(stage_path, settings)
+    time, time_record, note = bake_time(stage_path, settings, stage)
+    settings = settings.replace(time=time)
+    notes += [note] if note else []
 
     def check_output(out):
         if write:
@@ -311,6 +337,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                         parts=parts, refinement=report, back_parts=back_parts,
                         phases=phases.seconds)
     result.provenance = _provenance(result, stage_path, threads)
+    result.provenance.update(time_record)
     result.provenance["sourceHash"] = source_hash
     if write:
         _write(result, stage_path, output, phases, source_errors)

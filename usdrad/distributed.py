@@ -27,7 +27,7 @@ import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from .bake import BakeResult
+from .bake import BakeResult, bake_time
 from .bake import bake as local_bake
 from .errors import UsdradError
 from .files import file_hash
@@ -302,6 +302,8 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     if settings.method not in ("pathtrace", "auto"):   # auto: the workers path-trace
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
+    # the workers read the stage at the time the bake chooses (an animated stage's start)
+    settings = settings.replace(time=bake_time(stage_path, settings)[0])
     recipe = recipe_for(stage_path, settings.time, settings.expand_instancers)
     with cluster(scheduler, workers, threads_per_worker) as client:
         ex = DaskExecutor(client, recipe)

@@ -142,7 +142,9 @@ class BakeSettings:
     threads : int or None
         Worker threads (None: every core).
     time : float or None
-        Time code to bake at (None: the stage's default time).
+        Time code to bake at (None: the frame a viewer shows first, the stage's
+        ``startTimeCode`` when it states one, else its first time sample when it animates,
+        else the default time; :func:`usdrad.bake.bake_time`).
     validate, preview, expand_instancers, clamp : bool
         UsdValidation of the composed result; a preview-material variant; bake
         PointInstancer instances as geometry; clamp the field non-negative.

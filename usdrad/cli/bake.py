@@ -91,7 +91,8 @@ def register(sub) -> None:
     p.add_argument("--threads", type=int, default=None,
                    help="worker threads (default: all cores); results do not depend on it")
     p.add_argument("--time", type=float, default=None,
-                   help="time code to bake at (default: the stage's default time)")
+                   help="time code to bake at (default: the stage's startTimeCode when "
+                   "it states one or animates, else its default time)")
     p.add_argument("--no-validate", action="store_true",
                    help="skip UsdValidation of the composed result")
     p.add_argument("--preview", action="store_true",

@@ -112,6 +112,32 @@ def read_stage(path: str, time: float | None = None, stage=None,
     return scene
 
 
+def viewer_time(stage) -> tuple[float | None, str | None, int, str | None]:
+    """The time code a viewer shows first, for a bake that names none.
+
+    Returns ``(time, why, n_animated, example)``: the root layer's ``startTimeCode`` when it
+    authors one (``why = "startTimeCode"``), else the earliest time sample when some
+    attribute has time samples (``"first time sample"``), else ``(None, None, 0, None)``:
+    the default time. ``n_animated`` counts the time-sampled attributes (skeletal
+    animations, points, transforms, shading inputs), ``example`` names the first one."""
+    first, n, example = None, 0, None
+    ranges = [Usd.PrimRange.Stage(stage)] + [Usd.PrimRange(p) for p in stage.GetPrototypes()]
+    for rng in ranges:
+        for prim in rng:
+            for attr in prim.GetAttributes():
+                if attr.GetNumTimeSamples() == 0:
+                    continue
+                t0 = attr.GetTimeSamples()[0]
+                n += 1
+                example = example or str(attr.GetPath())
+                first = t0 if first is None else min(first, t0)
+    if stage.GetRootLayer().HasStartTimeCode():
+        return float(stage.GetStartTimeCode()), "startTimeCode", n, example
+    if first is not None:
+        return float(first), "first time sample", n, example
+    return None, None, 0, None
+
+
 def _nothing_to_bake(scene: Scene, warn: Warnings) -> str:
     """Why a stage has no mesh to bake, in the words that fit it."""
     opted_out = [p.path for p in scene.prims if p.settings.get("bake") is False]
