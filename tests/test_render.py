@@ -348,3 +348,111 @@ def test_furnace_renders_b_equals_4_everywhere(tmp_path):
     se = float(res.field.stderr.max())
     assert cov.mean() > 0.2
     assert np.abs(b - 4.0).max() < 5 * se + 1e-5
+
+
+# --------------------------------------------------------------------------- what was baked
+
+CARD_ST = [(0, 0), (1, 0), (1, 1), (0, 1)]     # square(..., "z"): s grows with x, t with y
+
+
+def _card_stage(tmp_path, cutout=False, wall=False, double_sided=False, dome=0.0):
+    """A textured unit card in the z = 0 plane facing +z (albedo: 0.3 left of x = 0, 0.7
+    right of it), under a lamp in front of it (z > 0); ``cutout``: its left half is cut out
+    (opacity 0 < threshold 0.5); ``wall``: a grey wall behind it (z = -1) over y > 0."""
+    from pxr import UsdGeom, UsdLux
+    from support.stages import write_image
+
+    alb = np.full((4, 8, 3), 0.3)
+    alb[:, 4:] = 0.7
+    write_image(tmp_path / "alb.png", alb)
+    op = np.zeros((4, 8, 1))
+    op[:, 4:] = 1.0
+    write_image(tmp_path / "op.png", op)
+    tex = {"diffuseColor": {"file": "alb.png", "sourceColorSpace": "raw"}}
+    card = {"name": "card", "faces": [square(0, 0, 0, 1, "z")], "albedo": (0.5, 0.5, 0.5),
+            "st": CARD_ST, "textures": tex}
+    if cutout:
+        tex["opacity"] = {"file": "op.png", "sourceColorSpace": "raw"}
+        card["opacityThreshold"] = 0.5
+    meshes = [card, {"name": "lamp", "faces": [square(0, 1.5, 1.0, 0.6, "y", flip=True)],
+                     "albedo": (0, 0, 0), "emission": (8, 8, 8)}]
+    if wall:
+        meshes.append({"name": "wall", "albedo": (0.5, 0.5, 0.5),
+                       "faces": [[(-1.5, 0, -1), (1.5, 0, -1), (1.5, 1.5, -1), (-1.5, 1.5, -1)]]})
+    lights = [lambda s: UsdLux.DomeLight.Define(s, "/World/Sky").CreateIntensityAttr(dome)] \
+        if dome else []
+    src = write_stage(tmp_path / "card.usda", meshes, lights=lights)
+    if double_sided:
+        from pxr import Usd
+
+        stage = Usd.Stage.Open(src)
+        UsdGeom.Mesh(stage.GetPrimAtPath("/World/card")).CreateDoubleSidedAttr(True)
+        stage.GetRootLayer().Save()
+    return src
+
+
+def _look(z, fov=26.0):
+    """A camera on the z axis at ``z`` looking at the origin."""
+    return CameraView(np.array([0, 0, float(z)]), np.array([0, 0, -np.sign(z)], float),
+                      np.array([0, 1.0, 0]), fov)
+
+
+def test_cut_out_texels_are_drawn_transparent(tmp_path):
+    """The card's cut-out half shows the wall behind it (top) or the background (bottom);
+    its opaque half is the card."""
+    src = _card_stage(tmp_path, cutout=True, wall=True)
+    out = tmp_path / "card.radiosity.usda"
+    usdrad.bake(src, str(out), level=3, samples=16, seed=2, progress=False)
+    dm = render.textured_from_layer(bakelayer.read_bake(str(out)))
+    assert dm is not None and dm.cutout is not None
+    img = render.render_mesh(dm, _look(3.0), 64, 64)
+    y = img.radiance @ LUMA
+    # pixel columns/rows of the card's quarters (the card spans about 26..38 at 64 px)
+    left, right, top, bottom = slice(24, 29), slice(35, 40), slice(25, 29), slice(35, 39)
+    assert np.all(img.alpha[bottom, left] == 0)           # cut out, nothing behind
+    assert np.all(img.alpha[top, left] == 1)              # cut out, the wall behind
+    assert np.all(img.alpha[:, right][top] == 1) and np.all(img.alpha[bottom, right] == 1)
+    # the wall is further away and grey: not the card's bright right half
+    assert y[top, left].mean() < 0.8 * y[top, right].mean()
+    # the card's own faces are where it is opaque, never where it is cut out
+    card_faces = dm.cut_faces
+    assert card_faces[img.face[bottom, right]].all()
+    assert not card_faces[img.face[top, left]].any()
+    png = os.environ.get("USDRAD_TEST_PNG_DIR", str(tmp_path))
+    render.picture(dm, _look(3.0), png + "/cut_front.png", width=96)
+    assert main(["render", src, str(out), "-o", png + "/cut.png", "--width", "96",
+                 "--no-exr"]) == 0
+
+
+def test_back_of_a_textured_double_sided_card_is_drawn_from_its_back_values(tmp_path):
+    """Lamp in front, a dim dome: the back (lit by the dome only) is drawn from
+    primvars:irradiance:back, not from the front's irradiance."""
+    from pxr import Sdf
+
+    src = _card_stage(tmp_path, double_sided=True, dome=0.05)
+    out = tmp_path / "card.radiosity.usda"
+    usdrad.bake(src, str(out), level=2, samples=64, seed=4, progress=False)
+    layer = Sdf.Layer.FindOrOpen(str(out))
+    spec = layer.GetPrimAtPath("/World/card")
+    for name in ("primvars:irradiance:back", "primvars:irradiance:back:stderr",
+                 "primvars:radiosity:back"):
+        assert spec.attributes.get(name) is not None, name
+    irr_b = np.asarray(spec.attributes["primvars:irradiance:back"].default, float)
+    irr_f = np.asarray(spec.attributes["primvars:irradiance"].default, float)
+    assert (irr_f @ LUMA).mean() > 3 * (irr_b @ LUMA).mean()   # the lamp lights the front
+    dm = render.textured_from_layer(bakelayer.read_bake(str(out)))
+    back = render.render_mesh(dm, _look(-3.0), 64, 64)
+    m = back.face >= 0
+    x = np.linspace(-1, 1, 64)[None, :].repeat(64, 0)     # pixel column: behind, x flips
+    yb = back.radiance @ LUMA
+    # exact per pixel: rho(texel) * irradiance:back, both halves (rho 0.3 | 0.7)
+    left_px, right_px = m & (x > 0.1), m & (x < -0.1)      # seen from behind, +x is on the left
+    ratio = yb[right_px].mean() / yb[left_px].mean()
+    assert 0.7 / 0.3 * 0.8 < ratio < 0.7 / 0.3 * 1.25
+    want = (0.5 * (0.3 + 0.7)) * (irr_b @ LUMA).mean() / np.pi
+    assert abs(yb[m].mean() - want) < 0.15 * want
+    front = render.render_mesh(dm, _look(3.0), 64, 64)
+    assert (front.radiance @ LUMA)[front.face >= 0].mean() > 3 * yb[m].mean()
+    png = os.environ.get("USDRAD_TEST_PNG_DIR", str(tmp_path))
+    render.picture(dm, _look(-3.0), png + "/back.png", width=96)
+    render.picture(dm, _look(3.0), png + "/front.png", width=96)

@@ -446,8 +446,13 @@ def _write(result: BakeResult, stage_path: str, output: str, phases: _Phases,
     by_path = {o.path: o for o in outs}
     for p in result.back_parts:
         for o in usd_write.prim_outputs(result.scene, p.elements, p.vertices, p.field.values,
-                                        p.field.stderr, p.field.interpolation):
+                                        p.field.stderr, p.field.interpolation,
+                                        extra=p.field.extra):
             by_path[o.path].back = (o.radiosity, o.stderr)
+            # a textured back's irradiance: renderers draw it at texel resolution
+            by_path[o.path].back_extra = {
+                k.replace("irradiance", "irradiance:back", 1): v for k, v in o.extra.items()
+                if k in usd_write.IRRADIANCE}
 
     def check(tmp: str) -> None:
         phases.done("write")

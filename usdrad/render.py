@@ -40,7 +40,7 @@ from .color import LUMA
 from .errors import UsdradError
 from .files import Outputs, check_output
 from .scene import QUAD
-from .texture import patch_st
+from .texture import BF_THRESHOLD, patch_st
 from .usd import bakelayer
 from .usd.compose import read_wrapper
 from .usd.read import read_stage
@@ -186,6 +186,10 @@ class DisplayMesh:
     #: where ``back`` (F,) is true and the camera sees their back
     back_evaluate: Callable | None = None
     back: np.ndarray | None = None
+    #: cut-out texels: ``cutout(face, st)`` (n,) bool is true where the pixel's texel is
+    #: transparent; only faces where ``cut_faces`` (F,) is true can be
+    cut_faces: np.ndarray | None = None
+    cutout: Callable | None = None
 
     def __post_init__(self):
         if self.frames is None:
@@ -333,8 +337,11 @@ def _legendre_evaluator(fallback, coeffs, counts, frames: Frames, degree: int, c
 def textured_from_layer(layer) -> DisplayMesh | None:
     """A uniform bake whose textured prims carry ``primvars:irradiance``, drawn at texel
     resolution: ``B = E(x) + rho(x) * irradiance`` per pixel, with ``rho`` and ``E`` looked
-    up in the source's textures at the pixel's st; None when the layer has no irradiance
-    or is not a uniform bake (:func:`~usdrad.usd.bakelayer.field_from_layer`)."""
+    up in the source's textures at the pixel's st; the back of a double-sided prim from its
+    own values (``E + rho * irradiance:back`` where the back is textured, else
+    ``radiosity:back``); cut-out texels (opacity below ``opacityThreshold``) transparent.
+    None when the layer has no irradiance or is not a uniform bake
+    (:func:`~usdrad.usd.bakelayer.field_from_layer`)."""
     if not any("irradiance" in p.primvars for p in layer.baked):
         return None
     scene = read_stage(layer.source, time=layer.time)
@@ -347,22 +354,26 @@ def textured_from_layer(layer) -> DisplayMesh | None:
     irr = bakelayer.irradiance_from_layer(layer, scene, el, vt)
     if irr is None:
         return None
-    g = nodal_field(np.nan_to_num(irr), np.zeros_like(irr), fld.interpolation)
-    has = ~np.isnan(irr).any(axis=1)
     quad = scene.kind == QUAD
 
-    def ev(face, st, slots, bary):
-        out = np.zeros((face.size, 3))
-        if not face.size:
-            return out
-        out[:] = fld.evaluate(scene, el, vt, face, st)
+    def nodal(a):
+        return nodal_field(np.nan_to_num(a), np.zeros_like(a), fld.interpolation), \
+            ~np.isnan(a).any(axis=1)
+
+    def texel_st(face, st):
+        uv = mesh.element_uv(el.take(face), st[:, None, :])[:, 0]
+        return patch_st(quad, scene.st, el.patch[face], uv)
+
+    def textured(face, st, base, irradiance):
+        """``base`` (n, 3) where no texture or irradiance holds, else E + rho * irradiance."""
+        g, has = irradiance
+        out = base
         patch = el.patch[face]
         rows = np.flatnonzero((scene.texture[patch, 0] >= 0) &
                               (has[face] if fld.interpolation == "uniform" else True))
         if rows.size:
             f, p = face[rows], patch[rows]
-            uv = mesh.element_uv(el.take(f), st[rows][:, None, :])[:, 0]
-            tst = patch_st(quad, scene.st, p, uv)
+            tst = texel_st(f, st[rows])
             rho = scene.textures.lookup(scene.texture[p, 0], tst)
             emit = scene.emission[p].copy()
             te = scene.texture[p, 1] >= 0
@@ -371,10 +382,57 @@ def textured_from_layer(layer) -> DisplayMesh | None:
             out[rows] = emit + rho * g.evaluate(scene, el, vt, f, st[rows])
         return out
 
+    front = nodal(irr)
+
+    def ev(face, st, slots, bary):
+        out = np.zeros((face.size, 3))
+        if not face.size:
+            return out
+        out[:] = fld.evaluate(scene, el, vt, face, st)
+        return textured(face, st, out, front)
+
+    back_ev, back = None, None
+    back_rad = bakelayer.irradiance_from_layer(layer, scene, el, vt, "radiosity:back")
+    if back_rad is not None:
+        back_irr = bakelayer.irradiance_from_layer(layer, scene, el, vt, "irradiance:back")
+        b_field, b_has = nodal(back_rad)
+        b_tex = nodal(back_irr) if back_irr is not None else None
+        # a face has a back where its prim wrote one (uniform: per element)
+        if fld.interpolation == "uniform":
+            back = b_has
+        else:   # vertex: where every corner has one
+            starts = np.concatenate([[0], np.cumsum(vt.face_counts)[:-1]]).astype(np.int64)
+            back = np.minimum.reduceat(b_has[vt.face_indices].astype(np.int8), starts) > 0 \
+                if len(el) else np.zeros(0, bool)
+
+        def back_ev(face, st, slots, bary):
+            out = np.zeros((face.size, 3))
+            if not face.size:
+                return out
+            out[:] = b_field.evaluate(scene, el, vt, face, st)
+            return textured(face, st, out, b_tex) if b_tex is not None else out
+
+    cut_faces, cutout = None, None
+    opaque = scene.texture[el.patch, 2] < 0
+    if not np.all(opaque):
+        cut_faces = ~opaque
+        thresholds = scene.textures.bind_f[:, BF_THRESHOLD]
+
+        def cutout(face, st):
+            """Whether each pixel's texel is cut out: (n,) bool."""
+            out = np.zeros(face.size, bool)
+            rows = np.flatnonzero(cut_faces[face])
+            if rows.size:
+                b = scene.texture[el.patch[face[rows]], 2]
+                o = scene.textures.lookup(b, texel_st(face[rows], st[rows]))[:, 0]
+                out[rows] = o < thresholds[b]
+            return out
+
     points = mesh.vertex_points(scene, el, vt).x[:, 0]
     return DisplayMesh(points, vt.face_counts, vt.face_indices, ev,
                        layer.label() + ", texel resolution (E + rho x irradiance)",
-                       dict(layer.settings))
+                       dict(layer.settings), back_evaluate=back_ev, back=back,
+                       cut_faces=cut_faces, cutout=cutout)
 
 
 def from_field(scene, el, vt, fld, label: str = "", settings: dict | None = None) -> DisplayMesh:
@@ -578,11 +636,43 @@ def fit_clipping(camera, points: np.ndarray):
 
 
 def render_mesh(dm: DisplayMesh, camera, width: int, height: int) -> Image:
-    """Rasterise and shade one display mesh."""
+    """Rasterise and shade one display mesh.
+
+    Cut-out texels (``dm.cutout``) are transparent: those pixels show what a second pass
+    without the faces that can be cut out finds behind them, or the background (a cut-out
+    seen through another's holes is not drawn)."""
     tris, tri_face = fan(dm.counts)
     camera = fit_clipping(camera, dm.points)
     raster = rasterize(dm.points, dm.indices[tris], camera, width, height)
-    return shade(dm, raster, tri_face, tris, camera)
+    img = shade(dm, raster, tri_face, tris, camera)
+    if dm.cutout is None or dm.cut_faces is None:
+        return img
+    cov = img.face >= 0
+    st = _pixel_st(dm, raster, tris, cov)
+    holes = np.zeros(img.face.shape, bool)
+    holes[cov] = dm.cutout(img.face[cov], st)
+    if not holes.any():
+        return img
+    keep = ~dm.cut_faces[tri_face]
+    img.radiance[holes] = 0.0
+    img.alpha[holes] = 0.0
+    img.face[holes] = -1
+    if keep.any():
+        kept = np.flatnonzero(keep)
+        behind = rasterize(dm.points, dm.indices[tris[kept]], camera, width, height)
+        behind.tri[behind.tri >= 0] = kept[behind.tri[behind.tri >= 0]]
+        second = shade(dm, behind, tri_face, tris, camera)
+        fill = holes & (second.face >= 0)
+        img.radiance[fill] = second.radiance[fill]
+        img.alpha[fill] = 1.0
+        img.face[fill] = second.face[fill]
+    return img
+
+
+def _pixel_st(dm: DisplayMesh, raster, tris: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Face reference coordinates (s, t) of the covered pixels: (n, 2)."""
+    t = raster.tri[cov]
+    return np.einsum("mk,mkd->md", raster.bary[cov], dm.frames.st[tris[t]])
 
 
 # --------------------------------------------------------------------------- tone mapping

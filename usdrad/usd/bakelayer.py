@@ -603,19 +603,23 @@ def field_from_layer(layer: BakeLayer, scene):
     return el, vt, nodal_field(values, stderr, interp)
 
 
-def irradiance_from_layer(layer: BakeLayer, scene, el, vt) -> np.ndarray | None:
-    """``primvars:irradiance`` of a uniform bake laid out like :func:`field_from_layer`'s
-    field: (M, 3), NaN on prims that carry none; None when no prim carries it."""
-    baked = [p for p in layer.baked if "irradiance" in p.primvars]
+def irradiance_from_layer(layer: BakeLayer, scene, el, vt,
+                          name: str = "irradiance") -> np.ndarray | None:
+    """``primvars:<name>`` (``irradiance``; ``irradiance:back``, ``radiosity:back`` of
+    double-sided prims) of a uniform bake laid out like :func:`field_from_layer`'s field:
+    (M, 3), NaN on prims that carry none; None when no prim carries it."""
+    baked = [p for p in layer.baked if name in p.primvars]
     if not baked:
         return None
-    interp = baked[0].primvars["irradiance"][1]
+    interp = baked[0].primvars[name][1]
     m = len(el) if interp == "uniform" else vt.n
     ids = np.arange(m, dtype=np.float64)[:, None]
     out = np.full((m, 3), np.nan)
     by_path = {p.path: p for p in baked}
     for o in prim_outputs(scene, el, vt, ids, ids, interp):
         got = by_path.get(o.path)
-        if got is not None and len(got.primvars["irradiance"][0]) == len(o.radiosity):
-            out[o.radiosity[:, 0].astype(np.int64)] = got.primvars["irradiance"][0]
+        vals = got.primvars[name][0].reshape(-1, 3) if got is not None and \
+            got.primvars[name][0].size % 3 == 0 else None
+        if vals is not None and len(vals) == len(o.radiosity):
+            out[o.radiosity[:, 0].astype(np.int64)] = vals
     return out

@@ -41,6 +41,8 @@ _PER_POINT = ("velocities", "accelerations")
 #: Colour primvars beside radiosity, written for prims with textured albedo only:
 #: ``B = E + rho * irradiance`` (docs/materials.md).
 IRRADIANCE = ("irradiance", "irradiance:stderr")
+#: ... and of a textured double-sided prim's back (``B_back = E + rho * irradiance:back``).
+IRRADIANCE_BACK = ("irradiance:back", "irradiance:back:stderr")
 
 
 @dataclass
@@ -62,6 +64,7 @@ class PrimOutput:
     prim_index: int = -1        # index into scene.prims
     normals: np.ndarray | None = None   # (n, 3) local limit normals of curved surfaces
     back: tuple | None = None   # (values, stderr) of a double-sided prim's back, as radiosity
+    back_extra: dict | None = None   # name -> (values, interpolation): irradiance:back ...
 
 
 def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: np.ndarray,
@@ -153,7 +156,8 @@ def _resample(scene: Scene, src_mesh, out: PrimOutput, prim, time):
     api = UsdGeom.PrimvarsAPI(src_mesh.GetPrim())
     dst_api = UsdGeom.PrimvarsAPI(prim)
     ours = {"radiosity", "radiosity:stderr", "radiosity:coeffs", "radiosity:coeffs:stderr",
-            "radiosity:back", "radiosity:back:stderr", "usdrad:sourceFace", *IRRADIANCE}
+            "radiosity:back", "radiosity:back:stderr", "usdrad:sourceFace", *IRRADIANCE,
+            *IRRADIANCE_BACK}
     cache: dict = {}
 
     def matrix(interp):
@@ -461,8 +465,8 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
                    out.interpolation)
     _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
                Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
-    for name, (vals, interp) in out.extra.items():
-        if name in IRRADIANCE:
+    for name, (vals, interp) in [*out.extra.items(), *(out.back_extra or {}).items()]:
+        if name in IRRADIANCE or name in IRRADIANCE_BACK:
             arr = np.nan_to_num(np.asarray(vals, np.float64), posinf=3e38).astype(np.float32)
             _spec_attr(spec, f"primvars:{name}", t.Color3fArray, Vt.Vec3fArray.FromNumpy(arr),
                        interp)
