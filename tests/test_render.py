@@ -75,10 +75,25 @@ def test_tonemap_clip_and_reinhard():
 
 
 def test_auto_exposure_maps_log_average_to_key():
-    rad = np.full((4, 4, 3), 0.5)
+    rad = np.full((4, 4, 3), 0.05)
+    rad[:, 2:] = 5.0                                  # log-average 0.5
     alpha = np.ones((4, 4))
     s = render.auto_exposure(rad, alpha)
     assert abs(s * 0.5 - render.KEY) < 1e-3 * render.KEY
+    # no contrast: brightened until the brightest pixel is white, not further
+    assert render.auto_exposure(np.full((4, 4, 3), 0.5), alpha) == pytest.approx(2.0)
+
+
+def test_auto_exposure_ignores_black_surfaces():
+    """Black (unlit) pixels do not pull the exposure: a black ground around a grey lit
+    patch exposes for the patch, as without the ground."""
+    rad = np.zeros((10, 10, 3))
+    rad[4:6, 4:6] = 0.05
+    rad[4, 4] = 5.0                                   # a lamp
+    alpha = np.ones((10, 10))
+    patch = rad[4:6, 4:6].copy()
+    assert render.auto_exposure(rad, alpha) == pytest.approx(
+        render.auto_exposure(patch, np.ones((2, 2))))
 
 
 def test_edge_mask_marks_face_changes():
@@ -456,3 +471,42 @@ def test_back_of_a_textured_double_sided_card_is_drawn_from_its_back_values(tmp_
     png = os.environ.get("USDRAD_TEST_PNG_DIR", str(tmp_path))
     render.picture(dm, _look(-3.0), png + "/back.png", width=96)
     render.picture(dm, _look(3.0), png + "/front.png", width=96)
+
+
+def _cube(cx, cy, cz, s):
+    h = s / 2
+    return [square(cx, cy + h, cz, s, "y"), square(cx, cy - h, cz, s, "y", flip=True),
+            square(cx, cy, cz + h, s, "z"), square(cx, cy, cz - h, s, "z", flip=True),
+            square(cx + h, cy, cz, s, "x"), square(cx - h, cy, cz, s, "x", flip=True)]
+
+
+@pytest.mark.parametrize("post", [False, True])
+def test_black_ground_and_bright_lamps_are_not_blown_out(tmp_path, post):
+    """A black ground under two bright lamp cubes (the issue's scene: exposure x76 before,
+    every lamp pixel clipped); with a grey post between them, the post is exposed for."""
+    meshes = [{"name": "ground", "faces": [square(0, 0, 0, 6, "y")], "albedo": (0, 0, 0)},
+              {"name": "lampA", "faces": _cube(-1, 0.8, 0, 0.3), "albedo": (0, 0, 0),
+               "emission": (20, 20, 20)},
+              {"name": "lampB", "faces": _cube(1, 0.8, 0, 0.3), "albedo": (0, 0, 0),
+               "emission": (20, 20, 20)}]
+    if post:
+        meshes.append({"name": "post", "faces": _cube(0, 0.4, 0, 0.8),
+                       "albedo": (0.5, 0.5, 0.5)})
+    src = write_stage(tmp_path / "dark.usda", meshes)
+    out = tmp_path / "dark.radiosity.usda"
+    usdrad.bake(src, str(out), level=2, samples=16, seed=1, progress=False)
+    png = os.environ.get("USDRAD_TEST_PNG_DIR", str(tmp_path)) + f"/dark{int(post)}.png"
+    pic = render.render_files(src, [str(out)], png, width=96)
+    img = pic.images[0]
+    y = img.radiance @ LUMA
+    lamp = y > 10.0                                  # the lamps' radiance is 20
+    assert lamp.sum() > 4
+    if not post:
+        # the lamps are what is lit: white, not blown out far past it
+        assert pic.scale == pytest.approx(1 / y[lamp].max(), rel=1e-6)
+        assert pic.scale * y[lamp].min() > 0.5
+    else:
+        lit = (img.alpha > 0) & ~lamp & (y > 0)
+        assert lit.sum() > 50
+        assert np.median(pic.scale * y[lit]) < 1.0     # the post is drawn, not clipped
+        assert pic.scale < 20

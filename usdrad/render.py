@@ -15,10 +15,11 @@ How a picture is made:
    ``faceVarying``, and the basis' own evaluation for in-memory fields (higher orders).
    No display subdivision is needed: every pixel is an exact evaluation.
 4. The linear image is radiance ``L = B / pi`` (the radiosity primvar divided by pi). The
-   EXR keeps it as float32; the PNG is tone-mapped: exposure (auto key: the log-average
-   luminance maps to 0.18, times ``2**exposure``), then either a hard clip at 1 (``clip``,
-   the default) or Reinhard's ``L / (1 + L)`` on luminance (``reinhard``), then the sRGB
-   transfer function (IEC 61966-2-1).
+   EXR keeps it as float32; the PNG is tone-mapped: exposure (auto: the log-average
+   luminance of the lit pixels maps to 0.18, an image of little contrast is brightened
+   until its brightest pixel is white; times ``2**exposure``), then either a hard clip at 1
+   (``clip``, the default) or Reinhard's ``L / (1 + L)`` on luminance (``reinhard``), then
+   the sRGB transfer function (IEC 61966-2-1).
 """
 
 from __future__ import annotations
@@ -677,14 +678,26 @@ def _pixel_st(dm: DisplayMesh, raster, tris: np.ndarray, cov: np.ndarray) -> np.
 
 # --------------------------------------------------------------------------- tone mapping
 
+#: Pixels darker than this fraction of the 99th percentile of the drawn surfaces
+#: luminance are unlit (black albedo, deep shadow): they say nothing about the exposure.
+LIT_FRACTION = 1e-3
+
+
 def auto_exposure(radiance: np.ndarray, alpha: np.ndarray) -> float:
-    """Scale that maps the log-average luminance of the covered pixels to :data:`KEY`."""
+    """Scale for the lit surfaces of a picture: the log-average luminance of the lit
+    pixels maps to :data:`KEY`; an image of little contrast (lamps alone, a furnace) is
+    brightened until its brightest pixel is white, never further.
+
+    Lit pixels are the drawn ones (``alpha > 0``) brighter than :data:`LIT_FRACTION` of
+    the 99th percentile: black and unlit surfaces (a black ground under bright lamps) would
+    pull the log-average down and blow every lit surface out."""
     y = radiance[alpha > 0] @ LUMA
-    y = y[np.isfinite(y)]
+    y = y[np.isfinite(y) & (y > 0)]
     if y.size == 0:
         return 1.0
-    avg = float(np.exp(np.mean(np.log(1e-4 * max(float(y.max()), 1e-30) + np.maximum(y, 0)))))
-    return KEY / max(avg, 1e-30)
+    lit = y[y > LIT_FRACTION * float(np.percentile(y, 99.0))]
+    avg = float(np.exp(np.mean(np.log(lit))))
+    return max(KEY / avg, 1.0 / float(lit.max()))
 
 
 def srgb_encode(x: np.ndarray) -> np.ndarray:
