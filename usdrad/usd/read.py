@@ -19,7 +19,7 @@ from .implicit import is_implicit, read_implicit
 from .instancers import prototype_roots, read_instancer
 from .lights import read_light
 from .schema import prim_settings
-from .stage import open_stage
+from .stage import composition_warnings, open_stage
 from .warnings import Warnings
 from .xform import instance_root
 
@@ -48,6 +48,8 @@ def read_stage(path: str, time: float | None = None, stage=None,
     stage = stage or open_stage(path)
     tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
     warn = Warnings(path)
+    for where, message in composition_warnings(stage, path):
+        warn.once(f"compose:{message}", where, message)
     b = Builder()
     lights = []
     mpu = UsdGeom.GetStageMetersPerUnit(stage)

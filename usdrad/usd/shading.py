@@ -5,9 +5,15 @@ Read (docs/materials.md lists every input and node and the warning the others ge
 
 * ``UsdPreviewSurface``: ``diffuseColor``, ``emissiveColor``, ``opacity`` with
   ``opacityThreshold`` (a cut-out mask);
-* MaterialX ``standard_surface`` (``base_color x base``, ``emission_color x emission``) and
+* MaterialX ``standard_surface`` (``base_color x base``, ``emission_color x emission``),
   ``open_pbr_surface`` (``base_color x base_weight``, ``emission_color x
-  emission_luminance``) encoded as UsdShade;
+  emission_luminance``) and ``gltf_pbr`` (``base_color``, ``emissive x emissive_strength``,
+  ``alpha`` cut-outs in mask mode) encoded as UsdShade, or read from ``.mtlx`` documents
+  (:mod:`usdrad.usd.mtlx` composes them as UsdShade prims);
+* metals: the diffuse albedo is ``(1 - metallic) x`` the base colour (UsdPreviewSurface
+  ``metallic``, standard_surface ``metalness``, OpenPBR ``base_metalness``, glTF
+  ``metallic``), either or both from textures (two textures are multiplied texel by texel);
+* a constant albedo of exactly 1 is clamped to 0.99 with a warning, as texels are;
 * driving them: ``UsdUVTexture`` (file, st, wrapS/T, scale, bias, fallback,
   sourceColorSpace, outputs rgb/r/g/b/a, ``<UDIM>``), MaterialX ``image``/``tiledimage``
   nodes, ``UsdPrimvarReader_float3`` (a per-face colour primvar); st from
@@ -159,6 +165,7 @@ class Shading:
         self.udim: list[tuple[int, int]] = []
         self._materials: dict = {}
         self._bindings: dict = {}
+        self._products: dict = {}
 
     # ------------------------------------------------------------------ materials
 
@@ -183,8 +190,8 @@ class Shading:
             mtlx = _mtlx_reference(material.GetPrim())
             if mtlx:
                 warn.once(f"mtlx:{mpath}", prim, f"material {mpath} references {mtlx} (a MaterialX "
-                          "file); usd-core has no UsdMtlx plugin to compose it, so its surface is "
-                          "not read: using displayColor or the 0.18 fallback")
+                          "file) that was not composed (missing, unreadable or inside an "
+                          "instance); using displayColor or the 0.18 fallback")
             return None
         sid = shader.GetIdAttr().Get() or ""
         ctx = (mpath, prim, warn)
@@ -192,6 +199,8 @@ class Shading:
             albedo = self._channel(shader, "diffuseColor", (FALLBACK_ALBEDO,) * 3, "albedo", ctx)
             emission = self._channel(shader, "emissiveColor", (0.0, 0.0, 0.0), "emission", ctx)
             opacity = self._opacity(shader, ctx)
+            specular = int(np.ravel(_vec(_value(shader, "useSpecularWorkflow"), 1, (0,)))[0])
+            factors = [] if specular else [("metallic", 0.0)]
         elif sid.startswith("ND_standard_surface") or sid.startswith("ND_open_pbr_surface"):
             pbr = sid.startswith("ND_open_pbr")
             albedo = self._weighted(shader, "base_color", (0.8, 0.8, 0.8),
@@ -199,17 +208,171 @@ class Shading:
             emission = self._weighted(shader, "emission_color", (1.0, 1.0, 1.0),
                                       "emission_luminance" if pbr else "emission", 0.0,
                                       "emission", ctx)
-            opacity = None
+            opacity = self._opacity(shader, ctx, "geometry_opacity" if pbr else "opacity", 0.0)
+            factors = [("base_metalness", 0.0), ("transmission_weight", 0.0)] if pbr else \
+                [("metalness", 0.0), ("transmission", 0.0)]
+        elif sid.startswith("ND_gltf_pbr"):
+            albedo = self._channel(shader, "base_color", (1.0, 1.0, 1.0), "albedo", ctx)
+            emission = self._weighted(shader, "emissive", (0.0, 0.0, 0.0), "emissive_strength",
+                                      1.0, "emission", ctx)
+            mode = int(np.ravel(_vec(_value(shader, "alpha_mode"), 1, (0,)))[0])
+            cutoff = float(np.ravel(_vec(_value(shader, "alpha_cutoff"), 1, (0.5,)))[0])
+            opacity = None if mode == 0 else self._opacity(
+                shader, ctx, "alpha", cutoff if mode == 1 else 0.0)
+            # glTF's metallicFactor defaults to 1
+            factors = [("metallic", 1.0), ("transmission", 0.0)]
         else:
             warn.once("shader", prim, f"surface shader {shader.GetPath()} ({sid or 'no id'}) of "
-                      f"material {mpath} is not UsdPreviewSurface, standard_surface or "
-                      "open_pbr_surface; using displayColor or the 0.18 fallback")
+                      f"material {mpath} is not UsdPreviewSurface, standard_surface, "
+                      "open_pbr_surface or gltf_pbr; using displayColor or the 0.18 fallback")
             return None
+        for name, default in factors:
+            albedo = self._metallic(shader, albedo, name, default, ctx)
+        self._white(albedo, ctx)
         chans = [c for c in (albedo, emission, opacity) if c is not None]
         m = Material(mpath, albedo, emission, opacity,
                      textured=any(c.binding >= 0 for c in chans),
                      st_names={c.st for c in chans if c.binding >= 0 and c.st})
         return m
+
+    def _white(self, albedo: Channel, ctx) -> None:
+        """A constant albedo of exactly 1 (white paper, a (1, 1, 1) default) is clamped to
+        ALBEDO_CLAMP, as texels are; above 1 stays an error (materials.check_colors)."""
+        mpath, prim, warn = ctx
+        if albedo.binding >= 0 or albedo.primvar:
+            return
+        one = np.abs(albedo.constant - 1.0) <= 1e-6
+        if np.any(one):
+            was = albedo.constant.copy()
+            albedo.constant = np.where(one, ALBEDO_CLAMP, albedo.constant)
+            warn.once("albedo-one", prim, f"material {mpath}: albedo {_fmt(was)} is 1; clamped "
+                      f"to {ALBEDO_CLAMP} (rho >= 1 never converges)")
+
+    def _metallic(self, shader, albedo: Channel, name: str, default: float, ctx) -> Channel:
+        """The diffuse albedo of a metallic workflow: (1 - metallic) x ``albedo``, with
+        either factor or both from textures."""
+        mpath, prim, warn = ctx
+        inp = shader.GetInput(name)
+        src = _source(inp) if inp else None
+        if src is not None and src[0] == "output":
+            if name.startswith("transmission"):
+                warn.once("transmission", prim, f"{name} of material {mpath} is textured: usdrad "
+                          f"bakes its diffuse part, (1 - {name}) x the base colour, and the "
+                          "surface as opaque (light does not pass through)")
+            metal = self._channel(shader, name, (default,) * 3, "metal", ctx)
+            img = self.bind_i[metal.binding][BI_IMAGE] if metal.binding >= 0 else -1
+            udim = self.bind_i[metal.binding][BI_UDIM_COUNT] if metal.binding >= 0 else 0
+            if img >= 0 and not udim:
+                return self._metal_texture(albedo, metal, name, ctx)
+            m = float(np.mean(metal.constant))
+        else:
+            v = src[1] if src is not None else (inp.Get() if inp else None)
+            m = float(np.ravel(_vec(v, 1, (default,)))[0])
+        k = 1.0 - min(max(m, 0.0), 1.0)
+        if k == 1.0:
+            return albedo
+        if name.startswith("transmission"):
+            warn.once("transmission", prim, f"{name} of material {mpath} is {m:.4g}: usdrad "
+                      f"bakes its diffuse part, (1 - {name}) x the base colour, and the surface "
+                      "as opaque (light does not pass through)")
+        albedo.constant = albedo.constant * k
+        if albedo.binding >= 0:
+            self.bind_f[albedo.binding][BF_GAIN:BF_GAIN + 3] *= k
+        elif albedo.primvar:
+            warn.once("metal-primvar", prim, f"{name} of material {mpath} is {m:.4g} but its "
+                      f"colour comes from primvar {albedo.primvar!r}; usdrad reads the "
+                      "primvar's colour without the (1 - metallic) factor")
+        return albedo
+
+    def _metal_texture(self, albedo: Channel, metal: Channel, name: str, ctx) -> Channel:
+        """(1 - metallic texture) x albedo: a constant albedo becomes the gain of the metallic
+        binding turned into 1 - m; a textured one is multiplied texel by texel."""
+        mpath, prim, warn = ctx
+        b = metal.binding
+        bi, bf = self.bind_i[b], self.bind_f[b]
+        where = f"{name} of material {mpath}"
+        if albedo.binding >= 0 and self.bind_i[albedo.binding][BI_UDIM_COUNT]:
+            warn.once("metal-udim", prim, f"{where}: the base colour is a UDIM set; usdrad "
+                      "reads metallic at its mean")
+            return self._metallic_constant(albedo, float(np.mean(metal.constant)))
+        if albedo.binding < 0 or self.bind_i[albedo.binding][BI_IMAGE] < 0:
+            if albedo.primvar:
+                return self._metallic_constant(albedo, float(np.mean(metal.constant)))
+            g = bf[BF_GAIN:BF_GAIN + 3].copy()
+            g4 = np.concatenate([g, g[:1]])
+            # 1 - g (p s + b) = p (-g s) + (1 - g b); the fallback is not scaled or biased
+            bf[BF_SCALE:BF_SCALE + 4] = -g4 * bf[BF_SCALE:BF_SCALE + 4]
+            bf[BF_BIAS:BF_BIAS + 4] = 1.0 - g4 * bf[BF_BIAS:BF_BIAS + 4]
+            bf[BF_FALLBACK:BF_FALLBACK + 4] = 1.0 - g4 * bf[BF_FALLBACK:BF_FALLBACK + 4]
+            if albedo.binding >= 0:     # an unreadable albedo texture: its fallback's colour
+                c = self.mean(albedo.binding)
+                self.bind_i[albedo.binding][BI_IMAGE] = -1
+            else:
+                c = albedo.constant
+            bf[BF_GAIN:BF_GAIN + 3] = c
+            bf[BF_LO], bf[BF_HI] = 0.0, ALBEDO_CLAMP
+            self.names[b] = f"{mpath}.albedo"
+            self._check_albedo(b, where, ctx)
+            return Channel(self.mean(b), b, metal.st, metal.st_value)
+        a = albedo.binding
+        if (albedo.st or None) != (metal.st or None):
+            warn.once("metal-st", prim, f"{where}: the metallic and base colour textures read "
+                      "different primvars; usdrad reads metallic at its mean")
+            return self._metallic_constant(albedo, float(np.mean(metal.constant)))
+        bia, bfa = self.bind_i[a], self.bind_f[a]
+        # the same two textures under another material (or another copy of it): one product
+        key = (bia.tobytes(), bfa[:BF_GAIN].tobytes(), bi.tobytes(), bf.tobytes())
+        if key not in self._products:
+            base = self.images[bia[BI_IMAGE]]
+            h, w = base.shape[:2]
+            vm = self._values_at_texels(b, a, w, h)
+            if vm is None:
+                warn.once("metal-st", prim, f"{where}: the base colour texture's st transform "
+                          "is singular; usdrad reads it at its mean")
+                return self._metallic_constant(albedo, float(np.mean(metal.constant)))
+            prod = np.ones((h * w, 4), np.float32)
+            prod[:, :3] = self._raw_values(a, base.reshape(-1, 4)) * (1.0 - np.clip(vm, 0, 1))
+            self.images.append(prod.reshape(h, w, 4))
+            self.files.append(f"{self.files[bia[BI_IMAGE]]} x (1 - {self.files[bi[BI_IMAGE]]})")
+            self._products[key] = len(self.images) - 1
+        bia[BI_IMAGE] = self._products[key]
+        bia[BI_CHANNEL] = CHANNELS["rgb"]
+        bfa[BF_SCALE:BF_SCALE + 4] = 1.0
+        bfa[BF_BIAS:BF_BIAS + 4] = 0.0
+        bi[BI_IMAGE] = -1      # the metallic binding itself is no longer read
+        albedo.constant = self.mean(a)
+        return albedo
+
+    def _metallic_constant(self, albedo: Channel, m: float) -> Channel:
+        k = 1.0 - min(max(m, 0.0), 1.0)
+        albedo.constant = albedo.constant * k
+        if albedo.binding >= 0:
+            self.bind_f[albedo.binding][BF_GAIN:BF_GAIN + 3] *= k
+        return albedo
+
+    def _values_at_texels(self, b: int, a: int, w: int, h: int) -> np.ndarray | None:
+        """Binding ``b``'s values (gain included) at the texel centres of binding ``a``'s
+        image (w x h), mapped back through ``a``'s st transform: (h w, 3), or None when that
+        transform cannot be inverted."""
+        bi, bf = self.bind_i[b], self.bind_f[b]
+        other = self.images[bi[BI_IMAGE]]
+        xa, xb = self.bind_f[a][BF_XFORM:BF_XFORM + 6], bf[BF_XFORM:BF_XFORM + 6]
+        same = other.shape[:2] == (h, w) and np.array_equal(xa, xb) and \
+            np.array_equal(self.bind_i[a][[BI_WRAP_S, BI_WRAP_T]], bi[[BI_WRAP_S, BI_WRAP_T]])
+        if same:
+            return self._raw_values(b, other.reshape(-1, 4)) * bf[BF_GAIN:BF_GAIN + 3]
+        m = np.array([[xa[0], xa[1]], [xa[3], xa[4]]])
+        if abs(np.linalg.det(m)) < 1e-12:
+            return None
+        # texel centres in a's image space (st (0, 0) is the lower-left corner, row 0 the top)
+        s2, t2 = np.meshgrid((np.arange(w) + 0.5) / w, 1.0 - (np.arange(h) + 0.5) / h)
+        st2 = np.stack([s2.ravel() - xa[2], t2.ravel() - xa[5]], 1)
+        st = st2 @ np.linalg.inv(m).T
+        bi1, bf1 = bi.copy(), bf.copy()
+        bi1[BI_IMAGE] = 0
+        table = build_table([other], ["metal"], bi1[None], bf1[None],
+                            np.zeros((0, 2), np.int64), ["metal"])
+        return table.lookup(np.zeros(len(st), np.int64), st)
 
     def _channel(self, shader, name, fallback, kind, ctx, gain=1.0) -> Channel:
         """One UsdPreviewSurface-style colour input (constant, texture or primvar reader)."""
@@ -272,21 +435,26 @@ class Shading:
         w = float(np.ravel(_vec(_value(shader, weight), 1, (weight_default,)))[0])
         return self._channel(shader, color, color_default, kind, ctx, gain=w)
 
-    def _opacity(self, shader, ctx) -> Channel | None:
-        """A cut-out mask where ``opacityThreshold > 0``; None (opaque) otherwise."""
+    def _opacity(self, shader, ctx, name: str = "opacity",
+                 threshold: float | None = None) -> Channel | None:
+        """A cut-out mask where the threshold (``opacityThreshold``, or glTF's
+        ``alpha_cutoff`` in mask mode) is > 0; None (opaque) otherwise."""
         mpath, prim, warn = ctx
-        threshold = float(_value(shader, "opacityThreshold", 0.0) or 0.0)
-        inp = shader.GetInput("opacity")
+        preview = threshold is None
+        if preview:
+            threshold = float(_value(shader, "opacityThreshold", 0.0) or 0.0)
+        inp = shader.GetInput(name)
         src = _source(inp) if inp else None
         textured = src is not None and src[0] == "output"
         const = None if textured else float(np.ravel(_vec(
             src[1] if src else (inp.Get() if inp else None), 1, (1.0,)))[0])
         if threshold <= 0:
             if textured or (const is not None and const < 1):
-                warn.once("translucent", prim, f"opacity of material {mpath} is below one without "
-                          "an opacityThreshold (translucency, opacityMode "
-                          f"{_value(shader, 'opacityMode', 'transparent')}); usdrad bakes it "
-                          "opaque (only opacityThreshold cut-outs let light through)")
+                how = (f"an opacityThreshold (translucency, opacityMode "
+                       f"{_value(shader, 'opacityMode', 'transparent')})" if preview else
+                       "a cut-out threshold (translucency)")
+                warn.once("translucent", prim, f"{name} of material {mpath} is below one without "
+                          f"{how}; usdrad bakes it opaque (only cut-outs let light through)")
             return None
         if not textured:
             if const >= threshold:
@@ -295,7 +463,7 @@ class Shading:
             bf[BF_FALLBACK:BF_FALLBACK + 4] = const
             bf[BF_THRESHOLD] = threshold
             return Channel(np.full(3, const), self._add(bi, bf, f"{mpath}.opacity"))
-        ch = self._channel(shader, "opacity", (1.0, 1.0, 1.0), "opacity", ctx)
+        ch = self._channel(shader, name, (1.0, 1.0, 1.0), "opacity", ctx)
         if ch.binding >= 0:
             self.bind_f[ch.binding][BF_THRESHOLD] = threshold
         return ch
@@ -513,8 +681,19 @@ class Shading:
         """Every image and binding collected, or None when no material reads a texture."""
         if not self.bind_i:
             return None
-        return build_table(self.images, self.files, np.array(self.bind_i), np.array(self.bind_f),
-                           np.array(self.udim, np.int64).reshape(-1, 2), self.names)
+        bind_i = np.array(self.bind_i)
+        udim = np.array(self.udim, np.int64).reshape(-1, 2)
+        # only the images a binding reads (a base colour x (1 - metallic) product replaces
+        # both of its factors)
+        used = sorted(set(bind_i[bind_i[:, BI_IMAGE] >= 0, BI_IMAGE].tolist())
+                      | set(udim[:, 1].tolist()))
+        remap = np.full(len(self.images) + 1, -1, np.int64)
+        remap[used] = np.arange(len(used))
+        bind_i[:, BI_IMAGE] = np.where(bind_i[:, BI_IMAGE] >= 0, remap[bind_i[:, BI_IMAGE]],
+                                       bind_i[:, BI_IMAGE])
+        udim[:, 1] = remap[udim[:, 1]]
+        return build_table([self.images[i] for i in used], [self.files[i] for i in used],
+                           bind_i, np.array(self.bind_f), udim, self.names)
 
 
 def _authoring_layer(attr):

@@ -3,6 +3,11 @@
 Also what a stage is made of: the files of every layer it uses (an output must never be one
 of them) and its composition errors (missing sublayers, references and payloads, cycles),
 each named by the input file, the prim and the asset.
+
+An arc to an existing file that usd-core has no file-format plugin for (``.mtlx``, ``.abc``,
+``.obj``, ...) is not a missing asset: ``.mtlx`` documents are composed by
+:mod:`usdrad.usd.mtlx` when the stage is opened, every other one is a warning naming the file
+and the plugin it needs (:func:`composition_warnings`), once per file.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ import re
 from pxr import Pcp, Sdf, Tf, Usd
 
 from ..errors import UsdradError
+from . import mtlx
 from .schema import register as register_schema
 
 
@@ -50,11 +56,15 @@ def open_layer(path: str, metadata_only: bool = False, fresh: bool = False):
 
 
 def open_stage(path: str):
-    """Open a stage read-only, turning every way it can fail into one clear line."""
+    """Open a stage read-only, turning every way it can fail into one clear line.
+
+    The MaterialX documents its arcs reference are composed into the stage's session layer
+    (:func:`usdrad.usd.mtlx.compose`)."""
     register_schema()
     layer = open_layer(path)
     try:
         stage = Usd.Stage.Open(layer, Usd.Stage.LoadAll)
+        mtlx.compose(stage)
     except Tf.ErrorException as exc:
         msg, prim = tf_message(exc, path)
         raise UsdradError(f"cannot compose stage: {msg}", file=path, prim=prim) from None
@@ -157,12 +167,67 @@ def _clean_pcp(text: str, path: str) -> str:
     return " ".join(text.replace("\n", " ").split()).rstrip(" .")
 
 
+#: What each format usd-core cannot read needs (a file-format plugin of OpenUSD or others).
+PLUGINS = {
+    ".mtlx": "OpenUSD's UsdMtlx plugin", ".abc": "OpenUSD's usdAbc (Alembic) plugin",
+    ".obj": "an OBJ file-format plugin (OpenUSD's usdObj example or Adobe's USD-Fileformat-"
+            "plugins)", ".drc": "OpenUSD's usdDraco plugin",
+    ".vdb": "an OpenVDB file-format plugin", ".fbx": "an FBX file-format plugin",
+    ".gltf": "a glTF file-format plugin (Adobe's USD-Fileformat-plugins)",
+    ".glb": "a glTF file-format plugin (Adobe's USD-Fileformat-plugins)",
+    ".ply": "a PLY file-format plugin (Adobe's USD-Fileformat-plugins)",
+    ".stl": "an STL file-format plugin (Adobe's USD-Fileformat-plugins)",
+}
+_NO_FORMAT = re.compile(r"Could not (?:open asset|load sublayer) @(?P<file>[^@]+)@ .*?"
+                        r"Cannot determine file format for @", re.S)
+
+
+def unsupported_format(error) -> str | None:
+    """The file of a composition error that only says usd-core has no file-format plugin
+    for an existing file (None for any other error, a missing file included)."""
+    if not isinstance(error, (Pcp.ErrorInvalidAssetPath, Pcp.ErrorInvalidSublayerPath)):
+        return None
+    m = _NO_FORMAT.search(str(error))
+    if not m:
+        return None
+    file = m.group("file")
+    return file if os.path.isfile(file) else None
+
+
+def composition_warnings(stage, path: str) -> list[tuple[str, str]]:
+    """(prim, message) of the composition problems that are warnings, not errors: arcs to
+    files usd-core has no plugin for (once per file, with the count of its arcs), and what
+    reading the stage's MaterialX documents said."""
+    arcs: dict[str, list[str]] = {}
+    for e in stage.GetCompositionErrors():
+        file = unsupported_format(e)
+        if file is None or file.lower().endswith(".mtlx"):   # .mtlx: mtlx.notes says it
+            continue
+        site = getattr(e, "rootSite", None)
+        prim = str(site.path) if site is not None else "/"
+        arcs.setdefault(file, [])
+        if prim not in arcs[file]:
+            arcs[file].append(prim)
+    out = []
+    for file, prims in arcs.items():
+        ext = os.path.splitext(file)[1].lower()
+        need = PLUGINS.get(ext, f"a file-format plugin for {ext or 'its'} files")
+        more = f" (and {len(prims) - 1} more arcs to it)" if len(prims) > 1 else ""
+        what = "sublayer" if prims[0] == "/" else "arc"
+        out.append((prims[0], f"{file}: usd-core has no file-format plugin for {ext or 'this'} "
+                    f"files (it needs {need}); the {what} to it is not composed{more}"))
+    return out + mtlx.notes(stage)
+
+
 def composition_errors(stage, path: str) -> list[UsdradError]:
     """Every composition error of a stage as a UsdradError naming the input file, the prim
-    and, for a missing asset, the asset and the arc that asked for it."""
+    and, for a missing asset, the asset and the arc that asked for it (arcs to files usd-core
+    has no plugin for are warnings: :func:`composition_warnings`)."""
     out = []
     seen = set()
     for e in stage.GetCompositionErrors():
+        if unsupported_format(e) is not None:
+            continue
         site = getattr(e, "rootSite", None)
         prim = str(site.path) if site is not None and site.path != Sdf.Path.absoluteRootPath \
             else None

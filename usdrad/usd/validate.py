@@ -1,6 +1,7 @@
 """UsdValidation of a bake composed over its source, and of the source on its own.
 
-Real assets often fail validation before usdrad touches them (a ``UsdPrimvarReader``'s
+Both stages compose the ``.mtlx`` documents they reference (:mod:`usdrad.usd.mtlx`), as the
+bake read them. Real assets often fail validation before usdrad touches them (a ``UsdPrimvarReader``'s
 ``inputs:varname`` authored as a token, a ``float3`` colour input, a binding without
 ``MaterialBindingAPI``). Those errors belong to the source: :func:`source_errors` finds them
 before a single ray is traced, and the bake is refused only for the errors its layer
@@ -16,15 +17,33 @@ from collections import Counter
 
 from pxr import Sdf, Usd, UsdValidation
 
+from . import mtlx
+
+
+_NO_FORMAT = re.compile(r"Could not (?:open asset|load sublayer) @(?P<file>[^@]+)@ .*?"
+                        r"Cannot determine file format for @", re.S)
+
 
 def _errors(stage) -> list[str]:
+    """UsdValidation errors, one line each, less what usd-core's missing plugins alone cause
+    (usdrad.usd.stage reports those): arcs to existing files of a format it cannot read, and
+    MaterialX node ids its shader registry lacks on the prims composed from .mtlx files."""
     ctx = UsdValidation.ValidationContext(
         UsdValidation.ValidationRegistry().GetOrLoadAllValidators())
+    composed = tuple(p + "/" for p, _ in mtlx.read_arcs(stage))
     errors = []
     for e in ctx.Validate(stage):
         if e.GetType() == UsdValidation.ValidationErrorType.Error:
-            sites = ", ".join(str(s.GetPrim().GetPath()) for s in e.GetSites() if s.GetPrim())
-            errors.append(f"{e.GetName()}: {e.GetMessage()} {sites}".strip())
+            prims = [str(s.GetPrim().GetPath()) for s in e.GetSites() if s.GetPrim()]
+            msg = e.GetMessage()
+            m = _NO_FORMAT.search(msg)
+            if m and os.path.isfile(m.group("file")):
+                continue
+            named = re.search(r"shader prim <(/[^>]*)>", msg)
+            if e.GetName() == "MissingShaderIdInRegistry" and composed and named and \
+                    named.group(1).startswith(composed):
+                continue
+            errors.append(f"{e.GetName()}: {msg} {', '.join(prims)}".strip())
     return errors
 
 
@@ -38,7 +57,9 @@ def _wrapper(layers: list[str], meta_from) -> Usd.Stage:
             root.pseudoRoot.SetInfo(key, meta_from.pseudoRoot.GetInfo(key))
     if meta_from.defaultPrim:
         root.defaultPrim = meta_from.defaultPrim
-    return Usd.Stage.Open(root, Usd.Stage.LoadAll)
+    stage = Usd.Stage.Open(root, Usd.Stage.LoadAll)
+    mtlx.compose(stage)     # the materials of .mtlx references, as the bake read them
+    return stage
 
 
 def validate(output: str, source: str) -> list[str]:
