@@ -477,7 +477,8 @@ def test_a_mtlx_file_reference_warns_once_per_material(tmp_path):
         scene = read_stage(path)
     w = [x for x in scene.warnings if "library.mtlx" in x]
     assert len(w) == 1 and "/World/Looks/ext" in w[0] and "/World/floor" in w[0]
-    assert "UsdMtlx" in w[0] and "0.18 fallback" in w[0]
+    # library.mtlx does not exist: nothing composed it (a bake refuses the missing file)
+    assert "not composed" in w[0] and "0.18 fallback" in w[0]
 
 
 def test_udim_tiles_are_read_by_their_st(tmp_path):
