@@ -166,6 +166,7 @@ class Shading:
         self._materials: dict = {}
         self._bindings: dict = {}
         self._products: dict = {}
+        self._means: dict = {}
 
     # ------------------------------------------------------------------ materials
 
@@ -335,13 +336,21 @@ class Shading:
             self.images.append(prod.reshape(h, w, 4))
             self.files.append(f"{self.files[bia[BI_IMAGE]]} x (1 - {self.files[bi[BI_IMAGE]]})")
             self._products[key] = len(self.images) - 1
+        factors = (int(bia[BI_IMAGE]), int(bi[BI_IMAGE]))
         bia[BI_IMAGE] = self._products[key]
         bia[BI_CHANNEL] = CHANNELS["rgb"]
         bfa[BF_SCALE:BF_SCALE + 4] = 1.0
         bfa[BF_BIAS:BF_BIAS + 4] = 0.0
         bi[BI_IMAGE] = -1      # the metallic binding itself is no longer read
+        for i in factors:      # memory: a factor no binding reads any more is let go
+            if i != bia[BI_IMAGE] and not self._read_by_a_binding(i):
+                self.images[i] = None
         albedo.constant = self.mean(a)
         return albedo
+
+    def _read_by_a_binding(self, image: int) -> bool:
+        return any(int(bi[BI_IMAGE]) == image for bi in self.bind_i) or \
+            any(i == image for _, i in self.udim)
 
     def _metallic_constant(self, albedo: Channel, m: float) -> Channel:
         k = 1.0 - min(max(m, 0.0), 1.0)
@@ -609,8 +618,12 @@ class Shading:
         """(image index or -1, the file's wrap metadata) of a resolved file, read once."""
         mpath, prim, warn = ctx
         key = (resolved, colorspace)
+        again = None      # an image released after its product was made, read again
         if key in self._image_at:
-            return self._image_at[key]
+            idx = self._image_at[key][0]
+            if idx < 0 or self.images[idx] is not None:
+                return self._image_at[key]
+            again = idx
         img, why = read_image(resolved)
         if img is None:
             then = "" if fallback is None else f"; using the texture's fallback {_fmt(fallback)}"
@@ -629,6 +642,9 @@ class Shading:
             warn.once(f"nan-texels:{resolved}", prim, f"{where}: texture file {resolved} has "
                       f"{int(np.any(bad, axis=2).sum())} NaN or infinite texels; read as 0")
             pix = np.where(bad, 0.0, pix).astype(np.float32)
+        if again is not None:
+            self.images[again] = pix
+            return self._image_at[key]
         self.images.append(pix)
         self.files.append(resolved)
         self._image_at[key] = (len(self.images) - 1, img.wrap)
@@ -637,25 +653,30 @@ class Shading:
     def _raw_values(self, b: int, level_pixels: np.ndarray) -> np.ndarray:
         """The binding's output (before gain and clamp) at given texels (n, 4): (n, 3)."""
         bi, bf = self.bind_i[b], self.bind_f[b]
-        v = level_pixels * bf[BF_SCALE:BF_SCALE + 4] + bf[BF_BIAS:BF_BIAS + 4]
         ch = int(bi[BI_CHANNEL])
-        return v[:, :3] if ch == 0 else np.repeat(v[:, ch - 1:ch], 3, axis=1)
+        if ch == 0:
+            return level_pixels[:, :3] * bf[BF_SCALE:BF_SCALE + 3] + bf[BF_BIAS:BF_BIAS + 3]
+        v = level_pixels[:, ch - 1] * bf[BF_SCALE + ch - 1] + bf[BF_BIAS + ch - 1]
+        return np.repeat(v[:, None], 3, axis=1)
 
     def mean(self, b: int) -> np.ndarray:
         """Mean output of binding ``b`` over its image(s) (clamped, with gain): (3,)."""
         bi, bf = self.bind_i[b], self.bind_f[b]
-        imgs = [self.images[i] for _, i in self.udim[bi[BI_UDIM_FIRST]:bi[BI_UDIM_FIRST]
-                                                       + bi[BI_UDIM_COUNT]]] \
-            if bi[BI_UDIM_COUNT] else ([self.images[bi[BI_IMAGE]]] if bi[BI_IMAGE] >= 0 else [])
-        if not imgs:
+        ids = [i for _, i in self.udim[bi[BI_UDIM_FIRST]:bi[BI_UDIM_FIRST] + bi[BI_UDIM_COUNT]]] \
+            if bi[BI_UDIM_COUNT] else ([int(bi[BI_IMAGE])] if bi[BI_IMAGE] >= 0 else [])
+        if not ids:
             fb = bf[BF_FALLBACK:BF_FALLBACK + 4][None]
             ch = int(bi[BI_CHANNEL])
             v = fb[:, :3] if ch == 0 else np.repeat(fb[:, ch - 1:ch], 3, axis=1)
             return np.clip(v[0] * bf[BF_GAIN:BF_GAIN + 3], bf[BF_LO], bf[BF_HI])
-        vals = np.concatenate([np.clip(self._raw_values(b, im.reshape(-1, 4))
-                                       * bf[BF_GAIN:BF_GAIN + 3], bf[BF_LO], bf[BF_HI])
-                               for im in imgs])
-        return vals.mean(axis=0)
+        # the same rows over the same images (one texture under several materials): once
+        key = (tuple(ids), bi.tobytes(), bf.tobytes())
+        if key not in self._means:
+            vals = np.concatenate([np.clip(self._raw_values(b, self.images[i].reshape(-1, 4))
+                                           * bf[BF_GAIN:BF_GAIN + 3], bf[BF_LO], bf[BF_HI])
+                                   for i in ids])
+            self._means[key] = vals.mean(axis=0)
+        return self._means[key].copy()
 
     def _check_albedo(self, b: int, where: str, ctx) -> None:
         """Texel albedo outside [0, ALBEDO_CLAMP]: clamped, with one warning."""
