@@ -313,3 +313,9 @@ def test_chess_set_materials_are_read_when_the_assets_are_there():
                 bound += 1
                 assert mat.ComputeSurfaceSource("mtlx")[0], prim.GetPath()
     assert bound >= 20
+
+
+def test_bake_help_lists_usdz_input(capsys):
+    with pytest.raises(SystemExit):
+        main(["bake", "--help"])
+    assert ".usdz" in capsys.readouterr().out

@@ -36,7 +36,7 @@ def register(sub) -> None:
                        description="Bake diffuse global illumination of STAGE into a layer of "
                        "primvars:radiosity that composes over it (subLayers = [bake, STAGE]). "
                        "The input is never modified.")
-    p.add_argument("stage", help="input USD stage (.usda, .usdc, .usd)")
+    p.add_argument("stage", help="input USD stage (.usda, .usdc, .usd, .usdz)")
     p.add_argument("-o", "--output", help="bake layer to write (default: "
                    "<stem>.radiosity.usda beside the input, .usdc for bakes of more than "
                    f"{USDC_ELEMENTS:,} elements; .usdc accepted)")
