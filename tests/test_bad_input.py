@@ -157,8 +157,9 @@ ERRORS = [
      r"{src}:/World/floor: faceVertexIndices reach point 9 but the mesh has 4 points"),
     ("negative index", _welded([[0, 3, 2, 1], [1, 2, -1]], pts=PTS[:4]), [],
      r"{src}:/World/floor: faceVertexIndices hold a negative index -1"),
-    ("albedo 1", _stage([dict(FLOOR, albedo=(1.0, 0.5, 0.5)), LAMP]), [],
-     r"{src}:/World/floor: material /World/Looks/m0: albedo \(1, 0.5, 0.5\) lies outside "
+    # exactly 1 is clamped to 0.99 with a warning (test_mtlx); above 1 is refused
+    ("albedo above 1", _stage([dict(FLOOR, albedo=(1.01, 0.5, 0.5)), LAMP]), [],
+     r"{src}:/World/floor: material /World/Looks/m0: albedo \(1.01, 0.5, 0.5\) lies outside "
      r"\[0, 1\) \(rho >= 1 never converges\)"),
     ("albedo < 0", _stage([dict(FLOOR, albedo=(-0.1, 0.5, 0.5)), LAMP]), [],
      r"{src}:/World/floor: material /World/Looks/m0: albedo \(-0.1, 0.5, 0.5\) lies outside "

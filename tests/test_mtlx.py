@@ -319,3 +319,26 @@ def test_bake_help_lists_usdz_input(capsys):
     with pytest.raises(SystemExit):
         main(["bake", "--help"])
     assert ".usdz" in capsys.readouterr().out
+
+
+def test_a_mtlx_reference_inside_an_instance_is_one_warning(tmp_path):
+    """Session-layer prims cannot reach into an instance: a warning, and the fallback."""
+    from pxr import Usd
+
+    (tmp_path / "look").mkdir()
+    (tmp_path / "look" / "floor.mtlx").write_text(DOC)
+    _gradient(tmp_path / "look" / "tex" / "grad.png")
+    path = _base(tmp_path)
+    stage = Usd.Stage.Open(path)
+    proto = stage.DefinePrim("/Proto")
+    stage.DefinePrim("/Proto/Materials").GetReferences().AddReference(
+        "look/floor.mtlx", "/MaterialX/Materials")
+    inst = stage.DefinePrim("/World/inst")
+    inst.GetReferences().AddInternalReference(proto.GetPath())
+    inst.SetInstanceable(True)
+    stage.GetRootLayer().Save()
+    scene = read_stage(path)
+    w = [x for x in scene.warnings if "inside an instance" in x]
+    assert len(w) == 1 and "floor.mtlx" in w[0], scene.warnings
+    # the /Proto copy itself (not an instance) was composed
+    assert open_stage(path).GetPrimAtPath("/Proto/Materials/M_floor").IsValid()

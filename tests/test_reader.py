@@ -78,9 +78,10 @@ def test_holes_are_skipped_and_concave_quads_split(tmp_path):
     assert area == pytest.approx(0.5 * 2 * 0.5 + 0.5 * 2 * 0.5)
 
 
-def test_albedo_at_or_above_one_is_refused(tmp_path):
+def test_albedo_above_one_is_refused(tmp_path):
+    # exactly 1 is clamped to 0.99 with a warning (tests/test_mtlx.py)
     path = write_stage(tmp_path / "a.usda", [
-        dict(name="m", faces=[square(0, 0, 0, 1)], albedo=(1.0, 0.5, 0.5), emission=(1, 1, 1))])
+        dict(name="m", faces=[square(0, 0, 0, 1)], albedo=(1.01, 0.5, 0.5), emission=(1, 1, 1))])
     with pytest.raises(UsdradError, match=r"a\.usda:/World/m: .*albedo .* outside \[0, 1\)"):
         usdread.read_stage(path)
 

@@ -25,7 +25,7 @@ import os
 import re
 
 import MaterialX as mx
-from pxr import Gf, Pcp, Sdf
+from pxr import Gf, Pcp, Sdf, Tf
 
 #: Session-layer ``customLayerData`` keys: the .mtlx files read, and the warnings reading
 #: them produced (``"<prim>\t<message>"``), for :mod:`usdrad.usd.stage` to report.
@@ -124,42 +124,59 @@ def compose(stage) -> None:
     """Author, in ``stage``'s session layer, the materials every failed ``.mtlx`` arc would
     compose; records the files read and any warnings in the session layer's
     ``customLayerData`` (:data:`READ_KEY`, :data:`NOTES_KEY`)."""
-    arcs = mtlx_arcs(stage)
+    session = stage.GetSessionLayer()
+    arcs = mtlx_arcs(stage) if session is not None else []
     if not arcs:
         return
-    session = stage.GetSessionLayer()
     read, notes = [], []
-    with Sdf.ChangeBlock():
-        for prim_path, file, target in arcs:
-            prim = stage.GetPrimAtPath(prim_path)
-            if not prim or prim.IsInstanceProxy() or prim.IsInPrototype():
-                notes.append(f"{prim_path}\tmaterials of {file} (a MaterialX document) are "
-                             "referenced inside an instance, which usdrad cannot add them to; "
-                             "using displayColor or the 0.18 fallback")
-                continue
-            doc = read_document(file)
-            if isinstance(doc, str):
-                notes.append(f"{prim_path}\t{file} {doc}; its materials are not read: using "
-                             "displayColor or the 0.18 fallback")
-                continue
-            writer = _Writer(session, doc, file, notes)
-            if writer.author(Sdf.Path(prim_path), target):
-                read.append(f"{prim_path}\t{file}")
-    data = dict(session.customLayerData)
-    data[READ_KEY] = list(data.get(READ_KEY, [])) + read
-    data[NOTES_KEY] = list(data.get(NOTES_KEY, [])) + notes
-    session.customLayerData = data
+    # the recomposition repeats USD's report of each (still failing) .mtlx arc: dropped, the
+    # rest passed on
+    with Tf.DiagnosticTrap() as trap:
+        with Sdf.ChangeBlock():
+            _author(stage, session, arcs, read, notes)
+            data = dict(session.customLayerData)
+            data[READ_KEY] = list(data.get(READ_KEY, [])) + read
+            data[NOTES_KEY] = list(data.get(NOTES_KEY, [])) + notes
+            session.customLayerData = data
+        said = [d.commentary for d in (*trap.GetErrors(), *trap.GetWarnings())]
+        trap.Clear()
+    for text in said:
+        if not _REPORT.match(" ".join(str(text).split())):
+            Tf.Warn(str(text))
+
+
+_REPORT = re.compile(r"^(?:In <[^>]*>: )?Could not open asset @[^@]*\.mtlx@", re.I)
+
+
+def _author(stage, session, arcs, read: list, notes: list) -> None:
+    for prim_path, file, target in arcs:
+        prim = stage.GetPrimAtPath(prim_path)
+        if not prim or prim.IsInstanceProxy() or prim.IsInPrototype():
+            notes.append(f"{prim_path}\tmaterials of {file} (a MaterialX document) are "
+                         "referenced inside an instance, which usdrad cannot add them to; "
+                         "using displayColor or the 0.18 fallback")
+            continue
+        doc = read_document(file)
+        if isinstance(doc, str):
+            notes.append(f"{prim_path}\t{file} {doc}; its materials are not read: using "
+                         "displayColor or the 0.18 fallback")
+            continue
+        writer = _Writer(session, doc, file, notes)
+        if writer.author(Sdf.Path(prim_path), target):
+            read.append(f"{prim_path}\t{file}")
 
 
 def read_arcs(stage) -> set[tuple[str, str]]:
     """(referencing prim, file) of the .mtlx arcs :func:`compose` authored."""
-    data = stage.GetSessionLayer().customLayerData
+    session = stage.GetSessionLayer()
+    data = session.customLayerData if session is not None else {}
     return {tuple(s.split("\t", 1)) for s in data.get(READ_KEY, [])}
 
 
 def notes(stage) -> list[tuple[str, str]]:
     """(prim, message) of the warnings reading .mtlx documents gave."""
-    data = stage.GetSessionLayer().customLayerData
+    session = stage.GetSessionLayer()
+    data = session.customLayerData if session is not None else {}
     return [tuple(s.split("\t", 1)) for s in data.get(NOTES_KEY, [])]
 
 
