@@ -331,19 +331,22 @@ def face_halfedges(mesh: Mesh, faces: np.ndarray, rot: np.ndarray) -> np.ndarray
 def regular_faces(mesh: Mesh, faces: np.ndarray, rot: np.ndarray) -> np.ndarray:
     """Which quads have a neighbourhood whose limit is one bicubic B-spline patch: (k,) bool.
 
-    Each corner must be regular: interior valence 4 with no sharp edge; on a straight
-    infinitely sharp crease (interior valence 4, the two sharp edges opposite) or a
-    boundary of valence 3; or a boundary corner of one face whose vertex is infinitely
-    sharp. No semi-sharp edge or vertex may touch the face, and the faces across its smooth
-    edges and at its smooth corners must be quads.
+    Each corner must be regular, counted in its fan (the faces around its vertex joined
+    through twins; a manifold vertex has one): interior valence 4 with no sharp edge (and a
+    manifold vertex); on a straight infinitely sharp crease (interior valence 4, the two
+    sharp edges opposite) or a boundary of valence 3 (the fan's two boundary edges the
+    vertex's only sharp edges: a non-manifold crease too, whose fans each see a boundary);
+    or a boundary corner of one face whose vertex is infinitely sharp. No semi-sharp edge
+    or vertex may touch the face, and the faces across its smooth edges and at its smooth
+    corners must be quads.
     """
     k = faces.size
     if k == 0:
         return np.zeros(0, bool)
     h = face_halfedges(mesh, faces, rot)
     ok = mesh.counts[faces] == 4
-    n_e, n_f = np.bincount(mesh.edges.ravel(), minlength=mesh.n), \
-        np.bincount(mesh.verts, minlength=mesh.n)
+    fan_f, fan_e, _ = mesh.fans
+    manifold = ~mesh.vertex_nonmanifold
     cnt, inf, semi, ends = mesh.vertex_sharp_edges()
     es = mesh.he_sharp
     for j in range(4):
@@ -351,20 +354,23 @@ def regular_faces(mesh: Mesh, faces: np.ndarray, rot: np.ndarray) -> np.ndarray:
         hin = h[:, (j - 1) % 4]
         v = mesh.verts[hj]
         vs = mesh.vert_sharp[v]
+        n_f, n_e = fan_f[hj], fan_e[hj]
         s_out, s_in = es[hj] >= INFINITE, es[hin] >= INFINITE
         base = (semi[v] == 0) & ((vs <= 0) | (vs >= INFINITE))
-        interior = (inf[v] == 0) & (vs <= 0) & (n_e[v] == 4) & (n_f[v] == 4)
-        boundary = (inf[v] == 2) & (vs <= 0) & (n_e[v] == 3) & (n_f[v] == 2) & (s_out ^ s_in)
-        # a straight interior crease: its other sharp edge continues the face's sharp edge
+        interior = (inf[v] == 0) & (vs <= 0) & (n_e == 4) & (n_f == 4) & manifold[v]
+        # the other sharp edge of the fan (across the face's smooth edge at v) must be the
+        # vertex's other sharp edge: on a crease it continues the face's sharp edge
         along = np.where(s_out, mesh.verts[mesh.prev[np.maximum(mesh.twin[hin], 0)]],
                          mesh.dest[mesh.next[np.maximum(mesh.twin[hj], 0)]])
         twins_ok = np.where(s_out, mesh.twin[hin] >= 0, mesh.twin[hj] >= 0)
         other = np.where(s_out, mesh.dest[hj], mesh.verts[hin])
         straight = twins_ok & (((ends[v, 0] == other) & (ends[v, 1] == along)) |
                                ((ends[v, 1] == other) & (ends[v, 0] == along)))
-        crease = (inf[v] == 2) & (vs <= 0) & (n_e[v] == 4) & (n_f[v] == 4) & (s_out ^ s_in) \
+        boundary = (inf[v] == 2) & (vs <= 0) & (n_e == 3) & (n_f == 2) & (s_out ^ s_in) \
             & straight
-        corner = (n_f[v] == 1) & (n_e[v] == 2) & s_out & s_in & (vs >= INFINITE)
+        crease = (inf[v] == 2) & (vs <= 0) & (n_e == 4) & (n_f == 4) & (s_out ^ s_in) \
+            & straight
+        corner = (n_f == 1) & (n_e == 2) & s_out & s_in & (vs >= INFINITE)
         ok &= base & (interior | boundary | crease | corner)
     # neighbours that the gather reads must be quads
     for j in range(4):

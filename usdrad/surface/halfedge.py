@@ -2,22 +2,36 @@
 
 A half-edge is a face corner: half-edge ``h`` of face ``f`` runs from ``verts[h]`` to the
 next corner's vertex. ``twin[h]`` is the half-edge of the neighbouring face that runs the
-other way (-1 on a boundary). Sharpness follows OpenSubdiv: 0 smooth, ``INFINITE`` (10) or
-more infinitely sharp; boundary edges are infinitely sharp.
+other way (-1 on a boundary and on a non-manifold edge). Sharpness follows OpenSubdiv: 0
+smooth, ``INFINITE`` (10) or more infinitely sharp; boundary edges are infinitely sharp.
+
+Non-manifold topology is refined as OpenSubdiv 3 refines it (``Vtr::Level`` and
+``Far::TopologyRefinerFactory``): an edge shared by more than two faces, or by two faces of
+opposite winding, is *non-manifold* and infinitely sharp, and has no twin, so every face
+around it sees a boundary there; the faces around a vertex form *fans* (the faces joined
+through twins), and a vertex with more than one fan or on a non-manifold edge is
+non-manifold. :meth:`Mesh.base_vertex_sharpness` sharpens the control mesh's vertices as
+OpenSubdiv does (boundary corners of one face, non-manifold vertices except those on an
+interior non-manifold crease); refined levels inherit the sharpness and never sharpen again.
+Since an infinitely sharp edge decouples the faces on either side (its points are the
+crease's, its edge points midpoints), each fan refines like a boundary of its own.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 #: OpenSubdiv's SHARPNESS_INFINITE: edges and vertices this sharp never soften.
 INFINITE = 10.0
 
 
 class TopologyError(ValueError):
-    """A mesh that subdivision cannot refine (non-manifold edges, inconsistent winding)."""
+    """A mesh that subdivision cannot refine."""
 
 
 def decrement(s: np.ndarray) -> np.ndarray:
@@ -81,32 +95,83 @@ class Mesh:
         uses = np.bincount(self.edge, minlength=ne)
         self.edge_faces = uses
         self.twin = np.full(k.size, -1, np.int64)
-        pair = np.flatnonzero(uses[edge_of_sorted] == 2)
-        # within a sorted run of two, each is the other's twin
-        pos = np.flatnonzero(first)
-        run = pos[edge_of_sorted[pair]]
-        other = np.where(pair == run, run + 1, run)
-        self.twin[order[pair]] = order[other]
+        # an edge of two uses pairs them as twins when they run opposite ways in two faces
+        run = np.flatnonzero(first & (uses[edge_of_sorted] == 2))
+        h0, h1 = order[run], order[run + 1]
+        same_way = self.verts[h0] == self.verts[h1]
+        ok = ~same_way & (self.face[h0] != self.face[h1])
+        self.twin[h0[ok]], self.twin[h1[ok]] = h1[ok], h0[ok]
         self.bad_edges = int(np.count_nonzero(uses > 2))
-        twinned = self.twin >= 0
-        self.flipped = int(np.count_nonzero(twinned & (self.verts == self.verts[np.where(
-            twinned, self.twin, 0)]))) // 2
+        self.flipped = int(np.count_nonzero(same_way))
+        nonmanifold = uses > 2
+        nonmanifold[edge_of_sorted[run[~ok]]] = True
+        self.edge_nonmanifold = nonmanifold
         ea = np.zeros(ne, np.int64)
         eb = np.zeros(ne, np.int64)
         ea[self.edge], eb[self.edge] = lo, hi
         self.edges = np.stack([ea, eb], 1)
         sharp = np.zeros(ne)
         np.maximum.at(sharp, self.edge, self.he_sharp)
-        sharp[uses == 1] = INFINITE
+        sharp[(uses == 1) | nonmanifold] = INFINITE
         self.edge_sharp = sharp
         self.he_sharp = sharp[self.edge]
 
     def check_manifold(self) -> None:
+        """Raise TopologyError where an edge is non-manifold (more than two faces, or two of
+        opposite winding). Subdivision refines such meshes (see the module notes); this is
+        for callers that need a manifold."""
         if self.bad_edges:
             raise TopologyError(f"{self.bad_edges} edges are shared by more than two faces "
                                 "(non-manifold)")
         if self.flipped:
             raise TopologyError(f"{self.flipped} edges join faces of opposite winding")
+
+    # ------------------------------------------------------------------ fans
+
+    @cached_property
+    def fans(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fan of every corner: faces of its fan and edges of its fan (one more than the
+        faces where the fan is open), both (H,) int64, and the number of fans at each vertex
+        (n,) int64.
+
+        A corner's fan is the set of corners at its vertex reached through twins: corner
+        ``h`` and corner ``next[twin[h]]`` (the twin's face at the same vertex) are joined.
+        """
+        nh = self.verts.size
+        h = np.flatnonzero(self.twin >= 0)
+        g = coo_matrix((np.ones(h.size), (h, self.next[self.twin[h]])), shape=(nh, nh))
+        count, label = connected_components(g, directed=False)
+        size = np.bincount(label, minlength=count)
+        links = np.bincount(label[h], minlength=count)
+        edges = size + (links < size)
+        per_vertex = np.bincount(self.verts[np.unique(label, return_index=True)[1]],
+                                 minlength=self.n)
+        return size[label], edges[label], per_vertex
+
+    @cached_property
+    def vertex_nonmanifold(self) -> np.ndarray:
+        """Vertices with more than one fan or on a non-manifold edge: (n,) bool."""
+        bad = self.fans[2] > 1
+        bad[self.edges[self.edge_nonmanifold].ravel()] = True
+        return bad
+
+    def base_vertex_sharpness(self, vert_sharp: np.ndarray, corners: bool = True
+                              ) -> np.ndarray:
+        """The vertex sharpness OpenSubdiv gives a control mesh (``Far::
+        TopologyRefinerFactory``): ``vert_sharp`` (n,) with infinitely sharp boundary corners
+        of one face (``corners``: ``interpolateBoundary = edgeAndCorner``) and non-manifold
+        vertices, except those on an interior non-manifold crease (two non-manifold edges,
+        no boundary edge, more faces than edges), which keep the crease rule: (n,)."""
+        n_e, n_f = self.vertex_valence()
+        n_bound = np.bincount(self.edges[self.edge_faces == 1].ravel(), minlength=self.n)
+        n_nm = np.bincount(self.edges[self.edge_nonmanifold].ravel(), minlength=self.n)
+        vs = np.asarray(vert_sharp, np.float64).copy()
+        corner = (n_f == 1) & (n_e == 2)
+        if corners:
+            vs[corner] = INFINITE
+        crease = (n_nm == 2) & (n_bound == 0) & (n_f > n_e)
+        vs[self.vertex_nonmanifold & ~(corners & corner) & ~crease] = INFINITE
+        return vs
 
     # ------------------------------------------------------------------ per vertex
 

@@ -12,6 +12,8 @@ refinement with their corners on the limit surface (:mod:`usdrad.surface.loop`).
 
 from __future__ import annotations
 
+import hashlib
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +25,7 @@ from ..errors import UsdradError
 from ..scene import QUAD, SPLINE, TRI, PrimInfo, Refined
 from ..surface import loop
 from ..surface.evaluate import evaluate_splines
-from ..surface.halfedge import INFINITE, Mesh, TopologyError
+from ..surface.halfedge import INFINITE, Mesh
 from ..surface.tree import DEPTH, build
 from .warnings import Warnings
 
@@ -32,6 +34,10 @@ from .warnings import Warnings
 LEAF_BUDGET = 400_000
 
 CORNERS_UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+
+#: Patch trees already built during one read, per builder, by topology and tags: the
+#: instances of a PointInstancer prototype (and any repeated mesh) share one tree.
+_TREES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 @dataclass
@@ -126,38 +132,36 @@ def control_mesh(mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     """The control mesh of a subdivision Mesh with its creasing tags and holes: (Mesh, holes
     (F,) bool), ``interpolateBoundary`` applied (``edgeAndCorner``: boundary points of one
     face are infinitely sharp; ``none``: faces at the boundary become holes, as in
-    OpenSubdiv). None (after a warning) when the surface is undefined (non-manifold edges,
-    inconsistent winding, faces of fewer than three points or using a point twice)."""
+    OpenSubdiv). Non-manifold edges (more than two faces, or two of opposite winding) are
+    infinitely sharp and non-manifold points sharpened as OpenSubdiv does
+    (:meth:`~usdrad.surface.halfedge.Mesh.base_vertex_sharpness`). None (after a warning)
+    when usdrad cannot refine the surface (faces of fewer than three points or using a
+    point twice)."""
     if np.any(counts < 3):
         warn.once("subdiv-cage", ppath, f"{int(np.sum(counts < 3))} faces have fewer than "
                   "three points: the subdivision surface is undefined; baked as its control "
                   "cage (written with subdivisionScheme none, so its shape changes)")
         return None
     me = Mesh(counts, indices, n, np.zeros(indices.size), np.zeros(n))
-    try:
-        me.check_manifold()
-        repeated = _repeated_points(me)
-        if repeated:
-            raise TopologyError(f"{repeated} faces use a point twice")
-    except TopologyError as exc:
-        warn.once("subdiv-cage", ppath, f"{exc}: the subdivision surface is undefined; baked "
-                  "as its control cage (written with subdivisionScheme none, so its shape "
-                  "changes)")
+    repeated = _repeated_points(me)
+    if repeated:
+        warn.once("subdiv-cage", ppath, f"{repeated} faces use a point twice: usdrad "
+                  "cannot refine such faces; baked as its control cage (written with "
+                  "subdivisionScheme none, so its shape changes)")
         return None
     key = np.minimum(me.verts, me.dest) * n + np.maximum(me.verts, me.dest)
     he_sharp, vert_sharp = creasing(mesh, time, n, key, path, ppath, warn)
     boundary = str(mesh.GetInterpolateBoundaryAttr().Get(time) or
                    UsdGeom.Tokens.edgeAndCorner)
     holes = ~active
-    _, n_faces_at = me.vertex_valence()
-    on_boundary = np.zeros(n, bool)
-    on_boundary[me.edges[me.edge_faces == 1].ravel()] = True
-    if boundary == UsdGeom.Tokens.edgeAndCorner:
-        vert_sharp = np.where(on_boundary & (n_faces_at == 1), INFINITE, vert_sharp)
-    elif boundary == UsdGeom.Tokens.none:
+    if boundary == UsdGeom.Tokens.none:
         # OpenSubdiv: faces at the boundary become holes (they still shape their neighbours)
+        on_boundary = np.zeros(n, bool)
+        on_boundary[me.edges[me.edge_faces == 1].ravel()] = True
         holes = holes | np.bincount(me.face, weights=on_boundary[me.verts],
                                     minlength=me.n_faces).astype(bool)
+    vert_sharp = me.base_vertex_sharpness(vert_sharp,
+                                          corners=boundary == UsdGeom.Tokens.edgeAndCorner)
     return Mesh(counts, indices, n, he_sharp, vert_sharp), holes
 
 
@@ -170,9 +174,10 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     ``textures(face, fvert, sub)`` gives the patches' texture bindings (P, 3) and corner st
     (P, 4, 2) (:func:`usdrad.usd.geometry.material_textures`); None: untextured.
 
-    Returns False (after a warning) when the mesh cannot be subdivided (non-manifold edges,
-    inconsistent winding, faces of fewer than three points): the caller bakes its control
-    cage instead.
+    Returns False (after a warning) when the mesh cannot be subdivided (faces of fewer than
+    three points or using a point twice, a surface past the leaf budget): the caller bakes
+    its control cage instead. Non-manifold edges and points are refined as OpenSubdiv
+    refines them (infinitely sharp: :func:`control_mesh`).
     """
     tagged = control_mesh(mesh, path=path, ppath=ppath, time=time, warn=warn, n=len(pts),
                           counts=counts, indices=indices, active=active)
@@ -183,7 +188,7 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     depth = _depth(me, holes, warn, ppath)
     if depth == 0:
         return False
-    tree = build(me, holes, depth=depth, tri_smooth=tri_smooth)
+    tree = _tree(b, me, holes, depth, tri_smooth)
     if tree.n_patches == 0:
         warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
         return False
@@ -319,6 +324,20 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
             mesh.GetFaceVaryingLinearInterpolationAttr().Get(time) or "cornersPlus1")}
     b.prims.append(info)
     return True
+
+
+def _tree(b, me: Mesh, holes: np.ndarray, depth: int, tri_smooth: bool):
+    """The patch trees of ``me``, built once per builder ``b`` for each topology and set of
+    tags (a tree depends on nothing else: its stencil applies to any points)."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in (me.counts, me.verts, me.he_sharp, me.vert_sharp, holes):
+        h.update(np.ascontiguousarray(a).tobytes())
+        h.update(b"|")
+    key = (h.hexdigest(), me.n, depth, tri_smooth)
+    cache = _TREES.setdefault(b, {})
+    if key not in cache:
+        cache[key] = build(me, holes, depth=depth, tri_smooth=tri_smooth)
+    return cache[key]
 
 
 def _extent(points: np.ndarray) -> float:
