@@ -194,7 +194,7 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
         return False
 
     ctrl = tree.control_points(pw)
-    ctrl_local = tree.control_points(pts)
+    ctrl_local = _local_points(b, tree, pts)
     node0, leaf0 = b.n_nodes, b.n_leaves
     node_child = np.where(tree.node_child >= 0, tree.node_child + node0, -1)
     node_leaf = np.where(tree.node_leaf >= 0, tree.node_leaf + leaf0, -1)
@@ -235,7 +235,11 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     b.curved["node_leaf"].append(node_leaf)
     b.curved["ctrl"].append(ctrl)
     b.curved["ctrl_local"].append(ctrl_local)
-    b.curved["hull"].append(ctrl.reshape(-1, 3))
+    # the bounding box of the control points holds every leaf (a B-spline lies in the hull
+    # of its control points): two points say as much as all of them
+    flat = ctrl.reshape(-1, 3)
+    b.curved["hull"].append(np.array([[flat[:, k].min() for k in range(3)],
+                                      [flat[:, k].max() for k in range(3)]]))
     b.stencils[prim_index] = (leaf0, tree, SubdivisionTags(me.he_sharp, me.vert_sharp, holes,
                                                           tri_smooth))
     b.group_base += int(groups.max()) + 1
@@ -337,6 +341,17 @@ def _tree(b, me: Mesh, holes: np.ndarray, depth: int, tri_smooth: bool):
     cache = _TREES.setdefault(b, {})
     if key not in cache:
         cache[key] = build(me, holes, depth=depth, tri_smooth=tri_smooth)
+    return cache[key]
+
+
+def _local_points(b, tree, pts: np.ndarray) -> np.ndarray:
+    """``tree.control_points(pts)``, computed once per builder for one tree and one set of
+    local points (the instances of a prototype share them): (L, 16, 3)."""
+    key = (id(tree), hashlib.blake2b(np.ascontiguousarray(pts).tobytes(),
+                                     digest_size=16).hexdigest())
+    cache = _TREES.setdefault(b, {})
+    if key not in cache:
+        cache[key] = tree.control_points(pts)
     return cache[key]
 
 

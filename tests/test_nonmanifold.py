@@ -1,0 +1,294 @@
+"""Non-manifold subdivision meshes, refined as OpenSubdiv 3 refines them: edges of more than
+two faces (or of two faces of opposite winding) are infinitely sharp, non-manifold points
+are sharpened to corners except on an interior non-manifold crease (which keeps the crease
+rule), and the limit points are worked by hand from the crease rules: a crease point's
+limit is ``(a + 4 v + b) / 6``, a corner stays put."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from support.subdiv import mesh_of, uniform_limit
+
+from usdrad.surface.catmark import limit_rows, refine
+from usdrad.surface.evaluate import evaluate_splines
+from usdrad.surface.halfedge import INFINITE, Mesh
+from usdrad.surface.tree import build
+
+
+def _eval(tree, ctrl, patch, uv):
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    return evaluate_splines(np.full(len(uv), tree.root[patch]), uv, tree.node_child,
+                            tree.node_leaf, ctrl)[0]
+
+
+def _tagged(faces, n):
+    """A Mesh with OpenSubdiv's base-level sharpening (edgeAndCorner)."""
+    m = mesh_of(faces, n)
+    return Mesh(m.counts, m.verts, n, m.he_sharp, m.base_vertex_sharpness(np.zeros(n)))
+
+
+def _fins(k=3):
+    """``k`` fins of 3 x 2 quads sharing the chain of points 0-1-2-3 (a non-manifold crease:
+    each chain edge has k faces). Fin f's points off the chain are 4 + 8 f + ...; the fins
+    leave the chain at angles 2 pi f / k, bent a little so that nothing is planar."""
+    pts = [[float(i), 0.1 * i * i, 0.0] for i in range(4)]
+    faces = []
+    for f in range(k):
+        a = 2 * np.pi * f / k
+        d = np.array([0.0, np.cos(a), np.sin(a)])
+        base = len(pts)
+        for r in (1, 2):
+            for i in range(4):
+                pts.append(list(np.array(pts[i]) + r * d + [0.05 * r * r, 0, 0.1 * f * (i - 1.5)]))
+
+        def idx(i, r):
+            return i if r == 0 else base + 4 * (r - 1) + i
+        for r in range(2):
+            for i in range(3):
+                faces.append([idx(i, r), idx(i + 1, r), idx(i + 1, r + 1), idx(i, r + 1)])
+    return faces, np.array(pts)
+
+
+def test_topology_of_a_non_manifold_crease():
+    """Three fins on one chain: the chain's edges are non-manifold and infinitely sharp with
+    no twin, its inner points keep the crease rule (two non-manifold edges, no boundary
+    edge, more faces than edges) and its ends are sharpened (OpenSubdiv's
+    TopologyRefinerFactory)."""
+    faces, p = _fins()
+    m = mesh_of(faces, len(p))
+    chain = {(0, 1), (1, 2), (2, 3)}
+    on_chain = np.array([tuple(e) in chain for e in m.edges.tolist()])
+    assert np.array_equal(m.edge_nonmanifold, on_chain)
+    assert np.all(m.edge_sharp[on_chain] == INFINITE) and m.bad_edges == 3
+    assert np.all(m.twin[on_chain[m.edge]] == -1)
+    assert m.vertex_nonmanifold[:4].all() and not m.vertex_nonmanifold[4:].any()
+    vs = m.base_vertex_sharpness(np.zeros(m.n))
+    assert vs[0] == vs[3] == INFINITE and vs[1] == vs[2] == 0
+    fan_f, fan_e, per_vertex = m.fans
+    assert per_vertex[1] == 3 and per_vertex[5] == 1
+    corner_at_1 = np.flatnonzero(m.verts == 1)
+    assert np.all(fan_f[corner_at_1] == 2) and np.all(fan_e[corner_at_1] == 3)
+
+
+def test_limit_points_along_a_non_manifold_crease_worked_by_hand():
+    """The chain is an infinitely sharp crease, a cubic B-spline of its points with corners
+    at its sharpened ends: the limit of point 1 is (p0 + 4 p1 + p2) / 6, of the chain's
+    midpoint between 1 and 2 (p0 + 23 p1 + 23 p2 + p3) / 48, the ends stay put; every fin's
+    patch passes through them."""
+    faces, p = _fins()
+    m = _tagged(faces, len(p))
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    lim1 = (p[0] + 4 * p[1] + p[2]) / 6
+    lim2 = (p[1] + 4 * p[2] + p[3]) / 6
+    mid = (p[0] + 23 * p[1] + 23 * p[2] + p[3]) / 48
+    for fin in range(3):
+        first = 6 * fin               # the fin's face on chain edge (0, 1), then (1, 2), (2, 3)
+        x = _eval(tree, ctrl, first, [[0, 0], [1, 0]])
+        np.testing.assert_allclose(x, [p[0], lim1], atol=1e-14)
+        x = _eval(tree, ctrl, first + 1, [[0, 0], [0.5, 0], [1, 0]])
+        np.testing.assert_allclose(x, [lim1, mid, lim2], atol=1e-14)
+        x = _eval(tree, ctrl, first + 2, [[1, 0]])
+        np.testing.assert_allclose(x, [p[3]], atol=1e-14)
+    # the same limits from the refinement rules alone (one step, then the limit masks)
+    r = refine(m, np.arange(m.n_faces))
+    lim = limit_rows(r.child, np.arange(r.child.n)) @ (r.matrix @ p)
+    for want in (p[0], lim1, mid, lim2, p[3]):
+        assert np.min(np.linalg.norm(lim - want, axis=1)) < 1e-14
+
+
+def test_a_non_manifold_crease_decouples_its_fins():
+    """An infinitely sharp edge decouples the faces on either side: moving a point of one
+    fin leaves the other fins' limit surfaces exactly where they were."""
+    faces, p = _fins()
+    m = _tagged(faces, len(p))
+    tree = build(m)
+    uv = np.random.default_rng(1).random((50, 2))
+    q = p.copy()
+    q[4 + 8 * 2 + 1] += [0.3, -0.2, 0.5]         # a point of fin 2 next to the chain
+    a, b = tree.control_points(p), tree.control_points(q)
+    for patch in range(12):                      # fins 0 and 1
+        np.testing.assert_array_equal(_eval(tree, a, patch, uv), _eval(tree, b, patch, uv))
+    moved = max(np.abs(_eval(tree, a, patch, uv) - _eval(tree, b, patch, uv)).max()
+                for patch in range(12, 18))
+    assert moved > 1e-3
+
+
+def _cube(o):
+    """The unit cube at ``o`` as six outward quads: points (8, 3), faces."""
+    pts = [np.add(o, [x, y, z]) for x in (0, 1) for y in (0, 1) for z in (0, 1)]
+
+    def i(x, y, z):
+        return x * 4 + y * 2 + z
+    faces = [[i(0, 0, 0), i(0, 1, 0), i(1, 1, 0), i(1, 0, 0)],
+             [i(0, 0, 1), i(1, 0, 1), i(1, 1, 1), i(0, 1, 1)],
+             [i(0, 0, 0), i(1, 0, 0), i(1, 0, 1), i(0, 0, 1)],
+             [i(0, 1, 0), i(0, 1, 1), i(1, 1, 1), i(1, 1, 0)],
+             [i(0, 0, 0), i(0, 0, 1), i(0, 1, 1), i(0, 1, 0)],
+             [i(1, 0, 0), i(1, 1, 0), i(1, 1, 1), i(1, 0, 1)]]
+    return pts, faces
+
+
+def _two_cubes(offset, shared):
+    """Cube A at the origin and cube B at ``offset``, B's points ``shared`` (B's index ->
+    A's) welded to A's: faces, points."""
+    pa, fa = _cube([0, 0, 0])
+    pb, fb = _cube(offset)
+    remap = dict(shared)
+    pts = list(pa)
+    for k in range(8):
+        if k not in remap:
+            remap[k] = len(pts)
+            pts.append(pb[k])
+    return fa + [[remap[v] for v in f] for f in fb], np.array(pts, float)
+
+
+def _cubes_sharing_an_edge():
+    """Cubes [0,1]^3 and [1,2] x [1,2] x [0,1] sharing the edge from point 6 (1, 1, 0) to
+    point 7 (1, 1, 1): that edge has four faces."""
+    return _two_cubes([1, 1, 0], {0: 6, 1: 7})
+
+
+def test_two_cubes_sharing_an_edge():
+    """The shared edge's ends have one non-manifold edge each, so OpenSubdiv sharpens them
+    to corners: their limits are the points themselves, the shared edge is a straight
+    crease between them (its midpoint's limit is the midpoint), and the patch trees agree
+    with uniform refinement at every dyadic point of level 4."""
+    faces, p = _cubes_sharing_an_edge()
+    m = _tagged(faces, len(p))
+    assert m.bad_edges == 1 and np.count_nonzero(m.vert_sharp) == 2
+    assert m.vert_sharp[6] == m.vert_sharp[7] == INFINITE
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    seen = 0
+    for f, face in enumerate(faces):
+        for j in range(4):
+            a, b = face[j], face[(j + 1) % 4]
+            if {a, b} == {6, 7}:
+                uv = [[0, 0], [1, 0], [1, 1], [0, 1]][j], [[1, 0], [1, 1], [0, 1], [0, 0]][j]
+                x = _eval(tree, ctrl, f, [uv[0], np.mean(uv, 0), uv[1]])
+                np.testing.assert_allclose(x, [p[a], (p[a] + p[b]) / 2, p[b]], atol=1e-14)
+                seen += 1
+    assert seen == 4
+    ref = uniform_limit(m, p, 4)
+    iu, iv = np.meshgrid(np.arange(17), np.arange(17), indexing="ij")
+    uv = np.stack([iu.ravel() / 16, iv.ravel() / 16], 1)
+    for patch in range(tree.n_patches):
+        np.testing.assert_allclose(_eval(tree, ctrl, patch, uv), ref[patch].reshape(-1, 3),
+                                   atol=1e-12)
+
+
+def test_fins_agree_with_uniform_refinement():
+    """Each fin's B-spline patches along the non-manifold crease (a boundary of valence 3
+    in its own fan) are the limit that uniform refinement gives at every dyadic point."""
+    faces, p = _fins()
+    m = _tagged(faces, len(p))
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    ref = uniform_limit(m, p, 4)
+    iu, iv = np.meshgrid(np.arange(17), np.arange(17), indexing="ij")
+    uv = np.stack([iu.ravel() / 16, iv.ravel() / 16], 1)
+    for patch in range(tree.n_patches):
+        np.testing.assert_allclose(_eval(tree, ctrl, patch, uv), ref[patch].reshape(-1, 3),
+                                   atol=1e-12)
+    # every face is one B-spline patch: each fan along the crease is a regular boundary of
+    # valence 3, each face at a sharpened end a regular corner
+    assert tree.end_caps == 0 and tree.n_leaves == 18
+
+
+def test_a_bowtie_point_is_a_corner():
+    """Two cubes touching at one point (two closed fans, no non-manifold edge): the point is
+    non-manifold and sharpened, so every patch around it reaches it exactly."""
+    faces, p = _two_cubes([1, 1, 1], {0: 7})
+    m = _tagged(faces, len(p))
+    assert m.bad_edges == 0 and m.fans[2][7] == 2
+    assert m.vertex_nonmanifold[7] and m.vert_sharp[7] == INFINITE
+    assert np.count_nonzero(m.vert_sharp) == 1
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    hits = 0
+    for f, face in enumerate(faces):
+        j = face.index(7) if 7 in face else -1
+        if j >= 0:
+            x = _eval(tree, ctrl, f, [[[0, 0], [1, 0], [1, 1], [0, 1]][j]])
+            np.testing.assert_allclose(x[0], p[7], atol=1e-14)
+            hits += 1
+    assert hits == 6
+
+
+def test_faces_of_opposite_winding_meet_at_a_sharp_edge():
+    """Two quads sharing an edge but wound the opposite ways: OpenSubdiv tags the edge
+    non-manifold, so it is infinitely sharp (the two faces do not blend) and its ends are
+    sharpened."""
+    p = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0.2], [0, 1, 0.1], [2, 0, 0.3], [2, 1, 0]],
+                 float)
+    m = _tagged([[0, 1, 2, 3], [1, 2, 5, 4]], 6)
+    e = [k for k, ab in enumerate(m.edges.tolist()) if set(ab) == {1, 2}][0]
+    assert m.flipped == 1 and m.edge_nonmanifold[e] and m.edge_sharp[e] == INFINITE
+    assert np.all(m.twin == -1)
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    # each quad is a lone quad with sharp corners: its bilinear patch
+    uv = np.random.default_rng(2).random((100, 2))
+    for f, q in enumerate(([0, 1, 2, 3], [1, 2, 5, 4])):
+        u, v = uv[:, :1], uv[:, 1:]
+        bil = (1 - u) * (1 - v) * p[q[0]] + u * (1 - v) * p[q[1]] + u * v * p[q[2]] + \
+            (1 - u) * v * p[q[3]]
+        np.testing.assert_allclose(_eval(tree, ctrl, f, uv), bil, atol=1e-13)
+
+
+def _stage(tmp_path, faces, p, scheme="catmullClark"):
+    from pxr import Gf, Usd, UsdGeom, UsdLux
+
+    path = str(tmp_path / "nm.usda")
+    stage = Usd.Stage.CreateNew(path)
+    m = UsdGeom.Mesh.Define(stage, "/fins")
+    m.CreatePointsAttr([Gf.Vec3f(*q) for q in p])
+    m.CreateFaceVertexCountsAttr([len(f) for f in faces])
+    m.CreateFaceVertexIndicesAttr([int(v) for f in faces for v in f])
+    m.CreateSubdivisionSchemeAttr(scheme)
+    UsdLux.DomeLight.Define(stage, "/sky")
+    stage.GetRootLayer().Save()
+    return path
+
+
+def test_a_non_manifold_stage_reads_as_its_limit_surface(tmp_path):
+    """Read from USD: no warning, every patch curved, the written corners on the limit
+    (the crease points worked by hand above)."""
+    from usdrad.usd.read import read_stage
+
+    faces, p = _fins()
+    scene = read_stage(_stage(tmp_path, faces, p))
+    assert not [w for w in scene.warnings if "/fins" in w], scene.warnings
+    assert np.all(scene.curved_patches(np.arange(scene.n_patches)))
+    corners = scene.corners.reshape(-1, 3)
+    lim1 = (p[0] + 4 * p[1] + p[2]) / 6
+    assert np.min(np.linalg.norm(corners - lim1, axis=1)) < 1e-6
+
+
+def test_a_loop_non_manifold_mesh_takes_the_same_rules(tmp_path):
+    """Loop (triangles) follows the same tags: three triangle fins on one edge read with no
+    warning, the shared edge's ends (sharpened: one non-manifold edge each) stay put."""
+    from usdrad.usd.read import read_stage
+
+    p = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -0.5, 0.9], [0.5, -0.5, -0.9]])
+    faces = [[0, 1, 2], [1, 0, 3], [0, 1, 4]]
+    scene = read_stage(_stage(tmp_path, faces, p, scheme="loop"))
+    assert not [w for w in scene.warnings if "/fins" in w], scene.warnings
+    corners = scene.corners.reshape(-1, 3)
+    for k in (0, 1):
+        assert np.min(np.linalg.norm(corners - p[k], axis=1)) < 1e-6
+
+
+@pytest.mark.parametrize("faces,expect", [
+    ([[0, 1, 2, 3], [1, 0, 4, 1]], "1 faces use a point twice"),
+    ([[0, 1, 2, 3], [3, 2]], "1 faces have fewer than three points")])
+def test_what_usdrad_cannot_refine_is_its_cage_with_one_warning(tmp_path, faces, expect):
+    from usdrad.usd.read import read_stage
+
+    p = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, -1, 0.2]], float)
+    scene = read_stage(_stage(tmp_path, faces, p))
+    warn = [w for w in scene.warnings if "/fins" in w and "control cage" in w]
+    assert len(warn) == 1 and expect in warn[0], scene.warnings
+    assert not np.any(scene.curved_patches(np.arange(scene.n_patches)))
