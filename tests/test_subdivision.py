@@ -10,7 +10,7 @@ from support.subdiv import cube_mesh, mesh_of, uniform_limit
 
 from usdrad.surface.catmark import limit_rows, refine
 from usdrad.surface.evaluate import evaluate_splines
-from usdrad.surface.halfedge import INFINITE, TopologyError
+from usdrad.surface.halfedge import INFINITE
 from usdrad.surface.tree import build
 
 
@@ -200,12 +200,6 @@ def test_end_caps_lie_within_the_stated_bound(valence, bound):
         err = max(err, float(np.linalg.norm(a - b, axis=1).max()))
     assert err / size < bound
     assert err > 0                      # the caps are an approximation, and it is measured
-
-
-def test_non_manifold_meshes_are_refused():
-    m = mesh_of([[0, 1, 2, 3], [0, 1, 4, 5], [1, 0, 6, 7]], 8)
-    with pytest.raises(TopologyError, match="non-manifold"):
-        m.check_manifold()
 
 
 def test_triangle_subdivision_rule_smooth_weights_a_triangles_centre():

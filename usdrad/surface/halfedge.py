@@ -30,10 +30,6 @@ from scipy.sparse.csgraph import connected_components
 INFINITE = 10.0
 
 
-class TopologyError(ValueError):
-    """A mesh that subdivision cannot refine."""
-
-
 def decrement(s: np.ndarray) -> np.ndarray:
     """Sharpness one level down (OpenSubdiv's uniform creasing): infinite stays, above 1
     loses 1, the rest becomes smooth."""
@@ -115,16 +111,6 @@ class Mesh:
         sharp[(uses == 1) | nonmanifold] = INFINITE
         self.edge_sharp = sharp
         self.he_sharp = sharp[self.edge]
-
-    def check_manifold(self) -> None:
-        """Raise TopologyError where an edge is non-manifold (more than two faces, or two of
-        opposite winding). Subdivision refines such meshes (see the module notes); this is
-        for callers that need a manifold."""
-        if self.bad_edges:
-            raise TopologyError(f"{self.bad_edges} edges are shared by more than two faces "
-                                "(non-manifold)")
-        if self.flipped:
-            raise TopologyError(f"{self.flipped} edges join faces of opposite winding")
 
     # ------------------------------------------------------------------ fans
 

@@ -109,7 +109,8 @@ def _crop(mesh: Mesh, faces: np.ndarray):
 
 def build(mesh: Mesh, holes: np.ndarray | None = None, depth: int = DEPTH,
           tri_smooth: bool = False) -> PatchTrees:
-    """Patch trees of a Catmull-Clark mesh (manifold: :meth:`Mesh.check_manifold`).
+    """Patch trees of a Catmull-Clark mesh (non-manifold edges and points tagged as
+    :meth:`Mesh.base_vertex_sharpness` says).
 
     Parameters
     ----------
