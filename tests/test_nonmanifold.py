@@ -292,3 +292,28 @@ def test_what_usdrad_cannot_refine_is_its_cage_with_one_warning(tmp_path, faces,
     warn = [w for w in scene.warnings if "/fins" in w and "control cage" in w]
     assert len(warn) == 1 and expect in warn[0], scene.warnings
     assert not np.any(scene.curved_patches(np.arange(scene.n_patches)))
+
+
+def test_a_non_manifold_stage_bakes_and_writes_its_limit_points(tmp_path):
+    """End to end under a dome: the fins bake (finite values, no cage warning) and the
+    written mesh, subdivisionScheme none, holds the crease's hand-worked limit points at
+    the chain's points and midpoints (level 1 elements)."""
+    from pxr import UsdGeom
+    from support.stages import composed
+
+    import usdrad
+
+    faces, p = _fins()
+    path = _stage(tmp_path, faces, p)
+    out = tmp_path / "nm.radiosity.usda"
+    res = usdrad.bake(path, str(out), level=1, samples=4, progress=False)
+    assert np.all(np.isfinite(res.field.values))
+    assert not [w for w in res.scene.warnings if "/fins" in w]
+    stage = composed(out, path)
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/fins"))
+    assert mesh.GetSubdivisionSchemeAttr().Get() == "none"
+    written = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
+    want = [p[0], (p[0] + 4 * p[1] + p[2]) / 6, (p[0] + 23 * p[1] + 23 * p[2] + p[3]) / 48,
+            (p[1] + 4 * p[2] + p[3]) / 6, p[3]]
+    for w in want:
+        assert np.min(np.linalg.norm(written - w, axis=1)) < 1e-6
