@@ -317,3 +317,25 @@ def test_a_non_manifold_stage_bakes_and_writes_its_limit_points(tmp_path):
             (p[1] + 4 * p[2] + p[3]) / 6, p[3]]
     for w in want:
         assert np.min(np.linalg.norm(written - w, axis=1)) < 1e-6
+
+
+def test_a_fan_that_leaves_and_returns_along_one_non_manifold_edge_is_isolated():
+    """Two fins on the chain 0-1-2-3 and a 'pillow' of two quads at point 1 whose fan starts
+    and ends on the chain edge (1, 2): point 1 keeps the crease rule (two non-manifold edges,
+    no boundary, more faces than edges), but the pillow's fan does not run along the crease
+    (its two boundary edges are one edge), so its faces are no boundary B-spline patches
+    there: isolated, they agree with uniform refinement."""
+    faces, p = _fins(k=2)
+    y, q1, q2 = len(p), len(p) + 1, len(p) + 2
+    p = np.vstack([p, [[1.2, -0.4, 0.9], [2.1, -0.3, 1.1], [1.6, -0.9, 0.5]]])
+    faces = faces + [[1, 2, q1, y], [1, y, q2, 2]]
+    m = _tagged(faces, len(p))
+    assert m.vert_sharp[1] == 0 and m.edge_faces[m.edge[m.verts == 1]].max() == 4
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    ref = uniform_limit(m, p, 4)
+    iu, iv = np.meshgrid(np.arange(17), np.arange(17), indexing="ij")
+    uv = np.stack([iu.ravel() / 16, iv.ravel() / 16], 1)
+    for patch in range(tree.n_patches):
+        np.testing.assert_allclose(_eval(tree, ctrl, patch, uv), ref[patch].reshape(-1, 3),
+                                   atol=1e-12)
