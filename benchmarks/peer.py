@@ -450,7 +450,8 @@ def cut_cells(scene, el, tracer, k: int = 32):
     st = np.stack(np.meshgrid(c, c, indexing="ij"), -1).reshape(-1, 2)
     pts = mesh.evaluate(scene, el, st)
     x, n = pts.x.reshape(-1, 3), pts.normal.reshape(-1, 3)
-    tri, _ = tracer.intersect(x + tracer.offset * n, n)
+    p = np.repeat(el.patch, st.shape[0])
+    tri, _ = tracer.intersect(x + tracer.offsets_at(p, n)[:, None] * n, n)
     back = (tri >= 0) & (np.einsum("ij,ij->i", n, tracer.normal[np.maximum(tri, 0)]) > 0)
     frac = back.reshape(len(el), -1).mean(axis=1)
     return (frac > 0) & (frac < 1)
@@ -507,7 +508,7 @@ def main(argv=None) -> int:
             args.variant = "scalar_rgb"
             mi, dr = mitsuba_import(args.variant, args.threads)
         ms = mitsuba_scene(mi, scene, engine.tracer, tmp)
-        eps = engine.tracer.offset
+        eps = 1e-4 * engine.scene.diagonal   # Mitsuba's probe rays start this far out
         peers = f"Mitsuba {mi.__version__} ({args.variant})"
     cy = start_cycles(args.blender_python, stage, scene, el, args.threads, args.cycles_pixels,
                       tmp)

@@ -90,7 +90,7 @@ def ray_sets(tracer, scene, n: int, rng: np.random.Generator) -> dict:
     p = tracer.area / tracer.area.sum()
     idx = rng.choice(len(tri), n, p=p)
     nrm = tracer.normal[idx]
-    x = on_triangles(idx, n) + tracer.offset * nrm
+    x = on_triangles(idx, n) + tracer.offsets_at(tracer.patch[idx], nrm)[:, None] * nrm
     # cosine-distributed directions: uniform on the sphere plus the normal, normalised
     d = unit(unit(rng.normal(size=(n, 3))) + nrm)
     sets["surface"] = (x, d, np.full(n, 1e30))

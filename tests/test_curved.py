@@ -66,11 +66,10 @@ def test_inverse_map_of_curved_patches(scenes, name):
 
 @pytest.mark.parametrize("name", ["box", "sphere"])
 def test_tessellation_stays_within_its_stated_distance(scenes, name):
-    """Points on the exact surface lie at most a quarter ray offset behind the triangles of
-    their own patch and two offsets from them."""
+    """Points on the exact surface lie at most a quarter of their patch's tolerance behind
+    the triangles of their own patch and two tolerances from them."""
     scene = scenes[name]
     eng = Engine.build(scene)
-    off = eng.tracer.offset
     rng = np.random.default_rng(1)
     curved = np.flatnonzero(scene.curved_patches(np.arange(scene.n_patches)))
     worst_behind, worst = 0.0, 0.0
@@ -87,12 +86,12 @@ def test_tessellation_stays_within_its_stated_distance(scenes, name):
         tri = tris[t]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         n = n / np.linalg.norm(n, axis=1, keepdims=True) * scene.sign[p]
-        h = np.einsum("ij,ij->i", x - tri[:, 0], n)
+        h = np.einsum("ij,ij->i", x - tri[:, 0], n) / eng.tracer.tolerance[p]
         worst_behind = max(worst_behind, float(-h.min()))
         worst = max(worst, float(np.abs(h).max()))
     # the grid is chosen on probes (centroids, edge midpoints): allow their slack
-    assert worst_behind <= 1.5 * CURVED_TOLERANCE * off
-    assert worst <= 1.5 * CURVED_VISIBILITY * off
+    assert worst_behind <= 1.5 * CURVED_TOLERANCE
+    assert worst <= 1.5 * CURVED_VISIBILITY
 
 
 def test_curved_bakes_are_bit_identical_whatever_the_threads(scenes):

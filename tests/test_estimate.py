@@ -247,7 +247,7 @@ def test_embree_gets_shared_vertices_and_the_same_triangles(name):
     assert verts.dtype == np.float32 and idx.dtype == np.int32
     np.testing.assert_array_equal(verts[idx], tr.triangles.astype(np.float32))
     assert verts.shape[0] < 3 * tr.triangles.shape[0]
-    _, _, ids, _ = trace._tessellation(scene, tr.offset)
+    _, _, ids, _ = trace._tessellation(scene, tr.tolerance)
     moved = tr.triangles.copy()
     row = int(np.flatnonzero(np.all(ids >= 0, axis=1))[0])
     moved[row, 0] += 1.0   # its point's other uses stay where they were

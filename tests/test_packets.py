@@ -43,7 +43,7 @@ def test_canaries_catch_a_struct_larger_than_assumed(cornell, width):
     ps = packets.PacketScene(*tr.buffers, width=width)
     try:
         k = int(np.argmax(tr.area))
-        o = tr.triangles[k].mean(axis=0) + 10 * tr.offset * tr.normal[k]
+        o = tr.triangles[k].mean(axis=0) + np.sqrt(tr.area[k]) * tr.normal[k]
         sizes = packets.struct_sizes(width)
         assert packets._canary_check(ps, o, -tr.normal[k]) is None
         # an RTCRayHit assumed to end before geomID: Embree's write of it lands in the canaries

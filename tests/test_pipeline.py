@@ -478,9 +478,9 @@ def test_centimetres_and_metres_bake_the_same(tmp_path):
     assert cm.scene.meters_per_unit == 0.01
     # normalize divides by the area in m^2, so the RectLight has the same radiance
     np.testing.assert_allclose(cm.scene.lights[0].radiance, m.scene.lights[0].radiance)
-    # ray offsets follow the scene's size, so they are the same in metres
+    # ray offsets follow the coordinates' size, so they are the same in metres
     e_m, e_cm = Engine.build(m.scene), Engine.build(cm.scene)
-    assert e_cm.tracer.offset * 0.01 == pytest.approx(e_m.tracer.offset, rel=1e-12)
+    np.testing.assert_allclose(e_cm.tracer.spawn * 0.01, e_m.tracer.spawn, rtol=1e-12)
     e_m.close()
     e_cm.close()
     assert m.field.values.max() > 0

@@ -268,7 +268,7 @@ def test_many_lights_are_shot_by_power(tmp_path):
     path = _floor_under(tmp_path, two)
     scene = read_stage(path)
     eng = Engine.build(scene)
-    src = particles.Sources.build(scene, eng.emitters, eng.tracer.triangles, eng.tracer.offset)
+    src = particles.Sources.build(scene, eng.emitters, eng.tracer.triangles, eng.tracer.floor)
     assert list(src.kind) == [particles.S_RECT, particles.S_RECT, particles.S_DOME]
     lum = src.table[:, 12:15] @ LUMA
     np.testing.assert_allclose(src.prob, lum / lum.sum())

@@ -138,7 +138,7 @@ def test_light_leak_floor_under_the_block_is_black():
                                                                      dtype=np.uint64))
     xx, nn, pp = np.repeat(x, m, 0), np.repeat(nrm, m, 0), np.repeat(patch, m)
     assert np.all(radiosity_at(eng, xx, nn, pp, keys) == 0.0)
-    direct, front, _, _ = direct_and_bounce(eng, xx, nn, keys)
+    direct, front, _, _ = direct_and_bounce(eng, xx, nn, keys, pp)
     assert np.all(direct == 0.0) and front.size == 0       # galerkin's D and K rows
     cel = mesh.uniform(scene, 1)
     cvt = mesh.vertices(scene, cel)

@@ -181,11 +181,14 @@ def point_pair_form_factor(engine: Engine, el: mesh.Elements, i: int, j: int, n:
     ci = np.einsum("ij,ij->i", w, pi.normal[0])
     cj = -np.einsum("ij,ij->i", w, pj.normal[0])
     ok = (ci > 0) & (cj > 0)
-    off = engine.tracer.offset
-    o = pi.x[0] + off * pi.normal[0]
+    off_i = engine.tracer.offsets_at(np.full(n, el.patch[i]), pi.normal[0])
+    off_j = engine.tracer.offsets_at(np.full(n, el.patch[j]), pj.normal[0])
+    o = pi.x[0] + off_i[:, None] * pi.normal[0]
     vis = np.zeros(n, bool)
     idx = np.flatnonzero(ok)
-    vis[idx] = ~engine.tracer.occluded(o[idx], w[idx], np.sqrt(r2[idx]) - 2 * off)
+    # the shadow ray stops the target's offset in front of its plane
+    vis[idx] = ~engine.tracer.occluded(o[idx], w[idx],
+                                       np.sqrt(r2[idx]) - off_j[idx] / cj[idx])
     return np.where(vis, aj * ci * cj / (np.pi * r2), 0.0)
 
 
@@ -199,7 +202,8 @@ def back_face_fraction(engine: Engine, patch: np.ndarray, uv: np.ndarray, rays: 
     x, nrm = surface_points(scene, patch, uv)
     m = x.shape[0]
     s = combine(np.full(m * rays, seed, np.uint64), np.arange(m * rays, dtype=np.uint64))
-    xx = np.repeat(x, rays, 0) + tracer.offset * np.repeat(nrm, rays, 0)
+    nn = np.repeat(nrm, rays, 0)
+    xx = np.repeat(x, rays, 0) + tracer.offsets_at(np.repeat(patch, rays), nn)[:, None] * nn
     d, _ = cosine_hemisphere(np.repeat(nrm, rays, 0), uniform(s, 0), uniform(s, 1))
     tri, _ = tracer.intersect(xx, d)
     hit = tri >= 0

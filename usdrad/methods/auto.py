@@ -170,7 +170,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     e = len(el)
     per_el = np.broadcast_to(np.asarray(samples, np.int64), (e,)).astype(float)
     src = particles.Sources.build(engine.scene, engine.emitters, engine.tracer.triangles,
-                                  engine.tracer.offset)
+                                  engine.tracer.floor)
     name, arg = bases.parse_basis(basis)
     elementwise = name in ("constant", "haar")
     if src.empty or e == 0:

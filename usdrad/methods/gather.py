@@ -33,6 +33,7 @@ from ..mesh.lookup import HitLookup, LeafLookup, invert_patch_map
 from ..sampling import cosine_hemisphere, uniform
 from ..scene import Scene
 from ..trace import Engine
+from ..trace.offsets import spawn_distances
 from .pathtrace import sampled_field
 
 #: Random dimensions (same slots as the path tracer's first bounce).
@@ -43,13 +44,16 @@ _D_LIGHT, _D_BOUNCE = 16, 19
 COARSE_SALT = 0xC0A25E
 
 
-def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream: np.ndarray):
+def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream: np.ndarray,
+                      patch: np.ndarray):
     """Direct light and one cosine-distributed ray from surface points.
 
     Parameters
     ----------
     x, normal : (n, 3)
     stream : (n,) uint64
+    patch : (n,) int64
+        The patch each point lies on (its ray offset, :mod:`usdrad.trace.offsets`).
 
     Returns
     -------
@@ -67,7 +71,7 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     """
     scene, tracer, em = engine.scene, engine.tracer, engine.emitters
     n = x.shape[0]
-    pos = x + tracer.offset * normal
+    pos = x + spawn_distances(tracer.patch_spawn, patch, normal)[:, None] * normal
     direct = np.zeros((n, 3))
     ls = em.sample(pos, normal, uniform(stream, _D_LIGHT), uniform(stream, _D_LIGHT + 1),
                    uniform(stream, _D_LIGHT + 2))
@@ -156,7 +160,7 @@ class GatherEstimator:
         scene = self.scene
         n = x.shape[0]
         rho, emit, _ = engine.surface.at_points(patch, uv, x)
-        gathered, front, tri, y = direct_and_bounce(engine, x, normal, stream)
+        gathered, front, tri, y = direct_and_bounce(engine, x, normal, stream, patch)
         crow = np.full(n, -1, np.int64)
         cerr = np.zeros((n, 3))
         if front.size:

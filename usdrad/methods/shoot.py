@@ -115,7 +115,7 @@ class Shooter:
         self.job = int(job)
         self.k = batches
         self.sources = particles.Sources.build(self.scene, engine.emitters,
-                                               engine.tracer.triangles, engine.tracer.offset)
+                                               engine.tracer.triangles, engine.tracer.floor)
         self.leaf = particles.LeafTables(self.scene, el)
         e = len(el)
         self.dep = Deposits(0, np.zeros(e, np.int64))
@@ -165,7 +165,7 @@ class Shooter:
         h = 0
         state = (depth, keys, org, dirs, weight, index)
         emit_args = (src.kind, src.table, src.cdf, src.prob, src.centre, src.radius,
-                     tracer.offset)
+                     tracer.floor)
         if eng.packets is not None:   # the whole job compiled, Embree in packets
             pk = eng.packets
             scratch = pk.buffers()
@@ -175,7 +175,7 @@ class Shooter:
             while True:
                 h, rays, m, j = fused.particles_loop(
                     pk.intersect, pk.scene, scratch, m, j, last, key, sobol, MAX_BOUNCES,
-                    tracer.offset, state, emit_args, org32, dir32, far32, prim, tfar, hu, hv,
+                    tracer.spawn, state, emit_args, org32, dir32, far32, prim, tfar, hu, hv,
                     (*self.tri, *self.leaf.tables), (hit_row, hit_st, hit_w), h)
                 tracer.count(rays)
                 if m == 0 and j >= last:
@@ -190,7 +190,7 @@ class Shooter:
             if h + m > cap:
                 cap = 2 * (h + m)
                 hit_row, hit_st, hit_w = _grown(hit_row, hit_st, hit_w, h, cap)
-            m, h = particles.collide(m, prim, tfar, hu, hv, MAX_BOUNCES, tracer.offset, *state,
+            m, h = particles.collide(m, prim, tfar, hu, hv, MAX_BOUNCES, tracer.spawn, *state,
                                      *self.tri, *self.leaf.tables, hit_row, hit_st, hit_w, h)
             if j < last:
                 m, j = particles.emit(j, last, m, key, sobol, *state, *emit_args)

@@ -57,7 +57,7 @@ class Engine:
         tracer = Tracer(scene, threads=1)
         surface = Surface.build(scene, tracer.patch, tracer.uv)
         emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
-                            tracer.offset, surface)
+                            tracer.floor, surface)
         tri_emission = np.ascontiguousarray(scene.emission[tracer.patch])
         glows = (max3(tri_emission) > 0) | ((surface.tri_tex & TEX_EMISSION) > 0)
         tables = dict(

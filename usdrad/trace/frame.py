@@ -24,7 +24,7 @@ from ..scene import DiskLight, RectLight, Scene, SphereLight
 #: Scene diagonals traced without scaling (scene units).
 PLAIN_SIZE = (2.0 ** -12, 2.0 ** 12)
 #: A centre farther from the origin than this many diagonals is moved to the origin: float32
-#: keeps 24 bits, and the ray offset is 1e-4 of the diagonal.
+#: keeps 24 bits, and ray offsets follow the coordinates' magnitude (:mod:`.offsets`).
 FAR_CENTRE = 64.0
 #: Diagonals usdrad can trace at all: the reader's float64 geometry tests multiply up to four
 #: lengths, which must stay far from float64's limits.

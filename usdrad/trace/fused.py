@@ -54,7 +54,7 @@ def paths_loop(i16, o16, scene, pk, n, limit, rr_depth, points, vertex, lights, 
 
 
 @njit(**_JIT)
-def particles_loop(i16, scene, pk, m, j, last, key, sobol, limit, offset, state, emit_args,
+def particles_loop(i16, scene, pk, m, j, last, key, sobol, limit, spawn, state, emit_args,
                    org32, dir32, far32, prim, tfar, hu, hv, collide_args, hits, h):
     """One job's particles ``j..last-1`` (``m`` slots already in flight): emit into free
     slots, trace the slots' rays in packets, :func:`~usdrad.trace.particles.collide`, until
@@ -82,7 +82,7 @@ def particles_loop(i16, scene, pk, m, j, last, key, sobol, limit, offset, state,
         particles.to_float32(m, org, dirs, org32, dir32, far32)
         packets.intersect(i16, scene, m, org32, dir32, far32, prim, tfar, hu, hv, hf, hi, valid)
         count += m
-        m, h = particles.collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs,
+        m, h = particles.collide(m, prim, tfar, hu, hv, limit, spawn, depth, keys, org, dirs,
                                  weight, index, *collide_args, hit_row, hit_st, hit_w, h)
         if j < last:
             m, j = particles.emit(j, last, m, key, sobol, depth, keys, org, dirs, weight,

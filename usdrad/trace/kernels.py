@@ -34,6 +34,7 @@ from ..sampling import (
 )
 from ..surface.evaluate import spline_point
 from ..surface.shapes import world_point
+from .offsets import end_distance_1, on_plane_1, point_distance_1, spawn_distance_1
 from .surface import hit_value_1
 
 _SCALE32 = 1.0 / 4294967296.0
@@ -59,7 +60,7 @@ def search_right(cdf, u):
 
 
 @njit(**_JIT)
-def admit(first, m, x, normal, rho, emit, gather, stream, offset, rr_threshold,
+def admit(first, m, x, normal, rho, emit, gather, stream, spawn, rr_threshold,
           out, live, depth, keys, rr_scale, thr, pos, nrm):
     """Start the paths of points ``first, first + 1, ...`` in the free slots ``m..W-1``.
 
@@ -68,7 +69,8 @@ def admit(first, m, x, normal, rho, emit, gather, stream, offset, rr_threshold,
     its emission in ``out`` (n, 3) and, with non-zero albedo, a slot (W = ``live.shape[0]``):
     ``live`` (its row in ``out``), ``depth`` (0), ``keys``, ``rr_scale`` (1 / (the
     receiver's albedo x ``rr_threshold``), the roulette's reference), ``thr``, ``pos``
-    (offset along the normal) and ``nrm``. A ``gather`` point (textured albedo) starts with
+    (offset along the normal by the point's ``spawn`` row (n, 4),
+    :func:`usdrad.trace.offsets.spawn_distance_1`) and ``nrm``. A ``gather`` point (textured albedo) starts with
     unit throughput and zero in ``out`` instead: its path gathers the incident light ``G``,
     and the caller forms ``B = E + rho G`` (and writes ``G`` as irradiance).
 
@@ -83,6 +85,7 @@ def admit(first, m, x, normal, rho, emit, gather, stream, offset, rr_threshold,
             out[i, c] = 0.0 if g else emit[i, c]
         top = 1.0 if g else max(max(rho[i, 0], rho[i, 1]), rho[i, 2])
         if top > 0:
+            off = spawn_distance_1(spawn, i, normal[i, 0], normal[i, 1], normal[i, 2])
             live[m] = i
             depth[m] = 0
             keys[m] = stream[i]
@@ -90,7 +93,7 @@ def admit(first, m, x, normal, rho, emit, gather, stream, offset, rr_threshold,
             for c in range(3):
                 thr[m, c] = 1.0 if g else rho[i, c]
                 nrm[m, c] = normal[i, c]
-                pos[m, c] = x[i, c] + offset * normal[i, c]
+                pos[m, c] = x[i, c] + off * normal[i, c]
             m += 1
         i += 1
     return m, i
@@ -98,7 +101,7 @@ def admit(first, m, x, normal, rho, emit, gather, stream, offset, rr_threshold,
 
 @njit(**_JIT)
 def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
-                 offset, far,
+                 floor, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
                  em_tri, surf):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
@@ -115,7 +118,9 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
     cdf, prob : (C,) float64; bounds : (6,) int64
         Emitter selection (cumulative, per emitter) and where each emitter kind starts.
     planar (triangles + rects + disks, 16), cone (spheres + distant lights, 7) float64
-        Emitter tables; ``offset``, ``far``: ray offset and the distant lights' shadow length.
+        Emitter tables; ``floor``: the smallest ray offset (shadow rays stop short of the
+        emitter by the offset at the light's point, :mod:`usdrad.trace.offsets`); ``far``:
+        the distant lights' shadow length.
     em_tri : (triangles,) int64; surf : tuple
         Each emissive triangle's BVH triangle where its emission is a texture (-1: the
         table's constant radiance), and the :meth:`usdrad.trace.surface.Surface.tables`.
@@ -151,6 +156,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
             ok = False
             dist = 0.0
             w0 = w1 = w2 = l0 = l1 = l2 = 0.0
+            sd0 = sd1 = sd2 = 0.0
             if pick < bounds[SPHERE]:
                 # planar emitters: a point y on the emitter (tables indexed in place: no views)
                 j = pick
@@ -175,12 +181,19 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                 cos_y = -(w0 * planar[j, 9] + w1 * planar[j, 10] + w2 * planar[j, 11])
                 # computed whatever ``ok``, and the shadow ray written unconditionally (only
                 # counted where ok): no branch on a coin flip, about 5 ns a vertex
-                ok = (cos_x > 0) & (cos_y > 0) & (r > 2 * offset)
+                # the shadow ray ends at y offset along the emitter's normal: in front of
+                # it, and on the same side as y of any surface meeting it at an edge
+                e0, e1, e2 = planar[j, 9], planar[j, 10], planar[j, 11]
+                off = end_distance_1(y0, y1, y2, e0, e1, e2, r, floor)
+                e0, e1, e2 = y0 + off * e0 - x0, y1 + off * e1 - x1, y2 + off * e2 - x2
+                dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                inv = max(dist, 1e-300)
+                sd0, sd1, sd2 = e0 / inv, e1 / inv, e2 / inv
+                ok = (cos_x > 0) & (cos_y > 0) & (r > 0)
                 p_w = prob[pick] * planar[j, 15] * r2 / cos_y
                 # emissive triangles share the estimate with bounce hits (balance heuristic)
                 denom = p_w + cos_x / PI if pick < bounds[RECT] else p_w
                 f = cos_x / denom
-                dist = r - offset
                 if pick < bounds[RECT] and em_tri[j] >= 0:
                     # a textured emitter: its radiance at the sampled point (a, b)
                     e0, e1, e2 = hit_value_1(surf, 1, em_tri[j], a, b)
@@ -221,14 +234,17 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                     pdf = prob[pick] / (2 * PI * (1.0 - cos_max))
                     f = cos_x / pdf
                     if sphere:
-                        dist = dc * cos_t - math.sqrt(max(0.0, rad ** 2 - (dc * sin_t) ** 2)) - offset
+                        dist = dc * cos_t - math.sqrt(max(0.0, rad ** 2 - (dc * sin_t) ** 2))
+                        dist -= end_distance_1(x0 + w0 * dist, x1 + w1 * dist, x2 + w2 * dist,
+                                               w0, w1, w2, dist, floor)
                     else:
                         dist = far
                     ok = True
                     l0, l1, l2 = cone[j, 4] * f, cone[j, 5] * f, cone[j, 6] * f
+                sd0, sd1, sd2 = w0, w1, w2
             s_row[k] = i
             s_org[k, 0], s_org[k, 1], s_org[k, 2] = x0, x1, x2
-            s_dir[k, 0], s_dir[k, 1], s_dir[k, 2] = w0, w1, w2
+            s_dir[k, 0], s_dir[k, 1], s_dir[k, 2] = sd0, sd1, sd2
             s_dist[k] = dist
             s_w[k, 0], s_w[k, 1], s_w[k, 2] = l0, l1, l2
             k += 1 if ok else 0
@@ -252,7 +268,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
 def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
                live, depth, thr, rr_scale, keys, pos, nrm, out,
                tri_normal, tri_albedo, tri_emission, tri_glows,
-               sel_over_area, tri_two_sided, env, offset, hit_u, hit_v, surf):
+               sel_over_area, tri_two_sided, env, spawn, hit_u, hit_v, surf):
     """Score one vertex's light and move the surviving paths to their next vertex.
 
     ``occluded`` (k,) int32 from Embree (>= 0: blocked); ``prim`` (m,) int32 and ``tfar``
@@ -261,7 +277,9 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
     triangle: ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
     ``tri_glows`` (T,) bool, ``sel_over_area`` (T,), ``tri_two_sided`` (T,) bool (a hit on the
     back of a double-sided triangle reflects from its back, which emits nothing). ``env``
-    (3,) dome radiance (zero: none). Triangles whose albedo or emission is a texture
+    (3,) dome radiance (zero: none). A surviving path's next vertex is its hit projected onto
+    the hit triangle's plane and offset along its normal by the triangle's ``spawn`` row
+    (T, 7) (:mod:`usdrad.trace.offsets`). Triangles whose albedo or emission is a texture
     (``surf``'s ``tri_tex`` bits) read it at the hit's barycentrics ``hit_u``, ``hit_v``
     (m,) float32.
     Roulette applies from vertex ``rr_depth`` on; a path ends after scoring vertex
@@ -331,10 +349,12 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
         live[w] = o
         depth[w] = d_i + 1
         keys[w] = keys[i]
+        p0, p1, p2 = on_plane_1(spawn, tri, pos[i, 0] + d0 * t, pos[i, 1] + d1 * t,
+                                pos[i, 2] + d2 * t, g0, g1, g2)
+        off = side * spawn_distance_1(spawn, tri, g0, g1, g2)
+        pos[w, 0], pos[w, 1], pos[w, 2] = p0 + off * g0, p1 + off * g1, p2 + off * g2
         for c in range(3):
-            nc = side * tri_normal[tri, c]
-            pos[w, c] = pos[i, c] + b_dir[i, c] * t + offset * nc
-            nrm[w, c] = nc
+            nrm[w, c] = side * tri_normal[tri, c]
         w += 1
     return w
 

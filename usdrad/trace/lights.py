@@ -14,6 +14,7 @@ import numpy as np
 from ..color import LUMA
 from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
+from .offsets import end_distances
 from .surface import TEX_EMISSION
 
 
@@ -24,8 +25,9 @@ class LightSample:
     Attributes
     ----------
     rows : (k,) int64   which of the query points each sample belongs to
-    direction : (k, 3)   unit direction to the emitter point
-    dist : (k,)   distance for the shadow ray (already shortened)
+    direction : (k, 3)   unit direction of the shadow ray (to the emitter point)
+    dist : (k,)   length of the shadow ray (it ends just in front of the emitter,
+        :mod:`usdrad.trace.offsets`)
     weight : (k, 3)   radiosity contribution per unit throughput if unoccluded
     """
 
@@ -47,13 +49,14 @@ class Emitters:
     scene : Scene
     tri_vertices : (T, 3, 3), tri_patch : (T,), tri_normal : (T, 3), tri_area : (T,)
         The tracer's triangles; those of emissive patches become area emitters.
-    offset : float
-        Ray offset, to keep shadow rays off the emitter itself.
+    floor : float
+        The smallest ray offset: shadow rays stop short of the emitter by the offset at the
+        light's point (:mod:`usdrad.trace.offsets`).
     """
 
-    def __init__(self, scene: Scene, tri_vertices, tri_patch, tri_normal, tri_area, offset,
+    def __init__(self, scene: Scene, tri_vertices, tri_patch, tri_normal, tri_area, floor,
                  surface=None):
-        self.offset = offset
+        self.floor = floor
         self.surface = surface
         e = scene.emission[tri_patch]
         textured = np.zeros(tri_patch.shape[0], bool)
@@ -190,10 +193,15 @@ class Emitters:
             w = d / np.maximum(r, 1e-300)[:, None]
             cos_x = dot3(w, n[rows])
             cos_y = -dot3(w, ny)
-            ok = np.flatnonzero((cos_x > 0) & (cos_y > 0) & (r > 2 * self.offset))
+            # the shadow ray ends at y offset along the emitter's normal: in front of it,
+            # and on the same side as y of any surface meeting it at an edge
+            e = y + end_distances(y, ny, r, self.floor)[:, None] * ny - x[rows]
+            dist = np.sqrt(dot3(e, e))
+            e = e / np.maximum(dist, 1e-300)[:, None]
+            ok = np.flatnonzero((cos_x > 0) & (cos_y > 0) & (r > 0))
             p_w = self.prob[pick[rows[ok]]] * p_area[ok] * r2[ok] / cos_y[ok]
             denom = p_w + cos_x[ok] / np.pi if mis else p_w
-            parts.append(LightSample(rows[ok], w[ok], r[ok] - self.offset,
+            parts.append(LightSample(rows[ok], e[ok], dist[ok],
                                      rad[ok] * (cos_x[ok] / denom)[:, None]))
 
         single = self.type_count[0] == self.count
@@ -267,7 +275,9 @@ class Emitters:
             cos_x = dot3(w, n[rows])
             ok = np.flatnonzero(outside & (cos_x > 0) & (1.0 - cos_max > 0))
             wt = self.sph_l[k[ok]] * (cos_x[ok] / pdf[ok])[:, None]
-        return LightSample(rows[ok], w[ok], hit[ok] - self.offset, wt)
+        end = x[rows[ok]] + w[ok] * hit[ok, None]
+        return LightSample(rows[ok], w[ok],
+                           hit[ok] - end_distances(end, w[ok], hit[ok], self.floor), wt)
 
     def _sample_distant(self, rows, k, n, u1, u2, psel) -> LightSample:
         """Uniform directions in each distant light's cone; shadow rays leave the scene."""

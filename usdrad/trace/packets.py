@@ -33,6 +33,8 @@ from embreex import (
 from embreex.mesh_construction import TriangleMesh
 from numba import njit
 
+from .offsets import spawn_distances
+
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 #: Packet widths Embree offers from 8 up (``rtcIntersect8``, ``rtcIntersect16``).
@@ -330,7 +332,8 @@ def _compare_check(tracer, rng: np.random.Generator, width: int) -> str | None:
         a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
         t = tri[keep[idx]]
         x = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
-        x = x + tracer.offset * tracer.normal[keep[idx]]
+        g = tracer.normal[keep[idx]]
+        x = x + spawn_distances(tracer.spawn, keep[idx], g)[:, None] * g
         d = rng.normal(size=(n, 3))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         o32 = np.ascontiguousarray(x, np.float32)
@@ -376,7 +379,7 @@ def open_scene(tracer, seed: int = 0) -> PacketScene | None:
     tri = tracer.triangles
     if tri.shape[0]:
         k = int(np.argmax(tracer.area))
-        o = tri[k].mean(axis=0) + 10 * tracer.offset * tracer.normal[k]
+        o = tri[k].mean(axis=0) + np.sqrt(tracer.area[k]) * tracer.normal[k]
         d = -tracer.normal[k]
         why = _canary_check(ps, o, d) or _compare_check(tracer, rng, ps.width)
     if why is not None:

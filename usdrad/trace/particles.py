@@ -37,6 +37,7 @@ from ..sampling import (
 from ..scene import QUAD, Scene
 from .kernels import search_right
 from .lights import Emitters
+from .offsets import on_plane_1, point_distance_1, spawn_distance_1
 from .surface import MAX_LAYERS, TEX_ALBEDO, hit_value_1, passes_1
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
@@ -86,16 +87,16 @@ class Sources:
         return self.kind.size == 0
 
     @classmethod
-    def build(cls, scene: Scene, em: Emitters, triangles: np.ndarray, offset: float) -> Sources:
+    def build(cls, scene: Scene, em: Emitters, triangles: np.ndarray, floor: float) -> Sources:
         """From the engine's emitters and BVH triangles (T, 3, 3) (the bounding sphere is the
-        triangles' box's, grown by the ray offset)."""
+        triangles' box's, grown by a millionth and by the smallest ray offset ``floor``)."""
         pts = triangles.reshape(-1, 3)
         if pts.size:
             lo, hi = pts.min(axis=0), pts.max(axis=0)
         else:
             lo = hi = np.zeros(3)
         centre = 0.5 * (lo + hi)
-        radius = float(0.5 * np.linalg.norm(hi - lo) * (1 + 1e-6) + 10 * offset)
+        radius = float(0.5 * np.linalg.norm(hi - lo) * (1 + 1e-6) + 10 * floor)
         disc = np.pi * radius**2
         rows, kinds = [], []
 
@@ -168,7 +169,7 @@ def _disc_start(w0, w1, w2, centre, radius, a, b):
 
 @njit(**_JIT)
 def emit(first, last, m, key, sobol, depth, keys, org, dirs, weight, index,
-         kind, table, cdf, prob, centre, radius, offset):
+         kind, table, cdf, prob, centre, radius, floor):
     """Start particles ``first .. last - 1`` of one batch in the free slots ``m..W-1``.
 
     ``key`` is the batch's stream, ``sobol`` (3,) uint64 its scrambling seeds (emitter pick;
@@ -199,19 +200,23 @@ def emit(first, last, m, key, sobol, depth, keys, org, dirs, weight, index,
             else:
                 a, b = concentric_disk_1(u1, u2)
             n0, n1, n2 = table[pick, 9], table[pick, 10], table[pick, 11]
-            x0 = table[pick, 0] + a * table[pick, 3] + b * table[pick, 6] + offset * n0
-            x1 = table[pick, 1] + a * table[pick, 4] + b * table[pick, 7] + offset * n1
-            x2 = table[pick, 2] + a * table[pick, 5] + b * table[pick, 8] + offset * n2
+            x0 = table[pick, 0] + a * table[pick, 3] + b * table[pick, 6]
+            x1 = table[pick, 1] + a * table[pick, 4] + b * table[pick, 7]
+            x2 = table[pick, 2] + a * table[pick, 5] + b * table[pick, 8]
+            off = point_distance_1(x0, x1, x2, n0, n1, n2, floor)
+            x0, x1, x2 = x0 + off * n0, x1 + off * n1, x2 + off * n2
             d0, d1, d2 = _cosine_dir(n0, n1, n2, u3, u4)
         elif k == S_SPHERE:
             z = 1.0 - 2.0 * u1
             rz = math.sqrt(max(0.0, 1.0 - z * z))
             cp, sp = cos_sin_2pi_1(u2)
             n0, n1, n2 = rz * cp, rz * sp, z
-            rad = table[pick, 15] + offset
+            rad = table[pick, 15]
             x0 = table[pick, 0] + rad * n0
             x1 = table[pick, 1] + rad * n1
             x2 = table[pick, 2] + rad * n2
+            off = point_distance_1(x0, x1, x2, n0, n1, n2, floor)
+            x0, x1, x2 = x0 + off * n0, x1 + off * n1, x2 + off * n2
             d0, d1, d2 = _cosine_dir(n0, n1, n2, u3, u4)
         else:
             if k == S_DISTANT:
@@ -427,7 +432,7 @@ def locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level,
 
 
 @njit(**_JIT)
-def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight, index,
+def collide(m, prim, tfar, hu, hv, limit, spawn, depth, keys, org, dirs, weight, index,
             tri_normal, tri_albedo, tri_patch, tri_two_sided, surf, kind, corners, inverse, codes, order,
             start, lo_level, hi_level, grid_off, grid_rows, uvi, res, hit_row, hit_st, hit_w,
             h):
@@ -441,8 +446,10 @@ def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight
     front-face hit on patch p appends ``(row, (s, t), rho w)`` at ``h`` of the hit buffers
     ``hit_row`` (H,) int64, ``hit_st`` (H, 2), ``hit_w`` (H, 3) (capacity at least
     ``h + m``); a hit on the back of a double-sided triangle (``tri_two_sided`` (T,) bool)
-    bounces without a deposit. Survival ``q = max(rho)``, weight ``w rho / q``, a cosine direction about the
-    triangle's normal; a particle ends after ``limit`` hits. ``index`` carries the cut-out
+    bounces without a deposit. Particles go on from the hit projected onto its triangle's
+    plane, offset along its normal (to the side they leave to) by the triangle's ``spawn``
+    row (T, 7) (:mod:`usdrad.trace.offsets`). Survival ``q = max(rho)``, weight
+    ``w rho / q``, a cosine direction about the triangle's normal; a particle ends after ``limit`` hits. ``index`` carries the cut-out
     layers passed since the last collision in its high bits.
 
     Returns ``(alive, h)``.
@@ -456,18 +463,22 @@ def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight
         d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
         t = np.float64(tfar[i])
         y0, y1, y2 = org[i, 0] + d0 * t, org[i, 1] + d1 * t, org[i, 2] + d2 * t
+        g0, g1, g2 = tri_normal[tri, 0], tri_normal[tri, 1], tri_normal[tri, 2]
+        y0, y1, y2 = on_plane_1(spawn, tri, y0, y1, y2, g0, g1, g2)
+        off = spawn_distance_1(spawn, tri, g0, g1, g2)
+        cos_y = -(g0 * d0 + g1 * d1 + g2 * d2)
         layers = index[i] >> 40
         if layers < MAX_LAYERS and passes_1(surf, tri, np.float64(hu[i]), np.float64(hv[i])):
             depth[w] = depth[i]
             keys[w] = keys[i]
             index[w] = (index[i] & ((1 << 40) - 1)) | ((layers + 1) << 40)
             weight[w, 0], weight[w, 1], weight[w, 2] = weight[i, 0], weight[i, 1], weight[i, 2]
-            org[w, 0], org[w, 1], org[w, 2] = y0 + offset * d0, y1 + offset * d1, y2 + offset * d2
+            # on through the cut-out: to the far side of its plane
+            off = -off if cos_y > 0 else off
+            org[w, 0], org[w, 1], org[w, 2] = y0 + off * g0, y1 + off * g1, y2 + off * g2
             dirs[w, 0], dirs[w, 1], dirs[w, 2] = d0, d1, d2
             w += 1
             continue
-        g0, g1, g2 = tri_normal[tri, 0], tri_normal[tri, 1], tri_normal[tri, 2]
-        cos_y = -(g0 * d0 + g1 * d1 + g2 * d2)
         front = cos_y > 0
         if not front:
             if not (tri_two_sided[tri] and cos_y < 0):
@@ -501,7 +512,7 @@ def collide(m, prim, tfar, hu, hv, limit, offset, depth, keys, org, dirs, weight
         keys[w] = keys[i]
         index[w] = index[i] & ((1 << 40) - 1)
         weight[w, 0], weight[w, 1], weight[w, 2] = a0 / q, a1 / q, a2 / q
-        org[w, 0], org[w, 1], org[w, 2] = y0 + offset * g0, y1 + offset * g1, y2 + offset * g2
+        org[w, 0], org[w, 1], org[w, 2] = y0 + off * g0, y1 + off * g1, y2 + off * g2
         dirs[w, 0], dirs[w, 1], dirs[w, 2] = n0, n1, n2
         w += 1
     return w, h

@@ -17,6 +17,7 @@ import numpy as np
 from ..errors import raise_if_interrupted
 from ..sampling import PATH_SALT, combine, cosine_hemisphere, dot3, max3, orthonormal_frame, path_uniforms
 from . import fused, kernels
+from .offsets import on_plane, spawn_distances
 from .engine import Engine
 from .surface import through_cutouts, visible
 
@@ -104,7 +105,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
               np.ascontiguousarray(emit, dtype=np.float64),
               np.ascontiguousarray(gather, dtype=np.bool_),
               np.ascontiguousarray(stream, dtype=np.uint64),
-              tracer.offset, RR_THRESHOLD,
+              np.ascontiguousarray(tracer.patch_spawn[patch]), RR_THRESHOLD,
               out, live, depth, keys, rr_scale, thr, pos, nrm)
     s_row = np.empty(w, np.int64)
     s_org, s_dir = np.empty((w, 3), np.float32), np.empty((w, 3), np.float32)
@@ -113,7 +114,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     b_dir, cos_b, u_rr = np.empty((w, 3)), np.empty(w), np.empty(w)
     b_far = np.empty(w, np.float32)
     surf = engine.tables["surf"]
-    lights = (*engine.tables["emitters"], tracer.offset, engine.emitters.far,
+    lights = (*engine.tables["emitters"], tracer.floor, engine.emitters.far,
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
               engine.tables["em_tri"], surf)
     no_uv = np.zeros(w, np.float32)
@@ -127,7 +128,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
             (depth, keys, strat, live, pos, nrm), lights,
             (s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr),
             occ, prim, tfar, hu, hv,
-            (*engine.tables["tri"], engine.tables["env"], tracer.offset), (surf,)))
+            (*engine.tables["tri"], engine.tables["env"], tracer.spawn), (surf,)))
         _finish_gather(out, rho, emit, gather, irradiance)
         return out
     m, first = kernels.admit(0, 0, *points)
@@ -149,7 +150,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
             hu = hv = no_uv
         m = kernels.end_vertex(m, k, RR_DEPTH, limit, occ, s_row, s_w, prim, tfar, b_dir,
                                cos_b, u_rr, live, depth, thr, rr_scale, keys, pos, nrm, out,
-                               *engine.tables["tri"], engine.tables["env"], tracer.offset,
+                               *engine.tables["tri"], engine.tables["env"], tracer.spawn,
                                hu, hv, surf)
         if first < n:
             m, first = kernels.admit(first, m, *points)
@@ -195,7 +196,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     g_rows = gather[:, None]
     out = np.where(g_rows, 0.0, emit)
     thr = np.where(g_rows, 1.0, rho)
-    pos = x + tracer.offset * normal
+    pos = x + spawn_distances(tracer.patch_spawn, patch, normal)[:, None] * normal
     nrm = normal.copy()
     live = np.flatnonzero(max3(thr) > 0)
     thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
@@ -261,7 +262,10 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         if np.any(flipped):
             t_b, b_b = orthonormal_frame(nrm[flipped])
             frame[0][flipped], frame[1][flipped] = t_b, b_b
-        pos = pos[keep] + d[keep] * t[keep, None] + tracer.offset * nrm
+        # the hit on its triangle's plane, offset along the (sided) normal
+        g = tracer.normal[hit_tri]
+        pos = on_plane(tracer.spawn, hit_tri, pos[keep] + d[keep] * t[keep, None], g)
+        pos = pos + spawn_distances(tracer.spawn, hit_tri, g)[:, None] * nrm
         keys = keys[keep]
     _finish_gather(out, rho, emit, gather, irradiance)
     return out

@@ -19,6 +19,7 @@ from numba import njit
 from ..mesh.lookup import invert_patch_map
 from ..scene import QUAD, Scene
 from ..texture import BF_THRESHOLD, TextureTable, lookup_1, patch_st_1
+from .offsets import spawn_distances
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -194,8 +195,9 @@ def through_cutouts(tracer, surface: Surface, org32: np.ndarray, dir32: np.ndarr
     ``org32``, ``dir32`` (n, 3) float32 the rays as Embree saw them, ``far`` (n,) their
     length; ``prim`` (n,) int, ``t``, ``hu``, ``hv`` (n,) float32 their closest hits, updated
     to the first hit that is not cut out (``t`` from the original origin; a ray that leaves
-    the scene behind cut-outs becomes a miss). Each step restarts ``tracer.offset`` past the
-    cut-out; a ray still cut out after :data:`MAX_LAYERS` layers stops there as if opaque.
+    the scene behind cut-outs becomes a miss). Each step restarts past the cut-out, by the
+    hit triangle's ray offset (:mod:`usdrad.trace.offsets`) over the ray's cosine there; a
+    ray still cut out after :data:`MAX_LAYERS` layers stops there as if opaque.
     Both tracing paths call this with the same float32 rays, so they agree hit by hit.
     """
     todo = np.flatnonzero(surface.passes(prim, hu, hv))
@@ -208,7 +210,10 @@ def through_cutouts(tracer, surface: Surface, org32: np.ndarray, dir32: np.ndarr
     for _ in range(MAX_LAYERS):
         if todo.size == 0:
             break
-        acc[todo] += t[todo].astype(np.float64) + tracer.offset
+        tri = prim[todo]
+        cos = np.abs(np.einsum("ij,ij->i", tracer.normal[tri], d[todo]))
+        step = spawn_distances(tracer.spawn, tri, tracer.normal[tri]) / np.maximum(cos, 1e-3)
+        acc[todo] += t[todo].astype(np.float64) + step
         left = far[todo] - acc[todo]
         go = left > 0
         gone = todo[~go]

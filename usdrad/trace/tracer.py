@@ -2,10 +2,14 @@
 
 Every patch is tessellated into triangles for the BVH. Planar patches need two (quads) or
 one (triangles); a non-planar bilinear quad is tessellated finely enough that the
-triangles stay within a small fraction of the ray offset of the true surface, so points
-sampled on the bilinear surface never start behind their own triangles. Curved patches
-(subdivision surfaces, implicit prims) get the coarsest uniform grid whose triangles stay
-within :data:`CURVED_TOLERANCE` of the ray offset from the exact surface.
+triangles stay within a small fraction of its geometric tolerance of the true surface, so
+points sampled on the bilinear surface never start behind their own triangles. Curved
+patches (subdivision surfaces, implicit prims) get the coarsest uniform grid whose triangles
+stay within :data:`CURVED_TOLERANCE` of that tolerance from the exact surface.
+
+Ray offsets (:mod:`usdrad.trace.offsets`) follow each point's floating-point magnitude; on
+folded and curved patches they add the patch's geometric tolerance (:func:`tolerances`: a
+fraction of the prim's own size, at most the old 10^-4 of the scene's diagonal).
 """
 
 from __future__ import annotations
@@ -20,9 +24,14 @@ from embreex.mesh_construction import TriangleMesh
 from .. import mesh
 from ..sampling import orthonormal_frame
 from ..scene import QUAD, Scene
+from . import offsets
 
-#: Ray origins are pushed off surfaces by this fraction of the scene diagonal.
+#: Geometric tolerance of folded and curved patches: at most this fraction of the scene's
+#: diagonal ...
 OFFSET_FRACTION = 1e-4
+#: ... and at most this fraction of the prim's own diagonal (an object on a ground plane
+#: 10^4 times its size keeps a tolerance of its own size).
+PRIM_FRACTION = 1e-3
 
 
 #: Curved patches: how far the surface may lie *behind* the tessellation (on the side its
@@ -40,10 +49,24 @@ CURVED_VISIBILITY = 2.0
 CURVED_MAX_GRID = 256
 
 
-def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, ...]:
-    """Triangles of all patches: vertices (T, 3, 3), owning patch (T,), the scene-wide
-    source point of each triangle corner (T, 3) (-1 for points a folded quad's or a curved
-    patch's grid adds) and each corner's patch coordinates (T, 3, 2)."""
+def tolerances(scene: Scene) -> np.ndarray:
+    """Geometric tolerance of every patch (P,): ``OFFSET_FRACTION`` of the scene's diagonal,
+    or ``PRIM_FRACTION`` of its prim's diagonal where that is less."""
+    c = scene.corners
+    n = len(scene.prims)
+    lo = np.full((n + 1, 3), np.inf)
+    hi = np.full((n + 1, 3), -np.inf)
+    if scene.n_patches:
+        np.minimum.at(lo, scene.prim, c.min(axis=1))
+        np.maximum.at(hi, scene.prim, c.max(axis=1))
+    with np.errstate(invalid="ignore"):
+        prim = np.nan_to_num(np.linalg.norm(hi - lo, axis=1), nan=0.0, posinf=0.0)
+    return np.minimum(OFFSET_FRACTION * scene.diagonal, PRIM_FRACTION * prim[scene.prim])
+
+
+def _fold_grid(scene: Scene, tolerance) -> np.ndarray:
+    """Cells per side (P,) of each flat patch's grid: 1, or more for a folded quad, so that
+    its triangles stay within 5 % of ``tolerance`` (scalar or (P,)) of the bilinear surface."""
     c = scene.corners
     curved = scene.curved_patches(np.arange(scene.n_patches))
     quad = (scene.kind == QUAD) & ~curved
@@ -53,8 +76,21 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, ...]:
     fold = np.abs(np.einsum("ij,ij->i", c[:, 3] - c[:, 0], n)) / np.maximum(nn, 1e-300)
     fold = np.where(quad, fold, 0.0)
     # A k x k grid of bilinear cells deviates from the surface by about fold / (4 k^2).
-    k = np.ceil(np.sqrt(fold / (4.0 * 0.05 * offset))).astype(np.int64)
-    k = np.clip(k, 1, 64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k = np.ceil(np.sqrt(fold / (4.0 * 0.05 * np.maximum(tolerance, 1e-300))))
+    return np.clip(np.nan_to_num(k, nan=1.0), 1, 64).astype(np.int64)
+
+
+def _tessellation(scene: Scene, tolerance) -> tuple[np.ndarray, ...]:
+    """Triangles of all patches: vertices (T, 3, 3), owning patch (T,), the scene-wide
+    source point of each triangle corner (T, 3) (-1 for points a folded quad's or a curved
+    patch's grid adds) and each corner's patch coordinates (T, 3, 2). ``tolerance``
+    (scalar or (P,)): the patches' geometric tolerance (:func:`tolerances`)."""
+    c = scene.corners
+    curved = scene.curved_patches(np.arange(scene.n_patches))
+    quad = (scene.kind == QUAD) & ~curved
+    tol = np.broadcast_to(np.asarray(tolerance, np.float64), (scene.n_patches,))
+    k = _fold_grid(scene, tol)
     pid = _scene_points(scene)
     tris, owner, ids, uvs = [], [], [], []
     unit = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
@@ -90,7 +126,7 @@ def _tessellation(scene: Scene, offset: float) -> tuple[np.ndarray, ...]:
         ids.append(np.full((t.shape[0], 3), -1, np.int64))
     if np.any(curved):
         t, o, w = _curved_tessellation(scene, np.flatnonzero(curved),
-                                       CURVED_TOLERANCE * offset, CURVED_VISIBILITY * offset)
+                                       CURVED_TOLERANCE * tol, CURVED_VISIBILITY * tol)
         tris.append(t)
         uvs.append(w)
         owner.append(o)
@@ -127,12 +163,13 @@ def _grid(k: int, quad: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return pts, tri, pts[tri].mean(axis=1)
 
 
-def _curved_tessellation(scene: Scene, patches: np.ndarray, behind: float, apart: float):
+def _curved_tessellation(scene: Scene, patches: np.ndarray, behind: np.ndarray,
+                         apart: np.ndarray):
     """Triangles of curved patches (T, 3, 3), their owners (T,) and their corners' (u,v)
     (T, 3, 2), patch by patch: per patch
     the coarsest grid (1, 2, 4, ... cells a side) whose triangles the surface lies at most
-    ``behind`` behind (on the side sample points are offset to: both for double-sided
-    prims) and at most ``apart`` from on either side, measured along each triangle's
+    ``behind`` (P,) behind (on the side sample points are offset to: both for double-sided
+    prims) and at most ``apart`` (P,) from on either side, measured along each triangle's
     normal at its (u,v) centroid and edge midpoints (a tangential slide of the
     parametrisation moves no point off the surface)."""
     sided = np.array([p.double_sided for p in scene.prims] + [False], bool)
@@ -164,7 +201,7 @@ def _curved_tessellation(scene: Scene, patches: np.ndarray, behind: float, apart
                 base = np.tile(tv[:, :, 0], (1, 4, 1))
                 h = np.einsum("ptc,ptc->pt", y - base, nrm)     # > 0: surface in front
                 back = np.where(sided[scene.prim[part]][:, None], np.abs(h), -h).max(axis=1)
-                done = ((back <= behind) & (np.abs(h).max(axis=1) <= apart)) | \
+                done = ((back <= behind[part]) & (np.abs(h).max(axis=1) <= apart[part])) | \
                     (k >= CURVED_MAX_GRID)
                 for p, xs in zip(part[done], x[done]):
                     out_t[int(p)] = xs[tri]
@@ -240,15 +277,22 @@ class Tracer:
     area : (T,) float64
     buffers : ((V, 3) float32, (T, 3) int32)
         What Embree was given: :func:`embree_buffers` (shared vertices where exact).
-    offset : float
-        Ray-origin offset along the normal, scene units.
+    tolerance : (P,) float64
+        Geometric tolerance of each patch (:func:`tolerances`), scene units.
+    floor : float
+        Smallest ray offset (:data:`usdrad.trace.offsets.FLOOR` of the scene's diagonal).
+    spawn : (T, 7) float64; patch_spawn : (P, 4) float64
+        Ray-offset tables (:mod:`usdrad.trace.offsets`): per triangle its coordinates'
+        magnitudes, the offset's floor plus the patch's tolerance where it is folded or
+        curved, and its corner 0; per patch the same without the corner.
     rays : int
         Rays traced so far (all threads).
     """
 
     def __init__(self, scene: Scene, threads: int | None = None, batch: int = 1 << 16):
-        self.offset = OFFSET_FRACTION * scene.diagonal
-        self.triangles, self.patch, ids, self.uv = _tessellation(scene, self.offset)
+        self.tolerance = tolerances(scene)
+        self.floor = offsets.FLOOR * scene.diagonal
+        self.triangles, self.patch, ids, self.uv = _tessellation(scene, self.tolerance)
         e1 = self.triangles[:, 1] - self.triangles[:, 0]
         e2 = self.triangles[:, 2] - self.triangles[:, 0]
         cr = np.cross(e1, e2)
@@ -257,6 +301,10 @@ class Tracer:
             self.normal = np.nan_to_num(cr / (2.0 * self.area[:, None]))
         self.normal *= scene.sign[self.patch][:, None]
         self.tangent, self.bitangent = orthonormal_frame(self.normal)
+        approx = scene.curved_patches(np.arange(scene.n_patches)) | \
+            (_fold_grid(scene, self.tolerance) > 1)
+        self.spawn, self.patch_spawn = offsets.tables(
+            self.triangles, self.patch, np.where(approx, self.tolerance, 0.0), self.floor)
         self.buffers = embree_buffers(self.triangles, ids)
         self._embree = None
         self._embree_lock = threading.Lock()
@@ -265,6 +313,11 @@ class Tracer:
         self.rays = 0
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
+
+    def offsets_at(self, patch: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        """Ray offsets (n,) of points on ``patch`` (n,) with unit normals ``normal`` (n, 3):
+        the distance a ray leaving such a point starts in front of it."""
+        return offsets.spawn_distances(self.patch_spawn, np.asarray(patch, np.int64), normal)
 
     @property
     def _scene(self):
