@@ -480,7 +480,7 @@ def test_centimetres_and_metres_bake_the_same(tmp_path):
     np.testing.assert_allclose(cm.scene.lights[0].radiance, m.scene.lights[0].radiance)
     # ray offsets follow the coordinates' size, so they are the same in metres
     e_m, e_cm = Engine.build(m.scene), Engine.build(cm.scene)
-    np.testing.assert_allclose(e_cm.tracer.spawn * 0.01, e_m.tracer.spawn, rtol=1e-12)
+    np.testing.assert_allclose(e_cm.tracer.spawn * 0.01, e_m.tracer.spawn, rtol=1e-6)  # float32 points
     e_m.close()
     e_cm.close()
     assert m.field.values.max() > 0

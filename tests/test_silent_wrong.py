@@ -14,8 +14,8 @@ import warnings
 
 import numpy as np
 import pytest
-from support.hostile import FAST, GEO, good_stage, main, one_error, snapshot, write
-from support.stages import STAGES
+from support.hostile import FAST, FLOOR, GEO, LAMP, good_stage, main, one_error, snapshot, write
+from support.stages import STAGES, square, write_stage
 
 import usdrad
 from usdrad.usd import bakelayer
@@ -182,3 +182,69 @@ def test_render_and_inspect_say_when_a_bake_is_broken(tmp_path, capfd, how, patt
     assert floor["problems"], floor
     assert cli.main(["inspect", bake]) == 0
     assert "WARNING    /World/floor: " in capfd.readouterr().out
+
+
+# ------------------------------------------------------------------ float32's range
+
+def _with_big_quad(d, name, faces, scale=None):
+    """The floor under the lamp (:func:`good_stage`) plus a quad ``/World/big`` (its
+    ``faces``, optionally scaled)."""
+    from pxr import Gf, Usd, UsdGeom
+
+    path = write_stage(os.path.join(d, f"{name}.usda"),
+                       [FLOOR, LAMP, {"name": "big", "faces": faces, "albedo": (0.5,) * 3}])
+    if scale is not None:
+        st = Usd.Stage.Open(path)
+        UsdGeom.Xformable(st.GetPrimAtPath("/World/big")).AddScaleOp(
+            UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*scale))
+        st.GetRootLayer().Save()
+    return path
+
+
+def _floor_values(path):
+    r = usdrad.bake(path, write=False, level=1, samples=32, seed=3, progress=False)
+    prim = r.scene.prim[r.elements.patch]
+    floor = [i for i, p in enumerate(r.scene.prims) if p.path == "/World/floor"][0]
+    return r.field.values[prim == floor][:, 0], r.field.stderr[prim == floor][:, 0]
+
+
+BELOW = [square(0, -3, 0, 1, "y")]     # under the floor: hidden from it and from the lamp
+
+
+def test_a_thin_huge_quad_leaves_the_rest_of_the_scene_as_it_was(tmp_path):
+    """A quad scaled (1e6, 1, 1e-6) below the floor once made the whole scene black (its
+    1e6 extent set a ray offset larger than the room)."""
+    ref, ref_se = _floor_values(_with_big_quad(str(tmp_path), "ref", BELOW))
+    v, se = _floor_values(_with_big_quad(str(tmp_path), "thin", BELOW, (1e6, 1, 1e-6)))
+    assert np.all(ref > 0.1)
+    z = (v - ref) / np.hypot(se, ref_se)
+    assert np.max(np.abs(z)) < 4, (v, ref)
+
+
+@pytest.mark.parametrize("scale", [1e30, 3e38])
+def test_a_quad_that_dwarfs_the_scene_beyond_float32_is_refused_naming_a_prim(
+        tmp_path, capfd, scale):
+    """Scaled 1e30 or 3e38, the quad once made every value 0 with exit 0."""
+    src = _with_big_quad(str(tmp_path), f"s{scale:g}", BELOW, (scale,) * 3)
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + r":/World/(floor|lamp): is [\d.e+-]+ of the "
+              r"scene's extent \(/World/big is [\d.e+]+ times its size\): float32 tracing "
+              r"cannot resolve it")
+    assert not os.path.exists(tmp_path / "out.usda")
+
+
+def test_a_valid_quad_with_a_corner_at_3e38_is_not_called_degenerate(tmp_path, capfd):
+    """It once was skipped as "degenerate" and the floor under it baked as if it were
+    absent; it is a valid face (float64 holds it), so the bake is refused for what float32
+    tracing cannot resolve, naming a prim, and says nothing of degenerate faces."""
+    src = _with_big_quad(str(tmp_path), "corner", [[(-0.5, 0.5, 0.5), (0.5, 0.5, 0.5),
+                                                    (3e38, 0.5, -3e38), (-0.5, 0.5, -0.5)]])
+    from usdrad.usd import read as usdread
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        scene = usdread.read_stage(src)
+    assert [p.path for p in scene.prims] == ["/World/floor", "/World/lamp", "/World/big"]
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, r":/World/(floor|lamp): is [\d.e+-]+ of the scene's extent")
+    assert not any("degenerate" in ln for ln in lines)

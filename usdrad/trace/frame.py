@@ -29,6 +29,12 @@ FAR_CENTRE = 64.0
 #: Diagonals usdrad can trace at all: the reader's float64 geometry tests multiply up to four
 #: lengths, which must stay far from float64's limits.
 TRACEABLE = (1e-60, 1e60)
+#: Smallest prim, as a fraction of the scene's diagonal, that float32 tracing resolves:
+#: Embree's triangle test multiplies three lengths in float32 (a unit furnace box bakes
+#: right on a ground 10^11 its size and black on one 10^13 its size).
+MIN_PRIM_FRACTION = 2.0 ** -33
+#: Fewest float32 steps of its own coordinates a prim must span (in the tracing frame).
+MIN_PRIM_ULPS = 8.0
 
 
 def check_extent(scene: Scene) -> None:
@@ -44,9 +50,50 @@ def check_extent(scene: Scene) -> None:
             file=scene.source or None)
 
 
+def check_resolution(scene: Scene) -> None:
+    """Refuse a scene (in its tracing frame) with a prim that float32 tracing cannot resolve,
+    naming it: smaller than :data:`MIN_PRIM_FRACTION` of the scene's diagonal, or spanning
+    fewer than :data:`MIN_PRIM_ULPS` float32 steps of its own coordinates. Such a prim would
+    bake black (or as if absent to others) with no other sign."""
+    if scene.n_patches == 0:
+        return
+    n = int(scene.prim.max()) + 1
+    c = scene.corners
+    lo = np.full((n, 3), np.inf)
+    hi = np.full((n, 3), -np.inf)
+    np.minimum.at(lo, scene.prim, c.min(axis=1))
+    np.maximum.at(hi, scene.prim, c.max(axis=1))
+    used = np.all(np.isfinite(lo), axis=1)
+    size = np.where(used, np.linalg.norm(np.where(used[:, None], hi - lo, 0.0), axis=1), np.inf)
+    mag = np.where(used, np.abs(np.where(used[:, None], np.stack([lo, hi]), 0.0)).max(axis=(0, 2)),
+                   0.0)
+    diag = scene.diagonal
+    small = size < MIN_PRIM_FRACTION * diag
+    coarse = size < MIN_PRIM_ULPS * 2.0 ** -23 * mag
+    bad = np.flatnonzero(small | coarse)
+    if bad.size == 0:
+        return
+    i = int(bad[np.argmin((size / np.maximum(diag, 1e-300))[bad])])
+    big = int(np.argmax(np.where(used, size, -1.0)))
+    path = scene.prims[i].path if i < len(scene.prims) else f"prim {i}"
+    big_path = scene.prims[big].path if big < len(scene.prims) else f"prim {big}"
+    if small[i]:
+        why = (f"is {size[i] / diag:.2g} of the scene's extent ({big_path} is "
+               f"{size[big] / size[i]:.3g} times its size)")
+    else:
+        why = (f"spans only {size[i] / (2.0 ** -23 * mag[i]):.3g} float32 steps where it lies "
+               f"({mag[i] / size[i]:.3g} times its size from the scene's centre)")
+    more = f" ({bad.size} prims in all)" if bad.size > 1 else ""
+    raise UsdradError(f"{why}: float32 tracing cannot resolve it{more}; rescale, move or "
+                      f"remove the prims (or bake them apart)", file=scene.source or None,
+                      prim=path)
+
+
 def tracing_scene(scene: Scene) -> Scene:
     """``scene`` itself when it can be traced as it is, else a copy moved to the origin
-    and/or scaled by a power of two to about unit size (patch corners and light geometry)."""
+    and/or scaled by a power of two to about unit size (patch corners and light geometry).
+    Refuses scenes float64 (:func:`check_extent`) or float32 (:func:`check_resolution`)
+    cannot trace."""
     check_extent(scene)
     lo, hi = scene.bounds
     diag = float(np.linalg.norm(hi - lo))
@@ -54,6 +101,7 @@ def tracing_scene(scene: Scene) -> Scene:
     far = float(np.linalg.norm(centre)) > FAR_CENTRE * diag
     k = 0 if PLAIN_SIZE[0] <= diag <= PLAIN_SIZE[1] else -round(math.log2(diag))
     if not far and k == 0:
+        check_resolution(scene)
         return scene
     shift = centre if far else np.zeros(3)
     s = math.ldexp(1.0, k)
@@ -69,4 +117,6 @@ def tracing_scene(scene: Scene) -> Scene:
         elif isinstance(lt, SphereLight):
             lt = dataclasses.replace(lt, center=place(lt.center), radius=lt.radius * s)
         lights.append(lt)
-    return dataclasses.replace(scene, corners=place(scene.corners), lights=lights)
+    out = dataclasses.replace(scene, corners=place(scene.corners), lights=lights)
+    check_resolution(out)
+    return out

@@ -319,9 +319,14 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
         q = pw[indices[fv]]
         nrm = np.cross(q[:, 2] - q[:, 0], q[:, 3] - q[:, 1])
         good = np.ones(quad_f.size, bool)
+        nn = np.linalg.norm(nrm, axis=1)
         for k in range(4):
-            cn = np.cross(q[:, (k + 1) % 4] - q[:, k], q[:, (k - 1) % 4] - q[:, k])
-            good &= np.einsum("ij,ij->i", cn, nrm) > 1e-12 * np.einsum("ij,ij->i", nrm, nrm)
+            ea, eb = q[:, (k + 1) % 4] - q[:, k], q[:, (k - 1) % 4] - q[:, k]
+            cn = np.cross(ea, eb)
+            # convex at corner k: the sine of its angle, not the quad's size, decides (a
+            # valid quad with one corner at 3e38 stays a quad)
+            good &= np.einsum("ij,ij->i", cn, nrm) > \
+                1e-12 * np.linalg.norm(ea, axis=1) * np.linalg.norm(eb, axis=1) * nn
         kinds.append(np.full(int(good.sum()), QUAD))
         corner_fv.append(fv[good])
         faces_of.append(quad_f[good])
@@ -359,11 +364,13 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
 
     # degenerate patches (zero area) are dropped and counted
     is_q = (kind == QUAD)[:, None]
-    pnrm = np.where(is_q, np.cross(corners[:, 2] - corners[:, 0], corners[:, 3] - corners[:, 1]),
-                    np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    da = np.where(is_q, corners[:, 2] - corners[:, 0], corners[:, 1] - corners[:, 0])
+    db = np.where(is_q, corners[:, 3] - corners[:, 1], corners[:, 2] - corners[:, 0])
+    pnrm = np.cross(da, db)
     area2 = np.linalg.norm(pnrm, axis=1)
-    scale = max(float(np.ptp(pw, axis=0).max()), 1e-300)
-    ok = area2 > 1e-12 * scale * scale
+    # zero area for its own size (the sine between its diagonals or edges): a valid face
+    # far out in a prim (a corner at 3e38) is not degenerate
+    ok = area2 > 1e-12 * np.linalg.norm(da, axis=1) * np.linalg.norm(db, axis=1)
     kept = np.zeros(active.size, bool)
     kept[face[ok]] = True   # (a mask, not setdiff1d: 1.2 s of sorting at a million faces)
     n_bad_faces = int(np.count_nonzero(active & ~kept))

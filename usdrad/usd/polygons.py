@@ -117,9 +117,11 @@ def triangulate(pw: np.ndarray) -> np.ndarray:
     t /= np.linalg.norm(t)
     b = np.cross(nrm, t)
     p2 = np.stack([(pw - pw[0]) @ t, (pw - pw[0]) @ b], 1)
-    # repeated points are dropped (no triangle can use them)
-    scale = max(float(np.ptp(p2, axis=0).max()), 1e-300)
-    keep = np.flatnonzero(np.linalg.norm(p2 - np.roll(p2, -1, axis=0), axis=1) > 1e-12 * scale)
+    # repeated points (equal to rounding of their own size, not the polygon's: a corner
+    # at 3e38 leaves the others distinct) are dropped (no triangle can use them)
+    size = np.maximum(np.linalg.norm(p2, axis=1), np.linalg.norm(np.roll(p2, -1, axis=0), axis=1))
+    keep = np.flatnonzero(np.linalg.norm(p2 - np.roll(p2, -1, axis=0), axis=1) >
+                          1e-12 * np.maximum(size, 1e-300))
     if keep.size < 3:
         return none
     q = p2[keep]
