@@ -15,7 +15,7 @@ import warnings
 import numpy as np
 import pytest
 from support.hostile import FAST, FLOOR, GEO, LAMP, good_stage, main, one_error, snapshot, write
-from support.stages import STAGES, square, write_stage
+from support.stages import STAGES, square, write_image, write_stage
 
 import usdrad
 from usdrad.usd import bakelayer
@@ -248,3 +248,41 @@ def test_a_valid_quad_with_a_corner_at_3e38_is_not_called_degenerate(tmp_path, c
     rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
     one_error(rc, lines, r":/World/(floor|lamp): is [\d.e+-]+ of the scene's extent")
     assert not any("degenerate" in ln for ln in lines)
+
+
+# ------------------------------------------------------------------ radiance overflow
+
+_LAMP_QUAD = [(-0.5, 1.0, -0.5), (0.5, 1.0, -0.5), (0.5, 1.0, 0.5), (-0.5, 1.0, 0.5)]
+
+
+def _hot_emission(d, how):
+    if how == "emissiveColor":
+        return write_stage(os.path.join(d, "e.usda"), [FLOOR, dict(LAMP, emission=(3e38,) * 3)])
+    if how == "texture":
+        write_image(os.path.join(d, "hot.exr"), np.full((2, 2, 3), 3e38, np.float32), bits=32)
+        return write_stage(os.path.join(d, "t.usda"), [FLOOR, dict(
+            name="lamp", faces=[_LAMP_QUAD], albedo=(0, 0, 0), emission=(1, 1, 1),
+            st=[(0, 1), (1, 1), (1, 0), (0, 0)],
+            textures={"emissiveColor": dict(file="hot.exr", sourceColorSpace="raw")})])
+    return _lit_by(d, 'def RectLight "lamp" {\n float inputs:intensity = 5\n float '
+                   'inputs:exposure = 512\n double3 xformOp:translate = (0, 1, 0)\n float3 '
+                   'xformOp:rotateXYZ = (-90, 0, 0)\n uniform token[] xformOpOrder = '
+                   '["xformOp:translate", "xformOp:rotateXYZ"]\n }\n')
+
+
+@pytest.mark.parametrize("how,what", [
+    ("emissiveColor", r":/World/lamp: its emission"),
+    ("texture", r":/World/lamp: emission texture /World/Looks/m1\.emissiveColor \(hot\.exr\)"),
+    ("exposure", r":/World/lamp: RectLight radiance 6\.7e\+154")])
+def test_emission_beyond_float32_is_refused_not_written_as_inf(tmp_path, capfd, how, what):
+    """emissiveColor 3e38, an emission texture of 3e38 and a RectLight of intensity 5 at
+    exposure 512 (the largest accepted) once wrote ``inf`` into the bake, with numpy's
+    overflow warnings on stderr."""
+    src = _hot_emission(str(tmp_path), how)
+    out = tmp_path / "out.usda"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # no numpy RuntimeWarning either
+        rc, lines = main(capfd, ["bake", src, "-o", out, *FAST])
+    one_error(rc, lines, re.escape(src) + what + r".* gives a radiosity of [\d.e+]+, beyond "
+              r"what the bake's float32 primvars hold")
+    assert not out.exists()

@@ -106,6 +106,24 @@ class TextureTable:
         off, w, h = self.levels[first + min(level, count - 1)]
         return self.texels[off:off + w * h].reshape(h, w, 4)
 
+    def peak(self, binding: int) -> float:
+        """An upper bound of the largest value binding ``binding`` gives anywhere (its
+        images' texels and its fallback, after scale, bias, gain and clamp), float64."""
+        bf = self.bind_f[binding]
+        first, count = self.bind_i[binding, BI_UDIM_FIRST], self.bind_i[binding, BI_UDIM_COUNT]
+        imgs = [int(i) for i in self.udim[first:first + count, 1]] if count else \
+            [int(self.bind_i[binding, BI_IMAGE])]
+        vals = [np.asarray(bf[BF_FALLBACK:BF_FALLBACK + 4], np.float64)]
+        for i in imgs:
+            if i >= 0:
+                lv = self.image_level(i, 0).reshape(-1, 4).astype(np.float64)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    vals.append(np.nanmax(np.abs(lv), axis=0) * np.abs(bf[BF_SCALE:BF_SCALE + 4])
+                                + np.abs(bf[BF_BIAS:BF_BIAS + 4]))
+        with np.errstate(over="ignore", invalid="ignore"):
+            top = float(np.max(vals)) * float(np.max(np.abs(bf[BF_GAIN:BF_GAIN + 3])))
+        return min(top, float(bf[BF_HI])) if np.isfinite(bf[BF_HI]) else top
+
     def size(self, image: int) -> tuple[int, int]:
         """(width, height) of an image's level 0."""
         _, w, h = self.levels[self.images[image, 0]]

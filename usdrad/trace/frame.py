@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import numpy as np
 
 from ..errors import UsdradError
-from ..scene import DiskLight, RectLight, Scene, SphereLight
+from ..scene import DiskLight, DistantLight, RectLight, Scene, SphereLight
 
 #: Scene diagonals traced without scaling (scene units).
 PLAIN_SIZE = (2.0 ** -12, 2.0 ** 12)
@@ -89,12 +90,55 @@ def check_resolution(scene: Scene) -> None:
                       prim=path)
 
 
+#: Largest emitted radiosity (or irradiance a light gives) a bake accepts: 2^-20 of
+#: float32's largest value, so that the bake's float32 primvars hold it with its bounces
+#: (a furnace of albedo 0.999 multiplies it by 1000).
+MAX_RADIOSITY = float(np.finfo(np.float32).max) * 2.0 ** -20
+
+
+def check_radiance(scene: Scene) -> None:
+    """Refuse an emitter whose emission would overflow the bake's float32 radiosity (it
+    would write ``inf``), naming the prim and what is too strong: constant emission, the
+    peak of an emission texture, a light's radiance (times pi, or its solid angle)."""
+    worst = []
+    if scene.n_patches:
+        with np.errstate(invalid="ignore"):
+            e = np.nan_to_num(np.abs(scene.emission).max(axis=1), nan=0.0, posinf=np.inf)
+        textured = scene.texture[:, 1] >= 0 if scene.texture is not None else \
+            np.zeros(scene.n_patches, bool)
+        const = np.where(textured, 0.0, e)
+        p = int(np.argmax(const))
+        worst.append((float(const[p]), scene.prims[scene.prim[p]].path, "its emission"))
+        if np.any(textured) and scene.textures is not None:
+            for b in np.unique(scene.texture[textured, 1]):
+                p = int(np.flatnonzero(scene.texture[:, 1] == b)[0])
+                t = scene.textures
+                what = f"emission texture {t.names[b]}" if b < len(t.names) else \
+                    "emission texture"
+                image = int(t.bind_i[b, 0])
+                if 0 <= image < len(t.files):
+                    what += f" ({os.path.basename(t.files[image])})"
+                worst.append((scene.textures.peak(int(b)), scene.prims[scene.prim[p]].path,
+                              what))
+    for lt in scene.lights:
+        rad = float(np.max(np.abs(np.asarray(lt.radiance, np.float64))))
+        scale = lt.solid_angle if isinstance(lt, DistantLight) else math.pi
+        worst.append((rad * scale, lt.path, f"{type(lt).__name__} radiance {rad:.3g}"))
+    for value, path, what in worst:
+        if not value <= MAX_RADIOSITY:
+            raise UsdradError(f"{what} gives a radiosity of {value:.3g}, beyond what the bake's "
+                              f"float32 primvars hold with its bounces (at most "
+                              f"{MAX_RADIOSITY:.3g}); scale it down", file=scene.source or None,
+                              prim=path)
+
+
 def tracing_scene(scene: Scene) -> Scene:
     """``scene`` itself when it can be traced as it is, else a copy moved to the origin
     and/or scaled by a power of two to about unit size (patch corners and light geometry).
     Refuses scenes float64 (:func:`check_extent`) or float32 (:func:`check_resolution`)
-    cannot trace."""
+    cannot trace, and emitters whose radiosity float32 cannot hold (:func:`check_radiance`)."""
     check_extent(scene)
+    check_radiance(scene)
     lo, hi = scene.bounds
     diag = float(np.linalg.norm(hi - lo))
     centre = 0.5 * (lo + hi)
