@@ -286,3 +286,51 @@ def test_emission_beyond_float32_is_refused_not_written_as_inf(tmp_path, capfd, 
     one_error(rc, lines, re.escape(src) + what + r".* gives a radiosity of [\d.e+]+, beyond "
               r"what the bake's float32 primvars hold")
     assert not out.exists()
+
+
+# ------------------------------------------------------------------ texture coordinates
+
+def _textured_floor(d, tex, st=((0, 0), (1, 0), (1, 1), (0, 1))):
+    write_image(os.path.join(d, "grad.png"), np.linspace(0, 1, 12).reshape(2, 2, 3))
+    return write_stage(os.path.join(d, "tex.usda"), [
+        dict(FLOOR, st=list(st), textures={"diffuseColor": dict(file="grad.png", **tex)}),
+        LAMP])
+
+
+@pytest.mark.parametrize("key,value,shown", [("scale", (float("nan"), 1.0), r"\(nan, 1\)"),
+                                             ("rotation", float("inf"), r"\(inf\)"),
+                                             ("translation", (0.0, float("-inf")),
+                                              r"\(0, -inf\)")])
+def test_a_non_finite_st_transform_is_refused_naming_the_shader(tmp_path, capfd, key, value,
+                                                                shown):
+    """A UsdTransform2d scale of NaN once baked the floor black with no warning (NaN st
+    values are refused), a rotation of inf raised ``ValueError: math domain error``."""
+    xf = {"scale": (1.0, 1.0), "rotation": 0.0, "translation": (0.0, 0.0), key: value}
+    src = _textured_floor(str(tmp_path), dict(transform=(xf["rotation"], xf["scale"],
+                                                         xf["translation"])))
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + r":/World/floor: /World/Looks/m0/diffuseColorTransform"
+              rf": UsdTransform2d inputs:{key} {shown} is not finite")
+
+
+def test_st_in_a_missing_udim_tile_warns_and_reads_the_fallback(tmp_path, capfd):
+    """Tiles 1001 and 1003 exist, the floor's st lies in 1002: it once baked black with no
+    warning."""
+    write_image(tmp_path / "t.1001.png", np.full((2, 2, 3), 0.2))
+    write_image(tmp_path / "t.1003.png", np.full((2, 2, 3), 0.6))
+    st = [(1, 0), (2, 0), (2, 1), (1, 1)]
+    src = write_stage(tmp_path / "udim.usda", [
+        dict(FLOOR, st=st, textures={"diffuseColor": dict(
+            file="t.<UDIM>.png", sourceColorSpace="raw", fallback=(0.3, 0.3, 0.3, 1))}),
+        LAMP])
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    assert rc == 0, lines
+    warned = [ln for ln in lines if "UDIM tile" in ln]
+    assert warned == [f"usdrad: warning: {src}:/World/floor: /World/Looks/m0.diffuseColor "
+                      "reads UDIM tile 1002, which the set lacks (it has 1001, 1003); using "
+                      "the texture's fallback (0.3, 0.3, 0.3, 1) there"], lines
+    from usdrad.usd import read as usdread
+
+    scene = usdread.read_stage(src)
+    got = scene.textures.lookup(np.array([scene.texture[0, 0]]), np.array([[1.5, 0.5]]))
+    np.testing.assert_allclose(got, [[0.3, 0.3, 0.3]], atol=1e-6)

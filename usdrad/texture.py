@@ -130,6 +130,32 @@ class TextureTable:
         return int(w), int(h)
 
 
+def missing_tiles(table: TextureTable, binding: int, st: np.ndarray) -> tuple[list[int], bool]:
+    """UDIM tiles that patches with corner texture coordinates ``st`` (k, 4, 2) reach (through
+    the binding's st transform) but binding ``binding``'s set lacks: (sorted tile numbers,
+    whether some st lies outside the UDIM grid, 0 <= s < 10, t >= 0). Texture coordinates
+    are bilinear over a patch, so its corners bound the tiles it reaches."""
+    bi, bf = table.bind_i[binding], table.bind_f[binding]
+    first, count = bi[BI_UDIM_FIRST], bi[BI_UDIM_COUNT]
+    have = {int(t) for t in table.udim[first:first + count, 0]}
+    a, b, c, d, e, f = bf[BF_XFORM:BF_XFORM + 6]
+    s2 = a * st[..., 0] + b * st[..., 1] + c
+    t2 = d * st[..., 0] + e * st[..., 1] + f
+    ok = np.all(np.isfinite(s2) & np.isfinite(t2), axis=1)
+    s2, t2 = s2[ok], t2[ok]
+    lo_s, lo_t = np.floor(s2.min(axis=1)), np.floor(t2.min(axis=1))
+    # a patch ending exactly on a tile's edge does not reach the next tile
+    hi_s = np.maximum(np.ceil(s2.max(axis=1)) - 1, lo_s)
+    hi_t = np.maximum(np.ceil(t2.max(axis=1)) - 1, lo_t)
+    outside = bool(np.any((lo_s < 0) | (hi_s > 9) | (lo_t < 0)))
+    need = set()
+    for i0, i1, j0, j1 in np.unique(np.stack([np.clip(lo_s, 0, 9), np.clip(hi_s, 0, 9),
+                                              np.clip(lo_t, 0, 99), np.clip(hi_t, 0, 99)], 1),
+                                     axis=0).astype(np.int64):
+        need.update(1001 + i + 10 * j for i in range(i0, i1 + 1) for j in range(j0, j1 + 1))
+    return sorted(need - have), outside
+
+
 def mip_pyramid(img: np.ndarray) -> list[np.ndarray]:
     """2x2 box-filtered levels of ``img`` (H, W, 4) down to 1x1 (odd sizes repeat their last
     row or column before averaging): a list of (h, w, 4) float32."""
@@ -243,7 +269,7 @@ def lookup_1(texels, levels, images, bind_i, bind_f, udim, b, s, t, level):
         else:
             fs, ft = math.floor(s2), math.floor(t2)
             tile = 1001 + int(fs) + 10 * int(ft)
-            img = -2    # a tile the set lacks is black
+            img = -1    # a tile the set lacks reads the fallback (as a missing file does)
             if 0 <= fs < 10 and ft >= 0:
                 first = bind_i[b, BI_UDIM_FIRST]
                 for k in range(first, first + ntiles):

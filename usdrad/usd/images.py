@@ -23,6 +23,8 @@ import numpy as np
 import OpenImageIO as oiio
 from pxr import Ar
 
+from ..texture import BF_FALLBACK, BI_UDIM_COUNT, BI_UDIM_FIRST, missing_tiles
+
 #: Largest texture file read (texels); bigger ones are refused with a warning.
 MAX_TEXELS = 1 << 27
 #: Largest level 0 kept (texels): a bigger image is box-filtered down to fit (with a warning).
@@ -61,6 +63,35 @@ def udim_tiles(authored: str, layer) -> dict[int, str]:
         if resolved:
             out[tile] = resolved
     return out
+
+
+def warn_udim_gaps(scene, warn) -> None:
+    """One warning per UDIM texture whose patches' texture coordinates reach tiles the set
+    lacks (or lie outside the UDIM grid): they read the texture's fallback there."""
+    t, tex = scene.textures, scene.texture
+    if t is None or tex is None or t.udim.size == 0 or scene.st is None:
+        return
+    for b in np.flatnonzero(t.bind_i[:, BI_UDIM_COUNT] > 0):
+        rows = np.flatnonzero(np.any(tex == b, axis=1))
+        if rows.size == 0:
+            continue
+        missing, outside = missing_tiles(t, int(b), scene.st[rows])
+        if not missing and not outside:
+            continue
+        first, count = t.bind_i[b, BI_UDIM_FIRST], t.bind_i[b, BI_UDIM_COUNT]
+        have = ", ".join(str(int(x)) for x in t.udim[first:first + count, 0])
+        shown = ", ".join(map(str, missing[:8])) + (", ..." if len(missing) > 8 else "")
+        where = []
+        if missing:
+            where.append(f"UDIM tile{'s' if len(missing) > 1 else ''} {shown}, which the set "
+                         f"lacks (it has {have})")
+        if outside:
+            where.append("texture coordinates outside the UDIM grid (0 <= s < 10, t >= 0)")
+        fb = ", ".join(f"{float(x):.4g}" for x in t.bind_f[b, BF_FALLBACK:BF_FALLBACK + 4])
+        name = t.names[b] if b < len(t.names) else f"texture {b}"
+        warn.once(f"udim-gap:{b}", scene.prims[scene.prim[rows[0]]].path,
+                  f"{name} reads {' and '.join(where)}; using the texture's fallback ({fb}) "
+                  "there")
 
 
 def resolve_in_layer(authored: str, layer) -> str:

@@ -15,6 +15,7 @@ from ..errors import UsdradError
 from ..scene import Scene
 from ..settings import BakeSettings
 from .geometry import Builder, read_mesh
+from .images import warn_udim_gaps
 from .implicit import is_implicit, read_implicit
 from .instancers import prototype_roots, read_instancer
 from .lights import read_light
@@ -98,6 +99,7 @@ def read_stage(path: str, time: float | None = None, stage=None,
     for prim in instancers:
         read_instancer(b, prim, path, tc, warn, expand_instancers)
     scene = b.scene(lights=lights, source=path, time=time, meters_per_unit=mpu, up_axis=str(up))
+    warn_udim_gaps(scene, warn)
     scene.warnings = warn.finish()
     if not stage.GetPseudoRoot().GetChildren():
         raise UsdradError("stage is empty (it defines no prims)", file=path)

@@ -414,7 +414,13 @@ class Shading:
             name, val, inner = self._st(node.GetInput("in"), True, where, ctx)
             sx, sy = _vec(_value(node, "scale"), 2, (1.0, 1.0))
             tx, ty = _vec(_value(node, "translation"), 2, (0.0, 0.0))
-            r = math.radians(float(_value(node, "rotation", 0.0) or 0.0))
+            rot = float(_vec(_value(node, "rotation", 0.0), 1, (0.0,))[0])
+            for key, v in (("scale", (sx, sy)), ("translation", (tx, ty)), ("rotation", (rot,))):
+                if not np.all(np.isfinite(v)):   # as NaN st values are: refused, not black
+                    raise UsdradError(f"{node.GetPath()}: UsdTransform2d inputs:{key} "
+                                      f"{_fmt(v)} is not finite ({where})", file=warn.path,
+                                      prim=prim)
+            r = math.radians(rot)
             c, s = math.cos(r), math.sin(r)
             outer = (c * sx, -s * sy, tx, s * sx, c * sy, ty)
             return name, val, _compose(outer, inner)
