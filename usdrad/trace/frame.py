@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, RectLight, Scene, SphereLight
+from .offsets import group_max
 
 #: Scene diagonals traced without scaling (scene units).
 PLAIN_SIZE = (2.0 ** -12, 2.0 ** 12)
@@ -51,6 +52,16 @@ def check_extent(scene: Scene) -> None:
             file=scene.source or None)
 
 
+def prim_boxes(scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding boxes of each prim's patch corners: lo, hi (n, 3), n = len(prims) (inf, -inf
+    for prims without patches)."""
+    n = max(len(scene.prims), int(scene.prim.max()) + 1 if scene.n_patches else 0)
+    c = scene.corners
+    hi = group_max(scene.prim, c.max(axis=1), n, -np.inf)
+    lo = -group_max(scene.prim, -c.min(axis=1), n, -np.inf)
+    return lo, hi
+
+
 def check_resolution(scene: Scene) -> None:
     """Refuse a scene (in its tracing frame) with a prim that float32 tracing cannot resolve,
     naming it: smaller than :data:`MIN_PRIM_FRACTION` of the scene's diagonal, or spanning
@@ -58,12 +69,7 @@ def check_resolution(scene: Scene) -> None:
     bake black (or as if absent to others) with no other sign."""
     if scene.n_patches == 0:
         return
-    n = int(scene.prim.max()) + 1
-    c = scene.corners
-    lo = np.full((n, 3), np.inf)
-    hi = np.full((n, 3), -np.inf)
-    np.minimum.at(lo, scene.prim, c.min(axis=1))
-    np.maximum.at(hi, scene.prim, c.max(axis=1))
+    lo, hi = prim_boxes(scene)
     used = np.all(np.isfinite(lo), axis=1)
     size = np.where(used, np.linalg.norm(np.where(used[:, None], hi - lo, 0.0), axis=1), np.inf)
     mag = np.where(used, np.abs(np.where(used[:, None], np.stack([lo, hi]), 0.0)).max(axis=(0, 2)),

@@ -126,6 +126,15 @@ def on_plane(table: np.ndarray, tri: np.ndarray, p: np.ndarray, g: np.ndarray) -
     return p - h[:, None] * g
 
 
+def group_max(group: np.ndarray, values: np.ndarray, n: int, initial: float) -> np.ndarray:
+    """Column-wise maxima of ``values`` (k, c) per ``group`` (k,) in ``0..n-1``: (n, c),
+    ``initial`` for empty groups."""
+    out = np.full((n, values.shape[1]), initial, np.float64)
+    for c in range(values.shape[1]):
+        np.maximum.at(out[:, c], group, values[:, c])   # (a view: fills ``out``)
+    return out
+
+
 def tables(triangles: np.ndarray, tri_patch: np.ndarray, geometric: np.ndarray,
            floor: float) -> tuple[np.ndarray, np.ndarray]:
     """Spawn tables of BVH ``triangles`` (T, 3, 3) owned by ``tri_patch`` (T,), given each
@@ -136,7 +145,6 @@ def tables(triangles: np.ndarray, tri_patch: np.ndarray, geometric: np.ndarray,
     mag = np.abs(triangles).max(axis=1) if triangles.size else np.zeros((0, 3))
     tri = np.column_stack([mag, extra[tri_patch], triangles.reshape(-1, 3, 3)[:, 0]])
     patch = np.zeros((extra.shape[0], 4))
-    for c in range(3):
-        np.maximum.at(patch[:, c], tri_patch, mag[:, c])
+    patch[:, :3] = group_max(tri_patch, mag, extra.shape[0], 0.0)
     patch[:, 3] = extra
     return np.ascontiguousarray(tri, np.float64), np.ascontiguousarray(patch, np.float64)

@@ -25,6 +25,7 @@ from .. import mesh
 from ..sampling import orthonormal_frame
 from ..scene import QUAD, Scene
 from . import offsets
+from .frame import prim_boxes
 
 #: Geometric tolerance of folded and curved patches: at most this fraction of the scene's
 #: diagonal ...
@@ -52,13 +53,7 @@ CURVED_MAX_GRID = 256
 def tolerances(scene: Scene) -> np.ndarray:
     """Geometric tolerance of every patch (P,): ``OFFSET_FRACTION`` of the scene's diagonal,
     or ``PRIM_FRACTION`` of its prim's diagonal where that is less."""
-    c = scene.corners
-    n = len(scene.prims)
-    lo = np.full((n + 1, 3), np.inf)
-    hi = np.full((n + 1, 3), -np.inf)
-    if scene.n_patches:
-        np.minimum.at(lo, scene.prim, c.min(axis=1))
-        np.maximum.at(hi, scene.prim, c.max(axis=1))
+    lo, hi = prim_boxes(scene)
     with np.errstate(invalid="ignore"):
         prim = np.nan_to_num(np.linalg.norm(hi - lo, axis=1), nan=0.0, posinf=0.0)
     return np.minimum(OFFSET_FRACTION * scene.diagonal, PRIM_FRACTION * prim[scene.prim])
