@@ -14,8 +14,8 @@ import warnings
 
 import numpy as np
 import pytest
-from support.hostile import FAST, GEO, good_stage, main, one_error, snapshot, write
-from support.stages import STAGES
+from support.hostile import FAST, FLOOR, GEO, LAMP, good_stage, main, one_error, snapshot, write
+from support.stages import STAGES, square, write_image, write_stage
 
 import usdrad
 from usdrad.usd import bakelayer
@@ -182,3 +182,155 @@ def test_render_and_inspect_say_when_a_bake_is_broken(tmp_path, capfd, how, patt
     assert floor["problems"], floor
     assert cli.main(["inspect", bake]) == 0
     assert "WARNING    /World/floor: " in capfd.readouterr().out
+
+
+# ------------------------------------------------------------------ float32's range
+
+def _with_big_quad(d, name, faces, scale=None):
+    """The floor under the lamp (:func:`good_stage`) plus a quad ``/World/big`` (its
+    ``faces``, optionally scaled)."""
+    from pxr import Gf, Usd, UsdGeom
+
+    path = write_stage(os.path.join(d, f"{name}.usda"),
+                       [FLOOR, LAMP, {"name": "big", "faces": faces, "albedo": (0.5,) * 3}])
+    if scale is not None:
+        st = Usd.Stage.Open(path)
+        UsdGeom.Xformable(st.GetPrimAtPath("/World/big")).AddScaleOp(
+            UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*scale))
+        st.GetRootLayer().Save()
+    return path
+
+
+def _floor_values(path):
+    r = usdrad.bake(path, write=False, level=1, samples=32, seed=3, progress=False)
+    prim = r.scene.prim[r.elements.patch]
+    floor = [i for i, p in enumerate(r.scene.prims) if p.path == "/World/floor"][0]
+    return r.field.values[prim == floor][:, 0], r.field.stderr[prim == floor][:, 0]
+
+
+BELOW = [square(0, -3, 0, 1, "y")]     # under the floor: hidden from it and from the lamp
+
+
+def test_a_thin_huge_quad_leaves_the_rest_of_the_scene_as_it_was(tmp_path):
+    """A quad scaled (1e6, 1, 1e-6) below the floor once made the whole scene black (its
+    1e6 extent set a ray offset larger than the room)."""
+    ref, ref_se = _floor_values(_with_big_quad(str(tmp_path), "ref", BELOW))
+    v, se = _floor_values(_with_big_quad(str(tmp_path), "thin", BELOW, (1e6, 1, 1e-6)))
+    assert np.all(ref > 0.1)
+    z = (v - ref) / np.hypot(se, ref_se)
+    assert np.max(np.abs(z)) < 4, (v, ref)
+
+
+@pytest.mark.parametrize("scale", [1e30, 3e38])
+def test_a_quad_that_dwarfs_the_scene_beyond_float32_is_refused_naming_a_prim(
+        tmp_path, capfd, scale):
+    """Scaled 1e30 or 3e38, the quad once made every value 0 with exit 0."""
+    src = _with_big_quad(str(tmp_path), f"s{scale:g}", BELOW, (scale,) * 3)
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + r":/World/(floor|lamp): is [\d.e+-]+ of the "
+              r"scene's extent \(/World/big is [\d.e+]+ times its size\): float32 tracing "
+              r"cannot resolve it")
+    assert not os.path.exists(tmp_path / "out.usda")
+
+
+def test_a_valid_quad_with_a_corner_at_3e38_is_not_called_degenerate(tmp_path, capfd):
+    """It once was skipped as "degenerate" and the floor under it baked as if it were
+    absent; it is a valid face (float64 holds it), so the bake is refused for what float32
+    tracing cannot resolve, naming a prim, and says nothing of degenerate faces."""
+    src = _with_big_quad(str(tmp_path), "corner", [[(-0.5, 0.5, 0.5), (0.5, 0.5, 0.5),
+                                                    (3e38, 0.5, -3e38), (-0.5, 0.5, -0.5)]])
+    from usdrad.usd import read as usdread
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        scene = usdread.read_stage(src)
+    assert [p.path for p in scene.prims] == ["/World/floor", "/World/lamp", "/World/big"]
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, r":/World/(floor|lamp): is [\d.e+-]+ of the scene's extent")
+    assert not any("degenerate" in ln for ln in lines)
+
+
+# ------------------------------------------------------------------ radiance overflow
+
+_LAMP_QUAD = [(-0.5, 1.0, -0.5), (0.5, 1.0, -0.5), (0.5, 1.0, 0.5), (-0.5, 1.0, 0.5)]
+
+
+def _hot_emission(d, how):
+    if how == "emissiveColor":
+        return write_stage(os.path.join(d, "e.usda"), [FLOOR, dict(LAMP, emission=(3e38,) * 3)])
+    if how == "texture":
+        write_image(os.path.join(d, "hot.exr"), np.full((2, 2, 3), 3e38, np.float32), bits=32)
+        return write_stage(os.path.join(d, "t.usda"), [FLOOR, dict(
+            name="lamp", faces=[_LAMP_QUAD], albedo=(0, 0, 0), emission=(1, 1, 1),
+            st=[(0, 1), (1, 1), (1, 0), (0, 0)],
+            textures={"emissiveColor": dict(file="hot.exr", sourceColorSpace="raw")})])
+    return _lit_by(d, 'def RectLight "lamp" {\n float inputs:intensity = 5\n float '
+                   'inputs:exposure = 512\n double3 xformOp:translate = (0, 1, 0)\n float3 '
+                   'xformOp:rotateXYZ = (-90, 0, 0)\n uniform token[] xformOpOrder = '
+                   '["xformOp:translate", "xformOp:rotateXYZ"]\n }\n')
+
+
+@pytest.mark.parametrize("how,what", [
+    ("emissiveColor", r":/World/lamp: its emission"),
+    ("texture", r":/World/lamp: emission texture /World/Looks/m1\.emissiveColor \(hot\.exr\)"),
+    ("exposure", r":/World/lamp: RectLight radiance 6\.7e\+154")])
+def test_emission_beyond_float32_is_refused_not_written_as_inf(tmp_path, capfd, how, what):
+    """emissiveColor 3e38, an emission texture of 3e38 and a RectLight of intensity 5 at
+    exposure 512 (the largest accepted) once wrote ``inf`` into the bake, with numpy's
+    overflow warnings on stderr."""
+    src = _hot_emission(str(tmp_path), how)
+    out = tmp_path / "out.usda"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # no numpy RuntimeWarning either
+        rc, lines = main(capfd, ["bake", src, "-o", out, *FAST])
+    one_error(rc, lines, re.escape(src) + what + r".* gives a radiosity of [\d.e+]+, beyond "
+              r"what the bake's float32 primvars hold")
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------ texture coordinates
+
+def _textured_floor(d, tex, st=((0, 0), (1, 0), (1, 1), (0, 1))):
+    write_image(os.path.join(d, "grad.png"), np.linspace(0, 1, 12).reshape(2, 2, 3))
+    return write_stage(os.path.join(d, "tex.usda"), [
+        dict(FLOOR, st=list(st), textures={"diffuseColor": dict(file="grad.png", **tex)}),
+        LAMP])
+
+
+@pytest.mark.parametrize("key,value,shown", [("scale", (float("nan"), 1.0), r"\(nan, 1\)"),
+                                             ("rotation", float("inf"), r"\(inf\)"),
+                                             ("translation", (0.0, float("-inf")),
+                                              r"\(0, -inf\)")])
+def test_a_non_finite_st_transform_is_refused_naming_the_shader(tmp_path, capfd, key, value,
+                                                                shown):
+    """A UsdTransform2d scale of NaN once baked the floor black with no warning (NaN st
+    values are refused), a rotation of inf raised ``ValueError: math domain error``."""
+    xf = {"scale": (1.0, 1.0), "rotation": 0.0, "translation": (0.0, 0.0), key: value}
+    src = _textured_floor(str(tmp_path), dict(transform=(xf["rotation"], xf["scale"],
+                                                         xf["translation"])))
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + r":/World/floor: /World/Looks/m0/diffuseColorTransform"
+              rf": UsdTransform2d inputs:{key} {shown} is not finite")
+
+
+def test_st_in_a_missing_udim_tile_warns_and_reads_the_fallback(tmp_path, capfd):
+    """Tiles 1001 and 1003 exist, the floor's st lies in 1002: it once baked black with no
+    warning."""
+    write_image(tmp_path / "t.1001.png", np.full((2, 2, 3), 0.2))
+    write_image(tmp_path / "t.1003.png", np.full((2, 2, 3), 0.6))
+    st = [(1, 0), (2, 0), (2, 1), (1, 1)]
+    src = write_stage(tmp_path / "udim.usda", [
+        dict(FLOOR, st=st, textures={"diffuseColor": dict(
+            file="t.<UDIM>.png", sourceColorSpace="raw", fallback=(0.3, 0.3, 0.3, 1))}),
+        LAMP])
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    assert rc == 0, lines
+    warned = [ln for ln in lines if "UDIM tile" in ln]
+    assert warned == [f"usdrad: warning: {src}:/World/floor: /World/Looks/m0.diffuseColor "
+                      "reads UDIM tile 1002, which the set lacks (it has 1001, 1003); using "
+                      "the texture's fallback (0.3, 0.3, 0.3, 1) there"], lines
+    from usdrad.usd import read as usdread
+
+    scene = usdread.read_stage(src)
+    got = scene.textures.lookup(np.array([scene.texture[0, 0]]), np.array([[1.5, 0.5]]))
+    np.testing.assert_allclose(got, [[0.3, 0.3, 0.3]], atol=1e-6)
