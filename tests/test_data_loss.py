@@ -10,7 +10,7 @@ from __future__ import annotations
 import os
 
 import pytest
-from support.hostile import FAST, composed_stage, main, one_error, snapshot
+from support.hostile import READS, FAST, composed_stage, main, one_error, reads_stage, snapshot
 
 ARCS = ["sublayer", "reference", "payload"]
 
@@ -67,3 +67,74 @@ def test_render_exr_onto_an_input_is_refused(tmp_path, capfd, target):
                              "--width", "16"])
     one_error(rc, lines, r"the EXR must end in \.exr")
     assert snapshot(tmp_path) == before
+
+
+# ------------------------------------------------------------------ every file a stage can read
+
+#: Every command slot that writes a file: (name, extensions it takes or None for any, the
+#: command line for target T given the stage S, a finished bake B and a fresh directory D).
+SLOTS = {
+    "bake -o": ((".usda",), lambda S, B, D, T: ["bake", S, "-o", T, *FAST]),
+    "bake --compose": ((".usda",), lambda S, B, D, T: ["bake", S, "-o", f"{D}/fresh.usda",
+                                                       "--compose", T, *FAST]),
+    "compose -o": ((".usda",), lambda S, B, D, T: ["compose", B, "-o", T]),
+    "render -o": ((".png",), lambda S, B, D, T: ["render", S, B, "-o", T, "--width", "16"]),
+    "render --exr": ((".exr",), lambda S, B, D, T: ["render", S, B, "-o", f"{D}/x.png",
+                                                    "--exr", T, "--width", "16"]),
+    # the EXR render writes beside its PNG by default
+    "render -o (EXR beside)": ((".exr",), lambda S, B, D, T: [
+        "render", S, B, "-o", os.path.splitext(T)[0] + ".png", "--width", "16"]),
+    **{f"report {flag}": (exts, lambda S, B, D, T, flag=flag: [
+        "report", S, "--methods", "pathtrace", "--bases", "constant", "--levels", "0",
+        "--samples", "2", flag, T])
+       for flag, exts in (("--csv", None), ("--markdown", None), ("--chart", (".png",)))},
+}
+
+CASES = [(slot, name) for slot, (exts, _) in SLOTS.items() for name in READS
+         if exts is None or name.endswith(exts)]
+
+
+@pytest.fixture(scope="module")
+def reads(tmp_path_factory):
+    """(directory, stage, bake) with every file of READS beside the stage."""
+    from usdrad import cli
+
+    d = tmp_path_factory.mktemp("reads")
+    stage = reads_stage(str(d))
+    bake = str(d / "baked.usda")
+    assert cli.main(["bake", stage, "-o", bake, *FAST, "-q"]) == 0
+    return d, stage, bake
+
+
+@pytest.mark.parametrize(("slot", "name"), CASES, ids=[f"{s}:{n}" for s, n in CASES])
+def test_no_output_replaces_a_file_the_stage_can_read(reads, capfd, slot, name):
+    """One check for every output: layers of every variant (selected or not), payloads,
+    clips and their manifest, textures, a DomeLight's texture, an IES profile, a MaterialX
+    document and the texture it names."""
+    d, stage, bake = reads
+    target = str(d / name)
+    before = snapshot(d)
+    rc, lines = main(capfd, SLOTS[slot][1](stage, bake, str(d), target))
+    one_error(rc, lines, r"would overwrite a (layer|file) that .*reads\.usda")
+    assert snapshot(d) == before
+
+
+def test_every_read_file_is_one_of_the_stage_inputs(reads):
+    from usdrad.usd.inputs import stage_inputs
+
+    d, stage, _ = reads
+    found = stage_inputs(stage)
+    missing = [n for n in READS if os.path.realpath(d / n) not in found.layers + found.assets]
+    assert missing == []
+    assert os.path.realpath(d / "sub.usda") in found.layers
+    assert os.path.realpath(d / "tex/albedo.png") in found.assets
+
+
+def test_a_fresh_name_beside_the_read_files_is_written(reads, capfd, tmp_path):
+    """The check refuses only the stage's files: render and report outputs elsewhere in the
+    same directory are fine."""
+    d, stage, bake = reads
+    rc, lines = main(capfd, ["render", stage, bake, "-o", d / "picture.png", "--width", "16",
+                             "-q"])
+    assert rc == 0, lines
+    assert (d / "picture.png").exists() and (d / "picture.exr").exists()

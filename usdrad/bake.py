@@ -15,12 +15,13 @@ from . import mesh, methods, refine
 from .bases import ElementField, Field
 from .color import LUMA
 from .errors import UsdradError
-from .files import file_hash
+from .files import file_hash, path_arg
 from .plan import BakePlan, check_memory
 from .scene import Scene
 from .settings import USDC_ELEMENTS, BakeSettings
 from .trace import Engine
 from .usd import compose as usd_compose
+from .usd import inputs as usd_inputs
 from .usd import read as usd_read
 from .usd import stage as usd_stage
 from .usd import validate as usd_validate
@@ -173,9 +174,10 @@ def _progress_bar(total: int | None, enabled: bool | None, desc: str):
                 disable=None if enabled is None else not enabled, leave=False)
 
 
-def _check_output(stage_path: str, output: str, stage) -> None:
+def _check_output(stage_path: str, output: str, inputs: usd_inputs.Inputs) -> None:
     """Refuse, before baking, an output that cannot be written or that is a file the stage
-    reads (the input, a sublayer, reference or payload, by any name or link)."""
+    can read (the input, a layer of any variant, a payload, a texture, ..., by any name or
+    link: :mod:`usdrad.usd.inputs`)."""
     if output.endswith(("/", os.sep)) or os.path.isdir(output):
         raise UsdradError("is a directory; name the bake layer to write", file=output)
     if os.path.splitext(output)[1] not in (".usda", ".usdc", ".usd"):
@@ -183,9 +185,7 @@ def _check_output(stage_path: str, output: str, stage) -> None:
     if os.path.exists(stage_path) and os.path.exists(output) and \
             os.path.samefile(stage_path, output):
         raise UsdradError("output would overwrite the input stage", file=output)
-    if usd_stage.is_used_file(stage, output):
-        raise UsdradError(f"output would overwrite a layer that {stage_path} uses (a "
-                          "sublayer, reference or payload)", file=output)
+    inputs.check(output)
     usd_write.check_output_dir(output)   # fail before baking, not after
 
 
@@ -218,6 +218,26 @@ def _open_source(stage_path: str, settings: BakeSettings) -> tuple:
                                     for p in problems]
 
 
+def check_arguments(stage_path, output, settings, keywords: dict) -> tuple:
+    """The Python API's arguments with the right types, paths as ``str``: a wrong type is a
+    TypeError naming the argument (not an AttributeError from deep inside)."""
+    stage_path = path_arg(stage_path, "stage_path")
+    output = path_arg(output, "output", optional=True)
+    if isinstance(settings, dict):
+        raise TypeError("settings must be a BakeSettings or None, not dict: pass "
+                        "BakeSettings(**d) or the settings as keywords, bake(stage, out, **d)")
+    if settings is not None and not isinstance(settings, BakeSettings):
+        raise TypeError(f"settings must be a BakeSettings or None, not "
+                        f"{type(settings).__name__} (single settings go as keywords, e.g. "
+                        "bake(stage, out, basis='constant'))")
+    if keywords.get("compose") is not None:
+        keywords = dict(keywords, compose=path_arg(keywords["compose"], "compose"))
+    if settings is not None and settings.compose is not None and \
+            not isinstance(settings.compose, str):
+        settings = settings.replace(compose=path_arg(settings.compose, "settings.compose"))
+    return stage_path, output, settings, keywords
+
+
 def bake(stage_path: str, output: str | None = None, settings: BakeSettings | None = None, *,
          write: bool = True, progress: bool | None = None, executor=None,
          **keywords) -> BakeResult:
@@ -225,9 +245,9 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
 
     Parameters
     ----------
-    stage_path : str
+    stage_path : str or os.PathLike
         Input stage (never modified).
-    output : str, optional
+    output : str or os.PathLike, optional
         Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside it
         (``.usdc`` when the bake has more than ``USDC_ELEMENTS`` elements).
     settings : BakeSettings, optional
@@ -241,18 +261,22 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
         Computes path-tracing chunks elsewhere (:mod:`usdrad.distributed`).
     """
     t0 = _time.perf_counter()
+    stage_path, output, settings, keywords = check_arguments(stage_path, output, settings,
+                                                             keywords)
     settings = BakeSettings.from_keywords(settings, **keywords)
     if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
     phases = _Phases()
     stage, (source_state, source_hash), notes = _open_source(stage_path, settings)
+    inputs = usd_inputs.stage_inputs(stage_path, stage) if write else None
 
     def check_output(out):
         if write:
-            _check_output(stage_path, out, stage)
+            _check_output(stage_path, out, inputs)
             if settings.compose:
                 usd_compose.check_output(settings.compose, stage_path, out)
+                inputs.check(settings.compose, "the --compose wrapper")
         elif settings.compose:
             raise UsdradError("compose writes a wrapper around the written bake: it needs "
                               "write=True")

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .color import LUMA
-from .files import file_hash
+from .files import file_hash, path_arg
 from .usd.bakelayer import read_contents
 from .usd.compose import Wrapper, read_wrapper
 
@@ -127,6 +127,7 @@ def inspect_bake(path: str) -> BakeInfo:
     UsdradError
         When ``path`` is missing, unreadable, not USD, or not a usdrad bake layer.
     """
+    path = path_arg(path, "path")
     wrapper = read_wrapper(path)
     c = read_contents(wrapper.bake if wrapper else path)
     s = c.settings

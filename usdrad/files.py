@@ -32,9 +32,35 @@ def file_hash(path: str) -> str:
         return hashlib.file_digest(f, "sha256").hexdigest()
 
 
+def path_arg(value, name: str, optional: bool = False) -> str | None:
+    """A path argument of the Python API as ``str``: a ``str`` or an ``os.PathLike``
+    (``pathlib.Path``); None where ``optional``. Anything else is a TypeError naming the
+    argument (bytes too: USD takes text paths)."""
+    if value is None and optional:
+        return None
+    if isinstance(value, os.PathLike) and not isinstance(value, (bytes, bytearray)):
+        value = os.fspath(value)
+    if not isinstance(value, str):
+        wanted = "a path (str or os.PathLike)" + (" or None" if optional else "")
+        raise TypeError(f"{name} must be {wanted}, not {type(value).__name__}")
+    return value
+
+
+def check_name(path: str) -> None:
+    """Refuse a path with a control character (a newline pasted into a name): USD's
+    resolver and the layer formats cannot hold one."""
+    bad = next((c for c in path if ord(c) < 32 or ord(c) == 127), None)
+    if bad is not None:
+        raise UsdradError(f"the path contains a control character ({bad!r}); rename the file "
+                          "or quote the name without it", file=path.encode("unicode_escape")
+                          .decode("ascii"))
+
+
 def check_output(path: str) -> str:
     """Refuse, before any work, an output that cannot be written: a directory, a name too
-    long for its file system, a missing or read-only directory. Returns the directory."""
+    long for its file system, a missing or read-only directory, a control character in the
+    name. Returns the directory."""
+    check_name(path)
     if path.endswith(os.sep) or os.path.isdir(path):
         raise UsdradError("is a directory; name the file to write", file=path)
     d = os.path.dirname(os.path.abspath(path)) or "."
@@ -50,6 +76,33 @@ def check_output(path: str) -> str:
         raise UsdradError(f"file name is longer than the {limit} bytes its file system allows",
                           file=path)
     return d
+
+
+def _identity(path: str):
+    """(device, inode) of an existing file, else None."""
+    try:
+        st = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    return st.st_dev, st.st_ino
+
+
+def check_not_input(output: str, layers, assets, stage: str, what: str = "output") -> None:
+    """Refuse ``output`` when it is one of the files a stage reads, by any name: the same
+    real path (``..``, symbolic links) or the same file (hard links).
+
+    ``layers`` and ``assets`` are real paths (:func:`usdrad.usd.inputs.stage_inputs`): USD
+    layers (sublayers, references, payloads, every variant's, clips) and other files
+    (textures, light textures, IES profiles, MaterialX documents)."""
+    real = os.path.realpath(output)
+    ident = _identity(output)
+    for group, phrase in ((layers, f"a layer that {stage} uses (a sublayer, reference, "
+                                   "payload, variant or clip)"),
+                          (assets, f"a file that {stage} reads (a texture, light texture, "
+                                   "IES profile or other asset)")):
+        for f in group:
+            if f == real or (ident is not None and _identity(f) == ident):
+                raise UsdradError(f"{what} would overwrite {phrase}", file=output)
 
 
 def _alive(pid: int) -> bool:

@@ -38,11 +38,12 @@ from .bases.field import nodal_field
 from .bases.transfer import MeshField, project_reference, transfer
 from .color import LUMA
 from .errors import UsdradError
-from .files import Outputs, check_output
+from .files import Outputs, check_output, path_arg
 from .scene import QUAD
 from .texture import patch_st
 from .usd import bakelayer
 from .usd.compose import read_wrapper
+from .usd.inputs import stage_inputs
 from .usd.read import read_stage
 
 #: Key value of the automatic exposure (Reinhard et al. 2002).
@@ -883,6 +884,12 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
         Draw prims that carry ``primvars:irradiance`` at texel resolution
         (:func:`textured_from_layer`; single uniform bakes), else element by element.
     """
+    stage, output = path_arg(stage, "stage"), path_arg(output, "output", optional=True)
+    if isinstance(bakes, (str, bytes, os.PathLike)):
+        bakes = [bakes]
+    bakes = [path_arg(b, "bakes") for b in bakes or []]
+    if not isinstance(exr, bool) and exr is not None:
+        exr = path_arg(exr, "exr")
     if operator not in TONEMAPS:
         raise UsdradError(f"unknown tone map {operator!r} ({', '.join(TONEMAPS)})")
     if width < 8 or width > 8192:
@@ -916,6 +923,11 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
         check_output(path)
     if exr_path and os.path.realpath(exr_path) == os.path.realpath(png):
         raise UsdradError("the PNG and the EXR are the same file", file=png)
+    inputs = stage_inputs(stage)
+    for b in bakes:
+        inputs.add(stage_inputs(b))
+    for path in [png] + ([exr_path] if exr_path else []):
+        inputs.check(path, "the EXR" if path == exr_path else "output")
     layers = [bakelayer.read_bake(b, stage, time) for b in bakes]
     problems = [p for L in layers for p in L.problems]
     if not compare:

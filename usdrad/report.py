@@ -32,10 +32,11 @@ from .bases import Field
 from .bases.transfer import MeshField, Transfer, element_means, project_reference, transfer
 from .color import LUMA
 from .errors import UsdradError, intermediate_outputs
-from .files import Outputs, check_output
+from .files import Outputs, check_output, path_arg
 from .settings import MAX_SAMPLES, MAX_SEED, BakeSettings
 from .usd import bakelayer
 from .usd import stage as usd_stage
+from .usd.inputs import stage_inputs
 from .usd.read import read_stage
 
 #: Samples-per-element advantage of the reference over the most accurate sweep point.
@@ -443,9 +444,15 @@ def summary(report: Report) -> str:
 CHART_FORMATS = (".png", ".svg", ".pdf")
 
 
-def check_outputs(stage: str, files: dict, save_reference: str | None = None) -> None:
+def check_outputs(stage: str, files: dict, save_reference: str | None = None,
+                  reference: str | None = None) -> None:
     """Refuse, before the sweep, outputs that cannot be written or that would overwrite a
-    file the stage reads: ``files`` maps ``csv``, ``markdown``, ``chart`` to paths."""
+    file the stage (or the ``reference`` bake) can read: ``files`` maps ``csv``,
+    ``markdown``, ``chart`` to paths."""
+    stage = path_arg(stage, "stage")
+    files = {k: path_arg(v, k) for k, v in files.items()}
+    save_reference = path_arg(save_reference, "save_reference", optional=True)
+    reference = path_arg(reference, "reference", optional=True)
     paths = list(files.values()) + ([save_reference] if save_reference else [])
     for path in paths:
         check_output(path)
@@ -456,10 +463,11 @@ def check_outputs(stage: str, files: dict, save_reference: str | None = None) ->
     for i, p in enumerate(real):
         if p in real[:i]:
             raise UsdradError("named for two outputs", file=paths[i])
-    st = usd_stage.open_stage(stage)
+    inputs = stage_inputs(stage, usd_stage.open_stage(stage))
+    if reference is not None and os.path.isfile(reference):
+        inputs.add(stage_inputs(reference))
     for path in paths:
-        if usd_stage.is_used_file(st, path):
-            raise UsdradError(f"output would overwrite a file that {stage} reads", file=path)
+        inputs.check(path)
 
 
 def write_files(report: Report, files: dict) -> list[str]:

@@ -106,3 +106,122 @@ def one_error(rc, lines, pattern=None) -> str:
     if pattern is not None:
         assert re.search(pattern, lines[0]), (pattern, lines[0])
     return lines[0]
+
+
+#: ``reads.usda``: a stage that reads a file through every kind of arc and asset a stage can
+#: hold (names relative to its directory -> what it is). The selected variant is ``a``.
+READS = {"sub.usda": "sublayer", "geo_a.usda": "selected variant's reference",
+         "geo_b.usda": "unselected variant's reference", "pay.usda": "payload",
+         "clip.usda": "value clip", "manifest.usda": "clip manifest",
+         "tex/albedo.png": "texture", "sky.exr": "DomeLight texture", "lamp.ies": "IES profile",
+         "look.mtlx": "MaterialX document", "tex/mtlx_base.png": "MaterialX document's texture"}
+
+_READS = """#usda 1.0
+(
+    defaultPrim = "World"
+    metersPerUnit = 1
+    upAxis = "Y"
+    subLayers = [@./sub.usda@]
+)
+def Xform "World" (
+    variantSets = ["look"]
+    variants = { string look = "a" }
+    prepend payload = @./pay.usda@</P>
+)
+{
+    variantSet "look" = {
+        "a" {
+            def "A" (
+                prepend references = @./geo_a.usda@</G>
+            )
+            {
+            }
+        }
+        "b" {
+            def "B" (
+                prepend references = @./geo_b.usda@</G>
+            )
+            {
+            }
+        }
+    }
+    def Mesh "floor"
+    {
+        int[] faceVertexCounts = [4]
+        int[] faceVertexIndices = [0, 1, 2, 3]
+        point3f[] points = [(-1, 0, 1), (1, 0, 1), (1, 0, -1), (-1, 0, -1)]
+        uniform token subdivisionScheme = "none"
+    }
+    def Xform "clipped" (
+        clips = {
+            dictionary default = {
+                double2[] active = [(0, 0)]
+                asset[] assetPaths = [@./clip.usda@]
+                asset manifestAssetPath = @./manifest.usda@
+                string primPath = "/C"
+                double2[] times = [(0, 0)]
+            }
+        }
+    )
+    {
+    }
+    def Shader "unbound_texture"
+    {
+        uniform token info:id = "UsdUVTexture"
+        asset inputs:file = @./tex/albedo.png@
+    }
+    def DomeLight "sky"
+    {
+        asset inputs:texture:file = @./sky.exr@
+    }
+    def SphereLight "spot" (
+        prepend apiSchemas = ["ShapingAPI"]
+    )
+    {
+        float inputs:intensity = 0
+        asset inputs:shaping:ies:file = @./lamp.ies@
+    }
+    def Shader "mtlx_surface"
+    {
+        uniform token info:implementationSource = "sourceAsset"
+        uniform asset info:mtlx:sourceAsset = @./look.mtlx@
+    }
+}
+"""
+
+_MTLX = """<?xml version="1.0"?>
+<materialx version="1.38" fileprefix="tex/">
+  <image name="base_tex" type="color3">
+    <input name="file" type="filename" value="mtlx_base.png" />
+  </image>
+  <standard_surface name="sr" type="surfaceshader">
+    <input name="base_color" type="color3" nodename="base_tex" />
+  </standard_surface>
+  <surfacematerial name="m" type="material">
+    <input name="surfaceshader" type="surfaceshader" nodename="sr" />
+  </surfacematerial>
+</materialx>
+"""
+
+
+def reads_stage(d) -> str:
+    """``d/reads.usda`` and every file of :data:`READS` (tiny but valid images)."""
+    import numpy as np
+    import OpenImageIO as oiio
+
+    os.makedirs(os.path.join(d, "tex"), exist_ok=True)
+    for name in ("sub", "geo_a", "geo_b", "pay", "clip", "manifest"):
+        prim = {"pay": "P", "clip": "C", "manifest": "C"}.get(name, "G")
+        write(os.path.join(d, f"{name}.usda"), f'#usda 1.0\ndef Xform "{prim}"\n{{\n}}\n'
+              if name != "sub" else "#usda 1.0\n")
+    for name in ("tex/albedo.png", "tex/mtlx_base.png", "sky.exr"):
+        out = oiio.ImageOutput.create(os.path.join(d, name))
+        out.open(os.path.join(d, name), oiio.ImageSpec(2, 2, 3, "half" if name.endswith(".exr")
+                                                       else "uint8"))
+        out.write_image(np.full((2, 2, 3), 0.5 if name.endswith(".exr") else 128,
+                                np.float32 if name.endswith(".exr") else np.uint8))
+        out.close()
+    write(os.path.join(d, "lamp.ies"), "IESNA:LM-63-2002\nTILT=NONE\n1 1000 1 1 1 1 2 0 0 0\n"
+          "1 1 100\n0\n0\n100\n")
+    write(os.path.join(d, "look.mtlx"), _MTLX)
+    return write(os.path.join(d, "reads.usda"), _READS)

@@ -10,6 +10,7 @@ import sys
 from .. import report
 from ..errors import UsdradError
 from ..report import DEFAULTS, REF_FACTOR
+from ..settings import BASIS_HELP, METHODS, parse_basis
 
 
 def _names(values) -> list[str]:
@@ -35,10 +36,9 @@ def register(sub) -> None:
     p.add_argument("stage", help="input USD stage")
     p.add_argument("--methods", nargs="+", default=None,
                    help=f"methods, comma or space separated (default: "
-                   f"{','.join(DEFAULTS['methods'])}); any name usdrad bake accepts, unknown "
-                   "ones are reported as skipped")
+                   f"{','.join(DEFAULTS['methods'])}); any of {', '.join(METHODS)}")
     p.add_argument("--bases", nargs="+", default=None,
-                   help=f"bases (default: {','.join(DEFAULTS['bases'])})")
+                   help=f"bases (default: {','.join(DEFAULTS['bases'])}); any of {BASIS_HELP}")
     p.add_argument("--levels", nargs="+", default=None,
                    help=f"uniform levels (default: {','.join(map(str, DEFAULTS['levels']))})")
     p.add_argument("--samples", nargs="+", default=None,
@@ -67,6 +67,19 @@ def register(sub) -> None:
     p.set_defaults(func=_cmd)
 
 
+def _check_names(methods: list[str], bases: list[str]) -> None:
+    """Refuse an unknown method or basis before the sweep (a typo would only show as skipped
+    rows after it)."""
+    for m in methods:
+        if m not in METHODS:
+            raise UsdradError(f"--methods: unknown method {m!r}; valid: {', '.join(METHODS)}")
+    for b in bases:
+        try:
+            parse_basis(b)
+        except UsdradError as exc:
+            raise UsdradError(f"--bases: {exc}") from None
+
+
 def _cmd(args) -> int:
     stem = os.path.splitext(args.stage)[0] + ".report"
     files = {} if args.no_files else {
@@ -74,7 +87,8 @@ def _cmd(args) -> int:
         "chart": args.chart or stem + ".png"}
     levels = _ints(args.levels, "levels", "1,2,3")
     samples = _ints(args.samples, "samples", "16,64,256")
-    report.check_outputs(args.stage, files, args.save_reference)
+    _check_names(_names(args.methods), _names(args.bases))
+    report.check_outputs(args.stage, files, args.save_reference, args.reference)
     rep = report.sweep(args.stage, _names(args.methods), _names(args.bases), levels, samples,
                        reference=args.reference, reference_level=args.reference_level,
                        reference_samples=args.reference_samples,

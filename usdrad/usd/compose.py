@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 from pxr import Sdf, Tf, UsdGeom
 
 from ..errors import UsdradError
-from ..files import file_hash
+from ..files import file_hash, path_arg
 from ..settings import COMPOSE_EXTENSIONS
 from ..version import VERSION
 from .preview import VARIANT_ON, VARIANT_SET
+from .inputs import stage_inputs
 from .stage import open_layer, open_stage
 from .write import check_output_dir, export_atomically
 
@@ -143,7 +144,7 @@ def _missing(layer, wanted: dict) -> list[str]:
 
 
 def write_wrapper(bake: str, output: str | None = None, source: str | None = None,
-                  preview: bool = False) -> Wrapper:
+                  preview: bool = False, force: bool = False) -> Wrapper:
     """Write the wrapper stage that shows ``bake`` over ``source``.
 
     Parameters
@@ -157,6 +158,9 @@ def write_wrapper(bake: str, output: str | None = None, source: str | None = Non
     preview : bool
         Select the bake's ``usdradPreview`` variant (``radiosity``) in the wrapper; the bake
         must have been made with ``--preview``.
+    force : bool
+        Compose over a ``source`` that is not the one the bake records (another path and
+        other bytes); refused otherwise.
 
     Returns
     -------
@@ -166,9 +170,12 @@ def write_wrapper(bake: str, output: str | None = None, source: str | None = Non
     ------
     UsdradError
         One line naming the file: the bake is missing or not a bake layer, the source is
-        missing or broken, the output is not USD, would overwrite an input or cannot be
-        written, or ``preview`` is asked of a bake without the variant.
+        missing or broken, or not the bake's (unless ``force``), the output is not USD,
+        would overwrite a file the bake or the source reads or cannot be written, or
+        ``preview`` is asked of a bake without the variant.
     """
+    bake, output = path_arg(bake, "bake"), path_arg(output, "output", optional=True)
+    source = path_arg(source, "source", optional=True)
     bake_layer = open_layer(bake, fresh=True)
     settings = _bake_settings(bake_layer)
     if not settings:
@@ -180,8 +187,13 @@ def write_wrapper(bake: str, output: str | None = None, source: str | None = Non
             raise UsdradError("the bake does not name its source stage; pass it", file=bake)
         if not os.path.exists(source):
             raise UsdradError(f"the source stage {source} does not exist; pass it", file=bake)
+    else:
+        _check_source(bake, source, settings, force)
     open_stage(source)   # one clear line for a missing or broken source
     output = check_output(output or default_output(bake), bake, source)
+    inputs = stage_inputs(source)
+    inputs.add(stage_inputs(bake))
+    inputs.check(output, "the wrapper")
     roots = preview_roots(bake_layer)
     if preview and not roots:
         raise UsdradError("the bake has no preview variant: bake it with --preview", file=bake)
@@ -216,6 +228,20 @@ def write_wrapper(bake: str, output: str | None = None, source: str | None = Non
     return out
 
 
+def _check_source(bake: str, source: str, settings: dict, force: bool) -> None:
+    """Refuse a ``source`` that is another file than the one the bake records, with other
+    bytes: the bake's prims and topology would be laid over a stage they do not fit."""
+    recorded, digest = settings.get("source"), settings.get("sourceHash")
+    if force or not recorded or not os.path.isfile(source):
+        return
+    same_path = os.path.exists(recorded) and os.path.samefile(recorded, source)
+    if same_path or not digest or file_hash(source) == digest:
+        return
+    raise UsdradError(f"{source} is not the stage this bake was made from (it records "
+                      f"{recorded}, and the bytes differ: SHA-256); compose --force lays it "
+                      "over anyway", file=bake)
+
+
 def _resolve(path: str, asset: str) -> str:
     """An asset path of the layer at ``path``, as a file path."""
     return os.path.abspath(asset if os.path.isabs(asset)
@@ -248,6 +274,13 @@ def read_wrapper(path: str) -> Wrapper | None:
     if _bake_settings(head):
         return None
     subs = list(head.subLayerPaths)
+    mark = head.customLayerData.get(WRAPPER_KEY)
+    if mark and mark.get("bake"):
+        named = _resolve(path, str(mark["bake"]))
+        if not os.path.isfile(named):
+            raise UsdradError(f"the wrapper's bake layer {named} does not exist (deleted or "
+                              "moved); bake again, or compose the bake where it is now",
+                              file=path)
     for i, asset in enumerate(subs):
         sub = _resolve(path, asset)
         try:

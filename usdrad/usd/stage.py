@@ -13,10 +13,12 @@ import re
 from pxr import Pcp, Sdf, Tf, Usd
 
 from ..errors import UsdradError
+from ..files import check_name
 from .schema import register as register_schema
 
 
 def _check_path(path: str) -> None:
+    check_name(path)
     if path.endswith(("/", os.sep)) and os.path.isfile(path.rstrip("/" + os.sep)):
         raise UsdradError("names a file but ends in '/'; drop the slash", file=path)
     if not os.path.exists(path):
