@@ -337,8 +337,14 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     if write:
         _write(result, stage_path, output, phases, source_errors)
         if settings.compose:
-            result.wrapper = usd_compose.write_wrapper(output, settings.compose, stage_path,
-                                                       preview=settings.compose_preview)
+            try:
+                result.wrapper = usd_compose.write_wrapper(output, settings.compose, stage_path,
+                                                           preview=settings.compose_preview)
+            except UsdradError as exc:
+                raise UsdradError(f"{exc.message}; the bake {output} was written, the wrapper "
+                                  f"{settings.compose} was not (usdrad compose {output} -o "
+                                  f"{settings.compose} writes it)", file=exc.file,
+                                  prim=exc.prim) from None
         result.seconds = _time.perf_counter() - t0
     return result
 
@@ -418,7 +424,18 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
         out["backElements"] = sum(len(p.elements) for p in result.back_parts)
     for p in result.parts:   # method reports: solver iterations and residual, coarse pass, ...
         out.update(p.field.info)
-    return out
+    return _layer_safe(out)
+
+
+def _layer_safe(value):
+    """A provenance value USD's dictionaries can hold: an integer beyond int64 (a seed up to
+    2^64 - 1) is recorded as its decimal string."""
+    if isinstance(value, dict):
+        return {k: _layer_safe(v) for k, v in value.items()}
+    if isinstance(value, int) and not isinstance(value, bool) and \
+            not -(1 << 63) <= value < (1 << 63):
+        return str(value)
+    return value
 
 
 def _write(result: BakeResult, stage_path: str, output: str, phases: _Phases,

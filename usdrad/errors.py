@@ -126,3 +126,75 @@ def raise_if_interrupted() -> None:
     the command's outputs are in place a signal is only remembered (it has succeeded)."""
     if _pending is not None and not _done:
         raise BakeInterrupted(_pending)
+
+
+def is_command() -> bool:
+    """Whether this process is the ``usdrad`` command (``usdrad``, ``python -m usdrad``,
+    ``python -m usdrad.cli``) rather than a program that imports the package.
+
+    While ``python -m`` locates its module (and so imports usdrad), ``sys.argv[0]`` is
+    ``"-m"``; the installed script is named ``usdrad``."""
+    import os
+    import sys
+
+    argv0 = sys.argv[0] if sys.argv else ""
+    return argv0 == "-m" or os.path.basename(argv0) == "usdrad" or \
+        argv0.replace(os.sep, "/").endswith(("usdrad/__main__.py", "usdrad/cli/__main__.py"))
+
+
+#: Least address space (bytes) in which usdrad's libraries load and bake a small stage:
+#: under ``ulimit -v`` 1.9 GiB USD and Embree abort or crash (a segmentation fault in
+#: Sdf.Layer.FindOrOpen at 1.5 GB) instead of failing cleanly; 2.4 GiB bakes (2 cores).
+MIN_ADDRESS_SPACE = 9 << 28
+
+
+def address_space_limit() -> int | None:
+    """The soft address-space limit (``ulimit -v``) in bytes, None when unlimited."""
+    try:
+        import resource
+    except ImportError:      # not POSIX
+        return None
+    soft, _ = resource.getrlimit(resource.RLIMIT_AS)
+    return None if soft == resource.RLIM_INFINITY or soft < 0 else int(soft)
+
+
+def _out_of_memory(detail: str) -> None:
+    import sys
+
+    print(f"usdrad: error: out of memory: {detail}", file=sys.stderr)
+    raise SystemExit(2) from None
+
+
+@contextmanager
+def starting():
+    """The command's imports (numba, pxr, embreex: seconds): a SIGINT there ends the command
+    with one line and exit 130, a MemoryError (an address-space limit) with one line and
+    exit 2, instead of a traceback from inside a library. A program that imports usdrad
+    gets the exceptions as they are."""
+    import sys
+
+    limit = address_space_limit() if is_command() else None
+    if limit is not None and limit < MIN_ADDRESS_SPACE:
+        _out_of_memory(f"the address-space limit (ulimit -v) is {limit / 2**30:.2f} GiB; "
+                       f"usdrad's libraries (USD, Embree, LLVM) need at least "
+                       f"{MIN_ADDRESS_SPACE / 2**30:.2f} GiB to load and bake; raise it")
+    try:
+        yield
+    except KeyboardInterrupt:
+        if not is_command():
+            raise
+        print("usdrad: interrupted by SIGINT while starting; nothing written",
+              file=sys.stderr)
+        raise SystemExit(130) from None
+    except MemoryError:
+        if not is_command():
+            raise
+        _out_of_memory("while loading usdrad's libraries (the address-space limit, ulimit -v, "
+                       "or the machine's memory is too small)")
+    except (ImportError, OSError) as exc:
+        # a library that cannot be mapped under an address-space limit fails to load
+        if not is_command() or address_space_limit() is None:
+            raise
+        _out_of_memory(f"a library did not load under the address-space limit (ulimit -v "
+                       f"{address_space_limit() / 2**30:.2f} GiB): {type(exc).__name__}: "
+                       f"{str(exc).splitlines()[0][:200] if str(exc) else ''}")

@@ -885,8 +885,10 @@ def render_files(stage: str, bakes: list[str], output: str | None = None, *,
         (:func:`textured_from_layer`; single uniform bakes), else element by element.
     """
     stage, output = path_arg(stage, "stage"), path_arg(output, "output", optional=True)
-    if isinstance(bakes, (str, bytes, os.PathLike)):
+    if isinstance(bakes, (str, os.PathLike)):
         bakes = [bakes]
+    if bakes is not None and not isinstance(bakes, (list, tuple)):
+        raise TypeError(f"bakes must be a list of paths, not {type(bakes).__name__}")
     bakes = [path_arg(b, "bakes") for b in bakes or []]
     if not isinstance(exr, bool) and exr is not None:
         exr = path_arg(exr, "exr")

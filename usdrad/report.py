@@ -306,6 +306,9 @@ def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
     """
     from tqdm import tqdm
 
+    stage = path_arg(stage, "stage")
+    reference = path_arg(reference, "reference", optional=True)
+    save_reference = path_arg(save_reference, "save_reference", optional=True)
     methods = list(methods or DEFAULTS["methods"])
     bases = list(bases or DEFAULTS["bases"])
     levels = sorted(int(v) for v in (levels or DEFAULTS["levels"]))

@@ -225,3 +225,37 @@ def reads_stage(d) -> str:
           "1 1 100\n0\n0\n100\n")
     write(os.path.join(d, "look.mtlx"), _MTLX)
     return write(os.path.join(d, "reads.usda"), _READS)
+
+
+def without_root_powers() -> list[str]:
+    """Command prefix that runs a child without root's override of file permissions (as a
+    user of a system-wide install is); [] when not root."""
+    import shutil
+
+    import pytest
+
+    if os.geteuid() != 0:
+        return []
+    setpriv = shutil.which("setpriv")
+    if setpriv is None:
+        pytest.skip("running as root without setpriv: permissions cannot be tested")
+    return [setpriv, "--bounding-set=-dac_override,-dac_read_search"]
+
+
+def read_only_package(d) -> str:
+    """A copy of the usdrad package under ``d/pkg`` (no compiled caches), read-only, and
+    every directory up to it traversable by anyone: the directory to put on PYTHONPATH."""
+    import shutil
+
+    import usdrad
+
+    src = os.path.dirname(usdrad.__file__)
+    pkg = os.path.join(d, "pkg")
+    shutil.copytree(src, os.path.join(pkg, "usdrad"),
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    for root, dirs, files in os.walk(pkg):
+        for f in files:
+            os.chmod(os.path.join(root, f), 0o444)
+        os.chmod(root, 0o555)
+    os.chmod(d, 0o755)
+    return pkg

@@ -25,10 +25,13 @@ from ..errors import (
     on_signal,
     pending_signal,
     raise_if_interrupted,
+    starting,
 )
-from ..usd import diagnostics
-from ..version import VERSION
-from . import bake, compose, inspect, render, report
+
+with starting():
+    from ..usd import diagnostics
+    from ..version import VERSION
+    from . import bake, compose, inspect, render, report
 
 SUBCOMMANDS = (bake, compose, render, report, inspect)
 
@@ -70,6 +73,44 @@ def _run(args) -> int:
     return rc
 
 
+class _Pipe:
+    """A text stream whose reader may leave: once a write meets a closed pipe (``usdrad bake
+    ... 2>&1 | head -c 0``), later writes are dropped and the command goes on to its end
+    (its outputs are files, not this text). The file descriptor is pointed at /dev/null so
+    that the interpreter's own flush at exit meets no broken pipe either."""
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.broken = False
+
+    def _broke(self) -> None:
+        self.broken = True
+        try:
+            null = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(null, self._stream.fileno())
+            os.close(null)
+        except (OSError, ValueError, AttributeError):
+            pass
+
+    def write(self, text):
+        if not self.broken:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._broke()
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.broken:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._broke()
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
 def main(argv=None, *, restore_signals: bool = True) -> int:
     """Run one command; returns its exit status.
 
@@ -78,6 +119,8 @@ def main(argv=None, *, restore_signals: bool = True) -> int:
     signal while the interpreter shuts down must not turn a success into a failure."""
     note_signal(None)
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _Pipe(sys.stdout), _Pipe(sys.stderr)
     try:
         args = build_parser().parse_args(argv)
         rc = _run(args)
@@ -103,8 +146,8 @@ def main(argv=None, *, restore_signals: bool = True) -> int:
             f"wrote only {', '.join(done)}, nothing else" if done else
             "nothing written, previous output left intact"), file=sys.stderr)
         return 128 + exc.signum
-    except BrokenPipeError:
-        return 1
+    except BrokenPipeError:      # a pipe other than stdout and stderr: quietly
+        return 0 if finished() else 1
     except Exception as exc:  # noqa: BLE001 - an internal error, not the user's
         if os.environ.get("USDRAD_DEBUG"):
             raise
@@ -112,6 +155,7 @@ def main(argv=None, *, restore_signals: bool = True) -> int:
               "(set USDRAD_DEBUG=1 for a traceback)", file=sys.stderr)
         return 1
     finally:
+        sys.stdout, sys.stderr = streams
         for s, handler in previous.items():   # main() may run inside a longer-lived process
             signal.signal(s, handler if restore_signals else signal.SIG_IGN)
         note_signal(None)

@@ -25,6 +25,9 @@ def register(sub) -> None:
     p.add_argument("--preview", action="store_true",
                    help="select the bake's preview variant (bake made with --preview), so the "
                    "viewer shows the baked radiance B/pi as emission with no lights")
+    p.add_argument("--force", action="store_true",
+                   help="compose over a SOURCE that is not the stage the bake records (another "
+                   "file with other bytes); refused otherwise")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing")
     p.set_defaults(func=_cmd)
 
@@ -38,7 +41,8 @@ def compose_line(w: Wrapper) -> str:
 
 
 def _cmd(args) -> int:
-    w = write_wrapper(args.bake, args.output, args.source, preview=args.preview)
+    w = write_wrapper(args.bake, args.output, args.source, preview=args.preview,
+                      force=args.force)
     if not args.quiet:
         for line in w.warnings:
             print(f"usdrad: warning: {line}", file=sys.stderr)
