@@ -297,3 +297,82 @@ def test_random_small_stages_never_crash(tmp_path_factory, capfd, stage):
         assert "nan" not in open(out).read().lower().replace("nano", "")
     else:
         assert not os.path.exists(out) and len(err.strip().splitlines()) == 1, err
+
+
+# --------------------------------------------------------------------------- the API's types
+
+#: Values of the types a caller might pass by mistake for a path or for the settings.
+WRONG = st.one_of(st.integers(), st.floats(), st.binary(max_size=6), st.booleans(),
+                  st.lists(st.integers(), max_size=2), st.tuples(st.integers()),
+                  st.dictionaries(st.text(max_size=3), st.integers(), max_size=2),
+                  st.just(object()), st.just(1j), st.just(bytearray(b"x.usda")))
+
+
+@pytest.fixture(scope="module")
+def api_files(tmp_path_factory):
+    from support.hostile import FAST, good_stage
+
+    d = tmp_path_factory.mktemp("api")
+    src = good_stage(str(d))
+    bake = str(d / "b.usda")
+    assert cli.main(["bake", src, "-o", bake, *FAST, "-q"]) == 0
+    return d, src, bake
+
+
+def _api_calls(d, src, bake):
+    """(function, its keyword arguments with valid values, the arguments that are paths)."""
+    from usdrad import bakeinfo, render, report
+    from usdrad.usd import compose
+
+    return {
+        "bake": (usdrad.bake, dict(stage_path=src, output=str(d / "x.usda"), settings=None,
+                                   write=False), ("stage_path", "output", "settings")),
+        "write_wrapper": (compose.write_wrapper, dict(bake=bake, output=str(d / "w.usda"),
+                                                      source=src), ("bake", "output", "source")),
+        "inspect_bake": (bakeinfo.inspect_bake, dict(path=bake), ("path",)),
+        "render_files": (render.render_files, dict(stage=src, bakes=[bake],
+                                                   output=str(d / "r.png"), width=8),
+                         ("stage", "bakes", "output")),
+        "sweep": (report.sweep, dict(stage=src, methods=["pathtrace"], bases=["constant"],
+                                     levels=[0], samples=[1], reference=bake,
+                                     progress=False), ("stage", "reference")),
+        "check_outputs": (report.check_outputs, dict(stage=src, files={}), ("stage",)),
+    }
+
+
+@settings(max_examples=150, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_wrong_argument_types_are_type_errors_naming_the_argument(api_files, data):
+    """Any function of the Python API given a value of the wrong type where it takes a path
+    (or the settings) raises a TypeError that names the argument, before any work: never an
+    AttributeError from deep inside, never a file written."""
+    d, src, bake = api_files
+    calls = _api_calls(d, src, bake)
+    name = data.draw(st.sampled_from(sorted(calls)))
+    fn, kwargs, slots = calls[name]
+    slot = data.draw(st.sampled_from(slots))
+    value = data.draw(WRONG)
+    if slot == "bakes" and isinstance(value, (list, tuple)) and not value:
+        return                               # [] is a valid (empty) list of bakes
+    before = sorted(os.listdir(d))
+    with pytest.raises(TypeError, match=rf"^{slot} must be"):
+        fn(**dict(kwargs, **{slot: value}))
+    assert sorted(os.listdir(d)) == before
+
+
+@settings(max_examples=60, deadline=None, derandomize=True)
+@given(st.one_of(st.text(max_size=12), st.text(max_size=12).map(lambda t: "/tmp/" + t)))
+def test_any_text_as_a_stage_path_is_a_usdrad_error(text):
+    """A random string as the stage: one UsdradError (no such file, a directory, a control
+    character, not USD), never anything else."""
+    import pathlib
+
+    for arg in (text, pathlib.PurePosixPath(text) if text else text):
+        if not isinstance(arg, str) and not isinstance(arg, os.PathLike):
+            continue
+        try:
+            usdrad.bake(arg if isinstance(arg, str) else pathlib.Path(str(arg)), write=False,
+                        level=0, samples=1)
+        except UsdradError as exc:
+            assert "\n" not in str(exc)
