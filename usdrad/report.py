@@ -227,6 +227,9 @@ def make_reference(stage: str, levels, samples, *, level: int | None = None,
 def load_reference(bake_path: str, stage: str, time: float | None = None) -> Reference:
     """A bake on disk as the reference (a uniform constant or vertex bake of ``stage``)."""
     layer = bakelayer.read_bake(bake_path, stage, time)
+    if layer.foreign:
+        raise UsdradError(f"--reference: {layer.foreign}; measure against a bake of this stage",
+                          file=bake_path)
     scene = read_stage(stage, time=layer.time)
     el, vt, fld = bakelayer.field_from_layer(layer, scene)
     s = layer.settings

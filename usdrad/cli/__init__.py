@@ -47,6 +47,48 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _numeric_options(parser: argparse.ArgumentParser) -> set[str]:
+    """Every option string, of every subcommand, that takes one number."""
+    out = set()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                out |= _numeric_options(sub)
+        elif action.option_strings and action.nargs is None and (
+                action.type in (int, float) or getattr(action.type, "__name__", "") == "_level"):
+            out.update(action.option_strings)
+    return out
+
+
+def _number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def joined_negatives(argv: list[str], options: set[str]) -> list[str]:
+    """``--time -inf`` -> ``--time=-inf``: argparse takes a value that starts with '-' for an
+    option unless it looks like ``-1`` or ``-.5``, so ``-inf``, ``-nan`` and ``-1e3`` got
+    "expected one argument". A number after a numeric option is its value."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        tok = argv[i]
+        if tok == "--":
+            out += argv[i:]
+            break
+        if tok in options and i + 1 < len(argv) and argv[i + 1].startswith("-") and \
+                _number(argv[i + 1]):
+            out.append(f"{tok}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(tok)
+        i += 1
+    return out
+
+
 def _on_signal(signum, frame):
     on_signal(signum)
 
@@ -122,7 +164,9 @@ def main(argv=None, *, restore_signals: bool = True) -> int:
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _Pipe(sys.stdout), _Pipe(sys.stderr)
     try:
-        args = build_parser().parse_args(argv)
+        parser = build_parser()
+        argv = list(sys.argv[1:] if argv is None else argv)
+        args = parser.parse_args(joined_negatives(argv, _numeric_options(parser)))
         rc = _run(args)
         late = pending_signal()
         if late is not None and finished():

@@ -25,10 +25,11 @@ from pxr import Gf, Sdf, Usd, UsdGeom
 from .. import mesh
 from ..bases import nodal_field
 from ..errors import UsdradError
+from ..files import file_hash
 from ..plan import BakePlan
 from ..settings import BakeSettings
 from .compose import read_wrapper
-from .stage import composition_errors, open_layer, open_stage
+from .stage import composition_errors, layer_files, open_layer, open_stage
 from .write import prim_outputs
 
 
@@ -92,6 +93,8 @@ class BakeLayer:
     up_axis: str = "Y"
     #: What could not be read as it should (broken topology, NaN values): one line each.
     problems: list[str] = field(default_factory=list)
+    #: Set when the bake was made from another stage than ``source`` (:func:`foreign_source`).
+    foreign: str | None = None
 
     @property
     def baked(self) -> list[BakedPrim]:
@@ -372,6 +375,20 @@ def _array(value, dtype, width=None) -> np.ndarray:
     return a
 
 
+def foreign_source(stage, source: str | None, settings: dict) -> str | None:
+    """Why ``source`` is not the stage the bake was made from (another file, other bytes, and
+    not a stage that reads it, as a wrapper does), or None."""
+    recorded, digest = settings.get("source"), settings.get("sourceHash")
+    if not recorded or not source or os.path.realpath(recorded) in layer_files(stage):
+        return None
+    try:
+        if digest and os.path.isfile(source) and file_hash(source) == digest:
+            return None                     # a copy of the source
+    except OSError:
+        pass
+    return f"it is a bake of {recorded} (its recorded source), not of {source}"
+
+
 def read_bake(bake_path: str, source: str | None = None, time: float | None = None) -> BakeLayer:
     """Read a bake composed over its source.
 
@@ -389,6 +406,9 @@ def read_bake(bake_path: str, source: str | None = None, time: float | None = No
     cache = UsdGeom.XformCache(tc)
     prims = []
     problems = [str(e) for e in composition_errors(stage, source)]
+    foreign = foreign_source(stage, source, settings)
+    if foreign:
+        problems.insert(0, f"{bake_path}: {foreign}")
     instancers = []
     for prim in _visible_meshes(stage, tc, instancers):
         m = UsdGeom.Mesh(prim)
@@ -438,9 +458,10 @@ def read_bake(bake_path: str, source: str | None = None, time: float | None = No
         prims += _instances(prim, tc)
     if not any(p.radiosity is not None for p in prims):
         raise UsdradError("no mesh carries primvars:radiosity" + (
+            f": {foreign}" if foreign else
             f" that can be read ({problems[0]})" if problems else ""), file=bake_path)
     return BakeLayer(os.path.abspath(bake_path), source, settings, prims, time,
-                     str(UsdGeom.GetStageUpAxis(stage)), problems)
+                     str(UsdGeom.GetStageUpAxis(stage)), problems, foreign)
 
 
 def topology_problem(points: np.ndarray, counts: np.ndarray, indices: np.ndarray) -> str | None:

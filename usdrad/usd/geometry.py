@@ -20,7 +20,7 @@ from .skinning import skinned_points
 from .subdivision import read_loop, read_subdivision, scheme
 from .values import array_of
 from .warnings import Warnings
-from .xform import matrix, xform_points, xform_varying
+from .xform import finite_transform_message, matrix, xform_points, xform_varying
 
 CREASE_DEGREES = 30.0
 
@@ -228,6 +228,9 @@ def read_mesh(b: Builder, prim, path: str, time, warn: Warnings, bake: bool,
     double_sided = bool(mesh.GetDoubleSidedAttr().Get(time))
     m = matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time)) if xform is None \
         else xform
+    if not np.all(np.isfinite(m)):
+        raise UsdradError(finite_transform_message(prim, time) if xform is None else
+                          "the instance's transform is not finite", file=path, prim=ppath)
     sign = -1.0 if left else 1.0
     if np.linalg.det(m[:3, :3]) < 0:
         sign = -sign

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,8 +98,34 @@ def _open_path(resolved: str):
     return tmp, tmp
 
 
+@contextmanager
+def _c_stderr_quiet():
+    """Hold back what the image libraries print to file descriptor 2 themselves (libpng's
+    ``libpng error: ...`` for a corrupt PNG): the reason reaches the user through
+    OpenImageIO's error text, in the warning that names the file."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 2)
+        os.close(null)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def read_image(resolved: str) -> tuple[Image | None, str]:
     """(decoded image without colour conversion, "") or (None, why it could not be read)."""
+    with _c_stderr_quiet():
+        return _read_image(resolved)
+
+
+def _read_image(resolved: str) -> tuple[Image | None, str]:
     try:
         path, tmp = _open_path(resolved)
     except OSError as exc:

@@ -10,11 +10,14 @@ from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, SphereLight
 from .values import array_of, number
 from .warnings import Warnings
-from .xform import matrix, xform_dirs, xform_points
+from .xform import finite_transform_message, matrix, xform_dirs, xform_points
 
 #: Largest ``inputs:exposure`` accepted: 2^512 times any intensity stays far inside float64
 #: (radiance times areas and sample weights must not overflow).
 MAX_EXPOSURE = 512
+#: ``inputs:colorTemperature`` accepted (kelvin): below, Planck's law overflows float64 at
+#: visible wavelengths; above, the colour no longer changes.
+MIN_KELVIN, MAX_KELVIN = 100.0, 1e9
 
 
 def usdlux_radiance(intensity: float, exposure: float, color, normalize: bool, area: float,
@@ -68,6 +71,8 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
 def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):
     ppath = str(prim.GetPath())
     m = matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
+    if not np.all(np.isfinite(m)):
+        raise UsdradError(finite_transform_message(prim, time), file=path, prim=ppath)
     lt = UsdLux.LightAPI(prim)
 
     def get(attr, default):
@@ -90,6 +95,13 @@ def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):
     temp = None
     if bool(get(lt.GetEnableColorTemperatureAttr(), False)):
         temp = num(lt.GetColorTemperatureAttr(), 6500.0)
+        if not MIN_KELVIN <= temp <= MAX_KELVIN:
+            raise UsdradError(f"inputs:colorTemperature must be a temperature in kelvin in "
+                              f"{MIN_KELVIN:g} .. {MAX_KELVIN:g}, got {temp:g}", file=path,
+                              prim=ppath)
+    if not diffuse >= 0:
+        raise UsdradError(f"inputs:diffuse must not be negative (it scales the light's "
+                          f"diffuse response), got {diffuse:g}", file=path, prim=ppath)
     if intensity < 0 or np.any(color < 0):
         raise UsdradError("negative light intensity or color", file=path, prim=ppath)
     if exposure > MAX_EXPOSURE:

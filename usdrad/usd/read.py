@@ -104,12 +104,30 @@ def read_stage(path: str, time: float | None = None, stage=None,
     if not any(p.bake for p in scene.prims):
         raise UsdradError(_nothing_to_bake(scene, warn), file=path)
     if not scene.has_emitters():
-        dark = warn.seen.get("no-power", [])
-        raise UsdradError("no emitters: add an emissive material (emissiveColor) or a UsdLux "
-                          "Rect, Disk, Sphere, Distant or Dome light; nothing would be lit" + (
-                              f" ({len(dark)} light{'s' if len(dark) > 1 else ''} emit nothing, "
-                              f"e.g. {dark[0]})" if dark else ""), file=path)
+        raise UsdradError(_no_emitters(warn), file=path)
     return scene
+
+
+#: Words of a warning about something that might have emitted.
+_EMITTING = ("emissi", "light", "Light", "degenerate")
+
+
+def _no_emitters(warn: Warnings) -> str:
+    """Why nothing emits: the lights without power, and the warnings about what else was
+    skipped on the way (a missing, unreadable, NaN or negative emission texture, a
+    degenerate emitter, a point light), those about emission first."""
+    dark = warn.seen.get("no-power", [])
+    text = ("no emitters: add an emissive material (emissiveColor) or a UsdLux Rect, Disk, "
+            "Sphere, Distant or Dome light; nothing would be lit" + (
+                f" ({len(dark)} light{'s' if len(dark) > 1 else ''} emit nothing, "
+                f"e.g. {dark[0]})" if dark else ""))
+    lines = [ln[len(warn.path) + 1:] if ln.startswith(warn.path + ":") else ln
+             for ln in warn.lines if " emits nothing (" not in ln]
+    lines.sort(key=lambda ln: not any(w in ln for w in _EMITTING))
+    if lines:
+        more = f" (and {len(lines) - 2} more warnings)" if len(lines) > 2 else ""
+        text += f"; skipped on the way: {' | '.join(lines[:2])}{more}"
+    return text
 
 
 def _nothing_to_bake(scene: Scene, warn: Warnings) -> str:

@@ -394,6 +394,8 @@ class Shading:
         mean = self.mean(b)
         if kind == "albedo":
             self._check_albedo(b, where, ctx)
+        elif kind == "emission":
+            self._check_emission(b, where, ctx)
         return Channel(mean, b, st_name, st_value)
 
     def _st(self, inp, usd: bool, where: str, ctx):
@@ -508,6 +510,21 @@ class Shading:
         if low > 0:
             warn.once("albedo-negative", prim, f"{where}: {100 * low:.3g} % of texels "
                       "give a negative albedo; clamped to 0")
+
+    def _check_emission(self, b: int, where: str, ctx) -> None:
+        """Texels of negative emission: clamped to 0, with one warning (a texture that is
+        negative everywhere emits nothing, and the stage may be left without emitters)."""
+        _, prim, warn = ctx
+        bi, bf = self.bind_i[b], self.bind_f[b]
+        if bi[BI_IMAGE] < 0:
+            return
+        ids = [i for _, i in self.udim[bi[BI_UDIM_FIRST]:bi[BI_UDIM_FIRST] + bi[BI_UDIM_COUNT]]] \
+            if bi[BI_UDIM_COUNT] else [bi[BI_IMAGE]]
+        v = np.concatenate([self._raw_values(b, self.images[i].reshape(-1, 4)) for i in ids])
+        low = float(np.mean(np.any(v * bf[BF_GAIN:BF_GAIN + 3] < 0, axis=1)))
+        if low > 0:
+            warn.once("emission-negative", prim, f"{where}: {100 * low:.3g} % of texels give "
+                      "a negative emission; clamped to 0")
 
     def table(self) -> TextureTable | None:
         """Every image and binding collected, or None when no material reads a texture."""

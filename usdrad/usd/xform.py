@@ -40,3 +40,27 @@ def instance_root(prim) -> str | None:
     while anc and not anc.IsInstance():
         anc = anc.GetParent()
     return str(anc.GetPath()) if anc else None
+
+
+def nonfinite_op(prim, time) -> str | None:
+    """The authored xformOp, of ``prim`` or an ancestor, holding a NaN or an infinity, as
+    ``"xformOp:translate (0, nan, 0) on /World/lamp"``; None when every op is finite (their
+    product overflowed)."""
+    p = prim
+    while p and not p.IsPseudoRoot():
+        xf = UsdGeom.Xformable(p)
+        if xf:
+            for op in xf.GetOrderedXformOps():
+                v = op.Get(time)
+                text = str(v).lower()
+                if v is not None and ("nan" in text or "inf" in text):
+                    return f"{op.GetOpName()} {v} on {p.GetPath()}"
+        p = p.GetParent()
+    return None
+
+
+def finite_transform_message(prim, time) -> str:
+    """Why a prim's world transform is not finite, naming the op (see :func:`nonfinite_op`)."""
+    op = nonfinite_op(prim, time)
+    return ("the world transform is not finite: " + op if op else
+            "the world transform overflows (its ops' product is beyond float64)")
