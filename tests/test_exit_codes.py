@@ -297,3 +297,259 @@ def test_inspect_of_garbage_and_truncated_bakes_speaks_plainly(tmp_path, capfd, 
         assert "::" not in reason and "pxrInternal" not in reason and ".cpp" not in reason, line
         assert "Error in" not in reason, line
         assert len(reason.strip(" '\":")) > 12 and not reason.endswith(": '"), line
+
+
+# ------------------------------------------------------------------ round 3: misleading messages
+
+def _lamp_textured(d, image):
+    """A floor under a lamp whose only emission is the texture ``image`` (a path)."""
+    from support.stages import square, write_stage
+
+    return write_stage(os.path.join(d, "scene.usda"), [
+        {"name": "floor", "faces": [square(0, 0, 0, 2, "y")], "albedo": (0.5, 0.5, 0.5)},
+        {"name": "lamp", "faces": [square(0, 1, 0, 0.5, "y", flip=True)], "albedo": (0, 0, 0),
+         "emission": (1, 1, 1), "st": [(0, 0), (1, 0), (1, 1), (0, 1)],
+         "textures": {"emissiveColor": {"file": image}}}])
+
+
+def _stage_of(d, lamp):
+    from support.stages import square, write_stage
+
+    return write_stage(os.path.join(d, "scene.usda"), [
+        {"name": "floor", "faces": [square(0, 0, 0, 2, "y")], "albedo": (0.5, 0.5, 0.5)}, lamp])
+
+
+def _lit_by_light(d, light_text):
+    """A floor and one UsdLux light prim (usda text inside /World)."""
+    src = write(os.path.join(d, "geo.usda"), GEO.replace('    def DomeLight "sky"\n    {\n    }\n',
+                                                          light_text))
+    return src
+
+
+def _image(d, name, value):
+    import numpy as np
+    from support.stages import write_image
+
+    path = os.path.join(d, name)
+    if value == "corrupt":
+        with open(path, "wb") as f:
+            f.write(b"\x89PNG\r\n\x1a\n" + b"not a png" * 20)
+    else:
+        write_image(path, np.full((2, 2, 3), value), bits=32)
+    return path
+
+
+EMITTERS = [
+    ("missing texture", lambda d: _lamp_textured(d, "nothere.png"),
+     r"texture file nothere\.png not found"),
+    ("corrupt texture", lambda d: _lamp_textured(d, _image(d, "bad.png", "corrupt")),
+     r"bad\.png: not a readable image \(PNG read error"),
+    ("all-NaN texture", lambda d: _lamp_textured(d, _image(d, "nan.exr", float("nan"))),
+     r"nan\.exr has 4 NaN or infinite texels"),
+    ("negative texture", lambda d: _lamp_textured(d, _image(d, "neg.exr", -1.0)),
+     r"100 % of texels give a negative emission; clamped to 0"),
+    ("degenerate emitter", lambda d: _stage_of(d, {
+        "name": "lamp", "faces": [[(0, 1, 0), (1, 1, 0), (2, 1, 0), (3, 1, 0)]],
+        "albedo": (0, 0, 0), "emission": (4, 4, 4)}),
+     r"/World/lamp: all 1 faces are degenerate or zero-area; mesh skipped"),
+    ("point light", lambda d: _lit_by_light(d, '    def SphereLight "pt"\n    {\n'
+                                               '        bool treatAsPoint = 1\n    }\n'),
+     r"/World/pt: SphereLight with treatAsPoint is a point light"),
+]
+
+
+@pytest.mark.parametrize("name,build,pattern", EMITTERS, ids=[e[0] for e in EMITTERS])
+def test_no_emitters_names_what_was_skipped(tmp_path, capfd, name, build, pattern):
+    """The only emission came from something skipped: the refusal said only "no emitters:
+    add an emissive material" (and libpng's own error line leaked for a corrupt PNG)."""
+    src = build(str(tmp_path))
+    before = snapshot(tmp_path)
+    rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + r": no emitters: .*; skipped on the way: .*" + pattern)
+    assert snapshot(tmp_path) == before
+
+
+LIGHTS = [
+    ("diffuse -1", 'def SphereLight "L" (\n    )\n    {\n        float inputs:diffuse = -1\n'
+     '        double3 xformOp:translate = (0, 2, 0)\n'
+     '        uniform token[] xformOpOrder = ["xformOp:translate"]\n    }\n',
+     r"/World/L: inputs:diffuse must not be negative .*got -1"),
+    ("colorTemperature 0", 'def SphereLight "L"\n    {\n'
+     '        bool inputs:enableColorTemperature = 1\n        float inputs:colorTemperature = 0\n'
+     '    }\n', r"/World/L: inputs:colorTemperature must be a temperature in kelvin .*got 0$"),
+    ("colorTemperature -6500", 'def SphereLight "L"\n    {\n'
+     '        bool inputs:enableColorTemperature = 1\n'
+     '        float inputs:colorTemperature = -6500\n    }\n',
+     r"/World/L: inputs:colorTemperature must be .*got -6500$"),
+    ("NaN translate", 'def SphereLight "L"\n    {\n        double3 xformOp:translate = (0, nan, 0)\n'
+     '        uniform token[] xformOpOrder = ["xformOp:translate"]\n    }\n',
+     r"/World/L: the world transform is not finite: xformOp:translate \(0, nan, 0\) on /World/L"),
+    ("inf scale", 'def RectLight "L"\n    {\n        float3 xformOp:scale = (inf, 1, 1)\n'
+     '        uniform token[] xformOpOrder = ["xformOp:scale"]\n    }\n',
+     r"/World/L: the world transform is not finite: xformOp:scale \(inf, 1, 1\) on /World/L"),
+    ("NaN parent matrix", 'def Xform "rig"\n    {\n'
+     '        matrix4d xformOp:transform = ( (1, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), '
+     '(nan, 0, 0, 1) )\n        uniform token[] xformOpOrder = ["xformOp:transform"]\n'
+     '        def RectLight "L"\n        {\n        }\n    }\n',
+     r"/World/rig/L: the world transform is not finite: xformOp:transform .*nan.* on /World/rig"),
+]
+
+
+@pytest.mark.parametrize("name,light,pattern", LIGHTS, ids=[x[0] for x in LIGHTS])
+def test_light_values_are_named_without_numpy_warnings(tmp_path, capfd, name, light, pattern):
+    """colorTemperature 0 or -6500, a NaN translate, an inf scale: numpy warnings leaked and
+    the message said "light radiance overflows"; inputs:diffuse -1 said "no emitters"."""
+    import warnings
+
+    src = _lit_by_light(str(tmp_path), "    " + light)
+    before = snapshot(tmp_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + ":" + pattern)
+    assert snapshot(tmp_path) == before
+
+
+def test_a_nan_mesh_transform_names_the_prim_and_its_op(tmp_path, capfd):
+    """Three numpy RuntimeWarning lines, then "the transform takes point 0 to infinity"."""
+    import warnings
+
+    src = write(tmp_path / "geo.usda", GEO.replace(
+        '        uniform token subdivisionScheme = "none"\n',
+        '        uniform token subdivisionScheme = "none"\n'
+        '        matrix4d xformOp:transform = ( (1, 0, 0, 0), (0, 1, 0, 0), (0, 0, 1, 0), '
+        '(nan, 0, 0, 1) )\n        uniform token[] xformOpOrder = ["xformOp:transform"]\n'))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rc, lines = main(capfd, ["bake", src, "-o", tmp_path / "out.usda", *FAST])
+    one_error(rc, lines, re.escape(src) + r":/World/floor: the world transform is not finite: "
+              r"xformOp:transform .*nan.* on /World/floor$")
+
+
+@pytest.mark.parametrize("flag,value,valid", [
+    ("--methods", "nonsense", r"unknown method 'nonsense'; valid: auto, pathtrace, gather"),
+    ("--bases", "nonsense", r"--bases: unknown basis 'nonsense' \(constant, bilinear"),
+    ("--methods", "pathtrace,bogus", r"unknown method 'bogus'"),
+])
+def test_report_refuses_unknown_methods_and_bases(tmp_path, capfd, flag, value, valid):
+    """They gave exit 0 and rows "skipped: unknown method"."""
+    src = good_stage(str(tmp_path))
+    before = snapshot(tmp_path)
+    args = {"--methods": "pathtrace", "--bases": "constant", flag: value}
+    rc, lines = main(capfd, ["report", src, "--methods", args["--methods"], "--bases",
+                             args["--bases"], "--levels", "0", "--samples", "2"])
+    one_error(rc, lines, valid)
+    assert snapshot(tmp_path) == before
+
+
+@pytest.fixture
+def two_stages(tmp_path, capfd):
+    """(stage A, a bake of A, stage B whose prims are not A's, stage C with A's prim paths
+    and other bytes)."""
+    from support.stages import square, write_stage
+
+    a = good_stage(str(tmp_path))
+    bake = tmp_path / "a.radiosity.usda"
+    assert main(capfd, ["bake", a, "-o", bake, *FAST, "-q"])[0] == 0
+    (tmp_path / "b").mkdir()
+    b = write_stage(tmp_path / "b" / "other.usda", [
+        {"name": "ground", "faces": [square(0, 0, 0, 2, "y")], "albedo": (0.5, 0.5, 0.5)},
+        {"name": "sun", "faces": [square(0, 1, 0, 0.5, "y", flip=True)], "albedo": (0, 0, 0),
+         "emission": (4, 4, 4)}])
+    (tmp_path / "c").mkdir()
+    c = str(tmp_path / "c" / "scene.usda")
+    with open(a) as f, open(c, "w") as g:
+        g.write(f.read().replace("(0.5, 0.5, 0.5)", "(0.25, 0.25, 0.25)"))
+    return a, str(bake), b, c
+
+
+def test_render_of_a_bake_of_another_stage_says_so(two_stages, capfd, tmp_path):
+    """It said "no mesh carries primvars:radiosity"."""
+    a, bake, b, c = two_stages
+    rc, lines = main(capfd, ["render", b, bake, "-o", tmp_path / "r.png", "--width", "16"])
+    one_error(rc, lines, re.escape(bake) + r": no mesh carries primvars:radiosity: it is a bake "
+              r"of " + re.escape(a) + r" \(its recorded source\), not of " + re.escape(b))
+    # the same prim paths, other bytes: drawn, with a warning
+    rc, lines = main(capfd, ["render", c, bake, "-o", tmp_path / "r.png", "--width", "16"])
+    assert rc == 0, lines
+    assert any("it is a bake of " + a in ln for ln in lines), lines
+
+
+def test_report_against_a_reference_of_another_stage_is_refused(two_stages, capfd, tmp_path):
+    a, bake, b, c = two_stages
+    for stage in (b, c):
+        rc, lines = main(capfd, ["report", stage, "--reference", bake, "--methods",
+                                 "pathtrace", "--bases", "constant", "--levels", "0",
+                                 "--samples", "2", "--no-files"])
+        one_error(rc, lines, r"it is a bake of " + re.escape(a) + r" \(its recorded source\), "
+                  r"not of " + re.escape(stage))
+
+
+def test_compose_over_another_source_is_refused_unless_forced(two_stages, capfd, tmp_path):
+    """It wrote the wrapper with only a note that "the source changed since the bake"."""
+    a, bake, b, c = two_stages
+    out = tmp_path / "w.usda"
+    before = snapshot(tmp_path)
+    rc, lines = main(capfd, ["compose", bake, c, "-o", out])
+    one_error(rc, lines, re.escape(c) + r" is not the stage this bake was made from \(it "
+              r"records " + re.escape(a) + r".*--force")
+    assert snapshot(tmp_path) == before
+    rc, lines = main(capfd, ["compose", bake, c, "-o", out, "--force", "-q"])
+    assert rc == 0 and out.exists(), lines
+    # a byte-identical copy elsewhere is the same source
+    (tmp_path / "copy").mkdir()
+    copy = str(tmp_path / "copy" / "scene.usda")
+    with open(a, "rb") as f, open(copy, "wb") as g:
+        g.write(f.read())
+    rc, lines = main(capfd, ["compose", bake, copy, "-o", tmp_path / "w2.usda", "-q"])
+    assert rc == 0, lines
+
+
+def test_a_wrapper_that_cannot_be_written_says_the_bake_was(tmp_path, capfd, monkeypatch):
+    """``bake -o fc.usda --compose FULL_DISK/w.usda``: "could not write the layer", exit 2,
+    and fc.usda written without a word."""
+    from usdrad.usd import compose
+
+    def full(layer, output, check=None):
+        raise files.UsdradError("could not write the layer (No space left on device)",
+                                file=output)
+
+    monkeypatch.setattr(compose, "export_atomically", full)
+    src = good_stage(str(tmp_path))
+    out, w = tmp_path / "fc.usda", tmp_path / "w.usda"
+    rc, lines = main(capfd, ["bake", src, "-o", out, "--compose", w, *FAST])
+    one_error(rc, lines, re.escape(str(w)) + r": could not write the layer .*; the bake "
+              + re.escape(str(out)) + r" was written, the wrapper " + re.escape(str(w))
+              + r" was not")
+    assert out.exists() and not w.exists()
+
+
+@pytest.mark.parametrize("command", ["inspect", "render"])
+def test_a_wrapper_whose_bake_was_deleted_names_it(tmp_path, capfd, command):
+    src = good_stage(str(tmp_path))
+    bake, w = tmp_path / "b.usda", tmp_path / "w.usda"
+    assert main(capfd, ["bake", src, "-o", bake, "--compose", w, *FAST, "-q"])[0] == 0
+    os.unlink(bake)
+    args = ["inspect", w] if command == "inspect" else ["render", w, "-o", tmp_path / "r.png",
+                                                        "--width", "16"]
+    rc, lines = main(capfd, args)
+    one_error(rc, lines, re.escape(str(w)) + r": the wrapper's bake layer "
+              + re.escape(str(bake)) + r" does not exist")
+
+
+@pytest.mark.parametrize("command", ["bake", "render"])
+@pytest.mark.parametrize("value,ok", [("-inf", False), ("-nan", False), ("-1e3", True),
+                                      ("-2.5", True)])
+def test_negative_time_codes_parse(tmp_path, capfd, command, value, ok):
+    """``--time -inf``: argparse said "expected one argument"."""
+    src = good_stage(str(tmp_path))
+    bake = tmp_path / "b.usda"
+    if command == "render":
+        assert main(capfd, ["bake", src, "-o", bake, *FAST, "-q"])[0] == 0
+    args = ["bake", src, "-o", tmp_path / "t.usda", *FAST] if command == "bake" else \
+        ["render", src, bake, "-o", tmp_path / "r.png", "--width", "16"]
+    rc, lines = main(capfd, [*args, "--time", value, "-q"])
+    if ok:
+        assert rc == 0, lines
+    else:
+        one_error(rc, lines, r"--time must be a finite time code, got -?(inf|nan)")
