@@ -27,7 +27,7 @@ import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from .bake import BakeResult
+from .bake import BakeResult, check_arguments
 from .bake import bake as local_bake
 from .errors import UsdradError
 from .files import file_hash
@@ -298,6 +298,8 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
         As for :func:`usdrad.bake` (``method="pathtrace"``, or the default ``auto``, which
         path-traces when distributed; ``threads`` has no effect on the workers).
     """
+    stage_path, output, settings, keywords = check_arguments(stage_path, output, settings,
+                                                             keywords)
     settings = BakeSettings.from_keywords(settings, **keywords)
     if settings.method not in ("pathtrace", "auto"):   # auto: the workers path-trace
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
