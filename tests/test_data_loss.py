@@ -138,3 +138,31 @@ def test_a_fresh_name_beside_the_read_files_is_written(reads, capfd, tmp_path):
                              "-q"])
     assert rc == 0, lines
     assert (d / "picture.png").exists() and (d / "picture.exr").exists()
+
+
+def _shared() -> str | None:
+    """``shared/`` beside the repository (or beside one of its parents), if there."""
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    while True:
+        cand = os.path.join(os.path.dirname(here), "shared")
+        if os.path.isdir(os.path.join(cand, "assets")):
+            return cand
+        if os.path.dirname(here) == here:
+            return None
+        here = os.path.dirname(here)
+
+
+def test_the_chess_sets_materialx_textures_are_inputs():
+    """The Open Chess Set names its textures only inside MaterialX documents (which usd-core
+    cannot compose): they are files the stage reads all the same (read-only check)."""
+    from usdrad.usd.inputs import stage_inputs
+
+    shared = _shared()
+    stage = shared and os.path.join(shared, "assets", "stages", "chess_dome.usda")
+    if not stage or not os.path.isfile(stage):
+        pytest.skip("shared/assets/stages/chess_dome.usda is not here")
+    found = stage_inputs(stage)
+    pawn = os.path.realpath(os.path.join(shared, "assets", "OpenChessSet", "assets", "Pawn",
+                                         "tex", "pawn_black_base_color.jpg"))
+    assert os.path.isfile(pawn) and pawn in found.assets
+    assert any(f.endswith("Pawn_mat.mtlx") for f in found.layers + found.assets)

@@ -138,7 +138,11 @@ def is_command() -> bool:
     import sys
 
     argv0 = sys.argv[0] if sys.argv else ""
-    return argv0 == "-m" or os.path.basename(argv0) == "usdrad" or \
+    if argv0 == "-m":                    # which module? (the interpreter's own arguments)
+        orig = list(getattr(sys, "orig_argv", []))
+        mods = [orig[i + 1] for i, a in enumerate(orig[:-1]) if a == "-m"]
+        return not orig or (bool(mods) and mods[0] in ("usdrad", "usdrad.cli"))
+    return os.path.basename(argv0) == "usdrad" or \
         argv0.replace(os.sep, "/").endswith(("usdrad/__main__.py", "usdrad/cli/__main__.py"))
 
 
