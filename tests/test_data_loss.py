@@ -10,7 +10,16 @@ from __future__ import annotations
 import os
 
 import pytest
-from support.hostile import READS, FAST, composed_stage, main, one_error, reads_stage, snapshot
+from support.hostile import (
+    FAST,
+    READS,
+    composed_stage,
+    good_stage,
+    main,
+    one_error,
+    reads_stage,
+    snapshot,
+)
 
 ARCS = ["sublayer", "reference", "payload"]
 
@@ -166,3 +175,30 @@ def test_the_chess_sets_materialx_textures_are_inputs():
                                          "tex", "pawn_black_base_color.jpg"))
     assert os.path.isfile(pawn) and pawn in found.assets
     assert any(f.endswith("Pawn_mat.mtlx") for f in found.layers + found.assets)
+
+
+@pytest.mark.parametrize("slot", ["bake -o", "report --chart"])
+def test_an_output_where_the_stage_names_a_missing_file_is_refused(tmp_path, capfd, slot):
+    """A sublayer or texture the stage names but that is not there yet: written there, the
+    output would become one of the stage's own inputs (a bake as the source's sublayer)."""
+    from pxr import Sdf
+
+    src = good_stage(str(tmp_path))
+    layer = Sdf.Layer.FindOrOpen(src)
+    layer.subLayerPaths.append("./later.usda")
+    shader = Sdf.CreatePrimInLayer(layer, "/World/unbound")
+    shader.specifier = Sdf.SpecifierDef
+    shader.typeName = "Shader"
+    Sdf.AttributeSpec(shader, "inputs:file", Sdf.ValueTypeNames.Asset).default = \
+        Sdf.AssetPath("./tex/later.png")
+    layer.Save()
+    os.mkdir(tmp_path / "tex")
+    target = {"bake -o": "later.usda", "report --chart": "tex/later.png"}[slot]
+    args = ["bake", src, "-o", tmp_path / target, *FAST, "--no-validate"] \
+        if slot == "bake -o" else ["report", src, "--methods", "pathtrace", "--bases",
+                                   "constant", "--levels", "0", "--samples", "2", "--chart",
+                                   tmp_path / target]
+    before = snapshot(tmp_path)
+    rc, lines = main(capfd, args)
+    one_error(rc, lines, r"would become a file that .*scene\.usda names but cannot find")
+    assert snapshot(tmp_path) == before

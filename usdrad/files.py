@@ -87,22 +87,26 @@ def _identity(path: str):
     return st.st_dev, st.st_ino
 
 
-def check_not_input(output: str, layers, assets, stage: str, what: str = "output") -> None:
+def check_not_input(output: str, layers, assets, stage: str, what: str = "output",
+                    missing=()) -> None:
     """Refuse ``output`` when it is one of the files a stage reads, by any name: the same
     real path (``..``, symbolic links) or the same file (hard links).
 
     ``layers`` and ``assets`` are real paths (:func:`usdrad.usd.inputs.stage_inputs`): USD
     layers (sublayers, references, payloads, every variant's, clips) and other files
-    (textures, light textures, IES profiles, MaterialX documents)."""
+    (textures, light textures, IES profiles, MaterialX documents); ``missing``: files the
+    stage names that do not exist (an output there would become one of its inputs)."""
     real = os.path.realpath(output)
     ident = _identity(output)
-    for group, phrase in ((layers, f"a layer that {stage} uses (a sublayer, reference, "
-                                   "payload, variant or clip)"),
-                          (assets, f"a file that {stage} reads (a texture, light texture, "
-                                   "IES profile or other asset)")):
+    for group, phrase in ((layers, f"would overwrite a layer that {stage} uses (a sublayer, "
+                                   "reference, payload, variant or clip)"),
+                          (assets, f"would overwrite a file that {stage} reads (a texture, "
+                                   "light texture, IES profile or other asset)"),
+                          (missing, f"would become a file that {stage} names but cannot find "
+                                    "(written there, the stage would read it)")):
         for f in group:
             if f == real or (ident is not None and _identity(f) == ident):
-                raise UsdradError(f"{what} would overwrite {phrase}", file=output)
+                raise UsdradError(f"{what} {phrase}", file=output)
 
 
 def _alive(pid: int) -> bool:

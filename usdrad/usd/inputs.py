@@ -33,20 +33,27 @@ class Inputs:
         Real paths of USD layers (every sublayer, reference, payload, variant's layer, clip).
     assets : list of str
         Real paths of other files (textures, light textures, IES profiles, MaterialX files).
+    missing : list of str
+        Paths the stages name that do not exist (anchored at the layer that names them, or
+        at the root layer's directory for a search path): an output there would become an
+        input.
     """
 
     stages: list[str]
     layers: list[str] = field(default_factory=list)
     assets: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
 
     def check(self, output: str, what: str = "output") -> None:
         """Refuse ``output`` if it is one of these files (UsdradError naming it)."""
-        check_not_input(output, self.layers, self.assets, " and ".join(self.stages), what)
+        check_not_input(output, self.layers, self.assets, " and ".join(self.stages), what,
+                        self.missing)
 
     def add(self, other: Inputs) -> Inputs:
         self.stages += [s for s in other.stages if s not in self.stages]
         self.layers += [f for f in other.layers if f not in self.layers]
         self.assets += [f for f in other.assets if f not in self.assets]
+        self.missing += [f for f in other.missing if f not in self.missing]
         return self
 
 
@@ -92,9 +99,13 @@ def stage_inputs(path: str, stage=None) -> Inputs:
     assets: list[str] = []
     with Tf.DiagnosticTrap() as trap:   # unresolvable assets are the stage's own business
         try:
-            found, others, _ = UsdUtils.ComputeAllDependencies(Sdf.AssetPath(str(path)))
+            found, others, unresolved = UsdUtils.ComputeAllDependencies(
+                Sdf.AssetPath(str(path)))
             layers += [ly.realPath for ly in found if ly is not None and ly.realPath]
             assets += [str(a) for a in others]
+            base = os.path.dirname(os.path.abspath(path))
+            inputs.missing += [os.path.realpath(os.path.join(base, str(u))) for u in unresolved
+                               if str(u) and "<UDIM>" not in str(u) and "://" not in str(u)]
         except Tf.ErrorException:
             pass        # the caller's open_stage says what is wrong with the file itself
         trap.Clear()
