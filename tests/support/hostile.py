@@ -253,7 +253,7 @@ def read_only_package(d) -> str:
     pkg = os.path.join(d, "pkg")
     shutil.copytree(src, os.path.join(pkg, "usdrad"),
                     ignore=shutil.ignore_patterns("__pycache__"))
-    for root, dirs, files in os.walk(pkg):
+    for root, _dirs, files in os.walk(pkg):
         for f in files:
             os.chmod(os.path.join(root, f), 0o444)
         os.chmod(root, 0o555)

@@ -23,8 +23,8 @@ from ..errors import UsdradError
 from ..files import file_hash, path_arg
 from ..settings import COMPOSE_EXTENSIONS
 from ..version import VERSION
-from .preview import VARIANT_ON, VARIANT_SET
 from .inputs import stage_inputs
+from .preview import VARIANT_ON, VARIANT_SET
 from .stage import open_layer, open_stage
 from .write import check_output_dir, export_atomically
 
