@@ -6,6 +6,7 @@ integrating against the duals, and writes a delta layer of ``primvars:radiosity`
 """
 
 import os as _os
+import sys as _sys
 import tempfile as _tempfile
 
 from .errors import UsdradError, starting
@@ -41,6 +42,9 @@ def _numba_cache_dir() -> None:
             continue
         if _os.access(d, _os.W_OK) and (not hasattr(st, "st_uid") or st.st_uid == uid):
             _os.environ["NUMBA_CACHE_DIR"] = d
+            config = _sys.modules.get("numba.core.config")
+            if config is not None:       # numba was imported first: it read the environment
+                config.CACHE_DIR = d
             return
 
 
