@@ -376,3 +376,19 @@ def test_any_text_as_a_stage_path_is_a_usdrad_error(text):
                         level=0, samples=1)
         except UsdradError as exc:
             assert "\n" not in str(exc)
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(st.data())
+def test_a_negative_number_after_a_numeric_flag_is_its_value(data):
+    """``--time -inf``, ``--exposure -1e3``: a value that starts with '-' is the flag's value
+    (argparse took it for an option: "expected one argument")."""
+    parser = cli.build_parser()
+    numeric = sorted(cli._numeric_options(parser))
+    assert {"--time", "--exposure", "--seed", "--samples", "--width"} <= set(numeric)
+    flag = data.draw(st.sampled_from([f for f in numeric if f.startswith("--")]))
+    value = data.draw(st.one_of(st.floats(max_value=-1e-300), st.integers(max_value=-1),
+                                st.sampled_from([float("-inf"), float("nan")])))
+    text = "-nan" if value != value else repr(value)
+    argv = cli.joined_negatives(["x", flag, text, "--other"], set(numeric))
+    assert argv == ["x", f"{flag}={text}", "--other"]
