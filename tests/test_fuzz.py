@@ -326,7 +326,8 @@ def _api_calls(d, src, bake):
 
     return {
         "bake": (usdrad.bake, dict(stage_path=src, output=str(d / "x.usda"), settings=None,
-                                   write=False), ("stage_path", "output", "settings")),
+                                   write=False), ("stage_path", "output", "settings", "write",
+                                                  "progress")),
         "write_wrapper": (compose.write_wrapper, dict(bake=bake, output=str(d / "w.usda"),
                                                       source=src), ("bake", "output", "source")),
         "inspect_bake": (bakeinfo.inspect_bake, dict(path=bake), ("path",)),
@@ -355,6 +356,8 @@ def test_wrong_argument_types_are_type_errors_naming_the_argument(api_files, dat
     value = data.draw(WRONG)
     if slot == "bakes" and isinstance(value, (list, tuple)) and not value:
         return                               # [] is a valid (empty) list of bakes
+    if slot in ("write", "progress") and isinstance(value, bool):
+        return                               # the valid values
     before = sorted(os.listdir(d))
     with pytest.raises(TypeError, match=rf"^{slot} must be"):
         fn(**dict(kwargs, **{slot: value}))

@@ -263,6 +263,10 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     t0 = _time.perf_counter()
     stage_path, output, settings, keywords = check_arguments(stage_path, output, settings,
                                                              keywords)
+    if not isinstance(write, bool):
+        raise TypeError(f"write must be True or False, not {type(write).__name__}")
+    if progress is not None and not isinstance(progress, bool):
+        raise TypeError(f"progress must be True, False or None, not {type(progress).__name__}")
     settings = BakeSettings.from_keywords(settings, **keywords)
     if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
