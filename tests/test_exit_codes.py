@@ -524,11 +524,15 @@ def test_a_wrapper_that_cannot_be_written_says_the_bake_was(tmp_path, capfd, mon
     assert out.exists() and not w.exists()
 
 
+@pytest.mark.parametrize("by", ["compose", "hand"])
 @pytest.mark.parametrize("command", ["inspect", "render"])
-def test_a_wrapper_whose_bake_was_deleted_names_it(tmp_path, capfd, command):
+def test_a_wrapper_whose_bake_was_deleted_names_it(tmp_path, capfd, command, by):
+    """It said "not a usdrad bake layer" (inspect) or "no bake given" (render)."""
     src = good_stage(str(tmp_path))
-    bake, w = tmp_path / "b.usda", tmp_path / "w.usda"
+    bake, w = tmp_path / "scene.radiosity.usda", tmp_path / "w.usda"
     assert main(capfd, ["bake", src, "-o", bake, "--compose", w, *FAST, "-q"])[0] == 0
+    if by == "hand":
+        write(w, '#usda 1.0\n(\n    subLayers = [@./scene.radiosity.usda@, @./scene.usda@]\n)\n')
     os.unlink(bake)
     args = ["inspect", w] if command == "inspect" else ["render", w, "-o", tmp_path / "r.png",
                                                         "--width", "16"]

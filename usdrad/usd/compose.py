@@ -275,10 +275,12 @@ def read_wrapper(path: str) -> Wrapper | None:
         return None
     subs = list(head.subLayerPaths)
     mark = head.customLayerData.get(WRAPPER_KEY)
-    if mark and mark.get("bake"):
-        named = _resolve(path, str(mark["bake"]))
-        if not os.path.isfile(named):
-            raise UsdradError(f"the wrapper's bake layer {named} does not exist (deleted or "
+    named = [_resolve(path, str(mark["bake"]))] if mark and mark.get("bake") else []
+    # a wrapper written by hand: a missing sublayer named as usdrad names its bakes
+    named += [_resolve(path, a) for a in subs if ".radiosity." in os.path.basename(a)]
+    for bake in named:
+        if not os.path.isfile(bake):
+            raise UsdradError(f"the wrapper's bake layer {bake} does not exist (deleted or "
                               "moved); bake again, or compose the bake where it is now",
                               file=path)
     for i, asset in enumerate(subs):
