@@ -15,12 +15,13 @@ from . import mesh, methods, refine
 from .bases import ElementField, Field
 from .color import LUMA
 from .errors import UsdradError
-from .files import file_hash
+from .files import file_hash, path_arg
 from .plan import BakePlan, check_memory
 from .scene import Scene
 from .settings import USDC_ELEMENTS, BakeSettings
 from .trace import Engine
 from .usd import compose as usd_compose
+from .usd import inputs as usd_inputs
 from .usd import read as usd_read
 from .usd import stage as usd_stage
 from .usd import validate as usd_validate
@@ -173,9 +174,10 @@ def _progress_bar(total: int | None, enabled: bool | None, desc: str):
                 disable=None if enabled is None else not enabled, leave=False)
 
 
-def _check_output(stage_path: str, output: str, stage) -> None:
+def _check_output(stage_path: str, output: str, inputs: usd_inputs.Inputs) -> None:
     """Refuse, before baking, an output that cannot be written or that is a file the stage
-    reads (the input, a sublayer, reference or payload, by any name or link)."""
+    can read (the input, a layer of any variant, a payload, a texture, ..., by any name or
+    link: :mod:`usdrad.usd.inputs`)."""
     if output.endswith(("/", os.sep)) or os.path.isdir(output):
         raise UsdradError("is a directory; name the bake layer to write", file=output)
     if os.path.splitext(output)[1] not in (".usda", ".usdc", ".usd"):
@@ -183,9 +185,7 @@ def _check_output(stage_path: str, output: str, stage) -> None:
     if os.path.exists(stage_path) and os.path.exists(output) and \
             os.path.samefile(stage_path, output):
         raise UsdradError("output would overwrite the input stage", file=output)
-    if usd_stage.is_used_file(stage, output):
-        raise UsdradError(f"output would overwrite a layer that {stage_path} uses (a "
-                          "sublayer, reference or payload)", file=output)
+    inputs.check(output)
     usd_write.check_output_dir(output)   # fail before baking, not after
 
 
@@ -239,6 +239,24 @@ def bake_time(stage_path: str, settings: BakeSettings, stage=None) -> tuple:
                 f"{'s' if n > 1 else ''}, e.g. {example}); baked at time code {t:g}, its {why}"
                 f" (the frame a viewer shows first; --time bakes another)")
     return t, dict(record, timeCodeFrom=why), note
+def check_arguments(stage_path, output, settings, keywords: dict) -> tuple:
+    """The Python API's arguments with the right types, paths as ``str``: a wrong type is a
+    TypeError naming the argument (not an AttributeError from deep inside)."""
+    stage_path = path_arg(stage_path, "stage_path")
+    output = path_arg(output, "output", optional=True)
+    if isinstance(settings, dict):
+        raise TypeError("settings must be a BakeSettings or None, not dict: pass "
+                        "BakeSettings(**d) or the settings as keywords, bake(stage, out, **d)")
+    if settings is not None and not isinstance(settings, BakeSettings):
+        raise TypeError(f"settings must be a BakeSettings or None, not "
+                        f"{type(settings).__name__} (single settings go as keywords, e.g. "
+                        "bake(stage, out, basis='constant'))")
+    if keywords.get("compose") is not None:
+        keywords = dict(keywords, compose=path_arg(keywords["compose"], "compose"))
+    if settings is not None and settings.compose is not None and \
+            not isinstance(settings.compose, str):
+        settings = settings.replace(compose=path_arg(settings.compose, "settings.compose"))
+    return stage_path, output, settings, keywords
 
 
 def bake(stage_path: str, output: str | None = None, settings: BakeSettings | None = None, *,
@@ -248,9 +266,9 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
 
     Parameters
     ----------
-    stage_path : str
+    stage_path : str or os.PathLike
         Input stage (never modified).
-    output : str, optional
+    output : str or os.PathLike, optional
         Layer to write (``.usda``/``.usdc``); default ``<stem>.radiosity.usda`` beside it
         (``.usdc`` when the bake has more than ``USDC_ELEMENTS`` elements).
     settings : BakeSettings, optional
@@ -264,6 +282,12 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
         Computes path-tracing chunks elsewhere (:mod:`usdrad.distributed`).
     """
     t0 = _time.perf_counter()
+    stage_path, output, settings, keywords = check_arguments(stage_path, output, settings,
+                                                             keywords)
+    if not isinstance(write, bool):
+        raise TypeError(f"write must be True or False, not {type(write).__name__}")
+    if progress is not None and not isinstance(progress, bool):
+        raise TypeError(f"progress must be True, False or None, not {type(progress).__name__}")
     settings = BakeSettings.from_keywords(settings, **keywords)
     if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
@@ -273,12 +297,14 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     time, time_record, note = bake_time(stage_path, settings, stage)
     settings = settings.replace(time=time)
     notes += [note] if note else []
+    inputs = usd_inputs.stage_inputs(stage_path, stage) if write else None
 
     def check_output(out):
         if write:
-            _check_output(stage_path, out, stage)
+            _check_output(stage_path, out, inputs)
             if settings.compose:
                 usd_compose.check_output(settings.compose, stage_path, out)
+                inputs.check(settings.compose, "the --compose wrapper")
         elif settings.compose:
             raise UsdradError("compose writes a wrapper around the written bake: it needs "
                               "write=True")
@@ -342,8 +368,14 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     if write:
         _write(result, stage_path, output, phases, source_errors)
         if settings.compose:
-            result.wrapper = usd_compose.write_wrapper(output, settings.compose, stage_path,
-                                                       preview=settings.compose_preview)
+            try:
+                result.wrapper = usd_compose.write_wrapper(output, settings.compose, stage_path,
+                                                           preview=settings.compose_preview)
+            except UsdradError as exc:
+                raise UsdradError(f"{exc.message}; the bake {output} was written, the wrapper "
+                                  f"{settings.compose} was not (usdrad compose {output} -o "
+                                  f"{settings.compose} writes it)", file=exc.file,
+                                  prim=exc.prim) from None
         result.seconds = _time.perf_counter() - t0
     return result
 
@@ -423,7 +455,18 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
         out["backElements"] = sum(len(p.elements) for p in result.back_parts)
     for p in result.parts:   # method reports: solver iterations and residual, coarse pass, ...
         out.update(p.field.info)
-    return out
+    return _layer_safe(out)
+
+
+def _layer_safe(value):
+    """A provenance value USD's dictionaries can hold: an integer beyond int64 (a seed up to
+    2^64 - 1) is recorded as its decimal string."""
+    if isinstance(value, dict):
+        return {k: _layer_safe(v) for k, v in value.items()}
+    if isinstance(value, int) and not isinstance(value, bool) and \
+            not -(1 << 63) <= value < (1 << 63):
+        return str(value)
+    return value
 
 
 def _write(result: BakeResult, stage_path: str, output: str, phases: _Phases,
