@@ -197,7 +197,9 @@ def starting():
                        "or the machine's memory is too small)")
     except (ImportError, OSError) as exc:
         # a library that cannot be mapped under an address-space limit fails to load
-        if not is_command() or address_space_limit() is None:
+        text = str(exc).lower()
+        if not is_command() or address_space_limit() is None or not any(
+                w in text for w in ("memory", "map", "shared object", "allocat")):
             raise
         _out_of_memory(f"a library did not load under the address-space limit (ulimit -v "
                        f"{address_space_limit() / 2**30:.2f} GiB): {type(exc).__name__}: "
