@@ -332,3 +332,19 @@ def test_every_api_takes_pathlib_paths(tmp_path):
     rep = report.sweep(src, ["pathtrace"], ["constant"], [0], [2], reference=tmp_path / "b.usda",
                        progress=False)
     assert rep.rows
+
+
+def test_sweep_takes_single_names_and_refuses_wrong_types(tmp_path):
+    """``sweep(stage, "pathtrace")`` swept the methods "p", "a", "t", ... (each skipped)."""
+    from usdrad import report
+
+    src = good_stage(str(tmp_path))
+    rep = report.sweep(src, "pathtrace", "constant", 0, 2, progress=False)
+    assert [(r.method, r.basis, r.level, r.samples) for r in rep.rows] == \
+        [("pathtrace", "constant", 0, 2)]
+    assert all(r.ok for r in rep.rows)
+    for kw, name in ((dict(levels=["0"]), "levels"), (dict(samples=2.5), "samples"),
+                     (dict(methods=[1]), "methods")):
+        with pytest.raises(TypeError, match=rf"^{name} must be"):
+            report.sweep(src, **{"methods": ["pathtrace"], "bases": ["constant"], "levels": [0],
+                                 "samples": [2], **kw}, progress=False)

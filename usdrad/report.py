@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+import numbers
 import os
 import time as _time
 from dataclasses import dataclass, field
@@ -282,6 +283,29 @@ def fit_slope(samples, errors) -> float:
     return float(np.polyfit(x[ok], y[ok], 1)[0])
 
 
+def _names_of(values, what: str) -> list[str]:
+    """Names given as a sequence, or as one string (``"pathtrace,shoot"``)."""
+    if values is None:
+        return []
+    if isinstance(values, str):
+        return [v.strip() for v in values.split(",") if v.strip()]
+    if not isinstance(values, (list, tuple)) or not all(isinstance(v, str) for v in values):
+        raise TypeError(f"{what} must be a list of names, not {type(values).__name__}")
+    return list(values)
+
+
+def _ints_of(values, what: str) -> list[int]:
+    """Integers given as a sequence, or one integer."""
+    if values is None:
+        return []
+    if isinstance(values, numbers.Integral) and not isinstance(values, bool):
+        return [int(values)]
+    if not isinstance(values, (list, tuple)) or not all(
+            isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in values):
+        raise TypeError(f"{what} must be a list of integers, not {values!r}")
+    return [int(v) for v in values]
+
+
 def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
           reference: str | None = None, reference_level: int | None = None,
           reference_samples: int | None = None, save_reference: str | None = None,
@@ -312,10 +336,10 @@ def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
     stage = path_arg(stage, "stage")
     reference = path_arg(reference, "reference", optional=True)
     save_reference = path_arg(save_reference, "save_reference", optional=True)
-    methods = list(methods or DEFAULTS["methods"])
-    bases = list(bases or DEFAULTS["bases"])
-    levels = sorted(int(v) for v in (levels or DEFAULTS["levels"]))
-    samples = sorted(int(v) for v in (samples or DEFAULTS["samples"]))
+    methods = list(_names_of(methods, "methods") or DEFAULTS["methods"])
+    bases = list(_names_of(bases, "bases") or DEFAULTS["bases"])
+    levels = sorted(_ints_of(levels, "levels") or DEFAULTS["levels"])
+    samples = sorted(_ints_of(samples, "samples") or DEFAULTS["samples"])
     for what, values, lo, hi in (("levels", levels, 0, mesh.MAX_LEVEL),
                                  ("samples", samples, 1, MAX_SAMPLES)):
         bad = [v for v in values if not lo <= v <= hi]
