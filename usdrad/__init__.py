@@ -8,8 +8,11 @@ integrating against the duals, and writes a delta layer of ``primvars:radiosity`
 import os as _os
 import sys as _sys
 import tempfile as _tempfile
+import types as _types
 
 from .errors import UsdradError, starting
+from .settings import BakeSettings
+from .version import VERSION as __version__
 
 
 def _writable_tree(root: str) -> bool:
@@ -50,9 +53,29 @@ def _numba_cache_dir() -> None:
 
 _numba_cache_dir()
 
-with starting():
-    from .bake import BakeResult, bake
-    from .settings import BakeSettings
-    from .version import VERSION as __version__
-
 __all__ = ["BakeResult", "BakeSettings", "UsdradError", "__version__", "bake"]
+
+
+def __getattr__(name: str):
+    """``bake`` and ``BakeResult`` load ``usdrad.bake`` (numba, pxr, Embree: seconds) on
+    first use, so that importing the package, or ``usdrad --help``, does not."""
+    if name not in ("bake", "BakeResult"):
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    with starting():
+        from .bake import BakeResult, bake
+    globals().update(bake=bake, BakeResult=BakeResult)
+    return globals()[name]
+
+
+class _Package(_types.ModuleType):
+    """The package's module type. Importing the submodule ``usdrad.bake`` binds it on the
+    package under the name ``bake``; the package's ``bake`` stays the function."""
+
+    def __setattr__(self, name, value):
+        if name == "bake" and isinstance(value, _types.ModuleType) and \
+                value.__name__ == f"{__name__}.bake":
+            value = value.bake
+        super().__setattr__(name, value)
+
+
+_sys.modules[__name__].__class__ = _Package

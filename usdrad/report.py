@@ -34,20 +34,17 @@ from .bases.transfer import MeshField, Transfer, element_means, project_referenc
 from .color import LUMA
 from .errors import UsdradError, intermediate_outputs
 from .files import Outputs, check_output, path_arg
-from .settings import MAX_SAMPLES, MAX_SEED, BakeSettings
+from .settings import MAX_SAMPLES, MAX_SEED, REF_FACTOR, REPORT_DEFAULTS, BakeSettings
 from .usd import bakelayer
 from .usd import stage as usd_stage
 from .usd.inputs import stage_inputs
 from .usd.read import read_stage
 
-#: Samples-per-element advantage of the reference over the most accurate sweep point.
-REF_FACTOR = 32
 #: Coefficients whose reference luminance is below this fraction of the median are left out
 #: of relative errors (shadowed, unlit: relative error means nothing there).
 DARK = 1e-2
 
-DEFAULTS = dict(methods=("pathtrace",), bases=("constant", "bilinear"), levels=(1, 2, 3),
-                samples=(16, 64, 256))
+DEFAULTS = REPORT_DEFAULTS
 
 
 @dataclass

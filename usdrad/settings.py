@@ -38,6 +38,11 @@ USDC_ELEMENTS = 100_000
 TARGET_METHODS = ("auto", "pathtrace", "shoot")
 MAX_SEED = (1 << 64) - 1
 COMPOSE_EXTENSIONS = (".usda", ".usdc", ".usd")
+#: ``usdrad report``'s sweep when none is named (:mod:`usdrad.report`).
+REPORT_DEFAULTS = dict(methods=("pathtrace",), bases=("constant", "bilinear"), levels=(1, 2, 3),
+                       samples=(16, 64, 256))
+#: Samples-per-element advantage of the report's reference over the most accurate sweep point.
+REF_FACTOR = 32
 
 
 def parse_basis(basis: str) -> tuple[str, float | int | None]:

@@ -2,7 +2,10 @@
 
 One module per subcommand (:mod:`~usdrad.cli.bake`, :mod:`~usdrad.cli.compose`,
 :mod:`~usdrad.cli.render`, :mod:`~usdrad.cli.report`, :mod:`~usdrad.cli.inspect`); this one
-runs them.
+runs them. Each registers its flags (imports nothing heavy: ``usdrad --help`` and
+``--version`` take a fraction of a second) and imports its work in its ``load()``, which runs
+when the command does, under :func:`~usdrad.errors.starting` (a SIGINT while numba, pxr and
+Embree load is one line and exit 130).
 
 Exit codes: 0 ok, 2 user error (one line, no traceback), 1 internal error,
 130 / 143 interrupted by SIGINT / SIGTERM before any output was moved into place (once the
@@ -27,11 +30,8 @@ from ..errors import (
     raise_if_interrupted,
     starting,
 )
-
-with starting():
-    from ..usd import diagnostics
-    from ..version import VERSION
-    from . import bake, compose, inspect, render, report
+from ..version import VERSION
+from . import bake, compose, inspect, render, report
 
 SUBCOMMANDS = (bake, compose, render, report, inspect)
 
@@ -97,7 +97,15 @@ def _name(signum: int) -> str:
     return "SIGINT" if signum == signal.SIGINT else "SIGTERM"
 
 
-def _run(args) -> int:
+def load(args):
+    """Import the command's work and USD's diagnostics (seconds: numba, pxr, Embree)."""
+    from ..usd import diagnostics
+
+    args.load()
+    return diagnostics
+
+
+def _run(args, diagnostics) -> int:
     """Run a command with USD's own diagnostics held back, so that a failure is one line.
 
     After a success they are shown as warnings (unless ``--quiet``); ``USDRAD_DEBUG=1``
@@ -160,14 +168,17 @@ def main(argv=None, *, restore_signals: bool = True) -> int:
     afterwards instead of restoring the previous handlers: the command is over, and a
     signal while the interpreter shuts down must not turn a success into a failure."""
     note_signal(None)
-    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    previous = {}
     streams = sys.stdout, sys.stderr
     sys.stdout, sys.stderr = _Pipe(sys.stdout), _Pipe(sys.stderr)
     try:
-        parser = build_parser()
-        argv = list(sys.argv[1:] if argv is None else argv)
-        args = parser.parse_args(joined_negatives(argv, _numeric_options(parser)))
-        rc = _run(args)
+        with starting():        # before the command's handlers: a SIGINT here is "starting"
+            parser = build_parser()
+            argv = list(sys.argv[1:] if argv is None else argv)
+            args = parser.parse_args(joined_negatives(argv, _numeric_options(parser)))
+            diagnostics = load(args)
+        previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+        rc = _run(args, diagnostics)
         late = pending_signal()
         if late is not None and finished():
             print(f"usdrad: {_name(late)} came after {', '.join(committed())} was complete "

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import glob
+import hashlib
+import os
 import sys
 
-from .. import distributed
-from ..bake import bake
 from ..errors import UsdradError
 from ..settings import (
     ALLOCATIONS,
@@ -137,7 +138,47 @@ def register(sub) -> None:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, load=load)
+
+
+def load():
+    """The work (numba, pxr, Embree: seconds to import): imported when the command runs."""
+    from .. import distributed
+    from ..bake import bake
+    from ..trace import fused
+
+    return bake, distributed, fused
+
+
+#: The compiled tracing loops a method runs (:mod:`usdrad.trace.fused`); compiling them and
+#: the kernels they call is most of a first bake's compile time.
+FUSED = {"shoot": ("particles_loop",), "auto": ("paths_loop", "particles_loop")}
+
+
+def kernels_cold(fused_file: str, method: str, cache_dir: str | None) -> bool:
+    """Whether numba has no cached compilation of the fused loops ``method`` runs (the first
+    bake after an install, or after the kernels' source changed, compiles for about 20 s).
+
+    Cheap: it only looks for numba's index files (``fused.<loop>-<line>.pyXY.nbi``) no
+    older than the source, beside it in ``__pycache__`` or, where ``NUMBA_CACHE_DIR``
+    (``cache_dir``) is set, in numba's folder for it there (the folder's name and the SHA-1
+    of its path)."""
+    folder = os.path.dirname(os.path.abspath(fused_file))
+    if cache_dir:
+        where = os.path.join(cache_dir, f"{os.path.basename(folder)}_"
+                             f"{hashlib.sha1(folder.encode()).hexdigest()}")
+    else:
+        where = os.path.join(folder, "__pycache__")
+    stem = os.path.splitext(os.path.basename(fused_file))[0]
+    try:
+        source = os.stat(fused_file).st_mtime
+    except OSError:
+        return False
+    for loop in FUSED.get(method, ("paths_loop",)):
+        index = glob.glob(os.path.join(glob.escape(where), f"{stem}.{loop}-*.nbi"))
+        if not any(os.stat(i).st_mtime >= source for i in index):
+            return True
+    return False
 
 
 def settings_from(args) -> BakeSettings:
@@ -155,8 +196,14 @@ def settings_from(args) -> BakeSettings:
 
 
 def run(args) -> int:
+    bake, distributed, fused = load()
     settings = settings_from(args)
-    if args.scheduler is not None or args.workers is not None:
+    local = args.scheduler is None and args.workers is None
+    if local and not args.quiet and kernels_cold(fused.__file__, settings.method,
+                                                 os.environ.get("NUMBA_CACHE_DIR")):
+        print("usdrad: compiling kernels (first run after install, ~20 s)", file=sys.stderr,
+              flush=True)
+    if not local:
         if args.workers is not None and args.workers < 1:
             raise UsdradError(f"--workers must be at least 1, got {args.workers}")
         res = distributed.bake(args.stage, args.output, settings, scheduler=args.scheduler,

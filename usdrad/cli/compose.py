@@ -4,8 +4,10 @@ work is in :mod:`usdrad.usd.compose`)."""
 from __future__ import annotations
 
 import sys
+from typing import TYPE_CHECKING
 
-from ..usd.compose import Wrapper, write_wrapper
+if TYPE_CHECKING:
+    from ..usd.compose import Wrapper
 
 
 def register(sub) -> None:
@@ -29,7 +31,14 @@ def register(sub) -> None:
                    help="compose over a SOURCE that is not the stage the bake records (another "
                    "file with other bytes); refused otherwise")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing")
-    p.set_defaults(func=_cmd)
+    p.set_defaults(func=_cmd, load=load)
+
+
+def load():
+    """The work (pxr): imported when the command runs."""
+    from ..usd.compose import write_wrapper
+
+    return write_wrapper
 
 
 def compose_line(w: Wrapper) -> str:
@@ -41,6 +50,7 @@ def compose_line(w: Wrapper) -> str:
 
 
 def _cmd(args) -> int:
+    write_wrapper = load()
     w = write_wrapper(args.bake, args.output, args.source, preview=args.preview,
                       force=args.force)
     if not args.quiet:

@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import math
 
-from ..bakeinfo import format_report, inspect_bake, to_json
-
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -16,7 +14,14 @@ def register(sub) -> None:
         "standard error of the radiosity. Reads the layer alone; the source need not exist.")
     p.add_argument("bake", help="a layer written by usdrad bake")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
-    p.set_defaults(func=_cmd_inspect)
+    p.set_defaults(func=_cmd_inspect, load=load)
+
+
+def load():
+    """The work (pxr, numpy): imported when the command runs."""
+    from .. import bakeinfo
+
+    return bakeinfo
 
 
 def _clean(x):
@@ -31,9 +36,10 @@ def _clean(x):
 
 
 def _cmd_inspect(args) -> int:
-    info = inspect_bake(args.bake)
+    bakeinfo = load()
+    info = bakeinfo.inspect_bake(args.bake)
     if args.json:
-        print(json.dumps(_clean(to_json(info)), indent=2))
+        print(json.dumps(_clean(bakeinfo.to_json(info)), indent=2))
     else:
-        print(format_report(info))
+        print(bakeinfo.format_report(info))
     return 0

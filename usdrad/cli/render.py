@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import sys
 
-from ..render import render_files
-
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -47,10 +45,18 @@ def register(sub) -> None:
                    help="draw textured prims element by element (default: at texel resolution, "
                    "B = E + albedo x primvars:irradiance, where the bake wrote irradiance)")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing")
-    p.set_defaults(func=_cmd)
+    p.set_defaults(func=_cmd, load=load)
+
+
+def load():
+    """The work (pxr, pyvista, OpenImageIO): imported when the command runs."""
+    from ..render import render_files
+
+    return render_files
 
 
 def _cmd(args) -> int:
+    render_files = load()
     exr = False if args.no_exr else (args.exr or True)
     pic = render_files(args.stage, args.bakes, args.output, exr=exr, camera=args.camera,
                        width=args.width, exposure=args.exposure, operator=args.tonemap,

@@ -7,10 +7,9 @@ import argparse
 import os
 import sys
 
-from .. import report
 from ..errors import UsdradError
-from ..report import DEFAULTS, REF_FACTOR
-from ..settings import BASIS_HELP, METHODS, parse_basis
+from ..settings import BASIS_HELP, METHODS, REF_FACTOR, parse_basis
+from ..settings import REPORT_DEFAULTS as DEFAULTS
 
 
 def _names(values) -> list[str]:
@@ -64,7 +63,14 @@ def register(sub) -> None:
     p.add_argument("--progress", action=argparse.BooleanOptionalAction,
                    default=None, help="progress bar on stderr (default: when stderr is a "
                    "terminal)")
-    p.set_defaults(func=_cmd)
+    p.set_defaults(func=_cmd, load=load)
+
+
+def load():
+    """The work (numba, pxr, Embree, matplotlib): imported when the command runs."""
+    from .. import report
+
+    return report
 
 
 def _check_names(methods: list[str], bases: list[str]) -> None:
@@ -81,6 +87,7 @@ def _check_names(methods: list[str], bases: list[str]) -> None:
 
 
 def _cmd(args) -> int:
+    report = load()
     stem = os.path.splitext(args.stage)[0] + ".report"
     files = {} if args.no_files else {
         "csv": args.csv or stem + ".csv", "markdown": args.markdown or stem + ".md",
