@@ -124,12 +124,21 @@ def _resolve(name: str, level: int, package: str) -> str:
     return ".".join(base + ([name] if name else []))
 
 
-def imports(module: str, source: str, is_package: bool):
+@functools.cache
+def _parse(source: str) -> ast.Module:
+    return ast.parse(source)
+
+
+@functools.cache
+def imports(module: str, source: str, is_package: bool) -> tuple:
     """Every import in ``source`` as ``(absolute name, imported names, line, late)``:
     ``import a.b`` gives ``("a.b", (), ...)``, ``from a import b, c`` gives ``("a", ("b", "c"),
     ...)``, an import call with a literal name gives its (resolved) name; one whose name is
     not a literal gives ``(None, (), line, late)``. ``late``: inside a function."""
-    tree = ast.parse(source)
+    return tuple(_imports(module, _parse(source), is_package))
+
+
+def _imports(module: str, tree: ast.Module, is_package: bool):
     package = module if is_package else module.rpartition(".")[0]
     nested = set()
     for node in ast.walk(tree):
@@ -211,7 +220,7 @@ def _cli_late_outside_load(module, source, is_package, known) -> list[str]:
     if not (module == "usdrad.cli" or module.startswith("usdrad.cli.")):
         return []
     loads = set()
-    for node in ast.walk(ast.parse(source)):
+    for node in ast.walk(_parse(source)):
         if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name == "load":
             loads |= {getattr(n, "lineno", None) for n in ast.walk(node)}
     return [f"{module}:{line} imports {t} late outside load()"

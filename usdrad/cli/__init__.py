@@ -98,10 +98,21 @@ def _name(signum: int) -> str:
 
 
 def load(args):
-    """Import the command's work and USD's diagnostics (seconds: numba, pxr, Embree)."""
-    from ..usd import diagnostics
+    """Import the command's work and USD's diagnostics (seconds: numba, pxr, Embree).
 
-    args.load()
+    A SIGINT meanwhile is held until the imports are done, then raised as KeyboardInterrupt
+    (for :func:`~usdrad.errors.starting`): raised inside a library's initialisation it can
+    come out as something else (numpy's C extension reports an ImportError)."""
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        from ..usd import diagnostics
+
+        args.load()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held:
+        raise KeyboardInterrupt
     return diagnostics
 
 

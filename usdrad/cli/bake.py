@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import glob
-import hashlib
-import os
 import sys
 
 from ..errors import UsdradError
@@ -155,29 +152,21 @@ def load():
 FUSED = {"shoot": ("particles_loop",), "auto": ("paths_loop", "particles_loop")}
 
 
-def kernels_cold(fused_file: str, method: str, cache_dir: str | None) -> bool:
-    """Whether numba has no cached compilation of the fused loops ``method`` runs (the first
-    bake after an install, or after the kernels' source changed, compiles for about 20 s).
-
-    Cheap: it only looks for numba's index files (``fused.<loop>-<line>.pyXY.nbi``) no
-    older than the source, beside it in ``__pycache__`` or, where ``NUMBA_CACHE_DIR``
-    (``cache_dir``) is set, in numba's folder for it there (the folder's name and the SHA-1
-    of its path)."""
-    folder = os.path.dirname(os.path.abspath(fused_file))
-    if cache_dir:
-        where = os.path.join(cache_dir, f"{os.path.basename(folder)}_"
-                             f"{hashlib.sha1(folder.encode()).hexdigest()}")
-    else:
-        where = os.path.join(folder, "__pycache__")
-    stem = os.path.splitext(os.path.basename(fused_file))[0]
+def kernels_cold(loops) -> bool:
+    """Whether numba must compile one of ``loops`` (its dispatchers) before this bake: the
+    first bake after an install, after the kernels' source changed, on another CPU or
+    numba version. It asks each loop's cache index as numba reads it (empty when the
+    source or numba's version changed) for an entry compiled for this CPU; a fraction of a
+    millisecond. Numba's cache internals are not public API: if they move, it says False
+    (the notice is left out, nothing else changes)."""
     try:
-        source = os.stat(fused_file).st_mtime
-    except OSError:
+        for loop in loops:
+            index = loop._cache._cache_file._load_index()
+            cpu = loop.targetctx.codegen().magic_tuple()
+            if not any(key[1] == cpu for key in index):
+                return True
+    except Exception:  # noqa: BLE001 - a notice must never stop a bake
         return False
-    for loop in FUSED.get(method, ("paths_loop",)):
-        index = glob.glob(os.path.join(glob.escape(where), f"{stem}.{loop}-*.nbi"))
-        if not any(os.stat(i).st_mtime >= source for i in index):
-            return True
     return False
 
 
@@ -199,8 +188,8 @@ def run(args) -> int:
     bake, distributed, fused = load()
     settings = settings_from(args)
     local = args.scheduler is None and args.workers is None
-    if local and not args.quiet and kernels_cold(fused.__file__, settings.method,
-                                                 os.environ.get("NUMBA_CACHE_DIR")):
+    loops = [getattr(fused, n) for n in FUSED.get(settings.method, ("paths_loop",))]
+    if local and not args.quiet and kernels_cold(loops):
         print("usdrad: compiling kernels (first run after install, ~20 s)", file=sys.stderr,
               flush=True)
     if not local:
