@@ -39,6 +39,7 @@ def baked(tmp_path_factory):
 
 
 @pytest.mark.parametrize("name", ["teapot", "vehicles", "roughness"])
+@pytest.mark.slow
 def test_shared_assets_bake_with_the_defaults(baked, name):
     rc, err, layer, src = baked[name]
     assert rc == 0, err
@@ -85,6 +86,7 @@ def test_the_composed_teapot_keeps_its_limit_surface(baked):
     assert np.median(d_cage) > 1e-3 * size
 
 
+@pytest.mark.slow
 def test_usdrad_render_draws_the_teapot(baked, tmp_path):
     from usdrad.render import read_image
 

@@ -256,6 +256,7 @@ def _cli(args):
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.slow
 def test_unreadable_input(tmp_path):
     src = _good(tmp_path)
     os.chmod(src, 0)
@@ -265,6 +266,7 @@ def test_unreadable_input(tmp_path):
                  re.escape(src) + ": file is not readable \\(permission denied\\)", before, tmp_path)
 
 
+@pytest.mark.slow
 def test_unwritable_output_directory(tmp_path):
     src = _good(tmp_path)
     ro = tmp_path / "ro"

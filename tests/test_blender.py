@@ -153,6 +153,7 @@ DOMAIN = {"uniform": "FACE", "vertex": "POINT", "faceVarying": "CORNER"}
 
 
 @pytest.mark.parametrize("basis", BASES)
+@pytest.mark.slow
 def test_topology_and_size_in_metres_equal_pxr(client, basis):
     wrappers, got = client
     info, arrays, _ = got[basis]
@@ -172,6 +173,7 @@ def test_topology_and_size_in_metres_equal_pxr(client, basis):
 
 
 @pytest.mark.parametrize("basis", BASES)
+@pytest.mark.slow
 def test_attributes_arrive_on_their_domains_with_pxr_values(client, basis):
     wrappers, got = client
     info, arrays, _ = got[basis]
@@ -198,6 +200,7 @@ def test_attributes_arrive_on_their_domains_with_pxr_values(client, basis):
 
 
 @pytest.mark.parametrize("basis", BASES)
+@pytest.mark.slow
 def test_camera_is_where_the_stage_puts_it(client, basis):
     wrappers, got = client
     cam = got[basis][0]["camera"]
@@ -215,6 +218,7 @@ def test_camera_is_where_the_stage_puts_it(client, basis):
 
 
 @pytest.mark.parametrize("basis", BASES)
+@pytest.mark.slow
 def test_preview_material_needs_no_shader_editing(client, basis):
     info = client[1][basis][0]
     mats = {m for mesh in info["meshes"].values() for m in mesh["materials"]}
@@ -230,6 +234,7 @@ def test_preview_material_needs_no_shader_editing(client, basis):
 
 
 @pytest.mark.parametrize("basis", BASES)
+@pytest.mark.slow
 def test_cycles_render_of_the_preview_is_b_over_pi(client, basis):
     """Each sampled pixel against B/pi at the surface point its centre ray hits, interpolated
     as Blender hands the mesh to Cycles (per loop triangle): within 0.1 %. Sampled: pixels
@@ -276,6 +281,7 @@ def test_cycles_render_of_the_preview_is_b_over_pi(client, basis):
     assert (~hit).sum() > 0 and np.all(pix[~hit] == 1)
 
 
+@pytest.mark.slow
 def test_the_bake_layer_alone_imports_nothing(client):
     info = client[1]["alone"][0]
     assert info["meshes"] == {} and not [o for o in info["objects"].values() if o[0] == "MESH"]

@@ -207,6 +207,7 @@ def test_bake_compose_writes_the_wrapper_and_checks_first(tmp_path, capsys):
         usdrad.bake(str(src), compose=str(wrap), write=False, **FAST)
 
 
+@pytest.mark.slow
 def test_inspect_and_render_take_the_wrapper(cornell, tmp_path):
     from pxr import Sdf
 

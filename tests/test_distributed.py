@@ -53,6 +53,7 @@ def _assert_identical(a, b):
     assert a.rays == b.rays
 
 
+@pytest.mark.slow
 def test_constant_bit_identical_and_both_workers_trace(client, executor, small_chunks):
     r0 = client.run(ud.worker_rays, executor.recipe)
     a, b = _pair(executor)

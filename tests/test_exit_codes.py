@@ -44,6 +44,7 @@ def test_signal_after_the_rename_is_a_success(tmp_path, capfd, monkeypatch, sign
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.slow
 def test_signal_as_the_process_ends_is_a_success(tmp_path, signum):
     """The real window: the signal comes as soon as ``usdrad: wrote`` is printed, while the
     summary prints and Python shuts down (about 0.2 s): exit 0, the output complete."""

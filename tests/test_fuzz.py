@@ -218,6 +218,7 @@ def _exit(argv) -> int:
 @settings(max_examples=150, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(command_lines())
+@pytest.mark.slow
 def test_random_flags_never_crash(fuzz_dir, capfd, line):
     d, src = fuzz_dir
     cmd, args = line

@@ -24,6 +24,7 @@ def _polygon_area(pts2):
 
 
 @pytest.mark.parametrize("shape,n", [("circle", 100_000), ("wavy", 20_000)])
+@pytest.mark.slow
 def test_a_big_ngon_reads_in_bounded_time(tmp_path, shape, n):
     code = textwrap.dedent(f"""
         import sys, time

@@ -131,6 +131,7 @@ def _limit_address_space(gib):
     return apply
 
 
+@pytest.mark.slow
 def test_level_9_under_an_address_space_limit_is_a_clean_exit_2(tmp_path):
     """``ulimit -v``: the memory guard reads RLIMIT_AS, so the bake is refused before it
     allocates (a MemoryError anywhere would also be a clean exit 2)."""
@@ -177,6 +178,7 @@ def _mapped(pid: int, name: str) -> bool:
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs /proc to see the imports")
 @pytest.mark.parametrize("library", ["_multiarray_umath", "llvmlite"])
+@pytest.mark.slow
 def test_sigint_while_the_libraries_load_is_one_line_and_exit_130(tmp_path, library):
     """Importing numba, pxr and embreex takes seconds: a SIGINT then (numpy's or LLVM's
     shared library just mapped) used to print numba's KeyboardInterrupt traceback."""
@@ -194,6 +196,7 @@ def test_sigint_while_the_libraries_load_is_one_line_and_exit_130(tmp_path, libr
 
 
 @pytest.mark.parametrize("home", ["writable", "unusable"])
+@pytest.mark.slow
 def test_a_read_only_package_directory_runs_with_a_user_cache(tmp_path, home):
     """A system or shared install: numba cannot cache beside the package and, with nowhere
     else to go, every command died at import ("cannot cache function 'mix64': no locator
@@ -261,6 +264,7 @@ def test_the_largest_documented_seed_is_recorded(tmp_path, capfd):
     assert int(inspect_bake(str(out)).settings["seed"]) == 2**64 - 1
 
 
+@pytest.mark.slow
 def test_a_reader_that_leaves_does_not_fail_a_finished_bake(tmp_path):
     """``usdrad bake ... 2>&1 | head -c 0``: the layer was complete, then exit 1 on the
     broken pipe (and Python's own complaint at exit)."""

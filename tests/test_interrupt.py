@@ -39,6 +39,7 @@ def previous(tmp_path):
 
 @pytest.mark.parametrize("signum,status,name", [(signal.SIGINT, 130, "SIGINT"),
                                                 (signal.SIGTERM, 143, "SIGTERM")])
+@pytest.mark.slow
 def test_signal_mid_bake_keeps_previous_output(previous, signum, status, name):
     src, out, src_sha, out_sha = previous
     # about 25 s of tracing on 2 cores; the signal comes as soon as the progress bar moves

@@ -21,6 +21,7 @@ def _temporaries(d):
     return sorted(n for n in os.listdir(d) if n.startswith("."))
 
 
+@pytest.mark.slow
 def test_sigkill_leftover_is_removed_by_the_next_bake(tmp_path, capfd):
     src = good_stage(str(tmp_path))
     out = tmp_path / "out.usda"

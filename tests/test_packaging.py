@@ -24,6 +24,7 @@ def wheel(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow
 def test_wheel_holds_every_package_and_the_schema(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in ("plugInfo.json", "schema.usda", "generatedSchema.usda"):

@@ -109,6 +109,7 @@ def test_a_failed_check_falls_back_to_embreex_with_one_warning(monkeypatch):
 
 
 @pytest.mark.parametrize("method", ["pathtrace", "shoot"])
+@pytest.mark.slow
 def test_bakes_are_identical_with_and_without_packets(tmp_path, method):
     """The compiled loops with packets of either width and the Python loops over embreex
     give the same numbers (a fresh process for each: the switches are read when an engine

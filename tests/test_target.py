@@ -60,6 +60,7 @@ def test_settings_are_checked(kw, msg):
         BakeSettings(**kw)
 
 
+@pytest.mark.slow
 def test_target_with_a_vertex_basis_needs_shooting():
     with pytest.raises(UsdradError, match="constant or haar"):
         usdrad.bake(CORNELL, write=False, method="pathtrace", basis="bilinear", level=1,

@@ -152,6 +152,7 @@ def test_cli_bake_prints_summary(tmp_path):
 
 
 @pytest.mark.parametrize("case", ["missing", "same", "malformed"])
+@pytest.mark.slow
 def test_cli_user_errors_are_one_line_exit_2(tmp_path, case):
     src = shutil.copy(f"{STAGES}/furnace.usda", tmp_path / "f.usda")
     before = sha(src)
