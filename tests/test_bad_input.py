@@ -334,10 +334,8 @@ WARNINGS = [
     ("inconsistent winding", _welded([[0, 3, 2, 1], [1, 4, 5, 2]], pts=PTS[:6]),
      r"{src}:/World/floor: 1 edges join faces of opposite winding \(inconsistent "
      r"orientation\); each face is baked on its own front side", 0),
-    # a non-manifold subdivision mesh is refined as OpenSubdiv does (tests/test_nonmanifold.py)
-    ("subdivision face using a point twice", _subdivided(_welded([[0, 3, 2, 1], [1, 2, 5, 1]])),
-     r"{src}:/World/floor: 1 faces use a point twice: usdrad cannot refine such faces; baked "
-     r"as its control cage \(written with subdivisionScheme none, so its shape changes\)", 0),
+    # non-manifold subdivision meshes and faces using a point twice are refined as OpenSubdiv
+    # refines them, with no warning; what is still baked as a cage: tests/test_nonmanifold.py
     ("crease edge that is no edge", _subdiv(creaseIndices=[0, 2], creaseLengths=[2],
                                             creaseSharpnesses=[3.0]),
      r"{src}:/World/floor: 1 crease edges are not edges of the mesh \(first: points 0, 2\); "

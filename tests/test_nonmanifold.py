@@ -281,17 +281,51 @@ def test_a_loop_non_manifold_mesh_takes_the_same_rules(tmp_path):
         assert np.min(np.linalg.norm(corners - p[k], axis=1)) < 1e-6
 
 
-@pytest.mark.parametrize("faces,expect", [
-    ([[0, 1, 2, 3], [1, 0, 4, 1]], "1 faces use a point twice"),
-    ([[0, 1, 2, 3], [3, 2]], "1 faces have fewer than three points")])
-def test_what_usdrad_cannot_refine_is_its_cage_with_one_warning(tmp_path, faces, expect):
+@pytest.mark.parametrize("faces,scheme,expect", [
+    ([[0, 1, 2, 3], [3, 2]], "catmullClark", "1 faces have fewer than three points"),
+    ([[0, 1, 2], [1, 4, 1]], "loop", "1 faces use a point twice")])
+def test_what_usdrad_cannot_refine_is_its_cage_with_one_warning(tmp_path, faces, scheme,
+                                                                expect):
     from usdrad.usd.read import read_stage
 
     p = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, -1, 0.2]], float)
-    scene = read_stage(_stage(tmp_path, faces, p))
+    scene = read_stage(_stage(tmp_path, faces, p, scheme=scheme))
     warn = [w for w in scene.warnings if "/fins" in w and "control cage" in w]
     assert len(warn) == 1 and expect in warn[0], scene.warnings
     assert not np.any(scene.curved_patches(np.arange(scene.n_patches)))
+
+
+def test_faces_using_a_point_twice_are_refined_as_opensubdiv_does():
+    """A face with a degenerate edge (one point at two consecutive corners) and a folded face
+    (an edge repeated within it) hang off a grid. As in OpenSubdiv's Vtr, a degenerate edge
+    and an edge's repeat within its face are edges of their own, non-manifold, and the
+    points on them sharpened; a degenerate edge's two child edges stay two edges. With all
+    its corners and edges sharp, each such face is the bilinear patch of its four corners,
+    and the patch trees agree with uniform refinement at every dyadic point of level 4."""
+    n = 3
+    x, y = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    p = np.stack([x.ravel(), y.ravel(), np.sin(1.3 * x.ravel() + y.ravel())], 1).astype(float)
+    faces = [[i * (n + 1) + j, (i + 1) * (n + 1) + j, (i + 1) * (n + 1) + j + 1,
+              i * (n + 1) + j + 1] for i in range(n) for j in range(n)]
+    faces += [[5, 5, 10, 15], [1, 2, 1, 0]]
+    m = _tagged(faces, len(p))
+    nm = sorted(map(tuple, m.edges[m.edge_nonmanifold].tolist()))
+    assert nm == [(0, 1), (0, 1), (1, 2), (1, 2), (5, 5)]
+    assert np.flatnonzero(m.vert_sharp).tolist() == [0, 1, 2, 3, 5, 10, 12, 15]
+    tree = build(m)
+    ctrl = tree.control_points(p)
+    uv = np.random.default_rng(3).random((100, 2))
+    u, v = uv[:, :1], uv[:, 1:]
+    for f in (9, 10):
+        q = p[faces[f]]
+        bil = (1 - u) * (1 - v) * q[0] + u * (1 - v) * q[1] + u * v * q[2] + (1 - u) * v * q[3]
+        np.testing.assert_allclose(_eval(tree, ctrl, f, uv), bil, atol=1e-13)
+    ref = uniform_limit(m, p, 4)
+    iu, iv = np.meshgrid(np.arange(17), np.arange(17), indexing="ij")
+    grid = np.stack([iu.ravel() / 16, iv.ravel() / 16], 1)
+    for patch in range(tree.n_patches):
+        np.testing.assert_allclose(_eval(tree, ctrl, patch, grid), ref[patch].reshape(-1, 3),
+                                   atol=1e-12)
 
 
 def test_a_non_manifold_stage_bakes_and_writes_its_limit_points(tmp_path):

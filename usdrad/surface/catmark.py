@@ -259,8 +259,15 @@ def refine(mesh: Mesh, faces: np.ndarray, tri_smooth: bool = False) -> Refinemen
     child_sharp = np.stack([sk, np.zeros_like(sk), np.zeros_like(sk), skm], 1).ravel()
     vert_sharp = np.zeros(nf + ne + nv)
     vert_sharp[vrow0:] = decrement(vs)
+    # a degenerate edge's two child edges join the same two points (its end's child and
+    # its edge point) in two child faces: they stay two edges, as in OpenSubdiv
+    degenerate = mesh.edges[:, 0] == mesh.edges[:, 1]
+    d_out = degenerate[mesh.edge[hs]].astype(np.int64)
+    d_in = 2 * degenerate[mesh.edge[prev_h]].astype(np.int64)
+    z = np.zeros_like(d_out)
+    instance = np.stack([d_out, z, z, d_in], 1).ravel()
     child = Mesh(np.full(hs.size, 4, np.int64), child_verts, nf + ne + nv, child_sharp,
-                 vert_sharp)
+                 vert_sharp, instance)
     return Refinement(child, matrix, faces[hface], loc.astype(np.int64))
 
 

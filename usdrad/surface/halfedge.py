@@ -51,6 +51,10 @@ class Mesh:
     he_sharp : (H,) float64
         Sharpness of the edge each half-edge starts (both half-edges of an edge agree).
     vert_sharp : (n,) float64
+    he_instance : (H,) int64, optional
+        Half-edges of one pair of points pair up only within one instance number: a
+        refined level keeps apart the two child edges of a degenerate edge (both ends one
+        point), which join the same two child points (:func:`usdrad.surface.catmark.refine`).
     """
 
     counts: np.ndarray
@@ -58,10 +62,13 @@ class Mesh:
     n: int
     he_sharp: np.ndarray
     vert_sharp: np.ndarray
+    he_instance: np.ndarray | None = None
 
     def __post_init__(self):
         self.counts = np.asarray(self.counts, np.int64)
         self.verts = np.asarray(self.verts, np.int64)
+        self.he_instance = np.zeros(self.verts.size, np.int64) if self.he_instance is None \
+            else np.asarray(self.he_instance, np.int64)
         self.start = np.concatenate([[0], np.cumsum(self.counts)[:-1]]).astype(np.int64)
         nh = self.verts.size
         self.face = np.repeat(np.arange(self.counts.size, dtype=np.int64), self.counts)
@@ -80,26 +87,38 @@ class Mesh:
         a, b = self.verts, self.dest
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         key = lo * max(self.n, 1) + hi
-        order = np.argsort(key, kind="stable")
-        k = key[order]
+        # as OpenSubdiv's Vtr: a degenerate half-edge (both ends one point) and a repeat of
+        # an edge within one face (a face using a point twice) are edges of their own
+        # (instances), non-manifold, as is the edge whose use the face repeats
+        nh = key.size
+        by_face = np.lexsort((np.arange(nh), key, self.face))
+        again = np.zeros(nh, bool)
+        again[by_face[1:]] = (key[by_face[1:]] == key[by_face[:-1]]) & \
+            (self.face[by_face[1:]] == self.face[by_face[:-1]])
+        own = again | (a == b)
+        repeated = np.isin(key, key[again]) & ~own
+        key = np.where(own, -1 - np.arange(nh), key)
+        order = np.lexsort((np.arange(nh), self.he_instance, key))
+        k, ins = key[order], self.he_instance[order]
         first = np.ones(k.size, bool)
-        first[1:] = k[1:] != k[:-1]
+        first[1:] = (k[1:] != k[:-1]) | (ins[1:] != ins[:-1])
         edge_of_sorted = np.cumsum(first) - 1
         self.edge = np.empty(k.size, np.int64)
         self.edge[order] = edge_of_sorted
         ne = int(edge_of_sorted[-1]) + 1 if k.size else 0
         uses = np.bincount(self.edge, minlength=ne)
         self.edge_faces = uses
+        nonmanifold = uses > 2
+        nonmanifold[self.edge[own | repeated]] = True
         self.twin = np.full(k.size, -1, np.int64)
         # an edge of two uses pairs them as twins when they run opposite ways in two faces
         run = np.flatnonzero(first & (uses[edge_of_sorted] == 2))
         h0, h1 = order[run], order[run + 1]
         same_way = self.verts[h0] == self.verts[h1]
-        ok = ~same_way & (self.face[h0] != self.face[h1])
+        ok = ~same_way & (self.face[h0] != self.face[h1]) & ~nonmanifold[edge_of_sorted[run]]
         self.twin[h0[ok]], self.twin[h1[ok]] = h1[ok], h0[ok]
         self.bad_edges = int(np.count_nonzero(uses > 2))
         self.flipped = int(np.count_nonzero(same_way))
-        nonmanifold = uses > 2
         nonmanifold[edge_of_sorted[run[~ok]]] = True
         self.edge_nonmanifold = nonmanifold
         ea = np.zeros(ne, np.int64)
@@ -139,6 +158,11 @@ class Mesh:
         """Vertices with more than one fan or on a non-manifold edge: (n,) bool."""
         bad = self.fans[2] > 1
         bad[self.edges[self.edge_nonmanifold].ravel()] = True
+        # a point at two corners of one face
+        fv = np.lexsort((self.verts, self.face))
+        twice = (self.verts[fv[1:]] == self.verts[fv[:-1]]) & \
+            (self.face[fv[1:]] == self.face[fv[:-1]])
+        bad[self.verts[fv[1:][twice]]] = True
         return bad
 
     def base_vertex_sharpness(self, vert_sharp: np.ndarray, corners: bool = True

@@ -101,7 +101,8 @@ def _crop(mesh: Mesh, faces: np.ndarray):
     used = np.unique(mesh.verts[h])
     remap = np.full(mesh.n, -1, np.int64)
     remap[used] = np.arange(used.size)
-    sub = Mesh(cnt, remap[mesh.verts[h]], used.size, mesh.he_sharp[h], mesh.vert_sharp[used])
+    sub = Mesh(cnt, remap[mesh.verts[h]], used.size, mesh.he_sharp[h], mesh.vert_sharp[used],
+               mesh.he_instance[h])
     face_map = np.full(mesh.n_faces, -1, np.int64)
     face_map[faces] = np.arange(faces.size)
     return sub, used, face_map

@@ -128,26 +128,28 @@ def creasing(mesh: UsdGeom.Mesh, time, n_points: int, halfedge_key: np.ndarray, 
 
 
 def control_mesh(mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warnings, n: int,
-                 counts: np.ndarray, indices: np.ndarray, active: np.ndarray):
+                 counts: np.ndarray, indices: np.ndarray, active: np.ndarray,
+                 repeats: bool = True):
     """The control mesh of a subdivision Mesh with its creasing tags and holes: (Mesh, holes
     (F,) bool), ``interpolateBoundary`` applied (``edgeAndCorner``: boundary points of one
     face are infinitely sharp; ``none``: faces at the boundary become holes, as in
     OpenSubdiv). Non-manifold edges (more than two faces, or two of opposite winding) are
     infinitely sharp and non-manifold points sharpened as OpenSubdiv does
-    (:meth:`~usdrad.surface.halfedge.Mesh.base_vertex_sharpness`). None (after a warning)
-    when usdrad cannot refine the surface (faces of fewer than three points or using a
-    point twice)."""
+    (:meth:`~usdrad.surface.halfedge.Mesh.base_vertex_sharpness`), and so are the edges of
+    faces that use a point twice (their repeated or degenerate edges are edges of their
+    own, as in OpenSubdiv). None (after a warning) when usdrad cannot refine the surface:
+    faces of fewer than three points, or (``repeats`` False: Loop) using a point twice."""
     if np.any(counts < 3):
         warn.once("subdiv-cage", ppath, f"{int(np.sum(counts < 3))} faces have fewer than "
                   "three points: the subdivision surface is undefined; baked as its control "
                   "cage (written with subdivisionScheme none, so its shape changes)")
         return None
     me = Mesh(counts, indices, n, np.zeros(indices.size), np.zeros(n))
-    repeated = _repeated_points(me)
+    repeated = 0 if repeats else _repeated_points(me)
     if repeated:
-        warn.once("subdiv-cage", ppath, f"{repeated} faces use a point twice: usdrad "
-                  "cannot refine such faces; baked as its control cage (written with "
-                  "subdivisionScheme none, so its shape changes)")
+        warn.once("subdiv-cage", ppath, f"{repeated} faces use a point twice: usdrad's Loop "
+                  "refinement cannot refine such faces; baked as its control cage (written "
+                  "with subdivisionScheme none, so its shape changes)")
         return None
     key = np.minimum(me.verts, me.dest) * n + np.maximum(me.verts, me.dest)
     he_sharp, vert_sharp = creasing(mesh, time, n, key, path, ppath, warn)
@@ -175,8 +177,8 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     (P, 4, 2) (:func:`usdrad.usd.geometry.material_textures`); None: untextured.
 
     Returns False (after a warning) when the mesh cannot be subdivided (faces of fewer than
-    three points or using a point twice, a surface past the leaf budget): the caller bakes
-    its control cage instead. Non-manifold edges and points are refined as OpenSubdiv
+    three points, a surface past the leaf budget): the caller bakes its control cage
+    instead. Non-manifold edges and points are refined as OpenSubdiv
     refines them (infinitely sharp: :func:`control_mesh`).
     """
     tagged = control_mesh(mesh, path=path, ppath=ppath, time=time, warn=warn, n=len(pts),
@@ -274,7 +276,7 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
                   "with subdivisionScheme none, so its shape changes)")
         return False
     tagged = control_mesh(mesh, path=path, ppath=ppath, time=time, warn=warn, n=len(pts),
-                          counts=counts, indices=indices, active=active)
+                          counts=counts, indices=indices, active=active, repeats=False)
     if tagged is None:
         return False
     me, holes = tagged
