@@ -14,7 +14,11 @@ non-manifold. :meth:`Mesh.base_vertex_sharpness` sharpens the control mesh's ver
 OpenSubdiv does (boundary corners of one face, non-manifold vertices except those on an
 interior non-manifold crease); refined levels inherit the sharpness and never sharpen again.
 Since an infinitely sharp edge decouples the faces on either side (its points are the
-crease's, its edge points midpoints), each fan refines like a boundary of its own.
+crease's, its edge points midpoints), each fan refines like a boundary of its own. A face
+that uses a point twice has, as in ``Vtr``, edges of its own where the point repeats: a
+degenerate edge (both ends one point) and the repeat of an edge within the face are
+separate non-manifold edges (``he_instance`` keeps a degenerate edge's two child edges
+apart on the next level).
 """
 
 from __future__ import annotations
@@ -155,7 +159,8 @@ class Mesh:
 
     @cached_property
     def vertex_nonmanifold(self) -> np.ndarray:
-        """Vertices with more than one fan or on a non-manifold edge: (n,) bool."""
+        """Vertices with more than one fan, on a non-manifold edge or at two corners of one
+        face: (n,) bool."""
         bad = self.fans[2] > 1
         bad[self.edges[self.edge_nonmanifold].ravel()] = True
         # a point at two corners of one face
