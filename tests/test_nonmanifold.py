@@ -42,7 +42,7 @@ def _fins(k=3):
             for i in range(4):
                 pts.append(list(np.array(pts[i]) + r * d + [0.05 * r * r, 0, 0.1 * f * (i - 1.5)]))
 
-        def idx(i, r):
+        def idx(i, r, base=base):
             return i if r == 0 else base + 4 * (r - 1) + i
         for r in range(2):
             for i in range(3):
