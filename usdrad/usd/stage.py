@@ -213,9 +213,9 @@ def composition_warnings(stage, path: str) -> list[tuple[str, str]]:
         ext = os.path.splitext(file)[1].lower()
         need = PLUGINS.get(ext, f"a file-format plugin for {ext or 'its'} files")
         more = f" (and {len(prims) - 1} more arcs to it)" if len(prims) > 1 else ""
-        what = "sublayer" if prims[0] == "/" else "arc"
+        what = "as a sublayer" if prims[0] == "/" else "(the reference or payload to it)"
         out.append((prims[0], f"{file}: usd-core has no file-format plugin for {ext or 'this'} "
-                    f"files (it needs {need}); the {what} to it is not composed{more}"))
+                    f"files (it needs {need}); not composed {what}{more}"))
     return out + mtlx.notes(stage)
 
 
