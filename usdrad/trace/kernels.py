@@ -34,7 +34,7 @@ from ..sampling import (
 )
 from ..surface.evaluate import spline_point
 from ..surface.shapes import world_point
-from .offsets import end_distance_1, on_plane_1, point_distance_1, spawn_distance_1
+from .offsets import end_distance_1, on_plane_1, spawn_distance_1
 from .surface import hit_value_1
 
 _SCALE32 = 1.0 / 4294967296.0
@@ -70,9 +70,10 @@ def admit(first, m, x, normal, rho, emit, gather, stream, spawn, rr_threshold,
     ``live`` (its row in ``out``), ``depth`` (0), ``keys``, ``rr_scale`` (1 / (the
     receiver's albedo x ``rr_threshold``), the roulette's reference), ``thr``, ``pos``
     (offset along the normal by the point's ``spawn`` row (n, 4),
-    :func:`usdrad.trace.offsets.spawn_distance_1`) and ``nrm``. A ``gather`` point (textured albedo) starts with
-    unit throughput and zero in ``out`` instead: its path gathers the incident light ``G``,
-    and the caller forms ``B = E + rho G`` (and writes ``G`` as irradiance).
+    :func:`usdrad.trace.offsets.spawn_distance_1`) and ``nrm``. A ``gather`` point (textured
+    albedo) starts with unit throughput and zero in ``out`` instead: its path gathers the
+    incident light ``G``, and the caller forms ``B = E + rho G`` (and writes ``G`` as
+    irradiance).
 
     Returns ``(m, next)``: slots in use and the first point not yet admitted.
     """

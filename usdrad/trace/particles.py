@@ -449,8 +449,9 @@ def collide(m, prim, tfar, hu, hv, limit, spawn, depth, keys, org, dirs, weight,
     bounces without a deposit. Particles go on from the hit projected onto its triangle's
     plane, offset along its normal (to the side they leave to) by the triangle's ``spawn``
     row (T, 7) (:mod:`usdrad.trace.offsets`). Survival ``q = max(rho)``, weight
-    ``w rho / q``, a cosine direction about the triangle's normal; a particle ends after ``limit`` hits. ``index`` carries the cut-out
-    layers passed since the last collision in its high bits.
+    ``w rho / q``, a cosine direction about the triangle's normal; a particle ends after
+    ``limit`` hits. ``index`` carries the cut-out layers passed since the last collision in
+    its high bits.
 
     Returns ``(alive, h)``.
     """

@@ -17,8 +17,8 @@ import numpy as np
 from ..errors import raise_if_interrupted
 from ..sampling import PATH_SALT, combine, cosine_hemisphere, dot3, max3, orthonormal_frame, path_uniforms
 from . import fused, kernels
-from .offsets import on_plane, spawn_distances
 from .engine import Engine
+from .offsets import on_plane, spawn_distances
 from .surface import through_cutouts, visible
 
 #: Russian roulette: from bounce ``RR_DEPTH`` on, a path whose throughput beyond the
