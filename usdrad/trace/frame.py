@@ -127,7 +127,8 @@ def check_radiance(scene: Scene) -> None:
                 worst.append((scene.textures.peak(int(b)), scene.prims[scene.prim[p]].path,
                               what))
     for lt in scene.lights:
-        rad = float(np.max(np.abs(np.asarray(lt.radiance, np.float64))))
+        rad = np.abs(np.asarray(lt.radiance, np.float64))
+        rad = float(np.max(np.where(np.isnan(rad), 0.0, rad)))   # NaN: the reader's to name
         scale = lt.solid_angle if isinstance(lt, DistantLight) else math.pi
         worst.append((rad * scale, lt.path, f"{type(lt).__name__} radiance {rad:.3g}"))
     for value, path, what in worst:

@@ -92,38 +92,61 @@ def on_plane_1(table, i, p0, p1, p2, g0, g1, g2):
     return p0 - h * g0, p1 - h * g1, p2 - h * g2
 
 
-def distances(mag: np.ndarray, extra: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """:func:`distance_1` over arrays (same arithmetic, bit for bit): ``mag`` (n, 3),
-    ``extra`` (n,) or a scalar, ``normal`` (n, 3); returns (n,)."""
-    n = np.abs(normal)
-    return ULPS * UNIT * (n[:, 0] * mag[:, 0] + n[:, 1] * mag[:, 1] + n[:, 2] * mag[:, 2]) \
-        + extra
+_JIT = dict(cache=True, nogil=True, error_model="numpy")
 
+
+@njit(**_JIT)
+def _spawn_rows(table, rows, normal, out):
+    for i in range(rows.shape[0]):
+        out[i] = spawn_distance_1(table, rows[i], normal[i, 0], normal[i, 1], normal[i, 2])
+
+
+@njit(**_JIT)
+def _end_rows(y, normal, r, floor, out):
+    for i in range(y.shape[0]):
+        out[i] = end_distance_1(y[i, 0], y[i, 1], y[i, 2], normal[i, 0], normal[i, 1],
+                                normal[i, 2], r[i], floor)
+
+
+@njit(**_JIT)
+def _on_plane_rows(table, tri, p, g, out):
+    for i in range(tri.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = on_plane_1(table, tri[i], p[i, 0], p[i, 1], p[i, 2],
+                                                     g[i, 0], g[i, 1], g[i, 2])
+
+
+def _f64(a, shape=None) -> np.ndarray:
+    a = np.ascontiguousarray(a, np.float64)
+    return a if shape is None else np.ascontiguousarray(np.broadcast_to(a, shape))
+
+
+# The array forms below run the scalar functions above themselves (compiled loops), so the
+# numpy reference and the compiled kernels apply the very same arithmetic.
 
 def spawn_distances(table: np.ndarray, rows: np.ndarray, normal: np.ndarray) -> np.ndarray:
-    """:func:`spawn_distance_1` over ``rows`` (n,) of a spawn table: (n,)."""
-    t = table[rows]
-    return distances(t[:, 0:3], t[:, 3], normal)
-
-
-def point_distances(x: np.ndarray, normal: np.ndarray, floor: float) -> np.ndarray:
-    """:func:`point_distance_1` over points ``x`` (n, 3): (n,)."""
-    return distances(np.abs(x), floor, normal)
+    """:func:`spawn_distance_1` over ``rows`` (n,) of a spawn table and their unit normals
+    ``normal`` (n, 3): (n,)."""
+    rows = np.ascontiguousarray(rows, np.int64)
+    out = np.empty(rows.shape[0])
+    _spawn_rows(_f64(table), rows, _f64(normal), out)
+    return out
 
 
 def end_distances(y: np.ndarray, normal: np.ndarray, r: np.ndarray, floor: float) -> np.ndarray:
     """:func:`end_distance_1` over emitter points ``y`` (n, 3), their normals (n, 3) and
     the shadow rays' lengths ``r`` (n,): (n,)."""
-    return point_distances(y, normal, floor) + ULPS * UNIT * r
+    out = np.empty(y.shape[0])
+    _end_rows(_f64(y), _f64(normal), _f64(r, (y.shape[0],)), float(floor), out)
+    return out
 
 
 def on_plane(table: np.ndarray, tri: np.ndarray, p: np.ndarray, g: np.ndarray) -> np.ndarray:
     """:func:`on_plane_1` over hits: triangles ``tri`` (n,), points ``p`` and unit normals
     ``g`` (n, 3); returns (n, 3)."""
-    v = table[tri, 4:7]
-    h = (p[:, 0] - v[:, 0]) * g[:, 0] + (p[:, 1] - v[:, 1]) * g[:, 1] + \
-        (p[:, 2] - v[:, 2]) * g[:, 2]
-    return p - h[:, None] * g
+    tri = np.ascontiguousarray(tri, np.int64)
+    out = np.empty((tri.shape[0], 3))
+    _on_plane_rows(_f64(table), tri, _f64(p), _f64(g), out)
+    return out
 
 
 def group_max(group: np.ndarray, values: np.ndarray, n: int, initial: float) -> np.ndarray:
