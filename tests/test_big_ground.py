@@ -93,3 +93,27 @@ def test_a_millimetre_box_beside_a_metre_box_on_a_kilometre_ground(tmp_path):
     _assert_furnace(*out["Big"], "1 m box")
     _assert_furnace(*out["Tiny"], "1 mm box beside it")
     _assert_dark(out["Ground"][0], "ground")
+
+
+def test_the_numpy_reference_traces_the_same_paths_on_a_huge_ground(tmp_path):
+    """Both tracers apply the same offsets (one implementation): path for path on a unit
+    box over a ground 1e5 its size, points on every patch."""
+    from support.stages import write_stage as _ws
+
+    from usdrad import mesh
+    from usdrad.methods import pathtrace
+    from usdrad.trace import Engine
+    from usdrad.trace.paths import element_streams, trace_paths_compiled, trace_paths_numpy
+    from usdrad.usd.read import read_stage
+
+    eng = Engine.build(read_stage(_ws(tmp_path / "g.usda", [_box("Box", 1.0), _ground(1e5)])))
+    scene = eng.scene     # the tracing frame: scaled by 2^-17
+    el = mesh.uniform(scene, 1)
+    streams = element_streams(5, el.patch, el.code)
+    _, x, normal, _, paths = pathtrace.sample_points(scene, el, streams, 64)
+    args = (x.reshape(-1, 3), normal.reshape(-1, 3), np.repeat(el.patch, 64), paths.ravel())
+    a = trace_paths_numpy(eng, *args)
+    b = trace_paths_compiled(eng, *args)
+    np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
+    box = scene.prim[np.repeat(el.patch, 64)] == 0
+    assert abs(a[box, 0].mean() / EXACT - 1) < 0.05 and np.all(a[~box] == 0)

@@ -119,7 +119,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
     cdf, prob : (C,) float64; bounds : (6,) int64
         Emitter selection (cumulative, per emitter) and where each emitter kind starts.
     planar (triangles + rects + disks, 16), cone (spheres + distant lights, 7) float64
-        Emitter tables; ``floor``: the smallest ray offset (shadow rays stop short of the
+        Emitter tables; ``floor``: the smallest ray offset (shadow rays end in front of the
         emitter by the offset at the light's point, :mod:`usdrad.trace.offsets`); ``far``:
         the distant lights' shadow length.
     em_tri : (triangles,) int64; surf : tuple
