@@ -95,6 +95,24 @@ def test_a_millimetre_box_beside_a_metre_box_on_a_kilometre_ground(tmp_path):
     _assert_dark(out["Ground"][0], "ground")
 
 
+def test_a_tilted_ground_1e5_the_box_size(tmp_path):
+    """The whole scene rotated off the axes and moved off the origin: every coordinate
+    carries rounding error along every normal (the offsets take each coordinate's magnitude
+    along the normal)."""
+    from pxr import Gf, Usd, UsdGeom
+
+    path = write_stage(tmp_path / "tilt.usda", [_box("Box", 1.0, centre=(0.3, 0.0, 0.2)),
+                                                _ground(1e5)])
+    st = Usd.Stage.Open(path)
+    world = UsdGeom.Xformable(st.GetPrimAtPath("/World"))
+    world.AddRotateXYZOp().Set(Gf.Vec3f(23.0, 11.0, 37.0))
+    world.AddTranslateOp().Set(Gf.Vec3d(0.37, -0.21, 0.13))
+    st.GetRootLayer().Save()
+    out = _bake(path)
+    _assert_furnace(*out["Box"], "box on a tilted 1e5 ground")
+    _assert_dark(out["Ground"][0], "tilted ground")
+
+
 def test_the_numpy_reference_traces_the_same_paths_on_a_huge_ground(tmp_path):
     """Both tracers apply the same offsets (one implementation): path for path on a unit
     box over a ground 1e5 its size, points on every patch."""
