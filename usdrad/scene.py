@@ -117,10 +117,25 @@ class DistantLight:
 
 @dataclass
 class DomeLight:
-    """A constant environment: every ray that leaves the scene sees ``radiance`` (3,)."""
+    """An environment seen by every ray that leaves the scene.
+
+    Without ``image`` it is constant: ``radiance`` (3,). With ``image`` (H, W, 3) float64, a
+    latlong map of radiance (intensity, exposure and colour applied; ``radiance`` then holds
+    that scale (3,)): row 0 is the light's +Y pole, column 0 longitude +pi, longitude 0 along
+    the light's +Z, +pi/2 along +X (OpenEXR's latlong convention, as UsdLux documents it).
+    ``frame`` (3, 3) turns light-space directions into world ones (row vectors:
+    ``world = local @ frame``; a rotation, or a reflection for a mirrored light).
+    """
 
     path: str
     radiance: np.ndarray
+    image: np.ndarray | None = None
+    frame: np.ndarray | None = None
+    file: str = ""
+
+    @property
+    def textured(self) -> bool:
+        return self.image is not None
 
 
 @dataclass

@@ -83,6 +83,9 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     front = np.flatnonzero(hit & (cos_y > 0))
     if np.any(em.env > 0):           # a dome light: escaping rays see its radiance
         direct[~hit] += np.pi * em.env
+    if em.dome.active:               # a textured dome, weighted against next-event samples
+        gone = np.flatnonzero(~hit)
+        direct[gone] += em.escaped(d[gone], cos_x[gone])
     if (em.tri.size or np.any(em.tri_textured)) and front.size:
         e_hit = engine.surface.at_hits(1, tri[front], hu[front], hv[front], scene.emission)
         glow = e_hit.max(axis=1) > 0

@@ -165,7 +165,7 @@ class Shooter:
         h = 0
         state = (depth, keys, org, dirs, weight, index)
         emit_args = (src.kind, src.table, src.cdf, src.prob, src.centre, src.radius,
-                     tracer.offset)
+                     tracer.offset, eng.emitters.dome_tables(compensated=False))
         if eng.packets is not None:   # the whole job compiled, Embree in packets
             pk = eng.packets
             scratch = pk.buffers()

@@ -69,6 +69,7 @@ class Engine:
                  np.ascontiguousarray(emitters.sel_over_area),
                  np.ascontiguousarray(two_sided_triangles(scene, tracer.patch))),
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
+            dome=emitters.dome_tables(),
             surf=surface.tables())
         compiled = use_compiled()
         return cls(scene, tracer, emitters, max(1, int(threads)), tables=tables,

@@ -34,13 +34,14 @@ from ..sampling import (
 )
 from ..surface.evaluate import spline_point
 from ..surface.shapes import world_point
+from .dome import dome_lookup_1, dome_sample_1
 from .surface import hit_value_1
 
 _SCALE32 = 1.0 / 4294967296.0
 PI = math.pi
 
 # Emitter kinds in selection order: ``bounds[K]`` is where kind K starts (Emitters.tables).
-TRI, RECT, DISK, SPHERE, DISTANT = range(5)
+TRI, RECT, DISK, SPHERE, DISTANT, DOME = range(6)
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
@@ -100,7 +101,7 @@ def admit(first, m, x, normal, rho, emit, gather, stream, offset, rr_threshold,
 def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
                  offset, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
-                 em_tri, surf):
+                 em_tri, surf, dome):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
 
     Parameters
@@ -112,13 +113,16 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
     strat : (n, D, 5) float64; live : (m,) int64
         Stratified uniforms (pick, light, bounce) of each sample's first ``D`` vertices, used
         instead of the hash while ``depth < D`` (``live``: each path's sample row).
-    cdf, prob : (C,) float64; bounds : (6,) int64
+    cdf, prob : (C,) float64; bounds : (7,) int64
         Emitter selection (cumulative, per emitter) and where each emitter kind starts.
     planar (triangles + rects + disks, 16), cone (spheres + distant lights, 7) float64
         Emitter tables; ``offset``, ``far``: ray offset and the distant lights' shadow length.
     em_tri : (triangles,) int64; surf : tuple
         Each emissive triangle's BVH triangle where its emission is a texture (-1: the
         table's constant radiance), and the :meth:`usdrad.trace.surface.Surface.tables`.
+    dome : tuple
+        The textured dome (:meth:`usdrad.trace.lights.Emitters.dome_tables`; the last
+        emitter of the selection when there is one).
 
     Outputs (first ``k`` rows of the ``s_*`` arrays, first ``m`` of the others)
     -------
@@ -151,7 +155,19 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
             ok = False
             dist = 0.0
             w0 = w1 = w2 = l0 = l1 = l2 = 0.0
-            if pick < bounds[SPHERE]:
+            if pick >= bounds[DOME]:
+                # the textured dome: a direction from its texel distribution, shared with the
+                # cosine rays that escape (power heuristic)
+                w0, w1, w2, pdf_d, e0, e1, e2 = dome_sample_1(dome, u_l1, u_l2)
+                cos_x = w0 * n0 + w1 * n1 + w2 * n2
+                if cos_x > 0 and pdf_d > 0:
+                    p_l = prob[pick] * pdf_d
+                    p_b = cos_x / PI
+                    f = cos_x * p_l / (p_l * p_l + p_b * p_b)
+                    l0, l1, l2 = e0 * f, e1 * f, e2 * f
+                    dist = far
+                    ok = True
+            elif pick < bounds[SPHERE]:
                 # planar emitters: a point y on the emitter (tables indexed in place: no views)
                 j = pick
                 if pick < bounds[RECT]:
@@ -252,7 +268,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
 def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
                live, depth, thr, rr_scale, keys, pos, nrm, out,
                tri_normal, tri_albedo, tri_emission, tri_glows,
-               sel_over_area, tri_two_sided, env, offset, hit_u, hit_v, surf):
+               sel_over_area, tri_two_sided, env, offset, hit_u, hit_v, surf, dome):
     """Score one vertex's light and move the surviving paths to their next vertex.
 
     ``occluded`` (k,) int32 from Embree (>= 0: blocked); ``prim`` (m,) int32 and ``tfar``
@@ -261,7 +277,8 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
     triangle: ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
     ``tri_glows`` (T,) bool, ``sel_over_area`` (T,), ``tri_two_sided`` (T,) bool (a hit on the
     back of a double-sided triangle reflects from its back, which emits nothing). ``env``
-    (3,) dome radiance (zero: none). Triangles whose albedo or emission is a texture
+    (3,) constant dome radiance (zero: none); ``dome`` the textured dome's tables (as
+    :func:`begin_vertex`), seen by escaping rays with the balance weight. Triangles whose albedo or emission is a texture
     (``surf``'s ``tri_tex`` bits) read it at the hit's barycentrics ``hit_u``, ``hit_v``
     (m,) float32.
     Roulette applies from vertex ``rr_depth`` on; a path ends after scoring vertex
@@ -276,6 +293,7 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
             for c in range(3):
                 out[o, c] += thr[i, c] * s_w[j, c]
     has_env = env[0] > 0 or env[1] > 0 or env[2] > 0
+    sel_dome = dome[6][0]
     w = 0
     for i in range(m):
         tri = prim[i]
@@ -284,6 +302,16 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
             if has_env:
                 for c in range(3):
                     out[o, c] += thr[i, c] * (PI * env[c])
+            if sel_dome > 0:
+                pdf_d, e0, e1, e2 = dome_lookup_1(dome, b_dir[i, 0], b_dir[i, 1], b_dir[i, 2])
+                p_b = cos_b[i] / PI
+                p_l = sel_dome * pdf_d
+                den = p_b * p_b + p_l * p_l
+                if den > 0:
+                    f = PI * (p_b * p_b) / den
+                    out[o, 0] += thr[i, 0] * e0 * f
+                    out[o, 1] += thr[i, 1] * e1 * f
+                    out[o, 2] += thr[i, 2] * e2 * f
             continue
         d0, d1, d2 = b_dir[i, 0], b_dir[i, 1], b_dir[i, 2]
         g0, g1, g2 = tri_normal[tri, 0], tri_normal[tri, 1], tri_normal[tri, 2]

@@ -13,7 +13,9 @@ import numpy as np
 
 from ..color import LUMA
 from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
+from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
+from .dome import DomeMap, dome_lookup, dome_sample
 from .surface import TEX_EMISSION
 
 
@@ -78,8 +80,10 @@ class Emitters:
         self.disk = [lt for lt in lights if isinstance(lt, DiskLight)]
         self.sphere = [lt for lt in lights if isinstance(lt, SphereLight)]
         self.distant = [lt for lt in lights if isinstance(lt, DistantLight)]
-        #: radiance (3,) seen by every ray that leaves the scene (sum of dome lights)
-        self.env = sum((lt.radiance for lt in lights if isinstance(lt, DomeLight)), np.zeros(3))
+        #: radiance (3,) seen by every ray that leaves the scene (sum of constant dome lights)
+        self.env = sum((lt.radiance for lt in lights
+                        if isinstance(lt, DomeLight) and not lt.textured), np.zeros(3))
+        self.dome = DomeMap(self._textured_dome(lights, scene))
         power = [LUMA @ self.tri_rad.T * self.tri_area if emissive.size else np.zeros(0)]
         for group in (self.rect, self.disk, self.sphere):
             power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.area for lt in group]))
@@ -87,9 +91,12 @@ class Emitters:
         disk = np.pi * (0.5 * scene.diagonal) ** 2
         power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.solid_angle * disk
                                for lt in self.distant]))
+        # a textured dome's share likewise: the int L dw it samples through the bounding disk
+        power.append(np.array([self.dome.sampled * disk]
+                              if self.dome.active else [], dtype=np.float64))
         self.far = 10.0 * scene.diagonal
         self.type_count = [emissive.size, len(self.rect), len(self.disk), len(self.sphere),
-                           len(self.distant)]
+                           len(self.distant), int(self.dome.active)]
         p = np.concatenate(power)
         self.count = int(p.size)
         total = p.sum()
@@ -102,6 +109,40 @@ class Emitters:
         if emissive.size:
             self.sel_over_area[emissive] = self.prob[: emissive.size] / self.tri_area
         self._stack()
+
+    @staticmethod
+    def _textured_dome(lights, scene):
+        """The one textured dome light of ``lights``, or None (two are refused)."""
+        domes = [lt for lt in lights if isinstance(lt, DomeLight) and lt.textured]
+        if len(domes) > 1:
+            raise UsdradError(f"{len(domes)} textured DomeLights ({domes[0].path}, "
+                              f"{domes[1].path}): usdrad lights a scene with at most one "
+                              "environment texture", file=scene.source or None)
+        return domes[0] if domes else None
+
+    def dome_tables(self, compensated: bool = True) -> tuple:
+        """The textured dome's tables for the kernels (:meth:`DomeMap.tables`), with its
+        selection probability (``compensated=False``: the particles' distribution)."""
+        sel = float(self.prob[self.count - 1]) if self.dome.active and not self.empty else 0.0
+        return tuple(np.ascontiguousarray(t) for t in self.dome.tables(sel, compensated))
+
+    def escaped(self, d: np.ndarray, cos_b: np.ndarray) -> np.ndarray:
+        """What cosine rays (n, 3) leaving the scene add from a textured dome: ``pi L w_b``
+        per unit throughput (n, 3), ``w_b`` the power-heuristic weight against next-event
+        samples (a sun the texel samples find every time gets almost nothing from the cosine
+        rays that stumble on it, which the balance heuristic would let through as noise)
+        (``cos_b`` (n,) the rays' cosines to their normals)."""
+        out = np.zeros((d.shape[0], 3))
+        if not self.dome.active or d.shape[0] == 0:
+            return out
+        pdf, rad = np.empty(d.shape[0]), np.empty((d.shape[0], 3))
+        dome_lookup(self.dome_tables(), np.ascontiguousarray(d, np.float64), pdf, rad)
+        p_b = cos_b / np.pi
+        p_l = self.dome_tables()[6][0] * pdf
+        den = p_b * p_b + p_l * p_l
+        ok = den > 0
+        out[ok] = rad[ok] * (np.pi * (p_b[ok] * p_b[ok]) / den[ok])[:, None]
+        return out
 
     @staticmethod
     def _triangle_means(surface, tri: np.ndarray, n: int = 8) -> np.ndarray:
@@ -149,7 +190,8 @@ class Emitters:
         disks, 16), rows in selection order, columns: origin or first vertex (0:3), first axis
         or edge (3:6), second (6:9), normal (9:12), radiance (12:15), 1/area (15). ``cone``
         (spheres + distant lights, 7): centre or direction (0:3), radius or cos(half angle) (3),
-        radiance (4:7).
+        radiance (4:7). ``bounds`` (7,) ends with the textured dome (at most one, sampled
+        from :meth:`dome_tables`).
         """
         planar = np.concatenate([
             np.column_stack([self.tri_v0, self.tri_e1, self.tri_e2, self.tri_n, self.tri_rad,
@@ -233,12 +275,16 @@ class Emitters:
             k = pick[rows] - bounds[3]
             parts.append(self._sample_spheres(rows, k, x, n, u1[rows], u2[rows],
                                               self.prob[pick[rows]]))
-        sel = pick >= bounds[4]
+        sel = (pick >= bounds[4]) & (pick < bounds[5])
         if np.any(sel):
             rows = np.flatnonzero(sel)
             k = pick[rows] - bounds[4]
             parts.append(self._sample_distant(rows, k, n, u1[rows], u2[rows],
                                               self.prob[pick[rows]]))
+        sel = pick >= bounds[5]
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            parts.append(self._sample_dome(rows, n, u1[rows], u2[rows], self.prob[pick[rows]]))
         if not parts:
             return LightSample.none()
         if len(parts) == 1:
@@ -284,6 +330,20 @@ class Emitters:
         pdf = psel[ok] / (2 * np.pi * (1.0 - cos_max[ok]))
         return LightSample(rows[ok], w[ok], np.full(ok.size, self.far),
                            self.dist_l[k[ok]] * (cos_x[ok] / pdf)[:, None])
+
+    def _sample_dome(self, rows, n, u1, u2, psel) -> LightSample:
+        """Directions from the textured dome's texel distribution, weighted by the power
+        heuristic against cosine rays (which see the dome where they escape)."""
+        k = rows.size
+        w, pdf, rad = np.empty((k, 3)), np.empty(k), np.empty((k, 3))
+        dome_sample(self.dome_tables(), np.ascontiguousarray(u1, np.float64),
+                    np.ascontiguousarray(u2, np.float64), w, pdf, rad)
+        cos_x = dot3(w, n[rows])
+        ok = np.flatnonzero((cos_x > 0) & (pdf > 0))
+        p_l = psel[ok] * pdf[ok]
+        p_b = cos_x[ok] / np.pi
+        f = cos_x[ok] * p_l / (p_l * p_l + p_b * p_b)
+        return LightSample(rows[ok], w[ok], np.full(ok.size, self.far), rad[ok] * f[:, None])
 
     def bounce_pdf(self, tri: np.ndarray, t: np.ndarray, cos_y: np.ndarray) -> np.ndarray:
         """Solid-angle pdf with which next-event estimation picks the hit point: (n,)."""

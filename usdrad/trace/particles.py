@@ -35,6 +35,7 @@ from ..sampling import (
     tangent_frame_1,
 )
 from ..scene import QUAD, Scene
+from .dome import dome_sample_1
 from .kernels import search_right
 from .lights import Emitters
 from .surface import MAX_LAYERS, TEX_ALBEDO, hit_value_1, passes_1
@@ -125,6 +126,10 @@ class Sources:
         if np.any(em.env > 0):
             add(S_DOME, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
                 em.env * 4 * np.pi * disc, 0.0)
+        if em.dome.active:
+            # a textured dome (column 15 = 1): directions from its texel distribution
+            add(S_DOME, np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3),
+                em.dome.integral * disc, 1.0)
         table = np.array(rows).reshape(-1, 16)
         kind = np.array(kinds, np.int64)
         lum = np.maximum(table[:, 12:15] @ LUMA, 0.0) if kind.size else np.zeros(0)
@@ -168,14 +173,15 @@ def _disc_start(w0, w1, w2, centre, radius, a, b):
 
 @njit(**_JIT)
 def emit(first, last, m, key, sobol, depth, keys, org, dirs, weight, index,
-         kind, table, cdf, prob, centre, radius, offset):
+         kind, table, cdf, prob, centre, radius, offset, dome):
     """Start particles ``first .. last - 1`` of one batch in the free slots ``m..W-1``.
 
     ``key`` is the batch's stream, ``sobol`` (3,) uint64 its scrambling seeds (emitter pick;
     point; direction: the emission is stratified over the batch's particles). Slot state:
     ``depth`` (W,) int64 (0), ``keys`` (W,) uint64, ``org``/``dirs`` (W, 3) float64,
     ``weight`` (W, 3) (RGB power), ``index`` (W,) int64 (the particle number). Sources as
-    :class:`Sources`.
+    :class:`Sources`; ``dome`` the textured dome's tables
+    (:meth:`usdrad.trace.lights.Emitters.dome_tables`).
 
     Returns ``(m, next)``: slots in use and the first particle not yet started.
     """
@@ -190,6 +196,7 @@ def emit(first, last, m, key, sobol, depth, keys, org, dirs, weight, index,
         pick = min(search_right(cdf, u_pick), count - 1)
         k = kind[pick]
         inv_p = 1.0 / prob[pick]
+        p0, p1, p2 = table[pick, 12], table[pick, 13], table[pick, 14]
         if k <= S_DISK:
             if k == S_TRI:
                 su = math.sqrt(u1)
@@ -225,6 +232,13 @@ def emit(first, last, m, key, sobol, depth, keys, org, dirs, weight, index,
                 w0 = t[0] * sin_t * cp + b[0] * sin_t * sp + ax0 * cos_t
                 w1 = t[1] * sin_t * cp + b[1] * sin_t * sp + ax1 * cos_t
                 w2 = t[2] * sin_t * cp + b[2] * sin_t * sp + ax2 * cos_t
+            elif table[pick, 15] > 0:
+                # a textured dome: power L(w) disc / pdf(w) along a direction from its map
+                w0, w1, w2, pdf_d, e0, e1, e2 = dome_sample_1(dome, u1, u2)
+                f = PI * radius * radius / pdf_d if pdf_d > 0 else 0.0
+                p0, p1, p2 = e0 * f, e1 * f, e2 * f
+                if not pdf_d > 0:
+                    w0, w1, w2 = 0.0, 1.0, 0.0
             else:
                 z = 1.0 - 2.0 * u1
                 rz = math.sqrt(max(0.0, 1.0 - z * z))
@@ -240,8 +254,7 @@ def emit(first, last, m, key, sobol, depth, keys, org, dirs, weight, index,
         index[m] = j
         org[m, 0], org[m, 1], org[m, 2] = x0, x1, x2
         dirs[m, 0], dirs[m, 1], dirs[m, 2] = d0, d1, d2
-        for c in range(3):
-            weight[m, c] = table[pick, 12 + c] * inv_p
+        weight[m, 0], weight[m, 1], weight[m, 2] = p0 * inv_p, p1 * inv_p, p2 * inv_p
         m += 1
         j += 1
     return m, j

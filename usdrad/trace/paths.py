@@ -115,7 +115,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     surf = engine.tables["surf"]
     lights = (*engine.tables["emitters"], tracer.offset, engine.emitters.far,
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
-              engine.tables["em_tri"], surf)
+              engine.tables["em_tri"], surf, engine.tables["dome"])
     no_uv = np.zeros(w, np.float32)
     if engine.packets is not None and not surface.cutouts:
         # the whole loop compiled, Embree in packets (cut-outs trace on through Python)
@@ -127,7 +127,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
             (depth, keys, strat, live, pos, nrm), lights,
             (s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr),
             occ, prim, tfar, hu, hv,
-            (*engine.tables["tri"], engine.tables["env"], tracer.offset), (surf,)))
+            (*engine.tables["tri"], engine.tables["env"], tracer.offset),
+            (surf, engine.tables["dome"])))
         _finish_gather(out, rho, emit, gather, irradiance)
         return out
     m, first = kernels.admit(0, 0, *points)
@@ -150,7 +151,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
         m = kernels.end_vertex(m, k, RR_DEPTH, limit, occ, s_row, s_w, prim, tfar, b_dir,
                                cos_b, u_rr, live, depth, thr, rr_scale, keys, pos, nrm, out,
                                *engine.tables["tri"], engine.tables["env"], tracer.offset,
-                               hu, hv, surf)
+                               hu, hv, surf, engine.tables["dome"])
         if first < n:
             m, first = kernels.admit(first, m, *points)
     _finish_gather(out, rho, emit, gather, irradiance)
@@ -235,6 +236,9 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         if has_env:  # rays that leave the scene see the dome: pi * L_env per unit throughput
             gone = ~hit
             out[live[gone]] += thr[gone] * (np.pi * em.env)
+        if em.dome.active:   # a textured dome, weighted against next-event samples
+            gone = np.flatnonzero(~hit)
+            out[live[gone]] += thr[gone] * em.escaped(d[gone], cos_x[gone])
         if tri_glows is not None:
             g = np.flatnonzero(front & tri_glows[tri_h])
             if g.size:

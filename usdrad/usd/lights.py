@@ -8,6 +8,7 @@ from pxr import UsdGeom, UsdLux
 from ..color import blackbody_rgb
 from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, SphereLight
+from .domelight import dome_power, is_dome, read_dome
 from .values import array_of, number
 from .warnings import Warnings
 from .xform import matrix, xform_dirs, xform_points
@@ -41,6 +42,8 @@ def _power(light) -> float:
         return lum * light.area
     if isinstance(light, DistantLight):
         return lum * light.solid_angle
+    if isinstance(light, DomeLight) and light.textured:
+        return dome_power(light)
     return lum
 
 
@@ -120,12 +123,9 @@ def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):
         if not ln > 0:
             rad = np.zeros(3)                   # a transform that collapses its direction
         return DistantLight(ppath, -emit / (ln if ln > 0 else 1.0), cos_half, rad)
-    if prim.IsA(UsdLux.DomeLight):
-        if UsdLux.DomeLight(prim).GetTextureFileAttr().Get(time):
-            warn.once("dome-texture", ppath, "DomeLight texture ignored: usdrad lights with its "
-                      "constant colour and intensity")
-        return DomeLight(ppath, usdlux_radiance(intensity, exposure, color, False, 1.0, temp,
-                                                diffuse))
+    if is_dome(prim):
+        return read_dome(prim, path, time, usdlux_radiance(intensity, exposure, color, False,
+                                                           1.0, temp, diffuse))
     if prim.IsA(UsdLux.RectLight):
         rl = UsdLux.RectLight(prim)
         w = size(rl.GetWidthAttr(), 1.0)

@@ -81,7 +81,8 @@ def read_stage(path: str, time: float | None = None, stage=None,
             reader(b, prim, path, tc, warn, bool(settings.get("bake", True)),
                    instance_root(prim), settings=settings)
         elif any(prim.IsA(t) for t in (UsdLux.RectLight, UsdLux.DiskLight, UsdLux.SphereLight,
-                                        UsdLux.DistantLight, UsdLux.DomeLight)):
+                                        UsdLux.DistantLight, UsdLux.DomeLight,
+                                        UsdLux.DomeLight_1)):
             lt = read_light(prim, path, tc, warn, area_scale)
             if lt is not None:
                 lights.append(lt)
