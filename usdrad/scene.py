@@ -256,6 +256,10 @@ class Scene:
         (an n-sided face of a subdivision or bilinear mesh); None: from ``points``.
     refined : dict
         Prim index -> :class:`Refined` for prims baked as refined triangles (Loop meshes).
+    links : dict
+        UsdLux light and shadow linking: light path -> ``(illuminates, shadows)``, each a
+        (len(prims),) bool mask or None (every prim); lights absent light every prim and
+        are shadowed by every prim.
     """
 
     kind: np.ndarray
@@ -286,6 +290,7 @@ class Scene:
     corner_key: np.ndarray | None = None
     edge_key: np.ndarray | None = None
     refined: dict = field(default_factory=dict)
+    links: dict = field(default_factory=dict)
 
     def __post_init__(self):
         p = self.kind.shape[0]

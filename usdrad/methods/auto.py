@@ -179,6 +179,9 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     if np.any(engine.scene.curved_patches(np.arange(engine.scene.n_patches))):
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="curved patches"))
+    if engine.emitters.linked:   # particles do not carry light linking
+        return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
+                               dict(autoChoice="pathtrace", autoReason="light linking"))
     if np.any(engine.emitters.textured_rows() >= 0):
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="textured emission"))

@@ -172,7 +172,7 @@ def _sample_galerkin(engine, el, space, counts, seed, acc, lookup, scene, bar):
             paths = sample_streams(streams[rows], n).ravel()
             x = pts.x.reshape(-1, 3)
             direct, hit_idx, tri, y = direct_and_bounce(engine, x, pts.normal.reshape(-1, 3),
-                                                         paths)
+                                                         paths, scene.prim[np.repeat(sub.patch, n)])
             batch = np.tile(batch_index(n, acc.batches), rows.size)
             tid = np.repeat(t_ids, n, axis=0)
             tw = matched_weights(t_vals * w[..., None], space.moments[rows], acc.batches)
@@ -199,7 +199,8 @@ def _sample_collocation(engine, el, vt, space, free, counts_v, seed, acc, lookup
             verts = idx[lo:lo + step]
             paths = sample_streams(vs[verts], n).ravel()
             direct, hit_idx, tri, y = direct_and_bounce(
-                engine, np.repeat(x[verts], n, 0), np.repeat(nrm[verts], n, 0), paths)
+                engine, np.repeat(x[verts], n, 0), np.repeat(nrm[verts], n, 0), paths,
+                scene.prim[np.repeat(patch[verts], n)])
             batch = np.tile(batch_index(n, acc.batches), verts.size)
             scale = _batch_scale(n, acc.batches)[batch]
             tid = np.repeat(np.searchsorted(free, verts), n)[:, None]
@@ -356,7 +357,8 @@ def form_factors(engine: Engine, el: mesh.Elements, samples: int, seed: int = 0)
             pts = mesh.evaluate(scene, sub, st)
             paths = sample_streams(streams[rows], n).ravel()
             _, hit_idx, tri, y = direct_and_bounce(engine, pts.x.reshape(-1, 3),
-                                                    pts.normal.reshape(-1, 3), paths)
+                                                    pts.normal.reshape(-1, 3), paths,
+                                                    scene.prim[np.repeat(sub.patch, n)])
             r_rows, _ = lookup(tri, y)
             ok = r_rows >= 0
             rows_all.append(np.repeat(rows, n)[hit_idx[ok]])

@@ -33,6 +33,7 @@ from ..mesh.lookup import HitLookup, LeafLookup, invert_patch_map
 from ..sampling import cosine_hemisphere, uniform
 from ..scene import Scene
 from ..trace import Engine
+from ..trace.linking import unshadowed
 from .pathtrace import sampled_field
 
 #: Random dimensions (same slots as the path tracer's first bounce).
@@ -43,13 +44,16 @@ _D_LIGHT, _D_BOUNCE = 16, 19
 COARSE_SALT = 0xC0A25E
 
 
-def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream: np.ndarray):
+def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream: np.ndarray,
+                      prim: np.ndarray | None = None):
     """Direct light and one cosine-distributed ray from surface points.
 
     Parameters
     ----------
     x, normal : (n, 3)
     stream : (n,) uint64
+    prim : (n,) int64, optional
+        Each point's prim (needed, and honoured, under light linking).
 
     Returns
     -------
@@ -69,10 +73,16 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     n = x.shape[0]
     pos = x + tracer.offset * normal
     direct = np.zeros((n, 3))
+    linked = em.linked
+    if linked and prim is None:
+        raise UsdradError("light linking needs each point's prim (an internal caller passed "
+                          "none)")
+    prim = np.asarray(prim, np.int64) if linked else None
     ls = em.sample(pos, normal, uniform(stream, _D_LIGHT), uniform(stream, _D_LIGHT + 1),
-                   uniform(stream, _D_LIGHT + 2))
+                   uniform(stream, _D_LIGHT + 2), prim)
     if ls.rows.size:                 # compact samples: only those that need a shadow ray
-        lit = engine.unoccluded(pos[ls.rows], ls.direction, ls.dist)
+        lit = (unshadowed(engine, pos[ls.rows], ls) if linked else
+               engine.unoccluded(pos[ls.rows], ls.direction, ls.dist))
         np.add.at(direct, ls.rows[lit], ls.weight[lit])
     d, cos_x = cosine_hemisphere(normal, uniform(stream, _D_BOUNCE),
                                  uniform(stream, _D_BOUNCE + 1))
@@ -82,9 +92,15 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     cos_y = -np.einsum("ij,ij->i", tracer.normal[th], d)
     front = np.flatnonzero(hit & (cos_y > 0))
     if np.any(em.env > 0):           # a dome light: escaping rays see its radiance
-        direct[~hit] += np.pi * em.env
+        if linked:
+            gone = np.flatnonzero(~hit)
+            direct[gone] += np.pi * em.env_at(prim[gone])
+        else:
+            direct[~hit] += np.pi * em.env
     if em.dome.active:               # a textured dome, weighted against next-event samples
         gone = np.flatnonzero(~hit)
+        if linked:
+            gone = gone[em.dome_lights(prim[gone])]
         direct[gone] += em.escaped(d[gone], cos_x[gone])
     if (em.tri.size or np.any(em.tri_textured)) and front.size:
         e_hit = engine.surface.at_hits(1, tri[front], hu[front], hv[front], scene.emission)
@@ -159,7 +175,8 @@ class GatherEstimator:
         scene = self.scene
         n = x.shape[0]
         rho, emit, _ = engine.surface.at_points(patch, uv, x)
-        gathered, front, tri, y = direct_and_bounce(engine, x, normal, stream)
+        gathered, front, tri, y = direct_and_bounce(engine, x, normal, stream,
+                                                    scene.prim[patch])
         crow = np.full(n, -1, np.int64)
         cerr = np.zeros((n, 3))
         if front.size:

@@ -130,6 +130,11 @@ class Shooter:
         if engine.surface is not None and np.any(engine.emitters.textured_rows() >= 0):
             raise UsdradError("--method shoot does not emit from textured emission yet; use "
                               "--method pathtrace", file=self.scene.source)
+        if engine.emitters.linked:
+            raise UsdradError("--method shoot does not honour UsdLux light or shadow linking "
+                              f"(authored on {', '.join(sorted(self.scene.links))}); use "
+                              "--method pathtrace, gather, galerkin or auto",
+                              file=self.scene.source)
         if np.any(self.scene.curved_patches(np.arange(self.scene.n_patches))):
             raise UsdradError("--method shoot does not locate hits on curved (subdivision or "
                               "implicit) patches yet; use --method pathtrace",

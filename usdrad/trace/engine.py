@@ -71,7 +71,8 @@ class Engine:
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
             dome=emitters.dome_tables(),
             surf=surface.tables())
-        compiled = use_compiled()
+        # light linking is traced by the numpy reference (the kernels do not carry it)
+        compiled = use_compiled() and not emitters.linked
         return cls(scene, tracer, emitters, max(1, int(threads)), tables=tables,
                    compiled=compiled, surface=surface,
                    packets=packets.open_scene(tracer) if compiled else None)

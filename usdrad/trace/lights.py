@@ -35,6 +35,8 @@ class LightSample:
     direction: np.ndarray
     dist: np.ndarray
     weight: np.ndarray
+    #: (k,) int64 each sample's emitter (selection order), where the emitters are linked
+    light: np.ndarray | None = None
 
     @staticmethod
     def none() -> LightSample:
@@ -109,6 +111,48 @@ class Emitters:
         if emissive.size:
             self.sel_over_area[emissive] = self.prob[: emissive.size] / self.tri_area
         self._stack()
+        self._links(scene)
+
+    def _links(self, scene: Scene) -> None:
+        """Light and shadow linking as tables over (emitter in selection order, prim).
+
+        ``lit`` (C, P + 1) bool: which prims each emitter lights (emissive triangles light
+        all); ``shadow`` (C, P + 1) bool: which prims block it, and ``shadow_linked`` (C,)
+        whether that is not every prim; ``env_prim`` (P + 1, 3): the constant domes'
+        radiance seen from each prim. All None without linking (``linked`` False). The last
+        column stands for a point on no prim (every light reaches it)."""
+        self.lit = self.shadow = self.shadow_linked = self.env_prim = None
+        self.linked = False
+        links = scene.links or {}
+        p = len(scene.prims)
+        used = [lt for lt in scene.lights if lt.path in links]
+        if not used:
+            return
+        for lt in used:
+            if isinstance(lt, DomeLight) and links[lt.path][1] is not None:
+                raise UsdradError("shadow linking on a DomeLight is not supported (its light "
+                                  "arrives along every escaping ray); remove "
+                                  "collection:shadowLink's includes/excludes or set "
+                                  "includeRoot", file=scene.source or None, prim=lt.path)
+
+        def mask(lt, which):
+            m = links.get(lt.path, (None, None))[which]
+            return np.ones(p + 1, bool) if m is None else np.append(np.asarray(m, bool), True)
+
+        order = (self.rect + self.disk + self.sphere + self.distant
+                 + ([self.dome.light] if self.dome.active else []))
+        ones = np.ones((self.type_count[0], p + 1), bool)
+        self.lit = np.concatenate([ones, np.array([mask(lt, 0) for lt in order],
+                                                  bool).reshape(-1, p + 1)])
+        self.shadow = np.concatenate([ones, np.array([mask(lt, 1) for lt in order],
+                                                     bool).reshape(-1, p + 1)])
+        self.shadow_linked = ~np.all(self.shadow, axis=1)
+        env = np.zeros((p + 1, 3))
+        for lt in scene.lights:
+            if isinstance(lt, DomeLight) and not lt.textured:
+                env += mask(lt, 0)[:, None] * np.asarray(lt.radiance)[None, :]
+        self.env_prim = env
+        self.linked = True
 
     @staticmethod
     def _textured_dome(lights, scene):
@@ -211,13 +255,40 @@ class Emitters:
     def empty(self) -> bool:
         return self.count == 0 or not np.any(self.prob > 0)
 
-    def sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2) -> LightSample:
+    def sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2, prim=None) -> LightSample:
         """One emitter sample for each point ``x`` (m, 3) with normal ``n`` (m, 3).
 
         Emissive-triangle samples carry the balance-heuristic weight against cosine sampling,
         so that bounce rays hitting the same triangles count the rest; analytic lights are not
-        in the BVH and take the full estimate here.
+        in the BVH and take the full estimate here. With linking (``linked``), ``prim``
+        (m,) int64 gives each point's prim: samples of lights that do not light it are
+        dropped, and the rest carry their emitter in ``light`` (for shadow linking).
         """
+        ls = self._sample(x, n, u0, u1, u2)
+        if not self.linked:
+            return ls
+        if prim is None:
+            raise UsdradError("light linking needs each point's prim here (an internal "
+                              "caller passed none)")
+        pick = np.minimum(np.searchsorted(self.cdf, u0, side="right"), self.count - 1)
+        light = pick[ls.rows]
+        keep = np.flatnonzero(self.lit[light, np.asarray(prim)[ls.rows]])
+        return LightSample(ls.rows[keep], ls.direction[keep], ls.dist[keep], ls.weight[keep],
+                           light[keep])
+
+    def env_at(self, prim) -> np.ndarray:
+        """The constant domes' radiance seen from points on ``prim`` (k,): (k, 3)."""
+        if self.env_prim is None:
+            return np.broadcast_to(self.env, (np.shape(prim)[0], 3))
+        return self.env_prim[prim]
+
+    def dome_lights(self, prim) -> np.ndarray:
+        """Whether the textured dome lights points on ``prim`` (k,): (k,) bool."""
+        if self.lit is None or not self.dome.active:
+            return np.ones(np.shape(prim)[0], bool)
+        return self.lit[self.count - 1, prim]
+
+    def _sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2) -> LightSample:
         m = x.shape[0]
         if self.empty or m == 0:
             return LightSample.none()

@@ -18,6 +18,7 @@ from ..errors import raise_if_interrupted
 from ..sampling import PATH_SALT, combine, cosine_hemisphere, dot3, max3, orthonormal_frame, path_uniforms
 from . import fused, kernels
 from .engine import Engine
+from .linking import triangle_prims, unshadowed
 from .surface import through_cutouts, visible
 
 #: Russian roulette: from bounce ``RR_DEPTH`` on, a path whose throughput beyond the
@@ -200,6 +201,9 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     nrm = normal.copy()
     live = np.flatnonzero(max3(thr) > 0)
     thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
+    linked = em.linked
+    # each vertex's prim, for light linking
+    vprim = scene.prim[patch[live]].astype(np.int64) if linked else None
     depths = 0 if strat is None else strat.shape[1]   # ``live`` is each path's sample row
     frame = orthonormal_frame(nrm)
     # Roulette on the throughput *beyond* the receiver's own albedo: that albedo scales the
@@ -217,9 +221,10 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         if depth < depths:
             u_pick, u_l1, u_l2, u_b1, u_b2 = strat[live, depth].T
         # next-event estimation
-        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2)
+        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2, vprim)
         if ls.rows.size:
-            lit = engine.unoccluded(pos[ls.rows], ls.direction, ls.dist)
+            lit = (unshadowed(engine, pos[ls.rows], ls) if linked else
+                   engine.unoccluded(pos[ls.rows], ls.direction, ls.dist))
             vis = ls.rows[lit]
             out[live[vis]] += thr[vis] * ls.weight[lit]
         # one cosine-distributed bounce
@@ -235,9 +240,14 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         ng = np.where(back[:, None], -ng, ng)
         if has_env:  # rays that leave the scene see the dome: pi * L_env per unit throughput
             gone = ~hit
-            out[live[gone]] += thr[gone] * (np.pi * em.env)
+            if linked:   # each vertex sees the domes linked to its prim
+                out[live[gone]] += thr[gone] * (np.pi * em.env_at(vprim[gone]))
+            else:
+                out[live[gone]] += thr[gone] * (np.pi * em.env)
         if em.dome.active:   # a textured dome, weighted against next-event samples
             gone = np.flatnonzero(~hit)
+            if linked:
+                gone = gone[em.dome_lights(vprim[gone])]
             out[live[gone]] += thr[gone] * em.escaped(d[gone], cos_x[gone])
         if tri_glows is not None:
             g = np.flatnonzero(front & tri_glows[tri_h])
@@ -259,6 +269,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         live = live[keep]
         thr /= q[:, None]
         hit_tri = tri[keep]
+        if linked:
+            vprim = triangle_prims(engine, hit_tri)
         nrm = ng[keep]
         frame = (tracer.tangent[hit_tri], tracer.bitangent[hit_tri])
         flipped = back[keep]

@@ -18,6 +18,7 @@ from .geometry import Builder, read_mesh
 from .implicit import is_implicit, read_implicit
 from .instancers import prototype_roots, read_instancer
 from .lights import read_light
+from .linking import read_links
 from .schema import prim_settings
 from .stage import open_stage
 from .warnings import Warnings
@@ -99,6 +100,8 @@ def read_stage(path: str, time: float | None = None, stage=None,
     for prim in instancers:
         read_instancer(b, prim, path, tc, warn, expand_instancers)
     scene = b.scene(lights=lights, source=path, time=time, meters_per_unit=mpu, up_axis=str(up))
+    scene.links = read_links(stage, [p.path for p in scene.prims], [lt.path for lt in lights],
+                             path, tc)
     scene.warnings = warn.finish()
     if not stage.GetPseudoRoot().GetChildren():
         raise UsdradError("stage is empty (it defines no prims)", file=path)
