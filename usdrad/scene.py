@@ -56,7 +56,8 @@ class _PlanarLight:
     """A one-sided planar emitter spanned by ``axis_u`` and ``axis_v`` (3,) about ``center``.
 
     ``normal`` (3,) is the emitting direction (the light's local -Z), ``radiance`` (3,) linear
-    RGB. Subclasses say which part of the plane emits through ``_SHAPE_AREA``.
+    RGB. Subclasses say which part of the plane emits through ``_SHAPE_AREA``. ``shaping``
+    (9,) or None: UsdLux ShapingAPI (:mod:`usdrad.usd.shaping`).
     """
 
     path: str
@@ -65,6 +66,7 @@ class _PlanarLight:
     axis_v: np.ndarray
     normal: np.ndarray
     radiance: np.ndarray
+    shaping: np.ndarray | None = None
     _SHAPE_AREA = 0.0
 
     @property
@@ -88,12 +90,13 @@ class DiskLight(_PlanarLight):
 
 @dataclass
 class SphereLight:
-    """Sphere emitting outward with uniform radiance."""
+    """Sphere emitting outward with uniform radiance (times ``shaping`` (9,), if any)."""
 
     path: str
     center: np.ndarray
     radius: float
     radiance: np.ndarray
+    shaping: np.ndarray | None = None
 
     @property
     def area(self) -> float:

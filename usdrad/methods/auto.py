@@ -182,6 +182,9 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     if engine.emitters.linked:   # particles do not carry light linking
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="light linking"))
+    if engine.emitters.shaped:   # particles leave lights unshaped
+        return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
+                               dict(autoChoice="pathtrace", autoReason="shaped lights"))
     if np.any(engine.emitters.textured_rows() >= 0):
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="textured emission"))

@@ -135,6 +135,10 @@ class Shooter:
                               f"(authored on {', '.join(sorted(self.scene.links))}); use "
                               "--method pathtrace, gather, galerkin or auto",
                               file=self.scene.source)
+        if engine.emitters.shaped:
+            raise UsdradError("--method shoot does not emit from lights with UsdLux ShapingAPI "
+                              "(cone, focus) yet; use --method pathtrace, gather, galerkin or "
+                              "auto", file=self.scene.source)
         if np.any(self.scene.curved_patches(np.arange(self.scene.n_patches))):
             raise UsdradError("--method shoot does not locate hits on curved (subdivision or "
                               "implicit) patches yet; use --method pathtrace",

@@ -35,6 +35,7 @@ from ..sampling import (
 from ..surface.evaluate import spline_point
 from ..surface.shapes import world_point
 from .dome import dome_lookup_1, dome_sample_1
+from .shaping import shape_factor_1
 from .surface import hit_value_1
 
 _SCALE32 = 1.0 / 4294967296.0
@@ -101,7 +102,7 @@ def admit(first, m, x, normal, rho, emit, gather, stream, offset, rr_threshold,
 def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
                  offset, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
-                 em_tri, surf, dome):
+                 em_tri, surf, dome, shape):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
 
     Parameters
@@ -123,6 +124,9 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
     dome : tuple
         The textured dome (:meth:`usdrad.trace.lights.Emitters.dome_tables`; the last
         emitter of the selection when there is one).
+    shape : (C, 10) float64
+        ShapingAPI of each emitter (:mod:`usdrad.trace.shaping`; column 0 is 0 where
+        unshaped).
 
     Outputs (first ``k`` rows of the ``s_*`` arrays, first ``m`` of the others)
     -------
@@ -203,6 +207,9 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                     l0, l1, l2 = e0 / PI * f, e1 / PI * f, e2 / PI * f
                 else:
                     l0, l1, l2 = planar[j, 12] * f, planar[j, 13] * f, planar[j, 14] * f
+                    if pick >= bounds[RECT] and shape[pick, 0] > 0:
+                        g0, g1, g2 = shape_factor_1(shape, pick, cos_y, cos_y)
+                        l0, l1, l2 = l0 * g0, l1 * g1, l2 * g2
             else:
                 # cones: a sphere's visible cap or a distant light's disc
                 j = pick - bounds[SPHERE]
@@ -237,11 +244,22 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                     pdf = prob[pick] / (2 * PI * (1.0 - cos_max))
                     f = cos_x / pdf
                     if sphere:
-                        dist = dc * cos_t - math.sqrt(max(0.0, rad ** 2 - (dc * sin_t) ** 2)) - offset
+                        th = dc * cos_t - math.sqrt(max(0.0, rad ** 2 - (dc * sin_t) ** 2))
+                        dist = th - offset
                     else:
                         dist = far
                     ok = True
                     l0, l1, l2 = cone[j, 4] * f, cone[j, 5] * f, cone[j, 6] * f
+                    if sphere and shape[pick, 0] > 0:
+                        # the emitting point's normal (focus), the light's axis (cone)
+                        q0 = (x0 + w0 * th - cone[j, 0]) / rad
+                        q1 = (x1 + w1 * th - cone[j, 1]) / rad
+                        q2 = (x2 + w2 * th - cone[j, 2]) / rad
+                        g0, g1, g2 = shape_factor_1(
+                            shape, pick, -(w0 * shape[pick, 7] + w1 * shape[pick, 8]
+                                           + w2 * shape[pick, 9]),
+                            -(w0 * q0 + w1 * q1 + w2 * q2))
+                        l0, l1, l2 = l0 * g0, l1 * g1, l2 * g2
             s_row[k] = i
             s_org[k, 0], s_org[k, 1], s_org[k, 2] = x0, x1, x2
             s_dir[k, 0], s_dir[k, 1], s_dir[k, 2] = w0, w1, w2

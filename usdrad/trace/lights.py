@@ -16,6 +16,8 @@ from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
 from .dome import DomeMap, dome_lookup, dome_sample
+from .shaping import power_factor, shape_factors
+from .shaping import table as shaping_table
 from .surface import TEX_EMISSION
 
 
@@ -88,7 +90,9 @@ class Emitters:
         self.dome = DomeMap(self._textured_dome(lights, scene))
         power = [LUMA @ self.tri_rad.T * self.tri_area if emissive.size else np.zeros(0)]
         for group in (self.rect, self.disk, self.sphere):
-            power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.area for lt in group]))
+            # shaped lights: the power their cone and focus leave (ShapingAPI)
+            power.append(np.array([max(float(LUMA @ (lt.radiance * power_factor(
+                lt.shaping, isinstance(lt, SphereLight)))), 0.0) * lt.area for lt in group]))
         # a distant light's share: the power it sends through the scene's bounding disk
         disk = np.pi * (0.5 * scene.diagonal) ** 2
         power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.solid_angle * disk
@@ -112,6 +116,11 @@ class Emitters:
             self.sel_over_area[emissive] = self.prob[: emissive.size] / self.tri_area
         self._stack()
         self._links(scene)
+        shaped = [lt.shaping for lt in self.rect + self.disk + self.sphere]
+        #: whether any light is shaped, and the kernels' table (selection order)
+        self.shaped = any(r is not None for r in shaped)
+        self.shape = shaping_table([None] * emissive.size + shaped
+                                   + [None] * (self.count - emissive.size - len(shaped)))
 
     def _links(self, scene: Scene) -> None:
         """Light and shadow linking as tables over (emitter in selection order, prim).
@@ -306,8 +315,10 @@ class Emitters:
             ok = np.flatnonzero((cos_x > 0) & (cos_y > 0) & (r > 2 * self.offset))
             p_w = self.prob[pick[rows[ok]]] * p_area[ok] * r2[ok] / cos_y[ok]
             denom = p_w + cos_x[ok] / np.pi if mis else p_w
-            parts.append(LightSample(rows[ok], w[ok], r[ok] - self.offset,
-                                     rad[ok] * (cos_x[ok] / denom)[:, None]))
+            wt = rad[ok] * (cos_x[ok] / denom)[:, None]
+            if self.shaped and not mis:
+                wt = wt * self._shaping(pick[rows[ok]], cos_y[ok], cos_y[ok])
+            parts.append(LightSample(rows[ok], w[ok], r[ok] - self.offset, wt))
 
         single = self.type_count[0] == self.count
         if single or np.any(pick < bounds[1]):
@@ -345,7 +356,7 @@ class Emitters:
             rows = np.flatnonzero(sel)
             k = pick[rows] - bounds[3]
             parts.append(self._sample_spheres(rows, k, x, n, u1[rows], u2[rows],
-                                              self.prob[pick[rows]]))
+                                              self.prob[pick[rows]], pick[rows]))
         sel = (pick >= bounds[4]) & (pick < bounds[5])
         if np.any(sel):
             rows = np.flatnonzero(sel)
@@ -363,7 +374,19 @@ class Emitters:
         return LightSample(*(np.concatenate([getattr(p, f) for p in parts])
                              for f in ("rows", "direction", "dist", "weight")))
 
-    def _sample_spheres(self, rows, k, x, n, u1, u2, psel) -> LightSample:
+    def _shaping(self, pick, cos_axis, cos_focus) -> np.ndarray:
+        """ShapingAPI factors (k, 3) of emitters ``pick`` (k,) (1 where unshaped)."""
+        out = np.ones((pick.size, 3))
+        on = np.flatnonzero(self.shape[pick, 0] > 0)
+        if on.size:
+            f = np.empty((on.size, 3))
+            shape_factors(self.shape, pick[on].astype(np.int64),
+                          np.ascontiguousarray(cos_axis[on], np.float64),
+                          np.ascontiguousarray(cos_focus[on], np.float64), f)
+            out[on] = f
+        return out
+
+    def _sample_spheres(self, rows, k, x, n, u1, u2, psel, pick=None) -> LightSample:
         """Uniform directions in each sphere's visible cone (exact solid-angle sampling)."""
         to_c = self.sph_c[k] - x[rows]
         dc = np.linalg.norm(to_c, axis=1)
@@ -384,6 +407,12 @@ class Emitters:
             cos_x = dot3(w, n[rows])
             ok = np.flatnonzero(outside & (cos_x > 0) & (1.0 - cos_max > 0))
             wt = self.sph_l[k[ok]] * (cos_x[ok] / pdf[ok])[:, None]
+            if self.shaped and pick is not None:
+                # the emitting point's normal (focus) and the light's axis (cone)
+                y = x[rows[ok]] + w[ok] * hit[ok, None]
+                ns = (y - self.sph_c[k[ok]]) / rad[ok, None]
+                j = pick[ok]
+                wt = wt * self._shaping(j, -dot3(w[ok], self.shape[j, 7:10]), -dot3(w[ok], ns))
         return LightSample(rows[ok], w[ok], hit[ok] - self.offset, wt)
 
     def _sample_distant(self, rows, k, n, u1, u2, psel) -> LightSample:

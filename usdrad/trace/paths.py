@@ -116,7 +116,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     surf = engine.tables["surf"]
     lights = (*engine.tables["emitters"], tracer.offset, engine.emitters.far,
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
-              engine.tables["em_tri"], surf, engine.tables["dome"])
+              engine.tables["em_tri"], surf, engine.tables["dome"], engine.tables["shape"])
     no_uv = np.zeros(w, np.float32)
     if engine.packets is not None and not surface.cutouts:
         # the whole loop compiled, Embree in packets (cut-outs trace on through Python)

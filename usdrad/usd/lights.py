@@ -9,6 +9,7 @@ from ..color import blackbody_rgb
 from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, SphereLight
 from .domelight import dome_power, is_dome, read_dome
+from .shaping import read_shaping
 from .values import array_of, number
 from .warnings import Warnings
 from .xform import matrix, xform_dirs, xform_points
@@ -56,6 +57,8 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
     light = _read_light(prim, path, time, warn, area_scale)
     if light is None:
         return None
+    if isinstance(light, (RectLight, DiskLight, SphereLight)):
+        light.shaping = read_shaping(prim, path, time, warn, _shaping_axis(prim, time, light))
     power = _power(light)
     if not np.isfinite(power) or not np.all(np.isfinite(light.radiance)):
         raise UsdradError("light radiance overflows (intensity x 2^exposure x color, divided "
@@ -66,6 +69,17 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
                   "(zero intensity, colour, exposure or size); skipped")
         return None
     return light
+
+
+def _shaping_axis(prim, time, light) -> np.ndarray:
+    """The axis (3,) ShapingAPI's cone is measured from: a planar light's emitting normal,
+    a sphere light's -Z in world space."""
+    if not isinstance(light, SphereLight):
+        return np.asarray(light.normal, np.float64)
+    m = matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
+    d = xform_dirs(np.array([[0.0, 0.0, -1.0]]), m)[0]
+    n = float(np.linalg.norm(d))
+    return d / n if n > 0 else np.array([0.0, 0.0, -1.0])
 
 
 def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):

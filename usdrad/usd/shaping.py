@@ -1,0 +1,72 @@
+"""UsdLux ShapingAPI on Rect, Disk and Sphere lights: cone, softness, focus and focus tint.
+
+The emission towards direction ``w`` (leaving the light) is multiplied, per channel, by
+(the UsdLux clarification of ShapingAPI, OpenUSD proposal "usdlux-clarification"):
+
+* focus: ``f = |w . n|^focus`` (``n`` the emitting surface's normal; focus < 0 is ignored),
+  ``lerp(f, focusTint, 1) = focusTint + f (1 - focusTint)``;
+* cone: with ``a = acos(w . axis)`` (``axis`` the light's -Z), ``c = radians(cone:angle)``
+  and ``s = c (1 - softness)`` (softness clamped to [0, 1]), ``1 - smoothstep(a, s, c)``
+  (0 past the cone; at softness 0 a hard cut).
+
+The IES profile (``shaping:ies:*``) is not read: one warning names the light.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pxr import UsdLux
+
+from ..errors import UsdradError
+
+#: Columns of a light's shaping row: cone cut-off and smooth start (radians), focus, focus
+#: tint (3), the cone's axis (3, world).
+SHAPING_FIELDS = 9
+
+
+def _authored(attr) -> bool:
+    return bool(attr) and attr.HasAuthoredValue()
+
+
+def read_shaping(prim, path: str, time, warn, axis: np.ndarray) -> np.ndarray | None:
+    """The shaping row (9,) of a light prim, or None when it is unshaped (no ShapingAPI and
+    no shaping input authored, or every input at a value that changes nothing).
+
+    ``axis`` (3,) is the light's -Z in world space (unit)."""
+    ppath = str(prim.GetPath())
+    sh = UsdLux.ShapingAPI(prim)
+    attrs = [sh.GetShapingConeAngleAttr(), sh.GetShapingConeSoftnessAttr(),
+             sh.GetShapingFocusAttr(), sh.GetShapingFocusTintAttr()]
+    ies = [sh.GetShapingIesFileAttr(), sh.GetShapingIesAngleScaleAttr(),
+           sh.GetShapingIesNormalizeAttr()]
+    applied = prim.HasAPI(UsdLux.ShapingAPI)
+    if not applied and not any(_authored(a) for a in attrs + ies):
+        return None
+    if any(_authored(a) for a in ies) and ies[0].Get(time):
+        warn.once("ies", ppath, "shaping:ies:file is not read (IES profiles are not "
+                  "supported): the light is baked without its profile")
+
+    def get(attr, default):
+        v = attr.Get(time) if attr else None
+        return default if v is None else v
+
+    angle = float(get(attrs[0], 90.0))
+    soft = float(get(attrs[1], 0.0))
+    focus = float(get(attrs[2], 0.0))
+    tint = np.asarray(get(attrs[3], (0.0, 0.0, 0.0)), np.float64).reshape(-1)
+    if not (math.isfinite(angle) and math.isfinite(soft) and math.isfinite(focus)
+            and tint.shape == (3,) and np.all(np.isfinite(tint))):
+        raise UsdradError("ShapingAPI inputs must be finite (cone:angle, cone:softness, focus, "
+                          "focusTint)", file=path, prim=ppath)
+    cut = math.radians(min(max(angle, 0.0), 180.0))
+    soft = min(max(soft, 0.0), 1.0)
+    focus = max(focus, 0.0)
+    if cut >= math.pi and focus == 0.0:
+        return None
+    row = np.zeros(SHAPING_FIELDS)
+    row[0], row[1], row[2] = cut, cut * (1.0 - soft), focus
+    row[3:6] = tint
+    row[6:9] = axis
+    return row
