@@ -153,3 +153,21 @@ def test_linking_reads_through_the_stage_reader(tmp_path):
     lit, shadow = s.links["/World/sun"]
     assert shadow is None
     assert lit[names.index("/World/a")] and not lit[names.index("/World/b")]
+
+
+def test_shadow_enable_false_casts_no_shadow_and_unread_shadow_inputs_warn(tmp_path):
+    from pxr import Gf, UsdLux
+
+    def no_shadow(stage):
+        _distant("a", 1000.0)(stage)
+        sh = UsdLux.ShadowAPI.Apply(stage.GetPrimAtPath("/World/a"))
+        sh.CreateShadowEnableAttr(False)
+        sh.CreateShadowColorAttr(Gf.Vec3f(0.2, 0.0, 0.0))
+
+    meshes = [dict(name="floor", faces=[square(0, 0, 0, 1.0)], albedo=(RHO,) * 3),
+              dict(name="roof", faces=[square(0, 0.5, 0, 4.0, flip=True)], albedo=(0, 0, 0))]
+    path = write_stage(tmp_path / "noshadow.usda", meshes, [no_shadow, _distant("b", 3000.0)])
+    s = usdread.read_stage(path)
+    assert any("/World/a" in w and "shadow:color" in w for w in s.warnings)
+    r = usdrad.bake(path, write=False, level=1, samples=64, seed=4, progress=False)
+    check(means(r, ("floor",)), {"floor": RHO * _sun_irradiance(1000.0)})

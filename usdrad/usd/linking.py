@@ -6,6 +6,10 @@ true`` with nothing authored (every prim); otherwise UsdCollectionAPI's membersh
 decides, with its includes, excludes, ``expansionRule`` (``expandPrims``,
 ``expandPrimsAndProperties``, ``explicitOnly``) and membership expressions, for every baked or
 occluding prim's path (instance proxies included).
+
+``ShadowAPI``'s ``inputs:shadow:enable = false`` is read as a shadow link that holds no
+prim (nothing blocks the light); its colour, distance and falloff, and light filters
+(``light:filters``), are not read: one warning names the light.
 """
 
 from __future__ import annotations
@@ -37,10 +41,27 @@ def _mask(col, paths: list[str], time) -> np.ndarray | None:
     return np.array([query.IsPathIncluded(Sdf.Path(p)) for p in paths], bool)
 
 
+def _unread_shadow_inputs(prim, time) -> list[str]:
+    """ShadowAPI inputs authored away from their fallbacks that usdrad does not read."""
+    sh = UsdLux.ShadowAPI(prim)
+    out = []
+    for attr, default in ((sh.GetShadowColorAttr(), (0.0, 0.0, 0.0)),
+                          (sh.GetShadowDistanceAttr(), -1.0), (sh.GetShadowFalloffAttr(), -1.0),
+                          (sh.GetShadowFalloffGammaAttr(), 1.0)):
+        if attr and attr.HasAuthoredValue():
+            v = attr.Get(time)
+            if v is not None and tuple(np.atleast_1d(np.asarray(v, float))) != \
+                    tuple(np.atleast_1d(np.asarray(default, float))):
+                out.append(attr.GetName())
+    return out
+
+
 def read_links(stage, prim_paths: list[str], light_paths: list[str], path: str,
-               time=None) -> dict:
+               time=None, warn=None) -> dict:
     """Light path -> ``(illuminates, shadows)``, each a (P,) bool mask over ``prim_paths`` or
-    None (every prim); lights whose two collections hold everything are left out."""
+    None (every prim); lights whose two collections hold everything (and whose shadows are
+    enabled) are left out. ``warn`` (:class:`usdrad.usd.warnings.Warnings`) names what is
+    not read."""
     links = {}
     time = Usd.TimeCode.Default() if time is None else time
     for lp in light_paths:
@@ -54,6 +75,18 @@ def read_links(stage, prim_paths: list[str], light_paths: list[str], path: str,
         except Exception as exc:   # pxr raises Tf errors for malformed expressions
             raise UsdradError(f"cannot evaluate the light's link collections ({exc})",
                               file=path, prim=lp) from None
+        sh = UsdLux.ShadowAPI(prim)
+        enable = sh.GetShadowEnableAttr()
+        if enable and enable.HasAuthoredValue() and enable.Get(time) is False:
+            shadow = np.zeros(len(prim_paths), bool)      # casts no shadows at all
+        if warn is not None:
+            unread = _unread_shadow_inputs(prim, time)
+            if unread:
+                warn.once("shadow-inputs", lp, f"{', '.join(unread)} not read (usdrad "
+                          "reads only inputs:shadow:enable): shadows stay black and unbounded")
+            if lt.GetFiltersRel().GetTargets():
+                warn.once("light-filters", lp, "light:filters not read (light filters are "
+                          "not supported): the light is baked unfiltered")
         if lit is not None or shadow is not None:
             links[lp] = (lit, shadow)
     return links

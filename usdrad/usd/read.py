@@ -101,7 +101,7 @@ def read_stage(path: str, time: float | None = None, stage=None,
         read_instancer(b, prim, path, tc, warn, expand_instancers)
     scene = b.scene(lights=lights, source=path, time=time, meters_per_unit=mpu, up_axis=str(up))
     scene.links = read_links(stage, [p.path for p in scene.prims], [lt.path for lt in lights],
-                             path, tc)
+                             path, tc, warn)
     scene.warnings = warn.finish()
     if not stage.GetPseudoRoot().GetChildren():
         raise UsdradError("stage is empty (it defines no prims)", file=path)
