@@ -152,10 +152,90 @@ def test_shaped_sphere_light_is_dark_outside_its_cone(tmp_path):
     assert r.field.values[~far].max() > 0
 
 
-def test_ies_profile_is_named_in_a_warning_and_shoot_refuses_shaping(tmp_path):
+VERT = np.arange(0, 100, 10.0)                        # 0 (nadir) .. 90 degrees
+CANDELA = np.array([100, 98, 90, 75, 55, 35, 18, 7, 2, 0.0])
+
+
+def write_ies(path, vert=VERT, cd=CANDELA, tilt="NONE"):
+    """A type C, rotationally symmetric LM-63 file (one horizontal angle)."""
+    lines = ["IESNA:LM-63-2002", "[TEST] usdrad", "[MANUFAC] none", f"TILT={tilt}"]
+    if tilt == "INCLUDE":
+        lines += ["1", "2", "0 90", "1 1"]
+    lines += [f"1 1000 1 {vert.size} 1 1 2 0.1 0.1 0", "1 1 50",
+              " ".join(f"{v:g}" for v in vert), "0", " ".join(f"{c:g}" for c in cd)]
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def _ies_irradiance(scale):
+    def fn(x, n, k=16):
+        g = (np.arange(k) + 0.5) / k * 0.2 - 0.1
+        gx, gz = np.meshgrid(g, g, indexing="ij")
+        y = np.stack([0.3 + gx.ravel(), np.ones(k * k), gz.ravel()], axis=1)
+        d = y[None] - x[:, None]
+        r2 = np.sum(d * d, axis=2)
+        w = d / np.sqrt(r2)[..., None]
+        cos_x = np.clip(np.sum(w * n[:, None], axis=2), 0, None)
+        cos_y = np.clip(w[..., 1], 0, None)
+        t = np.degrees(np.arccos(np.clip(cos_y, -1, 1)))
+        t = t / scale if scale > 0 else t
+        prof = np.where(t <= 180, np.interp(t, VERT, CANDELA, right=0.0), 0.0)
+        return 50.0 * np.sum((prof * cos_x * cos_y / r2)[..., None], axis=1) * (0.04 / (k * k)) \
+            * np.ones(3)
+    return fn
+
+
+@pytest.mark.parametrize("scale,tilt", [(0.0, "NONE"), (0.5, "INCLUDE")])
+def test_ies_rect_light_matches_the_integral_of_its_profile(tmp_path, scale, tilt):
+    from pxr import Sdf, UsdLux
+
+    ies = write_ies(tmp_path / "spot.ies", tilt=tilt)
+
+    def lamp(stage):
+        _shaped(cone=90.0, soft=0.0, focus=0.0, tint=(0, 0, 0))(stage)
+        sh = UsdLux.ShapingAPI(stage.GetPrimAtPath("/World/lamp"))
+        sh.CreateShapingIesFileAttr(Sdf.AssetPath(ies))
+        sh.CreateShapingIesAngleScaleAttr(scale)
+
+    path = write_stage(tmp_path / "ies.usda", [dict(name="floor", faces=[square(0, 0, 0, 2.0)],
+                                                    albedo=(RHO,) * 3)], [lamp])
+    (lt,) = usdread.read_stage(path).lights
+    assert lt.ies is not None and lt.ies[0, 0] == 100 and lt.ies[45, 17] == pytest.approx(
+        np.interp(45, VERT, CANDELA))
+    r = usdrad.bake(path, write=False, level=3, samples=256, seed=8, progress=False)
+    ref = RHO * _element_means(r, _ies_irradiance(scale))
+    v, e = r.field.values[:, 0], r.field.stderr[:, 0]
+    lit = (ref[:, 0] > 0) & (e > 0)
+    assert lit.sum() > 10
+    assert np.all(ref[(ref[:, 0] > 0) & (e == 0), 0] < 1e-3 * ref[:, 0].max())
+    assert np.max(np.abs((v[lit] - ref[lit, 0]) / e[lit])) < Z
+    assert abs(np.sum(v - ref[:, 0])) < Z * np.sqrt(np.sum(e**2))
+
+
+def test_ies_power_factor_and_normalize(tmp_path):
+    from usdrad.usd.ies import read_ies
+    ies = write_ies(tmp_path / "spot.ies")
+    grid = read_ies(ies, "spot.ies", False, "/l")
+    row = np.zeros(13)
+    row[0] = row[1] = math.pi
+    t = np.radians(np.arange(0, 90.0, 0.01) + 0.005)
+    exact = 2 * np.sum(np.interp(np.degrees(t), VERT, CANDELA) * np.cos(t) * np.sin(t)) \
+        * np.radians(0.01)
+    np.testing.assert_allclose(power_factor(row, False, grid), exact, rtol=1e-3)
+    norm = read_ies(ies, "spot.ies", True, "/l")
+    t = np.radians(np.arange(181.0))
+    w = np.sin(t)
+    assert np.sum(norm[:, 0] * w) / np.sum(w) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_unreadable_ies_is_one_error_and_shoot_refuses_shaping(tmp_path):
     path = _stage(tmp_path, ies="lamp.ies")
-    s = usdread.read_stage(path)
-    assert any("/World/lamp" in w and "ies" in w for w in s.warnings)
+    with pytest.raises(UsdradError, match="/World/lamp.*lamp.ies"):
+        usdread.read_stage(path)
+    bad = tmp_path / "bad.ies"
+    bad.write_text("IESNA:LM-63-2002\nno tilt here\n")
+    with pytest.raises(UsdradError, match="/World/lamp.*TILT"):
+        usdread.read_stage(_stage(tmp_path, kind="disk", ies=str(bad)))
     with pytest.raises(UsdradError, match="ShapingAPI"):
-        usdrad.bake(path, write=False, level=1, samples=16, seed=1, progress=False,
-                    method="shoot")
+        usdrad.bake(_stage(tmp_path, kind="sphere"), write=False, level=1, samples=16, seed=1,
+                    progress=False, method="shoot")

@@ -57,7 +57,8 @@ class _PlanarLight:
 
     ``normal`` (3,) is the emitting direction (the light's local -Z), ``radiance`` (3,) linear
     RGB. Subclasses say which part of the plane emits through ``_SHAPE_AREA``. ``shaping``
-    (9,) or None: UsdLux ShapingAPI (:mod:`usdrad.usd.shaping`).
+    (13,) or None: UsdLux ShapingAPI (:mod:`usdrad.usd.shaping`), ``ies`` (181, 361) or
+    None its IES profile (:mod:`usdrad.usd.ies`).
     """
 
     path: str
@@ -67,6 +68,7 @@ class _PlanarLight:
     normal: np.ndarray
     radiance: np.ndarray
     shaping: np.ndarray | None = None
+    ies: np.ndarray | None = None
     _SHAPE_AREA = 0.0
 
     @property
@@ -90,13 +92,15 @@ class DiskLight(_PlanarLight):
 
 @dataclass
 class SphereLight:
-    """Sphere emitting outward with uniform radiance (times ``shaping`` (9,), if any)."""
+    """Sphere emitting outward with uniform radiance (times ``shaping`` (13,) and ``ies``, if
+    any: :class:`_PlanarLight`)."""
 
     path: str
     center: np.ndarray
     radius: float
     radiance: np.ndarray
     shaping: np.ndarray | None = None
+    ies: np.ndarray | None = None
 
     @property
     def area(self) -> float:

@@ -70,7 +70,7 @@ class Engine:
                  np.ascontiguousarray(two_sided_triangles(scene, tracer.patch))),
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
             dome=emitters.dome_tables(),
-            shape=np.ascontiguousarray(emitters.shape),
+            shape=emitters.shape,
             surf=surface.tables())
         # light linking is traced by the numpy reference (the kernels do not carry it)
         compiled = use_compiled() and not emitters.linked

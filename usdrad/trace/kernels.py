@@ -124,9 +124,9 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
     dome : tuple
         The textured dome (:meth:`usdrad.trace.lights.Emitters.dome_tables`; the last
         emitter of the selection when there is one).
-    shape : (C, 10) float64
-        ShapingAPI of each emitter (:mod:`usdrad.trace.shaping`; column 0 is 0 where
-        unshaped).
+    shape : tuple
+        ShapingAPI of each emitter, ``(table (C, 15), IES grids)``
+        (:mod:`usdrad.trace.shaping`; column 0 is 0 where unshaped).
 
     Outputs (first ``k`` rows of the ``s_*`` arrays, first ``m`` of the others)
     -------
@@ -207,8 +207,8 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                     l0, l1, l2 = e0 / PI * f, e1 / PI * f, e2 / PI * f
                 else:
                     l0, l1, l2 = planar[j, 12] * f, planar[j, 13] * f, planar[j, 14] * f
-                    if pick >= bounds[RECT] and shape[pick, 0] > 0:
-                        g0, g1, g2 = shape_factor_1(shape, pick, cos_y, cos_y)
+                    if pick >= bounds[RECT] and shape[0][pick, 0] > 0:
+                        g0, g1, g2 = shape_factor_1(shape, pick, -w0, -w1, -w2, cos_y)
                         l0, l1, l2 = l0 * g0, l1 * g1, l2 * g2
             else:
                 # cones: a sphere's visible cap or a distant light's disc
@@ -250,15 +250,13 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                         dist = far
                     ok = True
                     l0, l1, l2 = cone[j, 4] * f, cone[j, 5] * f, cone[j, 6] * f
-                    if sphere and shape[pick, 0] > 0:
+                    if sphere and shape[0][pick, 0] > 0:
                         # the emitting point's normal (focus), the light's axis (cone)
                         q0 = (x0 + w0 * th - cone[j, 0]) / rad
                         q1 = (x1 + w1 * th - cone[j, 1]) / rad
                         q2 = (x2 + w2 * th - cone[j, 2]) / rad
-                        g0, g1, g2 = shape_factor_1(
-                            shape, pick, -(w0 * shape[pick, 7] + w1 * shape[pick, 8]
-                                           + w2 * shape[pick, 9]),
-                            -(w0 * q0 + w1 * q1 + w2 * q2))
+                        g0, g1, g2 = shape_factor_1(shape, pick, -w0, -w1, -w2,
+                                                    -(w0 * q0 + w1 * q1 + w2 * q2))
                         l0, l1, l2 = l0 * g0, l1 * g1, l2 * g2
             s_row[k] = i
             s_org[k, 0], s_org[k, 1], s_org[k, 2] = x0, x1, x2

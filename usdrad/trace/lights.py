@@ -17,7 +17,7 @@ from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
 from .dome import DomeMap, dome_lookup, dome_sample
 from .shaping import power_factor, shape_factors
-from .shaping import table as shaping_table
+from .shaping import tables as shaping_tables
 from .surface import TEX_EMISSION
 
 
@@ -92,7 +92,8 @@ class Emitters:
         for group in (self.rect, self.disk, self.sphere):
             # shaped lights: the power their cone and focus leave (ShapingAPI)
             power.append(np.array([max(float(LUMA @ (lt.radiance * power_factor(
-                lt.shaping, isinstance(lt, SphereLight)))), 0.0) * lt.area for lt in group]))
+                lt.shaping, isinstance(lt, SphereLight), lt.ies))), 0.0) * lt.area
+                for lt in group]))
         # a distant light's share: the power it sends through the scene's bounding disk
         disk = np.pi * (0.5 * scene.diagonal) ** 2
         power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.solid_angle * disk
@@ -116,11 +117,14 @@ class Emitters:
             self.sel_over_area[emissive] = self.prob[: emissive.size] / self.tri_area
         self._stack()
         self._links(scene)
-        shaped = [lt.shaping for lt in self.rect + self.disk + self.sphere]
-        #: whether any light is shaped, and the kernels' table (selection order)
+        analytic = self.rect + self.disk + self.sphere
+        shaped = [lt.shaping for lt in analytic]
+        #: whether any light is shaped, and the kernels' ``(table, grids)`` (selection order)
         self.shaped = any(r is not None for r in shaped)
-        self.shape = shaping_table([None] * emissive.size + shaped
-                                   + [None] * (self.count - emissive.size - len(shaped)))
+        rest = [None] * (self.count - emissive.size - len(shaped))
+        self.shape = shaping_tables([None] * emissive.size + shaped + rest,
+                                    [None] * emissive.size + [lt.ies for lt in analytic]
+                                    + rest)
 
     def _links(self, scene: Scene) -> None:
         """Light and shadow linking as tables over (emitter in selection order, prim).
@@ -317,7 +321,7 @@ class Emitters:
             denom = p_w + cos_x[ok] / np.pi if mis else p_w
             wt = rad[ok] * (cos_x[ok] / denom)[:, None]
             if self.shaped and not mis:
-                wt = wt * self._shaping(pick[rows[ok]], cos_y[ok], cos_y[ok])
+                wt = wt * self._shaping(pick[rows[ok]], -w[ok], cos_y[ok])
             parts.append(LightSample(rows[ok], w[ok], r[ok] - self.offset, wt))
 
         single = self.type_count[0] == self.count
@@ -374,14 +378,15 @@ class Emitters:
         return LightSample(*(np.concatenate([getattr(p, f) for p in parts])
                              for f in ("rows", "direction", "dist", "weight")))
 
-    def _shaping(self, pick, cos_axis, cos_focus) -> np.ndarray:
-        """ShapingAPI factors (k, 3) of emitters ``pick`` (k,) (1 where unshaped)."""
+    def _shaping(self, pick, e, cos_focus) -> np.ndarray:
+        """ShapingAPI factors (k, 3) of emitters ``pick`` (k,) towards the unit directions
+        ``e`` (k, 3) leaving them (1 where unshaped)."""
         out = np.ones((pick.size, 3))
-        on = np.flatnonzero(self.shape[pick, 0] > 0)
+        on = np.flatnonzero(self.shape[0][pick, 0] > 0)
         if on.size:
             f = np.empty((on.size, 3))
             shape_factors(self.shape, pick[on].astype(np.int64),
-                          np.ascontiguousarray(cos_axis[on], np.float64),
+                          np.ascontiguousarray(e[on], np.float64),
                           np.ascontiguousarray(cos_focus[on], np.float64), f)
             out[on] = f
         return out
@@ -412,7 +417,7 @@ class Emitters:
                 y = x[rows[ok]] + w[ok] * hit[ok, None]
                 ns = (y - self.sph_c[k[ok]]) / rad[ok, None]
                 j = pick[ok]
-                wt = wt * self._shaping(j, -dot3(w[ok], self.shape[j, 7:10]), -dot3(w[ok], ns))
+                wt = wt * self._shaping(j, -w[ok], -dot3(w[ok], ns))
         return LightSample(rows[ok], w[ok], hit[ok] - self.offset, wt)
 
     def _sample_distant(self, rows, k, n, u1, u2, psel) -> LightSample:

@@ -58,7 +58,8 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
     if light is None:
         return None
     if isinstance(light, (RectLight, DiskLight, SphereLight)):
-        light.shaping = read_shaping(prim, path, time, warn, _shaping_axis(prim, time, light))
+        light.shaping, light.ies = read_shaping(prim, path, time, warn,
+                                                *_shaping_axes(prim, time, light))
     power = _power(light)
     if not np.isfinite(power) or not np.all(np.isfinite(light.radiance)):
         raise UsdradError("light radiance overflows (intensity x 2^exposure x color, divided "
@@ -71,15 +72,24 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
     return light
 
 
-def _shaping_axis(prim, time, light) -> np.ndarray:
-    """The axis (3,) ShapingAPI's cone is measured from: a planar light's emitting normal,
-    a sphere light's -Z in world space."""
-    if not isinstance(light, SphereLight):
-        return np.asarray(light.normal, np.float64)
+def _shaping_axes(prim, time, light) -> tuple[np.ndarray, np.ndarray]:
+    """The axis (3,) ShapingAPI's cone is measured from (a planar light's emitting normal, a
+    sphere light's -Z in world space) and the light's +X (3,) (IES horizontal angles),
+    made orthogonal to it."""
     m = matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
-    d = xform_dirs(np.array([[0.0, 0.0, -1.0]]), m)[0]
-    n = float(np.linalg.norm(d))
-    return d / n if n > 0 else np.array([0.0, 0.0, -1.0])
+    d = xform_dirs(np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), m)
+    if isinstance(light, SphereLight):
+        n = float(np.linalg.norm(d[0]))
+        axis = d[0] / n if n > 0 else np.array([0.0, 0.0, -1.0])
+    else:
+        axis = np.asarray(light.normal, np.float64)
+    x = d[1] - axis * float(d[1] @ axis)
+    n = float(np.linalg.norm(x))
+    if not n > 0:
+        x = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = x - axis * float(x @ axis)
+        n = float(np.linalg.norm(x))
+    return axis, x / n
 
 
 def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):
