@@ -171,7 +171,7 @@ def test_hdri_sun_matches_a_distant_light_with_as_little_noise(tmp_path):
     sky's radiance:
     the same floor radiosity within 4 sigma (plus the difference of the two exact integrals,
     ~1e-5), with a standard error at most twice the DistantLight's."""
-    from pxr import Gf, UsdGeom, UsdLux
+    from pxr import UsdGeom, UsdLux
 
     h, sun, sky = 256, 2.0e4, 0.05
     rows, cols = (80, 82), (255, 257)       # theta around 81 pi / 256, longitude around 0

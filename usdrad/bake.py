@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import time as _time
 from dataclasses import dataclass, field
+from dataclasses import replace as _replace
 
 import numpy as np
 
@@ -245,6 +246,8 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
+    if settings.per_light:
+        _check_per_light(settings, executor)
     phases = _Phases()
     stage, (source_state, source_hash), notes = _open_source(stage_path, settings)
 
@@ -278,6 +281,8 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     phases.done("plan")
     threads = settings.threads or os.cpu_count() or 1
     engine = Engine.build(scene, threads)
+    if settings.per_light:   # the numpy reference tracer splits paths by emitter
+        engine = _replace(engine, per_light=True, compiled=False, packets=None)
     phases.done("bvh")
     bar = _progress_bar(None if settings.adaptive else plan.path_count(), progress, "bake")
     phases.bar = bar
@@ -338,6 +343,23 @@ def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: 
                            samples=int(n[0]) if np.all(n == n[0]) else n, bar=bar,
                            executor=executor)
     return BakePart(basis, sub, vt, fld)
+
+
+def _check_per_light(settings: BakeSettings, executor) -> None:
+    """Refuse ``--per-light`` with what it does not cover (one error naming the flag)."""
+    why = None
+    if settings.method != "pathtrace":
+        why = f"--method {settings.method} (use --method pathtrace)"
+    elif settings.adaptive:
+        why = "--adaptive"
+    elif settings.target_error is not None:
+        why = "--target-error"
+    elif executor is not None:
+        why = "distributed bakes"
+    elif settings.basis == "bilinear-nodal":
+        why = "--basis bilinear-nodal"
+    if why:
+        raise UsdradError(f"--per-light does not combine with {why}")
 
 
 #: Added to the seed for the back sides of double-sided prims.

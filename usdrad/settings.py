@@ -146,6 +146,10 @@ class BakeSettings:
     validate, preview, expand_instancers, clamp : bool
         UsdValidation of the composed result; a preview-material variant; bake
         PointInstancer instances as geometry; clamp the field non-negative.
+    per_light : bool
+        Also write one ``primvars:radiosity:light:<name>`` (and its stderr) per light (and
+        ``emission`` for emissive geometry), summing to the radiosity minus emission
+        (``--method pathtrace`` only; docs/lights.md).
     allocation : str
         Share of the sample budget per element: ``element``, ``area``, ``area-aware``.
     adaptive, tolerance, min_level, max_level, max_elements, norm, max_samples_factor
@@ -175,6 +179,7 @@ class BakeSettings:
     preview: bool = False
     expand_instancers: bool = False
     clamp: bool = False
+    per_light: bool = False
     allocation: str = "element"
     adaptive: bool = False
     tolerance: float = 0.05
@@ -238,7 +243,8 @@ class BakeSettings:
         _int_in("threads", self.threads, 1, MAX_THREADS, optional=True)
         if self.time is not None and not (_is_real(self.time) and math.isfinite(self.time)):
             raise UsdradError(f"--time must be a finite time code, got {self.time!r}")
-        for name in ("validate", "preview", "expand_instancers", "clamp", "adaptive"):
+        for name in ("validate", "preview", "expand_instancers", "clamp", "adaptive",
+                     "per_light"):
             if not isinstance(getattr(self, name), bool):
                 raise UsdradError(f"{_flag(name)} is a switch (True or False), "
                                   f"got {getattr(self, name)!r}")
@@ -334,6 +340,8 @@ class BakeSettings:
                    timeCode=self.time if self.time is not None else "default",
                    preview=self.preview, expandInstancers=self.expand_instancers,
                    adaptive=self.adaptive)
+        if self.per_light:
+            out.update(perLight=True)
         if self.adaptive:
             out.update(tolerance=self.tolerance, minLevel=self.min_level,
                        maxLevel=self.max_level, norm=self.norm,

@@ -104,6 +104,10 @@ def register(sub) -> None:
     p.add_argument("--compose-preview", action="store_true",
                    help="select the preview variant in the --compose wrapper, so that a viewer "
                    "shows the bake at once (implies --preview)")
+    p.add_argument("--per-light", action="store_true",
+                   help="also write primvars:radiosity:light:<name> per light (and 'emission' "
+                   "for emissive geometry), summing to the radiosity minus emission: relight "
+                   "by scaling them (--method pathtrace; docs/lights.md)")
     p.add_argument("--expand-instancers", action="store_true",
                    help="bake each PointInstancer instance as its own geometry (default: "
                    "instances only occlude and reflect light)")
@@ -147,6 +151,7 @@ def settings_from(args) -> BakeSettings:
         seed=args.seed, threads=args.threads, time=args.time, validate=not args.no_validate,
         preview=args.preview or args.compose_preview, compose=args.compose,
         compose_preview=args.compose_preview, expand_instancers=args.expand_instancers, clamp=args.clamp,
+        per_light=args.per_light,
         allocation=args.allocation, adaptive=args.adaptive, tolerance=args.tolerance,
         min_level=args.min_level, max_level=args.max_level, max_elements=args.max_elements,
         norm=args.norm, max_samples_factor=args.max_samples_factor,

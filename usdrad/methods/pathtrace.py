@@ -185,6 +185,8 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
         estimator is radiosity_at or getattr(estimator, "gives_irradiance", False))
     proj_g = bases.make_projector(scene, el, vt, basis) if irr else None
     streams = element_streams(seed, el.patch, el.code)
+    if engine.per_light and estimator is radiosity_at and executor is None:
+        return _per_light_field(engine, el, vt, basis, per_el, streams, proj, proj_g, progress)
     chunks = []
     for n in np.unique(per_el):
         idx = np.flatnonzero(per_el == n)
@@ -208,6 +210,56 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
         g = proj_g.finish()
         fld.extra = dict(fld.extra, irradiance=(g.values, g.interpolation),
                          **{"irradiance:stderr": (g.stderr, g.interpolation)})
+    return fld
+
+
+def _per_light_field(engine: Engine, el: mesh.Elements, vt, basis: str, per_el: np.ndarray,
+                     streams: np.ndarray, proj, proj_g, progress) -> bases.Field:
+    """:func:`sampled_field` by path tracing with each sample's ``B - E`` also split by the
+    emitter group that sent it (``--per-light``), each group projected like the radiosity
+    (the same samples, so the groups' fields sum to the radiosity minus emission): the
+    field's ``extra`` gets ``radiosity:light:<name>`` and ``radiosity:light:<name>:stderr``.
+    One chunk at a time, on the numpy reference tracer."""
+    scene = engine.scene
+    names = engine.emitters.group_names
+    projs = [bases.make_projector(scene, el, vt, basis) for _ in names]
+    for n in np.unique(per_el):
+        n = int(n)
+        idx = np.flatnonzero(per_el == n)
+        step = max(1, PATHS_PER_CHUNK // n)
+        for lo in range(0, idx.size, step):
+            rows = idx[lo:lo + step]
+            sub = el.take(rows)
+            st, x, normal, jac, paths = sample_points(scene, sub, streams[rows], n)
+            w = mesh.reference_area(scene, sub)[:, None] * jac / n
+            strat = stratified_uniforms(streams[rows], n)
+            uv = mesh.element_uv(sub, st).reshape(-1, 2) if scene.textured else None
+            m = len(sub) * n
+            g = np.zeros((m, 3)) if proj_g is not None else None
+            grp = np.zeros((m, len(names), 3))
+            b = radiosity_at(engine, x.reshape(-1, 3), normal.reshape(-1, 3),
+                             np.repeat(sub.patch, n), paths.ravel(), progress=progress,
+                             strat=strat.reshape(m, -1, 5), uv=uv, irradiance=g, groups=grp)
+            data = [(proj, b)] + ([(proj_g, g)] if g is not None else []) + \
+                [(pr, grp[:, k]) for k, pr in enumerate(projs)]
+            for pr, d in data:
+                d = d.reshape(len(sub), n, 3)
+                part = bases.chunk_partial(basis, scene, sub, st, w, d)
+                if part is None:
+                    pr.add(rows, st, w, d)
+                else:
+                    pr.add_partial(rows, part)
+    fld = proj.finish()
+    extra = dict(fld.extra)
+    if proj_g is not None:
+        g = proj_g.finish()
+        extra.update(irradiance=(g.values, g.interpolation),
+                     **{"irradiance:stderr": (g.stderr, g.interpolation)})
+    for name, pr in zip(names, projs):
+        f = pr.finish()
+        extra[f"radiosity:light:{name}"] = (f.values, f.interpolation)
+        extra[f"radiosity:light:{name}:stderr"] = (f.stderr, f.interpolation)
+    fld.extra = extra
     return fld
 
 

@@ -48,6 +48,9 @@ class Engine:
     #: the same triangles as an Embree scene the compiled loops query in packets (None:
     #: embreex only; :func:`usdrad.trace.packets.open_scene`)
     packets: packets.PacketScene | None = None
+    #: split each path's light by the emitter that sent it (``--per-light``; the numpy
+    #: reference traces: ``trace_paths(groups=...)``)
+    per_light: bool = False
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:

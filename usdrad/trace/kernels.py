@@ -294,9 +294,9 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
     ``tri_glows`` (T,) bool, ``sel_over_area`` (T,), ``tri_two_sided`` (T,) bool (a hit on the
     back of a double-sided triangle reflects from its back, which emits nothing). ``env``
     (3,) constant dome radiance (zero: none); ``dome`` the textured dome's tables (as
-    :func:`begin_vertex`), seen by escaping rays with the balance weight. Triangles whose albedo or emission is a texture
-    (``surf``'s ``tri_tex`` bits) read it at the hit's barycentrics ``hit_u``, ``hit_v``
-    (m,) float32.
+    :func:`begin_vertex`), seen by escaping rays with the power-heuristic weight. Triangles
+    whose albedo or emission is a texture (``surf``'s ``tri_tex`` bits) read it at the
+    hit's barycentrics ``hit_u``, ``hit_v`` (m,) float32.
     Roulette applies from vertex ``rr_depth`` on; a path ends after scoring vertex
     ``limit - 1``.
 

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..color import LUMA
-from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from ..errors import UsdradError
+from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
 from .dome import DomeMap, dome_lookup, dome_sample
 from .shaping import power_factor, shape_factors
@@ -125,6 +125,43 @@ class Emitters:
         self.shape = shaping_tables([None] * emissive.size + shaped + rest,
                                     [None] * emissive.size + [lt.ies for lt in analytic]
                                     + rest)
+        self._groups(scene)
+
+    def _groups(self, scene: Scene) -> None:
+        """Per-light bakes' groups: one per UsdLux light (named by its prim, or its path
+        where two share a name) and ``emission`` for emissive geometry. ``group_names``;
+        ``group`` (C,) int64 each emitter's group (selection order); ``env_parts``: the
+        constant domes as ``(group, radiance (3,), lit (P + 1,) bool or None)``;
+        ``dome_group`` the textured dome's (-1: none)."""
+        lights = list(scene.lights)
+        base = [lt.path.rsplit("/", 1)[-1] for lt in lights]
+        names = [b if base.count(b) == 1 else lt.path.strip("/").replace("/", "_")
+                 for b, lt in zip(base, lights)]
+        glows = bool(self.tri.size) or bool(np.any(self.tri_textured))
+        emission = -1
+        if glows:
+            emission = len(names)
+            names.append("emission" if "emission" not in names else "emission_geometry")
+        self.group_names = names
+        index = {id(lt): k for k, lt in enumerate(lights)}
+        order = (self.rect + self.disk + self.sphere + self.distant
+                 + ([self.dome.light] if self.dome.active else []))
+        self.group = np.array([emission] * self.type_count[0] + [index[id(lt)] for lt in order],
+                              np.int64)
+        self.emission_group = emission
+        self.dome_group = index[id(self.dome.light)] if self.dome.active else -1
+        links = scene.links or {}
+        parts = []
+        for lt in lights:
+            if isinstance(lt, DomeLight) and not lt.textured:
+                m = links.get(lt.path, (None, None))[0]
+                parts.append((index[id(lt)], np.asarray(lt.radiance, np.float64),
+                              None if m is None else np.append(np.asarray(m, bool), True)))
+        self.env_parts = parts
+
+    def picks(self, u0: np.ndarray) -> np.ndarray:
+        """The emitter (selection order) each pick uniform ``u0`` (m,) chooses: (m,) int64."""
+        return np.minimum(np.searchsorted(self.cdf, u0, side="right"), self.count - 1)
 
     def _links(self, scene: Scene) -> None:
         """Light and shadow linking as tables over (emitter in selection order, prim).

@@ -45,13 +45,18 @@ JOB_PATHS = 1 << 16
 def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                 stream: np.ndarray, max_bounces: int | None = None,
                 strat: np.ndarray | None = None, uv: np.ndarray | None = None,
-                irradiance: np.ndarray | None = None) -> np.ndarray:
+                irradiance: np.ndarray | None = None,
+                groups: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point: (n, 3) float64.
 
     Runs the compiled kernels (:func:`trace_paths_compiled`), or with ``engine.compiled``
     off the numpy reference (:func:`trace_paths_numpy`); both take the same arguments and
-    draw the same random numbers.
+    draw the same random numbers. ``groups`` (n, K, 3) (numpy reference only) receives each
+    point's light split by the emitter group that sent it (``--per-light``).
     """
+    if groups is not None:
+        return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces, strat, uv,
+                                 irradiance, groups)
     if engine.compiled:
         return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces, strat, uv,
                                     irradiance)
@@ -162,7 +167,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
 def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                       stream: np.ndarray, max_bounces: int | None = None,
                       strat: np.ndarray | None = None, uv: np.ndarray | None = None,
-                      irradiance: np.ndarray | None = None) -> np.ndarray:
+                      irradiance: np.ndarray | None = None,
+                      groups: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point (the numpy reference).
 
     Parameters
@@ -185,6 +191,9 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         Patch coordinates of the points (where textures are read; default: found from x).
     irradiance : (n, 3) float64, optional
         Receives the incident ``G`` (``B = E + rho G``) of points on textured albedo.
+    groups : (n, K, 3) float64, optional
+        Receives (zeroed by the caller) each point's ``B - E`` split by emitter group
+        (:meth:`usdrad.trace.lights.Emitters._groups`): the groups sum to ``B - E``.
 
     Returns
     -------
@@ -227,6 +236,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
                    engine.unoccluded(pos[ls.rows], ls.direction, ls.dist))
             vis = ls.rows[lit]
             out[live[vis]] += thr[vis] * ls.weight[lit]
+            if groups is not None:   # each path has at most one sample: no repeated rows
+                groups[live[vis], em.group[em.picks(u_pick[vis])]] += thr[vis] * ls.weight[lit]
         # one cosine-distributed bounce
         d, cos_x = cosine_hemisphere(nrm, u_b1, u_b2, frame)
         tri, t, hu, hv = engine.first_hits(pos, d)
@@ -244,11 +255,21 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
                 out[live[gone]] += thr[gone] * (np.pi * em.env_at(vprim[gone]))
             else:
                 out[live[gone]] += thr[gone] * (np.pi * em.env)
+            if groups is not None:
+                gi = np.flatnonzero(gone)
+                for grp, rad, lit_by in em.env_parts:
+                    c = thr[gi] * (np.pi * rad)
+                    if lit_by is not None:
+                        c = c * lit_by[vprim[gi]][:, None]
+                    groups[live[gi], grp] += c
         if em.dome.active:   # a textured dome, weighted against next-event samples
             gone = np.flatnonzero(~hit)
             if linked:
                 gone = gone[em.dome_lights(vprim[gone])]
-            out[live[gone]] += thr[gone] * em.escaped(d[gone], cos_x[gone])
+            c = thr[gone] * em.escaped(d[gone], cos_x[gone])
+            out[live[gone]] += c
+            if groups is not None:
+                groups[live[gone], em.dome_group] += c
         if tri_glows is not None:
             g = np.flatnonzero(front & tri_glows[tri_h])
             if g.size:
@@ -257,6 +278,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
                 w_b = p_b / (p_b + p_l)
                 e_hit = surface.at_hits(1, tri[g], hu[g], hv[g], scene.emission)
                 out[live[g]] += thr[g] * e_hit * w_b[:, None]
+                if groups is not None:
+                    groups[live[g], em.emission_group] += thr[g] * e_hit * w_b[:, None]
         if max_bounces is not None and depth == limit - 1:
             break
         keep = np.flatnonzero(front | back)
@@ -280,13 +303,17 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         pos = pos[keep] + d[keep] * t[keep, None] + tracer.offset * nrm
         keys = keys[keep]
     _finish_gather(out, rho, emit, gather, irradiance)
+    if groups is not None and np.any(gather):   # gathered G: the groups reflect rho G
+        gi = np.flatnonzero(gather)
+        groups[gi] *= rho[gi][:, None, :]
     return out
 
 
 def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                  stream: np.ndarray, progress=None, max_bounces: int | None = None,
                  strat: np.ndarray | None = None, uv: np.ndarray | None = None,
-                 irradiance: np.ndarray | None = None) -> np.ndarray:
+                 irradiance: np.ndarray | None = None,
+                 groups: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths` over large point sets, in chunks, on ``engine.threads`` threads.
 
     The result does not depend on the chunking or the thread count: randomness comes from
@@ -308,7 +335,8 @@ def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nd
         irr = None if irradiance is None else irradiance[s]
         out[s] = trace_paths(engine, x[s], normal[s], patch[s], stream[s], max_bounces,
                              None if strat is None else strat[s],
-                             None if uv is None else uv[s], irr)
+                             None if uv is None else uv[s], irr,
+                             None if groups is None else groups[s])
         if progress is not None:
             progress(b[1] - b[0])
 

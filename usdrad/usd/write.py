@@ -41,6 +41,9 @@ _PER_POINT = ("velocities", "accelerations")
 #: Colour primvars beside radiosity, written for prims with textured albedo only:
 #: ``B = E + rho * irradiance`` (docs/materials.md).
 IRRADIANCE = ("irradiance", "irradiance:stderr")
+#: Prefix of the per-light radiosity primvars (``--per-light``, docs/lights.md): RGB like
+#: ``primvars:radiosity``.
+PER_LIGHT = "radiosity:light:"
 
 
 @dataclass
@@ -415,7 +418,7 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
     _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
                Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
     for name, (vals, interp) in out.extra.items():
-        if name in IRRADIANCE:
+        if name in IRRADIANCE or name.startswith(PER_LIGHT):
             arr = np.nan_to_num(np.asarray(vals, np.float64), posinf=3e38).astype(np.float32)
             _spec_attr(spec, f"primvars:{name}", t.Color3fArray, Vt.Vec3fArray.FromNumpy(arr),
                        interp)
