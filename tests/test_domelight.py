@@ -260,3 +260,21 @@ def test_unreadable_or_unsupported_texture_is_one_error_naming_light_and_file(tm
     msg = str(e.value)
     assert "/World/sky" in msg and "DomeLight" in msg
     assert (fmt or img.rsplit("/", 1)[-1]) in msg or "mirroredBall" in msg
+
+
+def test_big_map_is_averaged_down_keeping_its_power(tmp_path):
+    from usdrad.trace.dome import DomeMap
+    from usdrad.usd.domelight import MAX_MAP, shrink_map
+
+    rng = np.random.default_rng(2)
+    img = rng.random((48, 96, 3)) ** 8
+    small = shrink_map(img, 20, 36)                  # uneven bins on both axes
+    assert small.shape == (20, 36, 3)
+    lt = DomeLight("/d", np.ones(3), img, np.eye(3))
+    ls = DomeLight("/d", np.ones(3), small, np.eye(3))
+    np.testing.assert_allclose(DomeMap(ls).integral, DomeMap(lt).integral, rtol=1e-12)
+    big = write_image(tmp_path / "big.exr", np.ones((MAX_MAP[0] + 8, 2 * MAX_MAP[0] + 16, 3)))
+    s = usdread.read_stage(dome_stage(tmp_path, big))
+    assert s.lights[0].image.shape == (MAX_MAP[0], MAX_MAP[1], 3)
+    np.testing.assert_allclose(s.lights[0].image, 1.0, rtol=1e-9)
+    assert any("/World/sky" in w and "averaged down" in w for w in s.warnings)

@@ -24,6 +24,11 @@ LATLONG = "latlong"
 #: Formats UsdLux names that usdrad refuses (with one error naming the light).
 UNSUPPORTED_FORMATS = ("mirroredBall", "angular", "cubeMapVerticalCross")
 
+#: Largest map kept (rows, columns): a bigger one is averaged down to fit (its power, the
+#: integral of radiance over solid angle, unchanged), with a warning. 2048 x 1024 texels
+#: resolve a 0.18 degree sun; its sampling tables stay under 100 MB.
+MAX_MAP = (1024, 2048)
+
 #: Light space to world for a pole along +Z (row vectors): +Y -> +Z, +Z -> -Y.
 POLE_Z = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
@@ -66,7 +71,37 @@ def _authoring_layer(attr):
     return None
 
 
-def read_dome(prim, path: str, time, scale: np.ndarray) -> DomeLight:
+def shrink_map(img: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """A latlong map (H, W, 3) averaged down to (rows, cols, 3), exactly: each new texel is
+    the integral of the piecewise-constant source over its own patch of the sphere divided by
+    that patch's solid angle (columns by overlap length, rows by overlap in cos theta), so
+    ``int L dw`` over any union of new texels is the source's."""
+    h, w = img.shape[:2]
+
+    def integrate(cum, vals, edges_src, edges_dst, axis):
+        # cumulative integral at the destination edges: linear within a source cell
+        n = vals.shape[axis]
+        pos = np.clip(np.searchsorted(edges_src, edges_dst, side="right") - 1, 0, n - 1)
+        frac = (edges_dst - edges_src[pos]) / (edges_src[pos + 1] - edges_src[pos])
+        shape = [1] * vals.ndim
+        shape[axis] = -1
+        return np.take(cum, pos, axis=axis) + frac.reshape(shape) * np.take(vals, pos, axis=axis)
+
+    # columns: overlap length (texel units)
+    cum = np.concatenate([np.zeros((h, 1, 3)), np.cumsum(img, axis=1)], axis=1)
+    xe = np.linspace(0.0, w, cols + 1)
+    c = np.diff(integrate(cum, img, np.arange(w + 1.0), xe, 1), axis=1) / (w / cols)
+    # rows: overlap in -cos(theta) (increasing from the pole), i.e. in solid angle
+    ue = -np.cos(np.linspace(0.0, np.pi, h + 1))
+    dw = np.diff(ue)
+    cw = c * dw[:, None, None]
+    cum = np.concatenate([np.zeros((1, cols, 3)), np.cumsum(cw, axis=0)], axis=0)
+    te = -np.cos(np.linspace(0.0, np.pi, rows + 1))
+    out = np.diff(integrate(cum, cw, ue, te, 0), axis=0) / np.diff(te)[:, None, None]
+    return out
+
+
+def read_dome(prim, path: str, time, scale: np.ndarray, warn=None) -> DomeLight:
     """The dome light of ``prim``: constant ``scale`` (3,) radiance without a texture, else
     its latlong map times ``scale``.
 
@@ -110,6 +145,12 @@ def read_dome(prim, path: str, time, scale: np.ndarray) -> DomeLight:
     if not np.all(np.isfinite(rgb)) or np.any(rgb < 0):
         raise UsdradError(f"DomeLight texture {authored!r} holds negative, infinite or NaN "
                           "texels", file=path, prim=ppath)
+    if h > MAX_MAP[0] or w > MAX_MAP[1]:
+        rows, cols = min(h, MAX_MAP[0]), min(w, MAX_MAP[1])
+        rgb = shrink_map(rgb, rows, cols)
+        if warn is not None:
+            warn.once("dome-size", ppath, f"DomeLight texture {authored!r} is {w} x {h}: "
+                      f"averaged down to {cols} x {rows} (its power unchanged)")
     image = np.ascontiguousarray(rgb * np.asarray(scale, np.float64))
     return DomeLight(ppath, np.asarray(scale, np.float64), image, dome_frame(prim, time),
                      authored)

@@ -149,7 +149,7 @@ def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):
         return DistantLight(ppath, -emit / (ln if ln > 0 else 1.0), cos_half, rad)
     if is_dome(prim):
         return read_dome(prim, path, time, usdlux_radiance(intensity, exposure, color, False,
-                                                           1.0, temp, diffuse))
+                                                           1.0, temp, diffuse), warn)
     if prim.IsA(UsdLux.RectLight):
         rl = UsdLux.RectLight(prim)
         w = size(rl.GetWidthAttr(), 1.0)
