@@ -278,3 +278,15 @@ def test_big_map_is_averaged_down_keeping_its_power(tmp_path):
     assert s.lights[0].image.shape == (MAX_MAP[0], MAX_MAP[1], 3)
     np.testing.assert_allclose(s.lights[0].image, 1.0, rtol=1e-9)
     assert any("/World/sky" in w and "averaged down" in w for w in s.warnings)
+
+
+def test_two_textured_domes_are_refused_naming_both(tmp_path, upper):
+    from pxr import Sdf, UsdLux
+
+    def second(stage):
+        d = UsdLux.DomeLight.Define(stage, "/World/sky2")
+        d.CreateTextureFileAttr(Sdf.AssetPath(upper))
+
+    path = dome_stage(tmp_path, upper, extra=(second,))
+    with pytest.raises(UsdradError, match="/World/sky.*/World/sky2"):
+        usdrad.bake(path, write=False, level=1, samples=4, progress=False)
