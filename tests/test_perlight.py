@@ -103,3 +103,19 @@ def test_per_light_refuses_what_it_does_not_cover(tmp_path, kw, flag):
     with pytest.raises(UsdradError, match=f"--per-light does not combine with {flag}"):
         usdrad.bake(_stage(tmp_path), write=False, level=1, samples=8, progress=False,
                     per_light=True, **kw)
+
+
+def test_per_light_with_linking_splits_by_the_linked_lights(tmp_path):
+    from test_linking import _distant, _dome
+
+    meshes = [dict(name="a", faces=[square(0, 0, 0, 1.0)], albedo=(RHO,) * 3),
+              dict(name="b", faces=[square(100, 0, 0, 1.0)], albedo=(RHO,) * 3)]
+    path = write_stage(tmp_path / "two.usda", meshes,
+                       [_distant("sun", 1000.0, lit=["/World/a"]), _dome(0.2, ["/World/b"])])
+    r = usdrad.bake(path, write=False, level=1, samples=16, seed=2, progress=False,
+                    per_light=True)
+    sun, sky = r.field.extra["radiosity:light:sun"][0], r.field.extra["radiosity:light:sky"][0]
+    np.testing.assert_allclose(sun + sky, r.field.values, rtol=0, atol=1e-12)
+    prims = [i.path for i in r.scene.prims]
+    on_b = r.scene.prim[r.elements.patch] == prims.index("/World/b")
+    assert np.all(sun[on_b] == 0) and np.all(sky[~on_b] == 0) and sun[~on_b].min() > 0
