@@ -25,7 +25,8 @@ def paths_loop(i16, o16, scene, pk, n, limit, rr_depth, points, vertex, lights, 
 
     ``points`` are :func:`~usdrad.trace.kernels.admit`'s arguments after ``(first, m)``;
     ``vertex`` = ``(depth, keys, strat, live, pos, nrm)`` and ``lights`` the rest of
-    :func:`~usdrad.trace.kernels.begin_vertex`'s; ``rays`` = ``(s_row, s_org, s_dir, s_dist,
+    :func:`~usdrad.trace.kernels.begin_vertex`'s (ending with the textured dome's and the
+    ShapingAPI tables; ``shade_tail`` ends with the dome's too); ``rays`` = ``(s_row, s_org, s_dir, s_dist,
     s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr)`` (the buffers among ``lights``' tail);
     ``occ``, ``prim`` (W,) int32, ``tfar``, ``hu``, ``hv`` (W,) float32 Embree's answers
     (the hits' barycentrics for textures); :func:`~usdrad.trace.kernels.end_vertex` takes
