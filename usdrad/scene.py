@@ -56,7 +56,9 @@ class _PlanarLight:
     """A one-sided planar emitter spanned by ``axis_u`` and ``axis_v`` (3,) about ``center``.
 
     ``normal`` (3,) is the emitting direction (the light's local -Z), ``radiance`` (3,) linear
-    RGB. Subclasses say which part of the plane emits through ``_SHAPE_AREA``.
+    RGB. Subclasses say which part of the plane emits through ``_SHAPE_AREA``. ``shaping``
+    (13,) or None: UsdLux ShapingAPI (:mod:`usdrad.usd.shaping`), ``ies`` (181, 361) or
+    None its IES profile (:mod:`usdrad.usd.ies`).
     """
 
     path: str
@@ -65,6 +67,8 @@ class _PlanarLight:
     axis_v: np.ndarray
     normal: np.ndarray
     radiance: np.ndarray
+    shaping: np.ndarray | None = None
+    ies: np.ndarray | None = None
     _SHAPE_AREA = 0.0
 
     @property
@@ -88,12 +92,15 @@ class DiskLight(_PlanarLight):
 
 @dataclass
 class SphereLight:
-    """Sphere emitting outward with uniform radiance."""
+    """Sphere emitting outward with uniform radiance (times ``shaping`` (13,) and ``ies``, if
+    any: :class:`_PlanarLight`)."""
 
     path: str
     center: np.ndarray
     radius: float
     radiance: np.ndarray
+    shaping: np.ndarray | None = None
+    ies: np.ndarray | None = None
 
     @property
     def area(self) -> float:
@@ -117,10 +124,25 @@ class DistantLight:
 
 @dataclass
 class DomeLight:
-    """A constant environment: every ray that leaves the scene sees ``radiance`` (3,)."""
+    """An environment seen by every ray that leaves the scene.
+
+    Without ``image`` it is constant: ``radiance`` (3,). With ``image`` (H, W, 3) float64, a
+    latlong map of radiance (intensity, exposure and colour applied; ``radiance`` then holds
+    that scale (3,)): row 0 is the light's +Y pole, column 0 longitude +pi, longitude 0 along
+    the light's +Z, +pi/2 along +X (OpenEXR's latlong convention, as UsdLux documents it).
+    ``frame`` (3, 3) turns light-space directions into world ones (row vectors:
+    ``world = local @ frame``; a rotation, or a reflection for a mirrored light).
+    """
 
     path: str
     radiance: np.ndarray
+    image: np.ndarray | None = None
+    frame: np.ndarray | None = None
+    file: str = ""
+
+    @property
+    def textured(self) -> bool:
+        return self.image is not None
 
 
 @dataclass
@@ -241,6 +263,10 @@ class Scene:
         (an n-sided face of a subdivision or bilinear mesh); None: from ``points``.
     refined : dict
         Prim index -> :class:`Refined` for prims baked as refined triangles (Loop meshes).
+    links : dict
+        UsdLux light and shadow linking: light path -> ``(illuminates, shadows)``, each a
+        (len(prims),) bool mask or None (every prim); lights absent light every prim and
+        are shadowed by every prim.
     """
 
     kind: np.ndarray
@@ -271,6 +297,7 @@ class Scene:
     corner_key: np.ndarray | None = None
     edge_key: np.ndarray | None = None
     refined: dict = field(default_factory=dict)
+    links: dict = field(default_factory=dict)
 
     def __post_init__(self):
         p = self.kind.shape[0]

@@ -48,6 +48,9 @@ class Engine:
     #: the same triangles as an Embree scene the compiled loops query in packets (None:
     #: embreex only; :func:`usdrad.trace.packets.open_scene`)
     packets: packets.PacketScene | None = None
+    #: split each path's light by the emitter that sent it (``--per-light``; the numpy
+    #: reference traces: ``trace_paths(groups=...)``)
+    per_light: bool = False
 
     @classmethod
     def build(cls, scene: Scene, threads: int = 1) -> Engine:
@@ -69,8 +72,11 @@ class Engine:
                  np.ascontiguousarray(emitters.sel_over_area),
                  np.ascontiguousarray(two_sided_triangles(scene, tracer.patch))),
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
+            dome=emitters.dome_tables(),
+            shape=emitters.shape,
             surf=surface.tables())
-        compiled = use_compiled()
+        # light linking is traced by the numpy reference (the kernels do not carry it)
+        compiled = use_compiled() and not emitters.linked
         return cls(scene, tracer, emitters, max(1, int(threads)), tables=tables,
                    compiled=compiled, surface=surface,
                    packets=packets.open_scene(tracer) if compiled else None)

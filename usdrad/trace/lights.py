@@ -12,9 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..color import LUMA
+from ..errors import UsdradError
 from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
+from .dome import DomeMap, dome_lookup, dome_sample
 from .offsets import end_distances
+from .shaping import power_factor, shape_factors
+from .shaping import tables as shaping_tables
 from .surface import TEX_EMISSION
 
 
@@ -35,6 +39,8 @@ class LightSample:
     direction: np.ndarray
     dist: np.ndarray
     weight: np.ndarray
+    #: (k,) int64 each sample's emitter (selection order), where the emitters are linked
+    light: np.ndarray | None = None
 
     @staticmethod
     def none() -> LightSample:
@@ -81,18 +87,26 @@ class Emitters:
         self.disk = [lt for lt in lights if isinstance(lt, DiskLight)]
         self.sphere = [lt for lt in lights if isinstance(lt, SphereLight)]
         self.distant = [lt for lt in lights if isinstance(lt, DistantLight)]
-        #: radiance (3,) seen by every ray that leaves the scene (sum of dome lights)
-        self.env = sum((lt.radiance for lt in lights if isinstance(lt, DomeLight)), np.zeros(3))
+        #: radiance (3,) seen by every ray that leaves the scene (sum of constant dome lights)
+        self.env = sum((lt.radiance for lt in lights
+                        if isinstance(lt, DomeLight) and not lt.textured), np.zeros(3))
+        self.dome = DomeMap(self._textured_dome(lights, scene))
         power = [LUMA @ self.tri_rad.T * self.tri_area if emissive.size else np.zeros(0)]
         for group in (self.rect, self.disk, self.sphere):
-            power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.area for lt in group]))
+            # shaped lights: the power their cone and focus leave (ShapingAPI)
+            power.append(np.array([max(float(LUMA @ (lt.radiance * power_factor(
+                lt.shaping, isinstance(lt, SphereLight), lt.ies))), 0.0) * lt.area
+                for lt in group]))
         # a distant light's share: the power it sends through the scene's bounding disk
         disk = np.pi * (0.5 * scene.diagonal) ** 2
         power.append(np.array([max(float(LUMA @ lt.radiance), 0.0) * lt.solid_angle * disk
                                for lt in self.distant]))
+        # a textured dome's share likewise: the int L dw it samples through the bounding disk
+        power.append(np.array([self.dome.sampled * disk]
+                              if self.dome.active else [], dtype=np.float64))
         self.far = 10.0 * scene.diagonal
         self.type_count = [emissive.size, len(self.rect), len(self.disk), len(self.sphere),
-                           len(self.distant)]
+                           len(self.distant), int(self.dome.active)]
         p = np.concatenate(power)
         self.count = int(p.size)
         total = p.sum()
@@ -105,6 +119,127 @@ class Emitters:
         if emissive.size:
             self.sel_over_area[emissive] = self.prob[: emissive.size] / self.tri_area
         self._stack()
+        self._links(scene)
+        analytic = self.rect + self.disk + self.sphere
+        shaped = [lt.shaping for lt in analytic]
+        #: whether any light is shaped, and the kernels' ``(table, grids)`` (selection order)
+        self.shaped = any(r is not None for r in shaped)
+        rest = [None] * (self.count - emissive.size - len(shaped))
+        self.shape = shaping_tables([None] * emissive.size + shaped + rest,
+                                    [None] * emissive.size + [lt.ies for lt in analytic]
+                                    + rest)
+        self._groups(scene)
+
+    def _groups(self, scene: Scene) -> None:
+        """Per-light bakes' groups: one per UsdLux light (named by its prim, or its path
+        where two share a name) and ``emission`` for emissive geometry. ``group_names``;
+        ``group`` (C,) int64 each emitter's group (selection order); ``env_parts``: the
+        constant domes as ``(group, radiance (3,), lit (P + 1,) bool or None)``;
+        ``dome_group`` the textured dome's (-1: none)."""
+        lights = list(scene.lights)
+        base = [lt.path.rsplit("/", 1)[-1] for lt in lights]
+        names = [b if base.count(b) == 1 else lt.path.strip("/").replace("/", "_")
+                 for b, lt in zip(base, lights)]
+        glows = bool(self.tri.size) or bool(np.any(self.tri_textured))
+        emission = -1
+        if glows:
+            emission = len(names)
+            names.append("emission" if "emission" not in names else "emission_geometry")
+        self.group_names = names
+        index = {id(lt): k for k, lt in enumerate(lights)}
+        order = (self.rect + self.disk + self.sphere + self.distant
+                 + ([self.dome.light] if self.dome.active else []))
+        self.group = np.array([emission] * self.type_count[0] + [index[id(lt)] for lt in order],
+                              np.int64)
+        self.emission_group = emission
+        self.dome_group = index[id(self.dome.light)] if self.dome.active else -1
+        links = scene.links or {}
+        parts = []
+        for lt in lights:
+            if isinstance(lt, DomeLight) and not lt.textured:
+                m = links.get(lt.path, (None, None))[0]
+                parts.append((index[id(lt)], np.asarray(lt.radiance, np.float64),
+                              None if m is None else np.append(np.asarray(m, bool), True)))
+        self.env_parts = parts
+
+    def picks(self, u0: np.ndarray) -> np.ndarray:
+        """The emitter (selection order) each pick uniform ``u0`` (m,) chooses: (m,) int64."""
+        return np.minimum(np.searchsorted(self.cdf, u0, side="right"), self.count - 1)
+
+    def _links(self, scene: Scene) -> None:
+        """Light and shadow linking as tables over (emitter in selection order, prim).
+
+        ``lit`` (C, P + 1) bool: which prims each emitter lights (emissive triangles light
+        all); ``shadow`` (C, P + 1) bool: which prims block it, and ``shadow_linked`` (C,)
+        whether that is not every prim; ``env_prim`` (P + 1, 3): the constant domes'
+        radiance seen from each prim. All None without linking (``linked`` False). The last
+        column stands for a point on no prim (every light reaches it)."""
+        self.lit = self.shadow = self.shadow_linked = self.env_prim = None
+        self.linked = False
+        links = scene.links or {}
+        p = len(scene.prims)
+        used = [lt for lt in scene.lights if lt.path in links]
+        if not used:
+            return
+        for lt in used:
+            if isinstance(lt, DomeLight) and links[lt.path][1] is not None:
+                raise UsdradError("shadow linking on a DomeLight is not supported (its light "
+                                  "arrives along every escaping ray); remove "
+                                  "collection:shadowLink's includes/excludes or set "
+                                  "includeRoot", file=scene.source or None, prim=lt.path)
+
+        def mask(lt, which):
+            m = links.get(lt.path, (None, None))[which]
+            return np.ones(p + 1, bool) if m is None else np.append(np.asarray(m, bool), True)
+
+        order = (self.rect + self.disk + self.sphere + self.distant
+                 + ([self.dome.light] if self.dome.active else []))
+        ones = np.ones((self.type_count[0], p + 1), bool)
+        self.lit = np.concatenate([ones, np.array([mask(lt, 0) for lt in order],
+                                                  bool).reshape(-1, p + 1)])
+        self.shadow = np.concatenate([ones, np.array([mask(lt, 1) for lt in order],
+                                                     bool).reshape(-1, p + 1)])
+        self.shadow_linked = ~np.all(self.shadow, axis=1)
+        env = np.zeros((p + 1, 3))
+        for lt in scene.lights:
+            if isinstance(lt, DomeLight) and not lt.textured:
+                env += mask(lt, 0)[:, None] * np.asarray(lt.radiance)[None, :]
+        self.env_prim = env
+        self.linked = True
+
+    @staticmethod
+    def _textured_dome(lights, scene):
+        """The one textured dome light of ``lights``, or None (two are refused)."""
+        domes = [lt for lt in lights if isinstance(lt, DomeLight) and lt.textured]
+        if len(domes) > 1:
+            raise UsdradError(f"{len(domes)} textured DomeLights ({domes[0].path}, "
+                              f"{domes[1].path}): usdrad lights a scene with at most one "
+                              "environment texture", file=scene.source or None)
+        return domes[0] if domes else None
+
+    def dome_tables(self, compensated: bool = True) -> tuple:
+        """The textured dome's tables for the kernels (:meth:`DomeMap.tables`), with its
+        selection probability (``compensated=False``: the particles' distribution)."""
+        sel = float(self.prob[self.count - 1]) if self.dome.active and not self.empty else 0.0
+        return tuple(np.ascontiguousarray(t) for t in self.dome.tables(sel, compensated))
+
+    def escaped(self, d: np.ndarray, cos_b: np.ndarray) -> np.ndarray:
+        """What cosine rays (n, 3) leaving the scene add from a textured dome: ``pi L w_b``
+        per unit throughput (n, 3), ``w_b`` the power-heuristic weight against next-event
+        samples (a sun the texel samples find every time gets almost nothing from the cosine
+        rays that stumble on it, which the balance heuristic would let through as noise)
+        (``cos_b`` (n,) the rays' cosines to their normals)."""
+        out = np.zeros((d.shape[0], 3))
+        if not self.dome.active or d.shape[0] == 0:
+            return out
+        pdf, rad = np.empty(d.shape[0]), np.empty((d.shape[0], 3))
+        dome_lookup(self.dome_tables(), np.ascontiguousarray(d, np.float64), pdf, rad)
+        p_b = cos_b / np.pi
+        p_l = self.dome_tables()[6][0] * pdf
+        den = p_b * p_b + p_l * p_l
+        ok = den > 0
+        out[ok] = rad[ok] * (np.pi * (p_b[ok] * p_b[ok]) / den[ok])[:, None]
+        return out
 
     @staticmethod
     def _triangle_means(surface, tri: np.ndarray, n: int = 8) -> np.ndarray:
@@ -152,7 +287,8 @@ class Emitters:
         disks, 16), rows in selection order, columns: origin or first vertex (0:3), first axis
         or edge (3:6), second (6:9), normal (9:12), radiance (12:15), 1/area (15). ``cone``
         (spheres + distant lights, 7): centre or direction (0:3), radius or cos(half angle) (3),
-        radiance (4:7).
+        radiance (4:7). ``bounds`` (7,) ends with the textured dome (at most one, sampled
+        from :meth:`dome_tables`).
         """
         planar = np.concatenate([
             np.column_stack([self.tri_v0, self.tri_e1, self.tri_e2, self.tri_n, self.tri_rad,
@@ -172,13 +308,40 @@ class Emitters:
     def empty(self) -> bool:
         return self.count == 0 or not np.any(self.prob > 0)
 
-    def sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2) -> LightSample:
+    def sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2, prim=None) -> LightSample:
         """One emitter sample for each point ``x`` (m, 3) with normal ``n`` (m, 3).
 
         Emissive-triangle samples carry the balance-heuristic weight against cosine sampling,
         so that bounce rays hitting the same triangles count the rest; analytic lights are not
-        in the BVH and take the full estimate here.
+        in the BVH and take the full estimate here. With linking (``linked``), ``prim``
+        (m,) int64 gives each point's prim: samples of lights that do not light it are
+        dropped, and the rest carry their emitter in ``light`` (for shadow linking).
         """
+        ls = self._sample(x, n, u0, u1, u2)
+        if not self.linked:
+            return ls
+        if prim is None:
+            raise UsdradError("light linking needs each point's prim here (an internal "
+                              "caller passed none)")
+        pick = np.minimum(np.searchsorted(self.cdf, u0, side="right"), self.count - 1)
+        light = pick[ls.rows]
+        keep = np.flatnonzero(self.lit[light, np.asarray(prim)[ls.rows]])
+        return LightSample(ls.rows[keep], ls.direction[keep], ls.dist[keep], ls.weight[keep],
+                           light[keep])
+
+    def env_at(self, prim) -> np.ndarray:
+        """The constant domes' radiance seen from points on ``prim`` (k,): (k, 3)."""
+        if self.env_prim is None:
+            return np.broadcast_to(self.env, (np.shape(prim)[0], 3))
+        return self.env_prim[prim]
+
+    def dome_lights(self, prim) -> np.ndarray:
+        """Whether the textured dome lights points on ``prim`` (k,): (k,) bool."""
+        if self.lit is None or not self.dome.active:
+            return np.ones(np.shape(prim)[0], bool)
+        return self.lit[self.count - 1, prim]
+
+    def _sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2) -> LightSample:
         m = x.shape[0]
         if self.empty or m == 0:
             return LightSample.none()
@@ -201,8 +364,10 @@ class Emitters:
             ok = np.flatnonzero((cos_x > 0) & (cos_y > 0) & (r > 0))
             p_w = self.prob[pick[rows[ok]]] * p_area[ok] * r2[ok] / cos_y[ok]
             denom = p_w + cos_x[ok] / np.pi if mis else p_w
-            parts.append(LightSample(rows[ok], e[ok], dist[ok],
-                                     rad[ok] * (cos_x[ok] / denom)[:, None]))
+            wt = rad[ok] * (cos_x[ok] / denom)[:, None]
+            if self.shaped and not mis:
+                wt = wt * self._shaping(pick[rows[ok]], -w[ok], cos_y[ok])
+            parts.append(LightSample(rows[ok], e[ok], dist[ok], wt))
 
         single = self.type_count[0] == self.count
         if single or np.any(pick < bounds[1]):
@@ -240,13 +405,17 @@ class Emitters:
             rows = np.flatnonzero(sel)
             k = pick[rows] - bounds[3]
             parts.append(self._sample_spheres(rows, k, x, n, u1[rows], u2[rows],
-                                              self.prob[pick[rows]]))
-        sel = pick >= bounds[4]
+                                              self.prob[pick[rows]], pick[rows]))
+        sel = (pick >= bounds[4]) & (pick < bounds[5])
         if np.any(sel):
             rows = np.flatnonzero(sel)
             k = pick[rows] - bounds[4]
             parts.append(self._sample_distant(rows, k, n, u1[rows], u2[rows],
                                               self.prob[pick[rows]]))
+        sel = pick >= bounds[5]
+        if np.any(sel):
+            rows = np.flatnonzero(sel)
+            parts.append(self._sample_dome(rows, n, u1[rows], u2[rows], self.prob[pick[rows]]))
         if not parts:
             return LightSample.none()
         if len(parts) == 1:
@@ -254,7 +423,20 @@ class Emitters:
         return LightSample(*(np.concatenate([getattr(p, f) for p in parts])
                              for f in ("rows", "direction", "dist", "weight")))
 
-    def _sample_spheres(self, rows, k, x, n, u1, u2, psel) -> LightSample:
+    def _shaping(self, pick, e, cos_focus) -> np.ndarray:
+        """ShapingAPI factors (k, 3) of emitters ``pick`` (k,) towards the unit directions
+        ``e`` (k, 3) leaving them (1 where unshaped)."""
+        out = np.ones((pick.size, 3))
+        on = np.flatnonzero(self.shape[0][pick, 0] > 0)
+        if on.size:
+            f = np.empty((on.size, 3))
+            shape_factors(self.shape, pick[on].astype(np.int64),
+                          np.ascontiguousarray(e[on], np.float64),
+                          np.ascontiguousarray(cos_focus[on], np.float64), f)
+            out[on] = f
+        return out
+
+    def _sample_spheres(self, rows, k, x, n, u1, u2, psel, pick=None) -> LightSample:
         """Uniform directions in each sphere's visible cone (exact solid-angle sampling)."""
         to_c = self.sph_c[k] - x[rows]
         dc = np.linalg.norm(to_c, axis=1)
@@ -275,6 +457,12 @@ class Emitters:
             cos_x = dot3(w, n[rows])
             ok = np.flatnonzero(outside & (cos_x > 0) & (1.0 - cos_max > 0))
             wt = self.sph_l[k[ok]] * (cos_x[ok] / pdf[ok])[:, None]
+            if self.shaped and pick is not None:
+                # the emitting point's normal (focus) and the light's axis (cone)
+                y = x[rows[ok]] + w[ok] * hit[ok, None]
+                ns = (y - self.sph_c[k[ok]]) / rad[ok, None]
+                j = pick[ok]
+                wt = wt * self._shaping(j, -w[ok], -dot3(w[ok], ns))
         end = x[rows[ok]] + w[ok] * hit[ok, None]
         return LightSample(rows[ok], w[ok],
                            hit[ok] - end_distances(end, w[ok], hit[ok], self.floor), wt)
@@ -294,6 +482,20 @@ class Emitters:
         pdf = psel[ok] / (2 * np.pi * (1.0 - cos_max[ok]))
         return LightSample(rows[ok], w[ok], np.full(ok.size, self.far),
                            self.dist_l[k[ok]] * (cos_x[ok] / pdf)[:, None])
+
+    def _sample_dome(self, rows, n, u1, u2, psel) -> LightSample:
+        """Directions from the textured dome's texel distribution, weighted by the power
+        heuristic against cosine rays (which see the dome where they escape)."""
+        k = rows.size
+        w, pdf, rad = np.empty((k, 3)), np.empty(k), np.empty((k, 3))
+        dome_sample(self.dome_tables(), np.ascontiguousarray(u1, np.float64),
+                    np.ascontiguousarray(u2, np.float64), w, pdf, rad)
+        cos_x = dot3(w, n[rows])
+        ok = np.flatnonzero((cos_x > 0) & (pdf > 0))
+        p_l = psel[ok] * pdf[ok]
+        p_b = cos_x[ok] / np.pi
+        f = cos_x[ok] * p_l / (p_l * p_l + p_b * p_b)
+        return LightSample(rows[ok], w[ok], np.full(ok.size, self.far), rad[ok] * f[:, None])
 
     def bounce_pdf(self, tri: np.ndarray, t: np.ndarray, cos_y: np.ndarray) -> np.ndarray:
         """Solid-angle pdf with which next-event estimation picks the hit point: (n,)."""

@@ -18,6 +18,7 @@ from ..errors import raise_if_interrupted
 from ..sampling import PATH_SALT, combine, cosine_hemisphere, dot3, max3, orthonormal_frame, path_uniforms
 from . import fused, kernels
 from .engine import Engine
+from .linking import triangle_prims, unshadowed
 from .offsets import on_plane, spawn_distances
 from .surface import through_cutouts, visible
 
@@ -45,13 +46,18 @@ JOB_PATHS = 1 << 16
 def trace_paths(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                 stream: np.ndarray, max_bounces: int | None = None,
                 strat: np.ndarray | None = None, uv: np.ndarray | None = None,
-                irradiance: np.ndarray | None = None) -> np.ndarray:
+                irradiance: np.ndarray | None = None,
+                groups: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point: (n, 3) float64.
 
     Runs the compiled kernels (:func:`trace_paths_compiled`), or with ``engine.compiled``
     off the numpy reference (:func:`trace_paths_numpy`); both take the same arguments and
-    draw the same random numbers.
+    draw the same random numbers. ``groups`` (n, K, 3) (numpy reference only) receives each
+    point's light split by the emitter group that sent it (``--per-light``).
     """
+    if groups is not None:
+        return trace_paths_numpy(engine, x, normal, patch, stream, max_bounces, strat, uv,
+                                 irradiance, groups)
     if engine.compiled:
         return trace_paths_compiled(engine, x, normal, patch, stream, max_bounces, strat, uv,
                                     irradiance)
@@ -116,7 +122,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     surf = engine.tables["surf"]
     lights = (*engine.tables["emitters"], tracer.floor, engine.emitters.far,
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
-              engine.tables["em_tri"], surf)
+              engine.tables["em_tri"], surf, engine.tables["dome"], engine.tables["shape"])
     no_uv = np.zeros(w, np.float32)
     if engine.packets is not None and not surface.cutouts:
         # the whole loop compiled, Embree in packets (cut-outs trace on through Python)
@@ -128,7 +134,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
             (depth, keys, strat, live, pos, nrm), lights,
             (s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr),
             occ, prim, tfar, hu, hv,
-            (*engine.tables["tri"], engine.tables["env"], tracer.spawn), (surf,)))
+            (*engine.tables["tri"], engine.tables["env"], tracer.spawn),
+            (surf, engine.tables["dome"])))
         _finish_gather(out, rho, emit, gather, irradiance)
         return out
     m, first = kernels.admit(0, 0, *points)
@@ -151,7 +158,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
         m = kernels.end_vertex(m, k, RR_DEPTH, limit, occ, s_row, s_w, prim, tfar, b_dir,
                                cos_b, u_rr, live, depth, thr, rr_scale, keys, pos, nrm, out,
                                *engine.tables["tri"], engine.tables["env"], tracer.spawn,
-                               hu, hv, surf)
+                               hu, hv, surf, engine.tables["dome"])
         if first < n:
             m, first = kernels.admit(first, m, *points)
     _finish_gather(out, rho, emit, gather, irradiance)
@@ -161,7 +168,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
 def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                       stream: np.ndarray, max_bounces: int | None = None,
                       strat: np.ndarray | None = None, uv: np.ndarray | None = None,
-                      irradiance: np.ndarray | None = None) -> np.ndarray:
+                      irradiance: np.ndarray | None = None,
+                      groups: np.ndarray | None = None) -> np.ndarray:
     """Path-traced radiosity estimates, one path per point (the numpy reference).
 
     Parameters
@@ -184,6 +192,9 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         Patch coordinates of the points (where textures are read; default: found from x).
     irradiance : (n, 3) float64, optional
         Receives the incident ``G`` (``B = E + rho G``) of points on textured albedo.
+    groups : (n, K, 3) float64, optional
+        Receives (zeroed by the caller) each point's ``B - E`` split by emitter group
+        (:meth:`usdrad.trace.lights.Emitters._groups`): the groups sum to ``B - E``.
 
     Returns
     -------
@@ -200,6 +211,9 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
     nrm = normal.copy()
     live = np.flatnonzero(max3(thr) > 0)
     thr, pos, nrm, keys = thr[live], pos[live], nrm[live], stream[live]
+    linked = em.linked
+    # each vertex's prim, for light linking
+    vprim = scene.prim[patch[live]].astype(np.int64) if linked else None
     depths = 0 if strat is None else strat.shape[1]   # ``live`` is each path's sample row
     frame = orthonormal_frame(nrm)
     # Roulette on the throughput *beyond* the receiver's own albedo: that albedo scales the
@@ -217,11 +231,14 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         if depth < depths:
             u_pick, u_l1, u_l2, u_b1, u_b2 = strat[live, depth].T
         # next-event estimation
-        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2)
+        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2, vprim)
         if ls.rows.size:
-            lit = engine.unoccluded(pos[ls.rows], ls.direction, ls.dist)
+            lit = (unshadowed(engine, pos[ls.rows], ls) if linked else
+                   engine.unoccluded(pos[ls.rows], ls.direction, ls.dist))
             vis = ls.rows[lit]
             out[live[vis]] += thr[vis] * ls.weight[lit]
+            if groups is not None:   # each path has at most one sample: no repeated rows
+                groups[live[vis], em.group[em.picks(u_pick[vis])]] += thr[vis] * ls.weight[lit]
         # one cosine-distributed bounce
         d, cos_x = cosine_hemisphere(nrm, u_b1, u_b2, frame)
         tri, t, hu, hv = engine.first_hits(pos, d)
@@ -235,7 +252,25 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         ng = np.where(back[:, None], -ng, ng)
         if has_env:  # rays that leave the scene see the dome: pi * L_env per unit throughput
             gone = ~hit
-            out[live[gone]] += thr[gone] * (np.pi * em.env)
+            if linked:   # each vertex sees the domes linked to its prim
+                out[live[gone]] += thr[gone] * (np.pi * em.env_at(vprim[gone]))
+            else:
+                out[live[gone]] += thr[gone] * (np.pi * em.env)
+            if groups is not None:
+                gi = np.flatnonzero(gone)
+                for grp, rad, lit_by in em.env_parts:
+                    c = thr[gi] * (np.pi * rad)
+                    if lit_by is not None:
+                        c = c * lit_by[vprim[gi]][:, None]
+                    groups[live[gi], grp] += c
+        if em.dome.active:   # a textured dome, weighted against next-event samples
+            gone = np.flatnonzero(~hit)
+            if linked:
+                gone = gone[em.dome_lights(vprim[gone])]
+            c = thr[gone] * em.escaped(d[gone], cos_x[gone])
+            out[live[gone]] += c
+            if groups is not None:
+                groups[live[gone], em.dome_group] += c
         if tri_glows is not None:
             g = np.flatnonzero(front & tri_glows[tri_h])
             if g.size:
@@ -244,6 +279,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
                 w_b = p_b / (p_b + p_l)
                 e_hit = surface.at_hits(1, tri[g], hu[g], hv[g], scene.emission)
                 out[live[g]] += thr[g] * e_hit * w_b[:, None]
+                if groups is not None:
+                    groups[live[g], em.emission_group] += thr[g] * e_hit * w_b[:, None]
         if max_bounces is not None and depth == limit - 1:
             break
         keep = np.flatnonzero(front | back)
@@ -256,6 +293,8 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         live = live[keep]
         thr /= q[:, None]
         hit_tri = tri[keep]
+        if linked:
+            vprim = triangle_prims(engine, hit_tri)
         nrm = ng[keep]
         frame = (tracer.tangent[hit_tri], tracer.bitangent[hit_tri])
         flipped = back[keep]
@@ -268,13 +307,17 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         pos = pos + spawn_distances(tracer.spawn, hit_tri, g)[:, None] * nrm
         keys = keys[keep]
     _finish_gather(out, rho, emit, gather, irradiance)
+    if groups is not None and np.any(gather):   # gathered G: the groups reflect rho G
+        gi = np.flatnonzero(gather)
+        groups[gi] *= rho[gi][:, None, :]
     return out
 
 
 def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
                  stream: np.ndarray, progress=None, max_bounces: int | None = None,
                  strat: np.ndarray | None = None, uv: np.ndarray | None = None,
-                 irradiance: np.ndarray | None = None) -> np.ndarray:
+                 irradiance: np.ndarray | None = None,
+                 groups: np.ndarray | None = None) -> np.ndarray:
     """:func:`trace_paths` over large point sets, in chunks, on ``engine.threads`` threads.
 
     The result does not depend on the chunking or the thread count: randomness comes from
@@ -296,7 +339,8 @@ def radiosity_at(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.nd
         irr = None if irradiance is None else irradiance[s]
         out[s] = trace_paths(engine, x[s], normal[s], patch[s], stream[s], max_bounces,
                              None if strat is None else strat[s],
-                             None if uv is None else uv[s], irr)
+                             None if uv is None else uv[s], irr,
+                             None if groups is None else groups[s])
         if progress is not None:
             progress(b[1] - b[0])
 

@@ -19,6 +19,7 @@ from .images import warn_udim_gaps
 from .implicit import is_implicit, read_implicit
 from .instancers import prototype_roots, read_instancer
 from .lights import read_light
+from .linking import read_links
 from .schema import prim_settings
 from .stage import composition_warnings, open_stage
 from .warnings import Warnings
@@ -84,7 +85,8 @@ def read_stage(path: str, time: float | None = None, stage=None,
             reader(b, prim, path, tc, warn, bool(settings.get("bake", True)),
                    instance_root(prim), settings=settings)
         elif any(prim.IsA(t) for t in (UsdLux.RectLight, UsdLux.DiskLight, UsdLux.SphereLight,
-                                        UsdLux.DistantLight, UsdLux.DomeLight)):
+                                        UsdLux.DistantLight, UsdLux.DomeLight,
+                                        UsdLux.DomeLight_1)):
             lt = read_light(prim, path, tc, warn, area_scale)
             if lt is not None:
                 lights.append(lt)
@@ -102,6 +104,8 @@ def read_stage(path: str, time: float | None = None, stage=None,
         read_instancer(b, prim, path, tc, warn, expand_instancers)
     scene = b.scene(lights=lights, source=path, time=time, meters_per_unit=mpu, up_axis=str(up))
     warn_udim_gaps(scene, warn)
+    scene.links = read_links(stage, [p.path for p in scene.prims], [lt.path for lt in lights],
+                             path, tc, warn)
     scene.warnings = warn.finish()
     if not stage.GetPseudoRoot().GetChildren():
         raise UsdradError("stage is empty (it defines no prims)", file=path)

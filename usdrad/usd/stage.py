@@ -18,8 +18,8 @@ import re
 from pxr import Pcp, Sdf, Tf, Usd
 
 from ..errors import UsdradError
-from . import mtlx
 from ..files import check_name
+from . import mtlx
 from .schema import register as register_schema
 
 

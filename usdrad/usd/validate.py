@@ -19,7 +19,6 @@ from pxr import Sdf, Usd, UsdValidation
 
 from . import mtlx
 
-
 _NO_FORMAT = re.compile(r"Could not (?:open asset|load sublayer) @(?P<file>[^@]+)@ .*?"
                         r"Cannot determine file format for @", re.S)
 

@@ -43,6 +43,9 @@ _PER_POINT = ("velocities", "accelerations")
 IRRADIANCE = ("irradiance", "irradiance:stderr")
 #: ... and of a textured double-sided prim's back (``B_back = E + rho * irradiance:back``).
 IRRADIANCE_BACK = ("irradiance:back", "irradiance:back:stderr")
+#: Prefix of the per-light radiosity primvars (``--per-light``, docs/lights.md): RGB like
+#: ``primvars:radiosity``.
+PER_LIGHT = "radiosity:light:"
 
 
 @dataclass
@@ -466,7 +469,7 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
     _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
                Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
     for name, (vals, interp) in [*out.extra.items(), *(out.back_extra or {}).items()]:
-        if name in IRRADIANCE or name in IRRADIANCE_BACK:
+        if name in IRRADIANCE or name in IRRADIANCE_BACK or name.startswith(PER_LIGHT):
             arr = np.nan_to_num(np.asarray(vals, np.float64), posinf=3e38).astype(np.float32)
             _spec_attr(spec, f"primvars:{name}", t.Color3fArray, Vt.Vec3fArray.FromNumpy(arr),
                        interp)
