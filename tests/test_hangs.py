@@ -52,10 +52,12 @@ def test_a_big_ngon_reads_in_bounded_time(tmp_path, shape, n):
                        timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     tris, ratio, took = r.stdout.split()
-    # corner slivers below the reader's zero-area threshold (1e-12 of the extent squared)
-    # are dropped: a 1e-10 share of the area
+    # the ring's corners are stored as float32, so the halving triangulation's last slivers
+    # are convex only to rounding: folds against the winding are dropped, and the slivers
+    # kept (faces are judged degenerate by their own angles, not the prim's extent) overlap
+    # by about 1e-8 of the area; covering twice would be a share of 1e-5 or more
     assert 0 < int(tris) <= n - 2
-    assert abs(float(ratio) - 1) < 1e-8          # covered once
+    assert abs(float(ratio) - 1) < 5e-8          # covered once
     assert float(took) < 30
 
 

@@ -134,6 +134,9 @@ def triangulate(pw: np.ndarray) -> np.ndarray:
             np.ascontiguousarray(q), np.array([len(q)], np.uint32)).astype(np.int64)
         tris = tris.reshape(-1, 3)
     a2 = _area2(q, tris)
-    tris = np.where((a2 < 0)[:, None], tris[:, [0, 2, 1]], tris)
-    tris = tris[np.abs(a2) > 0]
-    return keep[tris]
+    # the triangulator's winding is the sign of the total; a triangle against it is a fold
+    # (a near-collinear run of float32-rounded corners on a nearly convex ring) that covers
+    # nothing, and is dropped rather than flipped onto area already covered
+    if np.sum(a2) < 0:
+        tris, a2 = tris[:, [0, 2, 1]], -a2
+    return keep[tris[a2 > 0]]
