@@ -215,11 +215,12 @@ def reads_stage(d) -> str:
         write(os.path.join(d, f"{name}.usda"), f'#usda 1.0\ndef Xform "{prim}"\n{{\n}}\n'
               if name != "sub" else "#usda 1.0\n")
     for name in ("tex/albedo.png", "tex/mtlx_base.png", "sky.exr"):
+        exr = name.endswith(".exr")
+        w = 4 if exr else 2          # a dome's 'automatic' format reads 2:1 latlong maps
         out = oiio.ImageOutput.create(os.path.join(d, name))
-        out.open(os.path.join(d, name), oiio.ImageSpec(2, 2, 3, "half" if name.endswith(".exr")
-                                                       else "uint8"))
-        out.write_image(np.full((2, 2, 3), 0.5 if name.endswith(".exr") else 128,
-                                np.float32 if name.endswith(".exr") else np.uint8))
+        out.open(os.path.join(d, name), oiio.ImageSpec(w, 2, 3, "half" if exr else "uint8"))
+        out.write_image(np.full((2, w, 3), 0.5 if exr else 128,
+                                np.float32 if exr else np.uint8))
         out.close()
     write(os.path.join(d, "lamp.ies"), "IESNA:LM-63-2002\nTILT=NONE\n1 1000 1 1 1 1 2 0 0 0\n"
           "1 1 100\n0\n0\n100\n")
