@@ -92,9 +92,11 @@ class BakeResult:
 
     @property
     def mean_relative_stderr(self) -> float:
-        """Mean of stderr / value over coefficients with a positive luminance value."""
-        lum = np.concatenate([p.field.values @ LUMA for p in self.parts])
-        err = np.concatenate([p.field.stderr @ LUMA for p in self.parts])
+        """Mean of stderr / value over coefficients with a positive luminance value (a face
+        cluster's value counted once)."""
+        rows = [mesh.clusters.value_rows(p.elements, p.field) for p in self.parts]
+        lum = np.concatenate([p.field.values[r] @ LUMA for p, r in zip(self.parts, rows)])
+        err = np.concatenate([p.field.stderr[r] @ LUMA for p, r in zip(self.parts, rows)])
         ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
         return float(np.mean(err[ok] / lum[ok])) if np.any(ok) else float("nan")
 
@@ -320,7 +322,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                 bar=bar, executor=executor,
                 max_samples=plan.samples * settings.max_samples_factor)
         else:
-            el = mesh.uniform(scene, plan.level, plan.patches)
+            el = plan.clustered(scene, mesh.uniform(scene, plan.level, plan.patches))
         phases.done("adaptive" if settings.adaptive else "mesh")
         phases.show("estimate")
         parts = [_estimate_part(engine, el, plan, settings, basis, bar, executor,
@@ -417,6 +419,9 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
                rays=result.rays, threads=threads)
     if result.refinement is not None:
         out["refinement"] = result.refinement.line()
+    clustered = [p.elements for p in result.parts if p.elements.cluster is not None]
+    if clustered:   # face clusters: how many elements the solution had
+        out["faceClusters"] = sum(int(np.unique(e.cluster).size) for e in clustered)
     if len(result.parts) > 1:
         out["bases"] = ", ".join(p.basis for p in result.parts)
     if result.back_parts:
@@ -442,12 +447,13 @@ def _write(result: BakeResult, stage_path: str, output: str, phases: _Phases,
         prov["meanRelativeStderr"] = mrs
     outs = [o for p in result.parts for o in usd_write.prim_outputs(
         result.scene, p.elements, p.vertices, p.field.values, p.field.stderr,
-        p.field.interpolation, extra=p.field.extra)]
+        p.field.interpolation, extra=p.field.extra, clusters=result.settings.clusters)]
     by_path = {o.path: o for o in outs}
     for p in result.back_parts:
         for o in usd_write.prim_outputs(result.scene, p.elements, p.vertices, p.field.values,
                                         p.field.stderr, p.field.interpolation,
-                                        extra=p.field.extra):
+                                        extra=p.field.extra,
+                                        clusters=result.settings.clusters):
             by_path[o.path].back = (o.radiosity, o.stderr)
             # a textured back's irradiance: renderers draw it at texel resolution
             by_path[o.path].back_extra = {

@@ -61,6 +61,19 @@ AUTO_ELEMENT_SIZE = 1.0 / 32.0
 AUTO_MAX_LEVEL = 6
 
 
+def cluster_size(scene: Scene, settings: BakeSettings) -> float | None:
+    """The face clusters' size for these settings, or None where clusters do not apply: they
+    need ``--level auto`` (the element size), ``pathtrace`` (its samples pool per cluster),
+    no ``--adaptive`` and no noise target (both refine or resample per element), the
+    ``element`` allocation, and ``clusters`` not ``off``. Other methods keep one element per
+    face (their solvers and pilots are per element)."""
+    if (settings.clusters == "off" or settings.level != "auto" or settings.adaptive
+            or settings.method != "pathtrace" or settings.target_error is not None
+            or settings.allocation != "element"):
+        return None
+    return AUTO_ELEMENT_SIZE * scene.diagonal
+
+
 def auto_levels(scene: Scene) -> np.ndarray:
     """Per-patch depth giving elements about ``AUTO_ELEMENT_SIZE`` of the scene across: (P,).
 
@@ -84,6 +97,9 @@ class BakePlan:
     basis : (P,) object   basis name per patch
     samples, level, min_level, max_level : (P,) int64
     tolerance : (P,) float64
+    cluster_size : float or None
+        Face clusters of about this size (world units) for faces below it, on the
+        constant-basis patches (None: no clusters; :meth:`clustered`).
     """
 
     patches: np.ndarray
@@ -93,6 +109,7 @@ class BakePlan:
     min_level: np.ndarray
     max_level: np.ndarray
     tolerance: np.ndarray
+    cluster_size: float | None = None
 
     @classmethod
     def build(cls, scene: Scene, settings: BakeSettings) -> BakePlan:
@@ -116,7 +133,23 @@ class BakePlan:
                               f"finest level {int(hi[np.argmax(lo > hi)])}",
                               file=scene.source, prim=bad)
         depth = auto_levels(scene) if settings.level == "auto" else settings.level
-        return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol)
+        return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol,
+                   cluster_size(scene, settings))
+
+    def clustered(self, scene: Scene, el: mesh.Elements) -> mesh.Elements:
+        """``el`` with face clusters (:mod:`usdrad.mesh.clusters`) where the plan has them:
+        constant-basis faces below the element size grouped, every other element a cluster
+        of its own; ``el`` unchanged without them."""
+        if self.cluster_size is None or len(el) == 0:
+            return el
+        cl = mesh.clusters.build(scene, el, self.cluster_size)
+        other = self.basis[el.patch] != "constant"
+        if np.any(other):   # other bases: elements of their own
+            cl = np.where(other, cl.max(initial=-1) + 1 + np.arange(len(el)), cl)
+            cl = mesh.clusters.compact(cl)
+        if cl.max(initial=-1) + 1 == len(el):
+            return el    # no two faces merged: the bake is exactly the per-face one
+        return mesh.Elements(el.patch, el.level, el.code, el.uvi, cl)
 
     def bases(self) -> list[str]:
         return sorted(set(self.basis[self.patches].tolist()))

@@ -29,6 +29,7 @@ MAX_LEVEL = 22
 MAX_SAMPLES = 1 << 24
 NORMS = ("local", "mean")
 ALLOCATIONS = ("element", "area", "area-aware")
+CLUSTERS = ("smooth", "faces", "off")
 SOLVERS = ("auto", "gauss-seidel", "jacobi")
 MAX_THREADS = 1024
 #: A bake of more elements than this writes binary ``.usdc`` unless an output is named
@@ -150,6 +151,11 @@ class BakeSettings:
         PointInstancer instances as geometry; clamp the field non-negative.
     allocation : str
         Share of the sample budget per element: ``element``, ``area``, ``area-aware``.
+    clusters : str
+        Faces below the element size (``level="auto"``, ``pathtrace``, ``constant``, not
+        ``adaptive``): grouped into face clusters written on the asset's own topology as a
+        smooth ``vertex`` primvar (``smooth``), or per source face (``faces``, ``uniform``);
+        ``off``: one element per face, written as the element mesh (docs/elements.md).
     adaptive, tolerance, min_level, max_level, max_elements, norm, max_samples_factor
         Adaptive refinement (:mod:`usdrad.refine`).
     coarse_level, coarse_samples
@@ -178,6 +184,7 @@ class BakeSettings:
     expand_instancers: bool = False
     clamp: bool = False
     allocation: str = "element"
+    clusters: str = "smooth"
     adaptive: bool = False
     tolerance: float = 0.05
     min_level: int = 1
@@ -245,6 +252,7 @@ class BakeSettings:
                 raise UsdradError(f"{_flag(name)} is a switch (True or False), "
                                   f"got {getattr(self, name)!r}")
         _choice("allocation", self.allocation, ALLOCATIONS)
+        _choice("clusters", self.clusters, CLUSTERS)
         if not (_is_real(self.tolerance) and math.isfinite(self.tolerance) and self.tolerance > 0):
             raise UsdradError(f"--tolerance must be a positive number, got {self.tolerance!r}")
         _int_in("min_level", self.min_level, 0, MAX_LEVEL)
@@ -351,4 +359,6 @@ class BakeSettings:
             out["clamp"] = True
         if self.allocation != "element":
             out["allocation"] = self.allocation
+        if self.clusters != "smooth":
+            out["clusters"] = self.clusters
         return out

@@ -11,10 +11,17 @@ from .field import ElementField
 
 
 class ConstantProjector:
-    """Element means ``(1/A) int B dA`` from area-weighted samples."""
+    """Element means ``(1/A) int B dA`` from area-weighted samples.
+
+    Elements with face clusters (``el.cluster``) pool their samples per cluster: each sample
+    contributes ``B`` at a point uniform over its face, and the faces' sample counts are
+    proportional to their areas in expectation (:func:`usdrad.mesh.clusters.allocate`), so
+    the pooled mean estimates the cluster's mean; every face of a cluster gets its value and
+    standard error."""
 
     def __init__(self, scene: Scene, el: mesh.Elements):
         self.area = mesh.areas(scene, el)
+        self.cluster = el.cluster
         e = len(el)
         self.s1 = np.zeros((e, 3))
         self.s2 = np.zeros((e, 3))
@@ -42,8 +49,17 @@ class ConstantProjector:
         self.count[rows] += n
 
     def finish(self) -> ElementField:
-        n = np.maximum(self.count, 1)[:, None]
-        mean = self.s1 / n
-        var = np.maximum(self.s2 / n - mean**2, 0.0) * n / np.maximum(n - 1, 1)
+        s1, s2, count = self.s1, self.s2, self.count
+        if self.cluster is not None:
+            ids, inv = np.unique(self.cluster, return_inverse=True)
+            inv = inv.reshape(-1)
+            s1 = np.stack([np.bincount(inv, s1[:, c], ids.size) for c in range(3)], 1)
+            s2 = np.stack([np.bincount(inv, s2[:, c], ids.size) for c in range(3)], 1)
+            count = np.bincount(inv, count, ids.size)
+        n = np.maximum(count, 1)[:, None]
+        mean = s1 / n
+        var = np.maximum(s2 / n - mean**2, 0.0) * n / np.maximum(n - 1, 1)
         err = np.where(n > 1, np.sqrt(var / n), np.inf)   # one sample gives no spread
+        if self.cluster is not None:
+            mean, err = mean[inv], err[inv]
         return ElementField(mean, err)

@@ -11,6 +11,7 @@ from ..errors import UsdradError
 from ..settings import (
     ALLOCATIONS,
     BASIS_HELP,
+    CLUSTERS,
     METHODS,
     NORMS,
     SOLVERS,
@@ -70,6 +71,11 @@ def register(sub) -> None:
     p.add_argument("--allocation", default=DEFAULT.allocation, choices=ALLOCATIONS,
                    help="share of the sample budget per element: the same for each (element), "
                    "proportional to area (area), or by area above a floor (area-aware). "
+                   "Default: %(default)s")
+    p.add_argument("--clusters", default=DEFAULT.clusters, choices=CLUSTERS,
+                   help="faces below the element size (--level auto, pathtrace, constant): "
+                   "grouped into face clusters written on the asset's own topology, smoothly "
+                   "per vertex (smooth) or per face (faces); off: one element per face. "
                    "Default: %(default)s")
     p.add_argument("--level", type=_level, default=DEFAULT.level,
                    help="uniform quadtree depth, 4^L elements per patch, or 'auto': per patch, "
@@ -148,7 +154,7 @@ def settings_from(args) -> BakeSettings:
         seed=args.seed, threads=args.threads, time=args.time, validate=not args.no_validate,
         preview=args.preview or args.compose_preview, compose=args.compose,
         compose_preview=args.compose_preview, expand_instancers=args.expand_instancers, clamp=args.clamp,
-        allocation=args.allocation, adaptive=args.adaptive, tolerance=args.tolerance,
+        allocation=args.allocation, clusters=args.clusters, adaptive=args.adaptive, tolerance=args.tolerance,
         min_level=args.min_level, max_level=args.max_level, max_elements=args.max_elements,
         norm=args.norm, max_samples_factor=args.max_samples_factor,
         coarse_level=args.coarse_level, solver=args.solver)

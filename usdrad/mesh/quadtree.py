@@ -38,21 +38,28 @@ class Elements:
         Node code: root 1, child ``4 * parent + k``; unique within a patch.
     uvi : (E, 4, 2) int64
         Dyadic corners in the patch domain; triangles repeat corner 2 as corner 3.
+    cluster : (E,) int64 or None
+        Face cluster of each element (:mod:`~usdrad.mesh.clusters`): elements sharing an id
+        are one element of the radiosity solution (their samples pooled, one value); None:
+        every element is its own. Refinement drops it (children are elements of their own).
     """
 
     patch: np.ndarray
     level: np.ndarray
     code: np.ndarray
     uvi: np.ndarray
+    cluster: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.patch.shape[0])
 
     def take(self, idx) -> Elements:
-        return Elements(self.patch[idx], self.level[idx], self.code[idx], self.uvi[idx])
+        return Elements(self.patch[idx], self.level[idx], self.code[idx], self.uvi[idx],
+                        None if self.cluster is None else self.cluster[idx])
 
     @staticmethod
     def concat(parts: list[Elements]) -> Elements:
+        # cluster ids name clusters of one element set: a concatenation has none
         return Elements(*(np.concatenate([getattr(p, f) for p in parts])
                           for f in ("patch", "level", "code", "uvi")))
 

@@ -185,8 +185,12 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
         estimator is radiosity_at or getattr(estimator, "gives_irradiance", False))
     proj_g = bases.make_projector(scene, el, vt, basis) if irr else None
     streams = element_streams(seed, el.patch, el.code)
+    if el.cluster is not None and basis == "constant":
+        per_el = cluster_allocation(scene, el, per_el, streams)
     chunks = []
     for n in np.unique(per_el):
+        if n == 0:   # faces of a cluster that its samples did not reach
+            continue
         idx = np.flatnonzero(per_el == n)
         step = max(1, PATHS_PER_CHUNK // int(n))
         chunks += [(int(n), idx[lo:lo + step]) for lo in range(0, idx.size, step)]
@@ -209,6 +213,16 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
         fld.extra = dict(fld.extra, irradiance=(g.values, g.interpolation),
                          **{"irradiance:stderr": (g.stderr, g.interpolation)})
     return fld
+
+
+def cluster_allocation(scene: Scene, el: mesh.Elements, per_el: np.ndarray,
+                       streams: np.ndarray) -> np.ndarray:
+    """Samples per element (E,) of clustered elements: each cluster's budget
+    (:func:`usdrad.mesh.clusters.cluster_samples`) stratified over its faces by area
+    (:func:`usdrad.mesh.clusters.allocate`); clusters of one face keep ``per_el``."""
+    cid = mesh.clusters.compact(el.cluster)
+    n_c = mesh.clusters.cluster_samples(cid, per_el)
+    return mesh.clusters.allocate(cid, mesh.clusters.face_areas(scene, el), n_c, streams)
 
 
 def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: str,

@@ -562,6 +562,10 @@ def field_from_layer(layer: BakeLayer, scene):
     if level is None or s.get("refined") or s.get("adaptive"):
         raise UsdradError("only uniform bakes (one --level) can be read back as a field",
                           file=layer.path)
+    if s.get("faceClusters"):
+        raise UsdradError("a bake with face clusters (written on the source's own topology) "
+                          "cannot be read back as a per-element field; bake with --clusters "
+                          "off", file=layer.path)
     interp = {p.interpolation for p in layer.baked}
     if len(interp) != 1 or next(iter(interp)) not in ("uniform", "vertex"):
         raise UsdradError(f"cannot read back a {', '.join(sorted(map(str, interp)))} bake as a "

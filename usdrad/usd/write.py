@@ -14,6 +14,7 @@ import os
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from .. import files, mesh
@@ -65,17 +66,39 @@ class PrimOutput:
     normals: np.ndarray | None = None   # (n, 3) local limit normals of curved surfaces
     back: tuple | None = None   # (values, stderr) of a double-sided prim's back, as radiosity
     back_extra: dict | None = None   # name -> (values, interpolation): irradiance:back ...
+    #: face clusters on the source's own topology: the layer authors no topology, only the
+    #: primvars, per source point (vertex) or per source face (uniform); ``points`` and
+    #: ``counts`` are then empty and the arrays are padded to the source's counts.
+    own_topology: bool = False
 
 
 def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: np.ndarray,
-                 stderr: np.ndarray, interpolation: str, extra: dict | None = None):
+                 stderr: np.ndarray, interpolation: str, extra: dict | None = None,
+                 clusters: str = "smooth"):
     """Split a bake into per-prim outputs.
 
     ``values``/``stderr`` are per element (uniform), per vertex (vertex) or per face corner
     (faceVarying, in ``vt.face_indices`` order). ``extra`` maps primvar names to
     ``(array, interpolation)``, each array laid out by its own interpolation.
+
+    A prim whose elements are face clusters (``el.cluster``, whole source faces, some merged)
+    keeps its own topology (:func:`cluster_output`): ``clusters`` ``smooth`` writes vertex
+    values, ``faces`` one per source face.
     """
     extra = extra or {}
+    if el.cluster is not None and interpolation == "uniform":
+        own = _own_topology_prims(scene, el)
+        if own.size:
+            rest = np.flatnonzero(~np.isin(scene.prim[el.patch], own))
+            for p in own:
+                yield cluster_output(scene, el, np.flatnonzero(scene.prim[el.patch] == p),
+                                     values, stderr, extra,
+                                     "vertex" if clusters == "smooth" else "uniform")
+            if rest.size:
+                yield from prim_outputs(scene, el.take(rest), mesh.vertices(scene, el.take(rest)),
+                                        values[rest], stderr[rest], interpolation,
+                                        {k: (v[rest], i) for k, (v, i) in extra.items()})
+            return
     el_prim = scene.prim[el.patch]
     order = np.argsort(el_prim, kind="stable")
     starts = np.concatenate([[0], np.cumsum(vt.face_counts)])
@@ -119,6 +142,65 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
             extra={k: (pick(v, interp), interp) for k, (v, interp) in extra.items()
                    if info.textured or k not in IRRADIANCE},
             prim_index=p, normals=normals)
+
+
+def _own_topology_prims(scene: Scene, el: mesh.Elements) -> np.ndarray:
+    """Baked prims written on their own topology: every element a whole source face
+    (:func:`usdrad.mesh.clusters.whole_faces`) and some faces merged: (k,)."""
+    prim = scene.prim[el.patch].astype(np.int64)
+    whole = mesh.clusters.whole_faces(scene, el)
+    n_p = len(scene.prims)
+    all_whole = np.bincount(prim, ~whole, n_p) == 0
+    pairs = np.unique(np.stack([prim, el.cluster], 1), axis=0)
+    merged = np.bincount(pairs[:, 0], minlength=n_p) < np.bincount(prim, minlength=n_p)
+    baked = np.array([p.bake for p in scene.prims], bool)
+    return np.flatnonzero(all_whole & merged & baked & (np.bincount(prim, minlength=n_p) > 0))
+
+
+def cluster_output(scene: Scene, el: mesh.Elements, rows: np.ndarray, values: np.ndarray,
+                   stderr: np.ndarray, extra: dict, interpolation: str) -> PrimOutput:
+    """The output of one prim of face clusters on its own topology.
+
+    ``rows`` (k,) are its elements (whole faces), ``values``/``stderr`` (E, 3) per element
+    (each face holding its cluster's value). ``vertex``: each source point takes the
+    area-weighted mean of the clusters of its incident faces (a partition of unity,
+    :func:`usdrad.mesh.clusters.vertex_weights`), its standard error from the clusters'
+    (independent) errors; ``uniform``: each source face the area-weighted mean of its
+    patches. Arrays cover points (faces) ``0..max``; the writer pads them to the source's."""
+    p = int(scene.prim[el.patch[rows[0]]])
+    info = scene.prims[p]
+    sub = el.take(rows)
+    cid = mesh.clusters.compact(sub.cluster)
+    first = np.unique(cid, return_index=True)[1]
+    if interpolation == "vertex":
+        pts = scene.points[sub.patch]
+        w = mesh.clusters.vertex_weights(scene, sub, cid, int(pts.max()) + 1,
+                                         np.arange(len(sub)))
+    else:
+        face = scene.face[sub.patch].astype(np.int64)
+        area = mesh.clusters.face_areas(scene, sub)
+        w = sp.csr_matrix((area, (face, cid)), shape=(int(face.max()) + 1, first.size))
+        tot = np.asarray(w.sum(axis=1)).ravel()
+        w = sp.diags(np.where(tot > 0, 1.0 / np.where(tot > 0, tot, 1.0), 0.0)) @ w
+    w2 = w.multiply(w).tocsr()
+
+    def spread(v):
+        return w @ v[rows][first]
+
+    def spread_err(e):
+        return np.sqrt(w2 @ (e[rows][first] ** 2))
+
+    ex = {}
+    for k, (v, interp) in extra.items():
+        if not info.textured and k in IRRADIANCE:
+            continue
+        ex[k] = (spread_err(v) if k.endswith("stderr") else spread(v), interpolation)
+    empty = np.zeros(0, np.int64)
+    return PrimOutput(
+        path=info.path, instance_root=info.instance_root, points=np.zeros((0, 3)),
+        counts=empty, indices=empty, radiosity=spread(values), stderr=spread_err(stderr),
+        interpolation=interpolation, source_face=empty, point_weights=(empty, empty),
+        corner_weights=(empty, empty), extra=ex, prim_index=p, own_topology=True)
 
 
 def _ranges(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -317,8 +399,9 @@ def write_bake(source: str, output: str, scene: Scene, outputs, provenance: dict
     stage.SetEditTarget(Usd.EditTarget(bake_layer))
     written = []
     for out in outputs:
-        src_prim = src_stage.GetPrimAtPath(out.path)
-        _resample(scene, UsdGeom.Mesh(src_prim), out, stage.GetPrimAtPath(out.path), tc)
+        if not out.own_topology:   # the source's own topology keeps its own primvars
+            src_prim = src_stage.GetPrimAtPath(out.path)
+            _resample(scene, UsdGeom.Mesh(src_prim), out, stage.GetPrimAtPath(out.path), tc)
         written.append(out.path)
     if preview:
         author_preview(stage, bake_layer, written, warnings)
@@ -432,10 +515,14 @@ def _spec_attr(spec, name, type_name, value, interpolation=None, uniform=False,
 
 
 def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
-    """Refined topology, radiosity primvars, cleared topology arrays and remapped subsets."""
+    """Refined topology, radiosity primvars, cleared topology arrays and remapped subsets
+    (face clusters on the source's topology: the primvars alone, :func:`_author_primvars`)."""
     t = Sdf.ValueTypeNames
     spec = Sdf.CreatePrimInLayer(layer, out.path)
     src = src_stage.GetPrimAtPath(out.path)
+    if out.own_topology:
+        _author_primvars(spec, _padded(out, UsdGeom.Mesh(src), tc))
+        return
     if src and src.GetTypeName() in IMPLICIT_TYPES:
         # a stronger def Mesh wins the prim's type: the implicit prim becomes its mesh
         spec.specifier, spec.typeName = Sdf.SpecifierDef, "Mesh"
@@ -452,6 +539,42 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
         a = src.GetAttribute(name) if src else None
         if a and a.HasAuthoredValue():
             _spec_attr(spec, name, a.GetTypeName(), a.GetTypeName().type.pythonClass())
+    _author_primvars(spec, out, source_face=True)
+    if src:
+        for subset in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Mesh(src)):
+            old = np.array(subset.GetIndicesAttr().Get(tc) or [], np.int64)
+            new = np.flatnonzero(np.isin(out.source_face, old)).astype(np.int32)
+            sub = Sdf.CreatePrimInLayer(layer, subset.GetPath())
+            _spec_attr(sub, "indices", t.IntArray, Vt.IntArray.FromNumpy(new))
+
+
+def _padded(out: PrimOutput, src_mesh, tc) -> PrimOutput:
+    """A cluster output's arrays padded with zeros to the source's point (vertex) or face
+    (uniform) count: points no face uses, faces the reader skipped (degenerate)."""
+    if out.interpolation == "vertex":
+        n = len(src_mesh.GetPointsAttr().Get(tc) or [])
+    else:
+        n = len(src_mesh.GetFaceVertexCountsAttr().Get(tc) or [])
+
+    def pad(a):
+        a = np.asarray(a, np.float64)
+        if a.shape[0] >= n:
+            return a[:n] if a.shape[0] > n else a
+        return np.concatenate([a, np.zeros((n - a.shape[0],) + a.shape[1:])])
+
+    new = PrimOutput(**{**out.__dict__})
+    new.radiosity, new.stderr = pad(out.radiosity), pad(out.stderr)
+    new.extra = {k: (pad(v), i) for k, (v, i) in out.extra.items()}
+    if out.back is not None:
+        new.back = (pad(out.back[0]), pad(out.back[1]))
+    new.back_extra = {k: (pad(v), i) for k, (v, i) in (out.back_extra or {}).items()}
+    return new
+
+
+def _author_primvars(spec, out: PrimOutput, source_face: bool = False) -> None:
+    """``primvars:radiosity`` (+ stderr, back, ``usdrad:sourceFace`` with ``source_face``,
+    irradiance and further primvars) of ``out``."""
+    t = Sdf.ValueTypeNames
     rad = Vt.Vec3fArray.FromNumpy(out.radiosity.astype(np.float32))
     err = Vt.Vec3fArray.FromNumpy(np.nan_to_num(out.stderr, posinf=3e38).astype(np.float32))
     _spec_attr(spec, "primvars:radiosity", t.Color3fArray, rad, out.interpolation)
@@ -463,8 +586,9 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
         _spec_attr(spec, "primvars:radiosity:back:stderr", t.Color3fArray,
                    Vt.Vec3fArray.FromNumpy(np.nan_to_num(b_err, posinf=3e38).astype(np.float32)),
                    out.interpolation)
-    _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
-               Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
+    if source_face:
+        _spec_attr(spec, "primvars:usdrad:sourceFace", t.IntArray,
+                   Vt.IntArray.FromNumpy(out.source_face.astype(np.int32)), "uniform")
     for name, (vals, interp) in [*out.extra.items(), *(out.back_extra or {}).items()]:
         if name in IRRADIANCE or name in IRRADIANCE_BACK:
             arr = np.nan_to_num(np.asarray(vals, np.float64), posinf=3e38).astype(np.float32)
@@ -474,12 +598,6 @@ def _author_topology(layer, src_stage, out: PrimOutput, tc) -> None:
         vals = np.ascontiguousarray(vals, np.float32)
         _spec_attr(spec, f"primvars:{name}", t.FloatArray, Vt.FloatArray.FromNumpy(vals.ravel()),
                    interp, element_size=int(np.prod(vals.shape[1:])) if vals.ndim > 1 else 1)
-    if src:
-        for subset in UsdGeom.Subset.GetAllGeomSubsets(UsdGeom.Mesh(src)):
-            old = np.array(subset.GetIndicesAttr().Get(tc) or [], np.int64)
-            new = np.flatnonzero(np.isin(out.source_face, old)).astype(np.int32)
-            sub = Sdf.CreatePrimInLayer(layer, subset.GetPath())
-            _spec_attr(sub, "indices", t.IntArray, Vt.IntArray.FromNumpy(new))
 
 
 def _copy_metadata(src_layer, src_stage, bake_layer):
