@@ -60,6 +60,9 @@ AUTO_ELEMENT_SIZE = 1.0 / 32.0
 
 AUTO_MAX_LEVEL = 6
 
+#: Gauss order of the patch areas that choose the auto levels.
+AREA_ORDER = 2
+
 
 def cluster_size(scene: Scene, settings: BakeSettings) -> float | None:
     """The face clusters' size for these settings, or None where clusters do not apply: they
@@ -80,7 +83,9 @@ def auto_levels(scene: Scene) -> np.ndarray:
     Big walls get deep trees, small faces of dense meshes stay whole (level 0), so the
     default mesh follows the scene's scale instead of multiplying every face by 4^L.
     """
-    side = np.sqrt(mesh.areas(scene, mesh.roots(scene)))
+    # a 2 x 2 Gauss rule: a curved patch's area to far below what rounding a log2 notices
+    # (the 6 x 6 default costs 9x on dense subdivision meshes)
+    side = np.sqrt(mesh.areas(scene, mesh.roots(scene), order=AREA_ORDER))
     target = AUTO_ELEMENT_SIZE * scene.diagonal
     with np.errstate(divide="ignore"):
         lv = np.round(np.log2(np.maximum(side, 1e-300) / target))

@@ -20,7 +20,10 @@ class ConstantProjector:
     standard error."""
 
     def __init__(self, scene: Scene, el: mesh.Elements):
-        self.area = mesh.areas(scene, el)
+        # clustered faces: the areas that allocated their samples (a cluster's mean pools
+        # them, so 6 x 6 Gauss points per face would buy nothing measurable)
+        self.area = mesh.areas(scene, el) if el.cluster is None else \
+            mesh.clusters.face_areas(scene, el)
         self.cluster = el.cluster
         e = len(el)
         self.s1 = np.zeros((e, 3))

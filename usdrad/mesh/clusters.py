@@ -32,11 +32,13 @@ from .quadtree import Elements
 #: clustered; bigger ones are elements (or quadtrees) of their own.
 BELOW = 0.5
 
-#: Cube-map cells per face side for the normal bound (3: cells about 30 degrees across).
-NORMAL_BINS = 3
+#: Cube-map cells per face side for the normal bound (2: cells about 45 degrees across).
+NORMAL_BINS = 2
 
-#: A cluster of k faces takes ``samples * min(k, SAMPLE_GAIN)`` samples: more than one face
-#: had (its one value stands for all of them), far fewer than k faces had together.
+#: A cluster of two or more faces takes ``samples * SAMPLE_GAIN`` samples: its one value
+#: stands for many faces (a face had ``samples``), and equal budgets per cluster give the
+#: lowest mean relative error for the rays spent (a small cluster is as visible a value as
+#: a big one). Clusters of one face keep ``samples``.
 SAMPLE_GAIN = 8
 
 #: Stream salt of the clusters' systematic allocation offsets.
@@ -91,12 +93,37 @@ def _normal_cells(n: np.ndarray, bins: int) -> np.ndarray:
     return (face * bins + iu) * bins + iv
 
 
+def _row_ids(cols: list[np.ndarray]) -> np.ndarray:
+    """Ids of the distinct rows of int64 columns ``cols`` (each (n,)): (n,) int64 (a
+    lexsort; ``np.unique(axis=0)`` sorts rows through generic comparisons, ~10x slower)."""
+    n = cols[0].size
+    if n == 0:
+        return np.zeros(0, np.int64)
+    order = np.lexsort(cols[::-1])
+    new = np.zeros(n, bool)
+    new[0] = True
+    for c in cols:
+        cs = c[order]
+        new[1:] |= cs[1:] != cs[:-1]
+    ids = np.empty(n, np.int64)
+    ids[order] = np.cumsum(new) - 1
+    return ids
+
+
 def _material_key(scene: Scene, patch: np.ndarray) -> np.ndarray:
-    """One int64 per distinct (albedo, emission, texture binding) of ``patch``: (E,)."""
-    rows = np.concatenate([scene.albedo[patch], scene.emission[patch],
-                           scene.texture[patch].astype(np.float64)], axis=1)
-    _, key = np.unique(rows, axis=0, return_inverse=True)
-    return key.reshape(-1).astype(np.int64)
+    """One id per distinct (albedo, emission, texture binding) of ``patch``: (E,) int64."""
+    bits = [np.ascontiguousarray(a[:, k]).view(np.int64) for a in
+            (scene.albedo[patch], scene.emission[patch]) for k in range(3)]
+    return _row_ids(bits + [scene.texture[patch][:, k].astype(np.int64) for k in range(3)])
+
+
+#: Clusters below this fraction of the element area join a neighbour of the same prim,
+#: group, side and material whose mean normal is within ``MERGE_COS`` of theirs (the world
+#: grid and the normal cells cut a surface into pieces of every size).
+MERGE_BELOW = 0.5
+MERGE_COS = float(np.cos(np.radians(60.0)))
+#: Rounds of merging small clusters.
+MERGE_ROUNDS = 4
 
 
 def build(scene: Scene, el: Elements, size: float, bins: int = NORMAL_BINS) -> np.ndarray:
@@ -105,24 +132,25 @@ def build(scene: Scene, el: Elements, size: float, bins: int = NORMAL_BINS) -> n
     e = len(el)
     if e == 0:
         return np.zeros(0, np.int64)
-    ok = eligible(scene, el, size)
+    area = face_areas(scene, el)
+    ok = eligible(scene, el, size, area)
     rows = np.flatnonzero(ok)
     label = np.full(e, -1, np.int64)
     if rows.size:
         sub = el.take(rows)
         c = centroids(scene, sub)
+        normal = c.normal[:, 0]
         cell = np.floor((c.x[:, 0] - scene.bounds[0]) / size).astype(np.int64)
-        key = np.stack([scene.prim[sub.patch].astype(np.int64), scene.group[sub.patch],
-                        (scene.sign[sub.patch] > 0).astype(np.int64),
-                        _material_key(scene, sub.patch), _normal_cells(c.normal[:, 0], bins),
-                        cell[:, 0], cell[:, 1], cell[:, 2]], axis=1)
-        _, kid = np.unique(key, axis=0, return_inverse=True)
-        kid = kid.reshape(-1)
+        like = _row_ids([scene.prim[sub.patch].astype(np.int64),
+                         scene.group[sub.patch].astype(np.int64),
+                         (scene.sign[sub.patch] > 0).astype(np.int64),
+                         _material_key(scene, sub.patch)])
+        kid = _row_ids([like, _normal_cells(normal, bins), cell[:, 0], cell[:, 1], cell[:, 2]])
         a, b = _adjacent(scene, sub)
-        same = kid[a] == kid[b]
-        a, b = a[same], b[same]
-        g = sp.coo_matrix((np.ones(a.size, np.int8), (a, b)), shape=(rows.size, rows.size))
-        _, comp = connected_components(g, directed=False)
+        a, b = a[like[a] == like[b]], b[like[a] == like[b]]
+        comp = _components(rows.size, a[kid[a] == kid[b]], b[kid[a] == kid[b]])
+        for _ in range(MERGE_ROUNDS):
+            comp = _merge_small(comp, a, b, area[rows], normal, MERGE_BELOW * size * size)
         label[rows] = comp
     single = np.flatnonzero(label < 0)
     label[single] = label.max(initial=-1) + 1 + np.arange(single.size)
@@ -132,6 +160,37 @@ def build(scene: Scene, el: Elements, size: float, bins: int = NORMAL_BINS) -> n
     rank = np.empty_like(first)
     rank[np.argsort(first, kind="stable")] = np.arange(first.size)
     return rank[label]
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Connected components of ``n`` nodes joined by edges ``a``-``b``: (n,) int64 ids."""
+    g = sp.coo_matrix((np.ones(a.size, np.int8), (a, b)), shape=(n, n))
+    return connected_components(g, directed=False)[1].astype(np.int64)
+
+
+def _merge_small(comp: np.ndarray, a: np.ndarray, b: np.ndarray, area: np.ndarray,
+                 normal: np.ndarray, small: float) -> np.ndarray:
+    """One round of small clusters joining their biggest alike neighbour.
+
+    ``comp`` (n,) cluster ids, ``a``-``b`` (m,) edges between faces of one prim, group, side
+    and material, ``area`` (n,), ``normal`` (n, 3) per face; a cluster of area below
+    ``small`` joins the biggest neighbouring cluster whose mean normal is within
+    ``MERGE_COS`` of its own. Returns the new ids (n,)."""
+    nc = int(comp.max(initial=-1)) + 1
+    c_area = np.bincount(comp, area, nc)
+    c_n = np.stack([np.bincount(comp, area * normal[:, k], nc) for k in range(3)], 1)
+    c_n /= np.maximum(np.linalg.norm(c_n, axis=1, keepdims=True), 1e-300)
+    ca, cb = np.concatenate([comp[a], comp[b]]), np.concatenate([comp[b], comp[a]])
+    go = (ca != cb) & (c_area[ca] < small) & (np.einsum("ij,ij->i", c_n[ca], c_n[cb]) >= MERGE_COS)
+    ca, cb = ca[go], cb[go]
+    if ca.size == 0:
+        return comp
+    # per small cluster, its biggest partner (ties: the lower id)
+    order = np.lexsort((cb, -c_area[cb], ca))
+    ca, cb = ca[order], cb[order]
+    head = np.ones(ca.size, bool)
+    head[1:] = ca[1:] != ca[:-1]
+    return _components(nc, ca[head], cb[head])[comp]
 
 
 def _adjacent(scene: Scene, sub: Elements) -> tuple[np.ndarray, np.ndarray]:
@@ -169,12 +228,12 @@ def sizes(cluster: np.ndarray) -> np.ndarray:
 
 def cluster_samples(cluster: np.ndarray, samples: np.ndarray) -> np.ndarray:
     """Samples of each cluster (``cluster`` (E,) compact ids): ``samples`` (E,) per
-    element -> (C,) int64, the first
-    element's count times ``min(faces, SAMPLE_GAIN)`` (clusters of one: unchanged)."""
+    element -> (C,) int64, the first element's count, times ``SAMPLE_GAIN`` for clusters of
+    two or more faces."""
     k = sizes(cluster)
     first = np.full(k.size, cluster.size, np.int64)
     np.minimum.at(first, cluster, np.arange(cluster.size))
-    return samples[first] * np.minimum(k, SAMPLE_GAIN)
+    return samples[first] * np.where(k > 1, SAMPLE_GAIN, 1)
 
 
 def compact(cluster: np.ndarray) -> np.ndarray:
