@@ -1,8 +1,10 @@
 """The real assets (usd-wg collection, CC0; vendored in ``tests/assets``, README there) bake
 with the defaults (few samples): a catmullClark teapot with payloads and variants, a vehicle
 kit with subsets and degenerate faces, a .usdz of double-sided meshes whose source already
-fails validation. The composed teapot keeps its shape: every written point lies on the
-limit surface (against uniform refinement, to float32 rounding)."""
+fails validation. The teapot's faces are below the element size: by default they are face
+clusters written on the teapot's own subdivision mesh; baked per face (``--clusters off``)
+the composed teapot keeps its shape: every written point lies on the limit surface (against
+uniform refinement, to float32 rounding)."""
 
 from __future__ import annotations
 
@@ -25,15 +27,17 @@ def baked(tmp_path_factory):
     """Each wrapper baked once with the defaults but 2 samples: name -> (rc, stderr, out)."""
     out = {}
     d = tmp_path_factory.mktemp("assets")
-    for name in ("teapot", "vehicles", "roughness"):
-        src = os.path.join(STAGES, f"{name}_dome.usda")
-        layer = str(d / f"{name}.radiosity.usda")
+    for name in ("teapot", "vehicles", "roughness", "teapot:off"):
+        stem, _, clusters = name.partition(":")
+        src = os.path.join(STAGES, f"{stem}_dome.usda")
+        layer = str(d / f"{stem}{'.' + clusters if clusters else ''}.radiosity.usda")
         import contextlib
         import io
 
         err = io.StringIO()
         with contextlib.redirect_stderr(err):
-            rc = cli.main(["bake", src, "-o", layer, "--samples", "2"])
+            rc = cli.main(["bake", src, "-o", layer, "--samples", "2"]
+                          + (["--clusters", clusters] if clusters else []))
         out[name] = (rc, err.getvalue(), layer, src)
     return out
 
@@ -51,17 +55,38 @@ def test_shared_assets_bake_with_the_defaults(baked, name):
         assert len(pre) == 1 and "12 UsdValidation errors" in pre[0]
 
 
+def test_the_clustered_teapot_is_written_on_its_own_subdivision_mesh(baked):
+    """With the defaults the teapot's 6120 faces, all below the element size, are face
+    clusters: the composed teapot is the source's catmullClark mesh (its points, topology
+    and scheme untouched) with radiosity per control point (docs/elements.md)."""
+    from pxr import Usd, UsdGeom
+
+    rc, _, layer, src = baked["teapot"]
+    assert rc == 0
+    path = "/World/Teapot/Geometry"
+    source, stage = Usd.Stage.Open(src, Usd.Stage.LoadAll), composed(layer, src)
+    a = UsdGeom.Mesh(source.GetPrimAtPath(path))
+    b = UsdGeom.Mesh(stage.GetPrimAtPath(path))
+    assert b.GetSubdivisionSchemeAttr().Get() == a.GetSubdivisionSchemeAttr().Get() == \
+        "catmullClark"
+    for get in ("GetPointsAttr", "GetFaceVertexCountsAttr", "GetFaceVertexIndicesAttr"):
+        assert np.asarray(getattr(b, get)().Get()).tobytes() == \
+            np.asarray(getattr(a, get)().Get()).tobytes()
+    pv = UsdGeom.PrimvarsAPI(b).GetPrimvar("radiosity")
+    assert pv.GetInterpolation() == "vertex" and len(pv.Get()) == len(a.GetPointsAttr().Get())
+
+
 def test_the_composed_teapot_keeps_its_limit_surface(baked):
-    """The teapot is a catmullClark mesh of 6120 faces (triangles and pentagons too): its
-    written mesh says subdivisionScheme none, and each written point is a limit point of
-    the source's subdivision surface (its nearest level-1 limit point, to 1e-6 of the
-    teapot's size: float32 rounding), with the limit normal."""
+    """Baked per face (``--clusters off``), the teapot is a catmullClark mesh of 6120 faces
+    (triangles and pentagons too): its written mesh says subdivisionScheme none, and each
+    written point is a limit point of the source's subdivision surface (its nearest level-1
+    limit point, to 1e-6 of the teapot's size: float32 rounding), with the limit normal."""
     from pxr import Usd, UsdGeom
     from scipy.spatial import cKDTree
 
     from usdrad.surface.halfedge import Mesh
 
-    rc, _, layer, src = baked["teapot"]
+    rc, _, layer, src = baked["teapot:off"]
     assert rc == 0
     stage = composed(layer, src)
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Teapot/Geometry"))
