@@ -191,7 +191,7 @@ def cluster_output(scene: Scene, el: mesh.Elements, rows: np.ndarray, values: np
         return np.sqrt(w2 @ (e[rows][first] ** 2))
 
     ex = {}
-    for k, (v, interp) in extra.items():
+    for k, (v, _) in extra.items():
         if not info.textured and k in IRRADIANCE:
             continue
         ex[k] = (spread_err(v) if k.endswith("stderr") else spread(v), interpolation)
