@@ -47,7 +47,11 @@ def peak_kib() -> int:
 
 def child(spec: dict) -> dict:
     """One bake in this fresh process."""
+    import numpy as np
+
     import usdrad
+    from usdrad.color import LUMA
+    from usdrad.mesh.clusters import value_rows
 
     t0 = time.perf_counter()
     kw = dict(spec.get("keywords", {}))
@@ -58,8 +62,19 @@ def child(spec: dict) -> dict:
     wall = time.perf_counter() - t0
     size = os.path.getsize(res.output)
     os.remove(res.output)
+    # the median beside the mean: a few hidden faces (a piece's base on the board) hold
+    # values near zero whose relative error is near 1 and dominate the mean
+    rel = []
+    for p in res.parts:
+        r = value_rows(p.elements, p.field)
+        lum, err = p.field.values[r] @ LUMA, p.field.stderr[r] @ LUMA
+        ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
+        rel.append(err[ok] / lum[ok])
+    rel = np.concatenate(rel)
     return dict(wall=wall, elements=res.n_elements, rays=res.rays, phases=res.phases,
                 peak_mib=peak_kib() / 1024, bytes=size, mrs=res.mean_relative_stderr,
+                median_rs=float(np.median(rel)) if rel.size else float("nan"),
+                clusters=int(res.provenance.get("faceClusters", res.n_elements)),
                 faces=int(res.scene.n_patches))
 
 
@@ -76,9 +91,10 @@ def run_child(spec: dict) -> dict:
 
 def row(label: str, r: dict) -> str:
     ph = ", ".join(f"{k} {v:.1f}" for k, v in r["phases"].items())
-    return (f"| {label} | {r['faces']:,} | {r['elements']:,} | {r['rays'] / 1e6:.1f} M | "
-            f"{r['wall']:.1f} | {ph} | {r['peak_mib']:.0f} | {r['bytes'] / 1e6:.1f} | "
-            f"{100 * r['mrs']:.2f} % | {r['load'][0]:.2f} -> {r['load'][1]:.2f} |")
+    return (f"| {label} | {r['faces']:,} | {r['elements']:,} | {r['clusters']:,} | "
+            f"{r['rays'] / 1e6:.1f} M | {r['wall']:.1f} | {ph} | {r['peak_mib']:.0f} | "
+            f"{r['bytes'] / 1e6:.1f} | {100 * r['mrs']:.2f} % | {100 * r['median_rs']:.2f} % | "
+            f"{r['load'][0]:.2f} -> {r['load'][1]:.2f} |")
 
 
 def main(argv=None) -> int:
@@ -88,12 +104,13 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=None)
     ap.add_argument("--keywords", default="{}",
                     help="further bake() keywords as JSON, e.g. '{\"clusters\": false}'")
+    ap.add_argument("--stage", help="another stage (default: the chess set)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         print(json.dumps(child(json.loads(args.child))))
         return 0
-    stage = find_stage()
+    stage = Path(args.stage) if args.stage else find_stage()
     if stage is None:
         print("chess_dome.usda not found (shared/ beside the repository or $USDRAD_SHARED)")
         return 1
@@ -101,8 +118,9 @@ def main(argv=None) -> int:
     print(f"# Open Chess Set under a dome ({stage}); {what} {args.keywords}, threads "
           f"{args.threads or os.cpu_count()}; load average {os.getloadavg()[0]:.2f} on "
           f"{os.cpu_count()} cores\n")
-    print("| run | faces | elements | rays | wall s | phases s | peak MiB | .usdc MB | "
-          "mean rel. stderr | load |\n|---|---:|---:|---:|---:|---|---:|---:|---:|---|")
+    print("| run | patches | elements | unknowns (clusters) | rays | wall s | phases s | "
+          "peak MiB | .usdc MB | mean rel. stderr | median | load |\n"
+          "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|")
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.repeats):
