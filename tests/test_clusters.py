@@ -287,3 +287,46 @@ def test_other_methods_keep_one_element_per_face(sphere, tmp_path):
     pooling it was not built for)."""
     res = usdrad.bake(sphere, write=False, samples=2, method="shoot", progress=False)
     assert res.elements.cluster is None and "faceClusters" not in res.provenance
+
+
+def test_faces_that_do_not_cluster_bake_bit_identically_beside_a_clustered_mesh(tmp_path):
+    """A big floor (quadtree leaves) under a dense sphere: the floor's elements are clusters
+    of one and keep their per-face estimate exactly (their own streams and counts; the
+    sphere's clustering changes nothing they trace), while the sphere's faces pool."""
+    from pxr import Gf, Usd, UsdGeom, Vt
+
+    pts, counts, idx = _uv_sphere(96)
+    src = _stage(tmp_path / "s.usda", pts * 0.3 + [0, 0, 0.31], counts, idx)
+    stage = Usd.Stage.Open(src)
+    floor = UsdGeom.Mesh.Define(stage, "/World/Floor")
+    floor.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(-2, -2, 0), Gf.Vec3f(2, -2, 0),
+                                          Gf.Vec3f(2, 2, 0), Gf.Vec3f(-2, 2, 0)]))
+    floor.CreateFaceVertexCountsAttr([4])
+    floor.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    floor.CreateSubdivisionSchemeAttr("none")
+    stage.GetRootLayer().Save()
+    on = usdrad.bake(src, write=False, samples=8, progress=False)
+    off = usdrad.bake(src, write=False, samples=8, clusters="off", progress=False)
+    assert on.elements.cluster is not None and off.elements.cluster is None
+    assert len(on.elements) == len(off.elements)
+    np.testing.assert_array_equal(on.elements.patch, off.elements.patch)
+    fl = on.scene.prim[on.elements.patch] == [p.path for p in on.scene.prims].index(
+        "/World/Floor")
+    assert fl.sum() > 16
+    np.testing.assert_array_equal(on.field.values[fl], off.field.values[fl])
+    np.testing.assert_array_equal(on.field.stderr[fl], off.field.stderr[fl])
+    ball = ~fl
+    assert np.unique(on.elements.cluster[ball]).size < ball.sum() / 4
+
+
+def test_vertex_weights_are_a_partition_of_unity_over_incident_clusters(sphere):
+    scene = read_stage(sphere)
+    plan = BakePlan.build(scene, BakeSettings())
+    el = plan.clustered(scene, mesh.uniform(scene, plan.level, plan.patches))
+    n_pts = int(scene.points.max()) + 1
+    w = clusters.vertex_weights(scene, el, el.cluster, n_pts, np.arange(len(el)))
+    np.testing.assert_allclose(np.asarray(w.sum(axis=1)).ravel(), 1.0, rtol=1e-12)
+    # a vertex only weighs clusters of faces that use it
+    pole = 0                                   # the south pole: the fan of 160 triangles
+    fan = np.flatnonzero(np.any(scene.points[el.patch] == pole, axis=1))
+    assert set(w[pole].indices) == set(el.cluster[fan].tolist())
