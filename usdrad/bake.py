@@ -116,7 +116,9 @@ class BakeResult:
         return met, total
 
     def summary(self) -> str:
-        line = (f"{self.n_elements} elements, {self.rays:,} rays, "
+        n_cl = self.provenance.get("faceClusters")
+        line = (f"{self.n_elements} elements"
+                + (f" ({n_cl:,} face clusters)" if n_cl else "") + f", {self.rays:,} rays, "
                 f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
                 + _stderr_words(self.mean_relative_stderr))
         met = self.target_met()
