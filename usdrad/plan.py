@@ -77,19 +77,25 @@ def cluster_size(scene: Scene, settings: BakeSettings) -> float | None:
     return AUTO_ELEMENT_SIZE * scene.diagonal
 
 
-def auto_levels(scene: Scene) -> np.ndarray:
-    """Per-patch depth giving elements about ``AUTO_ELEMENT_SIZE`` of the scene across: (P,).
+def auto_levels(scene: Scene, patches: np.ndarray | None = None) -> np.ndarray:
+    """Per-patch depth giving elements about ``AUTO_ELEMENT_SIZE`` of the scene across: (P,)
+    (computed for ``patches`` (k,) only when given, 0 elsewhere: occluders get no elements).
 
     Big walls get deep trees, small faces of dense meshes stay whole (level 0), so the
     default mesh follows the scene's scale instead of multiplying every face by 4^L.
     """
     # a 2 x 2 Gauss rule: a curved patch's area to far below what rounding a log2 notices
     # (the 6 x 6 default costs 9x on dense subdivision meshes)
-    side = np.sqrt(mesh.areas(scene, mesh.roots(scene), order=AREA_ORDER))
+    side = np.sqrt(mesh.areas(scene, mesh.roots(scene, patches), order=AREA_ORDER))
     target = AUTO_ELEMENT_SIZE * scene.diagonal
     with np.errstate(divide="ignore"):
         lv = np.round(np.log2(np.maximum(side, 1e-300) / target))
-    return np.clip(lv, 0, AUTO_MAX_LEVEL).astype(np.int64)
+    lv = np.clip(lv, 0, AUTO_MAX_LEVEL).astype(np.int64)
+    if patches is None:
+        return lv
+    out = np.zeros(scene.n_patches, np.int64)
+    out[patches] = lv
+    return out
 
 
 @dataclass
@@ -137,7 +143,8 @@ class BakePlan:
             raise UsdradError(f"usdrad:minLevel {int(lo[np.argmax(lo > hi)])} exceeds the "
                               f"finest level {int(hi[np.argmax(lo > hi)])}",
                               file=scene.source, prim=bad)
-        depth = auto_levels(scene) if settings.level == "auto" else settings.level
+        depth = auto_levels(scene, np.flatnonzero(baked)) if settings.level == "auto" else \
+            settings.level
         return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol,
                    cluster_size(scene, settings))
 
