@@ -55,7 +55,7 @@ def _grid(n: int, size: float = 2.0):
 
 
 def _stage(path, pts, counts, indices, name="ball", skinned=False, extras=False,
-           scheme="none"):
+           scheme="none", dome=True):
     """One mesh ``/World/Rig/<name>`` of albedo RHO under a dome of radiance DOME (Z up);
     ``extras``: a GeomSubset, authored normals and a faceVarying ``st``; ``skinned``: bound
     to a two-joint skeleton (its tip turned 30 degrees about x)."""
@@ -107,7 +107,8 @@ def _stage(path, pts, counts, indices, name="ball", skinned=False, extras=False,
         b.CreateJointWeightsPrimvar(False, 2).Set(Vt.FloatArray.FromNumpy(
             np.stack([1 - t, t], 1).astype(np.float32).ravel()))
         b.CreateGeomBindTransformAttr(Gf.Matrix4d(1))
-    UsdLux.DomeLight.Define(stage, "/World/Sky").CreateIntensityAttr(DOME)
+    if dome:
+        UsdLux.DomeLight.Define(stage, "/World/Sky").CreateIntensityAttr(DOME)
     stage.GetRootLayer().Save()
     return str(path)
 
@@ -330,3 +331,64 @@ def test_vertex_weights_are_a_partition_of_unity_over_incident_clusters(sphere):
     pole = 0                                   # the south pole: the fan of 160 triangles
     fan = np.flatnonzero(np.any(scene.points[el.patch] == pole, axis=1))
     assert set(w[pole].indices) == set(el.cluster[fan].tolist())
+
+
+def _shadow_edge(path):
+    """A dense flat floor (96 x 96 faces over [0, 2]^2, z = 0) under a sun straight above and
+    a black plate at z = 0.5 over y > 1: a sharp shadow edge along y = 1 across clusters."""
+    from pxr import Gf, Usd, UsdGeom, UsdLux, Vt
+
+    pts, counts, idx = _grid(96)
+    pts[:, 2] = 0.0
+    src = _stage(path, pts, counts, idx, name="floor", dome=False)
+    stage = Usd.Stage.Open(src)
+    plate = UsdGeom.Mesh.Define(stage, "/World/Plate")
+    plate.CreatePointsAttr(Vt.Vec3fArray([Gf.Vec3f(-0.5, 1, 0.5), Gf.Vec3f(2.5, 1, 0.5),
+                                          Gf.Vec3f(2.5, 2.5, 0.5), Gf.Vec3f(-0.5, 2.5, 0.5)]))
+    plate.CreateFaceVertexCountsAttr([4])
+    plate.CreateFaceVertexIndicesAttr([0, 3, 2, 1])
+    plate.CreateDisplayColorPrimvar().Set(Vt.Vec3fArray([Gf.Vec3f(0, 0, 0)]))
+    UsdLux.DistantLight.Define(stage, "/World/Sun").CreateIntensityAttr(1e4)
+    stage.GetRootLayer().Save()
+    return src
+
+
+def _floor_values(res):
+    fl = res.scene.prim[res.elements.patch] == [p.path for p in res.scene.prims].index(
+        "/World/Rig/floor")
+    y = mesh.centroids(res.scene, res.elements.take(np.flatnonzero(fl))).x[:, 0, 1]
+    order = np.argsort(res.elements.patch[fl], kind="stable")
+    return y[order], res.field.values[fl][order, 0]
+
+
+def test_adaptive_cuts_clusters_along_a_shadow_edge(tmp_path):
+    """--adaptive cuts the clusters the shadow edge crosses (and no others): near the edge
+    the faces' error against a converged per-face bake drops several-fold below the
+    uncut clusters', and below a per-face bake that traced more rays."""
+    src = _shadow_edge(tmp_path / "edge.usda")
+    y, ref = _floor_values(usdrad.bake(src, write=False, samples=64, clusters="off",
+                                       progress=False))
+    near = np.abs(y - 1.0) < 0.3
+    assert ref[y < 0.95].min() > 0 and ref[y > 1.05].max() == 0   # lit, then dark
+
+    def rms(res):
+        return float(np.sqrt(np.mean((_floor_values(res)[1] - ref)[near] ** 2)))
+
+    plain = usdrad.bake(src, write=False, samples=8, progress=False)
+    adapt = usdrad.bake(src, write=False, samples=8, adaptive=True, progress=False)
+    per_face = usdrad.bake(src, write=False, samples=1, clusters="off", progress=False)
+    assert "face-cluster cuts" in adapt.provenance["refinement"]
+
+    def floor_clusters(res):
+        fl = res.scene.prim[res.elements.patch] == [p.path for p in res.scene.prims].index(
+            "/World/Rig/floor")
+        cl = res.elements.cluster[fl][np.argsort(res.elements.patch[fl], kind="stable")]
+        return mesh.clusters.compact(cl)
+
+    c_plain, c_adapt = floor_clusters(plain), floor_clusters(adapt)
+    assert c_plain.max() < c_adapt.max() < 96 * 96 / 20
+    assert rms(adapt) < rms(plain) / 5
+    assert adapt.rays < per_face.rays and rms(adapt) < rms(per_face)
+    # away from the edge the light is alike: those clusters were not cut
+    size = np.bincount(c_adapt)[c_adapt]
+    assert np.median(size[np.abs(y - 1.0) > 0.5]) > 4 * np.median(size[np.abs(y - 1.0) < 0.05])

@@ -317,12 +317,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     try:
         if settings.adaptive:
             phases.show("adaptive")
-            el, probe_field, report = refine.adaptive(
-                engine, plan.patches, samples=plan.samples, tolerance=plan.tolerance,
-                min_level=plan.min_level, max_level=plan.max_level,
-                max_elements=settings.max_elements, seed=settings.seed, norm=settings.norm,
-                bar=bar, executor=executor,
-                max_samples=plan.samples * settings.max_samples_factor)
+            el, probe_field, report = _adaptive(engine, plan, settings, bar, executor)
         else:
             el = plan.clustered(scene, mesh.uniform(scene, plan.level, plan.patches))
         phases.done("adaptive" if settings.adaptive else "mesh")
@@ -350,6 +345,35 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                                                        preview=settings.compose_preview)
         result.seconds = _time.perf_counter() - t0
     return result
+
+
+def _adaptive(engine: Engine, plan: BakePlan, settings: BakeSettings, bar, executor):
+    """``--adaptive``: quadtrees refined where the light asks (:func:`usdrad.refine.adaptive`)
+    and, for faces below the element size, face clusters cut where it asks
+    (:func:`usdrad.methods.pathtrace.adaptive_clusters`). Returns the elements, their
+    probed field and the refinement report."""
+    trees, faces = plan.split_clustered(engine.scene)
+    if trees.size:
+        el, fld, report = refine.adaptive(
+            engine, trees, samples=plan.samples, tolerance=plan.tolerance,
+            min_level=plan.min_level, max_level=plan.max_level,
+            max_elements=settings.max_elements, seed=settings.seed, norm=settings.norm,
+            bar=bar, executor=executor, max_samples=plan.samples * settings.max_samples_factor)
+    else:
+        el, fld, report = None, None, refine.AdaptiveReport(stopped_by="face clusters only")
+    if faces.size == 0:
+        return el, fld, report
+    cl = plan.clustered(engine.scene, mesh.roots(engine.scene, faces), force=True)
+    cl, cfld, cuts = methods.pathtrace.adaptive_clusters(
+        engine, cl, samples=plan.samples[cl.patch], tolerance=plan.tolerance[cl.patch],
+        seed=settings.seed, bar=bar, executor=executor)
+    report.cluster_cuts = cuts
+    if el is None:
+        return cl, cfld, report
+    merged = mesh.Elements.concat([el, cl])
+    merged.cluster = np.concatenate([np.arange(len(el)), len(el) + cl.cluster])
+    return merged, ElementField(np.concatenate([fld.values, cfld.values]),
+                                np.concatenate([fld.stderr, cfld.stderr])), report
 
 
 def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: BakeSettings,

@@ -67,10 +67,10 @@ AREA_ORDER = 2
 def cluster_size(scene: Scene, settings: BakeSettings) -> float | None:
     """The face clusters' size for these settings, or None where clusters do not apply: they
     need ``--level auto`` (the element size), ``pathtrace`` (its samples pool per cluster),
-    no ``--adaptive`` and no noise target (both refine or resample per element), the
-    ``element`` allocation, and ``clusters`` not ``off``. Other methods keep one element per
-    face (their solvers and pilots are per element)."""
-    if (settings.clusters == "off" or settings.level != "auto" or settings.adaptive
+    no noise target (its rounds resample per element), the ``element`` allocation, and
+    ``clusters`` not ``off``; ``--adaptive`` cuts clusters where the light asks. Other
+    methods keep one element per face (their solvers and pilots are per element)."""
+    if (settings.clusters == "off" or settings.level != "auto"
             or settings.method != "pathtrace" or settings.target_error is not None
             or settings.allocation != "element"):
         return None
@@ -148,10 +148,20 @@ class BakePlan:
         return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol,
                    cluster_size(scene, settings))
 
-    def clustered(self, scene: Scene, el: mesh.Elements) -> mesh.Elements:
+    def split_clustered(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+        """``(trees, faces)``: the baked patches that get quadtrees and those that may join
+        face clusters (whole constant-basis faces below the element size), (k,) each."""
+        if self.cluster_size is None:
+            return self.patches, self.patches[:0]
+        ok = mesh.clusters.eligible(scene, mesh.roots(scene, self.patches), self.cluster_size)
+        ok &= self.basis[self.patches] == "constant"
+        return self.patches[~ok], self.patches[ok]
+
+    def clustered(self, scene: Scene, el: mesh.Elements, force: bool = False) -> mesh.Elements:
         """``el`` with face clusters (:mod:`usdrad.mesh.clusters`) where the plan has them:
         constant-basis faces below the element size grouped, every other element a cluster
-        of its own; ``el`` unchanged without them."""
+        of its own; ``el`` unchanged without them (and, unless ``force``, where no two faces
+        merged)."""
         if self.cluster_size is None or len(el) == 0:
             return el
         cl = mesh.clusters.build(scene, el, self.cluster_size)
@@ -159,7 +169,7 @@ class BakePlan:
         if np.any(other):   # other bases: elements of their own
             cl = np.where(other, cl.max(initial=-1) + 1 + np.arange(len(el)), cl)
             cl = mesh.clusters.compact(cl)
-        if cl.max(initial=-1) + 1 == len(el):
+        if cl.max(initial=-1) + 1 == len(el) and not force:
             return el    # no two faces merged: the bake is exactly the per-face one
         return mesh.Elements(el.patch, el.level, el.code, el.uvi, cl)
 

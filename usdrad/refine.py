@@ -80,12 +80,15 @@ class AdaptiveReport:
     merges: int = 0
     levels: dict = field(default_factory=dict)
     stopped_by: str = "converged"
+    #: face clusters cut in two where the light asks (:mod:`usdrad.mesh.clusters`)
+    cluster_cuts: int = 0
 
     def line(self) -> str:
         lv = ", ".join(f"L{k}: {v}" for k, v in sorted(self.levels.items()))
         return (f"adaptive: {self.rounds} rounds, {self.splits} splits, {self.merges} merges, "
                 f"{self.resampled} re-probes, "
-                f"stopped: {self.stopped_by}; elements per level {lv}")
+                f"stopped: {self.stopped_by}; elements per level {lv}"
+                + (f"; {self.cluster_cuts} face-cluster cuts" if self.cluster_cuts else ""))
 
 
 def indicator(p: Probe, norm_value: np.ndarray, with_bound: bool = False):

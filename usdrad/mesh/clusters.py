@@ -310,3 +310,53 @@ def value_rows(el: Elements, field) -> np.ndarray:
     if el.cluster is None or field.interpolation != "uniform" or n != len(el):
         return np.arange(n)
     return np.unique(el.cluster, return_index=True)[1]
+
+
+def quarters(scene: Scene, el: Elements, cluster: np.ndarray) -> np.ndarray:
+    """Each cluster cut in two across each of its two longest extents: (E,) int64 ids
+    ``4 c + 2 s1 + s2``.
+
+    ``s1`` (``s2``) says on which side of the cluster's area median along the first (second)
+    principal axis of its area-weighted face centroids a face lies (``cluster`` (E,) compact
+    ids); a cluster of one face keeps 0, and a cut that would leave a side empty puts the last
+    face along the axis on the other side."""
+    e = len(el)
+    if e == 0:
+        return np.zeros(0, np.int64)
+    x = centroids(scene, el).x[:, 0]
+    a = np.maximum(face_areas(scene, el), 1e-300)
+    nc = int(cluster.max()) + 1
+    tot = np.bincount(cluster, a, nc)
+    mean = np.stack([np.bincount(cluster, a * x[:, k], nc) for k in range(3)], 1) / tot[:, None]
+    d = x - mean[cluster]
+    cov = np.zeros((nc, 3, 3))
+    np.add.at(cov, cluster, a[:, None, None] * d[:, :, None] * d[:, None, :])
+    vec = np.linalg.eigh(cov)[1]                         # eigenvalues ascending
+    k = sizes(cluster)
+    out = 4 * cluster
+    for bit, col in ((2, 2), (1, 1)):
+        t = np.einsum("ij,ij->i", d, vec[cluster][:, :, col])
+        out += bit * _median_side(t, a, cluster, tot, k)
+    return out
+
+
+def _median_side(t: np.ndarray, a: np.ndarray, cluster: np.ndarray, tot: np.ndarray,
+                 k: np.ndarray) -> np.ndarray:
+    """0/1 per face: past its cluster's area median along ``t`` (E,): (E,) int64."""
+    e = t.size
+    nc = tot.size
+    order = np.lexsort((t, cluster))
+    c = cluster[order]
+    cum = np.cumsum(a[order])
+    start = np.searchsorted(c, np.arange(nc))
+    before = np.concatenate([[0.0], cum])[start][c]
+    side = np.empty(e, np.int64)
+    side[order] = (cum - 0.5 * a[order] - before) >= 0.5 * tot[c]
+    side[k[cluster] == 1] = 0
+    n1 = np.bincount(cluster, side, nc)
+    fix = (k > 1) & ((n1 == 0) | (n1 == k))
+    if np.any(fix):
+        last = order[np.concatenate([start[1:], [e]]) - 1]   # the last face along t
+        side[np.isin(cluster, np.flatnonzero(fix))] = 0
+        side[last[fix]] = 1
+    return side

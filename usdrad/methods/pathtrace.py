@@ -14,6 +14,7 @@ import numpy as np
 
 from .. import bases, mesh
 from ..bases.bilinear import field_from_nodal, nodal_targets
+from ..color import LUMA
 from ..errors import UsdradError
 from ..sampling import grid_shape, stratified_square, vertex_uniforms
 from ..scene import Scene
@@ -223,6 +224,121 @@ def cluster_allocation(scene: Scene, el: mesh.Elements, per_el: np.ndarray,
     cid = mesh.clusters.compact(el.cluster)
     n_c = mesh.clusters.cluster_samples(cid, per_el)
     return mesh.clusters.allocate(cid, mesh.clusters.face_areas(scene, el), n_c, streams)
+
+
+#: ``--adaptive`` on face clusters: rounds of probing (a cluster is cut at most this many
+#: times less one: into up to 2**(rounds - 1) pieces, never below a face).
+CLUSTER_ROUNDS = 4
+#: Significance of the difference of a cluster's two halves (chi^2, 1 degree of freedom,
+#: p = 0.001), as the quadtree oracle asks of its children (:mod:`usdrad.refine`).
+CHI2_1DOF_P001 = 10.83
+#: The local norm's floor: this fraction of the mean radiosity (as :mod:`usdrad.refine`).
+CLUSTER_FLOOR = 0.05
+#: Seed salt of each probing round (fresh samples per round).
+_ROUND_SALT = 0x632BE59BD9B4E019
+
+
+def adaptive_clusters(engine: Engine, el: mesh.Elements, *, samples, tolerance: np.ndarray,
+                      seed: int, bar=None, executor=None):
+    """``--adaptive`` on face clusters: cut a cluster in two where the light asks.
+
+    Each round probes every open cluster through its quarters
+    (:func:`usdrad.mesh.clusters.quarters`: its halves across its two longest extents, each
+    quarter estimated as a cluster of its own with a quarter of the cluster's samples) and
+    cuts it across the extent whose halves differ the most beyond chance (chi^2 of their
+    luminance difference over its variance above ``CHI2_1DOF_P001``) and by more than
+    ``tolerance`` (E,) of the cluster's own luminance (floored at ``CLUSTER_FLOOR`` of the
+    mean): the constant's error ``|m0 - m1| / 2``. A cluster that is not cut takes the
+    area-weighted mean of its quarters; the halves of a cut one are probed in the next
+    round, up to ``CLUSTER_ROUNDS``.
+
+    Parameters
+    ----------
+    el : mesh.Elements
+        Whole faces with their first clusters (``el.cluster``).
+    samples : int or (E,) int64
+
+    Returns
+    -------
+    el : mesh.Elements
+        The same faces with their final clusters.
+    field : ElementField
+        Per face: its cluster's value and standard error.
+    cuts : int
+        Clusters cut.
+    """
+    e = len(el)
+    per_el = np.broadcast_to(np.asarray(samples, dtype=np.int64), (e,))
+    probe_n = np.maximum(per_el // 4, 1)
+    cid = mesh.clusters.compact(el.cluster)
+    area = mesh.clusters.face_areas(engine.scene, el)
+    value, err = np.zeros((e, 3)), np.full((e, 3), np.inf)
+    open_ = np.ones(e, bool)
+    cuts = 0
+    mean_lum = None
+    for r in range(CLUSTER_ROUNDS):
+        rows = np.flatnonzero(open_)
+        if rows.size == 0:
+            break
+        sub = el.take(rows)
+        local = mesh.clusters.compact(cid[rows])
+        quarter = mesh.clusters.quarters(engine.scene, sub, local)       # 4 c + 2 s1 + s2
+        probe = mesh.Elements(sub.patch, sub.level, sub.code, sub.uvi,
+                              mesh.clusters.compact(quarter))
+        s_r = (seed + (r + 1) * _ROUND_SALT) % (1 << 64)
+        fld = sampled_field(engine, probe, None, "constant", probe_n[rows], s_r, bar,
+                            executor=executor)
+        nc = int(local.max()) + 1
+        qa = np.bincount(quarter, area[rows], 4 * nc).reshape(nc, 4)
+        first = np.full(4 * nc, -1, np.int64)
+        first[quarter[::-1]] = np.arange(rows.size)[::-1]
+        has = first >= 0
+        qv = np.zeros((4 * nc, 3))
+        qe = np.zeros((4 * nc, 3))
+        qv[has], qe[has] = fld.values[first[has]], fld.stderr[first[has]]
+        qv, qe = qv.reshape(nc, 4, 3), qe.reshape(nc, 4, 3)
+        a_c = qa.sum(axis=1)
+        w = qa / a_c[:, None]
+        pv = np.einsum("cq,cqk->ck", w, qv)
+        pe = np.sqrt(np.einsum("cq,cqk->ck", w**2, qe**2))
+        lum = pv @ LUMA
+        if mean_lum is None:
+            mean_lum = float(np.sum(lum * a_c) / max(np.sum(a_c), 1e-300))
+        ql, qvar = qv @ LUMA, (qe**2) @ (LUMA**2)
+        best_chi2 = np.zeros(nc)
+        best_d = np.zeros(nc)
+        best_bit = np.zeros(nc, np.int64)
+        for bit, (lo, hi) in ((2, ((0, 1), (2, 3))), (1, ((0, 2), (1, 3)))):
+            a0, a1 = qa[:, list(lo)].sum(1), qa[:, list(hi)].sum(1)
+            ok = (a0 > 0) & (a1 > 0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                m0 = (qa[:, list(lo)] * ql[:, list(lo)]).sum(1) / a0
+                m1 = (qa[:, list(hi)] * ql[:, list(hi)]).sum(1) / a1
+                v = ((qa[:, list(lo)] ** 2 * qvar[:, list(lo)]).sum(1) / a0**2
+                     + (qa[:, list(hi)] ** 2 * qvar[:, list(hi)]).sum(1) / a1**2)
+                chi2 = np.where(ok & (v > 0) & np.isfinite(v), (m0 - m1) ** 2 / v, 0.0)
+            better = chi2 > best_chi2
+            best_chi2 = np.where(better, chi2, best_chi2)
+            best_d = np.where(better, np.nan_to_num(m0 - m1), best_d)
+            best_bit = np.where(better, bit, best_bit)
+        tol = np.zeros(nc)
+        np.maximum.at(tol, local, tolerance[rows])
+        norm = np.maximum(lum, CLUSTER_FLOOR * mean_lum)
+        cut = (best_chi2 > CHI2_1DOF_P001) & (0.5 * np.abs(best_d) > tol * norm)
+        if r == CLUSTER_ROUNDS - 1:
+            cut[:] = False
+        keep = ~cut[local]
+        value[rows[keep]] = pv[local[keep]]
+        err[rows[keep]] = pe[local[keep]]
+        open_[rows[keep]] = False
+        cuts += int(cut.sum())
+        # a cut cluster's two halves (across the chosen extent) become clusters of their own
+        cr = np.flatnonzero(~keep)
+        side = (quarter[cr] & best_bit[local[cr]]) > 0
+        cid[rows[cr]] = int(cid.max(initial=-1)) + 1 + 2 * local[cr] + side
+    cid = mesh.clusters.compact(cid)
+    out = mesh.Elements(el.patch, el.level, el.code, el.uvi, cid)
+    return out, bases.ElementField(value, err), cuts
 
 
 def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: str,
