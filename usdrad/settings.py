@@ -152,8 +152,9 @@ class BakeSettings:
     allocation : str
         Share of the sample budget per element: ``element``, ``area``, ``area-aware``.
     clusters : str
-        Faces below the element size (``level="auto"``, ``pathtrace``, ``constant``, not
-        ``adaptive``): grouped into face clusters written on the asset's own topology as a
+        Faces below the element size (``level="auto"``, ``pathtrace``, ``constant``; with
+        ``adaptive`` cut where the light asks): grouped into face clusters written on the
+        asset's own topology as a
         smooth ``vertex`` primvar (``smooth``), or per source face (``faces``, ``uniform``);
         ``off``: one element per face, written as the element mesh (docs/elements.md).
     adaptive, tolerance, min_level, max_level, max_elements, norm, max_samples_factor

@@ -73,9 +73,10 @@ def register(sub) -> None:
                    "proportional to area (area), or by area above a floor (area-aware). "
                    "Default: %(default)s")
     p.add_argument("--clusters", default=DEFAULT.clusters, choices=CLUSTERS,
-                   help="faces below the element size (--level auto, pathtrace, constant): "
-                   "grouped into face clusters written on the asset's own topology, smoothly "
-                   "per vertex (smooth) or per face (faces); off: one element per face. "
+                   help="faces below the element size (--level auto, pathtrace, constant; "
+                   "cut where the light asks with --adaptive): grouped into face clusters "
+                   "written on the asset's own topology, smoothly per vertex (smooth) or per "
+                   "face (faces); off: one element per face. "
                    "Default: %(default)s")
     p.add_argument("--level", type=_level, default=DEFAULT.level,
                    help="uniform quadtree depth, 4^L elements per patch, or 'auto': per patch, "
