@@ -157,8 +157,9 @@ ERRORS = [
      r"{src}:/World/floor: faceVertexIndices reach point 9 but the mesh has 4 points"),
     ("negative index", _welded([[0, 3, 2, 1], [1, 2, -1]], pts=PTS[:4]), [],
      r"{src}:/World/floor: faceVertexIndices hold a negative index -1"),
-    ("albedo 1", _stage([dict(FLOOR, albedo=(1.0, 0.5, 0.5)), LAMP]), [],
-     r"{src}:/World/floor: material /World/Looks/m0: albedo \(1, 0.5, 0.5\) lies outside "
+    # exactly 1 is clamped to 0.99 with a warning (test_mtlx); above 1 is refused
+    ("albedo above 1", _stage([dict(FLOOR, albedo=(1.01, 0.5, 0.5)), LAMP]), [],
+     r"{src}:/World/floor: material /World/Looks/m0: albedo \(1.01, 0.5, 0.5\) lies outside "
      r"\[0, 1\) \(rho >= 1 never converges\)"),
     ("albedo < 0", _stage([dict(FLOOR, albedo=(-0.1, 0.5, 0.5)), LAMP]), [],
      r"{src}:/World/floor: material /World/Looks/m0: albedo \(-0.1, 0.5, 0.5\) lies outside "
@@ -334,11 +335,8 @@ WARNINGS = [
     ("inconsistent winding", _welded([[0, 3, 2, 1], [1, 4, 5, 2]], pts=PTS[:6]),
      r"{src}:/World/floor: 1 edges join faces of opposite winding \(inconsistent "
      r"orientation\); each face is baked on its own front side", 0),
-    ("non-manifold subdivision mesh", _subdivided(_welded([[0, 3, 2, 1], [1, 2, 5, 4],
-                                                          [1, 6, 7, 2]])),
-     r"{src}:/World/floor: 1 edges are shared by more than two faces \(non-manifold\): the "
-     r"subdivision surface is undefined; baked as its control cage \(written with "
-     r"subdivisionScheme none, so its shape changes\)", 0),
+    # non-manifold subdivision meshes and faces using a point twice are refined as OpenSubdiv
+    # refines them, with no warning; what is still baked as a cage: tests/test_nonmanifold.py
     ("crease edge that is no edge", _subdiv(creaseIndices=[0, 2], creaseLengths=[2],
                                             creaseSharpnesses=[3.0]),
      r"{src}:/World/floor: 1 crease edges are not edges of the mesh \(first: points 0, 2\); "

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+import numbers
 import os
 import time as _time
 from dataclasses import dataclass, field
@@ -32,10 +33,11 @@ from .bases import Field
 from .bases.transfer import MeshField, Transfer, element_means, project_reference, transfer
 from .color import LUMA
 from .errors import UsdradError, intermediate_outputs
-from .files import Outputs, check_output
+from .files import Outputs, check_output, path_arg
 from .settings import MAX_SAMPLES, MAX_SEED, BakeSettings
 from .usd import bakelayer
 from .usd import stage as usd_stage
+from .usd.inputs import stage_inputs
 from .usd.read import read_stage
 
 #: Samples-per-element advantage of the reference over the most accurate sweep point.
@@ -226,6 +228,9 @@ def make_reference(stage: str, levels, samples, *, level: int | None = None,
 def load_reference(bake_path: str, stage: str, time: float | None = None) -> Reference:
     """A bake on disk as the reference (a uniform constant or vertex bake of ``stage``)."""
     layer = bakelayer.read_bake(bake_path, stage, time)
+    if layer.foreign:
+        raise UsdradError(f"--reference: {layer.foreign}; measure against a bake of this stage",
+                          file=bake_path)
     scene = read_stage(stage, time=layer.time)
     el, vt, fld = bakelayer.field_from_layer(layer, scene)
     s = layer.settings
@@ -278,6 +283,29 @@ def fit_slope(samples, errors) -> float:
     return float(np.polyfit(x[ok], y[ok], 1)[0])
 
 
+def _names_of(values, what: str) -> list[str]:
+    """Names given as a sequence, or as one string (``"pathtrace,shoot"``)."""
+    if values is None:
+        return []
+    if isinstance(values, str):
+        return [v.strip() for v in values.split(",") if v.strip()]
+    if not isinstance(values, (list, tuple)) or not all(isinstance(v, str) for v in values):
+        raise TypeError(f"{what} must be a list of names, not {type(values).__name__}")
+    return list(values)
+
+
+def _ints_of(values, what: str) -> list[int]:
+    """Integers given as a sequence, or one integer."""
+    if values is None:
+        return []
+    if isinstance(values, numbers.Integral) and not isinstance(values, bool):
+        return [int(values)]
+    if not isinstance(values, (list, tuple)) or not all(
+            isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in values):
+        raise TypeError(f"{what} must be a list of integers, not {values!r}")
+    return [int(v) for v in values]
+
+
 def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
           reference: str | None = None, reference_level: int | None = None,
           reference_samples: int | None = None, save_reference: str | None = None,
@@ -305,10 +333,13 @@ def sweep(stage: str, methods=None, bases=None, levels=None, samples=None, *,
     """
     from tqdm import tqdm
 
-    methods = list(methods or DEFAULTS["methods"])
-    bases = list(bases or DEFAULTS["bases"])
-    levels = sorted(int(v) for v in (levels or DEFAULTS["levels"]))
-    samples = sorted(int(v) for v in (samples or DEFAULTS["samples"]))
+    stage = path_arg(stage, "stage")
+    reference = path_arg(reference, "reference", optional=True)
+    save_reference = path_arg(save_reference, "save_reference", optional=True)
+    methods = list(_names_of(methods, "methods") or DEFAULTS["methods"])
+    bases = list(_names_of(bases, "bases") or DEFAULTS["bases"])
+    levels = sorted(_ints_of(levels, "levels") or DEFAULTS["levels"])
+    samples = sorted(_ints_of(samples, "samples") or DEFAULTS["samples"])
     for what, values, lo, hi in (("levels", levels, 0, mesh.MAX_LEVEL),
                                  ("samples", samples, 1, MAX_SAMPLES)):
         bad = [v for v in values if not lo <= v <= hi]
@@ -443,9 +474,15 @@ def summary(report: Report) -> str:
 CHART_FORMATS = (".png", ".svg", ".pdf")
 
 
-def check_outputs(stage: str, files: dict, save_reference: str | None = None) -> None:
+def check_outputs(stage: str, files: dict, save_reference: str | None = None,
+                  reference: str | None = None) -> None:
     """Refuse, before the sweep, outputs that cannot be written or that would overwrite a
-    file the stage reads: ``files`` maps ``csv``, ``markdown``, ``chart`` to paths."""
+    file the stage (or the ``reference`` bake) can read: ``files`` maps ``csv``,
+    ``markdown``, ``chart`` to paths."""
+    stage = path_arg(stage, "stage")
+    files = {k: path_arg(v, k) for k, v in files.items()}
+    save_reference = path_arg(save_reference, "save_reference", optional=True)
+    reference = path_arg(reference, "reference", optional=True)
     paths = list(files.values()) + ([save_reference] if save_reference else [])
     for path in paths:
         check_output(path)
@@ -456,10 +493,11 @@ def check_outputs(stage: str, files: dict, save_reference: str | None = None) ->
     for i, p in enumerate(real):
         if p in real[:i]:
             raise UsdradError("named for two outputs", file=paths[i])
-    st = usd_stage.open_stage(stage)
+    inputs = stage_inputs(stage, usd_stage.open_stage(stage))
+    if reference is not None and os.path.isfile(reference):
+        inputs.add(stage_inputs(reference))
     for path in paths:
-        if usd_stage.is_used_file(st, path):
-            raise UsdradError(f"output would overwrite a file that {stage} reads", file=path)
+        inputs.check(path)
 
 
 def write_files(report: Report, files: dict) -> list[str]:

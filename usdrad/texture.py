@@ -106,10 +106,54 @@ class TextureTable:
         off, w, h = self.levels[first + min(level, count - 1)]
         return self.texels[off:off + w * h].reshape(h, w, 4)
 
+    def peak(self, binding: int) -> float:
+        """An upper bound of the largest value binding ``binding`` gives anywhere (its
+        images' texels and its fallback, after scale, bias, gain and clamp), float64."""
+        bf = self.bind_f[binding]
+        first, count = self.bind_i[binding, BI_UDIM_FIRST], self.bind_i[binding, BI_UDIM_COUNT]
+        imgs = [int(i) for i in self.udim[first:first + count, 1]] if count else \
+            [int(self.bind_i[binding, BI_IMAGE])]
+        vals = [np.asarray(bf[BF_FALLBACK:BF_FALLBACK + 4], np.float64)]
+        for i in imgs:
+            if i >= 0:
+                lv = self.image_level(i, 0).reshape(-1, 4).astype(np.float64)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    vals.append(np.nanmax(np.abs(lv), axis=0) * np.abs(bf[BF_SCALE:BF_SCALE + 4])
+                                + np.abs(bf[BF_BIAS:BF_BIAS + 4]))
+        with np.errstate(over="ignore", invalid="ignore"):
+            top = float(np.max(vals)) * float(np.max(np.abs(bf[BF_GAIN:BF_GAIN + 3])))
+        return min(top, float(bf[BF_HI])) if np.isfinite(bf[BF_HI]) else top
+
     def size(self, image: int) -> tuple[int, int]:
         """(width, height) of an image's level 0."""
         _, w, h = self.levels[self.images[image, 0]]
         return int(w), int(h)
+
+
+def missing_tiles(table: TextureTable, binding: int, st: np.ndarray) -> tuple[list[int], bool]:
+    """UDIM tiles that patches with corner texture coordinates ``st`` (k, 4, 2) reach (through
+    the binding's st transform) but binding ``binding``'s set lacks: (sorted tile numbers,
+    whether some st lies outside the UDIM grid, 0 <= s < 10, t >= 0). Texture coordinates
+    are bilinear over a patch, so its corners bound the tiles it reaches."""
+    bi, bf = table.bind_i[binding], table.bind_f[binding]
+    first, count = bi[BI_UDIM_FIRST], bi[BI_UDIM_COUNT]
+    have = {int(t) for t in table.udim[first:first + count, 0]}
+    a, b, c, d, e, f = bf[BF_XFORM:BF_XFORM + 6]
+    s2 = a * st[..., 0] + b * st[..., 1] + c
+    t2 = d * st[..., 0] + e * st[..., 1] + f
+    ok = np.all(np.isfinite(s2) & np.isfinite(t2), axis=1)
+    s2, t2 = s2[ok], t2[ok]
+    lo_s, lo_t = np.floor(s2.min(axis=1)), np.floor(t2.min(axis=1))
+    # a patch ending exactly on a tile's edge does not reach the next tile
+    hi_s = np.maximum(np.ceil(s2.max(axis=1)) - 1, lo_s)
+    hi_t = np.maximum(np.ceil(t2.max(axis=1)) - 1, lo_t)
+    outside = bool(np.any((lo_s < 0) | (hi_s > 9) | (lo_t < 0)))
+    need = set()
+    for i0, i1, j0, j1 in np.unique(np.stack([np.clip(lo_s, 0, 9), np.clip(hi_s, 0, 9),
+                                              np.clip(lo_t, 0, 99), np.clip(hi_t, 0, 99)], 1),
+                                     axis=0).astype(np.int64):
+        need.update(1001 + i + 10 * j for i in range(i0, i1 + 1) for j in range(j0, j1 + 1))
+    return sorted(need - have), outside
 
 
 def mip_pyramid(img: np.ndarray) -> list[np.ndarray]:
@@ -225,7 +269,7 @@ def lookup_1(texels, levels, images, bind_i, bind_f, udim, b, s, t, level):
         else:
             fs, ft = math.floor(s2), math.floor(t2)
             tile = 1001 + int(fs) + 10 * int(ft)
-            img = -2    # a tile the set lacks is black
+            img = -1    # a tile the set lacks reads the fallback (as a missing file does)
             if 0 <= fs < 10 and ft >= 0:
                 first = bind_i[b, BI_UDIM_FIRST]
                 for k in range(first, first + ntiles):

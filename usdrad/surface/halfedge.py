@@ -2,22 +2,36 @@
 
 A half-edge is a face corner: half-edge ``h`` of face ``f`` runs from ``verts[h]`` to the
 next corner's vertex. ``twin[h]`` is the half-edge of the neighbouring face that runs the
-other way (-1 on a boundary). Sharpness follows OpenSubdiv: 0 smooth, ``INFINITE`` (10) or
-more infinitely sharp; boundary edges are infinitely sharp.
+other way (-1 on a boundary and on a non-manifold edge). Sharpness follows OpenSubdiv: 0
+smooth, ``INFINITE`` (10) or more infinitely sharp; boundary edges are infinitely sharp.
+
+Non-manifold topology is refined as OpenSubdiv 3 refines it (``Vtr::Level`` and
+``Far::TopologyRefinerFactory``): an edge shared by more than two faces, or by two faces of
+opposite winding, is *non-manifold* and infinitely sharp, and has no twin, so every face
+around it sees a boundary there; the faces around a vertex form *fans* (the faces joined
+through twins), and a vertex with more than one fan or on a non-manifold edge is
+non-manifold. :meth:`Mesh.base_vertex_sharpness` sharpens the control mesh's vertices as
+OpenSubdiv does (boundary corners of one face, non-manifold vertices except those on an
+interior non-manifold crease); refined levels inherit the sharpness and never sharpen again.
+Since an infinitely sharp edge decouples the faces on either side (its points are the
+crease's, its edge points midpoints), each fan refines like a boundary of its own. A face
+that uses a point twice has, as in ``Vtr``, edges of its own where the point repeats: a
+degenerate edge (both ends one point) and the repeat of an edge within the face are
+separate non-manifold edges (``he_instance`` keeps a degenerate edge's two child edges
+apart on the next level).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 #: OpenSubdiv's SHARPNESS_INFINITE: edges and vertices this sharp never soften.
 INFINITE = 10.0
-
-
-class TopologyError(ValueError):
-    """A mesh that subdivision cannot refine (non-manifold edges, inconsistent winding)."""
 
 
 def decrement(s: np.ndarray) -> np.ndarray:
@@ -41,6 +55,10 @@ class Mesh:
     he_sharp : (H,) float64
         Sharpness of the edge each half-edge starts (both half-edges of an edge agree).
     vert_sharp : (n,) float64
+    he_instance : (H,) int64, optional
+        Half-edges of one pair of points pair up only within one instance number: a
+        refined level keeps apart the two child edges of a degenerate edge (both ends one
+        point), which join the same two child points (:func:`usdrad.surface.catmark.refine`).
     """
 
     counts: np.ndarray
@@ -48,10 +66,13 @@ class Mesh:
     n: int
     he_sharp: np.ndarray
     vert_sharp: np.ndarray
+    he_instance: np.ndarray | None = None
 
     def __post_init__(self):
         self.counts = np.asarray(self.counts, np.int64)
         self.verts = np.asarray(self.verts, np.int64)
+        self.he_instance = np.zeros(self.verts.size, np.int64) if self.he_instance is None \
+            else np.asarray(self.he_instance, np.int64)
         self.start = np.concatenate([[0], np.cumsum(self.counts)[:-1]]).astype(np.int64)
         nh = self.verts.size
         self.face = np.repeat(np.arange(self.counts.size, dtype=np.int64), self.counts)
@@ -70,43 +91,102 @@ class Mesh:
         a, b = self.verts, self.dest
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         key = lo * max(self.n, 1) + hi
-        order = np.argsort(key, kind="stable")
-        k = key[order]
+        # as OpenSubdiv's Vtr: a degenerate half-edge (both ends one point) and a repeat of
+        # an edge within one face (a face using a point twice) are edges of their own
+        # (instances), non-manifold, as is the edge whose use the face repeats
+        nh = key.size
+        by_face = np.lexsort((np.arange(nh), key, self.face))
+        again = np.zeros(nh, bool)
+        again[by_face[1:]] = (key[by_face[1:]] == key[by_face[:-1]]) & \
+            (self.face[by_face[1:]] == self.face[by_face[:-1]])
+        own = again | (a == b)
+        repeated = np.isin(key, key[again]) & ~own
+        key = np.where(own, -1 - np.arange(nh), key)
+        order = np.lexsort((np.arange(nh), self.he_instance, key))
+        k, ins = key[order], self.he_instance[order]
         first = np.ones(k.size, bool)
-        first[1:] = k[1:] != k[:-1]
+        first[1:] = (k[1:] != k[:-1]) | (ins[1:] != ins[:-1])
         edge_of_sorted = np.cumsum(first) - 1
         self.edge = np.empty(k.size, np.int64)
         self.edge[order] = edge_of_sorted
         ne = int(edge_of_sorted[-1]) + 1 if k.size else 0
         uses = np.bincount(self.edge, minlength=ne)
         self.edge_faces = uses
+        nonmanifold = uses > 2
+        nonmanifold[self.edge[own | repeated]] = True
         self.twin = np.full(k.size, -1, np.int64)
-        pair = np.flatnonzero(uses[edge_of_sorted] == 2)
-        # within a sorted run of two, each is the other's twin
-        pos = np.flatnonzero(first)
-        run = pos[edge_of_sorted[pair]]
-        other = np.where(pair == run, run + 1, run)
-        self.twin[order[pair]] = order[other]
+        # an edge of two uses pairs them as twins when they run opposite ways in two faces
+        run = np.flatnonzero(first & (uses[edge_of_sorted] == 2))
+        h0, h1 = order[run], order[run + 1]
+        same_way = self.verts[h0] == self.verts[h1]
+        ok = ~same_way & (self.face[h0] != self.face[h1]) & ~nonmanifold[edge_of_sorted[run]]
+        self.twin[h0[ok]], self.twin[h1[ok]] = h1[ok], h0[ok]
         self.bad_edges = int(np.count_nonzero(uses > 2))
-        twinned = self.twin >= 0
-        self.flipped = int(np.count_nonzero(twinned & (self.verts == self.verts[np.where(
-            twinned, self.twin, 0)]))) // 2
+        self.flipped = int(np.count_nonzero(same_way))
+        nonmanifold[edge_of_sorted[run[~ok]]] = True
+        self.edge_nonmanifold = nonmanifold
         ea = np.zeros(ne, np.int64)
         eb = np.zeros(ne, np.int64)
         ea[self.edge], eb[self.edge] = lo, hi
         self.edges = np.stack([ea, eb], 1)
         sharp = np.zeros(ne)
         np.maximum.at(sharp, self.edge, self.he_sharp)
-        sharp[uses == 1] = INFINITE
+        sharp[(uses == 1) | nonmanifold] = INFINITE
         self.edge_sharp = sharp
         self.he_sharp = sharp[self.edge]
 
-    def check_manifold(self) -> None:
-        if self.bad_edges:
-            raise TopologyError(f"{self.bad_edges} edges are shared by more than two faces "
-                                "(non-manifold)")
-        if self.flipped:
-            raise TopologyError(f"{self.flipped} edges join faces of opposite winding")
+    # ------------------------------------------------------------------ fans
+
+    @cached_property
+    def fans(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The fan of every corner: faces of its fan and edges of its fan (one more than the
+        faces where the fan is open), both (H,) int64, and the number of fans at each vertex
+        (n,) int64.
+
+        A corner's fan is the set of corners at its vertex reached through twins: corner
+        ``h`` and corner ``next[twin[h]]`` (the twin's face at the same vertex) are joined.
+        """
+        nh = self.verts.size
+        h = np.flatnonzero(self.twin >= 0)
+        g = coo_matrix((np.ones(h.size), (h, self.next[self.twin[h]])), shape=(nh, nh))
+        count, label = connected_components(g, directed=False)
+        size = np.bincount(label, minlength=count)
+        links = np.bincount(label[h], minlength=count)
+        edges = size + (links < size)
+        per_vertex = np.bincount(self.verts[np.unique(label, return_index=True)[1]],
+                                 minlength=self.n)
+        return size[label], edges[label], per_vertex
+
+    @cached_property
+    def vertex_nonmanifold(self) -> np.ndarray:
+        """Vertices with more than one fan, on a non-manifold edge or at two corners of one
+        face: (n,) bool."""
+        bad = self.fans[2] > 1
+        bad[self.edges[self.edge_nonmanifold].ravel()] = True
+        # a point at two corners of one face
+        fv = np.lexsort((self.verts, self.face))
+        twice = (self.verts[fv[1:]] == self.verts[fv[:-1]]) & \
+            (self.face[fv[1:]] == self.face[fv[:-1]])
+        bad[self.verts[fv[1:][twice]]] = True
+        return bad
+
+    def base_vertex_sharpness(self, vert_sharp: np.ndarray, corners: bool = True
+                              ) -> np.ndarray:
+        """The vertex sharpness OpenSubdiv gives a control mesh (``Far::
+        TopologyRefinerFactory``): ``vert_sharp`` (n,) with infinitely sharp boundary corners
+        of one face (``corners``: ``interpolateBoundary = edgeAndCorner``) and non-manifold
+        vertices, except those on an interior non-manifold crease (two non-manifold edges,
+        no boundary edge, more faces than edges), which keep the crease rule: (n,)."""
+        n_e, n_f = self.vertex_valence()
+        n_bound = np.bincount(self.edges[self.edge_faces == 1].ravel(), minlength=self.n)
+        n_nm = np.bincount(self.edges[self.edge_nonmanifold].ravel(), minlength=self.n)
+        vs = np.asarray(vert_sharp, np.float64).copy()
+        corner = (n_f == 1) & (n_e == 2)
+        if corners:
+            vs[corner] = INFINITE
+        crease = (n_nm == 2) & (n_bound == 0) & (n_f > n_e)
+        vs[self.vertex_nonmanifold & ~(corners & corner) & ~crease] = INFINITE
+        return vs
 
     # ------------------------------------------------------------------ per vertex
 

@@ -101,7 +101,8 @@ def _crop(mesh: Mesh, faces: np.ndarray):
     used = np.unique(mesh.verts[h])
     remap = np.full(mesh.n, -1, np.int64)
     remap[used] = np.arange(used.size)
-    sub = Mesh(cnt, remap[mesh.verts[h]], used.size, mesh.he_sharp[h], mesh.vert_sharp[used])
+    sub = Mesh(cnt, remap[mesh.verts[h]], used.size, mesh.he_sharp[h], mesh.vert_sharp[used],
+               mesh.he_instance[h])
     face_map = np.full(mesh.n_faces, -1, np.int64)
     face_map[faces] = np.arange(faces.size)
     return sub, used, face_map
@@ -109,7 +110,8 @@ def _crop(mesh: Mesh, faces: np.ndarray):
 
 def build(mesh: Mesh, holes: np.ndarray | None = None, depth: int = DEPTH,
           tri_smooth: bool = False) -> PatchTrees:
-    """Patch trees of a Catmull-Clark mesh (manifold: :meth:`Mesh.check_manifold`).
+    """Patch trees of a Catmull-Clark mesh (non-manifold edges and points tagged as
+    :meth:`Mesh.base_vertex_sharpness` says).
 
     Parameters
     ----------

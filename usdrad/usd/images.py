@@ -16,12 +16,16 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
 import OpenImageIO as oiio
 from pxr import Ar
+
+from ..texture import BF_FALLBACK, BI_UDIM_COUNT, BI_UDIM_FIRST, missing_tiles
 
 #: Largest texture file read (texels); bigger ones are refused with a warning.
 MAX_TEXELS = 1 << 27
@@ -63,6 +67,35 @@ def udim_tiles(authored: str, layer) -> dict[int, str]:
     return out
 
 
+def warn_udim_gaps(scene, warn) -> None:
+    """One warning per UDIM texture whose patches' texture coordinates reach tiles the set
+    lacks (or lie outside the UDIM grid): they read the texture's fallback there."""
+    t, tex = scene.textures, scene.texture
+    if t is None or tex is None or t.udim.size == 0 or scene.st is None:
+        return
+    for b in np.flatnonzero(t.bind_i[:, BI_UDIM_COUNT] > 0):
+        rows = np.flatnonzero(np.any(tex == b, axis=1))
+        if rows.size == 0:
+            continue
+        missing, outside = missing_tiles(t, int(b), scene.st[rows])
+        if not missing and not outside:
+            continue
+        first, count = t.bind_i[b, BI_UDIM_FIRST], t.bind_i[b, BI_UDIM_COUNT]
+        have = ", ".join(str(int(x)) for x in t.udim[first:first + count, 0])
+        shown = ", ".join(map(str, missing[:8])) + (", ..." if len(missing) > 8 else "")
+        where = []
+        if missing:
+            where.append(f"UDIM tile{'s' if len(missing) > 1 else ''} {shown}, which the set "
+                         f"lacks (it has {have})")
+        if outside:
+            where.append("texture coordinates outside the UDIM grid (0 <= s < 10, t >= 0)")
+        fb = ", ".join(f"{float(x):.4g}" for x in t.bind_f[b, BF_FALLBACK:BF_FALLBACK + 4])
+        name = t.names[b] if b < len(t.names) else f"texture {b}"
+        warn.once(f"udim-gap:{b}", scene.prims[scene.prim[rows[0]]].path,
+                  f"{name} reads {' and '.join(where)}; using the texture's fallback ({fb}) "
+                  "there")
+
+
 def resolve_in_layer(authored: str, layer) -> str:
     """A path anchored at ``layer`` (as USD anchors asset paths) and resolved: "" if absent."""
     path = layer.ComputeAbsolutePath(authored) if layer is not None else authored
@@ -96,8 +129,34 @@ def _open_path(resolved: str):
     return tmp, tmp
 
 
+@contextmanager
+def _c_stderr_quiet():
+    """Hold back what the image libraries print to file descriptor 2 themselves (libpng's
+    ``libpng error: ...`` for a corrupt PNG): the reason reaches the user through
+    OpenImageIO's error text, in the warning that names the file."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 2)
+        os.close(null)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def read_image(resolved: str) -> tuple[Image | None, str]:
     """(decoded image without colour conversion, "") or (None, why it could not be read)."""
+    with _c_stderr_quiet():
+        return _read_image(resolved)
+
+
+def _read_image(resolved: str) -> tuple[Image | None, str]:
     try:
         path, tmp = _open_path(resolved)
     except OSError as exc:

@@ -15,11 +15,12 @@ from ..errors import UsdradError
 from ..scene import Scene
 from ..settings import BakeSettings
 from .geometry import Builder, read_mesh
+from .images import warn_udim_gaps
 from .implicit import is_implicit, read_implicit
 from .instancers import prototype_roots, read_instancer
 from .lights import read_light
 from .schema import prim_settings
-from .stage import open_stage
+from .stage import composition_warnings, open_stage
 from .warnings import Warnings
 from .xform import instance_root
 
@@ -48,6 +49,8 @@ def read_stage(path: str, time: float | None = None, stage=None,
     stage = stage or open_stage(path)
     tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
     warn = Warnings(path)
+    for where, message in composition_warnings(stage, path):
+        warn.once(f"compose:{message}", where, message)
     b = Builder()
     lights = []
     mpu = UsdGeom.GetStageMetersPerUnit(stage)
@@ -98,17 +101,14 @@ def read_stage(path: str, time: float | None = None, stage=None,
     for prim in instancers:
         read_instancer(b, prim, path, tc, warn, expand_instancers)
     scene = b.scene(lights=lights, source=path, time=time, meters_per_unit=mpu, up_axis=str(up))
+    warn_udim_gaps(scene, warn)
     scene.warnings = warn.finish()
     if not stage.GetPseudoRoot().GetChildren():
         raise UsdradError("stage is empty (it defines no prims)", file=path)
     if not any(p.bake for p in scene.prims):
         raise UsdradError(_nothing_to_bake(scene, warn), file=path)
     if not scene.has_emitters():
-        dark = warn.seen.get("no-power", [])
-        raise UsdradError("no emitters: add an emissive material (emissiveColor) or a UsdLux "
-                          "Rect, Disk, Sphere, Distant or Dome light; nothing would be lit" + (
-                              f" ({len(dark)} light{'s' if len(dark) > 1 else ''} emit nothing, "
-                              f"e.g. {dark[0]})" if dark else ""), file=path)
+        raise UsdradError(_no_emitters(warn), file=path)
     return scene
 
 
@@ -136,6 +136,26 @@ def viewer_time(stage) -> tuple[float | None, str | None, int, str | None]:
     if first is not None:
         return float(first), "first time sample", n, example
     return None, None, 0, None
+#: Words of a warning about something that might have emitted.
+_EMITTING = ("emissi", "light", "Light", "degenerate")
+
+
+def _no_emitters(warn: Warnings) -> str:
+    """Why nothing emits: the lights without power, and the warnings about what else was
+    skipped on the way (a missing, unreadable, NaN or negative emission texture, a
+    degenerate emitter, a point light), those about emission first."""
+    dark = warn.seen.get("no-power", [])
+    text = ("no emitters: add an emissive material (emissiveColor) or a UsdLux Rect, Disk, "
+            "Sphere, Distant or Dome light; nothing would be lit" + (
+                f" ({len(dark)} light{'s' if len(dark) > 1 else ''} emit nothing, "
+                f"e.g. {dark[0]})" if dark else ""))
+    lines = [ln[len(warn.path) + 1:] if ln.startswith(warn.path + ":") else ln
+             for ln in warn.lines if " emits nothing (" not in ln]
+    lines.sort(key=lambda ln: not any(w in ln for w in _EMITTING))
+    if lines:
+        more = f" (and {len(lines) - 2} more warnings)" if len(lines) > 2 else ""
+        text += f"; skipped on the way: {' | '.join(lines[:2])}{more}"
+    return text
 
 
 def _nothing_to_bake(scene: Scene, warn: Warnings) -> str:

@@ -12,6 +12,8 @@ refinement with their corners on the limit surface (:mod:`usdrad.surface.loop`).
 
 from __future__ import annotations
 
+import hashlib
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +25,7 @@ from ..errors import UsdradError
 from ..scene import QUAD, SPLINE, TRI, PrimInfo, Refined
 from ..surface import loop
 from ..surface.evaluate import evaluate_splines
-from ..surface.halfedge import INFINITE, Mesh, TopologyError
+from ..surface.halfedge import INFINITE, Mesh
 from ..surface.tree import DEPTH, build
 from .warnings import Warnings
 
@@ -32,6 +34,10 @@ from .warnings import Warnings
 LEAF_BUDGET = 400_000
 
 CORNERS_UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+
+#: Patch trees already built during one read, per builder, by topology and tags: the
+#: instances of a PointInstancer prototype (and any repeated mesh) share one tree.
+_TREES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 @dataclass
@@ -122,42 +128,42 @@ def creasing(mesh: UsdGeom.Mesh, time, n_points: int, halfedge_key: np.ndarray, 
 
 
 def control_mesh(mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warnings, n: int,
-                 counts: np.ndarray, indices: np.ndarray, active: np.ndarray):
+                 counts: np.ndarray, indices: np.ndarray, active: np.ndarray,
+                 repeats: bool = True):
     """The control mesh of a subdivision Mesh with its creasing tags and holes: (Mesh, holes
     (F,) bool), ``interpolateBoundary`` applied (``edgeAndCorner``: boundary points of one
     face are infinitely sharp; ``none``: faces at the boundary become holes, as in
-    OpenSubdiv). None (after a warning) when the surface is undefined (non-manifold edges,
-    inconsistent winding, faces of fewer than three points or using a point twice)."""
+    OpenSubdiv). Non-manifold edges (more than two faces, or two of opposite winding) are
+    infinitely sharp and non-manifold points sharpened as OpenSubdiv does
+    (:meth:`~usdrad.surface.halfedge.Mesh.base_vertex_sharpness`), and so are the edges of
+    faces that use a point twice (their repeated or degenerate edges are edges of their
+    own, as in OpenSubdiv). None (after a warning) when usdrad cannot refine the surface:
+    faces of fewer than three points, or (``repeats`` False: Loop) using a point twice."""
     if np.any(counts < 3):
         warn.once("subdiv-cage", ppath, f"{int(np.sum(counts < 3))} faces have fewer than "
                   "three points: the subdivision surface is undefined; baked as its control "
                   "cage (written with subdivisionScheme none, so its shape changes)")
         return None
     me = Mesh(counts, indices, n, np.zeros(indices.size), np.zeros(n))
-    try:
-        me.check_manifold()
-        repeated = _repeated_points(me)
-        if repeated:
-            raise TopologyError(f"{repeated} faces use a point twice")
-    except TopologyError as exc:
-        warn.once("subdiv-cage", ppath, f"{exc}: the subdivision surface is undefined; baked "
-                  "as its control cage (written with subdivisionScheme none, so its shape "
-                  "changes)")
+    repeated = 0 if repeats else _repeated_points(me)
+    if repeated:
+        warn.once("subdiv-cage", ppath, f"{repeated} faces use a point twice: usdrad's Loop "
+                  "refinement cannot refine such faces; baked as its control cage (written "
+                  "with subdivisionScheme none, so its shape changes)")
         return None
     key = np.minimum(me.verts, me.dest) * n + np.maximum(me.verts, me.dest)
     he_sharp, vert_sharp = creasing(mesh, time, n, key, path, ppath, warn)
     boundary = str(mesh.GetInterpolateBoundaryAttr().Get(time) or
                    UsdGeom.Tokens.edgeAndCorner)
     holes = ~active
-    _, n_faces_at = me.vertex_valence()
-    on_boundary = np.zeros(n, bool)
-    on_boundary[me.edges[me.edge_faces == 1].ravel()] = True
-    if boundary == UsdGeom.Tokens.edgeAndCorner:
-        vert_sharp = np.where(on_boundary & (n_faces_at == 1), INFINITE, vert_sharp)
-    elif boundary == UsdGeom.Tokens.none:
+    if boundary == UsdGeom.Tokens.none:
         # OpenSubdiv: faces at the boundary become holes (they still shape their neighbours)
+        on_boundary = np.zeros(n, bool)
+        on_boundary[me.edges[me.edge_faces == 1].ravel()] = True
         holes = holes | np.bincount(me.face, weights=on_boundary[me.verts],
                                     minlength=me.n_faces).astype(bool)
+    vert_sharp = me.base_vertex_sharpness(vert_sharp,
+                                          corners=boundary == UsdGeom.Tokens.edgeAndCorner)
     return Mesh(counts, indices, n, he_sharp, vert_sharp), holes
 
 
@@ -170,9 +176,10 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     ``textures(face, fvert, sub)`` gives the patches' texture bindings (P, 3) and corner st
     (P, 4, 2) (:func:`usdrad.usd.geometry.material_textures`); None: untextured.
 
-    Returns False (after a warning) when the mesh cannot be subdivided (non-manifold edges,
-    inconsistent winding, faces of fewer than three points): the caller bakes its control
-    cage instead.
+    Returns False (after a warning) when the mesh cannot be subdivided (faces of fewer than
+    three points, a surface past the leaf budget): the caller bakes its control cage
+    instead. Non-manifold edges and points are refined as OpenSubdiv
+    refines them (infinitely sharp: :func:`control_mesh`).
     """
     tagged = control_mesh(mesh, path=path, ppath=ppath, time=time, warn=warn, n=len(pts),
                           counts=counts, indices=indices, active=active)
@@ -183,13 +190,13 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     depth = _depth(me, holes, warn, ppath)
     if depth == 0:
         return False
-    tree = build(me, holes, depth=depth, tri_smooth=tri_smooth)
+    tree = _tree(b, me, holes, depth, tri_smooth)
     if tree.n_patches == 0:
         warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
         return False
 
     ctrl = tree.control_points(pw)
-    ctrl_local = tree.control_points(pts)
+    ctrl_local = _local_points(b, tree, pts)
     node0, leaf0 = b.n_nodes, b.n_leaves
     node_child = np.where(tree.node_child >= 0, tree.node_child + node0, -1)
     node_leaf = np.where(tree.node_leaf >= 0, tree.node_leaf + leaf0, -1)
@@ -230,7 +237,11 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     b.curved["node_leaf"].append(node_leaf)
     b.curved["ctrl"].append(ctrl)
     b.curved["ctrl_local"].append(ctrl_local)
-    b.curved["hull"].append(ctrl.reshape(-1, 3))
+    # the bounding box of the control points holds every leaf (a B-spline lies in the hull
+    # of its control points): two points say as much as all of them
+    flat = ctrl.reshape(-1, 3)
+    b.curved["hull"].append(np.array([[flat[:, k].min() for k in range(3)],
+                                      [flat[:, k].max() for k in range(3)]]))
     b.stencils[prim_index] = (leaf0, tree, SubdivisionTags(me.he_sharp, me.vert_sharp, holes,
                                                           tri_smooth))
     b.group_base += int(groups.max()) + 1
@@ -265,7 +276,7 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
                   "with subdivisionScheme none, so its shape changes)")
         return False
     tagged = control_mesh(mesh, path=path, ppath=ppath, time=time, warn=warn, n=len(pts),
-                          counts=counts, indices=indices, active=active)
+                          counts=counts, indices=indices, active=active, repeats=False)
     if tagged is None:
         return False
     me, holes = tagged
@@ -319,6 +330,31 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
             mesh.GetFaceVaryingLinearInterpolationAttr().Get(time) or "cornersPlus1")}
     b.prims.append(info)
     return True
+
+
+def _tree(b, me: Mesh, holes: np.ndarray, depth: int, tri_smooth: bool):
+    """The patch trees of ``me``, built once per builder ``b`` for each topology and set of
+    tags (a tree depends on nothing else: its stencil applies to any points)."""
+    h = hashlib.blake2b(digest_size=16)
+    for a in (me.counts, me.verts, me.he_sharp, me.vert_sharp, holes):
+        h.update(np.ascontiguousarray(a).tobytes())
+        h.update(b"|")
+    key = (h.hexdigest(), me.n, depth, tri_smooth)
+    cache = _TREES.setdefault(b, {})
+    if key not in cache:
+        cache[key] = build(me, holes, depth=depth, tri_smooth=tri_smooth)
+    return cache[key]
+
+
+def _local_points(b, tree, pts: np.ndarray) -> np.ndarray:
+    """``tree.control_points(pts)``, computed once per builder for one tree and one set of
+    local points (the instances of a prototype share them): (L, 16, 3)."""
+    key = (id(tree), hashlib.blake2b(np.ascontiguousarray(pts).tobytes(),
+                                     digest_size=16).hexdigest())
+    cache = _TREES.setdefault(b, {})
+    if key not in cache:
+        cache[key] = tree.control_points(pts)
+    return cache[key]
 
 
 def _extent(points: np.ndarray) -> float:
