@@ -94,9 +94,11 @@ class BakeResult:
 
     @property
     def mean_relative_stderr(self) -> float:
-        """Mean of stderr / value over coefficients with a positive luminance value."""
-        lum = np.concatenate([p.field.values @ LUMA for p in self.parts])
-        err = np.concatenate([p.field.stderr @ LUMA for p in self.parts])
+        """Mean of stderr / value over coefficients with a positive luminance value (a face
+        cluster's value counted once)."""
+        rows = [mesh.clusters.value_rows(p.elements, p.field) for p in self.parts]
+        lum = np.concatenate([p.field.values[r] @ LUMA for p, r in zip(self.parts, rows)])
+        err = np.concatenate([p.field.stderr[r] @ LUMA for p, r in zip(self.parts, rows)])
         ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
         return float(np.mean(err[ok] / lum[ok])) if np.any(ok) else float("nan")
 
@@ -116,7 +118,9 @@ class BakeResult:
         return met, total
 
     def summary(self) -> str:
-        line = (f"{self.n_elements} elements, {self.rays:,} rays, "
+        n_cl = self.provenance.get("faceClusters")
+        line = (f"{self.n_elements} elements"
+                + (f" ({n_cl:,} face clusters)" if n_cl else "") + f", {self.rays:,} rays, "
                 f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
                 + _stderr_words(self.mean_relative_stderr))
         met = self.target_met()
@@ -344,14 +348,9 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     try:
         if settings.adaptive:
             phases.show("adaptive")
-            el, probe_field, report = refine.adaptive(
-                engine, plan.patches, samples=plan.samples, tolerance=plan.tolerance,
-                min_level=plan.min_level, max_level=plan.max_level,
-                max_elements=settings.max_elements, seed=settings.seed, norm=settings.norm,
-                bar=bar, executor=executor,
-                max_samples=plan.samples * settings.max_samples_factor)
+            el, probe_field, report = _adaptive(engine, plan, settings, bar, executor)
         else:
-            el = mesh.uniform(scene, plan.level, plan.patches)
+            el = plan.clustered(scene, mesh.uniform(scene, plan.level, plan.patches))
         phases.done("adaptive" if settings.adaptive else "mesh")
         phases.show("estimate")
         parts = [_estimate_part(engine, el, plan, settings, basis, bar, executor,
@@ -383,6 +382,35 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                                   prim=exc.prim) from None
         result.seconds = _time.perf_counter() - t0
     return result
+
+
+def _adaptive(engine: Engine, plan: BakePlan, settings: BakeSettings, bar, executor):
+    """``--adaptive``: quadtrees refined where the light asks (:func:`usdrad.refine.adaptive`)
+    and, for faces below the element size, face clusters cut where it asks
+    (:func:`usdrad.methods.pathtrace.adaptive_clusters`). Returns the elements, their
+    probed field and the refinement report."""
+    trees, faces = plan.split_clustered(engine.scene)
+    if trees.size:
+        el, fld, report = refine.adaptive(
+            engine, trees, samples=plan.samples, tolerance=plan.tolerance,
+            min_level=plan.min_level, max_level=plan.max_level,
+            max_elements=settings.max_elements, seed=settings.seed, norm=settings.norm,
+            bar=bar, executor=executor, max_samples=plan.samples * settings.max_samples_factor)
+    else:
+        el, fld, report = None, None, refine.AdaptiveReport(stopped_by="face clusters only")
+    if faces.size == 0:
+        return el, fld, report
+    cl = plan.clustered(engine.scene, mesh.roots(engine.scene, faces), force=True)
+    cl, cfld, cuts = methods.pathtrace.adaptive_clusters(
+        engine, cl, samples=plan.samples[cl.patch], tolerance=plan.tolerance[cl.patch],
+        seed=settings.seed, bar=bar, executor=executor)
+    report.cluster_cuts = cuts
+    if el is None:
+        return cl, cfld, report
+    merged = mesh.Elements.concat([el, cl])
+    merged.cluster = np.concatenate([np.arange(len(el)), len(el) + cl.cluster])
+    return merged, ElementField(np.concatenate([fld.values, cfld.values]),
+                                np.concatenate([fld.stderr, cfld.stderr])), report
 
 
 def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: BakeSettings,
@@ -471,6 +499,9 @@ def _provenance(result: BakeResult, stage_path: str, threads: int) -> dict:
                rays=result.rays, threads=threads)
     if result.refinement is not None:
         out["refinement"] = result.refinement.line()
+    clustered = [p.elements for p in result.parts if p.elements.cluster is not None]
+    if clustered:   # face clusters: how many elements the solution had
+        out["faceClusters"] = sum(int(np.unique(e.cluster).size) for e in clustered)
     if len(result.parts) > 1:
         out["bases"] = ", ".join(p.basis for p in result.parts)
     if result.back_parts:
@@ -507,12 +538,13 @@ def _write(result: BakeResult, stage_path: str, output: str, phases: _Phases,
         prov["meanRelativeStderr"] = mrs
     outs = [o for p in result.parts for o in usd_write.prim_outputs(
         result.scene, p.elements, p.vertices, p.field.values, p.field.stderr,
-        p.field.interpolation, extra=p.field.extra)]
+        p.field.interpolation, extra=p.field.extra, clusters=result.settings.clusters)]
     by_path = {o.path: o for o in outs}
     for p in result.back_parts:
         for o in usd_write.prim_outputs(result.scene, p.elements, p.vertices, p.field.values,
                                         p.field.stderr, p.field.interpolation,
-                                        extra=p.field.extra):
+                                        extra=p.field.extra,
+                                        clusters=result.settings.clusters):
             by_path[o.path].back = (o.radiosity, o.stderr)
             # a textured back's irradiance: renderers draw it at texel resolution
             by_path[o.path].back_extra = {

@@ -60,18 +60,43 @@ AUTO_ELEMENT_SIZE = 1.0 / 32.0
 
 AUTO_MAX_LEVEL = 6
 
+#: Gauss order of the patch areas that choose the auto levels.
+AREA_ORDER = 2
 
-def auto_levels(scene: Scene) -> np.ndarray:
-    """Per-patch depth giving elements about ``AUTO_ELEMENT_SIZE`` of the scene across: (P,).
+
+def cluster_size(scene: Scene, settings: BakeSettings) -> float | None:
+    """The face clusters' size for these settings, or None where clusters do not apply: they
+    need ``--level auto`` (the element size), ``pathtrace`` (its samples pool per cluster),
+    no noise target (its rounds resample per element), the ``element`` allocation, and
+    ``clusters`` not ``off``, and no ``--per-light`` split (it projects per element on the
+    reference tracer); ``--adaptive`` cuts clusters where the light asks. Other methods keep
+    one element per face (their solvers and pilots are per element)."""
+    if (settings.clusters == "off" or settings.level != "auto"
+            or settings.method != "pathtrace" or settings.target_error is not None
+            or settings.allocation != "element" or settings.per_light):
+        return None
+    return AUTO_ELEMENT_SIZE * scene.diagonal
+
+
+def auto_levels(scene: Scene, patches: np.ndarray | None = None) -> np.ndarray:
+    """Per-patch depth giving elements about ``AUTO_ELEMENT_SIZE`` of the scene across: (P,)
+    (computed for ``patches`` (k,) only when given, 0 elsewhere: occluders get no elements).
 
     Big walls get deep trees, small faces of dense meshes stay whole (level 0), so the
     default mesh follows the scene's scale instead of multiplying every face by 4^L.
     """
-    side = np.sqrt(mesh.areas(scene, mesh.roots(scene)))
+    # a 2 x 2 Gauss rule: a curved patch's area to far below what rounding a log2 notices
+    # (the 6 x 6 default costs 9x on dense subdivision meshes)
+    side = np.sqrt(mesh.areas(scene, mesh.roots(scene, patches), order=AREA_ORDER))
     target = AUTO_ELEMENT_SIZE * scene.diagonal
     with np.errstate(divide="ignore"):
         lv = np.round(np.log2(np.maximum(side, 1e-300) / target))
-    return np.clip(lv, 0, AUTO_MAX_LEVEL).astype(np.int64)
+    lv = np.clip(lv, 0, AUTO_MAX_LEVEL).astype(np.int64)
+    if patches is None:
+        return lv
+    out = np.zeros(scene.n_patches, np.int64)
+    out[patches] = lv
+    return out
 
 
 @dataclass
@@ -84,6 +109,9 @@ class BakePlan:
     basis : (P,) object   basis name per patch
     samples, level, min_level, max_level : (P,) int64
     tolerance : (P,) float64
+    cluster_size : float or None
+        Face clusters of about this size (world units) for faces below it, on the
+        constant-basis patches (None: no clusters; :meth:`clustered`).
     """
 
     patches: np.ndarray
@@ -93,6 +121,7 @@ class BakePlan:
     min_level: np.ndarray
     max_level: np.ndarray
     tolerance: np.ndarray
+    cluster_size: float | None = None
 
     @classmethod
     def build(cls, scene: Scene, settings: BakeSettings) -> BakePlan:
@@ -115,8 +144,35 @@ class BakePlan:
             raise UsdradError(f"usdrad:minLevel {int(lo[np.argmax(lo > hi)])} exceeds the "
                               f"finest level {int(hi[np.argmax(lo > hi)])}",
                               file=scene.source, prim=bad)
-        depth = auto_levels(scene) if settings.level == "auto" else settings.level
-        return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol)
+        depth = auto_levels(scene, np.flatnonzero(baked)) if settings.level == "auto" else \
+            settings.level
+        return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol,
+                   cluster_size(scene, settings))
+
+    def split_clustered(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
+        """``(trees, faces)``: the baked patches that get quadtrees and those that may join
+        face clusters (whole constant-basis faces below the element size), (k,) each."""
+        if self.cluster_size is None:
+            return self.patches, self.patches[:0]
+        ok = mesh.clusters.eligible(scene, mesh.roots(scene, self.patches), self.cluster_size)
+        ok &= self.basis[self.patches] == "constant"
+        return self.patches[~ok], self.patches[ok]
+
+    def clustered(self, scene: Scene, el: mesh.Elements, force: bool = False) -> mesh.Elements:
+        """``el`` with face clusters (:mod:`usdrad.mesh.clusters`) where the plan has them:
+        constant-basis faces below the element size grouped, every other element a cluster
+        of its own; ``el`` unchanged without them (and, unless ``force``, where no two faces
+        merged)."""
+        if self.cluster_size is None or len(el) == 0:
+            return el
+        cl = mesh.clusters.build(scene, el, self.cluster_size)
+        other = self.basis[el.patch] != "constant"
+        if np.any(other):   # other bases: elements of their own
+            cl = np.where(other, cl.max(initial=-1) + 1 + np.arange(len(el)), cl)
+            cl = mesh.clusters.compact(cl)
+        if cl.max(initial=-1) + 1 == len(el) and not force:
+            return el    # no two faces merged: the bake is exactly the per-face one
+        return mesh.Elements(el.patch, el.level, el.code, el.uvi, cl)
 
     def bases(self) -> list[str]:
         return sorted(set(self.basis[self.patches].tolist()))
