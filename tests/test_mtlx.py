@@ -295,7 +295,7 @@ def test_chess_set_materials_are_read_when_the_assets_are_there():
     base colour texture (skipped without the shared assets)."""
     from pathlib import Path
 
-    from pxr import Usd, UsdGeom, UsdShade
+    from pxr import UsdGeom, UsdShade
 
     here = Path(__file__).resolve()
     chess = next((p / "shared" / "assets" / "OpenChessSet" / "chess_set.usda"

@@ -29,6 +29,7 @@ MAX_LEVEL = 22
 MAX_SAMPLES = 1 << 24
 NORMS = ("local", "mean")
 ALLOCATIONS = ("element", "area", "area-aware")
+CLUSTERS = ("smooth", "faces", "off")
 SOLVERS = ("auto", "gauss-seidel", "jacobi")
 MAX_THREADS = 1024
 #: A bake of more elements than this writes binary ``.usdc`` unless an output is named
@@ -153,8 +154,18 @@ class BakeSettings:
     validate, preview, expand_instancers, clamp : bool
         UsdValidation of the composed result; a preview-material variant; bake
         PointInstancer instances as geometry; clamp the field non-negative.
+    per_light : bool
+        Also write one ``primvars:radiosity:light:<name>`` (and its stderr) per light (and
+        ``emission`` for emissive geometry), summing to the radiosity minus emission
+        (``--method pathtrace`` only; docs/lights.md).
     allocation : str
         Share of the sample budget per element: ``element``, ``area``, ``area-aware``.
+    clusters : str
+        Faces below the element size (``level="auto"``, ``pathtrace``, ``constant``; with
+        ``adaptive`` cut where the light asks): grouped into face clusters written on the
+        asset's own topology as a
+        smooth ``vertex`` primvar (``smooth``), or per source face (``faces``, ``uniform``);
+        ``off``: one element per face, written as the element mesh (docs/elements.md).
     adaptive, tolerance, min_level, max_level, max_elements, norm, max_samples_factor
         Adaptive refinement (:mod:`usdrad.refine`).
     coarse_level, coarse_samples
@@ -182,7 +193,9 @@ class BakeSettings:
     preview: bool = False
     expand_instancers: bool = False
     clamp: bool = False
+    per_light: bool = False
     allocation: str = "element"
+    clusters: str = "smooth"
     adaptive: bool = False
     tolerance: float = 0.05
     min_level: int = 1
@@ -245,11 +258,13 @@ class BakeSettings:
         _int_in("threads", self.threads, 1, MAX_THREADS, optional=True)
         if self.time is not None and not (_is_real(self.time) and math.isfinite(self.time)):
             raise UsdradError(f"--time must be a finite time code, got {self.time!r}")
-        for name in ("validate", "preview", "expand_instancers", "clamp", "adaptive"):
+        for name in ("validate", "preview", "expand_instancers", "clamp", "adaptive",
+                     "per_light"):
             if not isinstance(getattr(self, name), bool):
                 raise UsdradError(f"{_flag(name)} is a switch (True or False), "
                                   f"got {getattr(self, name)!r}")
         _choice("allocation", self.allocation, ALLOCATIONS)
+        _choice("clusters", self.clusters, CLUSTERS)
         if not (_is_real(self.tolerance) and math.isfinite(self.tolerance) and self.tolerance > 0):
             raise UsdradError(f"--tolerance must be a positive number, got {self.tolerance!r}")
         _int_in("min_level", self.min_level, 0, MAX_LEVEL)
@@ -341,6 +356,8 @@ class BakeSettings:
                    timeCode=self.time if self.time is not None else "default",
                    preview=self.preview, expandInstancers=self.expand_instancers,
                    adaptive=self.adaptive)
+        if self.per_light:
+            out.update(perLight=True)
         if self.adaptive:
             out.update(tolerance=self.tolerance, minLevel=self.min_level,
                        maxLevel=self.max_level, norm=self.norm,
@@ -356,4 +373,6 @@ class BakeSettings:
             out["clamp"] = True
         if self.allocation != "element":
             out["allocation"] = self.allocation
+        if self.clusters != "smooth":
+            out["clusters"] = self.clusters
         return out

@@ -9,6 +9,7 @@ from ..errors import UsdradError
 from ..settings import (
     ALLOCATIONS,
     BASIS_HELP,
+    CLUSTERS,
     METHODS,
     NORMS,
     SOLVERS,
@@ -69,6 +70,12 @@ def register(sub) -> None:
                    help="share of the sample budget per element: the same for each (element), "
                    "proportional to area (area), or by area above a floor (area-aware). "
                    "Default: %(default)s")
+    p.add_argument("--clusters", default=DEFAULT.clusters, choices=CLUSTERS,
+                   help="faces below the element size (--level auto, pathtrace, constant; "
+                   "cut where the light asks with --adaptive): grouped into face clusters "
+                   "written on the asset's own topology, smoothly per vertex (smooth) or per "
+                   "face (faces); off: one element per face. "
+                   "Default: %(default)s")
     p.add_argument("--level", type=_level, default=DEFAULT.level,
                    help="uniform quadtree depth, 4^L elements per patch, or 'auto': per patch, "
                    "elements about 1/32 of the scene diagonal across (default: %(default)s)")
@@ -103,6 +110,10 @@ def register(sub) -> None:
     p.add_argument("--compose-preview", action="store_true",
                    help="select the preview variant in the --compose wrapper, so that a viewer "
                    "shows the bake at once (implies --preview)")
+    p.add_argument("--per-light", action="store_true",
+                   help="also write primvars:radiosity:light:<name> per light (and 'emission' "
+                   "for emissive geometry), summing to the radiosity minus emission: relight "
+                   "by scaling them (--method pathtrace; docs/lights.md)")
     p.add_argument("--expand-instancers", action="store_true",
                    help="bake each PointInstancer instance as its own geometry (default: "
                    "instances only occlude and reflect light)")
@@ -178,7 +189,8 @@ def settings_from(args) -> BakeSettings:
         seed=args.seed, threads=args.threads, time=args.time, validate=not args.no_validate,
         preview=args.preview or args.compose_preview, compose=args.compose,
         compose_preview=args.compose_preview, expand_instancers=args.expand_instancers, clamp=args.clamp,
-        allocation=args.allocation, adaptive=args.adaptive, tolerance=args.tolerance,
+        per_light=args.per_light, allocation=args.allocation, clusters=args.clusters,
+        adaptive=args.adaptive, tolerance=args.tolerance,
         min_level=args.min_level, max_level=args.max_level, max_elements=args.max_elements,
         norm=args.norm, max_samples_factor=args.max_samples_factor,
         coarse_level=args.coarse_level, solver=args.solver)

@@ -33,6 +33,7 @@ from ..mesh.lookup import HitLookup, LeafLookup, invert_patch_map
 from ..sampling import cosine_hemisphere, uniform
 from ..scene import Scene
 from ..trace import Engine
+from ..trace.linking import unshadowed
 from ..trace.offsets import spawn_distances
 from .pathtrace import sampled_field
 
@@ -53,7 +54,8 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     x, normal : (n, 3)
     stream : (n,) uint64
     patch : (n,) int64
-        The patch each point lies on (its ray offset, :mod:`usdrad.trace.offsets`).
+        The patch each point lies on: its ray offset (:mod:`usdrad.trace.offsets`) and, under
+        light linking, its prim.
 
     Returns
     -------
@@ -73,10 +75,13 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     n = x.shape[0]
     pos = x + spawn_distances(tracer.patch_spawn, patch, normal)[:, None] * normal
     direct = np.zeros((n, 3))
+    linked = em.linked
+    prim = scene.prim[np.asarray(patch, np.int64)].astype(np.int64) if linked else None
     ls = em.sample(pos, normal, uniform(stream, _D_LIGHT), uniform(stream, _D_LIGHT + 1),
-                   uniform(stream, _D_LIGHT + 2))
+                   uniform(stream, _D_LIGHT + 2), prim)
     if ls.rows.size:                 # compact samples: only those that need a shadow ray
-        lit = engine.unoccluded(pos[ls.rows], ls.direction, ls.dist)
+        lit = (unshadowed(engine, pos[ls.rows], ls) if linked else
+               engine.unoccluded(pos[ls.rows], ls.direction, ls.dist))
         np.add.at(direct, ls.rows[lit], ls.weight[lit])
     d, cos_x = cosine_hemisphere(normal, uniform(stream, _D_BOUNCE),
                                  uniform(stream, _D_BOUNCE + 1))
@@ -86,7 +91,16 @@ def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream:
     cos_y = -np.einsum("ij,ij->i", tracer.normal[th], d)
     front = np.flatnonzero(hit & (cos_y > 0))
     if np.any(em.env > 0):           # a dome light: escaping rays see its radiance
-        direct[~hit] += np.pi * em.env
+        if linked:
+            gone = np.flatnonzero(~hit)
+            direct[gone] += np.pi * em.env_at(prim[gone])
+        else:
+            direct[~hit] += np.pi * em.env
+    if em.dome.active:               # a textured dome, weighted against next-event samples
+        gone = np.flatnonzero(~hit)
+        if linked:
+            gone = gone[em.dome_lights(prim[gone])]
+        direct[gone] += em.escaped(d[gone], cos_x[gone])
     if (em.tri.size or np.any(em.tri_textured)) and front.size:
         e_hit = engine.surface.at_hits(1, tri[front], hu[front], hv[front], scene.emission)
         glow = e_hit.max(axis=1) > 0

@@ -130,6 +130,15 @@ class Shooter:
         if engine.surface is not None and np.any(engine.emitters.textured_rows() >= 0):
             raise UsdradError("--method shoot does not emit from textured emission yet; use "
                               "--method pathtrace", file=self.scene.source)
+        if engine.emitters.linked:
+            raise UsdradError("--method shoot does not honour UsdLux light or shadow linking "
+                              f"(authored on {', '.join(sorted(self.scene.links))}); use "
+                              "--method pathtrace, gather, galerkin or auto",
+                              file=self.scene.source)
+        if engine.emitters.shaped:
+            raise UsdradError("--method shoot does not emit from lights with UsdLux ShapingAPI "
+                              "(cone, focus) yet; use --method pathtrace, gather, galerkin or "
+                              "auto", file=self.scene.source)
         if np.any(self.scene.curved_patches(np.arange(self.scene.n_patches))):
             raise UsdradError("--method shoot does not locate hits on curved (subdivision or "
                               "implicit) patches yet; use --method pathtrace",
@@ -165,7 +174,7 @@ class Shooter:
         h = 0
         state = (depth, keys, org, dirs, weight, index)
         emit_args = (src.kind, src.table, src.cdf, src.prob, src.centre, src.radius,
-                     tracer.floor)
+                     tracer.floor, eng.emitters.dome_tables(compensated=False))
         if eng.packets is not None:   # the whole job compiled, Embree in packets
             pk = eng.packets
             scratch = pk.buffers()

@@ -8,6 +8,8 @@ from pxr import UsdGeom, UsdLux
 from ..color import blackbody_rgb
 from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, SphereLight
+from .domelight import dome_power, is_dome, read_dome
+from .shaping import read_shaping
 from .values import array_of, number
 from .warnings import Warnings
 from .xform import finite_transform_message, matrix, xform_dirs, xform_points
@@ -44,6 +46,8 @@ def _power(light) -> float:
         return lum * light.area
     if isinstance(light, DistantLight):
         return lum * light.solid_angle
+    if isinstance(light, DomeLight) and light.textured:
+        return dome_power(light)
     return lum
 
 
@@ -56,6 +60,9 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
     light = _read_light(prim, path, time, warn, area_scale)
     if light is None:
         return None
+    if isinstance(light, (RectLight, DiskLight, SphereLight)):
+        light.shaping, light.ies = read_shaping(prim, path, time, warn,
+                                                *_shaping_axes(prim, time, light))
     power = _power(light)
     if not np.isfinite(power) or not np.all(np.isfinite(light.radiance)):
         raise UsdradError("light radiance overflows (intensity x 2^exposure x color, divided "
@@ -66,6 +73,26 @@ def read_light(prim, path: str, time, warn: Warnings, area_scale: float):
                   "(zero intensity, colour, exposure or size); skipped")
         return None
     return light
+
+
+def _shaping_axes(prim, time, light) -> tuple[np.ndarray, np.ndarray]:
+    """The axis (3,) ShapingAPI's cone is measured from (a planar light's emitting normal, a
+    sphere light's -Z in world space) and the light's +X (3,) (IES horizontal angles),
+    made orthogonal to it."""
+    m = matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(time))
+    d = xform_dirs(np.array([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), m)
+    if isinstance(light, SphereLight):
+        n = float(np.linalg.norm(d[0]))
+        axis = d[0] / n if n > 0 else np.array([0.0, 0.0, -1.0])
+    else:
+        axis = np.asarray(light.normal, np.float64)
+    x = d[1] - axis * float(d[1] @ axis)
+    n = float(np.linalg.norm(x))
+    if not n > 0:
+        x = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = x - axis * float(x @ axis)
+        n = float(np.linalg.norm(x))
+    return axis, x / n
 
 
 def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):
@@ -132,12 +159,9 @@ def _read_light(prim, path: str, time, warn: Warnings, area_scale: float):
         if not ln > 0:
             rad = np.zeros(3)                   # a transform that collapses its direction
         return DistantLight(ppath, -emit / (ln if ln > 0 else 1.0), cos_half, rad)
-    if prim.IsA(UsdLux.DomeLight):
-        if UsdLux.DomeLight(prim).GetTextureFileAttr().Get(time):
-            warn.once("dome-texture", ppath, "DomeLight texture ignored: usdrad lights with its "
-                      "constant colour and intensity")
-        return DomeLight(ppath, usdlux_radiance(intensity, exposure, color, False, 1.0, temp,
-                                                diffuse))
+    if is_dome(prim):
+        return read_dome(prim, path, time, usdlux_radiance(intensity, exposure, color, False,
+                                                           1.0, temp, diffuse), warn)
     if prim.IsA(UsdLux.RectLight):
         rl = UsdLux.RectLight(prim)
         w = size(rl.GetWidthAttr(), 1.0)
