@@ -12,9 +12,8 @@ from types import SimpleNamespace
 import pytest
 from support.hostile import FAST, good_stage
 
-from usdrad.cli.bake import kernels_cold
+from usdrad.cli.bake import NOTICE, kernels_cold, notice_on_first_compile
 
-NOTICE = "usdrad: compiling kernels (first run after install, ~20 s)"
 KERNEL = "from numba import njit\n\n\n@njit(cache=True)\ndef step(x):\n    return x + 1\n"
 
 
@@ -50,6 +49,36 @@ def test_an_index_for_another_cpu_is_cold_and_every_loop_counts():
     assert kernels_cold([_fake(["znver4"], "skylake")])
     assert not kernels_cold([_fake(["znver4", "skylake"], "skylake")])
     assert kernels_cold([_fake(["skylake"], "skylake"), _fake([], "skylake")])
+
+
+def test_the_notice_comes_once_at_the_first_compilation_and_never_for_a_cache_hit(
+        tmp_path, capsys):
+    from numba.core import event
+
+    path = tmp_path / "scratch_kernel.py"
+    path.write_text(KERNEL + "\n\n@njit(cache=True)\ndef other(x):\n    return x * 2\n")
+    mod = _load(path)
+    with notice_on_first_compile(event, True):
+        assert capsys.readouterr().err == ""
+        assert mod.step(1) == 2 and mod.other(2) == 4 and mod.step(2.5) == 3.5
+    assert capsys.readouterr().err.splitlines() == [NOTICE]
+    again = _load(path)                              # a new process: both loaded, not compiled
+    with notice_on_first_compile(event, True):
+        assert again.step(1) == 2 and again.other(2) == 4
+    with notice_on_first_compile(event, False):
+        assert _load(tmp_path / "scratch_kernel.py").step(7) == 8
+        (tmp_path / "fresh.py").write_text(KERNEL.replace("step", "fresh"))
+        assert _load(tmp_path / "fresh.py").fresh(1) == 2
+    assert capsys.readouterr().err == ""
+
+
+def test_a_bake_refused_before_any_kernel_runs_says_only_its_error(tmp_path):
+    """Cold cache, missing stage: one error line, no notice (nothing compiles)."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    r = subprocess.run([sys.executable, "-m", "usdrad.cli", "bake", str(tmp_path / "no.usda"),
+                        *FAST], capture_output=True, text=True, timeout=300, env=env)
+    assert r.returncode == 2, r.stderr
+    assert len(r.stderr.splitlines()) == 1 and r.stderr.startswith("usdrad: error:"), r.stderr
 
 
 def test_numba_internals_that_moved_mean_no_notice():

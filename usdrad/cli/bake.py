@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
+from contextlib import contextmanager
 
 from ..errors import UsdradError
 from ..settings import (
@@ -151,11 +153,16 @@ def register(sub) -> None:
 
 def load():
     """The work (numba, pxr, Embree: seconds to import): imported when the command runs."""
+    from numba.core import event
+
     from .. import distributed
     from ..bake import bake
     from ..trace import fused
 
-    return bake, distributed, fused
+    return bake, distributed, fused, event
+
+
+NOTICE = "usdrad: compiling kernels (first run after install, ~20 s)"
 
 
 #: The compiled tracing loops a method runs (:mod:`usdrad.trace.fused`); compiling them and
@@ -181,6 +188,31 @@ def kernels_cold(loops) -> bool:
     return False
 
 
+@contextmanager
+def notice_on_first_compile(event, enabled: bool):
+    """While the block runs, print :data:`NOTICE` to stderr once, when numba starts its first
+    compilation (its ``numba:compile`` event, sent on a cache miss only): so not for a bake
+    refused before any kernel runs. ``event`` is ``numba.core.event``."""
+    if not enabled:
+        yield
+        return
+    lock = threading.Lock()
+    said = []
+
+    class _Notice(event.Listener):
+        def on_start(self, ev):
+            with lock:
+                if not said:
+                    said.append(True)
+                    print(NOTICE, file=sys.stderr, flush=True)
+
+        def on_end(self, ev):
+            pass
+
+    with event.install_listener("numba:compile", _Notice()):
+        yield
+
+
 def settings_from(args) -> BakeSettings:
     """The flags as :class:`BakeSettings` (checked there, naming the flag)."""
     return BakeSettings(
@@ -197,13 +229,11 @@ def settings_from(args) -> BakeSettings:
 
 
 def run(args) -> int:
-    bake, distributed, fused = load()
+    bake, distributed, fused, event = load()
     settings = settings_from(args)
     local = args.scheduler is None and args.workers is None
     loops = [getattr(fused, n) for n in FUSED.get(settings.method, ("paths_loop",))]
-    if local and not args.quiet and kernels_cold(loops):
-        print("usdrad: compiling kernels (first run after install, ~20 s)", file=sys.stderr,
-              flush=True)
+    cold = local and not args.quiet and kernels_cold(loops)
     if not local:
         if args.workers is not None and args.workers < 1:
             raise UsdradError(f"--workers must be at least 1, got {args.workers}")
@@ -211,7 +241,8 @@ def run(args) -> int:
                                workers=args.workers, threads_per_worker=args.threads or 1,
                                progress=args.progress)
     else:
-        res = bake(args.stage, args.output, settings, progress=args.progress)
+        with notice_on_first_compile(event, cold):
+            res = bake(args.stage, args.output, settings, progress=args.progress)
     if not args.quiet:
         for w in res.warnings:
             print(f"usdrad: warning: {w}", file=sys.stderr)
