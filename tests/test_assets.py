@@ -56,6 +56,7 @@ def test_shared_assets_bake_with_the_defaults(baked, name):
         assert len(pre) == 1 and "12 UsdValidation errors" in pre[0]
 
 
+@pytest.mark.slow
 def test_the_clustered_teapot_is_written_on_its_own_subdivision_mesh(baked):
     """With the defaults the teapot's 6120 faces, all below the element size, are face
     clusters: the composed teapot is the source's catmullClark mesh (its points, topology

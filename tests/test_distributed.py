@@ -62,6 +62,7 @@ def test_constant_bit_identical_and_both_workers_trace(client, executor, small_c
     assert len(gained) == 2 and min(gained) > 0 and sum(gained) == b.rays
 
 
+@pytest.mark.slow
 def test_bilinear_with_per_element_counts_bit_identical(executor, small_chunks):
     # area allocation gives elements different sample counts: several chunk groups
     a, b = _pair(executor, basis="bilinear", allocation="area")

@@ -247,6 +247,7 @@ def _loop_stage(path, faces, p, scheme="loop", st=None):
     return str(path)
 
 
+@pytest.mark.slow
 def test_a_loop_stage_bakes_on_its_limit_surface(tmp_path):
     """`usdrad bake` of a Loop octahedron under a uniform dome: convex, so B = rho pi L on
     every element; the written mesh says subdivisionScheme none, every written point is a

@@ -38,6 +38,7 @@ def test_wheel_holds_every_package_and_the_schema(wheel):
                 assert rel in names, f"{rel} is not packaged"
 
 
+@pytest.mark.slow
 def test_schema_registers_from_an_installed_copy(wheel, tmp_path):
     target = tmp_path / "site"
     run = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q",
