@@ -87,3 +87,37 @@ def uniform_limit(mesh: Mesh, points: np.ndarray, level: int) -> list[np.ndarray
             v = cur.verts[cur.start[c] + (rot + j) % 4]
             grids[p][iu + du, iv + dv] = lim[v]
     return grids
+
+
+def crease_pyramids_stage(path: str, count: int = 3, sharpness: float = 2.5) -> str:
+    """A stand-in for usd-wg's Creases_SpinningPyramids: ``count`` square pyramids (a quad
+    base and four triangles), each a catmullClark Mesh whose base edges are creased
+    ``sharpness`` (semi-sharp), whose slanted edges are creased ``sharpness / 2`` and whose
+    apex is a semi-sharp corner (``sharpness``), side by side on a floor quad under a dome.
+    Returns ``path`` (saved)."""
+    from pxr import Gf, Usd, UsdGeom, UsdLux
+
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    floor = UsdGeom.Mesh.Define(stage, "/World/floor")
+    floor.CreatePointsAttr([Gf.Vec3f(-4, -4, 0), Gf.Vec3f(4 * count, -4, 0),
+                            Gf.Vec3f(4 * count, 4, 0), Gf.Vec3f(-4, 4, 0)])
+    floor.CreateFaceVertexCountsAttr([4])
+    floor.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    floor.CreateSubdivisionSchemeAttr("none")
+    pts = [(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0), (0, 0, 1.5)]
+    for k in range(count):
+        m = UsdGeom.Mesh.Define(stage, f"/World/pyramid{k}")
+        m.CreatePointsAttr([Gf.Vec3f(*p) for p in pts])
+        m.CreateFaceVertexCountsAttr([4, 3, 3, 3, 3])
+        m.CreateFaceVertexIndicesAttr([0, 3, 2, 1, 0, 1, 4, 1, 2, 4, 2, 3, 4, 3, 0, 4])
+        m.CreateCreaseIndicesAttr([0, 1, 2, 3, 0, 0, 4, 1, 4, 2, 4, 3, 4])
+        m.CreateCreaseLengthsAttr([5, 2, 2, 2, 2])
+        m.CreateCreaseSharpnessesAttr([sharpness] + [sharpness / 2] * 4)
+        m.CreateCornerIndicesAttr([4])
+        m.CreateCornerSharpnessesAttr([sharpness])
+        UsdGeom.Xformable(m).AddTranslateOp().Set(Gf.Vec3d(4.0 * k, 0, 0))
+        UsdGeom.Xformable(m).AddRotateZOp().Set(15.0 * k)
+    UsdLux.DomeLight.Define(stage, "/World/sky")
+    stage.GetRootLayer().Save()
+    return path

@@ -35,6 +35,16 @@ from .halfedge import Mesh
 #: Isolation depth: irregular nodes finer than this are end caps (see the module notes).
 DEPTH = 10
 
+#: With a ``tolerance`` (:func:`build`), an irregular node of at least this level becomes an
+#: end cap as soon as its bilinear cap is within the tolerance of the limit surface.
+MIN_CAP_LEVEL = 1
+
+#: The cap's deviation is measured at the limit points of its children's corners (nine
+#: points: corners, edge midpoints, centre); the estimate is taken this many times over.
+CAP_SAFETY = 2.0
+
+_UNIT = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+
 
 @dataclass
 class PatchTrees:
@@ -109,7 +119,8 @@ def _crop(mesh: Mesh, faces: np.ndarray):
 
 
 def build(mesh: Mesh, holes: np.ndarray | None = None, depth: int = DEPTH,
-          tri_smooth: bool = False) -> PatchTrees:
+          tri_smooth: bool = False, points: np.ndarray | None = None,
+          tolerance: float = 0.0) -> PatchTrees:
     """Patch trees of a Catmull-Clark mesh (non-manifold edges and points tagged as
     :meth:`Mesh.base_vertex_sharpness` says).
 
@@ -123,6 +134,14 @@ def build(mesh: Mesh, holes: np.ndarray | None = None, depth: int = DEPTH,
         Isolation depth (>= 1).
     tri_smooth : bool
         ``triangleSubdivisionRule = smooth``.
+    points : (n, 3) float64, optional
+        Control points the isolation is measured on (with ``tolerance``).
+    tolerance : float
+        With ``points``: an irregular node of level >= :data:`MIN_CAP_LEVEL` becomes an end
+        cap once its bilinear cap lies within ``tolerance`` of the limit surface (estimated
+        as :data:`CAP_SAFETY` times the largest distance of the limit points of its
+        children's corners from the cap); ``depth`` stays the deepest level. 0: every
+        irregular node is isolated to ``depth``.
     """
     nf = mesh.n_faces
     holes = np.zeros(nf, bool) if holes is None else np.asarray(holes, bool)
@@ -211,6 +230,22 @@ def build(mesh: Mesh, holes: np.ndarray | None = None, depth: int = DEPTH,
         p_node, p_rot = split_node[which], split_rot[which]
         is_root = p_node < 0
         q = np.where(is_root, 0, (slot - p_rot) % 4)
+        s_next = (step.matrix @ s_sub).tocsr()
+        if points is not None and tolerance > 0 and level >= MIN_CAP_LEVEL:
+            capped, rows = _early_caps(step.child, s_next, points, tolerance, c, which,
+                                       is_root, q, split.size)
+            if capped.size:
+                stencil_parts.append(rows)
+                k = capped.size
+                for node, leaf in zip(split_node[capped], range(n_leaves, n_leaves + k)):
+                    leaf_of[node] = leaf
+                n_leaves += k
+                end_caps += k
+                keep = ~np.isin(which, capped)
+                c, which, slot = c[keep], which[keep], slot[keep]
+                p_node, p_rot, is_root, q = p_node[keep], p_rot[keep], is_root[keep], q[keep]
+                if c.size == 0:
+                    break
         nodes = new_nodes(c.size)
         node_children = np.concatenate(children)   # flat view for assignment
         inner = ~is_root
@@ -223,13 +258,51 @@ def build(mesh: Mesh, holes: np.ndarray | None = None, depth: int = DEPTH,
         act_node = nodes
         act_rot = np.where(is_root, 0, (4 - q) % 4)
         level_mesh = step.child
-        s_mat = (step.matrix @ s_sub).tocsr()
+        s_mat = s_next
     node_child = np.concatenate(children) if children else np.zeros((0, 4), np.int64)
     stencil = sp.vstack(stencil_parts).tocsr() if stencil_parts else \
         sp.csr_matrix((0, mesh.n))
     stencil.eliminate_zeros()
     return PatchTrees(patch_face, patch_corner, root, node_child,
                       np.asarray(leaf_of, np.int64), stencil, end_caps)
+
+
+def _early_caps(child: Mesh, s_next: sp.csr_matrix, points: np.ndarray, tolerance: float,
+                c: np.ndarray, which: np.ndarray, is_root: np.ndarray, q: np.ndarray,
+                n_split: int):
+    """Split nodes whose bilinear cap is within ``tolerance`` of the limit surface, judged
+    from their children ``c`` (k,) (faces of ``child``; ``which`` (k,) their parent among
+    the ``n_split`` split nodes, ``q`` (k,) their quadrant, ``is_root`` (k,) children that
+    start a patch and have no parent node): (parents (m,) sorted, their end caps' stencil
+    rows (16 m, n))."""
+    inner = np.flatnonzero(~is_root)
+    if inner.size == 0:
+        return np.zeros(0, np.int64), None
+    cc, wh, qq = c[inner], which[inner], q[inner]
+    rot = (4 - qq) % 4
+    verts = child.verts[child.start[cc][:, None] + (rot[:, None] + np.arange(4)) % 4]
+    x = np.asarray(s_next @ points)
+    lim = np.asarray(limit_rows(child, verts.ravel()) @ x).reshape(-1, 4, 3)
+    # parent corner i is corner i of its child in quadrant i
+    corner = np.zeros((n_split, 4, 3))
+    corner_v = np.full((n_split, 4), -1, np.int64)
+    for i in range(4):
+        sel = qq == i
+        corner[wh[sel], i] = lim[sel, i]
+        corner_v[wh[sel], i] = verts[sel, i]
+    uv = 0.5 * (_UNIT[qq][:, None, :] + _UNIT[None])          # (k, 4, 2) in the parent
+    u, v = uv[..., 0:1], uv[..., 1:2]
+    pc = corner[wh]
+    cap = ((1 - u) * (1 - v) * pc[:, None, 0] + u * (1 - v) * pc[:, None, 1]
+           + u * v * pc[:, None, 2] + (1 - u) * v * pc[:, None, 3])
+    dev = np.zeros(n_split)
+    np.maximum.at(dev, wh, np.linalg.norm(lim - cap, axis=2).max(axis=1))
+    whole = np.bincount(wh, minlength=n_split) == 4
+    ok = np.flatnonzero(whole & (CAP_SAFETY * dev <= tolerance))
+    if ok.size == 0:
+        return ok, None
+    rows = bilinear_rows(limit_rows(child, corner_v[ok].ravel())) @ s_next
+    return ok, rows
 
 
 def _quad_ring(mesh: Mesh, faces: np.ndarray) -> np.ndarray:

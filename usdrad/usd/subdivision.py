@@ -33,6 +33,13 @@ from .warnings import Warnings
 #: isolation depth is lowered, and past that the control cage is baked (see ``_depth``).
 LEAF_BUDGET = 400_000
 
+#: End caps lie within this fraction of the mesh's own extent (the diagonal of its local
+#: points' bounding box) of the limit surface: an irregular node stops isolating once its
+#: bilinear cap is that close (:func:`usdrad.surface.tree.build`), at DEPTH at the latest.
+#: A tenth of the finest tolerance the tracer resolves a prim to (``tracer.PRIM_FRACTION``
+#: times ``CURVED_TOLERANCE``: 2.5e-4 of its diagonal).
+TOLERANCE = 1e-5
+
 CORNERS_UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
 
 #: Patch trees already built during one read, per builder, by topology and tags: the
@@ -190,7 +197,7 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     depth = _depth(me, holes, warn, ppath)
     if depth == 0:
         return False
-    tree = _tree(b, me, holes, depth, tri_smooth)
+    tree = _tree(b, me, holes, depth, tri_smooth, pts)
     if tree.n_patches == 0:
         warn.once("no-faces", ppath, "mesh has no usable faces; skipped")
         return False
@@ -332,17 +339,20 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     return True
 
 
-def _tree(b, me: Mesh, holes: np.ndarray, depth: int, tri_smooth: bool):
-    """The patch trees of ``me``, built once per builder ``b`` for each topology and set of
-    tags (a tree depends on nothing else: its stencil applies to any points)."""
+def _tree(b, me: Mesh, holes: np.ndarray, depth: int, tri_smooth: bool, pts: np.ndarray):
+    """The patch trees of ``me``, built once per builder ``b`` for each topology, set of tags
+    and local points ``pts`` (n, 3) (the isolation stops within :data:`TOLERANCE` of their
+    extent; the instances of a prototype share one tree, whose stencil applies to any
+    points)."""
     h = hashlib.blake2b(digest_size=16)
-    for a in (me.counts, me.verts, me.he_sharp, me.vert_sharp, holes):
+    for a in (me.counts, me.verts, me.he_sharp, me.vert_sharp, holes, pts):
         h.update(np.ascontiguousarray(a).tobytes())
         h.update(b"|")
     key = (h.hexdigest(), me.n, depth, tri_smooth)
     cache = _TREES.setdefault(b, {})
     if key not in cache:
-        cache[key] = build(me, holes, depth=depth, tri_smooth=tri_smooth)
+        cache[key] = build(me, holes, depth=depth, tri_smooth=tri_smooth, points=pts,
+                           tolerance=TOLERANCE * _extent(pts))
     return cache[key]
 
 
