@@ -317,3 +317,58 @@ def test_a_mesh_past_the_leaf_budget_is_isolated_less_or_baked_as_its_cage(
     assert len(warn) == 1 and expect in warn[0], warn
     curved = scene.curved_patches(np.arange(scene.n_patches))
     assert np.all(curved) if budget == 200 else not np.any(curved)
+
+
+def _off_surface(fine, cf, patch, uv, x):
+    """Distance of points ``x`` (m, 3), found at ``uv`` (m, 2) of a coarser tree's patch,
+    from the fine tree's surface of that patch: Gauss-Newton projection from the same (u,v)
+    (an end cap's (u,v) slides along the surface near an extraordinary point)."""
+    w = np.array(uv, float)
+    for _ in range(8):
+        y, yu, yv = _eval(fine, cf, patch, w)
+        jac = np.stack([yu, yv], -1)                                   # (m, 3, 2)
+        jtj = np.einsum("mki,mkj->mij", jac, jac)
+        jtr = np.einsum("mki,mk->mi", jac, x - y)
+        w = np.clip(w + np.linalg.solve(jtj, jtr[..., None])[..., 0], 0.0, 1.0)
+    y, _, _ = _eval(fine, cf, patch, w)
+    return np.linalg.norm(x - y, axis=1)
+
+
+def _crease_pyramid():
+    """The crease pyramids' stand-in as a Mesh (tests/support/subdiv.py: semi-sharp creases
+    2.5 and 1.25, a semi-sharp apex corner, a quad base and four triangles)."""
+    p = np.array([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0), (0, 0, 1.5)], float)
+    faces = [[0, 3, 2, 1], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]]
+    sharp = {(0, 1): 2.5, (1, 2): 2.5, (2, 3): 2.5, (3, 0): 2.5,
+             (0, 4): 1.25, (1, 4): 1.25, (2, 4): 1.25, (3, 4): 1.25}
+    return mesh_of(faces, 5, edge_sharp=sharp, vert_sharp={4: 2.5}), p
+
+
+@pytest.mark.parametrize("case", ["star3", "star5", "star8", "pyramid", "cube"])
+def test_tolerance_driven_isolation_meets_its_bound(case):
+    """With a tolerance, an irregular node stops isolating once its bilinear cap lies that
+    close to the limit surface: points of the coarse tree at random (u,v) lie within the
+    tolerance of the surface isolated to depth 16, with far fewer leaves than depth 10."""
+    if case.startswith("star"):
+        m, p = _star(int(case[4:]))
+    elif case == "pyramid":
+        m, p = _crease_pyramid()
+    else:
+        m, p = cube_mesh()
+    size = float(np.linalg.norm(np.ptp(p, axis=0)))
+    tol = 1e-5 * size
+    coarse = build(m, points=p, tolerance=tol)
+    fixed = build(m)
+    fine = build(m, depth=16)
+    cc, cf = coarse.control_points(p), fine.control_points(p)
+    assert coarse.n_leaves < fixed.n_leaves
+    rng = np.random.default_rng(7)
+    err = 0.0
+    for patch in range(coarse.n_patches):
+        # uniform over the patch and concentrated at its corner 0 (the irregular point)
+        uv = np.concatenate([rng.random((300, 2)), rng.random((300, 2)) ** 4])
+        x, _, _ = _eval(coarse, cc, patch, uv)
+        err = max(err, float(_off_surface(fine, cf, patch, uv, x).max()))
+    assert err <= tol, (err / size, coarse.n_leaves, fixed.n_leaves)
+    # without a tolerance the caps stop only at the depth (the tree as before)
+    assert build(m, points=p).n_leaves == fixed.n_leaves

@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .catmark import bilinear_rows, limit_rows, refine, regular_faces, regular_rows
-from .halfedge import Mesh
+from .halfedge import INFINITE, Mesh
 
 #: Isolation depth: irregular nodes finer than this are end caps (see the module notes).
 DEPTH = 10
@@ -293,11 +293,26 @@ def _early_caps(child: Mesh, s_next: sp.csr_matrix, points: np.ndarray, toleranc
     uv = 0.5 * (_UNIT[qq][:, None, :] + _UNIT[None])          # (k, 4, 2) in the parent
     u, v = uv[..., 0:1], uv[..., 1:2]
     pc = corner[wh]
-    cap = ((1 - u) * (1 - v) * pc[:, None, 0] + u * (1 - v) * pc[:, None, 1]
-           + u * v * pc[:, None, 2] + (1 - u) * v * pc[:, None, 3])
+    a, b, e, d = (pc[:, None, i] for i in range(4))
+    cap = (1 - u) * (1 - v) * a + u * (1 - v) * b + u * v * e + (1 - u) * v * d
+    nrm = np.cross((1 - v) * (b - a) + v * (e - d), (1 - u) * (d - a) + u * (e - b))
+    nn = np.linalg.norm(nrm, axis=2, keepdims=True)
+    # distance off the cap along its normal: the limit surface's own parametrisation slides
+    # along it by O(h) near an extraordinary point, which moves no point off the surface
+    off = np.abs(np.sum((lim - cap) * nrm, axis=2, keepdims=True)) / np.maximum(nn, 1e-300)
+    off = np.where(nn > 0, off, np.linalg.norm(lim - cap, axis=2, keepdims=True))
     dev = np.zeros(n_split)
-    np.maximum.at(dev, wh, np.linalg.norm(lim - cap, axis=2).max(axis=1))
+    np.maximum.at(dev, wh, off[..., 0].max(axis=1))
     whole = np.bincount(wh, minlength=n_split) == 4
+    # a semi-sharp feature still decaying narrows to a fillet between the sample points:
+    # nodes around one keep isolating until it has decayed (then the rules are smooth)
+    semi = (child.he_sharp > 0) & (child.he_sharp < INFINITE)
+    near = (child.vert_sharp > 0) & (child.vert_sharp < INFINITE)
+    near[child.verts[semi]] = True
+    near[child.dest[semi]] = True
+    touched = np.zeros(n_split, bool)
+    touched[wh[np.any(near[verts], axis=1)]] = True
+    whole &= ~touched
     ok = np.flatnonzero(whole & (CAP_SAFETY * dev <= tolerance))
     if ok.size == 0:
         return ok, None
