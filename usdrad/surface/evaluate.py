@@ -61,6 +61,13 @@ def descend(root, u, v, node_child, node_leaf):
 def spline_point(root, u, v, node_child, node_leaf, ctrl):
     """Point and (u,v) tangents of a spline patch: nine floats (x, xu, xv)."""
     leaf, s, t, scale = descend(root, u, v, node_child, node_leaf)
+    return _leaf_point(leaf, s, t, scale, ctrl)
+
+
+@njit(inline="always")
+def _leaf_point(leaf, s, t, scale, ctrl):
+    """Point and tangents at local (s, t) of leaf ``leaf`` of ``ctrl`` (L, 16, 3), the
+    tangents times ``scale``."""
     bu, du = _basis(s)
     bv, dv = _basis(t)
     x0 = x1 = x2 = 0.0
@@ -97,6 +104,51 @@ def spline_map(root, uv, node_child, node_leaf, ctrl, x, xu, xv):
 
 
 @njit(**_JIT)
+def _spline_map_rows(root, uv, node_child, node_leaf, rows, data, x, xu, xv):
+    """:func:`spline_map` with the leaves' control points at ``data[rows[leaf]]``."""
+    for i in range(root.shape[0]):
+        leaf, s, t, scale = descend(root[i], uv[i, 0], uv[i, 1], node_child, node_leaf)
+        p = _leaf_point(rows[leaf], s, t, scale, data)
+        x[i, 0], x[i, 1], x[i, 2] = p[0], p[1], p[2]
+        xu[i, 0], xu[i, 1], xu[i, 2] = p[3], p[4], p[5]
+        xv[i, 0], xv[i, 1], xv[i, 2] = p[6], p[7], p[8]
+
+
+class SharedLeaves:
+    """Leaf control points (L, 16, 3) stored once per distinct block: leaf ``k`` is
+    ``data[rows[k]]``. The instances of a prototype repeat one block of local control
+    points; this keeps one copy and an index (8 bytes a leaf instead of 384).
+
+    Attributes
+    ----------
+    data : (U, 16, 3) float64
+    rows : (L,) int64
+    """
+
+    def __init__(self, data: np.ndarray, rows: np.ndarray):
+        self.data = np.ascontiguousarray(data, np.float64)
+        self.rows = np.ascontiguousarray(rows, np.int64)
+
+    @property
+    def shape(self) -> tuple:
+        return (self.rows.shape[0],) + self.data.shape[1:]
+
+    def __len__(self) -> int:
+        return int(self.rows.shape[0])
+
+    def __getitem__(self, k):
+        return self.data[self.rows[k]]
+
+    def __array__(self, dtype=None, copy=None):
+        a = self.data[self.rows]
+        return a if dtype is None else a.astype(dtype)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.data.nbytes + self.rows.nbytes)
+
+
+@njit(**_JIT)
 def spline_weights(root, uv, node_child, node_leaf, leaf, w):
     """Leaf and the 16 B-spline weights of many points (for resampling vertex data):
     ``root`` (m,), ``uv`` (m, 2) -> ``leaf`` (m,), ``w`` (m, 16)."""
@@ -112,10 +164,15 @@ def spline_weights(root, uv, node_child, node_leaf, leaf, w):
 
 def evaluate_splines(root: np.ndarray, uv: np.ndarray, node_child: np.ndarray,
                      node_leaf: np.ndarray, ctrl: np.ndarray):
-    """Points and tangents of spline patches: ``root`` (m,), ``uv`` (m, 2) -> three (m, 3)."""
+    """Points and tangents of spline patches: ``root`` (m,), ``uv`` (m, 2) -> three (m, 3);
+    ``ctrl`` (L, 16, 3) or :class:`SharedLeaves`."""
     m = root.shape[0]
     x, xu, xv = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
-    if m:
+    if m and isinstance(ctrl, SharedLeaves):
+        _spline_map_rows(np.ascontiguousarray(root, np.int64),
+                         np.ascontiguousarray(uv, np.float64), node_child, node_leaf,
+                         ctrl.rows, ctrl.data, x, xu, xv)
+    elif m:
         spline_map(np.ascontiguousarray(root, np.int64), np.ascontiguousarray(uv, np.float64),
                    node_child, node_leaf, ctrl, x, xu, xv)
     return x, xu, xv

@@ -12,6 +12,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..errors import UsdradError
 from ..scene import QUAD, TRI, Curved, PrimInfo, Scene
+from ..surface.evaluate import SharedLeaves
 from .materials import FALLBACK_ALBEDO, check_colors, display_color
 from .polygons import triangulate
 from .primvars import check_primvars
@@ -66,23 +67,32 @@ class Builder:
         return sum(len(a) for a in self.curved["shape"])
 
     def _curved(self) -> Curved | None:
+        """The curved patches' tables, each list joined and then dropped (never all lists
+        and all joined arrays at once); local control points repeated by the instances of
+        a prototype are kept once (:class:`~usdrad.surface.evaluate.SharedLeaves`)."""
         c = self.curved
         if not c["node_leaf"] and not c["shape"]:
             return None
 
-        def cat(k, shape):
-            return np.concatenate(c[k]) if c[k] else np.zeros(shape)
+        def cat(k, shape, dtype=np.float64):
+            parts = c.pop(k, None) or []
+            out = np.concatenate(parts).astype(dtype, copy=False) if parts else \
+                np.zeros(shape, dtype)
+            parts.clear()
+            return out
 
-        return Curved(node_child=cat("node_child", (0, 4)).astype(np.int64),
-                      node_leaf=cat("node_leaf", (0,)).astype(np.int64),
-                      ctrl=cat("ctrl", (0, 16, 3)), ctrl_local=cat("ctrl_local", (0, 16, 3)),
+        local = c.pop("ctrl_local", None) or []
+        return Curved(node_child=cat("node_child", (0, 4), np.int64),
+                      node_leaf=cat("node_leaf", (0,), np.int64),
+                      ctrl=cat("ctrl", (0, 16, 3)), ctrl_local=shared_leaves(local),
                       shape=cat("shape", (0, 16)), shape_xform=cat("shape_xform", (0, 4, 4)),
                       hull=cat("hull", (0, 3)), stencils=self.stencils)
 
     def scene(self, **kw) -> Scene:
         def cat(k, shape, dtype):
             parts = self.cols.get(k)
-            return np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
+            return np.concatenate(parts).astype(dtype, copy=False) if parts else \
+                np.zeros(shape, dtype)
 
         curved = self._curved()
         extra = {}
@@ -105,6 +115,25 @@ class Builder:
             st=cat("st", (0, 4, 2), np.float64), texture=cat("texture", (0, 3), np.int64),
             textures=self.shading.table() if self.shading is not None else None,
             refined=self.refined, **extra, **kw)
+
+
+def shared_leaves(blocks: list) -> SharedLeaves:
+    """Local leaf control points of the curved prims in order, blocks (L_i, 16, 3) that are
+    one object for the instances of one prototype: each distinct block stored once. The
+    list is emptied."""
+    first: dict[int, int] = {}
+    data, rows, base = [], [], 0
+    for a in blocks:
+        at = first.get(id(a))
+        if at is None:
+            at = first[id(a)] = base
+            data.append(a)
+            base += len(a)
+        rows.append(at + np.arange(len(a), dtype=np.int64))
+    shared = SharedLeaves(np.concatenate(data) if data else np.zeros((0, 16, 3)),
+                          np.concatenate(rows) if rows else np.zeros(0, np.int64))
+    blocks.clear()
+    return shared
 
 
 def default_keys(kind: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
