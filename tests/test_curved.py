@@ -100,3 +100,65 @@ def test_curved_bakes_are_bit_identical_whatever_the_threads(scenes):
     b = usdrad.bake(src, write=False, level=2, samples=16, threads=2, progress=False)
     assert np.array_equal(a.field.values, b.field.values)
     assert np.array_equal(a.field.stderr, b.field.stderr)
+
+
+def _instanced_pyramids(path, n):
+    """``n`` instances of one crease pyramid (catmullClark, semi-sharp creases, triangles)
+    under a PointInstancer, spread and turned, on a ground quad under a dome."""
+    from pxr import Gf, Usd, UsdGeom, UsdLux
+
+    s = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(s, "Z")
+    g = UsdGeom.Mesh.Define(s, "/World/ground")
+    g.CreatePointsAttr([(-4, -4, 0), (4 * n, -4, 0), (4 * n, 4, 0), (-4, 4, 0)])
+    g.CreateFaceVertexCountsAttr([4])
+    g.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    g.CreateSubdivisionSchemeAttr("none")
+    pi = UsdGeom.PointInstancer.Define(s, "/World/PI")
+    proto = UsdGeom.Mesh.Define(s, "/World/PI/Protos/Pyramid")
+    proto.CreatePointsAttr([(-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0), (0, 0, 1.5)])
+    proto.CreateFaceVertexCountsAttr([4, 3, 3, 3, 3])
+    proto.CreateFaceVertexIndicesAttr([0, 3, 2, 1, 0, 1, 4, 1, 2, 4, 2, 3, 4, 3, 0, 4])
+    proto.CreateCreaseIndicesAttr([0, 1, 2, 3, 0, 0, 4, 1, 4, 2, 4, 3, 4])
+    proto.CreateCreaseLengthsAttr([5, 2, 2, 2, 2])
+    proto.CreateCreaseSharpnessesAttr([2.5, 1.25, 1.25, 1.25, 1.25])
+    pi.CreatePrototypesRel().SetTargets([proto.GetPath()])
+    pi.CreateProtoIndicesAttr([0] * n)
+    pi.CreatePositionsAttr([Gf.Vec3f(4.0 * k, 0, 0) for k in range(n)])
+    pi.CreateOrientationsAttr([Gf.Quath(float(np.cos(0.2 * k)), 0, 0, float(np.sin(0.2 * k)))
+                               for k in range(n)])
+    UsdLux.DomeLight.Define(s, "/World/sky")
+    s.GetRootLayer().Save()
+    return str(path)
+
+
+def test_instances_share_their_local_leaves_and_bake_as_unshared_ones(tmp_path, monkeypatch):
+    """The instances of a prototype keep one copy of its local leaf control points (an
+    index per leaf besides): the copy does not grow with the instance count, and a bake
+    reads them exactly as unshared copies."""
+    from usdrad.usd import subdivision
+
+    few = read_stage(_instanced_pyramids(tmp_path / "two.usda", 2), expand_instancers=True)
+    many = read_stage(_instanced_pyramids(tmp_path / "six.usda", 6), expand_instancers=True)
+    per = few.curved.ctrl.shape[0] // 2
+    assert many.curved.ctrl.shape[0] == 6 * per                # world leaves: per instance
+    assert few.curved.ctrl_local.data.shape[0] == per          # local leaves: one copy
+    assert many.curved.ctrl_local.data.shape[0] == per
+    assert many.curved.ctrl_local.shape == many.curved.ctrl.shape
+    src = str(tmp_path / "six.usda")
+    kw = dict(write=False, level=1, samples=8, progress=False, expand_instancers=True)
+    shared = usdrad.bake(src, **kw)
+    monkeypatch.setattr(subdivision, "_local_points",
+                        lambda b, tree, pts: tree.control_points(pts))   # a copy each
+    alone = read_stage(src, expand_instancers=True)
+    assert alone.curved.ctrl_local.data.shape[0] == 6 * per
+    np.testing.assert_array_equal(np.asarray(alone.curved.ctrl_local),
+                                  np.asarray(many.curved.ctrl_local))
+    unshared = usdrad.bake(src, **kw)
+    np.testing.assert_allclose(shared.field.values, unshared.field.values, rtol=0, atol=1e-12)
+    # the local (written) points of every instance's patches agree
+    patch = np.flatnonzero(many.curved_patches(np.arange(many.n_patches)))
+    uv = np.random.default_rng(3).random((patch.size, 2))
+    for a, b in zip(mesh.curved_map(many, patch, uv, local=True),
+                    mesh.curved_map(alone, patch, uv, local=True)):
+        np.testing.assert_array_equal(a, b)
