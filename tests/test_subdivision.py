@@ -372,3 +372,26 @@ def test_tolerance_driven_isolation_meets_its_bound(case):
     assert err <= tol, (err / size, coarse.n_leaves, fixed.n_leaves)
     # without a tolerance the caps stop only at the depth (the tree as before)
     assert build(m, points=p).n_leaves == fixed.n_leaves
+
+
+def test_crease_pyramids_read_within_their_memory_budget(tmp_path, monkeypatch):
+    """The crease-pyramid stand-in (three semi-sharp pyramids, 40 patches): its patch trees
+    stop isolating within the tolerance, so the curved tables stay within 1 MiB (0.73 MiB;
+    1.15 MiB isolated to depth 10; ``benchmarks/curved_memory.py`` measures the process) and
+    the three meshes, one topology and one set of local points, keep one copy of their local
+    leaves."""
+    from support.subdiv import crease_pyramids_stage
+
+    from usdrad.usd import subdivision
+    from usdrad.usd.read import read_stage
+
+    scene = read_stage(crease_pyramids_stage(str(tmp_path / "p.usda")))
+    cv = scene.curved
+    size = sum(getattr(cv, k).nbytes for k in ("node_child", "node_leaf", "ctrl", "ctrl_local"))
+    trees = {id(t): t for _, t, _ in cv.stencils.values()}
+    assert len(trees) == 1 and cv.ctrl_local.data.shape[0] * 3 == cv.ctrl.shape[0]
+    assert size < 2 ** 20, size
+    assert subdivision.TOLERANCE == 1e-5
+    monkeypatch.setattr(subdivision, "TOLERANCE", 0.0)            # isolated to depth 10
+    fixed = read_stage(crease_pyramids_stage(str(tmp_path / "q.usda"))).curved
+    assert cv.ctrl.shape[0] < 0.7 * fixed.ctrl.shape[0]
