@@ -89,32 +89,39 @@ class Builder:
                       hull=cat("hull", (0, 3)), stencils=self.stencils)
 
     def scene(self, **kw) -> Scene:
+        """The Scene of everything added. Each column's list is dropped as it is joined (the
+        builder is spent afterwards)."""
         def cat(k, shape, dtype):
-            parts = self.cols.get(k)
-            return np.concatenate(parts).astype(dtype, copy=False) if parts else \
+            parts = self.cols.pop(k, None) or []
+            out = np.concatenate(parts).astype(dtype, copy=False) if parts else \
                 np.zeros(shape, dtype)
+            parts.clear()
+            return out
 
         curved = self._curved()
+        col = {k: cat(k, shape, dtype) for k, shape, dtype in _COLUMNS}
         extra = {}
         if curved is not None:
             extra = dict(surface=cat("surface", (0,), np.int8),
                          surface_ref=cat("surface_ref", (0,), np.int64), curved=curved)
         if self.keyed:
-            ck, ek = default_keys(cat("kind", (0,), np.int8), cat("points", (0, 4), np.int64))
+            ck, ek = default_keys(col["kind"], col["points"])
             for at, c, e in self.keyed:
                 ck[at:at + len(c)], ek[at:at + len(e)] = c, e
             extra.update(corner_key=ck, edge_key=ek)
         return Scene(
-            kind=cat("kind", (0,), np.int8), corners=cat("corners", (0, 4, 3), np.float64),
-            corners_local=cat("corners_local", (0, 4, 3), np.float64),
-            sign=cat("sign", (0,), np.float64), albedo=cat("albedo", (0, 3), np.float64),
-            emission=cat("emission", (0, 3), np.float64), prim=cat("prim", (0,), np.int32),
-            face=cat("face", (0,), np.int32), points=cat("points", (0, 4), np.int64),
-            fvert=cat("fvert", (0, 4), np.int64), group=cat("group", (0,), np.int64),
-            prims=self.prims, skipped_faces=self.skipped,
-            st=cat("st", (0, 4, 2), np.float64), texture=cat("texture", (0, 3), np.int64),
+            **col, prims=self.prims, skipped_faces=self.skipped,
             textures=self.shading.table() if self.shading is not None else None,
             refined=self.refined, **extra, **kw)
+
+
+#: Per-patch columns of :meth:`Builder.scene`: name, empty shape, dtype.
+_COLUMNS = (("kind", (0,), np.int8), ("corners", (0, 4, 3), np.float64),
+            ("corners_local", (0, 4, 3), np.float64), ("sign", (0,), np.float64),
+            ("albedo", (0, 3), np.float64), ("emission", (0, 3), np.float64),
+            ("prim", (0,), np.int32), ("face", (0,), np.int32), ("points", (0, 4), np.int64),
+            ("fvert", (0, 4), np.int64), ("group", (0,), np.int64),
+            ("st", (0, 4, 2), np.float64), ("texture", (0, 3), np.int64))
 
 
 def shared_leaves(blocks: list) -> SharedLeaves:
