@@ -373,3 +373,74 @@ def test_a_fan_that_leaves_and_returns_along_one_non_manifold_edge_is_isolated()
     for patch in range(tree.n_patches):
         np.testing.assert_allclose(_eval(tree, ctrl, patch, uv), ref[patch].reshape(-1, 3),
                                    atol=1e-12)
+
+
+def _shared_assets():
+    here = __import__("pathlib").Path(__file__).resolve()
+    for d in here.parents:
+        if (d / "shared" / "assets" / "OpenChessSet").is_dir():
+            return d / "shared" / "assets"
+    return None
+
+
+def _project(tree, ctrl, patch, uv, x):
+    """Distance of ``x`` (m, 3) from ``tree``'s surface over ``patch``: Gauss-Newton from
+    ``uv`` (m, 2), (u,v) kept in the patch."""
+    w = np.array(uv, float)
+    for _ in range(8):
+        y, yu, yv = evaluate_splines(np.full(len(w), tree.root[patch]), w, tree.node_child,
+                                     tree.node_leaf, ctrl)
+        jac = np.stack([yu, yv], -1)
+        jtj = np.einsum("mki,mkj->mij", jac, jac)
+        jtr = np.einsum("mki,mk->mi", jac, x - y)
+        w = np.clip(w + np.linalg.solve(jtj, jtr[..., None])[..., 0], 0.0, 1.0)
+    return np.linalg.norm(x - _eval(tree, ctrl, patch, w), axis=1)
+
+
+def test_the_pawn_body_isolated_to_its_tolerance_stays_on_its_limit_surface():
+    """The Open Chess Set's Pawn body (21,951 control faces, 1,010 triangles, non-manifold
+    points, 6,944 irregular corners): isolated to 1e-5 of its extent it needs about a quarter
+    of depth 10's leaves, and points at random (u,v) of its patches (uniform, and
+    concentrated at the irregular corner 0) lie within that tolerance of the depth-10
+    surface (a cap's (u,v) slides along the surface: a point near a patch edge may have its
+    nearest point on the neighbouring patch)."""
+    assets = _shared_assets()
+    if assets is None:
+        pytest.skip("shared/assets (the Open Chess Set) not present")
+    from pxr import Usd, UsdGeom
+
+    from usdrad.surface.tree import _ring
+    from usdrad.usd.subdivision import TOLERANCE, control_mesh
+    from usdrad.usd.warnings import Warnings
+
+    stage = Usd.Stage.Open(str(assets / "OpenChessSet" / "assets" / "Pawn" / "Pawn.usd"))
+    prim = next(p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh) and "Body" in str(p.GetPath()))
+    m = UsdGeom.Mesh(prim)
+    pts = np.asarray(m.GetPointsAttr().Get(), np.float64)
+    counts = np.asarray(m.GetFaceVertexCountsAttr().Get(), np.int64)
+    indices = np.asarray(m.GetFaceVertexIndicesAttr().Get(), np.int64)
+    me, holes = control_mesh(m, path="pawn", ppath=str(prim.GetPath()),
+                             time=Usd.TimeCode.Default(), warn=Warnings("pawn"), n=len(pts),
+                             counts=counts, indices=indices, active=np.ones(counts.size, bool))
+    size = float(np.linalg.norm(np.ptp(pts, axis=0)))
+    tol = TOLERANCE * size
+    coarse = build(me, holes, points=pts, tolerance=tol)
+    fixed = build(me, holes)
+    assert coarse.n_leaves < 0.3 * fixed.n_leaves
+    cc, cf = coarse.control_points(pts), fixed.control_points(pts)
+    rng = np.random.default_rng(5)
+    g = np.arange(101) / 100.0
+    grid = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    err = 0.0
+    for patch in rng.choice(coarse.n_patches, 600, replace=False):
+        uv = np.concatenate([rng.random((30, 2)), rng.random((30, 2)) ** 4])
+        x = _eval(coarse, cc, patch, uv)
+        d = _project(fixed, cf, patch, uv, x)
+        for k in np.flatnonzero(d > tol):      # look on the neighbouring patches too
+            near = np.flatnonzero(np.isin(coarse.patch_face,
+                                          _ring(me, coarse.patch_face[[patch]])))
+            for q in near:              # from the nearest grid point of each
+                j = int(np.argmin(np.linalg.norm(_eval(fixed, cf, q, grid) - x[k], axis=1)))
+                d[k] = min(d[k], _project(fixed, cf, q, grid[[j]], x[[k]])[0])
+        err = max(err, float(d.max()))
+    assert err <= tol, err / size
