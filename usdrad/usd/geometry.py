@@ -12,6 +12,7 @@ from scipy.sparse.csgraph import connected_components
 
 from ..errors import UsdradError
 from ..scene import QUAD, TRI, Curved, PrimInfo, Scene
+from ..surface.evaluate import SharedLeaves
 from .materials import FALLBACK_ALBEDO, check_colors, display_color
 from .polygons import triangulate
 from .primvars import check_primvars
@@ -66,45 +67,80 @@ class Builder:
         return sum(len(a) for a in self.curved["shape"])
 
     def _curved(self) -> Curved | None:
+        """The curved patches' tables, each list joined and then dropped (never all lists
+        and all joined arrays at once); local control points repeated by the instances of
+        a prototype are kept once (:class:`~usdrad.surface.evaluate.SharedLeaves`)."""
         c = self.curved
         if not c["node_leaf"] and not c["shape"]:
             return None
 
-        def cat(k, shape):
-            return np.concatenate(c[k]) if c[k] else np.zeros(shape)
+        def cat(k, shape, dtype=np.float64):
+            parts = c.pop(k, None) or []
+            out = np.concatenate(parts).astype(dtype, copy=False) if parts else \
+                np.zeros(shape, dtype)
+            parts.clear()
+            return out
 
-        return Curved(node_child=cat("node_child", (0, 4)).astype(np.int64),
-                      node_leaf=cat("node_leaf", (0,)).astype(np.int64),
-                      ctrl=cat("ctrl", (0, 16, 3)), ctrl_local=cat("ctrl_local", (0, 16, 3)),
+        local = c.pop("ctrl_local", None) or []
+        return Curved(node_child=cat("node_child", (0, 4), np.int64),
+                      node_leaf=cat("node_leaf", (0,), np.int64),
+                      ctrl=cat("ctrl", (0, 16, 3)), ctrl_local=shared_leaves(local),
                       shape=cat("shape", (0, 16)), shape_xform=cat("shape_xform", (0, 4, 4)),
                       hull=cat("hull", (0, 3)), stencils=self.stencils)
 
     def scene(self, **kw) -> Scene:
+        """The Scene of everything added. Each column's list is dropped as it is joined (the
+        builder is spent afterwards)."""
         def cat(k, shape, dtype):
-            parts = self.cols.get(k)
-            return np.concatenate(parts).astype(dtype) if parts else np.zeros(shape, dtype)
+            parts = self.cols.pop(k, None) or []
+            out = np.concatenate(parts).astype(dtype, copy=False) if parts else \
+                np.zeros(shape, dtype)
+            parts.clear()
+            return out
 
         curved = self._curved()
+        col = {k: cat(k, shape, dtype) for k, shape, dtype in _COLUMNS}
         extra = {}
         if curved is not None:
             extra = dict(surface=cat("surface", (0,), np.int8),
                          surface_ref=cat("surface_ref", (0,), np.int64), curved=curved)
         if self.keyed:
-            ck, ek = default_keys(cat("kind", (0,), np.int8), cat("points", (0, 4), np.int64))
+            ck, ek = default_keys(col["kind"], col["points"])
             for at, c, e in self.keyed:
                 ck[at:at + len(c)], ek[at:at + len(e)] = c, e
             extra.update(corner_key=ck, edge_key=ek)
         return Scene(
-            kind=cat("kind", (0,), np.int8), corners=cat("corners", (0, 4, 3), np.float64),
-            corners_local=cat("corners_local", (0, 4, 3), np.float64),
-            sign=cat("sign", (0,), np.float64), albedo=cat("albedo", (0, 3), np.float64),
-            emission=cat("emission", (0, 3), np.float64), prim=cat("prim", (0,), np.int32),
-            face=cat("face", (0,), np.int32), points=cat("points", (0, 4), np.int64),
-            fvert=cat("fvert", (0, 4), np.int64), group=cat("group", (0,), np.int64),
-            prims=self.prims, skipped_faces=self.skipped,
-            st=cat("st", (0, 4, 2), np.float64), texture=cat("texture", (0, 3), np.int64),
+            **col, prims=self.prims, skipped_faces=self.skipped,
             textures=self.shading.table() if self.shading is not None else None,
             refined=self.refined, **extra, **kw)
+
+
+#: Per-patch columns of :meth:`Builder.scene`: name, empty shape, dtype.
+_COLUMNS = (("kind", (0,), np.int8), ("corners", (0, 4, 3), np.float64),
+            ("corners_local", (0, 4, 3), np.float64), ("sign", (0,), np.float64),
+            ("albedo", (0, 3), np.float64), ("emission", (0, 3), np.float64),
+            ("prim", (0,), np.int32), ("face", (0,), np.int32), ("points", (0, 4), np.int64),
+            ("fvert", (0, 4), np.int64), ("group", (0,), np.int64),
+            ("st", (0, 4, 2), np.float64), ("texture", (0, 3), np.int64))
+
+
+def shared_leaves(blocks: list) -> SharedLeaves:
+    """Local leaf control points of the curved prims in order, blocks (L_i, 16, 3) that are
+    one object for the instances of one prototype: each distinct block stored once. The
+    list is emptied."""
+    first: dict[int, int] = {}
+    data, rows, base = [], [], 0
+    for a in blocks:
+        at = first.get(id(a))
+        if at is None:
+            at = first[id(a)] = base
+            data.append(a)
+            base += len(a)
+        rows.append(at + np.arange(len(a), dtype=np.int64))
+    shared = SharedLeaves(np.concatenate(data) if data else np.zeros((0, 16, 3)),
+                          np.concatenate(rows) if rows else np.zeros(0, np.int64))
+    blocks.clear()
+    return shared
 
 
 def default_keys(kind: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
