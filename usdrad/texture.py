@@ -174,21 +174,35 @@ def mip_pyramid(img: np.ndarray) -> list[np.ndarray]:
     return levels
 
 
+def _level_sizes(h: int, w: int) -> list[tuple[int, int]]:
+    """(h, w) of each level :func:`mip_pyramid` makes of an (h, w) image, level 0 first."""
+    out = [(h, w)]
+    while h > 1 or w > 1:
+        h, w = (h + 1) // 2 if h > 1 else 1, (w + 1) // 2 if w > 1 else 1
+        out.append((h, w))
+    return out
+
+
 def build_table(images: list[np.ndarray], files: list[str], bind_i: np.ndarray,
                 bind_f: np.ndarray, udim: np.ndarray, names: list[str]) -> TextureTable:
     """A :class:`TextureTable` from level-0 images (H, W, 4) and binding rows."""
-    texels, levels, heads = [], [], []
+    levels, heads = [], []
     at = 0
     for img in images:
-        pyr = mip_pyramid(img)
-        heads.append((len(levels), len(pyr)))
-        for lv in pyr:
-            h, w = lv.shape[:2]
+        sizes = _level_sizes(*img.shape[:2])
+        heads.append((len(levels), len(sizes)))
+        for h, w in sizes:
             levels.append((at, w, h))
-            texels.append(lv.reshape(-1, 4))
             at += w * h
+    # one array filled level by level: the pyramids are never held beside their join (the
+    # chess set's 13 textures of 2048^2 are 1.1 GiB of texels)
+    texels = np.zeros((max(at, 1), 4), np.float32)
+    for img, (first, _) in zip(images, heads):
+        for k, lv in enumerate(mip_pyramid(img)):
+            off, w, h = levels[first + k]
+            texels[off:off + w * h] = lv.reshape(-1, 4)
     return TextureTable(
-        np.ascontiguousarray(np.concatenate(texels) if texels else np.zeros((1, 4)), np.float32),
+        texels,
         np.array(levels, np.int64).reshape(-1, 3), np.array(heads, np.int64).reshape(-1, 2),
         np.ascontiguousarray(bind_i, np.int64).reshape(-1, N_BI),
         np.ascontiguousarray(bind_f, np.float64).reshape(-1, N_BF),
