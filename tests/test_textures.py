@@ -22,7 +22,8 @@ import usdrad
 from usdrad import mesh
 from usdrad.mesh.geometry import element_uv, quadrature
 from usdrad.methods import pathtrace
-from usdrad.texture import BLACK, CLAMP, MIRROR, REPEAT, build_table, default_binding_row
+from usdrad.texture import (BLACK, CHANNELS, CLAMP, MIRROR, REPEAT, build_table,
+                            default_binding_row)
 from usdrad.trace import Engine, element_streams
 from usdrad.trace.paths import trace_paths_compiled, trace_paths_numpy
 from usdrad.usd.images import Image, linearize, srgb_decode
@@ -89,7 +90,37 @@ def test_srgb_decoding_is_the_iec_curve_and_mip_levels_average():
     assert sizes == [(6, 5), (3, 3), (2, 2), (1, 1)]
     lv1 = table.image_level(0, 1)
     padded = np.concatenate([img, img[-1:]], 0)
-    np.testing.assert_allclose(lv1, padded.reshape(3, 2, 3, 2, 4).mean(axis=(1, 3)), rtol=1e-6)
+    # no binding reads alpha: the table keeps RGB
+    assert lv1.shape == (3, 3, 3)
+    np.testing.assert_allclose(lv1, padded.reshape(3, 2, 3, 2, 4).mean(axis=(1, 3))[..., :3],
+                               rtol=1e-6)
+
+
+def test_alpha_is_kept_only_when_a_binding_reads_it():
+    """A table whose bindings read rgb only stores RGB texels and looks up the same values,
+    bit for bit, as one that also keeps alpha for an alpha binding; that binding reads it."""
+    rng = np.random.default_rng(3)
+    img = rng.random((9, 11, 4)).astype(np.float32)
+    rgb, _ = default_binding_row()
+    rgb[0] = 0
+    _, bf = default_binding_row()
+    alpha = rgb.copy()
+    alpha[3] = CHANNELS["a"]
+    no_udim = np.zeros((0, 2), np.int64)
+    t3 = build_table([img.copy()], ["x"], rgb[None], bf[None], no_udim, ["t"])
+    t4 = build_table([img.copy()], ["x"], np.stack([rgb, alpha]), np.stack([bf, bf]), no_udim,
+                     ["t", "a"])
+    assert t3.texels.shape[1] == 3 and t4.texels.shape[1] == 4
+    assert t3.texels.nbytes == 3 * t4.texels.nbytes // 4
+    st = rng.uniform(-0.2, 1.2, (400, 2))
+    for level in (0, 1, 2):
+        np.testing.assert_array_equal(t3.lookup(np.zeros(400, np.int64), st, level),
+                                      t4.lookup(np.zeros(400, np.int64), st, level))
+    a = t4.lookup(np.ones(400, np.int64), st)
+    ref = t4.lookup(np.zeros(400, np.int64), st)
+    assert np.all(a[:, 0] == a[:, 1]) and not np.allclose(a, ref)
+    inside = np.all((st > 0.1) & (st < 0.9), axis=1)
+    assert np.all((a[inside] >= img[..., 3].min() - 1e-6) & (a[inside] <= img[..., 3].max()))
 
 
 @pytest.mark.parametrize("scale", [np.float32(1 / 255), None])

@@ -47,8 +47,10 @@ class TextureTable:
 
     Attributes
     ----------
-    texels : (N, 4) float32
-        All levels of all images, row-major from each image's top row, linear RGBA.
+    texels : (N, 4) or (N, 3) float32
+        All levels of all images, row-major from each image's top row, linear RGBA; RGB
+        only (alpha read as 1) when no binding reads the alpha channel (memory: a quarter of
+        the table, 277 MiB on the chess set).
     levels : (L, 3) int64
         Per image level: first texel row, width, height.
     images : (I, 2) int64
@@ -101,10 +103,11 @@ class TextureTable:
         return out
 
     def image_level(self, image: int, level: int) -> np.ndarray:
-        """Level ``level`` of image ``image`` as (H, W, 4) float32 (a view)."""
+        """Level ``level`` of image ``image`` as (H, W, C) float32 (a view; C = 4, or 3
+        when the table keeps no alpha)."""
         first, count = self.images[image]
         off, w, h = self.levels[first + min(level, count - 1)]
-        return self.texels[off:off + w * h].reshape(h, w, 4)
+        return self.texels[off:off + w * h].reshape(h, w, self.texels.shape[1])
 
     def peak(self, binding: int) -> float:
         """An upper bound of the largest value binding ``binding`` gives anywhere (its
@@ -116,12 +119,14 @@ class TextureTable:
         vals = [np.asarray(bf[BF_FALLBACK:BF_FALLBACK + 4], np.float64)]
         for i in imgs:
             if i >= 0:
-                lv = self.image_level(i, 0).reshape(-1, 4).astype(np.float64)
+                c = self.texels.shape[1]    # 3: no binding reads alpha
+                lv = self.image_level(i, 0).reshape(-1, c).astype(np.float64)
                 with np.errstate(over="ignore", invalid="ignore"):
-                    vals.append(np.nanmax(np.abs(lv), axis=0) * np.abs(bf[BF_SCALE:BF_SCALE + 4])
-                                + np.abs(bf[BF_BIAS:BF_BIAS + 4]))
+                    vals.append(np.nanmax(np.abs(lv), axis=0) * np.abs(bf[BF_SCALE:BF_SCALE + c])
+                                + np.abs(bf[BF_BIAS:BF_BIAS + c]))
         with np.errstate(over="ignore", invalid="ignore"):
-            top = float(np.max(vals)) * float(np.max(np.abs(bf[BF_GAIN:BF_GAIN + 3])))
+            top = float(np.max(np.concatenate(vals))) * \
+                float(np.max(np.abs(bf[BF_GAIN:BF_GAIN + 3])))
         return min(top, float(bf[BF_HI])) if np.isfinite(bf[BF_HI]) else top
 
     def size(self, image: int) -> tuple[int, int]:
@@ -159,9 +164,16 @@ def missing_tiles(table: TextureTable, binding: int, st: np.ndarray) -> tuple[li
 def mip_pyramid(img: np.ndarray) -> list[np.ndarray]:
     """2x2 box-filtered levels of ``img`` (H, W, 4) down to 1x1 (odd sizes repeat their last
     row or column before averaging): a list of (h, w, 4) float32."""
-    levels = [np.ascontiguousarray(img, np.float32)]
-    while levels[-1].shape[0] > 1 or levels[-1].shape[1] > 1:
-        a = levels[-1].astype(np.float64)
+    return list(mip_levels(img))
+
+
+def mip_levels(img: np.ndarray):
+    """The levels of :func:`mip_pyramid` one at a time, level 0 first (each (h, w, 4)
+    float32): only the level in hand and its float64 sum are held."""
+    lv = np.ascontiguousarray(img, np.float32)
+    yield lv
+    while lv.shape[0] > 1 or lv.shape[1] > 1:
+        a = lv.astype(np.float64)
         if a.shape[0] % 2 and a.shape[0] > 1:
             a = np.concatenate([a, a[-1:]], 0)
         if a.shape[1] % 2 and a.shape[1] > 1:
@@ -170,8 +182,9 @@ def mip_pyramid(img: np.ndarray) -> list[np.ndarray]:
             a = 0.5 * (a[0::2] + a[1::2])
         if a.shape[1] > 1:
             a = 0.5 * (a[:, 0::2] + a[:, 1::2])
-        levels.append(a.astype(np.float32))
-    return levels
+        lv = a.astype(np.float32)
+        del a
+        yield lv
 
 
 def _level_sizes(h: int, w: int) -> list[tuple[int, int]]:
@@ -185,7 +198,9 @@ def _level_sizes(h: int, w: int) -> list[tuple[int, int]]:
 
 def build_table(images: list[np.ndarray], files: list[str], bind_i: np.ndarray,
                 bind_f: np.ndarray, udim: np.ndarray, names: list[str]) -> TextureTable:
-    """A :class:`TextureTable` from level-0 images (H, W, 4) and binding rows."""
+    """A :class:`TextureTable` from level-0 images (H, W, 4) and binding rows. The list
+    ``images`` is consumed: each entry is set to None once its levels are in the table (a
+    caller holding no other reference lets each decoded image go as soon as it is copied)."""
     levels, heads = [], []
     at = 0
     for img in images:
@@ -196,15 +211,19 @@ def build_table(images: list[np.ndarray], files: list[str], bind_i: np.ndarray,
             at += w * h
     # one array filled level by level: the pyramids are never held beside their join (the
     # chess set's 13 textures of 2048^2 are 1.1 GiB of texels)
-    texels = np.zeros((max(at, 1), 4), np.float32)
-    for img, (first, _) in zip(images, heads):
-        for k, lv in enumerate(mip_pyramid(img)):
+    bind_i = np.ascontiguousarray(bind_i, np.int64).reshape(-1, N_BI)
+    nch = 4 if np.any(bind_i[:, BI_CHANNEL] == A) else 3
+    texels = np.zeros((max(at, 1), nch), np.float32)
+    for i, (first, _) in enumerate(heads):
+        img, images[i] = images[i], None
+        for k, lv in enumerate(mip_levels(img)):
             off, w, h = levels[first + k]
-            texels[off:off + w * h] = lv.reshape(-1, 4)
+            texels[off:off + w * h] = lv.reshape(-1, 4)[:, :nch]
+            img = lv = None
     return TextureTable(
         texels,
         np.array(levels, np.int64).reshape(-1, 3), np.array(heads, np.int64).reshape(-1, 2),
-        np.ascontiguousarray(bind_i, np.int64).reshape(-1, N_BI),
+        bind_i,
         np.ascontiguousarray(bind_f, np.float64).reshape(-1, N_BF),
         np.ascontiguousarray(udim, np.int64).reshape(-1, 2), list(names), list(files))
 
@@ -241,7 +260,8 @@ def _wrap(i, n, mode):
 
 @njit(inline="always")
 def _bilinear(texels, off, w, h, s, t, ws, wt):
-    """A bilinear RGBA lookup in one level (texel centres at (i + 0.5) / w): four floats."""
+    """A bilinear RGBA lookup in one level (texel centres at (i + 0.5) / w): four floats
+    (alpha 1 where the table keeps RGB only)."""
     x = s * w - 0.5
     y = (1.0 - t) * h - 0.5
     fx0 = math.floor(x)
@@ -249,6 +269,7 @@ def _bilinear(texels, off, w, h, s, t, ws, wt):
     fx = x - fx0
     fy = y - fy0
     i0, j0 = int(fx0), int(fy0)
+    alpha = texels.shape[1] > 3
     a0 = a1 = a2 = a3 = 0.0
     for dj in range(2):
         j = _wrap(j0 + dj, h, wt)
@@ -264,7 +285,7 @@ def _bilinear(texels, off, w, h, s, t, ws, wt):
             a0 += wgt * texels[k, 0]
             a1 += wgt * texels[k, 1]
             a2 += wgt * texels[k, 2]
-            a3 += wgt * texels[k, 3]
+            a3 += wgt * texels[k, 3] if alpha else wgt
     return a0, a1, a2, a3
 
 

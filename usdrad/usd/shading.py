@@ -736,7 +736,11 @@ class Shading:
         bind_i[:, BI_IMAGE] = np.where(bind_i[:, BI_IMAGE] >= 0, remap[bind_i[:, BI_IMAGE]],
                                        bind_i[:, BI_IMAGE])
         udim[:, 1] = remap[udim[:, 1]]
-        return build_table([self.images[i] for i in used], [self.files[i] for i in used],
+        images = [self.images[i] for i in used]
+        # memory: the table is the images' only holder from here on; build_table lets each
+        # decoded image go once its levels are copied (the shading is spent afterwards)
+        self.images = [None] * len(self.images)
+        return build_table(images, [self.files[i] for i in used],
                            bind_i, np.array(self.bind_f), udim, self.names)
 
 
