@@ -255,9 +255,9 @@ class Scene:
     surface_ref : (P,) int64 or None
         Root node (``SPLINE``) or shape row (``SHAPE``) of each curved patch.
     curved : Curved or None
-    corner_key : (P, 4, 4) int64 or None
+    corner_key : (P, 4, 4) int32 (int64 past 2**31 ids) or None
         Canonical vertex key ``(type, a, b, c)`` of each patch corner, and
-    edge_key : (P, 4, 4) int64 or None
+    edge_key : (P, 4, 4) int32 (int64 past 2**31 ids) or None
         of each patch edge ``(A, B, t0, t1)`` (the edge runs from ``t0`` to ``t1``, in
         ``mesh.RES`` units, along ``A -> B``), for patches that are parts of a source face
         (an n-sided face of a subdivision or bilinear mesh); None: from ``points``.

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import ctypes
 from collections import defaultdict
 
 import numpy as np
@@ -75,11 +76,7 @@ class Builder:
             return None
 
         def cat(k, shape, dtype=np.float64):
-            parts = c.pop(k, None) or []
-            out = np.concatenate(parts).astype(dtype, copy=False) if parts else \
-                np.zeros(shape, dtype)
-            parts.clear()
-            return out
+            return _join(c.pop(k, None) or [], shape, dtype)
 
         local = c.pop("ctrl_local", None) or []
         return Curved(node_child=cat("node_child", (0, 4), np.int64),
@@ -92,12 +89,9 @@ class Builder:
         """The Scene of everything added. Each column's list is dropped as it is joined (the
         builder is spent afterwards)."""
         def cat(k, shape, dtype):
-            parts = self.cols.pop(k, None) or []
-            out = np.concatenate(parts).astype(dtype, copy=False) if parts else \
-                np.zeros(shape, dtype)
-            parts.clear()
-            return out
+            return _join(self.cols.pop(k, None) or [], shape, dtype)
 
+        release_free_memory()
         curved = self._curved()
         col = {k: cat(k, shape, dtype) for k, shape, dtype in _COLUMNS}
         extra = {}
@@ -105,14 +99,64 @@ class Builder:
             extra = dict(surface=cat("surface", (0,), np.int8),
                          surface_ref=cat("surface_ref", (0,), np.int64), curved=curved)
         if self.keyed:
-            ck, ek = default_keys(col["kind"], col["points"])
-            for at, c, e in self.keyed:
+            top = max([int(col["points"].max(initial=0))]
+                      + [int(max(c.max(initial=0), e.max(initial=0))) for _, c, e in self.keyed])
+            # memory: ids fit int32 on any mesh that fits in memory (half of 2 x 32 B a patch)
+            kd = np.int32 if top < np.iinfo(np.int32).max else np.int64
+            ck, ek = default_keys(col["kind"], col["points"], kd)
+            while self.keyed:
+                at, c, e = self.keyed.pop()
                 ck[at:at + len(c)], ek[at:at + len(e)] = c, e
             extra.update(corner_key=ck, edge_key=ek)
-        return Scene(
-            **col, prims=self.prims, skipped_faces=self.skipped,
-            textures=self.shading.table() if self.shading is not None else None,
-            refined=self.refined, **extra, **kw)
+        shading, self.shading = self.shading, None
+        release_free_memory()
+        table = shading.table() if shading is not None else None
+        shading = None
+        release_free_memory()
+        return Scene(**col, prims=self.prims, skipped_faces=self.skipped, textures=table,
+                     refined=self.refined, **extra, **kw)
+
+
+def _join(parts: list, shape: tuple, dtype) -> np.ndarray:
+    """The arrays ``parts`` (n_i, ...) joined along their first axis as ``dtype`` (shape
+    ``shape`` when there are none). The list is emptied part by part as each is copied, so
+    the join and its parts are never all held at once (the world-space leaves of the chess
+    set are 495 MiB)."""
+    if not parts:
+        return np.zeros(shape, dtype)
+    out = np.empty((sum(len(a) for a in parts),) + np.shape(parts[0])[1:], dtype)
+    at, freed = 0, 0
+    for i in range(len(parts)):
+        a, parts[i] = np.asarray(parts[i]), None
+        out[at:at + len(a)] = a
+        at += len(a)
+        freed += a.nbytes
+        a = None
+        if freed > _TRIM_EVERY:
+            release_free_memory()
+            freed = 0
+    parts.clear()
+    if freed > _TRIM_EVERY // 8:
+        release_free_memory()
+    return out
+
+
+#: Bytes of parts let go between two :func:`release_free_memory` calls in :func:`_join`.
+_TRIM_EVERY = 128 << 20
+
+try:
+    _malloc_trim = ctypes.CDLL(None).malloc_trim
+except (AttributeError, OSError):      # not glibc: nothing to do
+    _malloc_trim = None
+
+
+def release_free_memory() -> None:
+    """Hands the C heap's free pages back to the system (glibc ``malloc_trim``). The parts
+    of the per-prim columns are small enough to live in the heap, which keeps their pages
+    after they are freed: on the chess set, trimming while joining lowers the read's peak
+    by 0.5 GiB and what it holds afterwards by 0.9 GiB. Elsewhere a no-op."""
+    if _malloc_trim is not None:
+        _malloc_trim(0)
 
 
 #: Per-patch columns of :meth:`Builder.scene`: name, empty shape, dtype.
@@ -143,16 +187,20 @@ def shared_leaves(blocks: list) -> SharedLeaves:
     return shared
 
 
-def default_keys(kind: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def default_keys(kind: np.ndarray, points: np.ndarray,
+                 dtype=np.int64) -> tuple[np.ndarray, np.ndarray]:
     """Canonical vertex keys of patches that are whole source faces (``Scene.corner_key``,
-    ``Scene.edge_key``): corner k is source point ``points[k]``, edge k runs over the whole
-    source edge from ``points[k]`` to the next corner (halves 0 to 2)."""
+    ``Scene.edge_key``, both (P, 4, 4) of ``dtype``): corner k is source point
+    ``points[k]``, edge k runs over the whole source edge from ``points[k]`` to the next
+    corner (halves 0 to 2)."""
     n = len(kind)
-    ck = np.zeros((n, 4, 4), np.int64)
+    ck = np.zeros((n, 4, 4), dtype)
     ck[:, :, 1] = points
     nv = np.where(np.asarray(kind) == QUAD, 4, 3)
-    nxt = points[np.arange(n)[:, None], (np.arange(4)[None] + 1) % nv[:, None]]
-    ek = np.stack([points, nxt, np.zeros_like(points), np.full_like(points, 2)], -1)
+    ek = np.zeros((n, 4, 4), dtype)
+    ek[:, :, 0] = points
+    ek[:, :, 1] = points[np.arange(n)[:, None], (np.arange(4)[None] + 1) % nv[:, None]]
+    ek[:, :, 3] = 2
     return ck, ek
 
 
