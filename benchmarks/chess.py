@@ -10,6 +10,11 @@ fresh subprocess (``--child``) reporting elements, rays, wall seconds, each phas
 (``BakeResult.phases``), its peak resident set (``VmHWM``), the size of the ``.usdc`` layer
 written and the mean relative standard error. The load average is printed with every figure.
 This is a measurement, not a test: on a 2-core machine one bake takes minutes.
+
+Memory (issue 22, defaults, ``/usr/bin/time -v``, loads 3.4-4.8): peak 4.90 GB at
+``71e9597``, 4.29 GB after the read's measures (texture images let go as copied, RGB texels,
+joins that drop their parts, ``malloc_trim``, int32 keys); ``read_stage`` alone 4.80 -> 2.91
+GB. Phase by phase: docs/performance.md, "Memory of the read".
 """
 
 from __future__ import annotations

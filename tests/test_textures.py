@@ -22,8 +22,7 @@ import usdrad
 from usdrad import mesh
 from usdrad.mesh.geometry import element_uv, quadrature
 from usdrad.methods import pathtrace
-from usdrad.texture import (BLACK, CHANNELS, CLAMP, MIRROR, REPEAT, build_table,
-                            default_binding_row)
+from usdrad.texture import BLACK, CHANNELS, CLAMP, MIRROR, REPEAT, build_table, default_binding_row
 from usdrad.trace import Engine, element_streams
 from usdrad.trace.paths import trace_paths_compiled, trace_paths_numpy
 from usdrad.usd.images import Image, linearize, srgb_decode
