@@ -71,11 +71,104 @@ def child(spec: dict) -> dict:
         ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
         rel.append(err[ok] / lum[ok])
     rel = np.concatenate(rel)
+    if spec.get("dump"):
+        dump_values(res, spec["dump"], spec.get("samples") or res.settings.samples)
+    st = res.stderr_stats()
     return dict(wall=wall, elements=res.n_elements, rays=res.rays, phases=res.phases,
                 peak_mib=peak_kib() / 1024, bytes=size, mrs=res.mean_relative_stderr,
+                plain_rs=st.mean, unlit=st.unlit,
                 median_rs=float(np.median(rel)) if rel.size else float("nan"),
                 clusters=int(res.provenance.get("faceClusters", res.n_elements)),
                 faces=int(res.scene.n_patches))
+
+
+def dump_values(res, path: str, samples: int) -> None:
+    """Per distinct value (a face cluster's, or an element's) of every part: luminance,
+    standard error, area, faces and samples, as an ``.npz`` for :func:`noise_report`."""
+    import numpy as np
+
+    from usdrad import mesh
+    from usdrad.color import LUMA
+
+    out = {k: [] for k in ("lum", "err", "area", "faces", "samples")}
+    for p in res.parts:
+        el = p.elements
+        r = mesh.clusters.value_rows(el, p.field)
+        a = mesh.clusters.value_areas(res.scene, el, p.field, r)
+        out["lum"].append(p.field.values[r] @ LUMA)
+        out["err"].append(p.field.stderr[r] @ LUMA)
+        out["area"].append(np.ones(r.size) if a is None else a)
+        if el.cluster is not None and p.field.interpolation == "uniform":
+            cid = mesh.clusters.compact(el.cluster)
+            k = mesh.clusters.sizes(cid)[cid[r]]
+        else:
+            k = np.ones(r.size, np.int64)
+        out["faces"].append(k)
+        gain = np.where(k > 1, mesh.clusters.SAMPLE_GAIN, 1) if el.cluster is not None else 1
+        out["samples"].append(samples * gain * np.ones(r.size, np.int64))
+    np.savez(path, **{k: np.concatenate(v) for k, v in out.items()})
+
+
+def noise_report(path: str, target: float = 0.03) -> str:
+    """The distribution of per-value relative standard error of a dumped bake
+    (:func:`dump_values`), and what allocations of the same samples would give.
+
+    Black: value 0. Unlit: value <= its standard error (zero within it). The rest are lit.
+    Predictions assume the per-sample standard deviation ``sigma_i = err_i sqrt(n_i)`` and
+    equal cost per sample (not measured per cluster): the area-weighted mean relative error
+    of lit values under counts n_i is ``sum A_i r_i / sqrt(n_i) / sum A_i`` with
+    ``r_i = sigma_i / mu_i``; its minimum for a budget N is at ``n_i ~ (A_i r_i)^(2/3)``
+    (Lagrange), the plain mean's at ``n_i ~ r_i^(2/3)``, the RMS's at ``n_i ~ r_i``
+    (Neyman). Each is printed as the budget to reach ``target``, relative to today's."""
+    import numpy as np
+
+    from usdrad.mesh.clusters import lit_values
+
+    d = np.load(path)
+    lum, err, area, faces, n = (d[k] for k in ("lum", "err", "area", "faces", "samples"))
+    lines = []
+    black = lum <= 0
+    lit = lit_values(lum, err)
+    unlit = ~lit
+    old = lum > 1e-12 * lum.max()      # the summary's old rule: every positive value
+    rel_old = err[old] / lum[old]
+    rel = err[lit] / lum[lit]
+    a = area[lit]
+    lines.append(f"values {lum.size:,} ({int(np.sum(faces > 1)):,} clusters of >= 2 faces, "
+                 f"{int(faces.sum()):,} faces); black {int(black.sum()):,}, unlit (value <= "
+                 f"stderr) {int(unlit.sum()):,}, lit {int(lit.sum()):,}; unlit area "
+                 f"{100 * area[unlit].sum() / area.sum():.2f} % of the total")
+    hi = rel_old >= 0.5
+    lines.append(f"old mean (every positive value) {100 * rel_old.mean():.2f} % over "
+                 f"{rel_old.size:,}; values with rel >= 0.5: {int(hi.sum()):,} carry "
+                 f"{100 * rel_old[hi].sum() / rel_old.sum():.0f} % of that sum; without "
+                 f"unlit: plain mean {100 * rel.mean():.2f} %, area-weighted "
+                 f"{100 * np.sum(a * rel) / a.sum():.2f} %, RMS "
+                 f"{100 * np.sqrt(np.mean(rel ** 2)):.2f} %")
+    q = np.percentile(rel, [10, 50, 90, 99])
+    lines.append("lit rel. stderr percentiles p10 / p50 / p90 / p99 / max: "
+                 + " / ".join(f"{100 * v:.2f} %" for v in (*q, rel.max())))
+    for lo, hi_ in ((0, 0.01), (0.01, 0.03), (0.03, 0.1), (0.1, 0.3), (0.3, 1.01)):
+        m = (rel >= lo) & (rel < hi_)
+        lines.append(f"  rel in [{lo:.2f}, {hi_:.2f}): {int(m.sum()):,} values, "
+                     f"{100 * a[m].sum() / a.sum():.1f} % of lit area, faces/value median "
+                     f"{np.median(faces[lit][m]) if m.any() else 0:.0f}")
+    nl = n[lit].astype(float)
+    r = rel * np.sqrt(nl)                           # sigma_i / mu_i, per sample
+    budget = float(n.sum())
+    lines.append(f"\nbudget to reach {100 * target:g} % (equal cost per sample; today's "
+                 f"{budget:,.0f} samples = 1.00):")
+    for name, w in (("area-weighted mean", a), ("plain mean", np.ones_like(a))):
+        today = np.sum(w * r / np.sqrt(nl)) / w.sum()
+        opt = np.sum((w * r) ** (2 / 3)) ** 1.5 / w.sum()       # times 1 / sqrt(N)
+        eq = np.sum(w * r) / w.sum()                             # equal n per value
+        ar = np.sum(w * r / np.sqrt(a / a.sum())) / w.sum()     # n ~ area
+        need = lambda c: (c / target) ** 2                       # noqa: E731
+        lines.append(f"  {name}: today {need(today):.2f}x (now "
+                     f"{100 * today:.2f} %), equal per value "
+                     f"{need(eq / np.sqrt(1 / nl.size)) / budget:.2f}x, "
+                     f"by area {need(ar) / budget:.2f}x, optimal {need(opt) / budget:.2f}x")
+    return "\n".join(lines)
 
 
 def run_child(spec: dict) -> dict:
@@ -93,7 +186,8 @@ def row(label: str, r: dict) -> str:
     ph = ", ".join(f"{k} {v:.1f}" for k, v in r["phases"].items())
     return (f"| {label} | {r['faces']:,} | {r['elements']:,} | {r['clusters']:,} | "
             f"{r['rays'] / 1e6:.1f} M | {r['wall']:.1f} | {ph} | {r['peak_mib']:.0f} | "
-            f"{r['bytes'] / 1e6:.1f} | {100 * r['mrs']:.2f} % | {100 * r['median_rs']:.2f} % | "
+            f"{r['bytes'] / 1e6:.1f} | {100 * r['mrs']:.2f} % | {100 * r['plain_rs']:.2f} % | "
+            f"{r['unlit']:,} | {100 * r['median_rs']:.2f} % | "
             f"{r['load'][0]:.2f} -> {r['load'][1]:.2f} |")
 
 
@@ -105,10 +199,17 @@ def main(argv=None) -> int:
     ap.add_argument("--keywords", default="{}",
                     help="further bake() keywords as JSON, e.g. '{\"clusters\": false}'")
     ap.add_argument("--stage", help="another stage (default: the chess set)")
+    ap.add_argument("--noise-report", metavar="NPZ", nargs="?", const="",
+                    help="dump every value's stderr (to NPZ, default a temporary file) and "
+                    "print their distribution; with an existing NPZ and --repeats 0, only "
+                    "the report")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
         print(json.dumps(child(json.loads(args.child))))
+        return 0
+    if args.noise_report and args.repeats == 0:
+        print(noise_report(args.noise_report))
         return 0
     stage = Path(args.stage) if args.stage else find_stage()
     if stage is None:
@@ -119,17 +220,21 @@ def main(argv=None) -> int:
           f"{args.threads or os.cpu_count()}; load average {os.getloadavg()[0]:.2f} on "
           f"{os.cpu_count()} cores\n")
     print("| run | patches | elements | unknowns (clusters) | rays | wall s | phases s | "
-          "peak MiB | .usdc MB | mean rel. stderr | median | load |\n"
-          "|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---|")
+          "peak MiB | .usdc MB | rel. stderr by area | plain mean | unlit | median (old rule) "
+          "| load |\n|---|---:|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---|")
     runs = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.repeats):
             spec = dict(stage=str(stage), output=os.path.join(tmp, "chess.bake.usdc"),
                         threads=args.threads, samples=args.samples,
                         keywords=json.loads(args.keywords))
+            if args.noise_report is not None:
+                spec["dump"] = args.noise_report or os.path.join(tmp, f"values{k}.npz")
             r = run_child(spec)
             runs.append(r)
             print(row(f"{what} #{k + 1}", r))
+            if "dump" in spec:
+                print(f"\n{noise_report(spec['dump'])}\n")
             sys.stdout.flush()
     med = {k: statistics.median(r[k] for r in runs) for k in ("wall", "peak_mib", "bytes", "mrs")}
     print(f"\nmedians of {len(runs)}: wall {med['wall']:.1f} s (target 30), peak "

@@ -392,3 +392,70 @@ def test_adaptive_cuts_clusters_along_a_shadow_edge(tmp_path):
     # away from the edge the light is alike: those clusters were not cut
     size = np.bincount(c_adapt)[c_adapt]
     assert np.median(size[np.abs(y - 1.0) > 0.5]) > 4 * np.median(size[np.abs(y - 1.0) < 0.05])
+
+
+def _ball_and_cave(path):
+    """The dense ball under the dome and, beside it, a closed sphere wound inwards (a cave
+    with no light inside: every value on it is exactly 0)."""
+    from pxr import Usd, UsdGeom, Vt
+
+    src = _stage(path, *_uv_sphere(96))
+    pts, counts, idx = _uv_sphere(48, r=0.5)
+    pts = pts + [3.0, 0, 0]
+    inward = np.concatenate([f[::-1] for f in np.split(idx, np.cumsum(counts)[:-1])])
+    stage = Usd.Stage.Open(src)
+    m = UsdGeom.Mesh.Define(stage, "/World/Cave")
+    m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    m.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(counts.astype(np.int32)))
+    m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(inward.astype(np.int32)))
+    m.CreateSubdivisionSchemeAttr("none")
+    stage.GetRootLayer().Save()
+    return src
+
+
+def test_unlit_clusters_are_counted_apart_and_the_headline_is_weighted_by_area(tmp_path):
+    """The summary's noise figure: the cave's clusters (zero within their standard error)
+    are reported as unlit, not as 100 % errors, and the headline is the area-weighted mean
+    of the ball's clusters' relative errors (a cluster counted once, by its faces' area)."""
+    src = _ball_and_cave(tmp_path / "cave.usda")
+    res = usdrad.bake(src, str(tmp_path / "cave.radiosity.usda"), samples=16, progress=False)
+    el, fld = res.elements, res.field
+    cave = res.scene.prim[el.patch] == [p.path for p in res.scene.prims].index("/World/Cave")
+    assert np.all(fld.values[cave] == 0) and not np.any(fld.values[~cave] == 0)
+    cid = clusters.compact(el.cluster)
+    st = res.stderr_stats()
+    assert st.unlit == np.unique(cid[cave]).size > 10
+    # independently: per-face areas summed per cluster, each cluster's error once
+    area = np.bincount(cid, weights=clusters.face_areas(res.scene, el))
+    first = np.unique(cid, return_index=True)[1]
+    lit = first[~cave[first]]
+    from usdrad.color import LUMA
+    rel = (fld.stderr[lit] @ LUMA) / (fld.values[lit] @ LUMA)
+    a = area[cid[lit]]
+    assert st.rel.size == lit.size
+    assert res.mean_relative_stderr == pytest.approx(np.sum(a * rel) / a.sum(), rel=1e-12)
+    assert st.mean == pytest.approx(rel.mean(), rel=1e-12)
+    assert 0 < res.mean_relative_stderr < 0.05
+    line = res.summary()
+    assert f"{st.unlit:,} values unlit" in line and "by area (plain mean" in line
+
+
+def test_one_lucky_path_is_unlit_two_are_lit():
+    """A value whose only light is one path in n has relative standard error exactly 1
+    (zero within its own standard error): unlit. Two paths in n: 1 / sqrt(2), lit."""
+    from usdrad.bake import StderrStats
+    from usdrad.mesh.clusters import lit_values
+
+    n = 2048
+    lum, err = [], []
+    for hits in (1, 2, 0):
+        x = np.zeros(n)
+        x[:hits] = 3.7
+        lum.append(x.mean())
+        err.append(np.sqrt(x.var(ddof=1) / n))
+    ok = lit_values(np.array(lum), np.array(err))
+    assert ok.tolist() == [False, True, False]
+    assert err[1] / lum[1] == pytest.approx(np.sqrt((1 - 2 / n) / 2 * n / (n - 1)), rel=1e-9)
+    st = StderrStats(np.array([0.01, 0.04]), np.array([3.0, 1.0]), unlit=2)
+    assert st.area_mean == pytest.approx(0.0175) and st.mean == pytest.approx(0.025)
+    assert "2 values unlit" in st.words()

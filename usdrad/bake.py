@@ -92,15 +92,26 @@ class BakeResult:
     def rays_per_second(self) -> float:
         return self.rays / max(self.seconds, 1e-9)
 
+    def stderr_stats(self) -> "StderrStats":
+        """Relative standard errors (luminance) of the bake's distinct values (a face
+        cluster's value counted once): see :class:`StderrStats`."""
+        rel, wts, unlit = [], [], 0
+        for p in self.parts:
+            r = mesh.clusters.value_rows(p.elements, p.field)
+            lum, err = p.field.values[r] @ LUMA, p.field.stderr[r] @ LUMA
+            a = mesh.clusters.value_areas(self.scene, p.elements, p.field, r)
+            lit = mesh.clusters.lit_values(lum, err)
+            unlit += int(np.sum(~lit))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel.append(err[lit] / lum[lit])
+            wts.append(np.ones(int(lit.sum())) if a is None else a[lit])
+        return StderrStats(np.concatenate(rel) if rel else np.zeros(0),
+                           np.concatenate(wts) if wts else np.zeros(0), unlit)
+
     @property
     def mean_relative_stderr(self) -> float:
-        """Mean of stderr / value over coefficients with a positive luminance value (a face
-        cluster's value counted once)."""
-        rows = [mesh.clusters.value_rows(p.elements, p.field) for p in self.parts]
-        lum = np.concatenate([p.field.values[r] @ LUMA for p, r in zip(self.parts, rows)])
-        err = np.concatenate([p.field.stderr[r] @ LUMA for p, r in zip(self.parts, rows)])
-        ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
-        return float(np.mean(err[ok] / lum[ok])) if np.any(ok) else float("nan")
+        """The headline noise figure: :attr:`StderrStats.area_mean`."""
+        return self.stderr_stats().area_mean
 
     def target_met(self) -> tuple[int, int] | None:
         """Elements whose relative standard error (luminance) meets ``--target-error``, and
@@ -122,7 +133,7 @@ class BakeResult:
         line = (f"{self.n_elements} elements"
                 + (f" ({n_cl:,} face clusters)" if n_cl else "") + f", {self.rays:,} rays, "
                 f"{self.rays_per_second / 1e6:.2f} M rays/s, {self.seconds:.2f} s wall, "
-                + _stderr_words(self.mean_relative_stderr))
+                + self.stderr_stats().words())
         met = self.target_met()
         if met is not None:
             line += (f"; target {100 * self.settings.target_error:g} % met by {met[0]} of "
@@ -134,12 +145,56 @@ class BakeResult:
         return ", ".join(f"{k} {v:.2f} s" for k, v in self.phases.items())
 
 
-def _stderr_words(mrs: float) -> str:
-    if np.isfinite(mrs):
-        return f"mean relative stderr {100 * mrs:.2f} %"
-    if np.isnan(mrs):
-        return "mean relative stderr n/a (no value above zero)"
-    return "mean relative stderr unknown (too few samples per element to estimate it)"
+@dataclass
+class StderrStats:
+    """Relative standard errors ``stderr / value`` (luminance) of a bake's lit values.
+
+    A value is *unlit* when it is zero within its own standard error (``value <= stderr``,
+    :func:`usdrad.mesh.clusters.lit_values`):
+    nothing reaches it, or one lucky path in all its samples did (its relative error is then
+    exactly 1 whatever the sample count). Unlit values are counted apart (:attr:`unlit`),
+    not as 100 % errors: more samples do not make a hidden face's relative error small.
+
+    rel : (k,) relative standard errors of the lit values.
+    weight : (k,) the surface area each stands for (a face cluster's or an element's area;
+        1 for vertex and Legendre coefficients, which have no area of their own).
+    unlit : values left out as unlit.
+    """
+
+    rel: np.ndarray
+    weight: np.ndarray
+    unlit: int
+
+    @property
+    def area_mean(self) -> float:
+        """sum(A_i rel_i) / sum(A_i) over the lit values: the expected relative error at a
+        point drawn uniformly on the baked surface. NaN with no lit value; inf where a lit
+        value has no standard error (one sample)."""
+        if self.rel.size == 0:
+            return float("nan")
+        w = self.weight
+        return float(np.sum(w * self.rel) / np.sum(w)) if np.sum(w) > 0 else float("nan")
+
+    @property
+    def mean(self) -> float:
+        """Plain mean of rel over the lit values (every value counts once)."""
+        return float(np.mean(self.rel)) if self.rel.size else float("nan")
+
+    @property
+    def median(self) -> float:
+        return float(np.median(self.rel)) if self.rel.size else float("nan")
+
+    def words(self) -> str:
+        a = self.area_mean
+        if np.isnan(a):
+            return "mean relative stderr n/a (no value above zero)"
+        if not np.isfinite(a):
+            return "mean relative stderr unknown (too few samples per element to estimate it)"
+        line = (f"mean relative stderr {100 * a:.2f} % by area (plain mean "
+                f"{100 * self.mean:.2f} %, median {100 * self.median:.2f} %)")
+        if self.unlit:
+            line += f", {self.unlit:,} values unlit"
+        return line
 
 
 def default_output(stage_path: str, ext: str = ".usda") -> str:

@@ -41,6 +41,20 @@ NORMAL_BINS = 2
 #: a big one). Clusters of one face keep ``samples``.
 SAMPLE_GAIN = 8
 
+#: Clusters of two or more faces are baked in two passes of the same total budget (their
+#: ``samples * SAMPLE_GAIN``): a pilot of ``1 / PILOT_DIVISOR`` of it measures each
+#: cluster's relative spread, and the main pass shares the rest by :func:`main_counts`
+#: (the pilot's samples are used for nothing else, so the estimate stays unbiased).
+#: 0 switches the pilot off (every cluster takes its budget in one pass).
+PILOT_DIVISOR = 8
+
+#: No cluster's main pass takes fewer than ``1 / FLOOR_DIVISOR`` of its budget.
+FLOOR_DIVISOR = 8
+
+#: Relative rounding allowed in ``value <= stderr``: one path in n is exactly that
+#: (mean x / n, stderr x / n) up to the sums' rounding.
+UNLIT_ROUNDING = 1e-9
+
 #: Stream salt of the clusters' systematic allocation offsets.
 _ALLOCATION_SALT = np.uint64(0xC1A5_7E25)
 
@@ -236,6 +250,38 @@ def cluster_samples(cluster: np.ndarray, samples: np.ndarray) -> np.ndarray:
     return samples[first] * np.where(k > 1, SAMPLE_GAIN, 1)
 
 
+def lit_values(lum: np.ndarray, err: np.ndarray) -> np.ndarray:
+    """Whether each value (luminance ``lum`` (k,), standard error ``err`` (k,)) is lit: above
+    zero by more than its standard error, or positive with an unknown one (one sample).
+    A value zero within its standard error is *unlit*: nothing reaches it, or one path in
+    all its samples did (relative error exactly 1 whatever the count)."""
+    return (lum > err * (1 + UNLIT_ROUNDING)) | ((lum > 0) & ~np.isfinite(err))
+
+
+def main_counts(budget: np.ndarray, pilot: np.ndarray, lum: np.ndarray,
+                err: np.ndarray) -> np.ndarray:
+    """Samples of each cluster's main pass (C,) int64 from its pilot: ``budget`` (C,) the
+    clusters' whole budgets, ``pilot`` (C,) the pilot's counts, ``lum`` / ``err`` (C,) the
+    pilot's luminance and standard error.
+
+    With r_i = sigma_i / mu_i the relative spread of one sample (``err sqrt(n) / lum``), the
+    mean over clusters of the relative standard error ``r_i / sqrt(n_i)`` for a total of N
+    samples (equal cost per sample) is least at ``n_i ~ r_i^(2/3)`` (Lagrange: d/dn_i of
+    ``r_i n_i^(-1/2)`` equal for all i). Every cluster first gets its floor
+    (``budget / FLOOR_DIVISOR``); the rest of ``sum(budget - pilot)`` goes by ``r^(2/3)``
+    to the lit clusters (:func:`lit_values`; an unlit one has no spread to measure). The
+    counts sum to the budget less the pilot, up to rounding."""
+    floor = np.maximum(2, budget // FLOOR_DIVISOR)
+    rest = float(np.sum(budget - pilot) - np.sum(floor))
+    lit = lit_values(lum, err) & np.isfinite(err)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(lit, err * np.sqrt(pilot) / np.where(lit, lum, 1.0), 0.0)
+    w = r ** (2 / 3)
+    if rest <= 0 or not np.any(w > 0):
+        return np.maximum(floor, budget - pilot).astype(np.int64)
+    return (floor + np.floor(rest * w / w.sum() + 0.5)).astype(np.int64)
+
+
 def compact(cluster: np.ndarray) -> np.ndarray:
     """Cluster ids renumbered ``0..C-1`` in order (a subset of elements has gaps): (E,)."""
     return np.unique(cluster, return_inverse=True)[1].reshape(-1).astype(np.int64)
@@ -310,6 +356,20 @@ def value_rows(el: Elements, field) -> np.ndarray:
     if el.cluster is None or field.interpolation != "uniform" or n != len(el):
         return np.arange(n)
     return np.unique(el.cluster, return_index=True)[1]
+
+
+def value_areas(scene: Scene, el: Elements, field, rows: np.ndarray) -> np.ndarray | None:
+    """Surface area each of ``field``'s value rows ``rows`` (k,) (from :func:`value_rows`)
+    stands for: a cluster's summed face areas, an element's area; (k,) float64. None where
+    the values are not per element or cluster (vertex, Legendre coefficients)."""
+    n = len(field.values)
+    if field.interpolation != "uniform" or n != len(el):
+        return None
+    area = face_areas(scene, el)
+    if el.cluster is None:
+        return area[rows]
+    cid = compact(el.cluster)
+    return np.bincount(cid, weights=area)[cid[rows]]
 
 
 def quarters(scene: Scene, el: Elements, cluster: np.ndarray) -> np.ndarray:

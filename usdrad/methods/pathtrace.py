@@ -16,7 +16,7 @@ from .. import bases, mesh
 from ..bases.bilinear import field_from_nodal, nodal_targets
 from ..color import LUMA
 from ..errors import UsdradError
-from ..sampling import grid_shape, stratified_square, vertex_uniforms
+from ..sampling import combine, grid_shape, stratified_square, vertex_uniforms
 from ..scene import Scene
 from ..surface.evaluate import kernel_tables
 from ..trace import (
@@ -143,7 +143,8 @@ def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int,
 
 def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
                    samples, seed: int, bar=None, estimator=None,
-                   executor=None) -> bases.Field:
+                   executor=None, cluster_counts: np.ndarray | None = None,
+                   cluster_pilot: bool = True) -> bases.Field:
     """Monte Carlo estimate of the radiosity projected onto ``basis``.
 
     ``samples`` is one count for every element or (E,) counts per element (per-prim
@@ -154,6 +155,9 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
     iterable of ``(n, sub, streams)``, yields :func:`chunk_result`'s results in the same order,
     computed elsewhere (:mod:`usdrad.distributed`); the projection's sums stay here, in chunk
     order, so the result is bit-identical to the default in-process loop.
+    ``cluster_counts`` (C,): samples of each (compact) face cluster, in place of the pilot
+    and budgets of :func:`cluster_allocation`; ``cluster_pilot=False``: the budgets without
+    a pilot (``--adaptive``'s probes, whose quarters compare like with like).
     """
     scene = engine.scene
     estimator = estimator or radiosity_at
@@ -187,7 +191,12 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
     proj_g = bases.make_projector(scene, el, vt, basis) if irr else None
     streams = element_streams(seed, el.patch, el.code)
     if el.cluster is not None and basis == "constant":
-        per_el = cluster_allocation(scene, el, per_el, streams)
+        def pilot(sub, counts):
+            return sampled_field(engine, sub, None, "constant", 1, pilot_seed(seed), bar,
+                                 estimator, executor, cluster_counts=counts)
+        per_el = cluster_allocation(scene, el, per_el, streams,
+                                    pilot=pilot if cluster_pilot else None,
+                                    counts=cluster_counts)
     if engine.per_light and estimator is radiosity_at and executor is None:
         return _per_light_field(engine, el, vt, basis, per_el, streams, proj, proj_g, progress)
     chunks = []
@@ -268,14 +277,43 @@ def _per_light_field(engine: Engine, el: mesh.Elements, vt, basis: str, per_el: 
     return fld
 
 
+#: Stream salt of the face clusters' pilot pass (its samples are independent of the main's).
+_PILOT_SALT = np.uint64(0x9170_7A55)
+
+
+def pilot_seed(seed: int) -> int:
+    """The seed of the clusters' pilot pass of a bake of ``seed``."""
+    return int(combine(np.uint64(seed), _PILOT_SALT))
+
+
 def cluster_allocation(scene: Scene, el: mesh.Elements, per_el: np.ndarray,
-                       streams: np.ndarray) -> np.ndarray:
-    """Samples per element (E,) of clustered elements: each cluster's budget
-    (:func:`usdrad.mesh.clusters.cluster_samples`) stratified over its faces by area
-    (:func:`usdrad.mesh.clusters.allocate`); clusters of one face keep ``per_el``."""
-    cid = mesh.clusters.compact(el.cluster)
-    n_c = mesh.clusters.cluster_samples(cid, per_el)
-    return mesh.clusters.allocate(cid, mesh.clusters.face_areas(scene, el), n_c, streams)
+                       streams: np.ndarray, pilot=None, counts: np.ndarray | None = None
+                       ) -> np.ndarray:
+    """Samples per element (E,) of clustered elements, each cluster's count stratified over
+    its faces by area (:func:`usdrad.mesh.clusters.allocate`).
+
+    A cluster's budget is :func:`usdrad.mesh.clusters.cluster_samples`; clusters of one face
+    keep ``per_el``. With ``pilot(sub, counts) -> Field`` (a constant-basis estimate of the
+    elements ``sub`` with ``counts`` per cluster), clusters of two or more faces spend
+    ``1 / PILOT_DIVISOR`` of their budget on it and share the rest by its relative errors
+    (:func:`usdrad.mesh.clusters.main_counts`). ``counts`` (C,) overrides it all."""
+    cl = mesh.clusters
+    cid = cl.compact(el.cluster)
+    area = cl.face_areas(scene, el)
+    if counts is not None:
+        return cl.allocate(cid, area, np.asarray(counts, np.int64), streams)
+    n_c = cl.cluster_samples(cid, per_el)
+    multi = cl.sizes(cid) > 1
+    if pilot is not None and cl.PILOT_DIVISOR and np.any(multi):
+        rows = np.flatnonzero(multi[cid])
+        n_p = np.maximum(2, n_c[multi] // cl.PILOT_DIVISOR)
+        sub_cid = cl.compact(cid[rows])            # j-th multi-face cluster in id order
+        f = pilot(el.take(rows), n_p)
+        first = np.unique(sub_cid, return_index=True)[1]
+        n_c = n_c.copy()
+        n_c[multi] = cl.main_counts(n_c[multi], n_p, f.values[first] @ LUMA,
+                                    f.stderr[first] @ LUMA)
+    return cl.allocate(cid, area, n_c, streams)
 
 
 #: ``--adaptive`` on face clusters: rounds of probing (a cluster is cut at most this many
@@ -339,7 +377,7 @@ def adaptive_clusters(engine: Engine, el: mesh.Elements, *, samples, tolerance: 
                               mesh.clusters.compact(quarter))
         s_r = (seed + (r + 1) * _ROUND_SALT) % (1 << 64)
         fld = sampled_field(engine, probe, None, "constant", probe_n[rows], s_r, bar,
-                            executor=executor)
+                            executor=executor, cluster_pilot=False)
         nc = int(local.max()) + 1
         qa = np.bincount(quarter, area[rows], 4 * nc).reshape(nc, 4)
         first = np.full(4 * nc, -1, np.int64)
