@@ -71,6 +71,8 @@ def child(spec: dict) -> dict:
         ok = lum > 1e-12 * max(float(lum.max(initial=0)), 1e-300)
         rel.append(err[ok] / lum[ok])
     rel = np.concatenate(rel)
+    if spec.get("faces"):
+        dump_faces(res, spec["faces"])
     if spec.get("dump"):
         dump_values(res, spec["dump"], spec.get("samples") or res.settings.samples)
     st = res.stderr_stats()
@@ -171,6 +173,85 @@ def noise_report(path: str, target: float = 0.03) -> str:
     return "\n".join(lines)
 
 
+#: The pieces ``--face-error`` bakes (every other prim occludes and reflects only).
+FACE_ERROR_PIECES = ("White/KnightL", "Black/KnightR")
+
+
+def subset_stage(stage: Path, folder: str, pieces=FACE_ERROR_PIECES) -> str:
+    """A stage over ``stage`` baking only ``pieces`` (``usdrad:bake = false`` on the set,
+    true on them): its path."""
+    out = Path(folder) / "chess_subset.usda"
+    inner = "\n".join(
+        f'        over "{side}" {{ over "{name}" {{ bool usdrad:bake = true }} }}'
+        for side, name in (p.split("/") for p in pieces))
+    out.write_text(f"""#usda 1.0
+(
+    defaultPrim = "World"
+    metersPerUnit = 1
+    upAxis = "Y"
+    subLayers = [@{stage.resolve()}@]
+)
+
+over "World"
+{{
+    over "Chess"
+    {{
+        bool usdrad:bake = false
+{inner}
+    }}
+}}
+""")
+    return str(out)
+
+
+def dump_faces(res, path: str) -> None:
+    """Per level-0 element (a whole face): patch, luminance and its standard error."""
+    import numpy as np
+
+    from usdrad.color import LUMA
+
+    el, fld, sc = res.elements, res.field, res.scene
+    whole = np.flatnonzero(el.level == 0)
+    patch = el.patch[whole]
+    prim = sc.prim[patch]
+    # a face's key is (prim path, its patch's rank in the prim): patch ids shift between
+    # stages that bake different prims, a prim's own patches do not
+    first = np.full(len(sc.prims), np.iinfo(np.int64).max)
+    np.minimum.at(first, sc.prim, np.arange(sc.prim.size))
+    key = np.array([f"{sc.prims[i].path}#{k}" for i, k in zip(prim, patch - first[prim])])
+    np.savez(path, key=key, lum=fld.values[whole] @ LUMA, err=fld.stderr[whole] @ LUMA)
+
+
+def face_error_report(ref_path: str, bake_path: str, gain: int) -> str:
+    """Per-face RMS error (luminance) of the clustered default bake against a per-face
+    reference of ``gain`` times the default samples, beside what the per-face default bake
+    would give: its error is its own standard error, ``sqrt(gain)`` times the reference's
+    (unbiased per face), so it needs no bake of its own. The reference's own variance is
+    subtracted from the clustered bake's mean squared difference."""
+    import numpy as np
+
+    ref, got = np.load(ref_path), np.load(bake_path)
+    common, ir, ig = np.intersect1d(ref["key"], got["key"], return_indices=True)
+    r_lum, r_err = ref["lum"][ir], ref["err"][ir]
+    g_lum = got["lum"][ig]
+    ok = np.isfinite(r_err)
+    d2 = (g_lum - r_lum)[ok] ** 2
+    ms_cl = max(float(np.mean(d2) - np.mean(r_err[ok] ** 2)), 0.0)
+    ms_pf = float(gain * np.mean(r_err[ok] ** 2))
+    scale = float(np.mean(r_lum[ok]))
+    lit = r_lum[ok] > 0
+    rel = np.abs(g_lum - r_lum)[ok][lit] / r_lum[ok][lit]
+    return (f"{common.size:,} faces ({int(ok.sum()):,} with a reference stderr); mean "
+            f"reference luminance {scale:.4g}, reference's own RMS stderr "
+            f"{np.sqrt(np.mean(r_err[ok] ** 2)):.3g}\n"
+            f"per-face RMS error: clustered defaults {np.sqrt(ms_cl):.4g} "
+            f"({100 * np.sqrt(ms_cl) / scale:.2f} % of the mean), per-face defaults "
+            f"{np.sqrt(ms_pf):.4g} ({100 * np.sqrt(ms_pf) / scale:.2f} %); ratio "
+            f"{np.sqrt(ms_cl / ms_pf) if ms_pf > 0 else float('nan'):.3f}\n"
+            f"clustered: median |error| / reference over lit faces "
+            f"{100 * np.median(rel):.2f} % (includes the reference's noise)")
+
+
 def run_child(spec: dict) -> dict:
     load = os.getloadavg()[0]
     out = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", json.dumps(spec)],
@@ -203,6 +284,13 @@ def main(argv=None) -> int:
                     help="dump every value's stderr (to NPZ, default a temporary file) and "
                     "print their distribution; with an existing NPZ and --repeats 0, only "
                     "the report")
+    ap.add_argument("--face-error", type=int, metavar="GAIN", default=0,
+                    help="per-face RMS error of the default (clustered) bake of two knights "
+                    "against a per-face reference of GAIN x the samples (two bakes)")
+    ap.add_argument("--faces", metavar="NPZ", help="dump every whole face's value to NPZ "
+                    "(for --face-error --clustered-from)")
+    ap.add_argument("--clustered-from", metavar="NPZ", help="with --face-error: take the "
+                    "clustered values from a --faces dump of a full bake (one bake fewer)")
     ap.add_argument("--child", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -215,6 +303,8 @@ def main(argv=None) -> int:
     if stage is None:
         print("chess_dome.usda not found (shared/ beside the repository or $USDRAD_SHARED)")
         return 1
+    if args.face_error:
+        return face_error(stage, args)
     what = f"samples {args.samples}" if args.samples else "defaults"
     print(f"# Open Chess Set under a dome ({stage}); {what} {args.keywords}, threads "
           f"{args.threads or os.cpu_count()}; load average {os.getloadavg()[0]:.2f} on "
@@ -228,6 +318,8 @@ def main(argv=None) -> int:
             spec = dict(stage=str(stage), output=os.path.join(tmp, "chess.bake.usdc"),
                         threads=args.threads, samples=args.samples,
                         keywords=json.loads(args.keywords))
+            if args.faces:
+                spec["faces"] = args.faces
             if args.noise_report is not None:
                 spec["dump"] = args.noise_report or os.path.join(tmp, f"values{k}.npz")
             r = run_child(spec)
@@ -241,6 +333,35 @@ def main(argv=None) -> int:
           f"{med['peak_mib']:.0f} MiB (target 1024), written {med['bytes'] / 1e6:.1f} MB "
           f"(target 30), mean rel. stderr {100 * med['mrs']:.2f} % (target 3)")
     print(f"load average at end {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+def face_error(stage: Path, args) -> int:
+    from usdrad.settings import BakeSettings
+
+    base = args.samples or BakeSettings().samples
+    print(f"# per-face error on {', '.join(FACE_ERROR_PIECES)} of {stage}: clustered "
+          f"defaults against a per-face reference of {args.face_error} x {base} samples; "
+          f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        sub = subset_stage(stage, tmp)
+        runs = {}
+        todo = [("reference", {"clusters": "off"}, base * args.face_error)]
+        if args.clustered_from:
+            runs["clustered"] = args.clustered_from
+        else:
+            todo.append(("clustered", {}, args.samples))
+        for name, kw, n in todo:
+            spec = dict(stage=sub, output=os.path.join(tmp, f"{name}.usdc"),
+                        threads=args.threads, samples=n, keywords=kw,
+                        faces=os.path.join(tmp, f"{name}.npz"))
+            r = run_child(spec)
+            runs[name] = spec["faces"]
+            print(f"{name}: {r['elements']:,} elements, {r['rays'] / 1e6:.1f} M rays, "
+                  f"{r['wall']:.1f} s ({', '.join(f'{k} {v:.1f}' for k, v in r['phases'].items())}), "
+                  f"load {r['load'][0]:.2f} -> {r['load'][1]:.2f}")
+            sys.stdout.flush()
+        print(face_error_report(runs["reference"], runs["clustered"], args.face_error))
     return 0
 
 

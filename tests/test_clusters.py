@@ -459,3 +459,19 @@ def test_one_lucky_path_is_unlit_two_are_lit():
     st = StderrStats(np.array([0.01, 0.04]), np.array([3.0, 1.0]), unlit=2)
     assert st.area_mean == pytest.approx(0.0175) and st.mean == pytest.approx(0.025)
     assert "2 values unlit" in st.words()
+
+
+def test_the_pilot_shares_a_lit_clusters_budget_by_its_relative_spread():
+    """main_counts: unlit clusters keep their budget less the pilot; lit ones get a floor and
+    the rest by r^(2/3) (r = err sqrt(n) / lum); the total is the budget less the pilot."""
+    budget = np.full(4, 2048)
+    pilot = budget // clusters.PILOT_DIVISOR
+    lum = np.array([1.0, 1.0, 1e-3, 0.0])
+    err = np.array([0.01, 0.08, 1e-3, 0.0]) / np.sqrt(pilot)    # r = 0.01, 0.08; unlit x2
+    n = clusters.main_counts(budget, pilot, lum, err)
+    assert n[2] == n[3] == 2048 - pilot[2]
+    floor = 2048 // clusters.FLOOR_DIVISOR
+    rest = 2 * (2048 - pilot[0]) - 2 * floor
+    assert abs(n[0] + n[1] - 2 * (2048 - pilot[0])) <= 1
+    assert n[1] - floor == pytest.approx(rest * 8 ** (2 / 3) / (1 + 8 ** (2 / 3)), abs=1)
+    assert n.min() >= floor

@@ -267,19 +267,22 @@ def main_counts(budget: np.ndarray, pilot: np.ndarray, lum: np.ndarray,
     With r_i = sigma_i / mu_i the relative spread of one sample (``err sqrt(n) / lum``), the
     mean over clusters of the relative standard error ``r_i / sqrt(n_i)`` for a total of N
     samples (equal cost per sample) is least at ``n_i ~ r_i^(2/3)`` (Lagrange: d/dn_i of
-    ``r_i n_i^(-1/2)`` equal for all i). Every cluster first gets its floor
-    (``budget / FLOOR_DIVISOR``); the rest of ``sum(budget - pilot)`` goes by ``r^(2/3)``
-    to the lit clusters (:func:`lit_values`; an unlit one has no spread to measure). The
-    counts sum to the budget less the pilot, up to rounding."""
-    floor = np.maximum(2, budget // FLOOR_DIVISOR)
-    rest = float(np.sum(budget - pilot) - np.sum(floor))
+    ``r_i n_i^(-1/2)`` equal for all i). A cluster the pilot finds unlit
+    (:func:`lit_values`: zero within its standard error) has no spread to measure and may be
+    dim rather than black: it keeps its whole budget less the pilot, as without a pilot.
+    The lit clusters share the rest of theirs: each first gets its floor
+    (``budget / FLOOR_DIVISOR``), the remainder goes by ``r^(2/3)``. The counts sum to the
+    budget less the pilot, up to rounding."""
+    out = np.maximum(budget - pilot, 0).astype(np.int64)
     lit = lit_values(lum, err) & np.isfinite(err)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = np.where(lit, err * np.sqrt(pilot) / np.where(lit, lum, 1.0), 0.0)
+    floor = np.maximum(2, budget // FLOOR_DIVISOR)
+    rest = float(np.sum(out[lit]) - np.sum(floor[lit]))
+    if rest <= 0 or not np.any(lit):
+        return out
+    r = err[lit] * np.sqrt(pilot[lit]) / lum[lit]
     w = r ** (2 / 3)
-    if rest <= 0 or not np.any(w > 0):
-        return np.maximum(floor, budget - pilot).astype(np.int64)
-    return (floor + np.floor(rest * w / w.sum() + 0.5)).astype(np.int64)
+    out[lit] = floor[lit] + np.floor(rest * w / w.sum() + 0.5).astype(np.int64)
+    return out
 
 
 def compact(cluster: np.ndarray) -> np.ndarray:
