@@ -467,7 +467,7 @@ def test_the_pilot_shares_a_lit_clusters_budget_by_its_relative_spread():
     budget = np.full(4, 2048)
     pilot = budget // clusters.PILOT_DIVISOR
     lum = np.array([1.0, 1.0, 1e-3, 0.0])
-    err = np.array([0.01, 0.08, 1e-3, 0.0]) / np.sqrt(pilot)    # r = 0.01, 0.08; unlit x2
+    err = np.array([0.01, 0.08, 0, 0]) / np.sqrt(pilot) + [0, 0, 1e-3, 0]   # unlit: 2, 3
     n = clusters.main_counts(budget, pilot, lum, err)
     assert n[2] == n[3] == 2048 - pilot[2]
     floor = 2048 // clusters.FLOOR_DIVISOR
