@@ -465,7 +465,7 @@ def test_the_pilot_shares_a_lit_clusters_budget_by_its_relative_spread():
     """main_counts: unlit clusters keep their budget less the pilot; lit ones get a floor and
     the rest by r^(2/3) (r = err sqrt(n) / lum); the total is the budget less the pilot."""
     budget = np.full(4, 2048)
-    pilot = budget // clusters.PILOT_DIVISOR
+    pilot = budget // 8
     lum = np.array([1.0, 1.0, 1e-3, 0.0])
     err = np.array([0.01, 0.08, 0, 0]) / np.sqrt(pilot) + [0, 0, 1e-3, 0]   # unlit: 2, 3
     n = clusters.main_counts(budget, pilot, lum, err)
@@ -475,3 +475,21 @@ def test_the_pilot_shares_a_lit_clusters_budget_by_its_relative_spread():
     assert abs(n[0] + n[1] - 2 * (2048 - pilot[0])) <= 1
     assert n[1] - floor == pytest.approx(rest * 8 ** (2 / 3) / (1 + 8 ** (2 / 3)), abs=1)
     assert n.min() >= floor
+
+
+def test_with_a_pilot_the_dense_sphere_is_still_rho_pi_l_and_the_budget_is_kept(
+        tmp_path, monkeypatch):
+    """The clusters' pilot pass (off by default, ``PILOT_DIVISOR``): the main pass's counts
+    depend on the pilot's errors only, never on its own samples, so every cluster is still
+    within 4 standard errors of rho pi L, and the paths traced are the budget's."""
+    src = _stage(tmp_path / "ball.usda", *_uv_sphere(96))
+    plain = usdrad.bake(src, write=False, samples=16, progress=False)
+    monkeypatch.setattr(clusters, "PILOT_DIVISOR", 8)
+    res = usdrad.bake(src, write=False, samples=16, progress=False)
+    want = RHO * np.pi * DOME
+    r = clusters.value_rows(res.elements, res.field)
+    z = np.abs(res.field.values[r] - want) / res.field.stderr[r]
+    assert np.all(np.isfinite(z)) and z.max() < 4.0, z.max()
+    assert not np.array_equal(res.field.values, plain.field.values)
+    # a uniform dome: every cluster alike, so the pilot moves few samples; rays within 10 %
+    assert abs(res.rays / plain.rays - 1) < 0.1, (res.rays, plain.rays)

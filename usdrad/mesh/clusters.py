@@ -45,8 +45,10 @@ SAMPLE_GAIN = 8
 #: ``samples * SAMPLE_GAIN``): a pilot of ``1 / PILOT_DIVISOR`` of it measures each
 #: cluster's relative spread, and the main pass shares the rest by :func:`main_counts`
 #: (the pilot's samples are used for nothing else, so the estimate stays unbiased).
-#: 0 switches the pilot off (every cluster takes its budget in one pass).
-PILOT_DIVISOR = 8
+#: 0 (the default) switches the pilot off: every cluster takes its budget in one pass. On
+#: the chess set a pilot of 1/8 bought nothing (docs/elements.md, "The budget"): the mean is
+#: carried by dim clusters a pilot sees no light on.
+PILOT_DIVISOR = 0
 
 #: No cluster's main pass takes fewer than ``1 / FLOOR_DIVISOR`` of its budget.
 FLOOR_DIVISOR = 8
