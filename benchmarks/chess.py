@@ -182,7 +182,8 @@ def subset_stage(stage: Path, folder: str, pieces=FACE_ERROR_PIECES) -> str:
     true on them): its path."""
     out = Path(folder) / "chess_subset.usda"
     inner = "\n".join(
-        f'        over "{side}" {{ over "{name}" {{ bool usdrad:bake = true }} }}'
+        f'        over "{side}"\n        {{\n            over "{name}"\n            {{\n'
+        f'                bool usdrad:bake = true\n            }}\n        }}'
         for side, name in (p.split("/") for p in pieces))
     out.write_text(f"""#usda 1.0
 (
