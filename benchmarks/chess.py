@@ -8,8 +8,18 @@ Bakes ``../shared/assets/stages/chess_dome.usda`` (the asset referenced from
 set-up phases) and ``validate=False`` until its MaterialX materials are read. Each bake is a
 fresh subprocess (``--child``) reporting elements, rays, wall seconds, each phase's seconds
 (``BakeResult.phases``), its peak resident set (``VmHWM``), the size of the ``.usdc`` layer
-written and the mean relative standard error. The load average is printed with every figure.
+written and the relative standard error (by area, plain mean, unlit values: the summary's
+figures, ``BakeResult.stderr_stats``). The load average is printed with every figure.
 This is a measurement, not a test: on a 2-core machine one bake takes minutes.
+
+``--noise-report [NPZ]`` dumps every distinct value (a cluster's) and prints the distribution
+of relative standard errors (black, unlit, percentiles, bands by area) and the budget each
+allocation needs for 3 % (:func:`noise_report`); ``--noise-report NPZ --repeats 0`` reports
+an earlier dump without baking. ``--face-error GAIN`` bakes two knights (the rest of the
+set occludes and reflects) per face at GAIN x the samples as a reference and compares the
+default clustered bake with it face by face, beside the per-face default's error
+(:func:`face_error_report`); ``--clustered-from NPZ`` takes the clustered values from a
+``--faces NPZ`` dump of a full bake instead of baking them again.
 """
 
 from __future__ import annotations
