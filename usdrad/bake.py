@@ -83,6 +83,7 @@ class BakeResult:
     phases: dict = field(default_factory=dict)
     #: the back sides of double-sided prims, one part per front part that has any
     back_parts: list[BakePart] = field(default_factory=list)
+    _stats: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_elements(self) -> int:
@@ -94,7 +95,14 @@ class BakeResult:
 
     def stderr_stats(self) -> "StderrStats":
         """Relative standard errors (luminance) of the bake's distinct values (a face
-        cluster's value counted once): see :class:`StderrStats`."""
+        cluster's value counted once): see :class:`StderrStats`. Computed once (the parts
+        of a finished bake do not change)."""
+        key = tuple(id(p.field) for p in self.parts)
+        if self._stats is None or self._stats[0] != key:
+            self._stats = (key, self._compute_stats())
+        return self._stats[1]
+
+    def _compute_stats(self) -> "StderrStats":
         rel, wts, unlit = [], [], 0
         for p in self.parts:
             r = mesh.clusters.value_rows(p.elements, p.field)
