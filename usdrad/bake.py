@@ -103,7 +103,7 @@ class BakeResult:
         return self._stats[1]
 
     def _compute_stats(self) -> "StderrStats":
-        rel, wts, unlit = [], [], 0
+        rel, wts, unlit, by_area = [], [], 0, True
         for p in self.parts:
             r = mesh.clusters.value_rows(p.elements, p.field)
             lum, err = p.field.values[r] @ LUMA, p.field.stderr[r] @ LUMA
@@ -113,8 +113,9 @@ class BakeResult:
             with np.errstate(divide="ignore", invalid="ignore"):
                 rel.append(err[lit] / lum[lit])
             wts.append(np.ones(int(lit.sum())) if a is None else a[lit])
+            by_area &= a is not None
         return StderrStats(np.concatenate(rel) if rel else np.zeros(0),
-                           np.concatenate(wts) if wts else np.zeros(0), unlit)
+                           np.concatenate(wts) if wts else np.zeros(0), unlit, by_area)
 
     @property
     def mean_relative_stderr(self) -> float:
@@ -167,11 +168,13 @@ class StderrStats:
     weight : (k,) the surface area each stands for (a face cluster's or an element's area;
         1 for vertex and Legendre coefficients, which have no area of their own).
     unlit : values left out as unlit.
+    by_area : whether every weight is an area (else the summary does not say "by area").
     """
 
     rel: np.ndarray
     weight: np.ndarray
     unlit: int
+    by_area: bool = True
 
     @property
     def area_mean(self) -> float:
@@ -198,8 +201,8 @@ class StderrStats:
             return "mean relative stderr n/a (no value above zero)"
         if not np.isfinite(a):
             return "mean relative stderr unknown (too few samples per element to estimate it)"
-        line = (f"mean relative stderr {100 * a:.2f} % by area (plain mean "
-                f"{100 * self.mean:.2f} %, median {100 * self.median:.2f} %)")
+        line = (f"mean relative stderr {100 * a:.2f} %{' by area' if self.by_area else ''} "
+                f"(plain mean {100 * self.mean:.2f} %, median {100 * self.median:.2f} %)")
         if self.unlit:
             line += f", {self.unlit:,} values unlit"
         return line
