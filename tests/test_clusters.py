@@ -9,6 +9,8 @@ from support.stages import composed
 
 import usdrad
 from usdrad import mesh
+from usdrad.bake import StderrStats
+from usdrad.color import LUMA
 from usdrad.mesh import clusters
 from usdrad.plan import AUTO_ELEMENT_SIZE, BakePlan
 from usdrad.settings import BakeSettings
@@ -429,7 +431,6 @@ def test_unlit_clusters_are_counted_apart_and_the_headline_is_weighted_by_area(t
     area = np.bincount(cid, weights=clusters.face_areas(res.scene, el))
     first = np.unique(cid, return_index=True)[1]
     lit = first[~cave[first]]
-    from usdrad.color import LUMA
     rel = (fld.stderr[lit] @ LUMA) / (fld.values[lit] @ LUMA)
     a = area[cid[lit]]
     assert st.rel.size == lit.size
@@ -443,9 +444,6 @@ def test_unlit_clusters_are_counted_apart_and_the_headline_is_weighted_by_area(t
 def test_one_lucky_path_is_unlit_two_are_lit():
     """A value whose only light is one path in n has relative standard error exactly 1
     (zero within its own standard error): unlit. Two paths in n: 1 / sqrt(2), lit."""
-    from usdrad.bake import StderrStats
-    from usdrad.mesh.clusters import lit_values
-
     n = 2048
     lum, err = [], []
     for hits in (1, 2, 0):
@@ -453,7 +451,7 @@ def test_one_lucky_path_is_unlit_two_are_lit():
         x[:hits] = 3.7
         lum.append(x.mean())
         err.append(np.sqrt(x.var(ddof=1) / n))
-    ok = lit_values(np.array(lum), np.array(err))
+    ok = clusters.lit_values(np.array(lum), np.array(err))
     assert ok.tolist() == [False, True, False]
     assert err[1] / lum[1] == pytest.approx(np.sqrt((1 - 2 / n) / 2 * n / (n - 1)), rel=1e-9)
     st = StderrStats(np.array([0.01, 0.04]), np.array([3.0, 1.0]), unlit=2)

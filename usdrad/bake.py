@@ -93,7 +93,7 @@ class BakeResult:
     def rays_per_second(self) -> float:
         return self.rays / max(self.seconds, 1e-9)
 
-    def stderr_stats(self) -> "StderrStats":
+    def stderr_stats(self) -> StderrStats:
         """Relative standard errors (luminance) of the bake's distinct values (a face
         cluster's value counted once): see :class:`StderrStats`. Computed once (the parts
         of a finished bake do not change)."""
@@ -102,7 +102,7 @@ class BakeResult:
             self._stats = (key, self._compute_stats())
         return self._stats[1]
 
-    def _compute_stats(self) -> "StderrStats":
+    def _compute_stats(self) -> StderrStats:
         rel, wts, unlit, by_area = [], [], 0, True
         for p in self.parts:
             r = mesh.clusters.value_rows(p.elements, p.field)
