@@ -620,12 +620,22 @@ def field_from_layer(layer: BakeLayer, scene):
         if not np.all(np.isfinite(got.radiosity)):
             raise UsdradError("primvars:radiosity holds NaN or infinite values",
                               file=layer.path, prim=out.path)
-        values[rows] = got.radiosity
-        stderr[rows] = got.stderr if got.stderr is not None else np.nan
+        # display faces of curved prims: only written values that are the bake's own
+        copy = _copies(out)
+        values[out.value_source[copy] if out.value_source is not None else rows] = \
+            got.radiosity[copy]
+        stderr[out.value_source[copy] if out.value_source is not None else rows] = \
+            got.stderr[copy] if got.stderr is not None else np.nan
     if np.isnan(values).any():
         raise UsdradError("the bake does not cover every element of the stage",
                           file=layer.path)
     return el, vt, nodal_field(values, stderr, interp)
+
+
+def _copies(out) -> slice | np.ndarray:
+    """Which written values of a prim output are copies of the bake's values: (n,) bool, or
+    all of them (a slice) where the output is the element mesh itself."""
+    return slice(None) if out.value_source is None else out.value_source >= 0
 
 
 def irradiance_from_layer(layer: BakeLayer, scene, el, vt,
@@ -646,5 +656,7 @@ def irradiance_from_layer(layer: BakeLayer, scene, el, vt,
         vals = got.primvars[name][0].reshape(-1, 3) if got is not None and \
             got.primvars[name][0].size % 3 == 0 else None
         if vals is not None and len(vals) == len(o.radiosity):
-            out[o.radiosity[:, 0].astype(np.int64)] = vals
+            copy = _copies(o)
+            out[o.value_source[copy] if o.value_source is not None else
+                o.radiosity[:, 0].astype(np.int64)] = vals[copy]
     return out

@@ -19,7 +19,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
 from .. import files, mesh
 from ..errors import UsdradError, raise_if_interrupted
-from ..scene import Scene
+from ..scene import QUAD, Scene
 from .implicit import TYPES as IMPLICIT_TYPES
 from .preview import author_preview
 from .resample import (
@@ -73,11 +73,16 @@ class PrimOutput:
     #: primvars, per source point (vertex) or per source face (uniform); ``points`` and
     #: ``counts`` are then empty and the arrays are padded to the source's counts.
     own_topology: bool = False
+    #: curved prims tessellated for display (:func:`display_output`): for each written
+    #: value, the row of the bake's values it is a copy of (-1: evaluated inside an
+    #: element), so a layer can be read back as its field; None: every value is a copy
+    #: (``radiosity`` holds the bake's values as they are laid out).
+    value_source: np.ndarray | None = None
 
 
 def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: np.ndarray,
                  stderr: np.ndarray, interpolation: str, extra: dict | None = None,
-                 clusters: str = "smooth"):
+                 clusters: str = "smooth", display: bool = True):
     """Split a bake into per-prim outputs.
 
     ``values``/``stderr`` are per element (uniform), per vertex (vertex) or per face corner
@@ -87,6 +92,10 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
     A prim whose elements are face clusters (``el.cluster``, whole source faces, some merged)
     keeps its own topology (:func:`cluster_output`): ``clusters`` ``smooth`` writes vertex
     values, ``faces`` one per source face.
+
+    Curved prims (implicit prims, subdivision limit surfaces) are written tessellated to
+    :data:`DISPLAY_TOLERANCE` whatever the element level (:func:`display_output`; with
+    ``display`` false: the element mesh itself).
     """
     extra = extra or {}
     if el.cluster is not None and interpolation == "uniform":
@@ -100,7 +109,8 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
             if rest.size:
                 yield from prim_outputs(scene, el.take(rest), mesh.vertices(scene, el.take(rest)),
                                         values[rest], stderr[rest], interpolation,
-                                        {k: (v[rest], i) for k, (v, i) in extra.items()})
+                                        {k: (v[rest], i) for k, (v, i) in extra.items()},
+                                        display=display)
             return
     el_prim = scene.prim[el.patch]
     order = np.argsort(el_prim, kind="stable")
@@ -130,6 +140,10 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
                 return a[used]
             return a[corner_rows]
 
+        if p in curved_prims and display and interpolation in _DISPLAYED and \
+                all(i in _DISPLAYED for _, i in extra.values()):
+            yield display_output(scene, el, vt, rows, values, stderr, interpolation, extra, p)
+            continue
         normals = None
         if p in curved_prims:
             m3 = np.eye(3) if info.xform is None else info.xform[:3, :3]
@@ -145,6 +159,160 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
             extra={k: (pick(v, interp), interp) for k, (v, interp) in extra.items()
                    if info.textured or k not in IRRADIANCE},
             prim_index=p, normals=normals)
+
+
+#: Written faces of a curved prim lie within this fraction of the prim's size (half the
+#: largest side of its bounding box: a sphere's radius) of its true surface.
+DISPLAY_TOLERANCE = 1e-3
+#: Display levels below an element at most (4^6 written faces per element).
+DISPLAY_MAX_DEPTH = 6
+#: Interpolations whose values can be carried onto display faces (per element, per vertex).
+_DISPLAYED = ("uniform", "vertex")
+#: Reference points where a face's sag is measured: its centre and edge midpoints, with the
+#: corners whose mean is the flat face's point there: (centre, (quad corners), (tri corners)).
+_QUAD_PROBES = ((0.5, 0.5), (0.5, 0.0), (1.0, 0.5), (0.5, 1.0), (0.0, 0.5))
+_QUAD_MEANS = ((0, 1, 2, 3), (0, 1), (1, 2), (2, 3), (3, 0))
+_TRI_PROBES = ((1 / 3, 1 / 3), (0.5, 0.0), (0.5, 0.5), (0.0, 0.5))
+_TRI_MEANS = ((0, 1, 2), (0, 1), (1, 2), (2, 0))
+
+
+def face_sag(scene: Scene, el: mesh.Elements) -> np.ndarray:
+    """How far each element's flat written face lies from its surface: (E,) in the prims'
+    local space.
+
+    The largest distance, at the face's centre and edge midpoints, between the surface at
+    that (u,v) and the flat face there (the mean of the corners spanning it): an upper
+    bound of the distance to the surface at those points, whose distance is largest on a
+    smooth surface."""
+    out = np.zeros(len(el))
+    quad = scene.kind[el.patch] == QUAD
+    for sel, probes, means, nc in ((quad, _QUAD_PROBES, _QUAD_MEANS, 4),
+                                   (~quad, _TRI_PROBES, _TRI_MEANS, 3)):
+        idx = np.flatnonzero(sel)
+        if not idx.size:
+            continue
+        sub = el.take(idx)
+        st = np.concatenate([mesh.corner_reference(scene, sub)[0, :nc], np.array(probes)])
+        x = mesh.evaluate(scene, sub, st, local=True).x                # (k, nc + m, 3)
+        corners, surf = x[:, :nc], x[:, nc:]
+        flat = np.stack([corners[:, list(m)].mean(axis=1) for m in means], 1)
+        out[idx] = np.linalg.norm(surf - flat, axis=-1).max(axis=1)
+    return out
+
+
+def prim_size(scene: Scene, prim: int) -> float:
+    """Half the largest side of a prim's local bounding box, from its patches' corners,
+    edge midpoints and centres (a cube-mapped sphere's: its radius)."""
+    roots = mesh.roots(scene, np.flatnonzero(scene.prim == prim))
+    g = np.array([(u, v) for u in (0.0, 0.5, 1.0) for v in (0.0, 0.5, 1.0)])
+    st = np.where((scene.kind[roots.patch] == QUAD)[:, None, None], g[None],
+                  np.minimum(g, 1.0 - g[:, ::-1])[None])
+    x = mesh.evaluate(scene, roots, st, local=True).x.reshape(-1, 3)
+    return 0.5 * float(np.max(x.max(axis=0) - x.min(axis=0)))
+
+
+def display_elements(scene: Scene, el: mesh.Elements, tol: float):
+    """Display faces of elements ``el``: each refined in its quadtree until its flat face
+    is within ``tol`` of the surface (:func:`face_sag`), at most
+    :data:`DISPLAY_MAX_DEPTH` levels (and the quadtree's depth) below it.
+
+    Returns ``(faces, parent)``: the display faces as Elements (F,) and the element of
+    ``el`` each lies in (F,)."""
+    done, done_parent = [], []
+    cur, parent = el, np.arange(len(el))
+    for depth in range(DISPLAY_MAX_DEPTH + 1):
+        bad = face_sag(scene, cur) > tol
+        bad &= cur.level < mesh.MAX_LEVEL
+        if depth == DISPLAY_MAX_DEPTH or not bad.any():
+            done.append(cur)
+            done_parent.append(parent)
+            break
+        done.append(cur.take(~bad))
+        done_parent.append(parent[~bad])
+        cur = mesh.children(scene, cur.take(bad))
+        parent = np.repeat(parent[bad], 4)
+    faces = mesh.Elements.concat(done)
+    parent = np.concatenate(done_parent)
+    order = np.lexsort((faces.code, faces.patch))
+    return faces.take(order), parent[order]
+
+
+def _in_parent(child_uvi: np.ndarray, parent_uvi: np.ndarray) -> np.ndarray:
+    """Reference (s,t) in the parent elements of dyadic points: (n, 2) from (n, 2) points
+    and (n, 4, 2) parent corners (frames c1 - c0, c3 - c0 as :func:`mesh.element_uv`),
+    solved in integers so that a parent corner gets exactly 0 or 1."""
+    c0 = parent_uvi[:, 0]
+    a, b = parent_uvi[:, 1] - c0, parent_uvi[:, 3] - c0
+    d = child_uvi - c0
+    det = (a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]).astype(np.float64)
+    s = (d[:, 0] * b[:, 1] - d[:, 1] * b[:, 0]) / det
+    t = (a[:, 0] * d[:, 1] - a[:, 1] * d[:, 0]) / det
+    return np.stack([s, t], 1)
+
+
+def display_output(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, rows: np.ndarray,
+                   values: np.ndarray, stderr: np.ndarray, interpolation: str, extra: dict,
+                   p: int) -> PrimOutput:
+    """The output of curved prim ``p`` (its elements ``rows`` (k,)) on display faces
+    within :data:`DISPLAY_TOLERANCE` of its size of the true surface, whatever the element
+    level (:func:`display_elements`).
+
+    ``uniform``: each display face holds its element's value; ``vertex``: each written
+    point the element's bilinear (linear) interpolant of its corner values there, as
+    :class:`usdrad.bases.field.VertexField` evaluates it (its standard error as
+    ``evaluate_stderr``: the corner errors taken as independent). Source faces, subsets,
+    resampled primvars and normals follow the display faces."""
+    info = scene.prims[p]
+    tol = DISPLAY_TOLERANCE * prim_size(scene, p)
+    faces, parent = display_elements(scene, el.take(rows), tol)
+    fvt = mesh.vertices(scene, faces)
+    vpts = mesh.vertex_points(scene, faces, fvt, local=True)
+    wn = mesh.vertex_points(scene, faces, fvt).normal[:, 0]
+    m3 = np.eye(3) if info.xform is None else info.xform[:3, :3]
+    normals = wn @ m3.T
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+    if interpolation == "uniform":
+        src = rows[parent]
+
+        def carry(a, err=False):
+            return a[src]
+    else:
+        home = fvt.home_element
+        owner = rows[parent[home]]
+        corner_uvi = faces.uvi[home, fvt.home_corner]
+        st = _in_parent(corner_uvi, el.uvi[owner])
+        quad = scene.kind[el.patch[owner]] == QUAD
+        s, t = st[:, 0], st[:, 1]
+        w = np.where(quad[:, None],
+                     np.stack([(1 - s) * (1 - t), s * (1 - t), s * t, (1 - s) * t], 1),
+                     np.stack([1 - s - t, s, t, np.zeros_like(s)], 1))
+        ids = vt.corner_ids[owner]
+        w = np.where(ids >= 0, w, 0.0)
+        ids = np.maximum(ids, 0)
+        exact = (w == 1.0).any(axis=1)   # a written point at an element corner
+        src = np.where(exact, ids[np.arange(ids.shape[0]), np.argmax(w, axis=1)], -1)
+
+        def carry(a, err=False):
+            if err:
+                return np.sqrt(np.einsum("na,nac->nc", w**2, a[ids] ** 2))
+            return np.einsum("na,nac->nc", w, a[ids])
+
+    def carry_any(a, name):
+        a = np.asarray(a)
+        got = carry(a.reshape(a.shape[0], -1), name.endswith("stderr"))
+        return np.asarray(got).reshape((-1,) + a.shape[1:])
+
+    return PrimOutput(
+        path=info.path, instance_root=info.instance_root,
+        points=vpts.x[:, 0], counts=fvt.face_counts, indices=fvt.face_indices,
+        radiosity=carry(values), stderr=carry(stderr, True), interpolation=interpolation,
+        source_face=scene.face[faces.patch],
+        point_weights=(faces.patch[fvt.home_element], vpts.uv[:, 0]),
+        corner_weights=(np.repeat(faces.patch, fvt.face_counts), fvt.face_uv),
+        extra={k: (carry_any(v, k), interp) for k, (v, interp) in extra.items()
+               if info.textured or k not in IRRADIANCE},
+        prim_index=p, normals=normals,
+        value_source=src.astype(np.int64))
 
 
 def _own_topology_prims(scene: Scene, el: mesh.Elements) -> np.ndarray:
