@@ -142,14 +142,21 @@ def test_the_display_faces_can_be_read_back_as_the_field(tmp_path):
     from usdrad.usd import bakelayer
     from usdrad.usd.read import read_stage
 
+    from pxr import Usd, UsdLux
+
     src = implicit_stage(tmp_path / "s.usda", "Sphere", radius=1.0)
+    stage = Usd.Stage.Open(src)       # a sun: values that differ from element to element
+    UsdLux.DistantLight.Define(stage, "/World/Sun").CreateIntensityAttr(5e4)
+    stage.GetRootLayer().Save()
     for basis in ("constant", "bilinear"):
         out = tmp_path / f"s.{basis}.usda"
         res = usdrad.bake(src, str(out), level=0, samples=8, basis=basis, progress=False)
         layer = bakelayer.read_bake(str(out), src)
         el, vt, fld = bakelayer.field_from_layer(layer, read_stage(src))
         assert len(el) == len(res.parts[0].elements)
-        np.testing.assert_allclose(fld.values, res.parts[0].field.values, rtol=1e-6)
+        want = res.parts[0].field.values
+        assert np.ptp(want[:, 0]) > 0.1 * want[:, 0].max()
+        np.testing.assert_allclose(fld.values, want, rtol=1e-6)
 
 
 def test_flat_prims_are_written_as_their_elements(tmp_path):
