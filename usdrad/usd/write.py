@@ -164,8 +164,8 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
 #: Written faces of a curved prim lie within this fraction of the prim's size (half the
 #: largest side of its bounding box: a sphere's radius) of its true surface.
 DISPLAY_TOLERANCE = 1e-3
-#: Display levels below an element at most (4^6 written faces per element).
-DISPLAY_MAX_DEPTH = 6
+#: Display levels below an element at most (a cone's apex takes 8 at level 0).
+DISPLAY_MAX_DEPTH = 8
 #: Interpolations whose values can be carried onto display faces (per element, per vertex).
 _DISPLAYED = ("uniform", "vertex")
 #: Reference points where a face's sag is measured: its centre and edge midpoints, with the
@@ -180,10 +180,11 @@ def face_sag(scene: Scene, el: mesh.Elements) -> np.ndarray:
     """How far each element's flat written face lies from its surface: (E,) in the prims'
     local space.
 
-    The largest distance, at the face's centre and edge midpoints, between the surface at
-    that (u,v) and the flat face there (the mean of the corners spanning it): an upper
-    bound of the distance to the surface at those points, whose distance is largest on a
-    smooth surface."""
+    The largest distance, at the face's centre and edge midpoints, between the flat face
+    there (the mean of the corners spanning it) and the tangent plane of the surface at
+    that (u,v): the flat face's distance to the surface at those points, to second order
+    in the offset along the surface (the probes' distance is largest on a smooth surface).
+    A degenerate point (a cone's apex, no normal) counts as on the surface."""
     out = np.zeros(len(el))
     quad = scene.kind[el.patch] == QUAD
     for sel, probes, means, nc in ((quad, _QUAD_PROBES, _QUAD_MEANS, 4),
@@ -193,10 +194,13 @@ def face_sag(scene: Scene, el: mesh.Elements) -> np.ndarray:
             continue
         sub = el.take(idx)
         st = np.concatenate([mesh.corner_reference(scene, sub)[0, :nc], np.array(probes)])
-        x = mesh.evaluate(scene, sub, st, local=True).x                # (k, nc + m, 3)
-        corners, surf = x[:, :nc], x[:, nc:]
+        pts = mesh.evaluate(scene, sub, st, local=True)
+        corners, surf, n = pts.x[:, :nc], pts.x[:, nc:], pts.normal[:, nc:]   # (k, ., 3)
         flat = np.stack([corners[:, list(m)].mean(axis=1) for m in means], 1)
-        out[idx] = np.linalg.norm(surf - flat, axis=-1).max(axis=1)
+        # across the surface only: a parametrisation that is not affine (a cap's rings)
+        # moves the surface point along the surface, not off the flat face
+        gap = np.abs(np.einsum("kmc,kmc->km", surf - flat, np.nan_to_num(n)))
+        out[idx] = gap.max(axis=1)
     return out
 
 
