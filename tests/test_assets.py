@@ -79,8 +79,10 @@ def test_the_clustered_teapot_is_written_on_its_own_subdivision_mesh(baked):
 def test_the_composed_teapot_keeps_its_limit_surface(baked):
     """Baked per face (``--clusters off``), the teapot is a catmullClark mesh of 6120 faces
     (triangles and pentagons too): its written mesh says subdivisionScheme none, and each
-    written point is a limit point of the source's subdivision surface (its nearest level-1
-    limit point, to 1e-6 of the teapot's size: float32 rounding), with the limit normal."""
+    written point is a limit point of the source's subdivision surface (the elements' corners
+    are their nearest level-1 limit points, to 1e-6 of the teapot's size: float32 rounding;
+    the display faces' further points lie on the tangent plane of the nearest level-3 limit
+    point), with the limit normal."""
     from pxr import Usd, UsdGeom
     from scipy.spatial import cKDTree
 
@@ -102,8 +104,17 @@ def test_the_composed_teapot_keeps_its_limit_surface(baked):
     ref = np.concatenate([g.reshape(-1, 3) for g in uniform_limit(me, pts, 1)])
     size = float(np.ptp(pts, axis=0).max())
     d, _ = cKDTree(ref).query(written)
-    assert len(written) > 6000
-    assert d.max() < 1e-6 * size
+    # the elements' corners (display faces split elements further: docs/elements.md)
+    assert np.count_nonzero(d < 1e-6 * size) > 6000
+    # every written point: on the tangent plane of the nearest limit point two levels down
+    grids = uniform_limit(me, pts, 3)
+    fine = np.concatenate([g.reshape(-1, 3) for g in grids])
+    nrm = np.concatenate([np.cross(np.gradient(g, axis=0), np.gradient(g, axis=1)).reshape(-1, 3)
+                          for g in grids])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    _, near = cKDTree(fine).query(written)
+    off = np.abs(np.einsum("ij,ij->i", written - fine[near], nrm[near]))
+    assert off.max() < 1e-4 * size
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
     # the cage itself is elsewhere: a control point is no limit point (the teapot is curved)
     d_cage, _ = cKDTree(pts).query(written)
