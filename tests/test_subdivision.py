@@ -258,7 +258,8 @@ def test_interpolate_boundary_none_makes_boundary_faces_holes(tmp_path):
 def test_a_convex_limit_surface_under_a_dome_and_its_written_points(tmp_path):
     """The catmullClark cube [-1, 1]^3 is convex: under a uniform dome B = rho pi L on every
     element (z-test; only |J| varies), its written mesh says subdivisionScheme none, and
-    every written point is a limit point (level-2 uniform refinement, to float32)."""
+    every written point is a limit point (the elements' corners of the level-2 uniform
+    refinement, the display faces' of level 6, to float32)."""
     from pxr import Gf, Usd, UsdGeom, UsdLux
     from scipy.spatial import cKDTree
 
@@ -286,7 +287,12 @@ def test_a_convex_limit_surface_under_a_dome_and_its_written_points(tmp_path):
     written = np.asarray(mesh.GetPointsAttr().Get(), np.float64)
     ref = np.concatenate([g.reshape(-1, 3) for g in uniform_limit(me, p, 2)])
     d, _ = cKDTree(ref).query(written)
-    assert len(written) == 98 and d.max() < 1e-6
+    # the 98 element corners, and display faces below them (docs/elements.md) whose points
+    # are the limit points of deeper dyadic levels
+    assert np.count_nonzero(d < 1e-6) == 98
+    fine = np.concatenate([g.reshape(-1, 3) for g in uniform_limit(me, p, 6)])
+    d, _ = cKDTree(fine).query(written)
+    assert len(written) > 98 and d.max() < 1e-6
     assert abs(np.abs(written).max() - 68 / 81) < 1e-6             # the face centres
 
 
