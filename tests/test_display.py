@@ -77,12 +77,39 @@ def test_a_cylinder_at_level_0_is_written_round(tmp_path):
                          translate=(0, 0, 0))
     out = tmp_path / "c.radiosity.usda"
     usdrad.bake(src, str(out), level=0, samples=16, progress=False)
-    p, c, _, centres, _ = _written(out, src)
+    p, c, idx, centres, _ = _written(out, src)
     q = np.concatenate([p, centres])
     side = np.abs(np.abs(q[:, 2]) - h / 2) > 1e-6
     assert np.abs(np.hypot(q[side, 0], q[side, 1]) - r).max() <= TOL * r
     assert np.all(np.hypot(q[~side, 0], q[~side, 1]) <= r * (1 + 1e-6))
     assert c.size > 24
+    # the rims: the caps' written edges there follow the circle too (flat faces, round
+    # outline), so the caps meet the side within the tolerance
+    starts = np.concatenate([[0], np.cumsum(c)[:-1]])
+    nxt = idx[np.concatenate([np.roll(np.arange(s, s + k), -1) for s, k in zip(starts, c)])]
+    mid = 0.5 * (p[idx] + p[nxt])
+    rim = (np.abs(np.abs(p[idx, 2]) - h / 2) < 1e-6) & (np.abs(np.abs(p[nxt, 2]) - h / 2) < 1e-6) \
+        & (np.hypot(p[idx, 0], p[idx, 1]) > r * (1 - 1e-6)) & \
+        (np.hypot(p[nxt, 0], p[nxt, 1]) > r * (1 - 1e-6))
+    assert rim.sum() > 64
+    assert np.abs(np.hypot(mid[rim, 0], mid[rim, 1]) - r).max() <= TOL * r
+
+
+def test_a_cone_at_level_0_is_written_within_the_tolerance_to_its_apex(tmp_path):
+    """The cone's side, apex included: written points and face centres within 1e-3 of its
+    size (its radius) of the cone."""
+    r, h = 1.0, 1.5
+    src = implicit_stage(tmp_path / "k.usda", "Cone", radius=r, height=h, translate=(0, 0, 0))
+    out = tmp_path / "k.radiosity.usda"
+    usdrad.bake(src, str(out), level=0, samples=8, progress=False)
+    p, _, _, centres, _ = _written(out, src)
+    q = np.concatenate([p, centres])
+    side = np.abs(q[:, 2] + h / 2) > 1e-6
+    z = q[side, 2]
+    # distance from the cone's side: (radius at z - rho) cos(half-angle)
+    rho = np.hypot(q[side, 0], q[side, 1])
+    d = np.abs(r * (h / 2 - z) / h - rho) * h / np.hypot(r, h)
+    assert d.max() <= TOL * r
 
 
 def _subdivision_cube(path):

@@ -164,8 +164,8 @@ def prim_outputs(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, values: 
 #: Written faces of a curved prim lie within this fraction of the prim's size (half the
 #: largest side of its bounding box: a sphere's radius) of its true surface.
 DISPLAY_TOLERANCE = 1e-3
-#: Display levels below an element at most (a cone's apex takes 8 at level 0).
-DISPLAY_MAX_DEPTH = 8
+#: Display levels below an element at most (a cone's apex takes 9 at level 0).
+DISPLAY_MAX_DEPTH = 10
 #: Interpolations whose values can be carried onto display faces (per element, per vertex).
 _DISPLAYED = ("uniform", "vertex")
 #: Reference points where a face's sag is measured: its centre and edge midpoints, with the
@@ -180,11 +180,12 @@ def face_sag(scene: Scene, el: mesh.Elements) -> np.ndarray:
     """How far each element's flat written face lies from its surface: (E,) in the prims'
     local space.
 
-    The largest distance, at the face's centre and edge midpoints, between the flat face
-    there (the mean of the corners spanning it) and the tangent plane of the surface at
-    that (u,v): the flat face's distance to the surface at those points, to second order
-    in the offset along the surface (the probes' distance is largest on a smooth surface).
-    A degenerate point (a cone's apex, no normal) counts as on the surface."""
+    The largest of: at the face's centre, the distance of the flat face there (its
+    corners' mean) from the tangent plane of the surface at that (u,v) (the flat face's
+    distance to the surface, to second order in the offset along it); at each edge's
+    midpoint, the distance of the surface's point from the written edge's line (the edge
+    curve's sag, which a rim flat but round needs too). A degenerate point (a cone's apex,
+    no normal) counts as on the surface."""
     out = np.zeros(len(el))
     quad = scene.kind[el.patch] == QUAD
     for sel, probes, means, nc in ((quad, _QUAD_PROBES, _QUAD_MEANS, 4),
@@ -195,12 +196,21 @@ def face_sag(scene: Scene, el: mesh.Elements) -> np.ndarray:
         sub = el.take(idx)
         st = np.concatenate([mesh.corner_reference(scene, sub)[0, :nc], np.array(probes)])
         pts = mesh.evaluate(scene, sub, st, local=True)
-        corners, surf, n = pts.x[:, :nc], pts.x[:, nc:], pts.normal[:, nc:]   # (k, ., 3)
-        flat = np.stack([corners[:, list(m)].mean(axis=1) for m in means], 1)
-        # across the surface only: a parametrisation that is not affine (a cap's rings)
-        # moves the surface point along the surface, not off the flat face
-        gap = np.abs(np.einsum("kmc,kmc->km", surf - flat, np.nan_to_num(n)))
-        out[idx] = gap.max(axis=1)
+        corners, surf = pts.x[:, :nc], pts.x[:, nc:]                   # (k, ., 3)
+        # the centre: across the surface only (a parametrisation that is not affine, a
+        # cap's rings, moves the surface point along the surface, not off the flat face)
+        centre = corners.mean(axis=1)
+        out[idx] = np.abs(np.einsum("kc,kc->k", surf[:, 0] - centre,
+                                    np.nan_to_num(pts.normal[:, nc])))
+        # the edges: the surface's edge curve from the written segment (an arc of a cap's
+        # rim is flat but not straight)
+        for j, (a, b) in enumerate(means[1:], start=1):
+            ca, cb = corners[:, a], corners[:, b]
+            t = cb - ca
+            t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+            d = surf[:, j] - ca
+            off = d - np.einsum("kc,kc->k", d, t)[:, None] * t
+            out[idx] = np.maximum(out[idx], np.linalg.norm(off, axis=1))
     return out
 
 
