@@ -166,10 +166,10 @@ def test_a_subdivision_cube_at_level_0_is_written_on_its_limit(tmp_path):
 def test_the_display_faces_can_be_read_back_as_the_field(tmp_path):
     """A level-0 bake of a sphere read back (``usdrad render``, ``report``) gives the bake's
     own elements and values, from the written copies among the display faces."""
+    from pxr import Usd, UsdLux
+
     from usdrad.usd import bakelayer
     from usdrad.usd.read import read_stage
-
-    from pxr import Usd, UsdLux
 
     src = implicit_stage(tmp_path / "s.usda", "Sphere", radius=1.0)
     stage = Usd.Stage.Open(src)       # a sun: values that differ from element to element
