@@ -8,11 +8,11 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-import shutil
 import subprocess
 import sys
 
 import pytest
+from support.hostile import without_root_powers
 from support.stages import square, write_stage
 
 from usdrad import cli
@@ -241,18 +241,8 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capfd, name, bui
     _check_error(rc, capfd.readouterr().err, expected, before, tmp_path)
 
 
-def _without_root_powers():
-    """Command prefix that runs a child without the root override of file permissions."""
-    if os.geteuid() != 0:
-        return []
-    setpriv = shutil.which("setpriv")
-    if setpriv is None:
-        pytest.skip("running as root without setpriv: permissions cannot be tested")
-    return [setpriv, "--bounding-set=-dac_override,-dac_read_search"]
-
-
 def _cli(args):
-    cmd = [*_without_root_powers(), sys.executable, "-m", "usdrad.cli", *args]
+    cmd = [*without_root_powers(), sys.executable, "-m", "usdrad.cli", *args]
     return subprocess.run(cmd, capture_output=True, text=True, timeout=120)
 
 

@@ -686,15 +686,23 @@ class Shading:
             self._means[key] = vals.mean(axis=0)
         return self._means[key].copy()
 
+    def _binding_texels(self, b: int) -> tuple[np.ndarray | None, np.ndarray]:
+        """Every texel binding ``b`` reads, through its channel, scale and bias: (n, 3), or
+        None without an image; and the binding's float row (its gain)."""
+        bi, bf = self.bind_i[b], self.bind_f[b]
+        if bi[BI_IMAGE] < 0:
+            return None, bf
+        ids = [i for _, i in self.udim[bi[BI_UDIM_FIRST]:bi[BI_UDIM_FIRST] + bi[BI_UDIM_COUNT]]] \
+            if bi[BI_UDIM_COUNT] else [bi[BI_IMAGE]]
+        return np.concatenate([self._raw_values(b, self.images[i].reshape(-1, 4))
+                               for i in ids]), bf
+
     def _check_albedo(self, b: int, where: str, ctx) -> None:
         """Texel albedo outside [0, ALBEDO_CLAMP]: clamped, with one warning."""
         mpath, prim, warn = ctx
-        bi, bf = self.bind_i[b], self.bind_f[b]
-        if bi[BI_IMAGE] < 0:
+        v, bf = self._binding_texels(b)
+        if v is None:
             return
-        ids = [i for _, i in self.udim[bi[BI_UDIM_FIRST]:bi[BI_UDIM_FIRST] + bi[BI_UDIM_COUNT]]] \
-            if bi[BI_UDIM_COUNT] else [bi[BI_IMAGE]]
-        v = np.concatenate([self._raw_values(b, self.images[i].reshape(-1, 4)) for i in ids])
         v = v * bf[BF_GAIN:BF_GAIN + 3]
         high = float(np.mean(np.any(v > ALBEDO_CLAMP, axis=1)))
         low = float(np.mean(np.any(v < 0, axis=1)))
@@ -710,12 +718,9 @@ class Shading:
         """Texels of negative emission: clamped to 0, with one warning (a texture that is
         negative everywhere emits nothing, and the stage may be left without emitters)."""
         _, prim, warn = ctx
-        bi, bf = self.bind_i[b], self.bind_f[b]
-        if bi[BI_IMAGE] < 0:
+        v, bf = self._binding_texels(b)
+        if v is None:
             return
-        ids = [i for _, i in self.udim[bi[BI_UDIM_FIRST]:bi[BI_UDIM_FIRST] + bi[BI_UDIM_COUNT]]] \
-            if bi[BI_UDIM_COUNT] else [bi[BI_IMAGE]]
-        v = np.concatenate([self._raw_values(b, self.images[i].reshape(-1, 4)) for i in ids])
         low = float(np.mean(np.any(v * bf[BF_GAIN:BF_GAIN + 3] < 0, axis=1)))
         if low > 0:
             warn.once("emission-negative", prim, f"{where}: {100 * low:.3g} % of texels give "
