@@ -142,22 +142,6 @@ def layer_files(stage) -> list[str]:
     return out
 
 
-def is_used_file(stage, path: str) -> bool:
-    """Whether ``path`` is (or is a link to, or another name of) a file the stage reads."""
-    real = os.path.realpath(path)
-    files = layer_files(stage)
-    if real in files:
-        return True
-    if os.path.exists(path):
-        for f in files:
-            try:
-                if os.path.exists(f) and os.path.samefile(f, path):
-                    return True
-            except OSError:
-                continue
-    return False
-
-
 # --------------------------------------------------------------------------- composition
 
 _LAYER_STACK = re.compile(r"@[^@]*@(?:,@anon:[^@]*@)+")
