@@ -601,7 +601,12 @@ def _write(result: BakeResult, stage_path: str, output: str, phases: _Phases,
         prov["targetValues"] = met[1]
     mrs = result.mean_relative_stderr
     if np.isfinite(mrs):       # NaN (nothing lit) is never recorded
+        st = result.stderr_stats()
         prov["meanRelativeStderr"] = mrs
+        # what the figure is (inspect says it): by area or per value, and the rest beside it
+        prov["meanRelativeStderrWeight"] = "area" if st.by_area else "value"
+        prov["plainMeanRelativeStderr"] = st.mean
+        prov["unlitValues"] = st.unlit
     outs = [o for p in result.parts for o in usd_write.prim_outputs(
         result.scene, p.elements, p.vertices, p.field.values, p.field.stderr,
         p.field.interpolation, extra=p.field.extra, clusters=result.settings.clusters)]

@@ -166,7 +166,8 @@ def format_report(info: BakeInfo) -> str:
     lines.append("settings   " + ", ".join(f"{label} {s[k]}" for k, label in keys if k in s))
     extra = {k: v for k, v in s.items() if k not in {k for k, _ in keys} | {
         "source", "sourceHash", "elements", "vertices", "rays", "wallSeconds",
-        "meanRelativeStderr", "preview", "expandInstancers"}}
+        "meanRelativeStderr", "meanRelativeStderrWeight", "plainMeanRelativeStderr",
+        "unlitValues", "preview", "expandInstancers"}}
     if extra:
         lines.append("           " + ", ".join(
             f"{k} {_yes(v) if isinstance(v, bool) else v}" for k, v in sorted(extra.items())))
@@ -180,7 +181,12 @@ def format_report(info: BakeInfo) -> str:
     if "wallSeconds" in s:
         tot.append(f"{float(s['wallSeconds']):.2f} s wall")
     if "meanRelativeStderr" in s:
-        tot.append(f"mean relative stderr {100 * float(s['meanRelativeStderr']):.2f} %")
+        by = " by area" if s.get("meanRelativeStderrWeight") == "area" else ""
+        more = [f"plain mean {100 * float(s['plainMeanRelativeStderr']):.2f} %"] \
+            if "plainMeanRelativeStderr" in s else []
+        more += [f"{int(s['unlitValues']):,} values unlit"] if s.get("unlitValues") else []
+        tot.append(f"mean relative stderr {100 * float(s['meanRelativeStderr']):.2f} %{by}"
+                   + (f" ({', '.join(more)})" if more else ""))
     lines.append("totals     " + ", ".join(tot))
     if info.prims:
         w = max(len("prim"), *(len(p.path) for p in info.prims))
