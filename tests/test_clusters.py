@@ -491,3 +491,27 @@ def test_with_a_pilot_the_dense_sphere_is_still_rho_pi_l_and_the_budget_is_kept(
     assert not np.array_equal(res.field.values, plain.field.values)
     # a uniform dome: every cluster alike, so the pilot moves few samples; rays within 10 %
     assert abs(res.rays / plain.rays - 1) < 0.1, (res.rays, plain.rays)
+
+
+def test_triangles_of_a_subdivision_mesh_join_their_neighbours(tmp_path):
+    """A catmullClark triangle is cut into three corner patches that keep only their corner
+    as a source point: found through their face's own edges, they cluster with the faces
+    around them (before, every triangle was a cluster of its own three patches: the Open
+    Chess Set's pawn body made 1,040 clusters of 1,010 triangles' patches)."""
+    pts, counts, idx = _uv_sphere(96)
+    faces, at = [], 0
+    for c in counts:                 # every quad as two triangles: a triangle-only mesh
+        f = idx[at:at + c]
+        at += c
+        faces += [f[[0, 1, 2]], f[[0, 2, 3]]] if c == 4 else [f]
+    tris = np.concatenate(faces)
+    path = _stage(tmp_path / "tris.usda", pts, np.full(len(faces), 3), tris,
+                  scheme="catmullClark")
+    scene = read_stage(path)
+    plan = BakePlan.build(scene, BakeSettings())
+    el = plan.clustered(scene, mesh.uniform(scene, plan.level, plan.patches))
+    s = AUTO_ELEMENT_SIZE * scene.diagonal
+    n = int(el.cluster.max()) + 1
+    ideal = 4 * np.pi / s**2
+    assert len(el) == 3 * len(faces)
+    assert n < 3 * ideal < len(faces) / 2, (n, ideal, len(faces))

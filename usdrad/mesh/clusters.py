@@ -222,6 +222,8 @@ def _adjacent(scene: Scene, sub: Elements) -> tuple[np.ndarray, np.ndarray]:
     p1 = pts[rows, (k + 1) % nv[rows]]
     good = (p0 >= 0) & (p1 >= 0) & (p0 != p1)
     rows, p0, p1 = rows[good], p0[good], p1[good]
+    r2, q0, q1 = _corner_patch_edges(scene, sub, pts, prim)
+    rows, p0, p1 = np.concatenate([rows, r2]), np.concatenate([p0, q0]), np.concatenate([p1, q1])
     edges = np.stack([prim[rows], np.minimum(p0, p1), np.maximum(p0, p1)], axis=1)
     order = np.lexsort(edges.T[::-1])
     es, rs = edges[order], rows[order]
@@ -235,6 +237,35 @@ def _adjacent(scene: Scene, sub: Elements) -> tuple[np.ndarray, np.ndarray]:
     a.append(fo[:-1][fsame])
     b.append(fo[1:][fsame])
     return np.concatenate(a), np.concatenate(b)
+
+
+def _corner_patch_edges(scene: Scene, sub: Elements, pts: np.ndarray,
+                        prim: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The source edges of n-gons cut into corner patches (a subdivision surface's triangles
+    and n-gons, n != 4: each patch keeps only its corner as a source point). Without them
+    such patches meet their neighbours at no source edge, and every triangle of a mesh
+    clustered alone with its own corners. The patches of one face follow its corners in
+    order, so the face's edge i runs from corner i to corner i + 1 (assigned to patch i).
+    Returns rows (k,) and the edges' two source points (k,), (k,)."""
+    part = np.flatnonzero((pts[:, 0] >= 0) & np.all(pts[:, 1:] < 0, axis=1))
+    none = np.zeros(0, np.int64)
+    if part.size == 0:
+        return none, none, none
+    face = scene.face[sub.patch[part]].astype(np.int64)
+    key = np.stack([prim[part], face], axis=1)
+    order = np.lexsort((part, face, prim[part]))
+    part, key = part[order], key[order]
+    start = np.ones(part.size, bool)
+    start[1:] = np.any(key[1:] != key[:-1], axis=1)
+    first = np.maximum.accumulate(np.where(start, np.arange(part.size), 0))
+    last = np.r_[np.flatnonzero(start)[1:], part.size] - 1
+    nxt = np.arange(1, part.size + 1)
+    end = np.zeros(part.size, bool)
+    end[last] = True
+    nxt[end] = first[end]        # the last corner closes the face onto its first
+    a, b = pts[part, 0], pts[part[nxt], 0]
+    ok = a != b
+    return part[ok], a[ok], b[ok]
 
 
 def sizes(cluster: np.ndarray) -> np.ndarray:
