@@ -57,6 +57,19 @@ def uniform(stream, dim):
 
 
 @njit(inline="always")
+def search_right(cdf, u):
+    """First index of the sorted ``cdf`` (n,) whose value exceeds ``u`` (bisection)."""
+    lo, hi = 0, cdf.shape[0]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if cdf[mid] <= u:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(inline="always")
 def path_uniforms_1(key, dim):
     """Six uniforms in [0, 1) (32 bits each) of one path vertex from three hashes: emitter
     pick, emitter point (2), bounce direction (2), roulette. Cheaper than :func:`uniform`

@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from ..color import LUMA
+from ..sampling import search_right
 
 PI = math.pi
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
@@ -101,44 +102,18 @@ class DomeMap:
 
 
 @njit(inline="always")
-def _search_row(cdf, row, n, u):
-    """First column of ``cdf[row]`` (a row of an (H, n) array) whose value exceeds ``u``, at
-    most n - 1."""
-    lo, hi = 0, n
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if cdf[row, mid] <= u:
-            lo = mid + 1
-        else:
-            hi = mid
-    return min(lo, n - 1)
-
-
-@njit(inline="always")
-def _search(cdf, n, u):
-    lo, hi = 0, n
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if cdf[mid] <= u:
-            lo = mid + 1
-        else:
-            hi = mid
-    return min(lo, n - 1)
-
-
-@njit(inline="always")
 def dome_sample_1(dome, u1, u2):
     """A world direction from the dome's distribution: ``(w0, w1, w2, pdf, L0, L1, L2)``,
     ``pdf`` per unit solid angle (not times the dome's selection probability), ``L`` the
     radiance there. ``pdf`` 0: nothing to sample."""
     image, row_cdf, col_cdf, p_uv, frame, inverse, sel = dome
     h, w = p_uv.shape[0], p_uv.shape[1]
-    i = _search(row_cdf, h, u1)
+    i = min(search_right(row_cdf, u1), h - 1)
     lo = row_cdf[i - 1] if i > 0 else 0.0
     span = row_cdf[i] - lo
     fv = (u1 - lo) / span if span > 0 else 0.5
     fv = min(max(fv, 0.0), 1.0)
-    j = _search_row(col_cdf, i, w, u2)
+    j = min(search_right(col_cdf[i], u2), w - 1)
     lo = col_cdf[i, j - 1] if j > 0 else 0.0
     span = col_cdf[i, j] - lo
     fu = (u2 - lo) / span if span > 0 else 0.5

@@ -29,6 +29,7 @@ from ..sampling import (
     concentric_disk_1,
     cos_sin_2pi_1,
     path_uniforms_1,
+    search_right,
     stratified_square_1,
     tangent_frame_1,
 )
@@ -46,19 +47,6 @@ PI = math.pi
 TRI, RECT, DISK, SPHERE, DISTANT, DOME = range(6)
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
-
-
-@njit(inline="always")
-def search_right(cdf, u):
-    """First index of the sorted ``cdf`` (n,) whose value exceeds ``u`` (bisection)."""
-    lo, hi = 0, cdf.shape[0]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if cdf[mid] <= u:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
 
 
 @njit(**_JIT)

@@ -32,11 +32,11 @@ from ..sampling import (
     owen_sobol_1d,
     owen_sobol_2d_1,
     path_uniforms_1,
+    search_right,
     tangent_frame_1,
 )
 from ..scene import QUAD, Scene
 from .dome import dome_sample_1
-from .kernels import search_right
 from .lights import Emitters
 from .offsets import on_plane_1, point_distance_1, spawn_distance_1
 from .surface import MAX_LAYERS, TEX_ALBEDO, hit_value_1, passes_1
