@@ -2,7 +2,7 @@
 
     python benchmarks/peer.py [--level 4] [--samples 64 256] [--mitsuba-samples 256 1024]
         [--cycles-samples 128 512] [--blender-python PATH] [--cycles-check SPP]
-        [--cycles-shifts] [--no-mitsuba]
+        [--cycles-shifts] [--no-mitsuba] [--whole]
         [--threads 2] [--repeats 3] [--ref-cache /tmp/peer_ref.npz] [--ref-samples 32768]
 
 The job (the issue's): radiosity averaged over each 16 x 16 cell (``--level 4``) of the
@@ -10,10 +10,13 @@ Cornell box's floor, back, left and right walls, 1024 cells. usdrad bakes exactl
 cells: a wrapper stage sublayers the box and marks every other prim ``usdrad:bake = false``
 (they still occlude and reflect), and the time is the wall time of ``usdrad.bake`` (reading,
 BVH, meshing, estimation, writing and validating the layer; warm: kernels compiled by a
-first bake), with its default method. Mitsuba (``llvm_ad_rgb``, ``path`` integrator,
-``max_depth = -1``) renders the same quantity: rays from ``x + eps n`` along ``-n`` at
-stratified points of every cell, ``pi L_o`` per sample (its warm time: point generation,
-``integrator.sample``, ``dr.eval`` and the reduction, compilation left out).
+first bake), with its default method. ``--whole`` also bakes the whole box as a user would
+(every prim, ``usdrad bake cornell_box.usda``) and scales its wall time to the scored cells
+(seconds x 1024 / all elements): the issue's other way of counting. Mitsuba
+(``llvm_ad_rgb``, ``path`` integrator, ``max_depth = -1``) renders the same quantity: rays
+from ``x + eps n`` along ``-n`` at stratified points of every cell, ``pi L_o`` per sample
+(its warm time: point generation, ``integrator.sample``, ``dr.eval`` and the reduction,
+compilation left out).
 
 Cycles (``--blender-python``, default ``$USDRAD_BLENDER_PYTHON``: a Python with ``bpy``, an
 optional extra kept in its own environment since bpy pins numpy < 2) bakes the same cells in
@@ -105,6 +108,24 @@ def usdrad_bake(stage: str, level: int, n: int, seed: int, threads: int, tmp: st
         kw["method"] = method
     r = usdrad.bake(stage, os.path.join(tmp, "cells.radiosity.usda"), **kw)
     return r.field.values, r.field.stderr, r.seconds, r
+
+
+def usdrad_whole(stage: str, cells, el, level: int, n: int, seed: int, threads: int, tmp: str,
+                 method: str | None = None):
+    """The whole box baked (every prim, as a user bakes it): the scored cells' means (E, 3)
+    and the wall time scaled to them (seconds x scored / baked elements)."""
+    import usdrad
+
+    kw = dict(level=level, samples=n, seed=seed, threads=threads, progress=False)
+    if method:
+        kw["method"] = method
+    r = usdrad.bake(stage, os.path.join(tmp, "whole.radiosity.usda"), **kw)
+    names = [p.path.rsplit("/", 1)[-1] for p in r.scene.prims]
+    rows = np.flatnonzero(np.isin([names[r.scene.prim[p]] for p in r.elements.patch], cells))
+    got = r.elements.take(rows)
+    if not (np.array_equal(got.patch, el.patch) and np.array_equal(got.code, el.code)):
+        raise RuntimeError("the whole bake's scored elements are not the cells' elements")
+    return r.field.values[rows], r.seconds * len(rows) / len(r.elements), r
 
 
 def reference(stage: str, level: int, n: int, threads: int, cache: str | None):
@@ -482,6 +503,9 @@ def main(argv=None) -> int:
                     help="each Cycles bake as four of a quarter of the samples, UVs moved by "
                          "+-1/4 texel (covers whole texels; see cut_cells)")
     ap.add_argument("--no-mitsuba", action="store_true")
+    ap.add_argument("--whole", action="store_true",
+                    help="also time usdrad baking the whole box, its wall time scaled to the "
+                         "scored cells (seconds x 1024 / all elements)")
     args = ap.parse_args(argv)
     from usdrad import mesh
     from usdrad.trace import Engine
@@ -526,6 +550,8 @@ def main(argv=None) -> int:
     # Cycles' scene was synced and its BVH built by a first 1-sample bake
     for m in args.methods:
         usdrad_bake(stage, args.level, 8, 1, args.threads, tmp, method=m)
+        if args.whole:
+            usdrad_whole(args.stage, CELLS, el, args.level, 8, 1, args.threads, tmp, method=m)
     for n in args.mitsuba_samples:
         mitsuba_run(mi, dr, ms, scene, el, eps, n, 1)
     rows = []
@@ -537,6 +563,11 @@ def main(argv=None) -> int:
                 e, dark = rms_error(v, ref)
                 rows.append((f"usdrad {m}", n, t, e, r.provenance.get("autoChoice", m),
                              rms_error(v, ref, ~cut)[0]))
+                if args.whole:
+                    v, t, r = usdrad_whole(args.stage, CELLS, el, args.level, n, 1000 * rep + n,
+                                           args.threads, tmp, method=m)
+                    rows.append((f"usdrad {m} whole", n, t, rms_error(v, ref)[0],
+                                 "whole box, time scaled", rms_error(v, ref, ~cut)[0]))
         for n in args.mitsuba_samples:
             v, _, t = mitsuba_run(mi, dr, ms, scene, el, eps, n, 1000 * rep + n + 7)
             e, dark = rms_error(v, ref)
