@@ -102,7 +102,7 @@ def child(spec: dict) -> dict:
     import usdrad
     from usdrad.methods import pathtrace
     from usdrad.usd import read as usdread
-    from usdrad.usd import write as usdwrite
+    from usdrad.writer import layer as usdwrite
 
     base = peak_rss()
     parts = {"read": 0.0, "estimate": 0.0, "write": 0.0}

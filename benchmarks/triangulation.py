@@ -22,7 +22,7 @@ import numpy as np
 
 import usdrad
 from usdrad.color import LUMA
-from usdrad.usd.write import prim_outputs
+from usdrad.writer.layer import prim_outputs
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 STAGES = os.path.join(os.path.dirname(HERE), "stages")

@@ -52,9 +52,7 @@ STAGES = {
     "usdrad.methods": 6,
     "usdrad.refine": 7,
     "usdrad.plan": 8,
-    "usdrad.usd.write": 9, "usdrad.usd.preview": 9, "usdrad.usd.validate": 9,
-    "usdrad.usd.compose": 9, "usdrad.usd.textured_preview": 9,
-    "usdrad.usd.resample": 9,
+    "usdrad.writer": 9,                  # writing: the bake layer, its preview, the wrapper
     "usdrad.bake": 10,
     "usdrad.distributed": 11,
     "usdrad.usd.bakelayer": 12,          # reading bakes back
@@ -62,6 +60,9 @@ STAGES = {
     "usdrad.cli": 14, "usdrad.__main__": 14, "usdrad": 14,
 }
 
+#: The USD rooms, the only modules that import pxr: reading a stage, writing a bake, reading
+#: a bake back (a key names a module or a package and everything below it).
+PXR_ROOMS = ("usdrad.usd", "usdrad.writer", "usdrad.usd.bakelayer")
 #: Modules where a late import of usdrad code is the rule, not a dodge (see the docstring).
 LATE_ALLOWED = ("usdrad.cli", TOP)
 #: Libraries whose import takes seconds: none of them for ``usdrad --help``.
@@ -180,12 +181,12 @@ def edges(module: str, source: str, is_package: bool, known) -> list[tuple[str, 
 
 
 def problems(sources: dict[str, tuple[str, bool]], table: dict[str, int] = STAGES,
-             late_allowed=LATE_ALLOWED) -> list[str]:
+             late_allowed=LATE_ALLOWED, pxr_rooms=PXR_ROOMS) -> list[str]:
     """Every breach of the rules among ``sources`` (``{module: (source, is_package)}``),
     one line each: a module without a stage, a table row naming no module, an import the
     walk cannot follow, an arrow back up the pipeline, a late import outside
     ``late_allowed``, a late import in the CLI outside a ``load()``, pxr outside
-    ``usdrad.usd``, an import cycle."""
+    the USD rooms (:data:`PXR_ROOMS`), an import cycle."""
     out = [f"{m} has no stage in tests/test_architecture.py" for m in sources
            if stage(m, table) is None]
     out += [f"STAGES row {k!r} names no module" for k in table
@@ -195,9 +196,8 @@ def problems(sources: dict[str, tuple[str, bool]], table: dict[str, int] = STAGE
         for name, _, line, _ in imports(m, src, is_pkg):
             if name is None:
                 out.append(f"{m}:{line} imports a module whose name is not a string literal")
-            elif name.split(".")[0] == "pxr" and not (m == "usdrad.usd" or
-                                                      m.startswith("usdrad.usd.")):
-                out.append(f"{m}:{line} imports pxr outside usdrad.usd")
+            elif name.split(".")[0] == "pxr" and stage(m, dict.fromkeys(pxr_rooms, 0)) is None:
+                out.append(f"{m}:{line} imports pxr outside the USD rooms")
         for t, late, line in edges(m, src, is_pkg, sources):
             if t == m:
                 continue
@@ -323,7 +323,7 @@ def test_no_rule_is_broken():
 def test_the_checks_catch_what_they_look_for():
     """The stage table and the walk see real edges: bake imports methods, nothing imports cli."""
     assert "usdrad.methods" in GRAPH["usdrad.bake"]
-    assert stage("usdrad.usd.read") < stage("usdrad.mesh") < stage("usdrad.usd.write")
+    assert stage("usdrad.usd.read") < stage("usdrad.mesh") < stage("usdrad.writer.layer")
     assert not any("usdrad.cli" in t for m, ts in GRAPH.items() if not m.startswith("usdrad.cli")
                    and m not in ("usdrad.__main__",) for t in ts)
 
@@ -421,7 +421,7 @@ def test_the_checker_finds_pxr_through_importlib_and_in_schemas():
         "importlib.import_module('pxr.Usd')\n",
         "usdrad.schemas": '"""the schema"""\nfrom pxr import Plug\n'})))
     assert [p.split(":")[0] for p in found] == ["usdrad.color", "usdrad.schemas"], found
-    assert all(p.endswith("imports pxr outside usdrad.usd") for p in found)
+    assert all(p.endswith("imports pxr outside the USD rooms") for p in found)
 
 
 def test_the_checker_scans_schemas():

@@ -17,7 +17,8 @@ from support.stages import STAGES, square, write_stage
 import usdrad
 from usdrad import UsdradError, bakeinfo, cli
 from usdrad.render import render_files
-from usdrad.usd import bakelayer, compose, preview
+from usdrad.usd import bakelayer
+from usdrad.writer import preview, wrapper
 
 CORNELL = os.path.join(STAGES, "cornell_box.usda")
 FAST = dict(level=0, samples=2, seed=1, progress=False)
@@ -87,7 +88,7 @@ def test_wrapper_carries_the_source_stage_metadata(cornell, tmp_path):
 
     d, src, bake = cornell
     before = _sha(src), _sha(bake)
-    w = compose.write_wrapper(str(bake), str(d / "scene.usda"))
+    w = wrapper.write_wrapper(str(bake), str(d / "scene.usda"))
     assert (_sha(src), _sha(bake)) == before
     layer = Sdf.Layer.FindOrOpen(w.path)
     assert list(layer.subLayerPaths) == ["./cornell_box.radiosity.usda", "./cornell_box.usda"]
@@ -123,7 +124,7 @@ def test_wrapper_selects_the_preview_variant_when_asked(cornell):
 
     d, src, bake = cornell
     for ask in (False, True):
-        w = compose.write_wrapper(str(bake), str(d / f"p{ask}.usda"), preview=ask)
+        w = wrapper.write_wrapper(str(bake), str(d / f"p{ask}.usda"), preview=ask)
         assert w.preview is ask
         stage = Usd.Stage.Open(w.path)
         sel = stage.GetPrimAtPath("/World").GetVariantSets().GetVariantSelection(
@@ -134,12 +135,12 @@ def test_wrapper_selects_the_preview_variant_when_asked(cornell):
         assert (str(mat.GetPath()) == "/World/UsdradPreview/Radiosity") is ask
     # rewritten in place within one process: read as it is now, not as first opened
     for ask in (True, False, True):
-        assert compose.write_wrapper(str(bake), str(d / "same.usda"), preview=ask).preview is ask
-        assert compose.read_wrapper(str(d / "same.usda")).preview is ask
+        assert wrapper.write_wrapper(str(bake), str(d / "same.usda"), preview=ask).preview is ask
+        assert wrapper.read_wrapper(str(d / "same.usda")).preview is ask
     plain = d / "plain.radiosity.usda"
     usdrad.bake(str(src), str(plain), **FAST)
     with pytest.raises(UsdradError, match="no preview variant: bake it with --preview"):
-        compose.write_wrapper(str(plain), str(d / "x.usda"), preview=True)
+        wrapper.write_wrapper(str(plain), str(d / "x.usda"), preview=True)
     assert not os.path.exists(d / "x.usda")
 
 
@@ -191,7 +192,7 @@ def test_bake_compose_writes_the_wrapper_and_checks_first(tmp_path, capsys):
                      "--compose", str(wrap), "--compose-preview"]) == 0
     err = capsys.readouterr().err
     assert f"wrote {wrap}" in err and "preview variant selected" in err
-    w = compose.read_wrapper(str(wrap))
+    w = wrapper.read_wrapper(str(wrap))
     assert w.preview and w.bake == str(out) and w.source == str(src)
     # refused before any baking: nothing written
     for argv, match in ((["--compose", str(tmp_path / "w.txt")], "--compose must name a .usda"),
@@ -212,7 +213,7 @@ def test_inspect_and_render_take_the_wrapper(cornell, tmp_path):
     from pxr import Sdf
 
     d, src, bake = cornell
-    w = compose.write_wrapper(str(bake), str(tmp_path / "w.usda"), str(src), preview=True)
+    w = wrapper.write_wrapper(str(bake), str(tmp_path / "w.usda"), str(src), preview=True)
     info = bakeinfo.inspect_bake(w.path)
     assert info.path == str(bake) and info.wrapper.path == w.path
     report = bakeinfo.format_report(info)
@@ -227,7 +228,7 @@ def test_inspect_and_render_take_the_wrapper(cornell, tmp_path):
     assert "defaultPrim is unset, the source's is World" in info.wrapper.missing
     assert "WARNING: metersPerUnit is 0.01" in bakeinfo.format_report(info)
     assert bakeinfo.to_json(info)["wrapper"]["missing"] == info.wrapper.missing
-    assert compose.read_wrapper(str(bake)) is None and compose.read_wrapper(str(src)) is None
+    assert wrapper.read_wrapper(str(bake)) is None and wrapper.read_wrapper(str(src)) is None
     # render: the wrapper alone is stage and bake
     pic = render_files(w.path, [], str(tmp_path / "w.png"), exr=False, width=32)
     ref = render_files(str(src), [str(bake)], str(tmp_path / "b.png"), exr=False, width=32)
@@ -367,7 +368,7 @@ def test_textured_variant_appears_with_irradiance_and_multiplies_the_texture(tmp
     src, tex = _textured_box(tmp_path)
     bake = tmp_path / "b.usda"
     usdrad.bake(src, str(bake), preview=True, **FAST)
-    baked = Usd.Stage.Open(compose.write_wrapper(str(bake)).path)
+    baked = Usd.Stage.Open(wrapper.write_wrapper(str(bake)).path)
     vset = baked.GetPrimAtPath("/World").GetVariantSets().GetVariantSet(preview.VARIANT_SET)
     assert vset.GetVariantNames() == [preview.VARIANT_OFF, preview.VARIANT_ON,
                                       preview.VARIANT_TEXTURED]

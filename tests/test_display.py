@@ -11,7 +11,7 @@ from support.stages import composed, implicit_stage
 from support.subdiv import cube_mesh, uniform_limit
 
 import usdrad
-from usdrad.usd import write
+from usdrad.writer import layer as write
 
 TOL = write.DISPLAY_TOLERANCE
 

@@ -509,13 +509,13 @@ def test_compose_over_another_source_is_refused_unless_forced(two_stages, capfd,
 def test_a_wrapper_that_cannot_be_written_says_the_bake_was(tmp_path, capfd, monkeypatch):
     """``bake -o fc.usda --compose FULL_DISK/w.usda``: "could not write the layer", exit 2,
     and fc.usda written without a word."""
-    from usdrad.usd import compose
+    from usdrad.writer import wrapper
 
     def full(layer, output, check=None):
         raise files.UsdradError("could not write the layer (No space left on device)",
                                 file=output)
 
-    monkeypatch.setattr(compose, "export_atomically", full)
+    monkeypatch.setattr(wrapper, "export_atomically", full)
     src = good_stage(str(tmp_path))
     out, w = tmp_path / "fc.usda", tmp_path / "w.usda"
     rc, lines = main(capfd, ["bake", src, "-o", out, "--compose", w, *FAST])

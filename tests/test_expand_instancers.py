@@ -9,7 +9,7 @@ import pytest
 from usdrad import cli
 from usdrad.errors import UsdradError
 from usdrad.scene import PrimInfo, Scene
-from usdrad.usd import write as usd_write
+from usdrad.writer import layer as usd_write
 
 POSITIONS = [(-1.5, 0, 0), (0, 0, 0), (1.5, 0.5, 0)]
 SCALES = [(1, 1, 1), (1, 1, 2), (.5, .5, .5)]

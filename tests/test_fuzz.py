@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 import usdrad
 from usdrad import cli
 from usdrad.errors import UsdradError
-from usdrad.usd import validate as usdvalidate
 from usdrad.usd.read import read_stage
+from usdrad.writer import validate as usdvalidate
 
 coord = st.one_of(st.sampled_from([0.0, 1.0, -1.0, 0.5, 1e-9, 1e6]),
                   st.floats(-2, 2, allow_nan=False, width=32),
@@ -323,13 +323,13 @@ def api_files(tmp_path_factory):
 def _api_calls(d, src, bake):
     """(function, its keyword arguments with valid values, the arguments that are paths)."""
     from usdrad import bakeinfo, render, report
-    from usdrad.usd import compose
+    from usdrad.writer import wrapper
 
     return {
         "bake": (usdrad.bake, dict(stage_path=src, output=str(d / "x.usda"), settings=None,
                                    write=False), ("stage_path", "output", "settings", "write",
                                                   "progress")),
-        "write_wrapper": (compose.write_wrapper, dict(bake=bake, output=str(d / "w.usda"),
+        "write_wrapper": (wrapper.write_wrapper, dict(bake=bake, output=str(d / "w.usda"),
                                                       source=src), ("bake", "output", "source")),
         "inspect_bake": (bakeinfo.inspect_bake, dict(path=bake), ("path",)),
         "render_files": (render.render_files, dict(stage=src, bakes=[bake],

@@ -319,14 +319,14 @@ def test_every_api_takes_pathlib_paths(tmp_path):
 
     import usdrad
     from usdrad import bakeinfo, render, report
-    from usdrad.usd import compose
+    from usdrad.writer import wrapper
 
     src = pathlib.Path(good_stage(str(tmp_path)))
     res = usdrad.bake(src, tmp_path / "b.usda", level=0, samples=2,
                       compose=tmp_path / "w.usda")
     assert res.output == str(tmp_path / "b.usda") and (tmp_path / "w.usda").exists()
     assert usdrad.bake(src, level=0, samples=2, write=False).output is None
-    w = compose.write_wrapper(tmp_path / "b.usda", tmp_path / "w2.usda", src)
+    w = wrapper.write_wrapper(tmp_path / "b.usda", tmp_path / "w2.usda", src)
     assert w.path == str(tmp_path / "w2.usda")
     assert bakeinfo.inspect_bake(tmp_path / "w2.usda").prims
     pic = render.render_files(src, [tmp_path / "b.usda"], tmp_path / "r.png", width=16,

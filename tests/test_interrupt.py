@@ -21,7 +21,7 @@ from support.stages import STAGES
 import usdrad
 from usdrad import cli
 from usdrad.errors import BakeInterrupted
-from usdrad.usd import validate as usdvalidate
+from usdrad.writer import validate as usdvalidate
 
 
 def _sha(path):

@@ -26,7 +26,7 @@ def test_sigkill_leftover_is_removed_by_the_next_bake(tmp_path, capfd):
     src = good_stage(str(tmp_path))
     out = tmp_path / "out.usda"
     # a bake that validates slowly: killed while its finished layer waits for the rename
-    code = ("import sys, time; from usdrad.usd import validate; "
+    code = ("import sys, time; from usdrad.writer import validate; "
             "validate.validate = lambda *a: time.sleep(600) or []; "
             "from usdrad import cli; sys.exit(cli.main(sys.argv[1:]))")
     proc = subprocess.Popen([sys.executable, "-c", code, "bake", src, "-o", str(out), *FAST],

@@ -16,9 +16,9 @@ import usdrad
 from usdrad import bakeinfo, cli
 from usdrad.color import LUMA
 from usdrad.trace import Engine, radiosity_at
-from usdrad.usd import preview
-from usdrad.usd import validate as usdvalidate
 from usdrad.usd.read import read_stage
+from usdrad.writer import preview
+from usdrad.writer import validate as usdvalidate
 
 CORNELL = os.path.join(STAGES, "cornell_box.usda")
 INSTANCED = os.path.join(STAGES, "instanced.usda")
@@ -527,7 +527,7 @@ def test_an_error_the_bake_layer_introduces_is_refused(tmp_path, capfd, monkeypa
     --no-validate writes it anyway."""
     from pxr import Sdf
 
-    from usdrad.usd import write as usdwrite
+    from usdrad.writer import layer as usdwrite
 
     src = _animated_stage(tmp_path / "good.usda", None)
     assert usdvalidate.source_errors(src) == []

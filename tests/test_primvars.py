@@ -12,7 +12,7 @@ from usdrad.surface.evaluate import evaluate_splines
 from usdrad.surface.halfedge import Mesh
 from usdrad.surface.tree import build
 from usdrad.usd.read import read_stage
-from usdrad.usd.resample import fvar_matrix, weld_fvar
+from usdrad.writer.resample import fvar_matrix, weld_fvar
 
 A = np.array([[0.3, -1.2, 2.0, 0.5], [1.1, 0.4, -0.7, 2.2], [-0.5, 0.9, 0.1, -1.3]])
 B = np.array([0.25, -2.0, 1.5, 0.75])

@@ -12,7 +12,7 @@ import pytest
 from support.stages import STAGES, square, write_stage
 
 import usdrad
-from usdrad.usd import validate as usdvalidate
+from usdrad.writer import validate as usdvalidate
 
 
 def sha(path):

@@ -21,13 +21,13 @@ from .plan import BakePlan, check_memory
 from .scene import Scene
 from .settings import USDC_ELEMENTS, BakeSettings
 from .trace import Engine
-from .usd import compose as usd_compose
 from .usd import inputs as usd_inputs
 from .usd import read as usd_read
 from .usd import stage as usd_stage
-from .usd import validate as usd_validate
-from .usd import write as usd_write
 from .version import VERSION
+from .writer import layer as usd_write
+from .writer import validate as usd_validate
+from .writer import wrapper as usd_compose
 
 
 @dataclass

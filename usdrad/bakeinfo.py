@@ -20,7 +20,7 @@ import numpy as np
 from .color import LUMA
 from .files import file_hash, path_arg
 from .usd.bakelayer import read_contents
-from .usd.compose import Wrapper, read_wrapper
+from .writer.wrapper import Wrapper, read_wrapper
 
 
 @dataclass

@@ -43,9 +43,9 @@ from .files import Outputs, check_output, path_arg
 from .scene import QUAD
 from .texture import BF_THRESHOLD, patch_st
 from .usd import bakelayer
-from .usd.compose import read_wrapper
 from .usd.inputs import stage_inputs
 from .usd.read import read_stage
+from .writer.wrapper import read_wrapper
 
 #: Key value of the automatic exposure (Reinhard et al. 2002).
 KEY = 0.18

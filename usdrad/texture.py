@@ -355,7 +355,8 @@ def _lookup_points(texels, levels, images, bind_i, bind_f, udim, binding, st, le
 @njit(inline="always")
 def patch_st_1(quad, st, p, u, v):
     """Texture coordinates at patch (u, v): bilinear in the corners' st (quads) or
-    barycentric (triangles), the weights :func:`usdrad.usd.write._weights` resamples with."""
+    barycentric (triangles), the weights :func:`usdrad.writer.resample.corner_matrix`
+    resamples with."""
     if quad:
         w0, w1, w2, w3 = (1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v
         return (w0 * st[p, 0, 0] + w1 * st[p, 1, 0] + w2 * st[p, 2, 0] + w3 * st[p, 3, 0],

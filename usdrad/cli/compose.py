@@ -1,5 +1,5 @@
 """``usdrad compose BAKE [SOURCE] -o PATH``: the wrapper stage to open (arguments only; the
-work is in :mod:`usdrad.usd.compose`)."""
+work is in :mod:`usdrad.writer.wrapper`)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from ..usd.compose import Wrapper
+    from ..writer.wrapper import Wrapper
 
 
 def register(sub) -> None:
@@ -36,7 +36,7 @@ def register(sub) -> None:
 
 def load():
     """The work (pxr): imported when the command runs."""
-    from ..usd.compose import write_wrapper
+    from ..writer.wrapper import write_wrapper
 
     return write_wrapper
 

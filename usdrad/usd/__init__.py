@@ -1,4 +1,4 @@
-"""Every pxr import of usdrad lives in this package: reading stages (:mod:`~usdrad.usd.read`),
-writing bake layers (:mod:`~usdrad.usd.write`, :mod:`~usdrad.usd.validate`,
-:mod:`~usdrad.usd.preview`), reading bakes back (:mod:`~usdrad.usd.bakelayer`) and the
-RadiosityAPI schema (:mod:`~usdrad.usd.schema`)."""
+"""Reading a USD stage into a :class:`~usdrad.scene.Scene` (:mod:`~usdrad.usd.read`): the
+first of the three USD rooms (pxr is imported here, in :mod:`usdrad.writer`, which writes
+bake layers, and in :mod:`usdrad.bakelayer`, which reads them back), with the RadiosityAPI
+schema (:mod:`~usdrad.usd.schema`)."""

@@ -10,7 +10,7 @@ baker stored in ``customLayerData['usdrad']``. :func:`read_camera` turns a
 :func:`field_from_layer` goes the other way round from the writer: for a uniform bake it
 rebuilds the quadtree elements of the source scene and puts the layer's primvar values
 back into a :class:`~usdrad.bases.Field` (pure numpy; the writer's own
-:func:`~usdrad.usd.write.prim_outputs` says where each value went).
+:func:`~usdrad.writer.layer.prim_outputs` says where each value went).
 """
 
 from __future__ import annotations
@@ -28,9 +28,9 @@ from ..errors import UsdradError
 from ..files import file_hash
 from ..plan import BakePlan
 from ..settings import BakeSettings
-from .compose import read_wrapper
+from ..writer.layer import prim_outputs
+from ..writer.wrapper import read_wrapper
 from .stage import composition_errors, layer_files, open_layer, open_stage
-from .write import prim_outputs
 
 
 @dataclass
@@ -275,7 +275,7 @@ def read_contents(path: str) -> LayerContents:
 
 def compose(bake_path: str, source: str | None = None):
     """``Usd.Stage`` of ``subLayers = [bake, source]``, stage metadata from the bake; or,
-    when ``bake_path`` is a wrapper (:mod:`usdrad.usd.compose`), the wrapper's own stage (its
+    when ``bake_path`` is a wrapper (:mod:`usdrad.writer.wrapper`), the wrapper's own stage (its
     source then replaces ``source``).
 
     Returns

@@ -272,7 +272,7 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     ``textures(face, fvert, sub)`` gives the texture bindings (P, 3) and corner st (P, 4, 2)
     of whole faces (:func:`usdrad.usd.geometry.material_textures`); the triangles' st for
     texture lookups are linear in their control face (the written ``faceVarying`` primvars
-    are refined by Loop's rules: :func:`usdrad.usd.resample.fvar_matrix`). Returns False
+    are refined by Loop's rules: :func:`usdrad.writer.resample.fvar_matrix`). Returns False
     (after one warning) when Loop cannot refine the mesh (faces that are not triangles, as
     OpenSubdiv refuses them, or an undefined surface): the caller bakes its control cage
     instead.

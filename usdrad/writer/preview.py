@@ -26,7 +26,7 @@ material still shows the bake.
 Textures. When baked meshes carry ``primvars:irradiance`` (a bake of textured materials) and
 their material's diffuse colour is a texture, a third variant ``textured`` binds them a
 material that multiplies the texture by the irradiance at texel resolution for MaterialX
-readers and shows B / pi for the others (:mod:`usdrad.usd.textured_preview`).
+readers and shows B / pi for the others (:mod:`usdrad.writer.textured_preview`).
 
 Binding. The scene usually binds materials directly on its meshes, and a variant opinion is
 weaker than any local opinion of the same layer stack, so a direct binding authored in the

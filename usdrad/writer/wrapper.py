@@ -7,7 +7,7 @@ second) is read from a stage's *root layer only*: a wrapper that only sublayers
 bake layer say, and importers then scale and orient the scene wrongly (Blender draws the
 Cornell box, authored in millimetres, ten times too big). :func:`write_wrapper` therefore
 copies them from the source into the wrapper, and can select the bake's preview variant
-(:mod:`usdrad.usd.preview`) there, so that a viewer opening the wrapper shows the bake with
+(:mod:`usdrad.writer.preview`) there, so that a viewer opening the wrapper shows the bake with
 no further editing. :func:`read_wrapper` recognises a wrapper (written here or by hand) and
 says which of the source's metadata it lacks.
 """
@@ -22,11 +22,11 @@ from pxr import Sdf, Tf, UsdGeom
 from ..errors import UsdradError
 from ..files import file_hash, path_arg
 from ..settings import COMPOSE_EXTENSIONS
+from ..usd.inputs import stage_inputs
+from ..usd.stage import open_layer, open_stage
 from ..version import VERSION
-from .inputs import stage_inputs
+from .layer import check_output_dir, export_atomically
 from .preview import VARIANT_ON, VARIANT_SET
-from .stage import open_layer, open_stage
-from .write import check_output_dir, export_atomically
 
 #: ``customLayerData`` key of a wrapper written by :func:`write_wrapper`.
 WRAPPER_KEY = "usdradCompose"

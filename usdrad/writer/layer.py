@@ -20,7 +20,7 @@ from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 from .. import files, mesh
 from ..errors import UsdradError, raise_if_interrupted
 from ..scene import QUAD, Scene
-from .implicit import TYPES as IMPLICIT_TYPES
+from ..usd.implicit import TYPES as IMPLICIT_TYPES
 from .preview import author_preview
 from .resample import (
     blend,
@@ -406,7 +406,7 @@ def _vt_array(type_name, arr):
         return None
 
 
-#: UsdSkel's influences: resampled together (:func:`usdrad.usd.resample.skin`).
+#: UsdSkel's influences: resampled together (:func:`usdrad.writer.resample.skin`).
 _SKIN = ("skel:jointIndices", "skel:jointWeights")
 
 

@@ -21,7 +21,7 @@ from ..scene import QUAD, SPLINE, Scene
 from ..surface import loop
 from ..surface.evaluate import stencil_weights
 from ..surface.tree import build
-from .subdivision import fvar_mesh
+from ..usd.subdivision import fvar_mesh
 
 
 def corner_matrix(scene: Scene, patch: np.ndarray, uv: np.ndarray, start: np.ndarray,

@@ -17,7 +17,7 @@ from collections import Counter
 
 from pxr import Sdf, Usd, UsdValidation
 
-from . import mtlx
+from ..usd import mtlx
 
 _NO_FORMAT = re.compile(r"Could not (?:open asset|load sublayer) @(?P<file>[^@]+)@ .*?"
                         r"Cannot determine file format for @", re.S)
