@@ -55,14 +55,14 @@ STAGES = {
     "usdrad.writer": 9,                  # writing: the bake layer, its preview, the wrapper
     "usdrad.bake": 10,
     "usdrad.distributed": 11,
-    "usdrad.usd.bakelayer": 12,          # reading bakes back
+    "usdrad.bakelayer": 12,              # reading back: bake layers -> numpy
     "usdrad.render": 13, "usdrad.report": 13, "usdrad.bakeinfo": 13,
     "usdrad.cli": 14, "usdrad.__main__": 14, "usdrad": 14,
 }
 
 #: The USD rooms, the only modules that import pxr: reading a stage, writing a bake, reading
 #: a bake back (a key names a module or a package and everything below it).
-PXR_ROOMS = ("usdrad.usd", "usdrad.writer", "usdrad.usd.bakelayer")
+PXR_ROOMS = ("usdrad.usd", "usdrad.writer", "usdrad.bakelayer")
 #: Modules where a late import of usdrad code is the rule, not a dodge (see the docstring).
 LATE_ALLOWED = ("usdrad.cli", TOP)
 #: Libraries whose import takes seconds: none of them for ``usdrad --help``.

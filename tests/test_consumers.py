@@ -15,9 +15,8 @@ import pytest
 from support.stages import STAGES, square, write_stage
 
 import usdrad
-from usdrad import UsdradError, bakeinfo, cli
+from usdrad import UsdradError, bakeinfo, bakelayer, cli
 from usdrad.render import render_files
-from usdrad.usd import bakelayer
 from usdrad.writer import preview, wrapper
 
 CORNELL = os.path.join(STAGES, "cornell_box.usda")

@@ -168,7 +168,7 @@ def test_the_display_faces_can_be_read_back_as_the_field(tmp_path):
     own elements and values, from the written copies among the display faces."""
     from pxr import Usd, UsdLux
 
-    from usdrad.usd import bakelayer
+    from usdrad import bakelayer
     from usdrad.usd.read import read_stage
 
     src = implicit_stage(tmp_path / "s.usda", "Sphere", radius=1.0)

@@ -20,8 +20,7 @@ import sys
 import pytest
 from support.hostile import FAST, GEO, good_stage, main, one_error, snapshot, write
 
-from usdrad import files
-from usdrad.usd import bakelayer
+from usdrad import bakelayer, files
 
 # ------------------------------------------------------------------- signals after the rename
 

@@ -257,7 +257,7 @@ def test_a_loop_stage_bakes_on_its_limit_surface(tmp_path):
     from pxr import UsdGeom
     from scipy.spatial import cKDTree
 
-    from usdrad.usd.bakelayer import read_bake
+    from usdrad.bakelayer import read_bake
 
     st = [OCTA_P[k, :2] for f in OCTA_F for k in f]
     src = _loop_stage(tmp_path / "octa.usda", OCTA_F, OCTA_P, st=st)

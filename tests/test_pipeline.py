@@ -599,8 +599,7 @@ def test_radiosity_at_ignores_chunking_and_threads():
 
 def test_render_draws_every_pointinstancer_instance(tmp_path, capfd):
     """Occluder instances are drawn flat and striped (counted on stderr); expanded ones lit."""
-    from usdrad import render
-    from usdrad.usd import bakelayer
+    from usdrad import bakelayer, render
 
     src = _instancer_stage(tmp_path / "pi.usda")
     for expand in (False, True):

@@ -17,11 +17,10 @@ from support.scenes import one_patch_scene
 from support.stages import STAGES, square, write_stage
 
 import usdrad
-from usdrad import bases, mesh, render
+from usdrad import bakelayer, bases, mesh, render
+from usdrad.bakelayer import CameraView
 from usdrad.cli import main
 from usdrad.color import LUMA
-from usdrad.usd import bakelayer
-from usdrad.usd.bakelayer import CameraView
 
 BASELINE = os.path.join(os.path.dirname(__file__), "baseline", "render_cornell_box.npz")
 

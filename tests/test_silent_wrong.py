@@ -18,7 +18,7 @@ from support.hostile import FAST, FLOOR, GEO, LAMP, good_stage, main, one_error,
 from support.stages import STAGES, square, write_image, write_stage
 
 import usdrad
-from usdrad.usd import bakelayer
+from usdrad import bakelayer
 
 
 def _scaled(d, scale):

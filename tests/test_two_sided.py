@@ -154,9 +154,8 @@ def test_back_hits_agree_between_kernel_and_numpy(tmp_path, compiled):
 
 def test_render_shows_the_back_of_a_double_sided_card_from_behind(tmp_path):
     """Seen from above the card shows its top (rho pi L / pi), from below its underside."""
-    from usdrad import render
-    from usdrad.usd import bakelayer
-    from usdrad.usd.bakelayer import CameraView
+    from usdrad import bakelayer, render
+    from usdrad.bakelayer import CameraView
 
     src = _card_stage(tmp_path / "c.usda", floor=False)
     out = tmp_path / "c.radiosity.usda"

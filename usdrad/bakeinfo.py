@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .bakelayer import read_contents
 from .color import LUMA
 from .files import file_hash, path_arg
-from .usd.bakelayer import read_contents
 from .writer.wrapper import Wrapper, read_wrapper
 
 

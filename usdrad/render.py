@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import mesh
+from . import bakelayer, mesh
 from .bake import default_output
 from .bases import legendre
 from .bases.field import nodal_field
@@ -42,7 +42,6 @@ from .errors import UsdradError
 from .files import Outputs, check_output, path_arg
 from .scene import QUAD
 from .texture import BF_THRESHOLD, patch_st
-from .usd import bakelayer
 from .usd.inputs import stage_inputs
 from .usd.read import read_stage
 from .writer.wrapper import read_wrapper
@@ -343,7 +342,7 @@ def textured_from_layer(layer) -> DisplayMesh | None:
     own values (``E + rho * irradiance:back`` where the back is textured, else
     ``radiosity:back``); cut-out texels (opacity below ``opacityThreshold``) transparent.
     None when the layer has no irradiance or is not a uniform bake
-    (:func:`~usdrad.usd.bakelayer.field_from_layer`)."""
+    (:func:`~usdrad.bakelayer.field_from_layer`)."""
     if not any("irradiance" in p.primvars for p in layer.baked):
         return None
     scene = read_stage(layer.source, time=layer.time)

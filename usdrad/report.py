@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import mesh
+from . import bakelayer, mesh
 from .bake import bake
 from .bases import Field
 from .bases.transfer import MeshField, Transfer, element_means, project_reference, transfer
@@ -35,7 +35,6 @@ from .color import LUMA
 from .errors import UsdradError, intermediate_outputs
 from .files import Outputs, check_output, path_arg
 from .settings import MAX_SAMPLES, MAX_SEED, REF_FACTOR, REPORT_DEFAULTS, BakeSettings
-from .usd import bakelayer
 from .usd import stage as usd_stage
 from .usd.inputs import stage_inputs
 from .usd.read import read_stage

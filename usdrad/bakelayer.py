@@ -22,15 +22,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from pxr import Gf, Sdf, Usd, UsdGeom
 
-from .. import mesh
-from ..bases import nodal_field
-from ..errors import UsdradError
-from ..files import file_hash
-from ..plan import BakePlan
-from ..settings import BakeSettings
-from ..writer.layer import prim_outputs
-from ..writer.wrapper import read_wrapper
-from .stage import composition_errors, layer_files, open_layer, open_stage
+from . import mesh
+from .bases import nodal_field
+from .errors import UsdradError
+from .files import file_hash
+from .plan import BakePlan
+from .settings import BakeSettings
+from .usd.stage import composition_errors, layer_files, open_layer, open_stage
+from .writer.layer import prim_outputs
+from .writer.wrapper import read_wrapper
 
 
 @dataclass
