@@ -11,7 +11,7 @@ from support.stages import square, write_stage
 import usdrad
 from usdrad.errors import UsdradError
 from usdrad.usd import read as usdread
-from usdrad.usd.linking import read_links
+from usdrad.usd.link_collections import read_links
 
 Z = 4.0
 RHO = 0.5

@@ -8,7 +8,7 @@ import pytest
 
 from usdrad.scene import QUAD, TRI
 from usdrad.texture import build_table, default_binding_row
-from usdrad.usd.geometry import _join, default_keys, release_free_memory
+from usdrad.usd.mesh_prims import _join, default_keys, release_free_memory
 
 
 @pytest.mark.parametrize("dtype", [np.float64, np.int32, np.int8])

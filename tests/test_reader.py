@@ -87,7 +87,7 @@ def test_albedo_above_one_is_refused(tmp_path):
 
 
 def test_quads_with_a_repeated_corner_read_as_the_loop_cuts_them(tmp_path, monkeypatch):
-    from usdrad.usd import geometry
+    from usdrad.usd import mesh_prims
 
     dart = [(0, 0, 0), (2, 0, 0), (0.5, 0, 0.5), (0, 0, 2)][::-1]   # concave: the loop
     pinched = [(5, 0, 0), (5, 0, 1), (6, 0, 1), (6, 0, 1)]          # corner 2 repeated
@@ -95,7 +95,7 @@ def test_quads_with_a_repeated_corner_read_as_the_loop_cuts_them(tmp_path, monke
         dict(name="m", faces=[pinched, dart, square(9, 0, 0, 1), pinched[1:] + pinched[:1]],
              albedo=(.5, .5, .5), emission=(1, 1, 1))])
     fast = usdread.read_stage(path)
-    monkeypatch.setattr(geometry, "_collapsed_quads", lambda *a: None)
+    monkeypatch.setattr(mesh_prims, "_collapsed_quads", lambda *a: None)
     slow = usdread.read_stage(path)
     for name in ("kind", "corners", "face", "points", "fvert"):
         assert np.array_equal(getattr(fast, name), getattr(slow, name)), name

@@ -11,7 +11,7 @@ from support.stages import STAGES, square, write_stage
 from usdrad.color import LUMA, blackbody_rgb
 from usdrad.scene import RectLight
 from usdrad.usd import read as usdread
-from usdrad.usd.lights import usdlux_radiance
+from usdrad.usd.lux_lights import usdlux_radiance
 
 
 def test_radiance_is_intensity_exposure_color():

@@ -57,7 +57,7 @@ class _PlanarLight:
 
     ``normal`` (3,) is the emitting direction (the light's local -Z), ``radiance`` (3,) linear
     RGB. Subclasses say which part of the plane emits through ``_SHAPE_AREA``. ``shaping``
-    (13,) or None: UsdLux ShapingAPI (:mod:`usdrad.usd.shaping`), ``ies`` (181, 361) or
+    (13,) or None: UsdLux ShapingAPI (:mod:`usdrad.usd.shaping_api`), ``ies`` (181, 361) or
     None its IES profile (:mod:`usdrad.usd.ies`).
     """
 

@@ -17,8 +17,8 @@ from pxr import UsdGeom, UsdShade
 from ..errors import UsdradError
 from ..scene import QUAD, SHAPE, PrimInfo
 from ..surface import shapes
-from .geometry import Builder
 from .materials import FALLBACK_ALBEDO, check_colors
+from .mesh_prims import Builder
 from .shading import Shading
 from .warnings import Warnings
 from .xform import matrix, xform_points, xform_varying

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from .geometry import Builder, read_mesh
 from .implicit import is_implicit, read_implicit
+from .mesh_prims import Builder, read_mesh
 from .warnings import Warnings
 from .xform import instance_root, matrix, xform_varying
 

@@ -1,10 +1,10 @@
 """Reading a USD stage into a plain-numpy :class:`~usdrad.scene.Scene`.
 
 Every visible, renderable ``UsdGeom.Mesh`` (instance proxies included, each instance with its
-own transform) becomes patches (:mod:`usdrad.usd.geometry`). Albedo and emission come from
+own transform) becomes patches (:mod:`usdrad.usd.mesh_prims`). Albedo and emission come from
 the bound UsdPreviewSurface (per-face GeomSubsets too), else ``primvars:displayColor``, else
 the spec fallback 0.18 (:mod:`usdrad.usd.materials`). UsdLux lights become analytic emitters
-(:mod:`usdrad.usd.lights`). Anything else that renders is named once in a warning.
+(:mod:`usdrad.usd.lux_lights`). Anything else that renders is named once in a warning.
 """
 
 from __future__ import annotations
@@ -14,12 +14,12 @@ from pxr import Usd, UsdGeom, UsdLux
 from ..errors import UsdradError
 from ..scene import Scene
 from ..settings import BakeSettings
-from .geometry import Builder, read_mesh
 from .images import warn_udim_gaps
 from .implicit import is_implicit, read_implicit
 from .instancers import prototype_roots, read_instancer
-from .lights import read_light
-from .linking import read_links
+from .link_collections import read_links
+from .lux_lights import read_light
+from .mesh_prims import Builder, read_mesh
 from .schema import prim_settings
 from .stage import composition_warnings, open_stage
 from .warnings import Warnings

@@ -181,7 +181,7 @@ def read_subdivision(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn
     """Add the limit-surface patches of a Catmull-Clark mesh to ``b``.
 
     ``textures(face, fvert, sub)`` gives the patches' texture bindings (P, 3) and corner st
-    (P, 4, 2) (:func:`usdrad.usd.geometry.material_textures`); None: untextured.
+    (P, 4, 2) (:func:`usdrad.usd.mesh_prims.material_textures`); None: untextured.
 
     Returns False (after a warning) when the mesh cannot be subdivided (faces of fewer than
     three points, a surface past the leaf budget): the caller bakes its control cage
@@ -270,7 +270,7 @@ def read_loop(b, mesh: UsdGeom.Mesh, *, path: str, ppath: str, time, warn: Warni
     :data:`~usdrad.surface.loop.TRIANGLE_BUDGET`).
 
     ``textures(face, fvert, sub)`` gives the texture bindings (P, 3) and corner st (P, 4, 2)
-    of whole faces (:func:`usdrad.usd.geometry.material_textures`); the triangles' st for
+    of whole faces (:func:`usdrad.usd.mesh_prims.material_textures`); the triangles' st for
     texture lookups are linear in their control face (the written ``faceVarying`` primvars
     are refined by Loop's rules: :func:`usdrad.writer.resample.fvar_matrix`). Returns False
     (after one warning) when Loop cannot refine the mesh (faces that are not triangles, as

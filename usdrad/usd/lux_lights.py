@@ -9,7 +9,7 @@ from ..color import blackbody_rgb
 from ..errors import UsdradError
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, SphereLight
 from .domelight import dome_power, is_dome, read_dome
-from .shaping import read_shaping
+from .shaping_api import read_shaping
 from .values import array_of, number
 from .warnings import Warnings
 from .xform import finite_transform_message, matrix, xform_dirs, xform_points
