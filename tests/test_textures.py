@@ -543,7 +543,7 @@ def test_render_draws_textured_prims_at_texel_resolution(tmp_path):
     """One element per patch, so element by element the floor is one colour; at texel
     resolution (E + rho x irradiance) its red follows the texture's s gradient across the
     picture, and the mean matches the element's B (the irradiance is the same light)."""
-    from usdrad import render
+    from usdrad import bakelayer, render
 
     _gradient_png(tmp_path / "grad.png")
     path = _one_textured(tmp_path, dict(wrapS="clamp", wrapT="clamp"))
@@ -552,7 +552,7 @@ def test_render_draws_textured_prims_at_texel_resolution(tmp_path):
     pics = [render.render_files(path, [out], str(tmp_path / f"{k}.png"), exr=False, width=96,
                                 textures=k == "tex") for k in ("tex", "flat")]
     assert "texel resolution" in render.textured_from_layer(
-        render.bakelayer.read_bake(out, path)).label
+        bakelayer.read_bake(out, path)).label
     floor = [p.images[0].face == 0 for p in pics]      # the floor's one face, drawn first
     assert all(m.sum() > 500 for m in floor)
     red = [p.images[0].radiance[..., 0][m] for p, m in zip(pics, floor)]

@@ -32,19 +32,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import bakelayer, mesh
-from .bake import default_output
-from .bases import legendre
-from .bases.field import nodal_field
-from .bases.transfer import MeshField, project_reference, transfer
-from .color import LUMA
-from .errors import UsdradError
-from .files import Outputs, check_output, path_arg
-from .scene import QUAD
-from .texture import BF_THRESHOLD, patch_st
-from .usd.inputs import stage_inputs
-from .usd.read import read_stage
-from .writer.wrapper import read_wrapper
+from .. import bakelayer, mesh
+from ..bake import default_output
+from ..bases import legendre
+from ..bases.field import nodal_field
+from ..bases.transfer import MeshField, project_reference, transfer
+from ..color import LUMA
+from ..errors import UsdradError
+from ..files import Outputs, check_output, path_arg
+from ..scene import QUAD
+from ..texture import BF_THRESHOLD, patch_st
+from ..usd.inputs import stage_inputs
+from ..usd.read import read_stage
+from ..writer.wrapper import read_wrapper
 
 #: Key value of the automatic exposure (Reinhard et al. 2002).
 KEY = 0.18
