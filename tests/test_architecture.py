@@ -398,7 +398,7 @@ def test_the_checker_finds_a_mutated_stage_order():
     "import importlib\nimportlib.import_module('usdrad.cli')\n",
     "import importlib\nimportlib.import_module('.cli', 'usdrad')\n",
     "import importlib\nimportlib.import_module('.cli', package=__package__)\n",
-    "from importlib import import_module as im\n\ndef f():\n    return im('.cli.bake', 'usdrad')\n",
+    "from importlib import import_module as im\n\ndef f():\n    return im('.cli.bake_command', 'usdrad')\n",
     "__import__('usdrad.cli')\n",
 ])
 def test_the_checker_sees_imports_through_importlib(src):

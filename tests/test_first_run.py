@@ -12,7 +12,7 @@ from types import SimpleNamespace
 import pytest
 from support.hostile import FAST, good_stage
 
-from usdrad.cli.bake import NOTICE, kernels_cold, notice_on_first_compile
+from usdrad.cli.bake_command import NOTICE, kernels_cold, notice_on_first_compile
 
 KERNEL = "from numba import njit\n\n\n@njit(cache=True)\ndef step(x):\n    return x + 1\n"
 

@@ -1,11 +1,13 @@
 """Command line: parses arguments and calls the importable API, nothing more.
 
-One module per subcommand (:mod:`~usdrad.cli.bake`, :mod:`~usdrad.cli.compose`,
-:mod:`~usdrad.cli.render`, :mod:`~usdrad.cli.report`, :mod:`~usdrad.cli.inspect`); this one
-runs them. Each registers its flags (imports nothing heavy: ``usdrad --help`` and
-``--version`` take a fraction of a second) and imports its work in its ``load()``, which runs
-when the command does, under :func:`~usdrad.errors.starting` (a SIGINT while numba, pxr and
-Embree load is one line and exit 130).
+One module per subcommand (:mod:`~usdrad.cli.bake_command`,
+:mod:`~usdrad.cli.compose_command`, :mod:`~usdrad.cli.render_command`,
+:mod:`~usdrad.cli.report_command`, :mod:`~usdrad.cli.inspect_command`: named ``*_command``
+so that none shares a name with the API module it calls); this one runs them. Each registers
+its flags (imports nothing heavy: ``usdrad --help`` and ``--version`` take a fraction of a
+second) and imports its work in its ``load()``, which runs when the command does, under
+:func:`~usdrad.errors.starting` (a SIGINT while numba, pxr and Embree load is one line and
+exit 130).
 
 Exit codes: 0 ok, 2 user error (one line, no traceback), 1 internal error,
 130 / 143 interrupted by SIGINT / SIGTERM before any output was moved into place (once the
@@ -31,9 +33,15 @@ from ..errors import (
     starting,
 )
 from ..version import VERSION
-from . import bake, compose, inspect, render, report
+from . import (
+    bake_command,
+    compose_command,
+    inspect_command,
+    render_command,
+    report_command,
+)
 
-SUBCOMMANDS = (bake, compose, render, report, inspect)
+SUBCOMMANDS = (bake_command, compose_command, render_command, report_command, inspect_command)
 
 
 def build_parser() -> argparse.ArgumentParser:

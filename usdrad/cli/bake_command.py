@@ -18,7 +18,7 @@ from ..settings import (
     USDC_ELEMENTS,
     BakeSettings,
 )
-from .compose import compose_line
+from .compose_command import compose_line
 
 DEFAULT = BakeSettings()
 
