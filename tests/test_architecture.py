@@ -1,10 +1,12 @@
 """The package's shape: data flows one way through the pipeline's stages.
 
-Every module belongs to a stage (:data:`STAGES`, in pipeline order); a module may import
-only modules of its own stage or of earlier ones, the imports between modules have no cycle,
-no module imports another of usdrad's inside a function (a late import dodging a cycle)
-except where a rule below asks for it, and pxr is imported in ``usdrad.usd`` alone. A new
-module must be given its stage here.
+Every module belongs to a stage (:data:`STAGES`, in pipeline order) and every folder below
+the root is one stage (its modules share it); a module may import only modules of its own
+stage or of earlier ones, the imports between modules have no cycle, no module imports
+another of usdrad's inside a function (a late import dodging a cycle) except where a rule
+below asks for it, pxr is imported in the three USD rooms alone (:data:`PXR_ROOMS`: reading
+a stage on the floor of reading, writing a bake, reading it back), and no two modules share
+a name (:data:`SHARED_NAMES` excepted). A new module must be given its stage here.
 
 The command line (``usdrad.cli``) imports the work of a subcommand only when that command
 runs, in the subcommand's ``load()`` (the dispatcher calls it under
@@ -38,7 +40,8 @@ TOP = "usdrad"
 
 #: Pipeline order: module or package -> stage. A key names a module, or a package and every
 #: module below it; the longest key that matches decides. ``"usdrad"`` is the root
-#: package's ``__init__`` alone, so a new module without a row of its own fails.
+#: package's ``__init__`` alone, so a new module without a row of its own fails. A folder
+#: is one stage: a row for a module inside a package of another stage is a failure.
 STAGES = {
     "usdrad.version": 0, "usdrad.errors": 0, "usdrad.color": 0, "usdrad.scene": 0,
     "usdrad.settings": 0, "usdrad.files": 0,
@@ -63,6 +66,11 @@ STAGES = {
 #: The USD rooms, the only modules that import pxr: reading a stage, writing a bake, reading
 #: a bake back (a key names a module or a package and everything below it).
 PXR_ROOMS = ("usdrad.usd", "usdrad.writer", "usdrad.bakelayer")
+#: Module names that more than one module may carry: the ones Python gives their meaning
+#: (``python -m usdrad`` and ``python -m usdrad.cli`` each need a ``__main__``), and
+#: ``shapes`` (``bases/shapes`` is renamed by issue 25's basis work; drop it from here then:
+#: a name listed here that is no longer shared fails).
+SHARED_NAMES = ("__init__", "__main__", "shapes")
 #: Modules where a late import of usdrad code is the rule, not a dodge (see the docstring).
 LATE_ALLOWED = ("usdrad.cli", TOP)
 #: Libraries whose import takes seconds: none of them for ``usdrad --help``.
@@ -181,16 +189,21 @@ def edges(module: str, source: str, is_package: bool, known) -> list[tuple[str, 
 
 
 def problems(sources: dict[str, tuple[str, bool]], table: dict[str, int] = STAGES,
-             late_allowed=LATE_ALLOWED, pxr_rooms=PXR_ROOMS) -> list[str]:
+             late_allowed=LATE_ALLOWED, pxr_rooms=PXR_ROOMS,
+             shared_names=SHARED_NAMES) -> list[str]:
     """Every breach of the rules among ``sources`` (``{module: (source, is_package)}``),
-    one line each: a module without a stage, a table row naming no module, an import the
-    walk cannot follow, an arrow back up the pipeline, a late import outside
-    ``late_allowed``, a late import in the CLI outside a ``load()``, pxr outside
-    the USD rooms (:data:`PXR_ROOMS`), an import cycle."""
+    one line each: a module without a stage, a table row naming no module, a folder of more
+    than one stage, two modules of one name (``shared_names`` excepted), an import the walk
+    cannot follow, an arrow back up the pipeline, a late import outside ``late_allowed``, a
+    late import in the CLI outside a ``load()``, pxr outside the USD rooms
+    (``pxr_rooms``), an import cycle."""
     out = [f"{m} has no stage in tests/test_architecture.py" for m in sources
            if stage(m, table) is None]
     out += [f"STAGES row {k!r} names no module" for k in table
             if not any(m == k or m.startswith(k + ".") for m in sources)]
+    out += mixed_folders(sources, table)
+    out += [f"modules {', '.join(ms)} share the name {n!r}"
+            for n, ms in shared(sources).items() if n not in shared_names]
     graph: dict[str, set[str]] = {m: set() for m in sources}
     for m, (src, is_pkg) in sources.items():
         for name, _, line, _ in imports(m, src, is_pkg):
@@ -212,6 +225,31 @@ def problems(sources: dict[str, tuple[str, bool]], table: dict[str, int] = STAGE
     if cycle:
         out.append("import cycle: " + " -> ".join(cycle))
     return out
+
+
+def folders(sources) -> list[str]:
+    """Every package below the root (a folder of the source tree)."""
+    return [m for m, (_, is_pkg) in sources.items() if is_pkg and m != TOP]
+
+
+def mixed_folders(sources, table: dict[str, int] = STAGES) -> list[str]:
+    """A line for each folder whose modules are of more than one stage."""
+    out = []
+    for f in folders(sources):
+        got = {stage(m, table) for m in sources if m == f or m.startswith(f + ".")}
+        if len(got) > 1:
+            got = sorted(got, key=lambda x: (x is None, x or 0))
+            out.append(f"folder {f} holds stages {got}: a folder is one stage")
+    return out
+
+
+def shared(sources) -> dict[str, list[str]]:
+    """Module name (the file's, ``__init__`` for a package) -> the modules that carry it,
+    for the names more than one module carries."""
+    by: dict[str, list[str]] = {}
+    for m, (_, is_pkg) in sources.items():
+        by.setdefault("__init__" if is_pkg else m.rpartition(".")[2], []).append(m)
+    return {n: sorted(ms) for n, ms in sorted(by.items()) if len(ms) > 1}
 
 
 def _cli_late_outside_load(module, source, is_package, known) -> list[str]:
@@ -290,6 +328,37 @@ def test_every_shipped_package_is_scanned():
     assert {p for p in package_dirs()} <= set(MODULES)
 
 
+def test_each_folder_is_one_stage():
+    assert mixed_folders(SOURCES) == []
+    assert set(folders(SOURCES)) >= {"usdrad.usd", "usdrad.writer", "usdrad.render",
+                                     "usdrad.cli", "usdrad.schemas"}
+
+
+def test_the_usd_rooms_are_the_stages_of_reading_writing_and_reading_back():
+    """pxr's three rooms: the stage reader on the floor of reading (right after the
+    foundation, sampling and curved patches it fills), the writer after the plan and before
+    the bake that calls it, the bake-layer reader after the bake, under its consumers."""
+    reading, writing, back = (stage(r) for r in PXR_ROOMS)
+    below_reading = {stage(m) for m in MODULES if stage(m) < reading}
+    assert below_reading == set(range(reading)) and reading == 2
+    assert reading < stage("usdrad.mesh") < stage("usdrad.plan") < writing < \
+        stage("usdrad.bake") < back < stage("usdrad.render") == stage("usdrad.report") == \
+        stage("usdrad.bakeinfo") < stage("usdrad.cli")
+    importers = {m for m in MODULES if any(n and n.split(".")[0] == "pxr"
+                                          for n, *_ in imports(m, *SOURCES[m]))}
+    for room in PXR_ROOMS:     # every room imports pxr, and only the rooms do
+        assert any(m == room or m.startswith(room + ".") for m in importers), room
+    assert all(stage(m, dict.fromkeys(PXR_ROOMS, 0)) is not None for m in importers)
+
+
+def test_no_two_modules_share_a_name():
+    """``usd/lights`` and ``trace/lights``, ``cli/render`` and ``render``: a reader had to
+    ask which. The names :data:`SHARED_NAMES` allows are still shared (else drop them)."""
+    found = shared(SOURCES)
+    assert set(found) <= set(SHARED_NAMES), {n: found[n] for n in found if n not in SHARED_NAMES}
+    assert set(SHARED_NAMES) <= set(found), set(SHARED_NAMES) - set(found)
+
+
 def test_imports_never_run_back_up_the_pipeline():
     back = [f"{m} (stage {stage(m)}) imports {t} (stage {stage(t)})"
             for m, targets in GRAPH.items() for t in targets if stage(t) > stage(m)]
@@ -311,7 +380,7 @@ def test_every_import_can_be_followed():
     assert not blind, blind
 
 
-def test_pxr_stays_in_the_usd_package():
+def test_pxr_stays_in_the_usd_rooms():
     outside = [p for p in _real() if "pxr outside" in p]
     assert not outside, outside
 
@@ -422,6 +491,47 @@ def test_the_checker_finds_pxr_through_importlib_and_in_schemas():
         "usdrad.schemas": '"""the schema"""\nfrom pxr import Plug\n'})))
     assert [p.split(":")[0] for p in found] == ["usdrad.color", "usdrad.schemas"], found
     assert all(p.endswith("imports pxr outside the USD rooms") for p in found)
+
+
+def test_the_checker_finds_pxr_outside_the_rooms_and_allows_it_inside():
+    found = _new(problems(_scratch({
+        "usdrad.render.display": SOURCES["usdrad.render.display"][0] + "from pxr import Usd\n",
+        "usdrad.writer.layer": SOURCES["usdrad.writer.layer"][0] + "from pxr import Usd\n",
+        "usdrad.bakelayer": SOURCES["usdrad.bakelayer"][0] + "from pxr import Usd\n"})))
+    assert len(found) == 1 and found[0].startswith("usdrad.render.display:") and \
+        found[0].endswith("imports pxr outside the USD rooms"), found
+    narrow = _new(problems(SOURCES, pxr_rooms=("usdrad.usd",)))   # the old rule
+    assert sorted(narrow) == sorted(
+        f"{m}:{line} imports pxr outside the USD rooms" for m in SOURCES
+        if m.startswith(("usdrad.writer", "usdrad.bakelayer"))
+        for n, _, line, _ in imports(m, *SOURCES[m]) if n and n.split(".")[0] == "pxr")
+    assert len(narrow) == 6, narrow     # the writer (resample excepted) and bakelayer
+
+
+def test_the_checker_finds_the_old_usd_folder():
+    """A bake-layer reader back inside usd/ (as ``usd/bakelayer`` was): with usd/'s stage it
+    imports upwards (mesh, bases, plan); given its own stage there, usd/ is a folder of two
+    stages."""
+    old = "from .. import mesh\nfrom ..bases import nodal_field\nfrom ..plan import BakePlan\n"
+    sources = _scratch({"usdrad.usd.read_back": old})
+    assert _new(problems(sources)) == [
+        "usdrad.usd.read_back (stage 2) imports usdrad.mesh (stage 3)",
+        "usdrad.usd.read_back (stage 2) imports usdrad.bases (stage 5)",
+        "usdrad.usd.read_back (stage 2) imports usdrad.plan (stage 8)"]
+    found = _new(problems(sources, dict(STAGES, **{"usdrad.usd.read_back": 12})))
+    assert found == ["folder usdrad.usd holds stages [2, 12]: a folder is one stage"], found
+
+
+def test_the_checker_finds_a_folder_of_two_stages():
+    found = problems(SOURCES, dict(STAGES, **{"usdrad.render.raster": 9}))
+    assert "folder usdrad.render holds stages [9, 13]: a folder is one stage" in found
+
+
+def test_the_checker_finds_two_modules_of_one_name():
+    found = _new(problems(_scratch({"usdrad.render.layer": "import os\n"})))
+    assert found == ["modules usdrad.render.layer, usdrad.writer.layer share the name 'layer'"]
+    assert "modules usdrad.__main__, usdrad.cli.__main__ share the name '__main__'" in \
+        problems(SOURCES, shared_names=())
 
 
 def test_the_checker_scans_schemas():
