@@ -11,7 +11,7 @@ from support.stages import composed, implicit_stage
 from support.subdiv import cube_mesh, uniform_limit
 
 import usdrad
-from usdrad.usd import write
+from usdrad.writer import layer as write
 
 TOL = write.DISPLAY_TOLERANCE
 
@@ -168,7 +168,7 @@ def test_the_display_faces_can_be_read_back_as_the_field(tmp_path):
     own elements and values, from the written copies among the display faces."""
     from pxr import Usd, UsdLux
 
-    from usdrad.usd import bakelayer
+    from usdrad import bakelayer
     from usdrad.usd.read import read_stage
 
     src = implicit_stage(tmp_path / "s.usda", "Sphere", radius=1.0)
