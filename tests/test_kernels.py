@@ -85,8 +85,14 @@ def test_compiled_paths_equal_the_numpy_reference(tmp_path, truncate):
                 b = trace_paths_compiled(e, x, nrm, patch, streams, truncate, f)
                 assert np.all(np.isfinite(b))
                 np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=path)
-        if truncate != 0:   # the stratified first vertex is a different (equally valid) draw
-            assert not np.allclose(trace_paths_compiled(eng, x, nrm, patch, streams, truncate), b)
+        again = trace_paths_compiled(eng, x, nrm, patch, streams, truncate)
+        if path.endswith("furnace.usda"):
+            # every emitter in full view from every vertex: each vertex adds the exact
+            # emitters' light whatever its draw (lights.Emitters._exact); only roulette,
+            # which the stratified uniforms leave alone, varies
+            np.testing.assert_allclose(again, b, rtol=1e-12)
+        elif truncate != 0:   # the stratified first vertex is a different (equally valid) draw
+            assert not np.allclose(again, b)
 
 
 @pytest.mark.parametrize("n", [16, 24, 7])

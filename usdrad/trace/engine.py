@@ -53,16 +53,19 @@ class Engine:
     per_light: bool = False
 
     @classmethod
-    def build(cls, scene: Scene, threads: int = 1) -> Engine:
+    def build(cls, scene: Scene, threads: int = 1, exact: bool = True) -> Engine:
         """The engine of ``scene`` in its tracing frame (:func:`usdrad.trace.frame.tracing_scene`:
-        ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are)."""
+        ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are).
+        ``exact``: the path tracer adds the unoccluded light of planar emitters exactly
+        (:meth:`usdrad.trace.lights.Emitters._exact`; False: next-event estimation alone)."""
         scene = tracing_scene(scene)
         tracer = Tracer(scene, threads=1)
         surface = Surface.build(scene, tracer.patch, tracer.uv)
         emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
-                            tracer.floor, surface)
+                            tracer.floor, surface, exact)
         tri_emission = np.ascontiguousarray(scene.emission[tracer.patch])
         glows = (max3(tri_emission) > 0) | ((surface.tri_tex & TEX_EMISSION) > 0)
+        glows[emitters.exact_tri] = False   # next-event estimation counts all their light
         tables = dict(
             emitters=emitters.tables(),
             em_tri=np.ascontiguousarray(emitters.textured_rows(), np.int64),
@@ -74,6 +77,7 @@ class Engine:
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
             dome=emitters.dome_tables(),
             shape=emitters.shape,
+            exact=emitters.exact_tables(),
             surf=surface.tables())
         # light linking is traced by the numpy reference (the kernels do not carry it)
         compiled = use_compiled() and not emitters.linked

@@ -37,6 +37,7 @@ from ..surface.evaluate import spline_point
 from ..surface.shapes import world_point
 from .dome import dome_lookup_1, dome_sample_1
 from .offsets import end_distance_1, on_plane_1, spawn_distance_1
+from .polygon import exact_light_1
 from .shaping import shape_factor_1
 from .surface import hit_value_1
 
@@ -94,7 +95,7 @@ def admit(first, m, x, normal, rho, emit, gather, stream, spawn, rr_threshold,
 def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
                  floor, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
-                 em_tri, surf, dome, shape):
+                 em_tri, surf, dome, shape, exact):
     """Random numbers, one emitter sample and one cosine bounce for paths ``0..m-1``.
 
     Parameters
@@ -121,6 +122,15 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
     shape : tuple
         ShapingAPI of each emitter, ``(table (C, 15), IES grids)``
         (:mod:`usdrad.trace.shaping`; column 0 is 0 where unshaped).
+    exact : tuple
+        ``(poly (Q, 19), flags (C,) bool, thr (m, 3), out (n, 3))``: the emitters whose
+        unoccluded light is added exactly (:mod:`usdrad.trace.polygon`,
+        :meth:`usdrad.trace.lights.Emitters.exact_tables`) and the path state it goes to.
+        Each vertex adds ``thr * (sum_q L_q Phi_q - w)`` to its row of ``out`` here, ``w``
+        the picked sample's unoccluded contribution where that emitter is exact (its shadow
+        ray then adds ``w`` back where it is unblocked: ``w (V - 1)`` in all, the blocked part,
+        and no variance where the light is in full view); those samples are not shared with
+        bounce hits (whose emission on exact emitters the caller's ``tri_glows`` leaves out).
 
     Outputs (first ``k`` rows of the ``s_*`` arrays, first ``m`` of the others)
     -------
@@ -138,6 +148,8 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
         Number of shadow rays.
     """
     count = cdf.shape[0]   # 0: no emitter with power
+    poly, flags, thr, out = exact
+    n_poly = poly.shape[0]
     k = 0
     for i in range(m):
         d_i = depth[i]
@@ -202,7 +214,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                 ok = (cos_x > 0) & (cos_y > 0) & (r > 0)
                 p_w = prob[pick] * planar[j, 15] * r2 / cos_y
                 # emissive triangles share the estimate with bounce hits (balance heuristic)
-                denom = p_w + cos_x / PI if pick < bounds[RECT] else p_w
+                denom = p_w + cos_x / PI if pick < bounds[RECT] and not flags[pick] else p_w
                 f = cos_x / denom
                 if pick < bounds[RECT] and em_tri[j] >= 0:
                     # a textured emitter: its radiance at the sampled point (a, b)
@@ -269,6 +281,14 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
             s_dist[k] = dist
             s_w[k, 0], s_w[k, 1], s_w[k, 2] = l0, l1, l2
             k += 1 if ok else 0
+            if n_poly > 0:
+                a0, a1, a2 = exact_light_1(poly, x0, x1, x2, n0, n1, n2)
+                if ok and flags[pick]:
+                    a0, a1, a2 = a0 - l0, a1 - l1, a2 - l2
+                o = live[i]
+                out[o, 0] += thr[i, 0] * a0
+                out[o, 1] += thr[i, 1] * a1
+                out[o, 2] += thr[i, 2] * a2
         # one cosine-distributed bounce
         r = math.sqrt(u_b1)
         cp, sp = cos_sin_2pi_1(u_b2)

@@ -17,6 +17,7 @@ from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
 from .dome import DomeMap, dome_lookup, dome_sample
 from .offsets import end_distances
+from .polygon import exact_light, polygon_rows
 from .shaping import power_factor, shape_factors
 from .shaping import tables as shaping_tables
 from .surface import TEX_EMISSION
@@ -47,6 +48,11 @@ class LightSample:
         return LightSample(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
 
 
+#: Most emitters whose unoccluded light every path vertex adds exactly (each costs a polygon
+#: evaluation per vertex, about as much as a few shadow-ray set-ups).
+MAX_EXACT = 16
+
+
 class Emitters:
     """All emitters of a scene as one power-weighted distribution.
 
@@ -61,8 +67,10 @@ class Emitters:
     """
 
     def __init__(self, scene: Scene, tri_vertices, tri_patch, tri_normal, tri_area, floor,
-                 surface=None):
+                 surface=None, exact: bool = True):
         self.floor = floor
+        #: add the unoccluded light of planar emitters exactly (:meth:`_exact`)
+        self.use_exact = exact
         self.surface = surface
         e = scene.emission[tri_patch]
         textured = np.zeros(tri_patch.shape[0], bool)
@@ -129,6 +137,77 @@ class Emitters:
                                     [None] * emissive.size + [lt.ies for lt in analytic]
                                     + rest)
         self._groups(scene)
+        self._exact()
+
+    def _exact(self) -> None:
+        """The planar emitters of uniform radiance whose unoccluded light the path tracer adds
+        exactly (:mod:`usdrad.trace.polygon`): untextured emissive triangles and unshaped
+        RectLights, at most :data:`MAX_EXACT` of them with power (more: none, and next-event
+        estimation stays as it was). ``exact`` (C,) bool per emitter (selection order);
+        ``poly`` (Q, 19) their polygons; ``poly_emitter`` (Q,) int64 each row's emitter."""
+        c = self.count
+        exact = np.zeros(c, bool)
+        nt = self.type_count[0]
+        if c and not self.empty:
+            exact[:nt] = ~self.tri_textured[self.tri]
+            exact[nt:nt + len(self.rect)] = [lt.shaping is None and lt.ies is None
+                                             for lt in self.rect]
+            exact &= self.prob > 0
+        if not self.use_exact or exact.sum() > MAX_EXACT:
+            exact[:] = False
+        rows = np.flatnonzero(exact)
+        tri = rows[rows < nt]
+        rect = rows[rows >= nt] - nt
+        corners = np.concatenate([
+            np.pad(self.tri_v[tri], ((0, 0), (0, 1), (0, 0)), mode="edge"),
+            np.stack([self.rect_c[rect] - self.rect_a[rect] - self.rect_b[rect],
+                      self.rect_c[rect] + self.rect_a[rect] - self.rect_b[rect],
+                      self.rect_c[rect] + self.rect_a[rect] + self.rect_b[rect],
+                      self.rect_c[rect] - self.rect_a[rect] + self.rect_b[rect]], axis=1)
+            .reshape(-1, 4, 3)])
+        poly = polygon_rows(corners, np.concatenate([self.tri_n[tri], self.rect_n[rect]]),
+                            np.concatenate([self.tri_rad[tri], self.rect_l[rect]]))
+        poly[: tri.size, 18] = 3
+        self.exact, self.poly, self.poly_emitter = exact, poly, rows.astype(np.int64)
+        #: BVH triangles whose emission bounce rays no longer count (next-event estimation
+        #: takes all of their direct light)
+        self.exact_tri = self.tri[tri]
+
+    def exact_tables(self) -> tuple:
+        """``(poly (Q, 19), exact (C,) bool)`` for :func:`usdrad.trace.kernels.begin_vertex`
+        (at least one row of ``exact``, for the kernels)."""
+        flags = self.exact if self.exact.size else np.zeros(1, bool)
+        return np.ascontiguousarray(self.poly), np.ascontiguousarray(flags)
+
+    def exact_light(self, x: np.ndarray, n: np.ndarray, prim=None) -> np.ndarray:
+        """Unoccluded light ``sum_q L_q Phi_q`` (m, 3) of the exact emitters at points ``x``
+        with normals ``n`` (m, 3) (the kernels' arithmetic); with linking, ``prim`` (m,)
+        drops the lights that do not light each point. Per polygon where linked or split by
+        group: see :meth:`exact_parts`."""
+        out = np.zeros((x.shape[0], 3))
+        if self.poly.shape[0] == 0 or x.shape[0] == 0:
+            return out
+        if not self.linked:
+            exact_light(self.poly, np.ascontiguousarray(x, np.float64),
+                        np.ascontiguousarray(n, np.float64), out)
+            return out
+        for part in self.exact_parts(x, n, prim):
+            out += part
+        return out
+
+    def exact_parts(self, x: np.ndarray, n: np.ndarray, prim=None) -> list:
+        """The exact emitters' light one polygon at a time: Q arrays (m, 3), masked by light
+        linking where ``prim`` (m,) is given and the emitters are linked."""
+        x = np.ascontiguousarray(x, np.float64)
+        n = np.ascontiguousarray(n, np.float64)
+        parts = []
+        for q in range(self.poly.shape[0]):
+            part = np.zeros((x.shape[0], 3))
+            exact_light(self.poly[q:q + 1], x, n, part)
+            if self.linked and prim is not None:
+                part *= self.lit[self.poly_emitter[q], prim][:, None]
+            parts.append(part)
+        return parts
 
     def _groups(self, scene: Scene) -> None:
         """Per-light bakes' groups: one per UsdLux light (named by its prim, or its path
@@ -308,16 +387,20 @@ class Emitters:
     def empty(self) -> bool:
         return self.count == 0 or not np.any(self.prob > 0)
 
-    def sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2, prim=None) -> LightSample:
+    def sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2, prim=None,
+               exact: bool = False) -> LightSample:
         """One emitter sample for each point ``x`` (m, 3) with normal ``n`` (m, 3).
 
         Emissive-triangle samples carry the balance-heuristic weight against cosine sampling,
         so that bounce rays hitting the same triangles count the rest; analytic lights are not
-        in the BVH and take the full estimate here. With linking (``linked``), ``prim``
+        in the BVH and take the full estimate here. With ``exact``, the samples of the exact
+        emitters (:meth:`_exact`) carry their whole unoccluded contribution ``w`` instead
+        (the path tracer's control variate: it adds their exact light minus ``w`` and
+        counts no bounce hit on them). With linking (``linked``), ``prim``
         (m,) int64 gives each point's prim: samples of lights that do not light it are
         dropped, and the rest carry their emitter in ``light`` (for shadow linking).
         """
-        ls = self._sample(x, n, u0, u1, u2)
+        ls = self._sample(x, n, u0, u1, u2, exact)
         if not self.linked:
             return ls
         if prim is None:
@@ -341,7 +424,8 @@ class Emitters:
             return np.ones(np.shape(prim)[0], bool)
         return self.lit[self.count - 1, prim]
 
-    def _sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2) -> LightSample:
+    def _sample(self, x: np.ndarray, n: np.ndarray, u0, u1, u2,
+                exact: bool = False) -> LightSample:
         m = x.shape[0]
         if self.empty or m == 0:
             return LightSample.none()
@@ -363,9 +447,14 @@ class Emitters:
             e = e / np.maximum(dist, 1e-300)[:, None]
             ok = np.flatnonzero((cos_x > 0) & (cos_y > 0) & (r > 0))
             p_w = self.prob[pick[rows[ok]]] * p_area[ok] * r2[ok] / cos_y[ok]
-            denom = p_w + cos_x[ok] / np.pi if mis else p_w
+            if mis is True:
+                denom = p_w + cos_x[ok] / np.pi
+            elif mis is False:
+                denom = p_w
+            else:   # per sample: the exact emitters' samples are not shared with bounces
+                denom = np.where(mis[ok], p_w + cos_x[ok] / np.pi, p_w)
             wt = rad[ok] * (cos_x[ok] / denom)[:, None]
-            if self.shaped and not mis:
+            if self.shaped and mis is False:
                 wt = wt * self._shaping(pick[rows[ok]], -w[ok], cos_y[ok])
             parts.append(LightSample(rows[ok], e[ok], dist[ok], wt))
 
@@ -383,7 +472,8 @@ class Emitters:
                 rad = rad.copy()
                 rad[tex] = self.surface.at_hits(1, self.tri[k[tex]], a[tex], b[tex],
                                                 self.surface.scene.emission) / np.pi
-            finish(rows, y, self.tri_n[k], self.tri_inv_area[k], rad, True)
+            mis = ~self.exact[k] if exact and np.any(self.exact[k]) else True
+            finish(rows, y, self.tri_n[k], self.tri_inv_area[k], rad, mis)
         if single:
             return parts[0]
         sel = (pick >= bounds[1]) & (pick < bounds[2])
