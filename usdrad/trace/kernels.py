@@ -37,7 +37,7 @@ from ..surface.evaluate import spline_point
 from ..surface.shapes import world_point
 from .dome import dome_lookup_1, dome_sample_1
 from .offsets import end_distance_1, on_plane_1, spawn_distance_1
-from .polygon import exact_light_1
+from .polygon import exact_sample_1
 from .shaping import shape_factor_1
 from .surface import hit_value_1
 
@@ -123,14 +123,13 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
         ShapingAPI of each emitter, ``(table (C, 15), IES grids)``
         (:mod:`usdrad.trace.shaping`; column 0 is 0 where unshaped).
     exact : tuple
-        ``(poly (Q, 19), flags (C,) bool, thr (m, 3), out (n, 3))``: the emitters whose
-        unoccluded light is added exactly (:mod:`usdrad.trace.polygon`,
-        :meth:`usdrad.trace.lights.Emitters.exact_tables`) and the path state it goes to.
-        Each vertex adds ``thr * (sum_q L_q Phi_q - w)`` to its row of ``out`` here, ``w``
-        the picked sample's unoccluded contribution where that emitter is exact (its shadow
-        ray then adds ``w`` back where it is unblocked: ``w (V - 1)`` in all, the blocked part,
-        and no variance where the light is in full view); those samples are not shared with
-        bounce hits (whose emission on exact emitters the caller's ``tri_glows`` leaves out).
+        ``(poly (Q, 20), flags (C,) bool, exact_prob (1,), phi (>= Q,) scratch)``: the
+        emitters sampled in proportion to their exact unoccluded light
+        (:func:`usdrad.trace.polygon.exact_sample_1`,
+        :meth:`usdrad.trace.lights.Emitters.exact_tables`). A pick of any of them samples
+        them all (their shared selection probability ``exact_prob``), with the rest of
+        ``u_pick`` choosing the triangle; those samples are not shared with bounce hits
+        (whose emission on exact emitters the caller's ``tri_glows`` leaves out).
 
     Outputs (first ``k`` rows of the ``s_*`` arrays, first ``m`` of the others)
     -------
@@ -148,8 +147,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
         Number of shadow rays.
     """
     count = cdf.shape[0]   # 0: no emitter with power
-    poly, flags, thr, out = exact
-    n_poly = poly.shape[0]
+    poly, flags, exact_prob, phi = exact
     k = 0
     for i in range(m):
         d_i = depth[i]
@@ -166,7 +164,23 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
             dist = 0.0
             w0 = w1 = w2 = l0 = l1 = l2 = 0.0
             sd0 = sd1 = sd2 = 0.0
-            if pick >= bounds[DOME]:
+            if flags[pick]:
+                # the exact emitters, in proportion to their unoccluded light
+                lo = cdf[pick - 1] if pick > 0 else 0.0
+                u_x = min(max((u_pick - lo) / prob[pick], 0.0), 1.0)
+                seed = ((np.uint64(u_l1 * 4294967296.0) << np.uint64(32))
+                        ^ np.uint64(u_l2 * 4294967296.0))
+                ok, q, w0, w1, w2, th, l0, l1, l2 = exact_sample_1(
+                    poly, phi, x0, x1, x2, n0, n1, n2, u_x, u_l1, u_l2, seed)
+                l0, l1, l2 = l0 / exact_prob[0], l1 / exact_prob[0], l2 / exact_prob[0]
+                e0, e1, e2 = poly[q, 12], poly[q, 13], poly[q, 14]
+                y0, y1, y2 = x0 + w0 * th, x1 + w1 * th, x2 + w2 * th
+                off = end_distance_1(y0, y1, y2, e0, e1, e2, th, floor)
+                e0, e1, e2 = y0 + off * e0 - x0, y1 + off * e1 - x1, y2 + off * e2 - x2
+                dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                inv = max(dist, 1e-300)
+                sd0, sd1, sd2 = e0 / inv, e1 / inv, e2 / inv
+            elif pick >= bounds[DOME]:
                 # the textured dome: a direction from its texel distribution, shared with the
                 # cosine rays that escape (power heuristic)
                 w0, w1, w2, pdf_d, e0, e1, e2 = dome_sample_1(dome, u_l1, u_l2)
@@ -214,7 +228,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
                 ok = (cos_x > 0) & (cos_y > 0) & (r > 0)
                 p_w = prob[pick] * planar[j, 15] * r2 / cos_y
                 # emissive triangles share the estimate with bounce hits (balance heuristic)
-                denom = p_w + cos_x / PI if pick < bounds[RECT] and not flags[pick] else p_w
+                denom = p_w + cos_x / PI if pick < bounds[RECT] else p_w
                 f = cos_x / denom
                 if pick < bounds[RECT] and em_tri[j] >= 0:
                     # a textured emitter: its radiance at the sampled point (a, b)
@@ -281,14 +295,6 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
             s_dist[k] = dist
             s_w[k, 0], s_w[k, 1], s_w[k, 2] = l0, l1, l2
             k += 1 if ok else 0
-            if n_poly > 0:
-                a0, a1, a2 = exact_light_1(poly, x0, x1, x2, n0, n1, n2)
-                if ok and flags[pick]:
-                    a0, a1, a2 = a0 - l0, a1 - l1, a2 - l2
-                o = live[i]
-                out[o, 0] += thr[i, 0] * a0
-                out[o, 1] += thr[i, 1] * a1
-                out[o, 2] += thr[i, 2] * a2
         # one cosine-distributed bounce
         r = math.sqrt(u_b1)
         cp, sp = cos_sin_2pi_1(u_b2)

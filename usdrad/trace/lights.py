@@ -17,7 +17,7 @@ from ..sampling import concentric_disk, cos_sin_2pi, dot3, orthonormal_frame
 from ..scene import DiskLight, DistantLight, DomeLight, RectLight, Scene, SphereLight
 from .dome import DomeMap, dome_lookup, dome_sample
 from .offsets import end_distances
-from .polygon import exact_light, polygon_rows
+from .polygon import exact_samples, polygon_rows
 from .shaping import power_factor, shape_factors
 from .shaping import tables as shaping_tables
 from .surface import TEX_EMISSION
@@ -42,6 +42,9 @@ class LightSample:
     weight: np.ndarray
     #: (k,) int64 each sample's emitter (selection order), where the emitters are linked
     light: np.ndarray | None = None
+    #: (k,) int64 the emitter each sample landed on, where that is not always the picked one
+    #: (``sample(exact=True)``: a pick of any exact emitter samples them all)
+    source: np.ndarray | None = None
 
     @staticmethod
     def none() -> LightSample:
@@ -140,74 +143,73 @@ class Emitters:
         self._exact()
 
     def _exact(self) -> None:
-        """The planar emitters of uniform radiance whose unoccluded light the path tracer adds
-        exactly (:mod:`usdrad.trace.polygon`): untextured emissive triangles and unshaped
-        RectLights, at most :data:`MAX_EXACT` of them with power (more: none, and next-event
-        estimation stays as it was). ``exact`` (C,) bool per emitter (selection order);
-        ``poly`` (Q, 19) their polygons; ``poly_emitter`` (Q,) int64 each row's emitter."""
+        """The planar emitters of uniform radiance that next-event estimation samples in
+        proportion to their exact unoccluded light (:mod:`usdrad.trace.polygon`):
+        untextured emissive triangles and unshaped, unlinked RectLights (two triangles each),
+        at most :data:`MAX_EXACT` triangles in all (more: none, and sampling stays by area).
+        ``exact`` (C,) bool per emitter (selection order); ``poly`` (Q, 20) their triangles;
+        ``poly_emitter`` (Q,) int64 each triangle's emitter; ``exact_prob`` the selection
+        probability they share (a pick of any of them samples them all)."""
         c = self.count
         exact = np.zeros(c, bool)
-        nt = self.type_count[0]
-        if c and not self.empty:
+        nt, nr = self.type_count[0], len(self.rect)
+        if c and not self.empty and self.use_exact:
             exact[:nt] = ~self.tri_textured[self.tri]
-            exact[nt:nt + len(self.rect)] = [lt.shaping is None and lt.ies is None
-                                             for lt in self.rect]
+            exact[nt:nt + nr] = [lt.shaping is None and lt.ies is None for lt in self.rect]
+            if self.linked:   # linked lights keep their own sampling
+                exact[nt:nt + nr] &= (np.all(self.lit[nt:nt + nr], axis=1)
+                                      & np.all(self.shadow[nt:nt + nr], axis=1))
             exact &= self.prob > 0
-        if not self.use_exact or exact.sum() > MAX_EXACT:
+        tri = np.flatnonzero(exact[:nt])
+        rect = np.flatnonzero(exact[nt:nt + nr])
+        if tri.size + 2 * rect.size > MAX_EXACT:
             exact[:] = False
-        rows = np.flatnonzero(exact)
-        tri = rows[rows < nt]
-        rect = rows[rows >= nt] - nt
-        corners = np.concatenate([
-            np.pad(self.tri_v[tri], ((0, 0), (0, 1), (0, 0)), mode="edge"),
-            np.stack([self.rect_c[rect] - self.rect_a[rect] - self.rect_b[rect],
-                      self.rect_c[rect] + self.rect_a[rect] - self.rect_b[rect],
-                      self.rect_c[rect] + self.rect_a[rect] + self.rect_b[rect],
-                      self.rect_c[rect] - self.rect_a[rect] + self.rect_b[rect]], axis=1)
-            .reshape(-1, 4, 3)])
-        poly = polygon_rows(corners, np.concatenate([self.tri_n[tri], self.rect_n[rect]]),
-                            np.concatenate([self.tri_rad[tri], self.rect_l[rect]]))
-        poly[: tri.size, 18] = 3
-        self.exact, self.poly, self.poly_emitter = exact, poly, rows.astype(np.int64)
+            tri, rect = tri[:0], rect[:0]
+        c0 = self.rect_c[rect] - self.rect_a[rect] - self.rect_b[rect]
+        c2 = self.rect_c[rect] + self.rect_a[rect] + self.rect_b[rect]
+        halves = [np.stack([c0, self.rect_c[rect] + self.rect_a[rect] - self.rect_b[rect], c2], 1),
+                  np.stack([c0, c2, self.rect_c[rect] - self.rect_a[rect] + self.rect_b[rect]], 1)]
+        corners = np.concatenate([self.tri_v[tri]] + halves).reshape(-1, 3, 3)
+        twice = np.concatenate([rect, rect])
+        self.poly = polygon_rows(corners, np.concatenate([self.tri_n[tri], self.rect_n[twice]]),
+                                 np.concatenate([self.tri_rad[tri], self.rect_l[twice]]), LUMA)
+        self.poly_emitter = np.concatenate([tri, nt + twice]).astype(np.int64)
+        self.exact = exact
+        self.exact_prob = float(self.prob[exact].sum()) if c else 0.0
         #: BVH triangles whose emission bounce rays no longer count (next-event estimation
         #: takes all of their direct light)
         self.exact_tri = self.tri[tri]
 
     def exact_tables(self) -> tuple:
-        """``(poly (Q, 19), exact (C,) bool)`` for :func:`usdrad.trace.kernels.begin_vertex`
-        (at least one row of ``exact``, for the kernels)."""
+        """``(poly (Q, 20), exact (C,) bool, exact_prob (1,))`` for
+        :func:`usdrad.trace.kernels.begin_vertex` (at least one row of ``exact``)."""
         flags = self.exact if self.exact.size else np.zeros(1, bool)
-        return np.ascontiguousarray(self.poly), np.ascontiguousarray(flags)
+        return (np.ascontiguousarray(self.poly), np.ascontiguousarray(flags),
+                np.array([self.exact_prob]))
 
-    def exact_light(self, x: np.ndarray, n: np.ndarray, prim=None) -> np.ndarray:
-        """Unoccluded light ``sum_q L_q Phi_q`` (m, 3) of the exact emitters at points ``x``
-        with normals ``n`` (m, 3) (the kernels' arithmetic); with linking, ``prim`` (m,)
-        drops the lights that do not light each point. Per polygon where linked or split by
-        group: see :meth:`exact_parts`."""
-        out = np.zeros((x.shape[0], 3))
-        if self.poly.shape[0] == 0 or x.shape[0] == 0:
-            return out
-        if not self.linked:
-            exact_light(self.poly, np.ascontiguousarray(x, np.float64),
-                        np.ascontiguousarray(n, np.float64), out)
-            return out
-        for part in self.exact_parts(x, n, prim):
-            out += part
-        return out
-
-    def exact_parts(self, x: np.ndarray, n: np.ndarray, prim=None) -> list:
-        """The exact emitters' light one polygon at a time: Q arrays (m, 3), masked by light
-        linking where ``prim`` (m,) is given and the emitters are linked."""
-        x = np.ascontiguousarray(x, np.float64)
-        n = np.ascontiguousarray(n, np.float64)
-        parts = []
-        for q in range(self.poly.shape[0]):
-            part = np.zeros((x.shape[0], 3))
-            exact_light(self.poly[q:q + 1], x, n, part)
-            if self.linked and prim is not None:
-                part *= self.lit[self.poly_emitter[q], prim][:, None]
-            parts.append(part)
-        return parts
+    def _sample_exact(self, rows, x, n, u0, u1, u2, pick):
+        """Next-event samples of the exact emitters for points ``rows`` (k,) whose pick
+        chose one of them (as :func:`usdrad.trace.kernels.begin_vertex`): a LightSample and
+        each sample's emitter (its own rows)."""
+        k = rows.size
+        lo = np.where(pick > 0, self.cdf[np.maximum(pick - 1, 0)], 0.0)
+        ux = np.minimum(np.maximum((u0 - lo) / self.prob[pick], 0.0), 1.0)
+        seed = (((u1 * 4294967296.0).astype(np.uint64) << np.uint64(32))
+                ^ (u2 * 4294967296.0).astype(np.uint64))
+        ok, q = np.empty(k, bool), np.empty(k, np.int64)
+        w, t, g = np.empty((k, 3)), np.empty(k), np.empty((k, 3))
+        exact_samples(self.poly, np.ascontiguousarray(x[rows]), np.ascontiguousarray(n[rows]),
+                      ux, np.ascontiguousarray(u1), np.ascontiguousarray(u2), seed, ok, q, w,
+                      t, g)
+        ok = np.flatnonzero(ok)
+        q, w, t, g = q[ok], w[ok], t[ok], g[ok]
+        y = x[rows[ok]] + w * t[:, None]
+        ny = self.poly[q, 12:15]
+        e = y + end_distances(y, ny, t, self.floor)[:, None] * ny - x[rows[ok]]
+        dist = np.sqrt(dot3(e, e))
+        e = e / np.maximum(dist, 1e-300)[:, None]
+        return (LightSample(rows[ok], e, dist, g / self.exact_prob),
+                self.poly_emitter[q])
 
     def _groups(self, scene: Scene) -> None:
         """Per-light bakes' groups: one per UsdLux light (named by its prim, or its path
@@ -393,10 +395,10 @@ class Emitters:
 
         Emissive-triangle samples carry the balance-heuristic weight against cosine sampling,
         so that bounce rays hitting the same triangles count the rest; analytic lights are not
-        in the BVH and take the full estimate here. With ``exact``, the samples of the exact
-        emitters (:meth:`_exact`) carry their whole unoccluded contribution ``w`` instead
-        (the path tracer's control variate: it adds their exact light minus ``w`` and
-        counts no bounce hit on them). With linking (``linked``), ``prim``
+        in the BVH and take the full estimate here. With ``exact`` (the path tracer, which
+        counts no bounce hit on them), a pick of an exact emitter (:meth:`_exact`) samples
+        them all in proportion to their unoccluded light, and ``source`` says which one
+        each sample landed on. With linking (``linked``), ``prim``
         (m,) int64 gives each point's prim: samples of lights that do not light it are
         dropped, and the rest carry their emitter in ``light`` (for shadow linking).
         """
@@ -410,7 +412,7 @@ class Emitters:
         light = pick[ls.rows]
         keep = np.flatnonzero(self.lit[light, np.asarray(prim)[ls.rows]])
         return LightSample(ls.rows[keep], ls.direction[keep], ls.dist[keep], ls.weight[keep],
-                           light[keep])
+                           light[keep], None if ls.source is None else ls.source[keep])
 
     def env_at(self, prim) -> np.ndarray:
         """The constant domes' radiance seen from points on ``prim`` (k,): (k, 3)."""
@@ -432,6 +434,15 @@ class Emitters:
         pick = np.minimum(np.searchsorted(self.cdf, u0, side="right"), self.count - 1)
         bounds = np.cumsum([0] + self.type_count)
         parts = []
+        source = None
+        other = np.ones(m, bool)
+        if exact and self.poly.shape[0] and np.any(self.exact[pick]):
+            other = ~self.exact[pick]
+            rows = np.flatnonzero(~other)
+            ls, src = self._sample_exact(rows, x, n, u0[rows], u1[rows], u2[rows], pick[rows])
+            parts.append(ls)
+            source = pick.copy()
+            source[ls.rows] = src
 
         def finish(rows, y, ny, p_area, rad, mis):
             d = y - x[rows]
@@ -447,20 +458,15 @@ class Emitters:
             e = e / np.maximum(dist, 1e-300)[:, None]
             ok = np.flatnonzero((cos_x > 0) & (cos_y > 0) & (r > 0))
             p_w = self.prob[pick[rows[ok]]] * p_area[ok] * r2[ok] / cos_y[ok]
-            if mis is True:
-                denom = p_w + cos_x[ok] / np.pi
-            elif mis is False:
-                denom = p_w
-            else:   # per sample: the exact emitters' samples are not shared with bounces
-                denom = np.where(mis[ok], p_w + cos_x[ok] / np.pi, p_w)
+            denom = p_w + cos_x[ok] / np.pi if mis else p_w
             wt = rad[ok] * (cos_x[ok] / denom)[:, None]
-            if self.shaped and mis is False:
+            if self.shaped and not mis:
                 wt = wt * self._shaping(pick[rows[ok]], -w[ok], cos_y[ok])
             parts.append(LightSample(rows[ok], e[ok], dist[ok], wt))
 
-        single = self.type_count[0] == self.count
-        if single or np.any(pick < bounds[1]):
-            rows = np.arange(m) if single else np.flatnonzero(pick < bounds[1])
+        single = self.type_count[0] == self.count and source is None
+        if single or np.any((pick < bounds[1]) & other):
+            rows = np.arange(m) if single else np.flatnonzero((pick < bounds[1]) & other)
             k = pick[rows]
             su = np.sqrt(u1[rows])
             a = su * (1.0 - u2[rows])   # uniform on the triangle v0 + a e1 + b e2
@@ -472,11 +478,10 @@ class Emitters:
                 rad = rad.copy()
                 rad[tex] = self.surface.at_hits(1, self.tri[k[tex]], a[tex], b[tex],
                                                 self.surface.scene.emission) / np.pi
-            mis = ~self.exact[k] if exact and np.any(self.exact[k]) else True
-            finish(rows, y, self.tri_n[k], self.tri_inv_area[k], rad, mis)
+            finish(rows, y, self.tri_n[k], self.tri_inv_area[k], rad, True)
         if single:
             return parts[0]
-        sel = (pick >= bounds[1]) & (pick < bounds[2])
+        sel = (pick >= bounds[1]) & (pick < bounds[2]) & other
         if np.any(sel):
             rows = np.flatnonzero(sel)
             k = pick[rows] - bounds[1]
@@ -509,9 +514,13 @@ class Emitters:
         if not parts:
             return LightSample.none()
         if len(parts) == 1:
-            return parts[0]
-        return LightSample(*(np.concatenate([getattr(p, f) for p in parts])
-                             for f in ("rows", "direction", "dist", "weight")))
+            ls = parts[0]
+        else:
+            ls = LightSample(*(np.concatenate([getattr(p, f) for p in parts])
+                               for f in ("rows", "direction", "dist", "weight")))
+        if source is not None:
+            ls.source = source[ls.rows]
+        return ls
 
     def _shaping(self, pick, e, cos_focus) -> np.ndarray:
         """ShapingAPI factors (k, 3) of emitters ``pick`` (k,) towards the unit directions

@@ -123,7 +123,7 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     lights = (*engine.tables["emitters"], tracer.floor, engine.emitters.far,
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
               engine.tables["em_tri"], surf, engine.tables["dome"], engine.tables["shape"],
-              (*engine.tables["exact"], thr, out))
+              (*engine.tables["exact"], np.empty(max(1, engine.emitters.poly.shape[0]))))
     no_uv = np.zeros(w, np.float32)
     if engine.packets is not None and not surface.cutouts:
         # the whole loop compiled, Embree in packets (cut-outs trace on through Python)
@@ -164,24 +164,6 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
             m, first = kernels.admit(first, m, *points)
     _finish_gather(out, rho, emit, gather, irradiance)
     return out
-
-
-def _add_exact(em, ls, u_pick, pos, nrm, vprim, thr, live, out, groups) -> None:
-    """The exact emitters' part of one vertex (as :func:`usdrad.trace.kernels.begin_vertex`):
-    ``thr * (sum_q L_q Phi_q - w)`` into each path's row of ``out`` (and of ``groups``), ``w``
-    the next-event sample's unoccluded contribution where it picked an exact emitter (its
-    shadow ray adds ``w`` back where unblocked). ``pos``, ``nrm``, ``thr`` (m, 3) and
-    ``live`` (m,) the paths' state; ``vprim`` (m,) their prims under linking (else None)."""
-    sub = np.zeros((pos.shape[0], 3))
-    pick = em.picks(u_pick[ls.rows])
-    e = em.exact[pick]
-    sub[ls.rows[e]] = ls.weight[e]
-    out[live] += thr * (em.exact_light(pos, nrm, vprim) - sub)
-    if groups is not None:
-        for q, part in enumerate(em.exact_parts(pos, nrm, vprim)):
-            groups[live, em.group[em.poly_emitter[q]]] += thr * part
-        r = ls.rows[e]
-        groups[live[r], em.group[pick[e]]] -= thr[r] * ls.weight[e]
 
 
 def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: np.ndarray,
@@ -251,15 +233,14 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
             u_pick, u_l1, u_l2, u_b1, u_b2 = strat[live, depth].T
         # next-event estimation
         ls = em.sample(pos, nrm, u_pick, u_l1, u_l2, vprim, exact=True)
-        if em.poly.shape[0]:
-            _add_exact(em, ls, u_pick, pos, nrm, vprim, thr, live, out, groups)
         if ls.rows.size:
             lit = (unshadowed(engine, pos[ls.rows], ls) if linked else
                    engine.unoccluded(pos[ls.rows], ls.direction, ls.dist))
             vis = ls.rows[lit]
             out[live[vis]] += thr[vis] * ls.weight[lit]
             if groups is not None:   # each path has at most one sample: no repeated rows
-                groups[live[vis], em.group[em.picks(u_pick[vis])]] += thr[vis] * ls.weight[lit]
+                src = em.picks(u_pick[vis]) if ls.source is None else ls.source[lit]
+                groups[live[vis], em.group[src]] += thr[vis] * ls.weight[lit]
         # one cosine-distributed bounce
         d, cos_x = cosine_hemisphere(nrm, u_b1, u_b2, frame)
         tri, t, hu, hv = engine.first_hits(pos, d)

@@ -13,13 +13,18 @@ that crosses the tangent plane is clipped to ``n . r >= 0`` first (the part behi
 contributes nothing to the cosine-weighted integral), and an emitter that only emits from its
 front gives nothing to points on or behind its plane.
 
-The path tracer uses it as a control variate for next-event estimation
-(:func:`usdrad.trace.kernels.begin_vertex`): the exact unoccluded light of every such emitter,
-plus a shadow-ray estimate of the part that is blocked, ``w (V - 1)``.
+The path tracer's next-event estimation samples these emitters exactly in proportion to their
+unoccluded light (:func:`exact_sample_1`): a triangle ``q`` with probability
+``luma(L_q) Phi_q / sum``, then a direction on it with density ``cos+ / Phi_q`` (uniform in
+solid angle by Arvo's map, "Stratified Sampling of Spherical Triangles", SIGGRAPH 1995, and
+rejection on the cosine under a bound of it over the triangle). Every sample then carries the
+same weight, the exact unoccluded light (for emitters of one colour), so the estimate is
+``E_unoccluded * V``: no variance where the light is in full view nor where it is hidden, only
+in penumbrae. Emitters are triangles here (a rectangle is two).
 
-Polygon rows (:meth:`usdrad.trace.lights.Emitters.exact_tables`), (Q, 19) float64: up to four
+Polygon rows (:meth:`usdrad.trace.lights.Emitters.exact_tables`), (Q, 20) float64: up to four
 corners (0:12, in order around the polygon), the emitting side's unit normal (12:15), the
-radiance (15:18) and the number of corners (18: 3 or 4).
+radiance (15:18), the number of corners (18: 3 or 4) and the radiance's luma (19).
 """
 
 from __future__ import annotations
@@ -32,8 +37,12 @@ from numba import njit
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
 
 #: Columns of a polygon row.
-CORNERS, NORMAL, RADIANCE, COUNT = 0, 12, 15, 18
-WIDTH = 19
+CORNERS, NORMAL, RADIANCE, COUNT, LUMA = 0, 12, 15, 18, 19
+WIDTH = 20
+#: Most cosine rejections per sample (the sample's weight divides by the chance that one of
+#: them is accepted, so a rare miss costs variance, never bias).
+TRIES = 32
+_SCALE32 = 1.0 / 4294967296.0
 
 
 @njit(inline="always")
@@ -121,8 +130,8 @@ def exact_light(poly, x, n, out):
                                                         n[i, 0], n[i, 1], n[i, 2])
 
 
-def polygon_rows(corners, normal, radiance) -> np.ndarray:
-    """Polygon rows (Q, 19) from ``corners`` (Q, k, 3) (k = 3 or 4), ``normal`` and
+def polygon_rows(corners, normal, radiance, luma=(0.2126, 0.7152, 0.0722)) -> np.ndarray:
+    """Polygon rows (Q, 20) from ``corners`` (Q, k, 3) (k = 3 or 4), ``normal`` and
     ``radiance`` (Q, 3)."""
     corners = np.asarray(corners, np.float64)
     q, k = corners.shape[0], corners.shape[1] if corners.ndim == 3 else 0
@@ -132,4 +141,171 @@ def polygon_rows(corners, normal, radiance) -> np.ndarray:
         rows[:, NORMAL:NORMAL + 3] = normal
         rows[:, RADIANCE:RADIANCE + 3] = radiance
         rows[:, COUNT] = k
+        rows[:, LUMA] = np.asarray(radiance, np.float64) @ np.asarray(luma, np.float64)
     return rows
+
+
+@njit(inline="always")
+def _unit(a0, a1, a2):
+    r = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+    return a0 / r, a1 / r, a2 / r
+
+
+@njit(inline="always")
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@njit(inline="always")
+def _arc_top(a0, a1, a2, b0, b1, b2, n0, n1, n2):
+    """Largest ``n . w`` inside the great-circle arc from unit ``a`` to unit ``b`` (shorter
+    than pi), or -1 where it lies at an end."""
+    c0, c1, c2 = _cross(a0, a1, a2, b0, b1, b2)
+    s = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    if not s > 0:
+        return -1.0
+    c0, c1, c2 = c0 / s, c1 / s, c2 / s
+    d = n0 * c0 + n1 * c1 + n2 * c2
+    p0, p1, p2 = n0 - d * c0, n1 - d * c1, n2 - d * c2
+    pl = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+    if not pl > 0:
+        return -1.0
+    t0, t1, t2 = p0 / pl, p1 / pl, p2 / pl
+    g0, g1, g2 = _cross(a0, a1, a2, t0, t1, t2)
+    h0, h1, h2 = _cross(t0, t1, t2, b0, b1, b2)
+    if g0 * c0 + g1 * c1 + g2 * c2 >= 0 and h0 * c0 + h1 * c1 + h2 * c2 >= 0:
+        return pl
+    return -1.0
+
+
+@njit(inline="always")
+def _angle(a0, a1, a2, b0, b1, b2, c0, c1, c2):
+    """Interior angle at unit ``a`` of the spherical triangle ``a b c``."""
+    p0, p1, p2 = _cross(a0, a1, a2, b0, b1, b2)
+    q0, q1, q2 = _cross(a0, a1, a2, c0, c1, c2)
+    r0, r1, r2 = _cross(p0, p1, p2, q0, q1, q2)
+    return math.atan2(math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), p0 * q0 + p1 * q1 + p2 * q2)
+
+
+@njit(inline="always")
+def exact_sample_1(poly, phi, x0, x1, x2, n0, n1, n2, u_pick, u1, u2, seed):
+    """One next-event sample of the exact emitters ``poly`` (Q, 20) (triangles) at ``x``
+    with unit normal ``n``, drawn in proportion to their unoccluded light.
+
+    ``u_pick``, ``u1``, ``u2``: uniforms of the triangle's pick and of the first direction;
+    ``seed`` (uint64) hashes those of the cosine test and of later tries. ``phi`` (>= Q,)
+    scratch. Returns ``(ok, q, w0, w1, w2, t, g0, g1, g2)``: whether there is a sample, its
+    triangle, unit direction, distance to the triangle's plane along it and the weight per
+    unit selection probability (``L_q * sum_j luma_j Phi_j / luma_q`` over the chance of an
+    accepted try: the exact unoccluded light itself for emitters of one colour).
+    """
+    nq = poly.shape[0]
+    total = 0.0
+    for q in range(nq):
+        phi[q] = projected_solid_angle_1(poly, q, x0, x1, x2, n0, n1, n2)
+        total += poly[q, LUMA] * phi[q]
+    if not total > 0:
+        return False, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    target = u_pick * total
+    acc = 0.0
+    q = -1
+    for j in range(nq):
+        if phi[j] > 0:
+            q = j
+            acc += poly[j, LUMA] * phi[j]
+            if target < acc:
+                break
+    a0, a1, a2 = _unit(poly[q, 0] - x0, poly[q, 1] - x1, poly[q, 2] - x2)
+    b0, b1, b2 = _unit(poly[q, 3] - x0, poly[q, 4] - x1, poly[q, 5] - x2)
+    c0, c1, c2 = _unit(poly[q, 6] - x0, poly[q, 7] - x1, poly[q, 8] - x2)
+    alpha = _angle(a0, a1, a2, b0, b1, b2, c0, c1, c2)
+    area = (alpha + _angle(b0, b1, b2, c0, c1, c2, a0, a1, a2)
+            + _angle(c0, c1, c2, a0, a1, a2, b0, b1, b2) - math.pi)
+    # a bound of the cosine over the triangle: its corners, its edges' tops, 1 if n is inside
+    top = max(max(a0 * n0 + a1 * n1 + a2 * n2, b0 * n0 + b1 * n1 + b2 * n2),
+              c0 * n0 + c1 * n1 + c2 * n2)
+    top = max(top, _arc_top(a0, a1, a2, b0, b1, b2, n0, n1, n2))
+    top = max(top, _arc_top(b0, b1, b2, c0, c1, c2, n0, n1, n2))
+    top = max(top, _arc_top(c0, c1, c2, a0, a1, a2, n0, n1, n2))
+    e0, e1, e2 = _cross(a0, a1, a2, b0, b1, b2)
+    s_ab = n0 * e0 + n1 * e1 + n2 * e2
+    e0, e1, e2 = _cross(b0, b1, b2, c0, c1, c2)
+    s_bc = n0 * e0 + n1 * e1 + n2 * e2
+    e0, e1, e2 = _cross(c0, c1, c2, a0, a1, a2)
+    s_ca = n0 * e0 + n1 * e1 + n2 * e2
+    if (s_ab >= 0 and s_bc >= 0 and s_ca >= 0) or (s_ab <= 0 and s_bc <= 0 and s_ca <= 0):
+        top = 1.0
+    top = min(top, 1.0)
+    if not (area > 0 and top > 0):
+        return False, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    # Arvo's map: C' on arc AC cuts a sub-triangle ABC' of area u1 * area; then a point on
+    # arc BC' by the cosine u2 leaves uniform density over the triangle
+    cos_c = a0 * b0 + a1 * b1 + a2 * b2
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    d = c0 * a0 + c1 * a1 + c2 * a2
+    o0, o1, o2 = _unit(c0 - d * a0, c1 - d * a1, c2 - d * a2)
+    v1, v2 = u1, u2
+    h = seed
+    ok = False
+    w0 = w1 = w2 = 0.0
+    tries = 0
+    while tries < TRIES:
+        if tries > 0:
+            h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+            h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+            h = h ^ (h >> np.uint64(31))
+            v1 = np.float64(h >> np.uint64(32)) * _SCALE32
+            v2 = np.float64(h & np.uint64(0xFFFFFFFF)) * _SCALE32
+        h = (h + np.uint64(0x9E3779B97F4A7C15))
+        h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        h = h ^ (h >> np.uint64(31))
+        v3 = np.float64(h >> np.uint64(32)) * _SCALE32
+        tries += 1
+        sub = v1 * area
+        ss, ts = math.sin(sub - alpha), math.cos(sub - alpha)
+        uu = ts - ca
+        vv = ss + sa * cos_c
+        qq = ((vv * ts - uu * ss) * ca - vv) / ((vv * ss + uu * ts) * sa)
+        qq = min(max(qq, -1.0), 1.0)
+        rq = math.sqrt(max(0.0, 1.0 - qq * qq))
+        k0, k1, k2 = qq * a0 + rq * o0, qq * a1 + rq * o1, qq * a2 + rq * o2
+        z = 1.0 - v2 * (1.0 - (k0 * b0 + k1 * b1 + k2 * b2))
+        z = min(max(z, -1.0), 1.0)
+        d = k0 * b0 + k1 * b1 + k2 * b2
+        p0, p1, p2 = k0 - d * b0, k1 - d * b1, k2 - d * b2
+        pl = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+        rz = math.sqrt(max(0.0, 1.0 - z * z))
+        if pl > 0:
+            w0, w1, w2 = z * b0 + rz * p0 / pl, z * b1 + rz * p1 / pl, z * b2 + rz * p2 / pl
+        else:
+            w0, w1, w2 = b0, b1, b2
+        cos_x = w0 * n0 + w1 * n1 + w2 * n2
+        if cos_x > 0 and v3 * top < cos_x:
+            ok = True
+            break
+    if not ok:
+        return False, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    en0, en1, en2 = poly[q, NORMAL], poly[q, NORMAL + 1], poly[q, NORMAL + 2]
+    den = w0 * en0 + w1 * en1 + w2 * en2
+    if not den < 0:
+        return False, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    t = ((poly[q, 0] - x0) * en0 + (poly[q, 1] - x1) * en1 + (poly[q, 2] - x2) * en2) / den
+    # the chance that one of TRIES tries is accepted: P(accept) = Phi_q / (top * area)
+    p_acc = min(phi[q] / (top * area), 1.0)
+    got = 1.0 - (1.0 - p_acc) ** TRIES
+    f = total / (poly[q, LUMA] * got)
+    return (True, q, w0, w1, w2, t, poly[q, RADIANCE] * f, poly[q, RADIANCE + 1] * f,
+            poly[q, RADIANCE + 2] * f)
+
+
+@njit(**_JIT)
+def exact_samples(poly, x, n, u_pick, u1, u2, seed, ok, q, w, t, g):
+    """:func:`exact_sample_1` at every point (the numpy reference's twin): ``x``, ``n``
+    (m, 3), uniforms (m,), ``seed`` (m,) uint64 -> ``ok`` (m,) bool, ``q`` (m,) int64,
+    ``w`` (m, 3), ``t`` (m,), ``g`` (m, 3)."""
+    phi = np.empty(max(poly.shape[0], 1))
+    for i in range(x.shape[0]):
+        (ok[i], q[i], w[i, 0], w[i, 1], w[i, 2], t[i], g[i, 0], g[i, 1],
+         g[i, 2]) = exact_sample_1(poly, phi, x[i, 0], x[i, 1], x[i, 2], n[i, 0], n[i, 1],
+                                   n[i, 2], u_pick[i], u1[i], u2[i], seed[i])
