@@ -73,7 +73,12 @@ def test_furnace_truncated_paths_lose_the_predicted_energy(bounces):
                     combine(np.arange(n, dtype=np.uint64), 99), max_bounces=bounces)[:, 0]
     rho = 0.75
     exact = (1 - rho ** (bounces + 1)) / (1 - rho)
-    assert abs(b.mean() - exact) < Z * b.std() / math.sqrt(n)
+    # every emitter is in full view and no path meets roulette this early: each vertex's
+    # next-event sample weighs the walls' exact unoccluded light (lights.Emitters._exact)
+    assert b.std() < 1e-6 * exact
+    # the paths start a ray offset above the floor, which hides the walls' bands below it:
+    # about 4e-8 of the light, which the estimate no longer buries in noise
+    assert abs(b.mean() - exact) < Z * b.std() / math.sqrt(n) + 1e-7 * exact
 
 
 def _emitter_over_floor(tmp_path, light):
