@@ -58,27 +58,31 @@ def test_white_furnace_every_element():
     assert_z(v, e, exact)
 
 
+@pytest.mark.parametrize("exact", [False, True])
 @pytest.mark.parametrize("bounces", [1, 2, 5])
-def test_furnace_truncated_paths_lose_the_predicted_energy(bounces):
+def test_furnace_truncated_paths_lose_the_predicted_energy(bounces, exact):
     from usdrad.sampling import combine
     from usdrad.trace import Engine, trace_paths
     from usdrad.usd import read as usdread
 
     s = usdread.read_stage(f"{STAGES}/furnace.usda")
-    eng = Engine.build(s)
+    eng = Engine.build(s, exact=exact)
     n = 40000
     rng = np.random.default_rng(3)
     x = np.c_[rng.random((n, 2)), np.zeros(n)]
     b = trace_paths(eng, x, np.tile([0, 0, 1.0], (n, 1)), np.zeros(n, np.int64),
                     combine(np.arange(n, dtype=np.uint64), 99), max_bounces=bounces)[:, 0]
     rho = 0.75
-    exact = (1 - rho ** (bounces + 1)) / (1 - rho)
+    truth = (1 - rho ** (bounces + 1)) / (1 - rho)
+    if not exact:
+        assert abs(b.mean() - truth) < Z * b.std() / math.sqrt(n)
+        return
     # every emitter is in full view and no path meets roulette this early: each vertex's
     # next-event sample weighs the walls' exact unoccluded light (lights.Emitters._exact)
-    assert b.std() < 1e-6 * exact
+    assert b.std() < 1e-6 * truth
     # the paths start a ray offset above the floor, which hides the walls' bands below it:
     # about 4e-8 of the light, which the estimate no longer buries in noise
-    assert abs(b.mean() - exact) < Z * b.std() / math.sqrt(n) + 1e-7 * exact
+    assert abs(b.mean() - truth) < 1e-7 * truth
 
 
 def _emitter_over_floor(tmp_path, light):

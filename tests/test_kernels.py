@@ -70,13 +70,17 @@ def _points(scene, n):
             strat.reshape(-1, *strat.shape[2:]))
 
 
+@pytest.mark.parametrize("exact", [False, True])
 @pytest.mark.parametrize("truncate", [None, 0, 1, 2])
-def test_compiled_paths_equal_the_numpy_reference(tmp_path, truncate):
+def test_compiled_paths_equal_the_numpy_reference(tmp_path, truncate, exact):
     """Path by path, with all paths in one batch and with a 97-slot batch that new paths
-    refill as others end (paths at different depths share every Embree call)."""
+    refill as others end (paths at different depths share every Embree call); planar
+    emitters sampled by area or by their exact unoccluded light."""
+    used = []
     for path in _stage_paths(tmp_path):
         scene = read_stage(path)
-        eng = Engine.build(scene)
+        eng = Engine.build(scene, exact=exact)
+        used.append(bool(eng.emitters.exact.any()))
         x, nrm, patch, streams, strat = _points(scene, 8)
         assert x.shape[0] > 5 * 97
         for f in (None, strat):
@@ -86,14 +90,16 @@ def test_compiled_paths_equal_the_numpy_reference(tmp_path, truncate):
                 assert np.all(np.isfinite(b))
                 np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=path)
         again = trace_paths_compiled(eng, x, nrm, patch, streams, truncate)
-        if path.endswith("furnace.usda"):
+        if exact and path.endswith("furnace.usda"):
             # every emitter in full view from every vertex: each vertex's next-event sample
-            # weighs the exact emitters' unoccluded light whatever its draw
-            # (lights.Emitters._exact; to the cosine rejection's rare misses, polygon.TRIES);
-            # only roulette, which the stratified uniforms leave alone, varies
+            # weighs the exact emitters' unoccluded light whatever its draw (to the cosine
+            # rejection's rare misses, polygon.TRIES); only roulette, which the stratified
+            # uniforms leave alone, varies
             np.testing.assert_allclose(again, b, rtol=1e-6)
         elif truncate != 0:   # the stratified first vertex is a different (equally valid) draw
             assert not np.allclose(again, b)
+    # the Cornell box, the furnace and the every-light stage have exact emitters
+    assert sum(used) == (3 if exact else 0), used
 
 
 @pytest.mark.parametrize("n", [16, 24, 7])

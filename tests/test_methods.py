@@ -240,13 +240,7 @@ def test_every_basis_with_every_method_agrees_with_path_tracing(method, howell_r
     compared with path-traced B at the vertices."""
     (ref, ref_err), nodal = howell_reference
     for b in ALL_BASES:
-        # a vertex value is one point's paths: with 20 of them its reported error misses
-        # the rare bright indirect paths now and then (one-sided z of 5 to 6 at 3 to 5 of
-        # seeds 0..11, either next-event sampling); unbiased path tracing takes 64 there
-        # (gather's bias, by design, would stand out at more samples)
-        nodal_pt = b == "bilinear-nodal" and method == "pathtrace"
-        r = usdrad.bake(HOWELL, write=False, method=method, basis=b, level=1,
-                        samples=64 if nodal_pt else 20)
+        r = usdrad.bake(HOWELL, write=False, method=method, basis=b, level=1, samples=20)
         assert r.field.values.shape[0] == {"uniform": len(r.elements), "vertex": r.vertices.n,
                                            "faceVarying": int(r.vertices.face_counts.sum())}[
             r.field.interpolation], b

@@ -70,7 +70,7 @@ class Emitters:
     """
 
     def __init__(self, scene: Scene, tri_vertices, tri_patch, tri_normal, tri_area, floor,
-                 surface=None, exact: bool = True):
+                 surface=None, exact: bool = False):
         self.floor = floor
         #: add the unoccluded light of planar emitters exactly (:meth:`_exact`)
         self.use_exact = exact
