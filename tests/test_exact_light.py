@@ -216,3 +216,55 @@ def test_direct_light_in_a_penumbra_is_unbiased_and_quieter():
     # in the penumbra the variance is that of V alone (E^2 V (1 - V)); area sampling adds
     # the spread of its weights on top (sd estimates from 4096 paths: about 1 % each)
     assert np.all(sd_new <= 1.05 * sd_old)
+
+
+def test_per_light_groups_follow_the_emitter_each_exact_sample_lands_on(tmp_path):
+    """With exact sampling a pick of one exact emitter may sample another (the RectLight
+    and the lamp quad of the every-light stage): each sample's light goes to the group of
+    the emitter it landed on, and the groups still add up to B - E."""
+    from test_kernels import _every_light_stage, _points
+
+    from usdrad.trace.paths import trace_paths_numpy
+
+    scene = read_stage(_every_light_stage(tmp_path))
+    eng = Engine.build(scene, exact=True)
+    em = eng.emitters
+    assert len({int(em.group[e]) for e in em.poly_emitter}) == 2
+    x, nrm, patch, streams, strat = _points(scene, 8)
+    k = len(em.group_names)
+    groups = np.zeros((x.shape[0], k, 3))
+    b = trace_paths_numpy(eng, x, nrm, patch, streams, 1, strat, groups=groups)
+    plain = trace_paths_numpy(eng, x, nrm, patch, streams, 1, strat)
+    np.testing.assert_array_equal(b, plain)
+    emit = eng.surface.at_points(patch, None, x)[1]
+    np.testing.assert_allclose(groups.sum(1), b - emit, rtol=1e-12, atol=1e-12)
+    # truncated at one bounce, each point's light comes from one emitter: the rect light's
+    # and the lamp's groups both receive some, and only through exact samples
+    mine = sorted({int(em.group[e]) for e in em.poly_emitter})
+    for grp in mine:
+        assert np.count_nonzero(groups[:, grp].max(1)) > 20, em.group_names[grp]
+    # points above the rect light's plane (it faces down from y = 0.5) get none of its
+    # light, however often a pick of it lands on the lamp for them
+    rect = em.group_names.index("rect")
+    above = x[:, 1] > 0.52
+    assert above.sum() > 50 and np.all(groups[above, rect] == 0)
+    assert np.count_nonzero(groups[above].sum(2)) > 20
+    eng.close()
+    # each group's light agrees with area sampling's (where the pick is the emitter), over
+    # more paths of the same points
+    reps = 24
+    xx, nn, pp = (np.repeat(a, reps, 0) for a in (x, nrm, patch))
+    keys = combine(np.repeat(streams, reps), np.tile(np.arange(reps, dtype=np.uint64),
+                                                    len(streams)))
+    means = []
+    for on in (True, False):
+        e = Engine.build(scene, exact=on)
+        g = np.zeros((xx.shape[0], k, 3))
+        trace_paths_numpy(e, xx, nn, pp, keys, 1, groups=g)
+        e.close()
+        lum = g @ np.array([0.2126, 0.7152, 0.0722])
+        means.append((lum.mean(0), lum.std(0) / np.sqrt(lum.shape[0])))
+    (a, sa), (b_, sb) = means
+    for grp in mine:
+        assert abs(a[grp] - b_[grp]) < Z * np.hypot(sa[grp], sb[grp]), (em.group_names[grp],
+                                                                       a, b_)
