@@ -20,7 +20,9 @@ solid angle by Arvo's map, "Stratified Sampling of Spherical Triangles", SIGGRAP
 rejection on the cosine under a bound of it over the triangle). Every sample then carries the
 same weight, the exact unoccluded light (for emitters of one colour), so the estimate is
 ``E_unoccluded * V``: no variance where the light is in full view nor where it is hidden, only
-in penumbrae. Emitters are triangles here (a rectangle is two).
+in penumbrae. Emitters are triangles here (a rectangle is two). Engines use it only when
+asked (``USDRAD_EXACT_LIGHTS=1``, :func:`usdrad.trace.engine.use_exact`): on the Cornell box
+it costs more time than the variance it saves (docs/lights.md).
 
 Polygon rows (:meth:`usdrad.trace.lights.Emitters.exact_tables`), (Q, 20) float64: up to four
 corners (0:12, in order around the polygon), the emitting side's unit normal (12:15), the
@@ -100,19 +102,6 @@ def projected_solid_angle_1(poly, q, x0, x1, x2, n0, n1, n2):
     return 0.5 * abs(total)
 
 
-@njit(inline="always")
-def exact_light_1(poly, x0, x1, x2, n0, n1, n2):
-    """Unoccluded irradiance ``sum_q L_q Phi_q`` at ``x`` from every row of ``poly``: 3 floats
-    (rows added in order, so every caller gets the same rounding)."""
-    s0 = s1 = s2 = 0.0
-    for q in range(poly.shape[0]):
-        phi = projected_solid_angle_1(poly, q, x0, x1, x2, n0, n1, n2)
-        s0 += poly[q, RADIANCE] * phi
-        s1 += poly[q, RADIANCE + 1] * phi
-        s2 += poly[q, RADIANCE + 2] * phi
-    return s0, s1, s2
-
-
 @njit(**_JIT)
 def projected_solid_angles(poly, x, n, out):
     """``Phi`` of every polygon at every point: ``x``, ``n`` (m, 3) -> ``out`` (m, Q)."""
@@ -120,14 +109,6 @@ def projected_solid_angles(poly, x, n, out):
         for q in range(poly.shape[0]):
             out[i, q] = projected_solid_angle_1(poly, q, x[i, 0], x[i, 1], x[i, 2],
                                                 n[i, 0], n[i, 1], n[i, 2])
-
-
-@njit(**_JIT)
-def exact_light(poly, x, n, out):
-    """:func:`exact_light_1` at every point: ``x``, ``n`` (m, 3) -> ``out`` (m, 3)."""
-    for i in range(x.shape[0]):
-        out[i, 0], out[i, 1], out[i, 2] = exact_light_1(poly, x[i, 0], x[i, 1], x[i, 2],
-                                                        n[i, 0], n[i, 1], n[i, 2])
 
 
 def polygon_rows(corners, normal, radiance, luma=(0.2126, 0.7152, 0.0722)) -> np.ndarray:
