@@ -28,6 +28,14 @@ def two_sided_triangles(scene: Scene, patch: np.ndarray) -> np.ndarray:
     return sided[scene.prim[patch]] if patch.size else np.zeros(0, bool)
 
 
+def use_exact() -> bool:
+    """Whether engines sample planar emitters by their exact unoccluded light
+    (``USDRAD_EXACT_LIGHTS=1``; off by default: on the Cornell box's cells it removes almost
+    all of the direct light's noise outside penumbrae, which is a tenth of the variance there,
+    and costs twice the bake time; docs/lights.md)."""
+    return os.environ.get("USDRAD_EXACT_LIGHTS", "") not in ("", "0")
+
+
 @dataclass
 class Engine:
     """A scene ready for queries: the BVH and the emitter distribution, built once."""
@@ -53,16 +61,22 @@ class Engine:
     per_light: bool = False
 
     @classmethod
-    def build(cls, scene: Scene, threads: int = 1) -> Engine:
+    def build(cls, scene: Scene, threads: int = 1, exact: bool | None = None) -> Engine:
         """The engine of ``scene`` in its tracing frame (:func:`usdrad.trace.frame.tracing_scene`:
-        ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are)."""
+        ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are).
+        ``exact``: the path tracer samples planar emitters in proportion to their exact
+        unoccluded light (:meth:`usdrad.trace.lights.Emitters._exact`); default
+        :func:`use_exact` (off: by area, shared with bounce hits)."""
+        if exact is None:
+            exact = use_exact()
         scene = tracing_scene(scene)
         tracer = Tracer(scene, threads=1)
         surface = Surface.build(scene, tracer.patch, tracer.uv)
         emitters = Emitters(scene, tracer.triangles, tracer.patch, tracer.normal, tracer.area,
-                            tracer.floor, surface)
+                            tracer.floor, surface, exact)
         tri_emission = np.ascontiguousarray(scene.emission[tracer.patch])
         glows = (max3(tri_emission) > 0) | ((surface.tri_tex & TEX_EMISSION) > 0)
+        glows[emitters.exact_tri] = False   # next-event estimation counts all their light
         tables = dict(
             emitters=emitters.tables(),
             em_tri=np.ascontiguousarray(emitters.textured_rows(), np.int64),
@@ -74,6 +88,7 @@ class Engine:
             env=np.ascontiguousarray(emitters.env, dtype=np.float64),
             dome=emitters.dome_tables(),
             shape=emitters.shape,
+            exact=emitters.exact_tables(),
             surf=surface.tables())
         # light linking is traced by the numpy reference (the kernels do not carry it)
         compiled = use_compiled() and not emitters.linked

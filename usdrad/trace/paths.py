@@ -122,7 +122,8 @@ def trace_paths_compiled(engine: Engine, x: np.ndarray, normal: np.ndarray, patc
     surf = engine.tables["surf"]
     lights = (*engine.tables["emitters"], tracer.floor, engine.emitters.far,
               s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
-              engine.tables["em_tri"], surf, engine.tables["dome"], engine.tables["shape"])
+              engine.tables["em_tri"], surf, engine.tables["dome"], engine.tables["shape"],
+              (*engine.tables["exact"], np.empty(max(1, engine.emitters.poly.shape[0]))))
     no_uv = np.zeros(w, np.float32)
     if engine.packets is not None and not surface.cutouts:
         # the whole loop compiled, Embree in packets (cut-outs trace on through Python)
@@ -231,14 +232,15 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         if depth < depths:
             u_pick, u_l1, u_l2, u_b1, u_b2 = strat[live, depth].T
         # next-event estimation
-        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2, vprim)
+        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2, vprim, exact=True)
         if ls.rows.size:
             lit = (unshadowed(engine, pos[ls.rows], ls) if linked else
                    engine.unoccluded(pos[ls.rows], ls.direction, ls.dist))
             vis = ls.rows[lit]
             out[live[vis]] += thr[vis] * ls.weight[lit]
             if groups is not None:   # each path has at most one sample: no repeated rows
-                groups[live[vis], em.group[em.picks(u_pick[vis])]] += thr[vis] * ls.weight[lit]
+                src = em.picks(u_pick[vis]) if ls.source is None else ls.source[lit]
+                groups[live[vis], em.group[src]] += thr[vis] * ls.weight[lit]
         # one cosine-distributed bounce
         d, cos_x = cosine_hemisphere(nrm, u_b1, u_b2, frame)
         tri, t, hu, hv = engine.first_hits(pos, d)
