@@ -360,6 +360,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     if progress is not None and not isinstance(progress, bool):
         raise TypeError(f"progress must be True, False or None, not {type(progress).__name__}")
     settings = BakeSettings.from_keywords(settings, **keywords)
+    methods.check(settings)
     if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
@@ -531,12 +532,9 @@ def _back_parts(engine: Engine, parts: list[BakePart], plan: BakePlan, settings:
     if not np.any(sided):
         return []
     back = engine.back_sides()
-    defaults = BakeSettings()
     # a seed of their own: the back's noise is not the front's
-    traced = settings.replace(method="pathtrace", coarse_level=None, coarse_samples=None,
-                              solver=defaults.solver, solver_tolerance=defaults.solver_tolerance,
-                              max_iterations=defaults.max_iterations,
-                              seed=(settings.seed + BACK_SEED) % (1 << 64))
+    traced = settings.without_options().replace(method="pathtrace",
+                                                seed=(settings.seed + BACK_SEED) % (1 << 64))
     out = []
     for part in parts:
         rows = np.flatnonzero(sided[scene.prim[part.elements.patch]])

@@ -27,6 +27,7 @@ import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+from . import methods
 from .bake import BakeResult, bake_time, check_arguments
 from .bake import bake as local_bake
 from .errors import UsdradError
@@ -301,6 +302,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
     stage_path, output, settings, keywords = check_arguments(stage_path, output, settings,
                                                              keywords)
     settings = BakeSettings.from_keywords(settings, **keywords)
+    methods.check(settings)
     if settings.method not in ("pathtrace", "auto"):   # auto: the workers path-trace
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")

@@ -30,7 +30,6 @@ MAX_SAMPLES = 1 << 24
 NORMS = ("local", "mean")
 ALLOCATIONS = ("element", "area", "area-aware")
 CLUSTERS = ("smooth", "faces", "off")
-SOLVERS = ("auto", "gauss-seidel", "jacobi")
 MAX_THREADS = 1024
 #: A bake of more elements than this writes binary ``.usdc`` unless an output is named
 #: (a 354k-element bake is 86 MB as text, 16 MB as crate).
@@ -87,12 +86,14 @@ def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def _int_in(name: str, v, lo: int, hi: int | None, what: str = "", optional=False):
+def _int_in(name: str, v, lo: int, hi: int | None, what: str = "", optional=False,
+            flag=True):
     if v is None and optional:
         return
     if not _is_int(v) or v < lo or (hi is not None and v > hi):
         span = f"in {lo}..{hi}" if hi is not None else f"of {lo} or more"
-        raise UsdradError(f"{_flag(name)} must be an integer {span}{what}, got {v!r}")
+        raise UsdradError(f"{_flag(name) if flag else name} must be an integer {span}{what}, "
+                          f"got {v!r}")
 
 
 def _choice(name: str, v, options) -> None:
@@ -100,10 +101,6 @@ def _choice(name: str, v, options) -> None:
         raise UsdradError(f"{_flag(name)} must be one of {', '.join(options)}, got {v!r}")
 
 
-#: Settings that belong to one method: using them with another is refused.
-METHOD_OPTIONS = {"coarse_level": "gather", "coarse_samples": "gather",
-                  "solver": "galerkin", "solver_tolerance": "galerkin",
-                  "max_iterations": "galerkin"}
 #: Settings that only mean something with ``adaptive``.
 ADAPTIVE_OPTIONS = ("tolerance", "min_level", "max_level", "max_elements", "norm",
                     "max_samples_factor")
@@ -114,6 +111,76 @@ PRIM_ATTRIBUTES = {"usdrad:bake": "bake", "usdrad:basis": "basis", "usdrad:minLe
 
 
 @dataclass(frozen=True)
+class Option:
+    """A setting one method takes, declared beside the method (its module's ``OPTIONS``;
+    :mod:`usdrad.methods` collects them): the CLI flag, the check and the refusal with
+    another method all come from this declaration.
+
+    Attributes
+    ----------
+    name : str
+        The setting's name, a keyword of :class:`BakeSettings` and :func:`usdrad.bake`
+        (``solver_tolerance``); its flag is ``--solver-tolerance`` where ``flag``.
+    default
+        The value when the setting is not given (None: the method decides).
+    help : str
+        What it does (the flag's help text; ``%(default)s`` is the default).
+    keyword : str
+        The method's keyword argument it is passed as (default: ``name``).
+    kind : type
+        ``int``, ``float`` or ``str``.
+    lo, hi : number or None
+        Bounds of a number (inclusive; exclusive both with ``open``); None: unbounded.
+    choices : tuple of str
+        The values a ``str`` setting may take.
+    flag : bool
+        Whether ``usdrad bake`` has a flag for it (else only the Python API sets it).
+    """
+
+    name: str
+    default: object
+    help: str
+    keyword: str = ""
+    kind: type = int
+    lo: float | None = None
+    hi: float | None = None
+    open: bool = False
+    choices: tuple = ()
+    flag: bool = True
+
+    @property
+    def label(self) -> str:
+        """How messages name it: its flag, or the setting where it has none."""
+        return _flag(self.name) if self.flag else self.name
+
+    @property
+    def target(self) -> str:
+        """The method's keyword argument."""
+        return self.keyword or self.name
+
+    def check(self, value) -> None:
+        """Raise UsdradError naming :attr:`label` unless ``value`` is one this option takes
+        (None where the default is None)."""
+        if value is None and self.default is None:
+            return
+        if self.choices:
+            if value not in self.choices:
+                raise UsdradError(f"{self.label} must be one of {', '.join(self.choices)}, "
+                                  f"got {value!r}")
+        elif self.kind is int:
+            _int_in(self.label, value, self.lo, self.hi, flag=False)
+        elif self.open:
+            if not (_is_real(value) and self.lo < value < self.hi):
+                raise UsdradError(f"{self.label} must lie in ({self.lo:g}, {self.hi:g}), "
+                                  f"got {value!r}")
+        elif not (_is_real(value) and math.isfinite(value)
+                  and (self.lo is None or value >= self.lo)
+                  and (self.hi is None or value <= self.hi)):
+            raise UsdradError(f"{self.label} must be a number in {self.lo}..{self.hi}, "
+                              f"got {value!r}")
+
+
+@dataclass(frozen=True, init=False)
 class BakeSettings:
     """What a bake is asked to do. Checked when made: a bad value raises UsdradError.
 
@@ -168,10 +235,14 @@ class BakeSettings:
         ``off``: one element per face, written as the element mesh (docs/elements.md).
     adaptive, tolerance, min_level, max_level, max_elements, norm, max_samples_factor
         Adaptive refinement (:mod:`usdrad.refine`).
-    coarse_level, coarse_samples
-        ``gather``: the coarse pass's uniform depth and samples per element.
-    solver, solver_tolerance, max_iterations
-        ``galerkin``: iterative solver, relative residual to reach, iteration cap.
+    options : tuple of (name, value)
+        The method options given, as keywords like the rest (``BakeSettings(method=
+        "galerkin", solver="jacobi")``; :meth:`option` reads one). Each method declares its
+        own (:class:`Option`, :mod:`usdrad.methods`): ``gather`` takes ``coarse_level``,
+        ``coarse_samples``, ``galerkin`` takes ``solver``, ``solver_tolerance``,
+        ``max_iterations``. Their values, and a non-default one given with another method,
+        are checked against those declarations when a bake starts
+        (:func:`usdrad.methods.check`), before the stage is read.
     compose : str or None
         Also write the wrapper stage ``subLayers = [bake, source]`` with the source's stage
         metadata here (:mod:`usdrad.usd.compose`; ``.usda``, ``.usdc`` or ``.usd``).
@@ -203,25 +274,38 @@ class BakeSettings:
     max_elements: int | None = None
     norm: str = "local"
     max_samples_factor: int = 8
-    coarse_level: int | None = None
-    coarse_samples: int | None = None
-    solver: str = "auto"
-    solver_tolerance: float = 1e-6
-    max_iterations: int = 10_000
     compose: str | None = None
     compose_preview: bool = False
+    options: tuple = ()
 
-    def __post_init__(self):
+    def __init__(self, **keywords):
+        """Every setting by keyword; a keyword that is none of the fields above is a method
+        option (kept in :attr:`options`, checked by :func:`usdrad.methods.check`)."""
+        given = dict(keywords.pop("options", ()))
+        for f in fields(self):
+            if f.name != "options":
+                object.__setattr__(self, f.name, keywords.pop(f.name, f.default))
+        given.update(keywords)
+        object.__setattr__(self, "options", tuple(sorted(given.items())))
         self._check()
 
     @classmethod
     def from_keywords(cls, base: BakeSettings | None = None, **keywords) -> BakeSettings:
         """Settings from keyword arguments (over ``base``, default the defaults)."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(keywords) - known)
-        if unknown:
-            raise UsdradError(f"unknown bake setting {unknown[0]!r} (known: {', '.join(sorted(known))})")
         return dataclasses.replace(base or cls(), **keywords)
+
+    @classmethod
+    def general(cls) -> tuple[str, ...]:
+        """The names of the settings every bake has (method options aside)."""
+        return tuple(f.name for f in fields(cls) if f.name != "options")
+
+    def option(self, name: str, default=None):
+        """The method option ``name`` as given, else ``default``."""
+        return dict(self.options).get(name, default)
+
+    def without_options(self) -> BakeSettings:
+        """These settings with no method option given (each method's defaults)."""
+        return dataclasses.replace(self, options=())
 
     def replace(self, **keywords) -> BakeSettings:
         return BakeSettings.from_keywords(self, **keywords)
@@ -274,19 +358,7 @@ class BakeSettings:
         _int_in("max_elements", self.max_elements, 1, None, optional=True)
         _choice("norm", self.norm, NORMS)
         _int_in("max_samples_factor", self.max_samples_factor, 1, MAX_SAMPLES)
-        _int_in("coarse_level", self.coarse_level, 0, MAX_LEVEL, optional=True)
-        _int_in("coarse_samples", self.coarse_samples, 1, MAX_SAMPLES, optional=True)
-        _choice("solver", self.solver, SOLVERS)
-        if not (_is_real(self.solver_tolerance) and 0 < self.solver_tolerance < 1):
-            raise UsdradError("--solver-tolerance must lie in (0, 1), got "
-                              f"{self.solver_tolerance!r}")
-        _int_in("max_iterations", self.max_iterations, 1, None)
         self._check_compose()
-        default = BakeSettings.__dataclass_fields__
-        for name, method in METHOD_OPTIONS.items():
-            if getattr(self, name) != default[name].default and self.method != method:
-                raise UsdradError(f"{_flag(name)} is an option of --method {method}, "
-                                  f"not {self.method}")
 
     def _check_compose(self) -> None:
         if self.compose is not None and (not isinstance(self.compose, str) or
@@ -335,19 +407,6 @@ class BakeSettings:
         return out
 
     # ------------------------------------------------------------------ what is recorded
-
-    def method_options(self) -> dict:
-        """The settings the chosen method takes, as keyword arguments of its estimator."""
-        if self.method == "gather":
-            return dict(coarse_level=self.coarse_level, coarse_samples=self.coarse_samples,
-                        clamp=self.clamp)
-        if self.method == "galerkin":
-            return dict(solver=self.solver, tol=self.solver_tolerance,
-                        max_iter=self.max_iterations)
-        if self.method in ("auto", "shoot"):
-            return dict(target_error=self.target_error, time_limit=self.time_limit,
-                        max_samples=self.max_samples)
-        return {}
 
     def provenance(self) -> dict:
         """The settings as the bake layer records them (camelCase keys, no None)."""

@@ -32,12 +32,13 @@ from ..errors import (
 )
 from ..version import VERSION
 from . import bake, compose, inspect, render, report
+from .parser import Parser
 
 SUBCOMMANDS = (bake, compose, render, report, inspect)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="usdrad", description="USD-native Monte Carlo radiosity baker.")
     parser.add_argument("--version", action="version", version=f"usdrad {VERSION}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -14,7 +14,6 @@ from ..settings import (
     CLUSTERS,
     METHODS,
     NORMS,
-    SOLVERS,
     USDC_ELEMENTS,
     BakeSettings,
 )
@@ -59,12 +58,6 @@ def register(sub) -> None:
                    "bounce that looks the coarse solution up; galerkin: element-to-element "
                    "transport by cosine rays, solved iteratively (bilinear-nodal: "
                    "collocation). Default: %(default)s")
-    p.add_argument("--coarse-level", type=int, default=None,
-                   help="gather: depth of the coarse mesh (default: per patch, two levels above "
-                   "its fine elements)")
-    p.add_argument("--solver", default=DEFAULT.solver, choices=SOLVERS,
-                   help="galerkin: iterative solver (auto: Gauss-Seidel where the Gram matrix "
-                   "is diagonal, else Jacobi; default: %(default)s)")
     p.add_argument("--clamp", action="store_true",
                    help="clamp the field to non-negative values where it is evaluated (a "
                    "remedy for the overshoot of bilinear and Legendre projections)")
@@ -149,17 +142,36 @@ def register(sub) -> None:
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
     p.set_defaults(func=run, load=load)
+    p.defer(method_flags)
+
+
+def method_flags(p) -> None:
+    """A flag for each method option that has one, made from its method's declaration
+    (:data:`usdrad.methods.OPTIONS`), in a group per method; deferred (:class:`~usdrad.cli.parser.Parser`):
+    the declarations live with the methods, which import numba."""
+    groups = {}
+    defaults = {}
+    for method, opt in load()[4].OPTIONS.values():
+        if not opt.flag:
+            continue
+        if method not in groups:
+            groups[method] = p.add_argument_group(f"--method {method}")
+        kind = dict(choices=opt.choices) if opt.choices else dict(type=opt.kind)
+        groups[method].add_argument("--" + opt.name.replace("_", "-"), dest=opt.name,
+                                    default=opt.default, help=opt.help, **kind)
+        defaults[opt.name] = opt.default
+    p.set_defaults(method_options=defaults)
 
 
 def load():
     """The work (numba, pxr, Embree: seconds to import): imported when the command runs."""
     from numba.core import event
 
-    from .. import distributed
+    from .. import distributed, methods
     from ..bake import bake
     from ..trace import fused
 
-    return bake, distributed, fused, event
+    return bake, distributed, fused, event, methods
 
 
 NOTICE = "usdrad: compiling kernels (first run after install, ~20 s)"
@@ -225,11 +237,12 @@ def settings_from(args) -> BakeSettings:
         adaptive=args.adaptive, tolerance=args.tolerance,
         min_level=args.min_level, max_level=args.max_level, max_elements=args.max_elements,
         norm=args.norm, max_samples_factor=args.max_samples_factor,
-        coarse_level=args.coarse_level, solver=args.solver)
+        **{name: getattr(args, name) for name, default in args.method_options.items()
+           if getattr(args, name) != default})
 
 
 def run(args) -> int:
-    bake, distributed, fused, event = load()
+    bake, distributed, fused, event, _ = load()
     settings = settings_from(args)
     local = args.scheduler is None and args.workers is None
     loops = [getattr(fused, n) for n in FUSED.get(settings.method, ("paths_loop",))]

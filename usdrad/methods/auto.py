@@ -47,6 +47,11 @@ from .rounds import (
     round_seed,
 )
 
+#: ``--method auto`` declares no option of its own (:class:`usdrad.settings.Option`) and
+#: reads these settings of every bake.
+OPTIONS = ()
+READS = ("target_error", "time_limit", "max_samples")
+
 #: Cost of one ray of each method relative to a path-tracing ray (Cornell box, level 4, one
 #: thread, Embree packets, best of 7 interleaved runs: 1.38 M rays per CPU second shooting
 #: against 2.24 M path tracing). A particle's rays are all closest hits, half of a path's are

@@ -44,10 +44,25 @@ from ..errors import UsdradError
 from ..mesh.lookup import HitLookup
 from ..sampling import stratified_square
 from ..scene import QUAD, Scene
+from ..settings import Option
 from ..trace import Engine, element_streams, sample_streams, vertex_streams
 from .gather import direct_and_bounce
 
 BATCHES = 16
+
+SOLVERS = ("auto", "gauss-seidel", "jacobi")
+
+#: The settings ``--method galerkin`` takes (:class:`usdrad.settings.Option`).
+OPTIONS = (
+    Option("solver", "auto", "galerkin: iterative solver (auto: Gauss-Seidel where the Gram "
+           "matrix is diagonal, else Jacobi; default: %(default)s)", kind=str, choices=SOLVERS),
+    Option("solver_tolerance", 1e-6, "galerkin: relative residual the solver stops at",
+           keyword="tol", kind=float, lo=0, hi=1, open=True, flag=False),
+    Option("max_iterations", 10_000, "galerkin: most solver iterations", keyword="max_iter",
+           lo=1, flag=False),
+)
+#: Settings of every bake it reads too.
+READS = ()
 
 
 #: Sparse entries per chunk (bounds memory for high-order bases).
@@ -256,7 +271,7 @@ def solve(g: sp.spmatrix, k: sp.spmatrix, d: np.ndarray, solver: str = "auto",
     x = np.zeros(n) if x0 is None else x0.copy()
     if solver == "auto":
         solver = "gauss-seidel" if diag else "jacobi"
-    if solver not in ("gauss-seidel", "jacobi"):
+    if solver not in SOLVERS[1:]:
         raise UsdradError(f"unknown solver {solver!r} (auto, gauss-seidel, jacobi)")
     if solver == "gauss-seidel":
         a = (g - k).tocsr()

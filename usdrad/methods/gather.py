@@ -32,6 +32,7 @@ from ..errors import UsdradError
 from ..mesh.lookup import HitLookup, LeafLookup, invert_patch_map
 from ..sampling import cosine_hemisphere, uniform
 from ..scene import Scene
+from ..settings import MAX_LEVEL, MAX_SAMPLES, Option
 from ..trace import Engine
 from ..trace.linking import unshadowed
 from ..trace.offsets import spawn_distances
@@ -43,6 +44,16 @@ _D_LIGHT, _D_BOUNCE = 16, 19
 
 #: Salt that separates the coarse pass's random streams from the fine pass's.
 COARSE_SALT = 0xC0A25E
+
+#: The settings ``--method gather`` takes (:class:`usdrad.settings.Option`).
+OPTIONS = (
+    Option("coarse_level", None, "gather: depth of the coarse mesh (default: per patch, two "
+           "levels above its fine elements)", lo=0, hi=MAX_LEVEL),
+    Option("coarse_samples", None, "gather: samples per coarse element (default: the most "
+           "samples of any fine element)", lo=1, hi=MAX_SAMPLES, flag=False),
+)
+#: Settings of every bake it reads too, passed by their names.
+READS = ("clamp",)
 
 
 def direct_and_bounce(engine: Engine, x: np.ndarray, normal: np.ndarray, stream: np.ndarray,

@@ -452,6 +452,12 @@ def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: 
             yield ahead.popleft().result()
 
 
+#: ``--method pathtrace`` declares no option (:class:`usdrad.settings.Option`) and reads no
+#: other setting (its noise target is :mod:`usdrad.methods`' rounds).
+OPTIONS = ()
+READS = ()
+
+
 def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
              seed: int, bar=None, executor=None) -> bases.Field:
     """``--method pathtrace``: :func:`sampled_field` with full path tracing at every sample."""

@@ -42,6 +42,11 @@ from ..trace.engine import two_sided_triangles
 from ..trace.paths import MAX_BOUNCES
 from .rounds import Budget
 
+#: ``--method shoot`` declares no option of its own (:class:`usdrad.settings.Option`) and
+#: reads these settings of every bake.
+OPTIONS = ()
+READS = ("target_error", "time_limit", "max_samples")
+
 #: Independent batches the moments of non-constant bases are kept in (each solved on its
 #: own: the spread of the solutions is the standard error, Gram inverse included).
 BATCHES = 16
