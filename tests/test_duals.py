@@ -11,7 +11,7 @@ from support.scenes import (
 )
 
 from usdrad import bases, mesh
-from usdrad.bases import shapes
+from usdrad.bases import shape_functions
 from usdrad.bases.bilinear import assemble_gram
 from usdrad.scene import TRI
 
@@ -28,7 +28,7 @@ def test_1d_linear_duals():
 
 def test_bilinear_gram_and_inverse_on_unit_square():
     s = one_patch_scene(UNIT)
-    m = shapes.element_mass(s, mesh.roots(s))[0]
+    m = shape_functions.element_mass(s, mesh.roots(s))[0]
     diag, edge, opposite = 1 / 9, 1 / 18, 1 / 36
     expect = np.array([[diag, edge, opposite, edge], [edge, diag, edge, opposite],
                        [opposite, edge, diag, edge], [edge, opposite, edge, diag]])
@@ -40,7 +40,7 @@ def test_bilinear_gram_and_inverse_on_unit_square():
 
 def test_linear_triangle_gram():
     s = one_patch_scene([(0, 0, 0), (2, 0, 0), (0, 3, 0)], TRI)
-    m = shapes.element_mass(s, mesh.roots(s))[0, :3, :3]
+    m = shape_functions.element_mass(s, mesh.roots(s))[0, :3, :3]
     area = 3.0
     np.testing.assert_allclose(m, area / 12 * (np.ones((3, 3)) + np.eye(3)), atol=1e-13)
 

@@ -98,12 +98,19 @@ def test_legendre0_bake_equals_constant_bake():
 
 
 def test_parse_names():
-    assert bases.parse_basis("legendre:3") == ("legendre", 3)
-    assert bases.parse_basis("haar") == ("haar", 0.0)
-    assert bases.parse_basis("haar:0.05") == ("haar", 0.05)
-    for bad in ("legendre", "legendre:4", "legendre:1.5", "haar:1", "haar:x", "spline"):
+    assert bases.parse("legendre:3") == bases.LegendreBasis("legendre:3", 3)
+    assert bases.parse("legendre:3").functions == 10
+    assert bases.parse("haar") == bases.HaarBasis("haar", 0.0)
+    assert bases.parse("haar:0.05").threshold == 0.05
+    assert bases.parse("haar:0.05").coarse is bases.CONSTANT
+    assert bases.parse("constant") == bases.CONSTANT
+    nodal = bases.parse("bilinear-nodal")
+    assert nodal.nodal and nodal.interpolation == "vertex" and not nodal.elementwise
+    assert [k for k, b in bases.KINDS.items() if b.elementwise] == ["constant", "haar"]
+    for bad in ("legendre", "legendre:4", "legendre:1.5", "haar:1", "haar:x", "spline",
+                "constant:1", "bilinear-nodal:2"):
         with pytest.raises(UsdradError):
-            bases.parse_basis(bad)
+            bases.parse(bad)
 
 
 # ----------------------------------------------------------------- haar

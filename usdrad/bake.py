@@ -12,7 +12,7 @@ from dataclasses import replace as _replace
 
 import numpy as np
 
-from . import mesh, methods, refine
+from . import bases, mesh, methods, refine
 from .bases import ElementField, Field
 from .color import LUMA
 from .errors import UsdradError
@@ -32,12 +32,15 @@ from .version import VERSION
 
 @dataclass
 class BakePart:
-    """One basis' share of a bake (prims may choose their basis through RadiosityAPI)."""
+    """One basis' share of a bake (prims may choose their basis through RadiosityAPI).
+
+    ``basis`` is its name as written (the layer records it); ``kind`` the basis itself."""
 
     basis: str
     elements: mesh.Elements
     vertices: mesh.VertexTable
     field: Field
+    kind: bases.Basis | None = None
 
 
 @dataclass
@@ -361,11 +364,12 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
         raise TypeError(f"progress must be True, False or None, not {type(progress).__name__}")
     settings = BakeSettings.from_keywords(settings, **keywords)
     methods.check(settings)
+    basis = bases.parse(settings.basis)   # a bad name is refused before the stage is read
     if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes (--workers, --scheduler) run --method pathtrace, "
                           f"not {settings.method!r}")
     if settings.per_light:
-        _check_per_light(settings, executor)
+        _check_per_light(settings, basis, executor)
     phases = _Phases()
     stage, (source_state, source_hash), notes = _open_source(stage_path, settings)
     time, time_record, note = bake_time(stage_path, settings, stage)
@@ -481,27 +485,25 @@ def _adaptive(engine: Engine, plan: BakePlan, settings: BakeSettings, bar, execu
 
 
 def _estimate_part(engine: Engine, el: mesh.Elements, plan: BakePlan, settings: BakeSettings,
-                   basis: str, bar, executor, probe_field: Field | None) -> BakePart:
+                   basis: bases.Basis, bar, executor, probe_field: Field | None) -> BakePart:
     """The elements of the patches that chose ``basis``, their vertices and field."""
     scene = engine.scene
-    rows = np.flatnonzero(plan.basis[el.patch] == basis)
+    rows = np.flatnonzero(plan.basis[el.patch] == basis.text)
     sub = el.take(rows)
-    if settings.adaptive and basis != "constant":
+    if settings.adaptive and basis.balanced:
         sub = mesh.balance(scene, sub)   # continuous bases want 2:1 trees
     vt = mesh.vertices(scene, sub)
-    if (probe_field is not None and basis == "constant" and settings.method in ("pathtrace", "auto")
+    if (probe_field is not None and basis.means and settings.method in ("pathtrace", "auto")
             and settings.target_error is None):
         # the adaptive probes already estimated every leaf's mean
-        return BakePart(basis, sub, vt, ElementField(probe_field.values[rows],
-                                                     probe_field.stderr[rows]))
-    n = plan.samples[sub.patch]
-    fld = methods.estimate(engine, sub, vt, settings.replace(basis=basis),
-                           samples=int(n[0]) if np.all(n == n[0]) else n, bar=bar,
+        return BakePart(basis.text, sub, vt, ElementField(probe_field.values[rows],
+                                                          probe_field.stderr[rows]), basis)
+    fld = methods.estimate(engine, sub, vt, settings, basis, plan.samples[sub.patch], bar=bar,
                            executor=executor)
-    return BakePart(basis, sub, vt, fld)
+    return BakePart(basis.text, sub, vt, fld, basis)
 
 
-def _check_per_light(settings: BakeSettings, executor) -> None:
+def _check_per_light(settings: BakeSettings, basis: bases.Basis, executor) -> None:
     """Refuse ``--per-light`` with what it does not cover (one error naming the flag)."""
     why = None
     if settings.method != "pathtrace":
@@ -512,8 +514,8 @@ def _check_per_light(settings: BakeSettings, executor) -> None:
         why = "--target-error"
     elif executor is not None:
         why = "distributed bakes"
-    elif settings.basis == "bilinear-nodal":
-        why = "--basis bilinear-nodal"
+    elif basis.nodal:
+        why = f"--basis {basis}"
     if why:
         raise UsdradError(f"--per-light does not combine with {why}")
 
@@ -542,16 +544,13 @@ def _back_parts(engine: Engine, parts: list[BakePart], plan: BakePlan, settings:
             continue
         sub = part.elements.take(rows)
         vt = mesh.vertices(back.scene, sub)
-        n = plan.samples[sub.patch]
-        s = traced.replace(basis=part.basis)
-        if s.target_error is not None and part.basis.partition(":")[0] not in ("constant",
-                                                                               "haar"):
+        s = traced
+        if s.target_error is not None and not part.kind.elementwise:
             # path-traced rounds need element bases: these back sides keep --samples
             s = s.replace(target_error=None, time_limit=None, max_samples=None)
-        fld = methods.estimate(back, sub, vt, s,
-                               samples=int(n[0]) if np.all(n == n[0]) else n, bar=bar,
+        fld = methods.estimate(back, sub, vt, s, part.kind, plan.samples[sub.patch], bar=bar,
                                executor=executor)
-        out.append(BakePart(part.basis, sub, vt, fld))
+        out.append(BakePart(part.basis, sub, vt, fld, part.kind))
     return out
 
 

@@ -27,7 +27,7 @@ import threading
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-from . import methods
+from . import bases, methods
 from .bake import BakeResult, bake_time, check_arguments
 from .bake import bake as local_bake
 from .errors import UsdradError
@@ -157,7 +157,7 @@ def _engine_or_error(recipe: StageRecipe) -> _Cached:
         raise UsdradError(str(exc)) from None
 
 
-def _chunk_task(recipe: StageRecipe, items: list, estimator, basis: str):
+def _chunk_task(recipe: StageRecipe, items: list, estimator, basis: bases.Basis):
     """Worker side of consecutive chunks ``[(n, sub, streams), ...]``: each one's
     :func:`usdrad.methods.pathtrace.chunk_result` (reduced per element where the basis allows, so little
     travels back), and the rays they took."""
@@ -206,7 +206,7 @@ class DaskExecutor:
                                    pure=False) for addr in self.client.scheduler_info()["workers"]]
         self.client.gather(futs)
 
-    def __call__(self, engine, chunks, estimator=None, progress=None, basis="constant"):
+    def __call__(self, engine, chunks, estimator=None, progress=None, basis=bases.CONSTANT):
         """Yield :func:`usdrad.methods.pathtrace.chunk_result` for each ``(n, sub, streams)`` of
         ``chunks``, in order."""
         src = os.path.abspath(engine.scene.source) if engine.scene.source else None

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import mesh
+from . import bases, mesh
 from .errors import UsdradError
 from .methods.pathtrace import PATHS_PER_CHUNK
 from .scene import Scene
@@ -99,6 +99,21 @@ def auto_levels(scene: Scene, patches: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
+def read_bases(scene: Scene, default: str) -> dict:
+    """Every basis name the bake uses (``default`` and the prims' ``usdrad:basis``) -> its
+    :class:`~usdrad.bases.Basis`; a prim's unknown name is refused naming the prim."""
+    out = {str(default): bases.parse(default)}
+    for p in scene.prims:
+        text = p.settings.get("basis")
+        if text is not None and text not in out:
+            try:
+                out[text] = bases.parse(text)
+            except UsdradError as exc:
+                raise UsdradError(f"usdrad:basis {exc.message}", file=scene.source,
+                                  prim=p.path) from None
+    return out
+
+
 @dataclass
 class BakePlan:
     """Per-patch settings: command-line defaults overridden per prim by RadiosityAPI.
@@ -106,12 +121,14 @@ class BakePlan:
     Attributes
     ----------
     patches : (k,) int64   patches that get elements (baked prims only)
-    basis : (P,) object   basis name per patch
+    basis : (P,) str   basis name per patch
     samples, level, min_level, max_level : (P,) int64
     tolerance : (P,) float64
     cluster_size : float or None
         Face clusters of about this size (world units) for faces below it, on the
-        constant-basis patches (None: no clusters; :meth:`clustered`).
+        patches whose basis pools per cluster (None: no clusters; :meth:`clustered`).
+    kinds : dict
+        Every basis name of :attr:`basis` -> its :class:`~usdrad.bases.Basis` (read once).
     """
 
     patches: np.ndarray
@@ -122,6 +139,7 @@ class BakePlan:
     max_level: np.ndarray
     tolerance: np.ndarray
     cluster_size: float | None = None
+    kinds: dict | None = None
 
     @classmethod
     def build(cls, scene: Scene, settings: BakeSettings) -> BakePlan:
@@ -147,7 +165,11 @@ class BakePlan:
         depth = auto_levels(scene, np.flatnonzero(baked)) if settings.level == "auto" else \
             settings.level
         return cls(np.flatnonzero(baked), bas, smp, np.clip(depth, lo, hi), lo, hi, tol,
-                   cluster_size(scene, settings))
+                   cluster_size(scene, settings), read_bases(scene, settings.basis))
+
+    def pools(self, patch: np.ndarray) -> np.ndarray:
+        """Whether each patch's basis pools samples per face cluster: (k,) bool."""
+        return np.isin(self.basis[patch], [t for t, b in self.kinds.items() if b.clusters])
 
     def split_clustered(self, scene: Scene) -> tuple[np.ndarray, np.ndarray]:
         """``(trees, faces)``: the baked patches that get quadtrees and those that may join
@@ -155,7 +177,7 @@ class BakePlan:
         if self.cluster_size is None:
             return self.patches, self.patches[:0]
         ok = mesh.clusters.eligible(scene, mesh.roots(scene, self.patches), self.cluster_size)
-        ok &= self.basis[self.patches] == "constant"
+        ok &= self.pools(self.patches)
         return self.patches[~ok], self.patches[ok]
 
     def clustered(self, scene: Scene, el: mesh.Elements, force: bool = False) -> mesh.Elements:
@@ -166,7 +188,7 @@ class BakePlan:
         if self.cluster_size is None or len(el) == 0:
             return el
         cl = mesh.clusters.build(scene, el, self.cluster_size)
-        other = self.basis[el.patch] != "constant"
+        other = ~self.pools(el.patch)
         if np.any(other):   # other bases: elements of their own
             cl = np.where(other, cl.max(initial=-1) + 1 + np.arange(len(el)), cl)
             cl = mesh.clusters.compact(cl)
@@ -174,8 +196,9 @@ class BakePlan:
             return el    # no two faces merged: the bake is exactly the per-face one
         return mesh.Elements(el.patch, el.level, el.code, el.uvi, cl)
 
-    def bases(self) -> list[str]:
-        return sorted(set(self.basis[self.patches].tolist()))
+    def bases(self) -> list[bases.Basis]:
+        """The bases of the baked patches, by name."""
+        return [self.kinds[t] for t in sorted(set(self.basis[self.patches].tolist()))]
 
     def element_bound(self, max_elements: int | None) -> int:
         n = int(np.sum(4 ** self.level[self.patches].astype(np.float64)))

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import mesh
+from . import bases, mesh
 from .bases import ElementField
 from .color import LUMA
 from .methods.pathtrace import sampled_field
@@ -121,7 +121,7 @@ def probe(engine, el: mesh.Elements, samples: np.ndarray, seed: int, bar=None,
     """Sample the four children of every element (``samples`` (E,) per child)."""
     scene = engine.scene
     kids = mesh.children(scene, el)
-    f = sampled_field(engine, kids, None, "constant", np.repeat(samples, 4), seed, bar,
+    f = sampled_field(engine, kids, None, bases.CONSTANT, np.repeat(samples, 4), seed, bar,
                       executor=executor)
     area = mesh.areas(scene, kids).reshape(-1, 4)
     return Probe(f.values.reshape(-1, 4, 3), (f.stderr**2).reshape(-1, 4, 3), area)

@@ -18,11 +18,6 @@ from .errors import UsdradError
 
 #: Estimation methods (:mod:`usdrad.methods` registers one estimator for each name).
 METHODS = ("auto", "pathtrace", "gather", "galerkin", "shoot")
-#: Bases with a fixed name; ``legendre:K`` and ``haar[:EPS]`` take an argument.
-CORE_BASES = ("constant", "bilinear", "bilinear-nodal")
-MAX_LEGENDRE_DEGREE = 3
-BASIS_HELP = (f"constant, bilinear, bilinear-nodal, legendre:K (K = 0..{MAX_LEGENDRE_DEGREE}), "
-              "haar, haar:EPS (drop Haar details below EPS times the brightest value)")
 #: Deepest quadtree level (element corners are exact dyadic integers of 24 bits).
 MAX_LEVEL = 22
 #: Most samples per element (or per vertex): beyond, a bake is a reference run for days.
@@ -43,35 +38,6 @@ REPORT_DEFAULTS = dict(methods=("pathtrace",), bases=("constant", "bilinear"), l
                        samples=(16, 64, 256))
 #: Samples-per-element advantage of the report's reference over the most accurate sweep point.
 REF_FACTOR = 32
-
-
-def parse_basis(basis: str) -> tuple[str, float | int | None]:
-    """``"legendre:2"`` -> ``("legendre", 2)``; ``"haar:0.01"`` -> ``("haar", 0.01)``;
-    ``"constant"`` -> ``("constant", None)``. Raises UsdradError for anything else."""
-    basis = str(basis)
-    if basis in CORE_BASES:
-        return basis, None
-    name, _, arg = basis.partition(":")
-    if name == "legendre":
-        try:
-            k = int(arg)
-        except ValueError:
-            k = -1
-        if not 0 <= k <= MAX_LEGENDRE_DEGREE or arg.strip() != str(k):
-            raise UsdradError(f"unknown basis {basis!r}: legendre needs a degree "
-                              f"0..{MAX_LEGENDRE_DEGREE}, e.g. legendre:2")
-        return "legendre", k
-    if name == "haar":
-        if not arg:
-            return "haar", 0.0
-        try:
-            eps = float(arg)
-        except ValueError:
-            eps = -1.0
-        if not 0.0 <= eps < 1.0:
-            raise UsdradError(f"unknown basis {basis!r}: haar:EPS needs 0 <= EPS < 1")
-        return "haar", eps
-    raise UsdradError(f"unknown basis {basis!r} ({BASIS_HELP})")
 
 
 def _is_int(v) -> bool:
@@ -194,7 +160,8 @@ class BakeSettings:
         (transport matrix by cosine rays, solved iteratively).
     basis : str
         ``constant``, ``bilinear``, ``bilinear-nodal``, ``legendre:K`` (K = 0..3),
-        ``haar[:EPS]``.
+        ``haar[:EPS]``: a name, read once by :func:`usdrad.bases.parse` when a bake
+        starts (the kinds of basis live in :mod:`usdrad.bases`).
     level : int or "auto"
         Uniform quadtree depth (4**level elements per patch), or per patch about 1/32 of the
         scene diagonal across (``auto``).
@@ -315,7 +282,6 @@ class BakeSettings:
     def _check(self) -> None:
         if self.method not in METHODS:
             raise UsdradError(f"unknown method {self.method!r} ({', '.join(METHODS)})")
-        parse_basis(self.basis)
         if self.level != "auto":
             _int_in("level", self.level, 0, MAX_LEVEL, " or 'auto'")
         _int_in("samples", self.samples, 1, MAX_SAMPLES)
@@ -386,9 +352,8 @@ class BakeSettings:
                 if key == "bake":
                     if not isinstance(value, bool):
                         raise UsdradError(f"must be true or false, got {value!r}")
-                elif key == "basis":
+                elif key == "basis":   # a name: usdrad.plan reads it (usdrad.bases.parse)
                     value = str(value)
-                    parse_basis(value)
                 elif key == "tolerance":
                     value = float(value)
                     if not (math.isfinite(value) and value > 0):

@@ -1,55 +1,48 @@
 """Bases: the spaces radiosity is projected onto, their projectors and fields.
 
-Names (checked by :func:`usdrad.settings.parse_basis`): ``constant``
-(:mod:`~usdrad.bases.constant`), ``bilinear`` and ``bilinear-nodal``
+A basis is a value, :class:`~usdrad.bases.basis.Basis`, parsed once from its name by
+:func:`parse`; each kind is a subclass in its own module and listed in :data:`KINDS`:
+``constant`` (:mod:`~usdrad.bases.constant`), ``bilinear`` and ``bilinear-nodal``
 (:mod:`~usdrad.bases.bilinear`), ``legendre:K`` with K = 0..3 (:mod:`~usdrad.bases.legendre`)
 and ``haar`` or ``haar:EPS`` (:mod:`~usdrad.bases.haar`; EPS drops details below that
-fraction of the brightest leaf). A projector consumes samples chunk by chunk with
-``add(rows, st, w, values)`` (or ``add_partial`` of :func:`chunk_partial`'s reductions) and
-``finish()`` returns a :class:`~usdrad.bases.field.Field`.
+fraction of the brightest leaf). A basis' projector (``basis.projector(scene, el, vt)``)
+consumes samples chunk by chunk with ``add(rows, st, w, values)`` (or ``add_partial`` of
+``basis.partial``'s reductions) and ``finish()`` returns a :class:`~usdrad.bases.field.Field`.
 """
 
 from __future__ import annotations
 
-import numpy as np
+import functools
 
-from .. import mesh
 from ..errors import UsdradError
-from ..scene import Scene
-from ..settings import parse_basis
-from .bilinear import BilinearProjector
-from .constant import ConstantProjector
+from .basis import Basis
+from .bilinear import BILINEAR, BilinearBasis, BilinearProjector, NodalBasis
+from .constant import CONSTANT, ConstantBasis, ConstantProjector
 from .field import ElementField, Field, VertexField, nodal_field
-from .haar import HaarField, HaarProjector
-from .legendre import LegendreField, LegendreProjector
+from .haar import HaarBasis, HaarField, HaarProjector
+from .legendre import LegendreBasis, LegendreField, LegendreProjector
 
-__all__ = ["BilinearProjector", "ConstantProjector", "ElementField", "Field", "HaarField",
-           "HaarProjector", "LegendreField", "LegendreProjector", "VertexField", "chunk_partial",
-           "make_projector", "nodal_field", "parse_basis"]
+__all__ = ["BILINEAR", "CONSTANT", "HELP", "KINDS", "Basis", "BilinearBasis",
+           "BilinearProjector", "ConstantBasis", "ConstantProjector", "ElementField", "Field",
+           "HaarBasis", "HaarField", "HaarProjector", "LegendreBasis", "LegendreField",
+           "LegendreProjector", "NodalBasis", "VertexField", "SYNTAX", "nodal_field", "parse"]
 
-
-def make_projector(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str):
-    """The projector of a basis name (anything with ``add(rows, st, w, values)`` and
-    ``finish() -> Field``); ``bilinear-nodal`` evaluates at vertices and has none."""
-    name, arg = parse_basis(basis)
-    if name == "constant":
-        return ConstantProjector(scene, el)
-    if name == "bilinear":
-        return BilinearProjector(scene, el, vt)
-    if name == "legendre":
-        return LegendreProjector(scene, el, vt, int(arg))
-    if name == "haar":
-        return HaarProjector(scene, el, float(arg))
-    raise UsdradError(f"basis {basis!r} is evaluated at the vertices, not projected")
+#: Every kind of basis, in the order ``--basis`` help lists them.
+KINDS = {k.name: k for k in (ConstantBasis, BilinearBasis, NodalBasis, LegendreBasis,
+                             HaarBasis)}
+#: The names ``--basis`` takes, and what each makes.
+SYNTAX = ", ".join(k.syntax for k in KINDS.values())
+HELP = "; ".join(k.help for k in KINDS.values())
 
 
-def chunk_partial(basis: str, scene: Scene, sub: mesh.Elements, st: np.ndarray,
-                  w: np.ndarray, values: np.ndarray):
-    """A chunk's samples reduced to what the basis' projector adds up per element (far
-    smaller than the samples: where chunks are computed, e.g. on a Dask worker, only this
-    travels), or None where the projector needs the samples themselves."""
-    if basis == "constant":
-        return ConstantProjector.partial(st, w, values)
-    if basis == "bilinear":
-        return BilinearProjector.partial(scene, sub, st, w, values)
-    return None
+@functools.cache
+def parse(text: str) -> Basis:
+    """The basis a name stands for: ``"legendre:2"`` -> ``LegendreBasis("legendre:2", 2)``.
+    Raises UsdradError for a name no kind reads."""
+    text = str(text)
+    name, colon, arg = text.partition(":")
+    kind = KINDS.get(name)
+    basis = kind.read(text, arg if colon else None) if kind is not None else None
+    if basis is None:
+        raise UsdradError(f"unknown basis {text!r} ({SYNTAX})")
+    return basis

@@ -15,7 +15,8 @@ import scipy.sparse.linalg as spla
 
 from .. import mesh
 from ..scene import QUAD, Scene
-from . import shapes
+from . import shape_functions
+from .basis import Basis
 from .batches import batch_index, matched_weights
 from .field import VertexField
 
@@ -27,7 +28,7 @@ def assemble_gram(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
     """Global Gram matrix over all vertices (hanging ones included): (V, V) sparse.
 
     ``mass`` (E, 4, 4) are the element mass matrices when already computed."""
-    m = shapes.element_mass(scene, el) if mass is None else mass
+    m = shape_functions.element_mass(scene, el) if mass is None else mass
     ids = vt.corner_ids
     ok = ids >= 0
     rows = np.broadcast_to(ids[:, :, None], m.shape)
@@ -43,7 +44,7 @@ class BilinearProjector:
                  batches: int = BATCHES):
         self.scene, self.el, self.vt = scene, el, vt
         self.k = batches
-        self.mass = shapes.element_mass(scene, el)   # (E, 4, 4), reused by finish()
+        self.mass = shape_functions.element_mass(scene, el)   # (E, 4, 4), reused by finish()
         self.moments = self.mass.sum(axis=2)        # int N_a dA: the exact test-weight sums
         self.b = np.zeros((vt.n + 1, batches, 3))  # last row absorbs absent triangle corners
 
@@ -66,9 +67,9 @@ class BilinearProjector:
         its samples alone (``moments`` (e, 4): ``int N_a dA``, computed when not given)."""
         n = w.shape[1]
         if moments is None:
-            moments = shapes.element_mass(scene, sub).sum(axis=2)
+            moments = shape_functions.element_mass(scene, sub).sum(axis=2)
         is_quad = scene.kind[sub.patch] == QUAD
-        raw = shapes.shape(is_quad, st) * w[..., None]
+        raw = shape_functions.shape(is_quad, st) * w[..., None]
         batch = batch_index(n, batches)
         per = np.bincount(batch, minlength=batches).astype(float)
         tw = raw * np.where(per > 0, n / np.maximum(per, 1.0), 0.0)[batch][None, :, None]
@@ -125,3 +126,30 @@ def field_from_nodal(samples: np.ndarray) -> VertexField:
     mean = samples.mean(axis=1)
     err = samples.std(axis=1, ddof=1) / np.sqrt(n) if n > 1 else np.full_like(mean, np.inf)
     return VertexField(mean, err)
+
+
+class BilinearBasis(Basis):
+    """``bilinear``: the continuous (bi)linear L2 projection."""
+
+    name = syntax = "bilinear"
+    help = "bilinear: continuous L2 projection (vertex primvar)"
+    interpolation = "vertex"
+
+    def projector(self, scene, el, vt):
+        return BilinearProjector(scene, el, vt)
+
+    def partial(self, scene, sub, st, w, values):
+        return BilinearProjector.partial(scene, sub, st, w, values)
+
+
+class NodalBasis(Basis):
+    """``bilinear-nodal``: B estimated at each vertex (:func:`nodal_targets`), no
+    projection."""
+
+    name = syntax = "bilinear-nodal"
+    help = "bilinear-nodal: B evaluated at the vertices (vertex primvar)"
+    interpolation = "vertex"
+    nodal = True
+
+
+BILINEAR = BilinearBasis("bilinear")

@@ -7,6 +7,7 @@ import numpy as np
 
 from .. import mesh
 from ..scene import Scene
+from .basis import Basis
 from .field import ElementField
 
 
@@ -66,3 +67,25 @@ class ConstantProjector:
         if self.cluster is not None:
             mean, err = mean[inv], err[inv]
         return ElementField(mean, err)
+
+
+class ConstantBasis(Basis):
+    """``constant``: one value per element, its mean (faces below the element size may
+    pool theirs per face cluster)."""
+
+    name = syntax = "constant"
+    help = "constant: one value per element (uniform primvar)"
+    elementwise = means = clusters = True
+    balanced = False
+
+    def projector(self, scene, el, vt):
+        return ConstantProjector(scene, el)
+
+    def partial(self, scene, sub, st, w, values):
+        return ConstantProjector.partial(st, w, values)
+
+    def element_field(self, scene, el, values, stderr):
+        return ElementField(values, stderr)
+
+
+CONSTANT = ConstantBasis("constant")

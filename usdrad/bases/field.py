@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import mesh
 from ..scene import QUAD, Scene
-from . import shapes
+from . import shape_functions
 
 
 @dataclass
@@ -124,7 +124,7 @@ class VertexField(Field):
 
     def _corners(self, scene, el, vt, rows, st, a):
         is_quad = scene.kind[el.patch[rows]] == QUAD
-        n = shapes.shape(is_quad, st[:, None, :])[:, 0, :]
+        n = shape_functions.shape(is_quad, st[:, None, :])[:, 0, :]
         ids = vt.corner_ids[rows]
         return n, a[np.maximum(ids, 0)] * (ids >= 0)[..., None]
 

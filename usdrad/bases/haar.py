@@ -25,8 +25,10 @@ import numpy as np
 
 from .. import mesh
 from ..color import LUMA
+from ..errors import UsdradError
 from ..scene import Scene
-from .constant import ConstantProjector
+from .basis import Basis
+from .constant import CONSTANT, ConstantProjector
 from .field import ElementField
 
 
@@ -219,3 +221,38 @@ def haar_field(el: mesh.Elements, area: np.ndarray, values: np.ndarray, stderr: 
     return HaarField(leaf, stderr.copy(), extra={"radiosity:coeffs": (coeffs, "uniform")},
                      tree=tree, keep=keep, threshold=thr,
                      relative_threshold=float(relative_threshold))
+
+
+@dataclass(frozen=True)
+class HaarBasis(Basis):
+    """``haar`` / ``haar:EPS``: leaf means and the averages of every quadtree node, details
+    below ``threshold`` times the brightest leaf dropped."""
+
+    threshold: float = 0.0
+    name = "haar"
+    syntax = "haar, haar:EPS (drop Haar details below EPS times the brightest value)"
+    help = ("haar or haar:EPS: quadtree averages, details below EPS times the brightest value "
+            "dropped (uniform primvar plus every level in primvars:radiosity:coeffs)")
+    elementwise = True
+
+    @classmethod
+    def read(cls, text: str, arg: str | None) -> HaarBasis:
+        if not arg:
+            return cls(text, 0.0)
+        try:
+            eps = float(arg)
+        except ValueError:
+            eps = -1.0
+        if not 0.0 <= eps < 1.0:
+            raise UsdradError(f"unknown basis {text!r}: haar:EPS needs 0 <= EPS < 1")
+        return cls(text, eps)
+
+    @property
+    def coarse(self) -> Basis:
+        return CONSTANT
+
+    def projector(self, scene, el, vt):
+        return HaarProjector(scene, el, self.threshold)
+
+    def element_field(self, scene, el, values, stderr):
+        return haar_field(el, mesh.areas(scene, el), values, stderr, self.threshold)

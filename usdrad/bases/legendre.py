@@ -31,6 +31,7 @@ from .. import mesh
 from ..errors import UsdradError
 from ..mesh.lookup import reference_coords
 from ..scene import QUAD, Scene
+from .basis import Basis
 from .batches import batch_index, matched_weights
 from .field import Field
 
@@ -121,7 +122,9 @@ def element_gram(scene: Scene, el: mesh.Elements, k: int) -> tuple[np.ndarray, n
     return g, affine
 
 
-def _check_gram(scene: Scene, el: mesh.Elements, area: np.ndarray, k: int) -> None:
+def check_gram(scene: Scene, el: mesh.Elements, area: np.ndarray, k: int) -> None:
+    """Refuse elements of zero area (E,) (``area``: each element's ``G_00``): their Gram
+    matrix is singular."""
     bad = np.flatnonzero(~(area > 1e-14 * max(float(area.max(initial=0.0)), 1e-300)))
     if bad.size:
         p = int(el.patch[bad[0]])
@@ -200,7 +203,7 @@ class LegendreProjector:
         self.batches = batches
         self.gram, self.affine = element_gram(scene, el, k)
         self.area = self.gram[:, 0, 0].copy()
-        _check_gram(scene, el, self.area, k)
+        check_gram(scene, el, self.area, k)
         self.b = np.zeros((len(el), self.m, batches, 3))
 
     def add(self, rows: np.ndarray, st: np.ndarray, w: np.ndarray, vals: np.ndarray) -> None:
@@ -247,3 +250,34 @@ class LegendreProjector:
                  "radiosity:coeffs:stderr": (err.reshape(len(self.el), -1), "uniform")}
         return LegendreField(corner, corner_err, extra=extra, coeffs=mean, coeff_stderr=err,
                              degree=self.k)
+
+
+@dataclass(frozen=True)
+class LegendreBasis(Basis):
+    """``legendre:K``: per-element orthonormal polynomials of total degree <= K."""
+
+    degree: int = 0
+    name = "legendre"
+    syntax = f"legendre:K (K = 0..{MAX_DEGREE})"
+    help = (f"legendre:K (K = 0..{MAX_DEGREE}): per-element orthonormal polynomials "
+            "(faceVarying primvar plus primvars:radiosity:coeffs)")
+    interpolation = "faceVarying"
+
+    @classmethod
+    def read(cls, text: str, arg: str | None) -> LegendreBasis:
+        try:
+            k = int(arg or "")
+        except ValueError:
+            k = -1
+        if not 0 <= k <= MAX_DEGREE or (arg or "").strip() != str(k):
+            raise UsdradError(f"unknown basis {text!r}: legendre needs a degree "
+                              f"0..{MAX_DEGREE}, e.g. legendre:2")
+        return cls(text, k)
+
+    @property
+    def functions(self) -> int:
+        """Basis functions per element."""
+        return n_functions(self.degree)
+
+    def projector(self, scene, el, vt):
+        return LegendreProjector(scene, el, vt, self.degree)

@@ -10,7 +10,8 @@ import numpy as np
 from .. import mesh
 from ..errors import UsdradError
 from ..scene import QUAD, Scene
-from . import make_projector
+from . import parse
+from .basis import Basis
 from .field import Field
 
 
@@ -104,10 +105,11 @@ def transfer(ref: MeshField, el: mesh.Elements) -> Transfer:
 
 
 def project_reference(ref: MeshField, tr: Transfer, el: mesh.Elements, vt: mesh.VertexTable,
-                      basis: str) -> Field:
+                      basis: Basis | str) -> Field:
     """The reference projected onto ``basis`` on the mesh ``el`` (its Gauss points fed to the
-    basis' own projector as if they were samples)."""
-    proj = make_projector(ref.scene, el, vt, basis)
+    basis' own projector as if they were samples); a name, as a layer records it, is read
+    by :func:`usdrad.bases.parse`."""
+    proj = (parse(basis) if isinstance(basis, str) else basis).projector(ref.scene, el, vt)
     order = np.argsort(tr.target, kind="stable")
     counts = np.bincount(tr.target, minlength=len(el))
     q = tr.w.shape[1]

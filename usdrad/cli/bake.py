@@ -10,7 +10,6 @@ from contextlib import contextmanager
 from ..errors import UsdradError
 from ..settings import (
     ALLOCATIONS,
-    BASIS_HELP,
     CLUSTERS,
     METHODS,
     NORMS,
@@ -41,13 +40,7 @@ def register(sub) -> None:
                    "<stem>.radiosity.usda beside the input, .usdc for bakes of more than "
                    f"{USDC_ELEMENTS:,} elements; .usdc accepted)")
     p.add_argument("--basis", default=DEFAULT.basis, metavar="BASIS",
-                   help="constant: one value per element (uniform primvar); bilinear: "
-                   "continuous L2 projection (vertex primvar); bilinear-nodal: B evaluated at "
-                   "the vertices (vertex primvar); legendre:K (K = 0..3): per-element "
-                   "orthonormal polynomials (faceVarying primvar plus primvars:radiosity:coeffs); "
-                   "haar or haar:EPS: quadtree averages, details below EPS times the brightest "
-                   f"value dropped (uniform primvar plus every level in primvars:radiosity:coeffs). "
-                   f"One of {BASIS_HELP}. Default: %(default)s")
+                   help="(the kinds of basis, from usdrad.bases) Default: %(default)s")
     p.add_argument("--method", default=DEFAULT.method, choices=METHODS,
                    help="pathtrace: path tracing at every sample; auto: shooting and path "
                    "tracing, picked or mixed per element by the efficiency two short pilots "
@@ -142,7 +135,16 @@ def register(sub) -> None:
                    help="progress bar on stderr (default: when stderr is a terminal)")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary, no warnings")
     p.set_defaults(func=run, load=load)
+    p.defer(basis_help)
     p.defer(method_flags)
+
+
+def basis_help(p) -> None:
+    """``--basis`` help: what each kind of basis :mod:`usdrad.bases` has makes (deferred,
+    as :func:`method_flags`)."""
+    kinds = load()[5]
+    action = next(a for a in p._actions if a.dest == "basis")
+    action.help = f"{kinds.HELP}. One of {kinds.SYNTAX}. Default: %(default)s"
 
 
 def method_flags(p) -> None:
@@ -167,11 +169,11 @@ def load():
     """The work (numba, pxr, Embree: seconds to import): imported when the command runs."""
     from numba.core import event
 
-    from .. import distributed, methods
+    from .. import bases, distributed, methods
     from ..bake import bake
     from ..trace import fused
 
-    return bake, distributed, fused, event, methods
+    return bake, distributed, fused, event, methods, bases
 
 
 NOTICE = "usdrad: compiling kernels (first run after install, ~20 s)"
@@ -242,7 +244,7 @@ def settings_from(args) -> BakeSettings:
 
 
 def run(args) -> int:
-    bake, distributed, fused, event, _ = load()
+    bake, distributed, fused, event, *_ = load()
     settings = settings_from(args)
     local = args.scheduler is None and args.workers is None
     loops = [getattr(fused, n) for n in FUSED.get(settings.method, ("paths_loop",))]

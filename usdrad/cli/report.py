@@ -8,7 +8,7 @@ import os
 import sys
 
 from ..errors import UsdradError
-from ..settings import BASIS_HELP, METHODS, REF_FACTOR, parse_basis
+from ..settings import METHODS, REF_FACTOR
 from ..settings import REPORT_DEFAULTS as DEFAULTS
 
 
@@ -37,7 +37,7 @@ def register(sub) -> None:
                    help=f"methods, comma or space separated (default: "
                    f"{','.join(DEFAULTS['methods'])}); any of {', '.join(METHODS)}")
     p.add_argument("--bases", nargs="+", default=None,
-                   help=f"bases (default: {','.join(DEFAULTS['bases'])}); any of {BASIS_HELP}")
+                   help=f"bases (default: {','.join(DEFAULTS['bases'])}); any of %s")
     p.add_argument("--levels", nargs="+", default=None,
                    help=f"uniform levels (default: {','.join(map(str, DEFAULTS['levels']))})")
     p.add_argument("--samples", nargs="+", default=None,
@@ -64,37 +64,45 @@ def register(sub) -> None:
                    default=None, help="progress bar on stderr (default: when stderr is a "
                    "terminal)")
     p.set_defaults(func=_cmd, load=load)
+    p.defer(basis_names)
+
+
+def basis_names(p) -> None:
+    """``--bases`` help lists the kinds :mod:`usdrad.bases` has (deferred: they import numba,
+    :class:`~usdrad.cli.parser.Parser`)."""
+    action = next(a for a in p._actions if a.dest == "bases")
+    action.help = action.help.replace("%s", load()[1].SYNTAX)
 
 
 def load():
     """The work (numba, pxr, Embree, matplotlib): imported when the command runs."""
-    from .. import report
+    from .. import bases, report
 
-    return report
+    return report, bases
 
 
-def _check_names(methods: list[str], bases: list[str]) -> None:
+def _check_names(methods: list[str], bases: list[str], parse) -> None:
     """Refuse an unknown method or basis before the sweep (a typo would only show as skipped
-    rows after it)."""
+    rows after it); ``parse`` reads a basis name (:func:`usdrad.bases.parse`)."""
     for m in methods:
         if m not in METHODS:
             raise UsdradError(f"--methods: unknown method {m!r}; valid: {', '.join(METHODS)}")
     for b in bases:
         try:
-            parse_basis(b)
+            parse(b)
         except UsdradError as exc:
             raise UsdradError(f"--bases: {exc}") from None
 
 
 def _cmd(args) -> int:
-    report = load()
+    report, bases = load()
     stem = os.path.splitext(args.stage)[0] + ".report"
     files = {} if args.no_files else {
         "csv": args.csv or stem + ".csv", "markdown": args.markdown or stem + ".md",
         "chart": args.chart or stem + ".png"}
     levels = _ints(args.levels, "levels", "1,2,3")
     samples = _ints(args.samples, "samples", "16,64,256")
-    _check_names(_names(args.methods), _names(args.bases))
+    _check_names(_names(args.methods), _names(args.bases), bases.parse)
     report.check_outputs(args.stage, files, args.save_reference, args.reference)
     rep = report.sweep(args.stage, _names(args.methods), _names(args.bases), levels, samples,
                        reference=args.reference, reference_level=args.reference_level,

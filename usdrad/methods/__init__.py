@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import mesh
-from ..bases import Field
+from ..bases import Basis, Field
 from ..errors import UsdradError
 from ..settings import METHODS, BakeSettings, Option
 from ..trace import Engine
@@ -86,10 +86,10 @@ def keywords(settings: BakeSettings, method: str | None = None) -> dict:
 
 
 def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: BakeSettings,
-             samples, bar=None, executor=None) -> Field:
-    """Radiosity over ``el`` on ``settings.basis`` by ``settings.method``.
+             basis: Basis, samples: np.ndarray, bar=None, executor=None) -> Field:
+    """Radiosity over ``el`` on ``basis`` by ``settings.method``.
 
-    ``samples`` is one count for every element or (E,) counts (per-prim settings); the
+    ``samples`` (E,) int64 are the counts per element (per-prim settings); the
     ``allocation`` setting then shares their sum out (:mod:`~usdrad.methods.allocation`).
     ``executor`` computes path-tracing chunks elsewhere (:mod:`usdrad.distributed`).
     """
@@ -102,14 +102,14 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
     options = keywords(settings)
     if executor is not None:
         options = {"executor": executor}
-    fld = REGISTRY[method].estimate(engine, el, vt, basis=settings.basis, samples=samples,
+    fld = REGISTRY[method].estimate(engine, el, vt, basis=basis, samples=samples,
                                     seed=settings.seed, bar=bar, **options)
     if executor is not None and settings.method == "auto":
-        small = int(np.sum(np.broadcast_to(samples, (len(el),)))) < auto.MIN_AUTO_PATHS
+        small = int(np.sum(samples)) < auto.MIN_AUTO_PATHS
         fld.info = dict(fld.info, autoChoice="pathtrace",
                         autoReason="small bake" if small else "distributed")
     if method == "pathtrace" and settings.target_error is not None:
-        fld = rounds.pathtrace_to_target(engine, el, fld, samples, settings.seed, settings.basis,
+        fld = rounds.pathtrace_to_target(engine, el, fld, samples, settings.seed, basis,
                                          rounds.Budget(settings.target_error, settings.time_limit,
                                                        settings.max_samples), bar)
     if alloc != "element":

@@ -32,7 +32,6 @@ from __future__ import annotations
 import numpy as np
 
 from .. import bases, mesh
-from ..bases.haar import haar_field
 from ..color import LUMA
 from ..trace import Engine, particles
 from . import shoot
@@ -103,7 +102,7 @@ class Pilot:
         scene = engine.scene
         e = len(el)
         r0 = engine.tracer.rays
-        f = sampled_field(engine, el, None, "constant", PILOT_SAMPLES,
+        f = sampled_field(engine, el, None, bases.CONSTANT, PILOT_SAMPLES,
                           round_seed(seed, PILOT_ROUND), bar)
         rays_p = engine.tracer.rays - r0
         lum = f.values @ LUMA
@@ -116,7 +115,7 @@ class Pilot:
         floor = 1e-3 * float(np.median(v[v > 0])) if np.any(v > 0) else 1e-6
         self.v = np.maximum(v, floor)
         job = shoot.job_size(particles_)
-        sh = shoot.Shooter(engine, el, None, "constant", round_seed(seed, PILOT_ROUND + 1),
+        sh = shoot.Shooter(engine, el, None, bases.CONSTANT, round_seed(seed, PILOT_ROUND + 1),
                            job=job)
         r1 = engine.tracer.rays
         sh.shoot(particles_, bar)
@@ -166,8 +165,8 @@ def plan(pilot: Pilot, target_var: np.ndarray, max_particles: float = np.inf):
     return n_part, samples, float(cost[best]), float(pilot.cost_p * need_alone.sum())
 
 
-def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None, target_error: float | None = None,
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: bases.Basis,
+             samples: np.ndarray, seed: int, bar=None, target_error: float | None = None,
              time_limit: float | None = None, max_samples: int | None = None) -> bases.Field:
     """``--method auto``: the cheapest mix of shooting and path tracing that reaches the
     quality of ``samples`` path samples per element (or ``target_error``)."""
@@ -176,8 +175,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     per_el = np.broadcast_to(np.asarray(samples, np.int64), (e,)).astype(float)
     src = particles.Sources.build(engine.scene, engine.emitters, engine.tracer.triangles,
                                   engine.tracer.floor)
-    name, arg = bases.parse_basis(basis)
-    elementwise = name in ("constant", "haar")
+    elementwise = basis.elementwise
     if src.empty or e == 0:
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", autoReason="nothing emits"))
@@ -225,7 +223,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     if n_part <= 0:
         return _pathtrace_only(engine, el, vt, basis, samples, seed, bar, budget, elementwise,
                                dict(autoChoice="pathtrace", **info))
-    sh = shoot.Shooter(engine, el, None, "constant", seed, job=shoot.job_size(n_part))
+    sh = shoot.Shooter(engine, el, None, bases.CONSTANT, seed, job=shoot.job_size(n_part))
     sh.shoot(n_part, bar)
     fs = sh.field()
     est_s = ElementEstimate(fs.values, fs.stderr, np.zeros(e))
@@ -234,7 +232,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     est_p = ElementEstimate.empty(e)
     rows = np.flatnonzero(n_p > 0)
     if rows.size:
-        fp = sampled_field(engine, el.take(rows), None, "constant", n_p[rows], seed, bar)
+        fp = sampled_field(engine, el.take(rows), None, bases.CONSTANT, n_p[rows], seed, bar)
         est_p.mean[rows], est_p.stderr[rows], est_p.n[rows] = fp.values, fp.stderr, n_p[rows]
 
     def mixed():
@@ -269,7 +267,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
             if todo.size == 0:
                 break
             rounds += 1
-            fp = sampled_field(engine, el.take(todo), None, "constant", need,
+            fp = sampled_field(engine, el.take(todo), None, bases.CONSTANT, need,
                                round_seed(seed, rounds), bar)
             _pool_or_set(est_p, todo, ElementEstimate.of(fp, need))
             est = mixed()
@@ -279,7 +277,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
                 elementsUnreached=int(np.sum(sh.dep.hits == 0)))
     if rounds:
         info["targetRounds"] = rounds
-    return _element_field(engine.scene, el, name, arg, est, info)
+    return _element_field(engine.scene, el, basis, est, info)
 
 
 def _pool_or_set(est: ElementEstimate, rows: np.ndarray, other: ElementEstimate) -> None:
@@ -292,11 +290,9 @@ def _pool_or_set(est: ElementEstimate, rows: np.ndarray, other: ElementEstimate)
                                                   other.n[~has])
 
 
-def _element_field(scene, el, name, arg, est: ElementEstimate, info: dict) -> bases.Field:
-    if name == "haar":
-        f = haar_field(el, mesh.areas(scene, el), est.mean, est.stderr, float(arg))
-    else:
-        f = bases.ElementField(est.mean, est.stderr)
+def _element_field(scene, el, basis: bases.Basis, est: ElementEstimate,
+                   info: dict) -> bases.Field:
+    f = basis.element_field(scene, el, est.mean, est.stderr)
     f.info = info
     return f
 

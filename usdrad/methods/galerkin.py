@@ -36,10 +36,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .. import bases, mesh
-from ..bases import legendre, shapes
+from ..bases import legendre, shape_functions
 from ..bases.batches import batch_index, matched_weights
 from ..bases.bilinear import assemble_gram, nodal_targets
-from ..bases.haar import haar_field
 from ..errors import UsdradError
 from ..mesh.lookup import HitLookup
 from ..sampling import stratified_square
@@ -88,12 +87,13 @@ class Space:
     moments: np.ndarray       # (E, m) exact int phi_a |J| ds dt of each element's functions
 
 
-def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str) -> Space:
-    name, arg = bases.parse_basis(basis)
+def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
+               basis: bases.Basis) -> Space:
+    name = basis.name
     e = len(el)
     ecol = scene.emission[el.patch]
     rho = scene.albedo[el.patch]
-    if name in ("constant", "haar"):
+    if basis.elementwise:
         area = mesh.areas(scene, el)
 
         def dofs(rows, st):
@@ -101,11 +101,10 @@ def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str
 
         return Space(name, e, sp.identity(e, format="csr"), sp.diags(area).tocsr(), ecol, rho,
                      1, dofs, area[:, None])
-    if name == "legendre":
-        k = int(arg)
-        m = legendre.n_functions(k)
+    if isinstance(basis, bases.LegendreBasis):
+        k, m = basis.degree, basis.functions
         g, _ = legendre.element_gram(scene, el, k)
-        legendre._check_gram(scene, el, g[:, 0, 0], k)
+        legendre.check_gram(scene, el, g[:, 0, 0], k)
         rr = np.repeat(np.arange(e), m * m) * m
         ii = np.tile(np.repeat(np.arange(m), m), e)
         jj = np.tile(np.tile(np.arange(m), m), e)
@@ -120,17 +119,19 @@ def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str
 
         return Space(name, e * m, sp.identity(e * m, format="csr"), gram, em.reshape(-1, 3),
                      al, m, dofs, g[:, :, 0].copy())   # phi_0 = 1
+    if not isinstance(basis, bases.BilinearBasis):
+        raise UsdradError(f"--method galerkin does not take --basis {basis} yet")
     # bilinear (and the trial space of bilinear-nodal collocation)
     home = vt.home_element
 
     def dofs(rows, st):
         is_quad = scene.kind[el.patch[rows]] == QUAD
         ids = vt.corner_ids[rows]
-        return np.where(ids >= 0, ids, 0), shapes.shape(is_quad, st) * (ids >= 0)[:, None, :]
+        return np.where(ids >= 0, ids, 0), shape_functions.shape(is_quad, st) * (ids >= 0)[:, None, :]
 
     return Space(name, vt.n, vt.constraint_matrix().tocsr(), assemble_gram(scene, el, vt),
                  scene.emission[el.patch[home]], scene.albedo[el.patch[home]], 4, dofs,
-                 shapes.element_mass(scene, el).sum(axis=2))   # shape functions sum to 1
+                 shape_functions.element_mass(scene, el).sum(axis=2))   # shape functions sum to 1
 
 
 class _Accumulator:
@@ -308,7 +309,8 @@ def _system_mesh(scene: Scene, el: mesh.Elements) -> mesh.Elements:
     return mesh.Elements.concat([el, mesh.uniform(scene, lev, patches=missing)])
 
 
-def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: str, samples,
+def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: bases.Basis,
+              samples,
               seed: int, batches: int = BATCHES, bar=None):
     """Estimate per-batch G (exact), K and d, and the space.
 
@@ -324,14 +326,13 @@ def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: st
     d : (batches, nf, 3)
     """
     scene = engine.scene
-    name, _ = bases.parse_basis(basis)
-    space = make_space(scene, el, vt, "bilinear" if name == "bilinear-nodal" else basis)
+    space = make_space(scene, el, vt, bases.BILINEAR if basis.nodal else basis)
     counts = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),))
     # every batch needs samples of every element, or its estimate is biased low
     batches = int(max(1, min(batches, int(counts.min()) if counts.size else 1)))
     lookup = HitLookup(scene, el, engine.tracer.patch)
     c = space.c
-    if name == "bilinear-nodal":
+    if basis.nodal:
         is_free = np.ones(vt.n, bool)
         is_free[vt.hanging] = False
         free = np.flatnonzero(is_free)
@@ -388,20 +389,19 @@ def form_factors(engine: Engine, el: mesh.Elements, samples: int, seed: int = 0)
     return f, err
 
 
-def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None, solver: str = "auto", tol: float = 1e-6,
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: bases.Basis,
+             samples: np.ndarray, seed: int, bar=None, solver: str = "auto", tol: float = 1e-6,
              max_iter: int = 10_000, batches: int = BATCHES) -> bases.Field:
     """Galerkin (or, for ``bilinear-nodal``, collocation) radiosity on ``basis`` over ``el``.
 
     Returns a field like the other methods', with ``info`` = solver, iterations, residual.
     """
     scene = engine.scene
-    name, arg = bases.parse_basis(basis)
     sys_el = _system_mesh(scene, el)
     sys_vt = vt if sys_el is el else mesh.vertices(scene, sys_el)
     space, g, k, d = transport(engine, sys_el, sys_vt, basis, samples, seed, batches, bar)
     c = space.c
-    if name == "bilinear-nodal":
+    if basis.nodal:
         is_free = np.ones(sys_vt.n, bool)
         is_free[sys_vt.hanging] = False
         e_free = space.emission[is_free]
@@ -437,7 +437,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     resid = resid / max(float(np.max(np.abs(total), initial=0.0)), 1e-300)
     raw = np.asarray(c @ (total))
     raw_b = np.stack([np.asarray(c @ (batch_sol[b] + e_free)) for b in range(batches)])
-    fld = _to_field(scene, sys_el, sys_vt, el, vt, name, arg, raw, raw_b, space)
+    fld = _to_field(scene, sys_el, sys_vt, el, vt, basis, raw, raw_b, space)
     fld.info = {"solver": used, "iterations": int(iters), "residual": float(resid),
                 "tolerance": float(tol), "batches": int(batches),
                 "systemSize": int(nf)}
@@ -456,7 +456,7 @@ def _free_rows(c: sp.csr_matrix) -> np.ndarray:
     return out
 
 
-def _to_field(scene, sys_el, sys_vt, el, vt, name, arg, raw, raw_b, space) -> bases.Field:
+def _to_field(scene, sys_el, sys_vt, el, vt, basis, raw, raw_b, space) -> bases.Field:
     """Fields in the bake's own mesh from raw coefficients (n_raw, 3) and batch copies."""
     nb = raw_b.shape[0]
 
@@ -467,22 +467,20 @@ def _to_field(scene, sys_el, sys_vt, el, vt, name, arg, raw, raw_b, space) -> ba
         return np.sqrt((nb - 1) / nb * np.sum((a - a.mean(axis=0)) ** 2, axis=0))
 
     e = len(el)
-    if name in ("constant", "haar"):
-        vals, err = raw[:e], spread(raw_b[:, :e])
-        if name == "haar":
-            return haar_field(el, mesh.areas(scene, el), vals, err, float(arg))
-        return bases.ElementField(vals, err)
-    if name == "legendre":
+    if basis.elementwise:
+        return basis.element_field(scene, el, raw[:e], spread(raw_b[:, :e]))
+    if isinstance(basis, bases.LegendreBasis):
         m = space.m
         co = raw.reshape(-1, m, 3)[:e]
         co_b = raw_b.reshape(nb, -1, m, 3)[:, :e]
         rows, st = legendre.corner_reference(scene, el, vt)
-        phi = legendre.values(scene.kind[el.patch[rows]] == QUAD, st[:, None, :], int(arg))[:, 0]
+        phi = legendre.values(scene.kind[el.patch[rows]] == QUAD, st[:, None, :],
+                              basis.degree)[:, 0]
         corner_b = np.einsum("na,bnac->bnc", phi, co_b[:, rows])
         err_c = spread(co_b)
         return legendre.LegendreField(
             np.einsum("na,nac->nc", phi, co[rows]), spread(corner_b), "faceVarying",
-            coeffs=co, coeff_stderr=err_c, degree=int(arg),
+            coeffs=co, coeff_stderr=err_c, degree=basis.degree,
             extra={"radiosity:coeffs": (co.reshape(e, -1), "uniform"),
                    "radiosity:coeffs:stderr": (err_c.reshape(e, -1), "uniform")})
     # vertex fields: map the bake's vertices into the system mesh's by their keys

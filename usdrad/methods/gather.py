@@ -249,9 +249,10 @@ def coarse_depths(scene: Scene, el: mesh.Elements) -> np.ndarray:
     return np.maximum(depth, 0)
 
 
-def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None, coarse_level: int | None = None, coarse_samples=None,
-             coarse_basis: str | None = None, clamp: bool = False) -> bases.Field:
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: bases.Basis,
+             samples: np.ndarray, seed: int, bar=None, coarse_level: int | None = None,
+             coarse_samples=None, coarse_basis: bases.Basis | None = None,
+             clamp: bool = False) -> bases.Field:
     """Gather onto ``basis`` over ``el`` from a coarse path-traced bake.
 
     Parameters
@@ -262,8 +263,9 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
         mesh's depth.
     coarse_samples : int, optional
         Samples per coarse element (default: ``samples``).
-    coarse_basis : str, optional
-        Basis of the coarse solution (default: ``basis``; ``constant`` for ``haar``).
+    coarse_basis : bases.Basis, optional
+        Basis of the coarse solution (default: ``basis``), as its ``coarse`` says
+        (``constant`` for ``haar``).
     clamp : bool
         Clamp coarse lookups at zero.
 
@@ -282,9 +284,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
             raise UsdradError(f"--coarse-level {coarse_level} must lie in 0..{top} "
                               "(not finer than the fine mesh)")
         coarse_level = depth = int(coarse_level)
-    cbasis = coarse_basis or basis
-    if cbasis.startswith("haar"):
-        cbasis = "constant"
+    cbasis = (coarse_basis or basis).coarse
     csamples = int(np.max(samples)) if coarse_samples is None else int(coarse_samples)
     cel = mesh.uniform(scene, depth)      # every patch, occluder-only ones included
     cvt = mesh.vertices(scene, cel)
@@ -296,6 +296,6 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     est = GatherEstimator(engine, coarse, cel, cvt, fine_el=el, clamp=clamp)
     fld = sampled_field(engine, el, vt, basis, samples, seed, bar, estimator=est)
     fld = fld.with_element_variance(el, vt, est.coarse_variance())
-    fld.info = {"coarseLevel": coarse_level, "coarseSamples": csamples, "coarseBasis": cbasis,
+    fld.info = {"coarseLevel": coarse_level, "coarseSamples": csamples, "coarseBasis": cbasis.text,
                 "coarseElements": len(cel), "coarseRays": int(coarse_rays)}
     return fld

@@ -101,18 +101,18 @@ def stratified_uniforms(streams: np.ndarray, n: int) -> np.ndarray:
 
 
 def chunk_result(engine: Engine, sub: mesh.Elements, streams: np.ndarray, n: int,
-                 estimator=None, progress=None, basis: str = "constant",
+                 estimator=None, progress=None, basis: bases.Basis = bases.CONSTANT,
                  irradiance: bool = False):
     """:func:`sample_chunk`, reduced where the basis allows: ``("partial", p)`` for the
-    projector's ``add_partial`` (:func:`usdrad.bases.chunk_partial`), else
+    projector's ``add_partial`` (:meth:`usdrad.bases.Basis.partial`), else
     ``("samples", (st, w, b))`` for its ``add``; with ``irradiance`` a third item, the same
     for the incident light ``g``."""
     st, w, b, g = sample_chunk(engine, sub, streams, n, estimator, progress, irradiance)
-    part = bases.chunk_partial(basis, engine.scene, sub, st, w, b)
+    part = basis.partial(engine.scene, sub, st, w, b)
     out = ("samples", (st, w, b)) if part is None else ("partial", part)
     if g is None:
         return out
-    gpart = bases.chunk_partial(basis, engine.scene, sub, st, w, g)
+    gpart = basis.partial(engine.scene, sub, st, w, g)
     return (*out, (st, w, g) if gpart is None else gpart)
 
 
@@ -141,8 +141,8 @@ def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int,
     return st, x, normal, jac, paths
 
 
-def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
-                   samples, seed: int, bar=None, estimator=None,
+def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None,
+                  basis: bases.Basis, samples, seed: int, bar=None, estimator=None,
                    executor=None, cluster_counts: np.ndarray | None = None,
                    cluster_pilot: bool = True) -> bases.Field:
     """Monte Carlo estimate of the radiosity projected onto ``basis``.
@@ -163,7 +163,7 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
     estimator = estimator or radiosity_at
     progress = bar.update if bar is not None else None
     per_el = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),))
-    if basis == "bilinear-nodal":
+    if basis.nodal:
         if executor is not None:
             raise UsdradError("bilinear-nodal bakes are not distributed; use constant or bilinear")
         x, nrm, patch = nodal_targets(scene, el, vt)
@@ -185,14 +185,14 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
             free = np.setdiff1d(np.arange(vt.n), vt.hanging)
             mean, err = c @ mean[free], np.sqrt(c @ err[free] ** 2)
         return bases.VertexField(mean, err)
-    proj = bases.make_projector(scene, el, vt, basis)
+    proj = basis.projector(scene, el, vt)
     irr = wants_irradiance(scene) and executor is None and (
         estimator is radiosity_at or getattr(estimator, "gives_irradiance", False))
-    proj_g = bases.make_projector(scene, el, vt, basis) if irr else None
+    proj_g = basis.projector(scene, el, vt) if irr else None
     streams = element_streams(seed, el.patch, el.code)
-    if el.cluster is not None and basis == "constant":
+    if el.cluster is not None and basis.clusters:
         def pilot(sub, counts):
-            return sampled_field(engine, sub, None, "constant", 1, pilot_seed(seed), bar,
+            return sampled_field(engine, sub, None, bases.CONSTANT, 1, pilot_seed(seed), bar,
                                  estimator, executor, cluster_counts=counts)
         per_el = cluster_allocation(scene, el, per_el, streams,
                                     pilot=pilot if cluster_pilot else None,
@@ -227,7 +227,8 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
     return fld
 
 
-def _per_light_field(engine: Engine, el: mesh.Elements, vt, basis: str, per_el: np.ndarray,
+def _per_light_field(engine: Engine, el: mesh.Elements, vt, basis: bases.Basis,
+                     per_el: np.ndarray,
                      streams: np.ndarray, proj, proj_g, progress) -> bases.Field:
     """:func:`sampled_field` by path tracing with each sample's ``B - E`` also split by the
     emitter group that sent it (``--per-light``), each group projected like the radiosity
@@ -236,7 +237,7 @@ def _per_light_field(engine: Engine, el: mesh.Elements, vt, basis: str, per_el: 
     One chunk at a time, on the numpy reference tracer."""
     scene = engine.scene
     names = engine.emitters.group_names
-    projs = [bases.make_projector(scene, el, vt, basis) for _ in names]
+    projs = [basis.projector(scene, el, vt) for _ in names]
     for n in np.unique(per_el):
         n = int(n)
         idx = np.flatnonzero(per_el == n)
@@ -258,7 +259,7 @@ def _per_light_field(engine: Engine, el: mesh.Elements, vt, basis: str, per_el: 
                 [(pr, grp[:, k]) for k, pr in enumerate(projs)]
             for pr, d in data:
                 d = d.reshape(len(sub), n, 3)
-                part = bases.chunk_partial(basis, scene, sub, st, w, d)
+                part = basis.partial(scene, sub, st, w, d)
                 if part is None:
                     pr.add(rows, st, w, d)
                 else:
@@ -376,7 +377,7 @@ def adaptive_clusters(engine: Engine, el: mesh.Elements, *, samples, tolerance: 
         probe = mesh.Elements(sub.patch, sub.level, sub.code, sub.uvi,
                               mesh.clusters.compact(quarter))
         s_r = (seed + (r + 1) * _ROUND_SALT) % (1 << 64)
-        fld = sampled_field(engine, probe, None, "constant", probe_n[rows], s_r, bar,
+        fld = sampled_field(engine, probe, None, bases.CONSTANT, probe_n[rows], s_r, bar,
                             executor=executor, cluster_pilot=False)
         nc = int(local.max()) + 1
         qa = np.bincount(quarter, area[rows], 4 * nc).reshape(nc, 4)
@@ -431,7 +432,7 @@ def adaptive_clusters(engine: Engine, el: mesh.Elements, *, samples, tolerance: 
     return out, bases.ElementField(value, err), cuts
 
 
-def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: str,
+def _in_threads(engine: Engine, chunks, count: int, estimator, progress, basis: bases.Basis,
                 irradiance: bool = False):
     """:func:`chunk_result` of each of ``count`` ``(n, sub, streams)`` in order, whole
     chunks (points, paths, reduction) on ``engine.threads`` threads, a bounded number in
@@ -458,7 +459,7 @@ OPTIONS = ()
 READS = ()
 
 
-def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None, executor=None) -> bases.Field:
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: bases.Basis,
+             samples: np.ndarray, seed: int, bar=None, executor=None) -> bases.Field:
     """``--method pathtrace``: :func:`sampled_field` with full path tracing at every sample."""
     return sampled_field(engine, el, vt, basis, samples, seed, bar, executor=executor)

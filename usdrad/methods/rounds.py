@@ -17,7 +17,6 @@ import numpy as np
 
 from .. import bases, mesh
 from ..bases import ElementField
-from ..bases.haar import haar_field
 from ..color import LUMA
 from ..errors import UsdradError
 from ..sampling import combine
@@ -180,7 +179,7 @@ def pathtrace_rounds(engine: Engine, el: mesh.Elements, est: ElementEstimate, se
         if rate is not None and need.sum() > rate * left:   # the time left buys this much
             need = np.maximum((need * (rate * left / need.sum())).astype(np.int64), 1)
         t0 = time.perf_counter()
-        f = sampled_field(engine, el.take(rows), None, "constant", need, round_seed(seed, r),
+        f = sampled_field(engine, el.take(rows), None, bases.CONSTANT, need, round_seed(seed, r),
                           bar)
         rate = need.sum() / max(time.perf_counter() - t0, 1e-9)
         est.pool(rows, ElementEstimate.of(f, need))
@@ -190,16 +189,14 @@ def pathtrace_rounds(engine: Engine, el: mesh.Elements, est: ElementEstimate, se
 
 
 def pathtrace_to_target(engine: Engine, el: mesh.Elements, f: bases.Field, samples, seed: int,
-                        basis: str, budget: Budget, bar=None) -> bases.Field:
+                        basis: bases.Basis, budget: Budget, bar=None) -> bases.Field:
     """A path-traced field ``f`` of ``samples`` per element, topped up in rounds
     (:func:`pathtrace_rounds`) to ``budget.target``; element bases only."""
-    name, arg = bases.parse_basis(basis)
-    if name not in ("constant", "haar"):
+    if not basis.elementwise:
         raise UsdradError("--target-error with path tracing needs --basis constant or haar "
                           "(--method shoot takes every basis)")
     est = ElementEstimate.of(ElementField(f.values, f.stderr), samples)
     r = pathtrace_rounds(engine, el, est, seed, budget, bar=bar)
-    out = (haar_field(el, mesh.areas(engine.scene, el), est.mean, est.stderr, float(arg))
-           if name == "haar" else ElementField(est.mean, est.stderr))
+    out = basis.element_field(engine.scene, el, est.mean, est.stderr)
     out.info = dict(f.info, targetRounds=r) if r else dict(f.info)
     return out

@@ -31,9 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import bases, mesh
-from ..bases import legendre, shapes
+from ..bases import legendre, shape_functions
 from ..bases.bilinear import BilinearProjector, assemble_gram
-from ..bases.haar import haar_field
 from ..color import LUMA
 from ..errors import UsdradError, raise_if_interrupted
 from ..scene import QUAD
@@ -104,18 +103,18 @@ class Shooter:
     el : mesh.Elements
     vt : mesh.VertexTable or None
         Needed by the vertex bases.
-    basis : str
+    basis : bases.Basis
     seed : int
     job : int
         Particles per job (:func:`job_size`).
     """
 
     def __init__(self, engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None,
-                 basis: str, seed: int, job: int = JOB_PARTICLES, batches: int = BATCHES):
+                 basis: bases.Basis, seed: int, job: int = JOB_PARTICLES,
+                 batches: int = BATCHES):
         self.engine, self.el, self.vt = engine, el, vt
         self.scene = engine.scene
-        self.name, arg = bases.parse_basis(basis)
-        self.basis, self.arg = basis, arg
+        self.basis = basis
         self.seed = int(seed)
         self.job = int(job)
         self.k = batches
@@ -124,13 +123,16 @@ class Shooter:
         self.leaf = particles.LeafTables(self.scene, el)
         e = len(el)
         self.dep = Deposits(0, np.zeros(e, np.int64))
-        if self.name in ("constant", "haar"):
+        if basis.elementwise:
             self.dep.s1, self.dep.s2 = np.zeros((e, 3)), np.zeros((e, 3))
             self._work = (np.zeros((e, 3)), np.zeros(e, np.int64), np.zeros(e, bool))
-        elif self.name == "legendre":
-            self.dep.moments = np.zeros((batches, e * legendre.n_functions(int(arg)), 3))
-        else:
+        elif isinstance(basis, bases.LegendreBasis):
+            self.dep.moments = np.zeros((batches, e * basis.functions, 3))
+        elif isinstance(basis, (bases.BilinearBasis, bases.NodalBasis)):
             self.dep.moments = np.zeros((batches, vt.n + 1, 3))
+        else:
+            raise UsdradError(f"--method shoot does not take --basis {basis} yet; use "
+                              "--method pathtrace")
         tr = engine.tracer
         if engine.surface is not None and np.any(engine.emitters.textured_rows() >= 0):
             raise UsdradError("--method shoot does not emit from textured emission yet; use "
@@ -244,13 +246,12 @@ class Shooter:
             particles.fold_job(rows, w, *self._work, d.s1, d.s2)
             return
         is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
-        if self.name == "legendre":
-            deg = int(self.arg)
-            m = legendre.n_functions(deg)
-            phi = legendre.values(is_quad, st[:, None, :], deg)[:, 0]        # (h, m)
+        if isinstance(self.basis, bases.LegendreBasis):
+            m = self.basis.functions
+            phi = legendre.values(is_quad, st[:, None, :], self.basis.degree)[:, 0]   # (h, m)
             ids = rows[:, None] * m + np.arange(m)[None]
         else:
-            phi = shapes.shape(is_quad, st[:, None, :])[:, 0]                # (h, 4)
+            phi = shape_functions.shape(is_quad, st[:, None, :])[:, 0]       # (h, 4)
             ids = self.vt.corner_ids[rows]
             ids = np.where(ids >= 0, ids, self.vt.n)
         particles.deposit(ids.ravel(), (phi[..., None] * w[:, None, :]).reshape(-1, 3),
@@ -271,10 +272,7 @@ class Shooter:
             mean = emission + d.s1 / n / area
             var_t = np.maximum(d.s2 - d.s1**2 / kj, 0.0) / max(kj - 1, 1)   # of a job's sum
             err = np.sqrt(var_t * kj) / n / area if kj > 1 else np.full_like(mean, np.inf)
-            if self.name == "haar":
-                f = haar_field(el, area[:, 0], mean, err, float(self.arg))
-            else:
-                f = bases.ElementField(mean, err)
+            f = self.basis.element_field(scene, el, mean, err)
         else:
             per_batch = np.bincount(np.arange(d.jobs) % self.k, minlength=self.k) * self.job
             if np.any(per_batch == 0):
@@ -286,8 +284,8 @@ class Shooter:
 
     def _project(self, per: np.ndarray, emission: np.ndarray) -> bases.Field:
         scene, el, vt, k = self.scene, self.el, self.vt, self.k
-        if self.name == "legendre":
-            proj = legendre.LegendreProjector(scene, el, vt, int(self.arg), batches=k)
+        if isinstance(self.basis, bases.LegendreBasis):
+            proj = legendre.LegendreProjector(scene, el, vt, self.basis.degree, batches=k)
             m = proj.m
             proj.b = per.reshape(k, len(el), m, 3).transpose(1, 2, 0, 3).copy()
             return proj.finish()   # adds the emission to phi_0 = 1 exactly
@@ -297,7 +295,7 @@ class Shooter:
         np.add.at(exact, ids.ravel(),
                   (proj.moments[..., None] * emission[:, None, :]).reshape(-1, 3))
         b = per + exact[None]                                               # (K, V + 1, 3)
-        if self.name == "bilinear":
+        if not self.basis.nodal:
             proj.b = b.transpose(1, 0, 2).copy()
             return proj.finish()
         # bilinear-nodal: lumped mass, sum_v phi_v B / int phi_v on the free vertices
@@ -368,8 +366,8 @@ def rounds_to_target(sh: Shooter, budget, bar=None) -> int:
     return r
 
 
-def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None, target_error: float | None = None,
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: bases.Basis,
+             samples: np.ndarray, seed: int, bar=None, target_error: float | None = None,
              time_limit: float | None = None, max_samples: int | None = None) -> bases.Field:
     """``--method shoot``: ``samples`` particles per element (their sum, shared by power
     among the emitters), in jobs of :func:`job_size`; then, with ``target_error``, rounds

@@ -1,4 +1,5 @@
-"""Basis functions, their Gram matrices and duals.
+"""Element shape functions (bilinear on quads, linear on triangles), Gram matrices of
+sampled basis functions and the elements' exact mass matrices; duals.
 
 For a basis ``B_i`` with Gram matrix ``G_ij = <B_i, B_j>``, the duals ``~B_i = sum_j
 (G^-1)_ij B_j`` span the same space and satisfy ``<~B_i, B_j> = delta_ij``; the coefficient

@@ -1,0 +1,80 @@
+"""The basis as a value: what a basis name (``legendre:2``) means, parsed once.
+
+Each kind of basis is a subclass of :class:`Basis` in its own module (``constant``,
+``bilinear``, ``legendre``, ``haar``), listed in :data:`usdrad.bases.KINDS`: it reads its
+name (:meth:`Basis.read`), says what kind of field it makes (:attr:`interpolation`,
+:attr:`elementwise`, :attr:`nodal`, ...) and gives what the methods need of it: its
+projector (:meth:`projector`), a chunk's samples reduced for it (:meth:`partial`) and, for
+an element basis, its field from element means (:meth:`element_field`). Methods receive a
+:class:`Basis`, never its name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+from ..errors import UsdradError
+
+
+@dataclass(frozen=True)
+class Basis:
+    """A basis the radiosity is projected onto.
+
+    Attributes
+    ----------
+    text : str
+        The name as written (``"haar:0.01"``): what the layer records and messages show.
+    """
+
+    text: str
+
+    #: The name before any ``:ARG`` (``legendre``).
+    name: ClassVar[str] = ""
+    #: How ``--basis`` help lists it (``legendre:K (K = 0..3)``) and what it makes.
+    syntax: ClassVar[str] = ""
+    help: ClassVar[str] = ""
+    #: USD interpolation of the values it writes: ``uniform``, ``vertex``, ``faceVarying``.
+    interpolation: ClassVar[str] = "uniform"
+    #: One value per element, its mean (or a function of the means): element noise targets,
+    #: particle sums and pooled rounds apply.
+    elementwise: ClassVar[bool] = False
+    #: The field is the element means and nothing more (``--adaptive``'s probes estimate it).
+    means: ClassVar[bool] = False
+    #: Evaluated at the vertices, not projected (no projector).
+    nodal: ClassVar[bool] = False
+    #: Faces below the element size may pool their samples per face cluster.
+    clusters: ClassVar[bool] = False
+    #: ``--adaptive`` balances its trees 2:1 (every basis but ``constant``).
+    balanced: ClassVar[bool] = True
+
+    @classmethod
+    def read(cls, text: str, arg: str | None) -> Basis | None:
+        """The basis ``text`` of this kind (``arg``: what follows ``name:``, None without a
+        colon); None where this kind takes no such argument (an unknown basis). Raise
+        UsdradError where the argument is this kind's but wrong."""
+        return cls(text) if arg is None else None
+
+    def __str__(self) -> str:
+        return self.text
+
+    @property
+    def coarse(self) -> Basis:
+        """The basis of a coarse pass looked up from this one (``--method gather``)."""
+        return self
+
+    def projector(self, scene, el, vt):
+        """A projector of ``el``'s samples onto this basis: ``add(rows, st, w, values)``,
+        ``finish() -> Field`` (``vt``: the elements' vertices, for vertex bases)."""
+        raise UsdradError(f"basis {self.text!r} is evaluated at the vertices, not projected")
+
+    def partial(self, scene, sub, st, w, values):
+        """A chunk's samples (``st`` (e, n, 2), ``w`` (e, n), ``values`` (e, n, 3) of ``sub``)
+        reduced to what the projector's ``add_partial`` adds up (far smaller: where chunks
+        run elsewhere only this travels), or None where it needs the samples."""
+        return None
+
+    def element_field(self, scene, el, values, stderr):
+        """The field of element means ``values`` (E, 3) and their errors (E, 3)
+        (:attr:`elementwise` bases only)."""
+        raise UsdradError(f"basis {self.text!r} is not one value per element")
