@@ -42,7 +42,7 @@ from support import stability  # noqa: E402  (the measurements the tests use too
 from support.analytic import box_form_factors, box_solution, perpendicular_rectangles  # noqa: E402
 
 import usdrad  # noqa: E402
-from usdrad import mesh  # noqa: E402
+from usdrad import bases, mesh  # noqa: E402
 from usdrad.color import LUMA  # noqa: E402
 from usdrad.methods import galerkin  # noqa: E402
 from usdrad.methods.pathtrace import sampled_field  # noqa: E402
@@ -127,13 +127,13 @@ def t_junctions(q):
     rows, raw = [], []
     try:
         for name, table_vt in (("constrained", vt), ("unconstrained", free)):
-            f = sampled_field(eng, el, table_vt, "bilinear", q["samples"], 0)
+            f = sampled_field(eng, el, table_vt, bases.BILINEAR, q["samples"], 0)
             jump = stability.edge_jumps(f, scene, el, table_vt)
             crack = stability.hanging_cracks(f, vt)
             raw.append({"field": name, "jump": jump, "hanging_gap": crack})
             rows.append([f"bilinear, {name}", f"{jump:.2e}", f"{crack:.2e}"])
         for b in ("constant", "legendre:1"):
-            f = sampled_field(eng, el, vt, b, q["samples"], 0)
+            f = sampled_field(eng, el, vt, bases.parse(b), q["samples"], 0)
             jump = stability.edge_jumps(f, scene, el, vt)
             raw.append({"field": b, "jump": jump})
             rows.append([f"{b} (discontinuous by design)", f"{jump:.2e}", "-"])

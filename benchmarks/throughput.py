@@ -36,7 +36,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 
 import usdrad
-from usdrad import mesh
+from usdrad import bases, mesh
 from usdrad.methods.pathtrace import sampled_field
 from usdrad.trace import Engine, packets
 from usdrad.usd.read import read_stage
@@ -174,7 +174,7 @@ def bake_mix(engine, el, samples: int, seed: int) -> tuple[int, int]:
     for name in names:
         setattr(tr, name, counting(name))
     try:
-        sampled_field(engine, el, None, "constant", samples, seed)
+        sampled_field(engine, el, None, bases.CONSTANT, samples, seed)
     finally:
         for name in names:
             delattr(tr, name)
@@ -191,7 +191,7 @@ def timed_estimate(engine, el, samples: int, seed: int) -> tuple[float, int, flo
     try:
         r0 = tr.rays
         t0 = time.perf_counter()
-        sampled_field(engine, el, None, "constant", samples, seed)
+        sampled_field(engine, el, None, bases.CONSTANT, samples, seed)
         sec = time.perf_counter() - t0
     finally:
         if clock is not None:
@@ -213,7 +213,7 @@ def stages_of_bake(stage: str, level: int, samples: int, threads: int) -> dict:
     el = mesh.uniform(scene, level)
     t["mesh"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    sampled_field(engine, el, None, "constant", samples, 0)
+    sampled_field(engine, el, None, bases.CONSTANT, samples, 0)
     t["estimate"] = time.perf_counter() - t0
     engine.close()
     with tempfile.TemporaryDirectory() as tmp:
@@ -232,7 +232,7 @@ def profile(engine, el, samples: int, seed: int, top: int) -> None:
     prof = cProfile.Profile()
     prof.enable()
     t0 = time.perf_counter()
-    sampled_field(engine, el, None, "constant", samples, seed)
+    sampled_field(engine, el, None, bases.CONSTANT, samples, seed)
     wall = time.perf_counter() - t0
     prof.disable()
     if clock is not None:
@@ -289,7 +289,7 @@ def main(argv=None) -> int:
           "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for th in args.threads:
         engine = Engine.build(scene, th)
-        sampled_field(engine, el.take(np.arange(min(len(el), 64))), None, "constant",
+        sampled_field(engine, el.take(np.arange(min(len(el), 64))), None, bases.CONSTANT,
                        args.samples, args.seed)   # warm-up
         rows = []
         with ThreadPoolExecutor(th) as pool:

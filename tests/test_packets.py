@@ -12,7 +12,7 @@ import pytest
 from support.stages import STAGES
 
 import usdrad
-from usdrad import mesh
+from usdrad import bases, mesh
 from usdrad.methods.pathtrace import sampled_field
 from usdrad.trace import Engine, packets
 from usdrad.usd.read import read_stage
@@ -147,5 +147,5 @@ def test_a_bake_on_packets_never_builds_embreex_s_scene(cornell):
     with packets checked and open, a path-traced estimate leaves it unbuilt."""
     assert cornell.packets is not None and cornell.tracer._embree is None
     el = mesh.uniform(cornell.scene, 1)
-    sampled_field(cornell, el, None, "constant", 4, seed=2)
+    sampled_field(cornell, el, None, bases.CONSTANT, 4, seed=2)
     assert cornell.tracer._embree is None

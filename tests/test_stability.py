@@ -11,7 +11,7 @@ from support.analytic import perpendicular_rectangles
 from support.stages import STAGES, write_stage
 
 import usdrad
-from usdrad import mesh
+from usdrad import bases, mesh
 from usdrad.color import LUMA
 from usdrad.errors import UsdradError
 from usdrad.methods import galerkin
@@ -80,9 +80,9 @@ def test_t_junctions_constrained_field_is_continuous_unconstrained_cracks():
     el, vt = stability.corner_refined(scene, floor)
     assert vt.hanging.size > 0
     eng = Engine.build(scene)
-    f = sampled_field(eng, el, vt, "bilinear", 32, 0)
+    f = sampled_field(eng, el, vt, bases.BILINEAR, 32, 0)
     free = stability.without_constraints(vt)
-    g = sampled_field(eng, el, free, "bilinear", 32, 0)
+    g = sampled_field(eng, el, free, bases.BILINEAR, 32, 0)
     eng.close()
     assert stability.edge_jumps(f, scene, el, vt) < 1e-12
     assert stability.hanging_cracks(f, vt) < 1e-12
@@ -142,7 +142,7 @@ def test_light_leak_floor_under_the_block_is_black():
     assert np.all(direct == 0.0) and front.size == 0       # galerkin's D and K rows
     cel = mesh.uniform(scene, 1)
     cvt = mesh.vertices(scene, cel)
-    coarse = sampled_field(eng, cel, cvt, "constant", 16, 1)
+    coarse = sampled_field(eng, cel, cvt, bases.CONSTANT, 16, 1)
     coarse.values[:] = 1.0                                 # every surface bright
     est = GatherEstimator(eng, coarse, cel, cvt)
     assert np.all(est(eng, xx, nn, pp, keys) == 0.0)
