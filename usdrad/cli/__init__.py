@@ -32,7 +32,7 @@ from ..errors import (
 )
 from ..version import VERSION
 from . import bake, compose, inspect, render, report
-from .parser import Parser
+from .parser import Parser, interrupts_held
 
 SUBCOMMANDS = (bake, compose, render, report, inspect)
 
@@ -99,21 +99,12 @@ def _name(signum: int) -> str:
 
 
 def load(args):
-    """Import the command's work and USD's diagnostics (seconds: numba, pxr, Embree).
-
-    A SIGINT meanwhile is held until the imports are done, then raised as KeyboardInterrupt
-    (for :func:`~usdrad.errors.starting`): raised inside a library's initialisation it can
-    come out as something else (numpy's C extension reports an ImportError)."""
-    held: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
-    try:
+    """Import the command's work and USD's diagnostics (seconds: numba, pxr, Embree), a
+    SIGINT meanwhile held (:func:`~usdrad.cli.parser.interrupts_held`)."""
+    with interrupts_held():
         from ..usd import diagnostics
 
         args.load()
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if held:
-        raise KeyboardInterrupt
     return diagnostics
 
 

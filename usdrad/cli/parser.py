@@ -3,6 +3,24 @@
 from __future__ import annotations
 
 import argparse
+import signal
+from contextlib import contextmanager
+
+
+@contextmanager
+def interrupts_held():
+    """A SIGINT while the block runs (a command's work being imported) is held until it ends,
+    then raised as KeyboardInterrupt (for :func:`~usdrad.errors.starting`): raised inside a
+    library's initialisation it can come out as something else (numpy's C extension reports
+    an ImportError)."""
+    held: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if held:
+        raise KeyboardInterrupt
 
 
 class Parser(argparse.ArgumentParser):
@@ -22,9 +40,12 @@ class Parser(argparse.ArgumentParser):
         self._deferred.append(add)
 
     def complete(self) -> Parser:
-        """Add the deferred flags now; returns the parser."""
-        while self._deferred:
-            self._deferred.pop(0)(self)
+        """Add the deferred flags now (SIGINT held meanwhile: they import the work); returns
+        the parser."""
+        if self._deferred:
+            with interrupts_held():
+                while self._deferred:
+                    self._deferred.pop(0)(self)
         return self
 
     def parse_known_args(self, args=None, namespace=None):
