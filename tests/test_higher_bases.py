@@ -99,7 +99,7 @@ def test_legendre0_bake_equals_constant_bake():
 
 def test_parse_names():
     assert bases.parse("legendre:3") == bases.LegendreBasis("legendre:3", 3)
-    assert bases.parse("legendre:3").functions == 10
+    assert bases.parse("legendre:3").per_element == 10
     assert bases.parse("haar") == bases.HaarBasis("haar", 0.0)
     assert bases.parse("haar:0.05").threshold == 0.05
     assert bases.parse("haar:0.05").coarse is bases.CONSTANT

@@ -4,17 +4,57 @@ Each kind of basis is a subclass of :class:`Basis` in its own module (``constant
 ``bilinear``, ``legendre``, ``haar``), listed in :data:`usdrad.bases.KINDS`: it reads its
 name (:meth:`Basis.read`), says what kind of field it makes (:attr:`interpolation`,
 :attr:`elementwise`, :attr:`nodal`, ...) and gives what the methods need of it: its
-projector (:meth:`projector`), a chunk's samples reduced for it (:meth:`partial`) and, for
-an element basis, its field from element means (:meth:`element_field`). Methods receive a
-:class:`Basis`, never its name.
+projector (:meth:`projector`), a chunk's samples reduced for it (:meth:`partial`), for an
+element basis its field from element means (:meth:`element_field`), and its element-local
+functions (:meth:`functions`, :class:`Functions`). Methods receive a :class:`Basis`, never
+its name.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
+import numpy as np
+import scipy.sparse as sp
+
+from .. import mesh
 from ..errors import UsdradError
+
+
+@dataclass
+class Functions:
+    """A basis' functions on a mesh as element-local degrees of freedom (``--method
+    galerkin``'s trial and test space, ``--method shoot``'s particle deposits).
+
+    Attributes
+    ----------
+    n : int
+        Raw degrees of freedom.
+    c : (n, n_free) sparse
+        Raw to free ones (hanging vertices constrained; the identity elsewhere).
+    gram : (n, n) sparse
+        The exact Gram matrix ``<phi_i, phi_j>`` (|J|-weighted).
+    m : int
+        Functions per element.
+    moments : (E, m)
+        Exact ``int phi_a |J| ds dt`` of each element's functions.
+    dofs : callable
+        ``dofs(rows, st)``: ids (k, m) int64 and values (k, q, m) of the functions of
+        elements ``rows`` (k,) at their reference points ``st`` (k, q, 2).
+    of_constant : callable
+        ``of_constant(values)``: raw coefficients (n, 3) of a field with ``values`` (E, 3)
+        on each element (exact for element bases; each vertex its home element's).
+    """
+
+    n: int
+    c: sp.csr_matrix
+    gram: sp.csr_matrix
+    m: int
+    moments: np.ndarray
+    dofs: Callable
+    of_constant: Callable
 
 
 @dataclass(frozen=True)
@@ -78,3 +118,17 @@ class Basis:
         """The field of element means ``values`` (E, 3) and their errors (E, 3)
         (:attr:`elementwise` bases only)."""
         raise UsdradError(f"basis {self.text!r} is not one value per element")
+
+    def functions(self, scene, el, vt) -> Functions:
+        """Its functions on ``el`` (:class:`Functions`); an element basis has one per
+        element, the element's indicator."""
+        if not self.elementwise:
+            raise UsdradError(f"basis {self.text!r} has no element-local functions")
+        e = len(el)
+        area = mesh.areas(scene, el)
+
+        def dofs(rows, st):
+            return rows[:, None], np.ones(st.shape[:-1] + (1,))
+
+        return Functions(e, sp.identity(e, format="csr"), sp.diags(area).tocsr(), 1,
+                         area[:, None], dofs, lambda values: values)

@@ -16,7 +16,7 @@ import scipy.sparse.linalg as spla
 from .. import mesh
 from ..scene import QUAD, Scene
 from . import shape_functions
-from .basis import Basis
+from .basis import Basis, Functions
 from .batches import batch_index, matched_weights
 from .field import VertexField
 
@@ -140,6 +140,21 @@ class BilinearBasis(Basis):
 
     def partial(self, scene, sub, st, w, values):
         return BilinearProjector.partial(scene, sub, st, w, values)
+
+    def functions(self, scene, el, vt) -> Functions:
+        """One hat function per welded vertex (raw dof: the vertex), hanging ones
+        constrained to their edge's mean; an absent triangle corner is dof 0 with value 0."""
+        home = vt.home_element
+
+        def dofs(rows, st):
+            is_quad = scene.kind[el.patch[rows]] == QUAD
+            ids = vt.corner_ids[rows]
+            return np.where(ids >= 0, ids, 0), shape_functions.shape(is_quad, st) * \
+                (ids >= 0)[:, None, :]
+
+        return Functions(vt.n, vt.constraint_matrix().tocsr(), assemble_gram(scene, el, vt), 4,
+                         shape_functions.element_mass(scene, el).sum(axis=2),  # they sum to 1
+                         dofs, lambda values: values[home])
 
 
 class NodalBasis(Basis):

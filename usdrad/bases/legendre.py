@@ -26,12 +26,13 @@ from functools import cache
 from typing import ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
 from .. import mesh
 from ..errors import UsdradError
 from ..mesh.lookup import reference_coords
 from ..scene import QUAD, Scene
-from .basis import Basis
+from .basis import Basis, Functions
 from .batches import batch_index, matched_weights
 from .field import Field
 
@@ -275,9 +276,32 @@ class LegendreBasis(Basis):
         return cls(text, k)
 
     @property
-    def functions(self) -> int:
+    def per_element(self) -> int:
         """Basis functions per element."""
         return n_functions(self.degree)
 
     def projector(self, scene, el, vt):
         return LegendreProjector(scene, el, vt, self.degree)
+
+    def functions(self, scene, el, vt) -> Functions:
+        """Each element's ``m`` polynomials, raw dof ``m e + a``; the Gram matrix is block
+        diagonal (each element's own, :func:`element_gram`)."""
+        k, m, e = self.degree, self.per_element, len(el)
+        g, _ = element_gram(scene, el, k)
+        check_gram(scene, el, g[:, 0, 0], k)
+        rr = np.repeat(np.arange(e), m * m) * m
+        ii = np.tile(np.repeat(np.arange(m), m), e)
+        jj = np.tile(np.tile(np.arange(m), m), e)
+        gram = sp.csr_matrix((g.ravel(), (rr + ii, rr + jj)), shape=(e * m, e * m))
+
+        def dofs(rows, st):
+            is_quad = scene.kind[el.patch[rows]] == QUAD
+            return rows[:, None] * m + np.arange(m)[None], values(is_quad, st, k)
+
+        def of_constant(vals):
+            out = np.zeros((len(vals), m, 3))
+            out[:, 0] = vals       # phi_0 = 1
+            return out.reshape(-1, 3)
+
+        return Functions(e * m, sp.identity(e * m, format="csr"), gram, m, g[:, :, 0].copy(),
+                         dofs, of_constant)

@@ -29,16 +29,14 @@ from Howell's configuration factors (:func:`box_form_factors`, :func:`box_soluti
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .. import bases, mesh
-from ..bases import legendre, shape_functions
+from ..bases import legendre
 from ..bases.batches import batch_index, matched_weights
-from ..bases.bilinear import assemble_gram, nodal_targets
+from ..bases.bilinear import nodal_targets
 from ..errors import UsdradError
 from ..mesh.lookup import HitLookup
 from ..sampling import stratified_square
@@ -66,72 +64,6 @@ READS = ()
 
 #: Sparse entries per chunk (bounds memory for high-order bases).
 ENTRIES_PER_CHUNK = 1 << 21
-
-
-@dataclass
-class Space:
-    """A trial space: ``raw`` coefficients per element-local dof, ``C`` to the free ones.
-
-    ``dofs(rows, st)`` gives ids (n, m) and values (n, q, m) of the functions of elements
-    ``rows`` (n,) at reference points ``st`` (n, q, 2).
-    """
-
-    name: str
-    n_raw: int
-    c: sp.csr_matrix          # (n_raw, n_free)
-    gram: sp.csr_matrix       # (n_raw, n_raw)
-    emission: np.ndarray      # (n_raw, 3) coefficients of E
-    albedo: np.ndarray        # (n_raw, 3) albedo of each dof's support
-    m: int
-    dofs: object
-    moments: np.ndarray       # (E, m) exact int phi_a |J| ds dt of each element's functions
-
-
-def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
-               basis: bases.Basis) -> Space:
-    name = basis.name
-    e = len(el)
-    ecol = scene.emission[el.patch]
-    rho = scene.albedo[el.patch]
-    if basis.elementwise:
-        area = mesh.areas(scene, el)
-
-        def dofs(rows, st):
-            return rows[:, None], np.ones(st.shape[:-1] + (1,))
-
-        return Space(name, e, sp.identity(e, format="csr"), sp.diags(area).tocsr(), ecol, rho,
-                     1, dofs, area[:, None])
-    if isinstance(basis, bases.LegendreBasis):
-        k, m = basis.degree, basis.functions
-        g, _ = legendre.element_gram(scene, el, k)
-        legendre.check_gram(scene, el, g[:, 0, 0], k)
-        rr = np.repeat(np.arange(e), m * m) * m
-        ii = np.tile(np.repeat(np.arange(m), m), e)
-        jj = np.tile(np.tile(np.arange(m), m), e)
-        gram = sp.csr_matrix((g.ravel(), (rr + ii, rr + jj)), shape=(e * m, e * m))
-        em = np.zeros((e, m, 3))
-        em[:, 0] = ecol
-        al = np.repeat(rho, m, axis=0)
-
-        def dofs(rows, st):
-            is_quad = scene.kind[el.patch[rows]] == QUAD
-            return rows[:, None] * m + np.arange(m)[None], legendre.values(is_quad, st, k)
-
-        return Space(name, e * m, sp.identity(e * m, format="csr"), gram, em.reshape(-1, 3),
-                     al, m, dofs, g[:, :, 0].copy())   # phi_0 = 1
-    if not isinstance(basis, bases.BilinearBasis):
-        raise UsdradError(f"--method galerkin does not take --basis {basis} yet")
-    # bilinear (and the trial space of bilinear-nodal collocation)
-    home = vt.home_element
-
-    def dofs(rows, st):
-        is_quad = scene.kind[el.patch[rows]] == QUAD
-        ids = vt.corner_ids[rows]
-        return np.where(ids >= 0, ids, 0), shape_functions.shape(is_quad, st) * (ids >= 0)[:, None, :]
-
-    return Space(name, vt.n, vt.constraint_matrix().tocsr(), assemble_gram(scene, el, vt),
-                 scene.emission[el.patch[home]], scene.albedo[el.patch[home]], 4, dofs,
-                 shape_functions.element_mass(scene, el).sum(axis=2))   # shape functions sum to 1
 
 
 class _Accumulator:
@@ -320,13 +252,14 @@ def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: ba
 
     Returns
     -------
-    space : Space
+    space : bases.Functions
     g : list over batches of (nf, nf) sparse
     k : list over batches of 3 (nf, nf) sparse matrices
     d : (batches, nf, 3)
     """
     scene = engine.scene
-    space = make_space(scene, el, vt, bases.BILINEAR if basis.nodal else basis)
+    # bilinear-nodal: collocation at the vertices, in the bilinear trial space
+    space = (bases.BILINEAR if basis.nodal else basis).functions(scene, el, vt)
     counts = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),))
     # every batch needs samples of every element, or its estimate is biased low
     batches = int(max(1, min(batches, int(counts.min()) if counts.size else 1)))
@@ -336,7 +269,7 @@ def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: ba
         is_free = np.ones(vt.n, bool)
         is_free[vt.hanging] = False
         free = np.flatnonzero(is_free)
-        acc = _Accumulator(free.size, space.n_raw, batches)
+        acc = _Accumulator(free.size, space.n, batches)
         _sample_collocation(engine, el, vt, space, free, counts[vt.home_element], seed, acc,
                             lookup, scene, bar)
         g = [sp.identity(free.size, format="csr")] * batches
@@ -346,7 +279,7 @@ def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: ba
         raise UsdradError(f"galerkin with --basis {basis} needs at least {2 * space.m} samples "
                           f"per element (twice its {space.m} functions per element), got "
                           f"{int(counts.min())}")
-    acc = _Accumulator(space.n_raw, space.n_raw, batches)
+    acc = _Accumulator(space.n, space.n, batches)
     _sample_galerkin(engine, el, space, counts, seed, acc, lookup, scene, bar)
     g = [(c.T @ space.gram @ c).tocsr()] * batches
     k = [[(c.T @ acc.k[b][ch] @ c).tocsr() for ch in range(3)] for b in range(batches)]
@@ -401,13 +334,14 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     sys_vt = vt if sys_el is el else mesh.vertices(scene, sys_el)
     space, g, k, d = transport(engine, sys_el, sys_vt, basis, samples, seed, batches, bar)
     c = space.c
+    emission = space.of_constant(scene.emission[sys_el.patch])   # (n, 3) coefficients of E
     if basis.nodal:
         is_free = np.ones(sys_vt.n, bool)
         is_free[sys_vt.hanging] = False
-        e_free = space.emission[is_free]
+        e_free = emission[is_free]
     else:
         # coefficients of E in the free dofs: exact, E is constant on each smoothing group
-        e_free = space.emission[_free_rows(c)]
+        e_free = emission[_free_rows(c)]
     nf = g[0].shape[0]
     batches = len(k)
     k_mean = [sum(k[b][ch] for b in range(batches)) / batches for ch in range(3)]

@@ -127,7 +127,7 @@ class Shooter:
             self.dep.s1, self.dep.s2 = np.zeros((e, 3)), np.zeros((e, 3))
             self._work = (np.zeros((e, 3)), np.zeros(e, np.int64), np.zeros(e, bool))
         elif isinstance(basis, bases.LegendreBasis):
-            self.dep.moments = np.zeros((batches, e * basis.functions, 3))
+            self.dep.moments = np.zeros((batches, e * basis.per_element, 3))
         elif isinstance(basis, (bases.BilinearBasis, bases.NodalBasis)):
             self.dep.moments = np.zeros((batches, vt.n + 1, 3))
         else:
@@ -247,7 +247,7 @@ class Shooter:
             return
         is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
         if isinstance(self.basis, bases.LegendreBasis):
-            m = self.basis.functions
+            m = self.basis.per_element
             phi = legendre.values(is_quad, st[:, None, :], self.basis.degree)[:, 0]   # (h, m)
             ids = rows[:, None] * m + np.arange(m)[None]
         else:
