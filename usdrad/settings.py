@@ -5,6 +5,11 @@ flags (:mod:`usdrad.cli.bake`), the API from keywords (:func:`usdrad.bake`), a p
 ``RadiosityAPI`` overrides some per prim (:meth:`BakeSettings.prim_overrides`), and the bake
 layer records it (:meth:`BakeSettings.provenance`). A value out of range is refused when the
 settings are made, naming the flag (or the prim attribute) that set it.
+
+What belongs to one method or one basis is declared where it lives: a method's options
+are :class:`Option` declarations in its module (checked by :func:`usdrad.methods.check`
+when a bake starts), a basis name is read by :func:`usdrad.bases.parse`; this module,
+below both, knows only the shape of an :class:`Option`.
 """
 
 from __future__ import annotations
