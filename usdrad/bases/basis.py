@@ -5,9 +5,10 @@ Each kind of basis is a subclass of :class:`Basis` in its own module (``constant
 name (:meth:`Basis.read`), says what kind of field it makes (:attr:`interpolation`,
 :attr:`elementwise`, :attr:`nodal`, ...) and gives what the methods need of it: its
 projector (:meth:`projector`), a chunk's samples reduced for it (:meth:`partial`), for an
-element basis its field from element means (:meth:`element_field`), and its element-local
-functions (:meth:`functions`, :class:`Functions`). Methods receive a :class:`Basis`, never
-its name.
+element basis its field from element means (:meth:`element_field`), its element-local
+functions (:meth:`functions`, :class:`Functions`) and, for particle estimates, its moments
+(:meth:`moment_size`, :meth:`moment_terms`, :meth:`from_moments`). Methods receive a
+:class:`Basis`, never its name.
 """
 
 from __future__ import annotations
@@ -118,6 +119,23 @@ class Basis:
         """The field of element means ``values`` (E, 3) and their errors (E, 3)
         (:attr:`elementwise` bases only)."""
         raise UsdradError(f"basis {self.text!r} is not one value per element")
+
+    def moment_size(self, el, vt) -> int | None:
+        """Rows of the moments ``b_i = int phi_i f dA`` a particle estimator adds up
+        (``--method shoot``), or None where the basis is not estimated from moments (element
+        bases add up their element sums; a basis that gives neither is not shot)."""
+        return None
+
+    def moment_terms(self, scene, el, vt, rows, st):
+        """Where a hit at reference point ``st`` (h, 2) of element ``rows`` (h,) adds to the
+        moments: rows (h, m) into the moments and the functions' values there (h, m)."""
+        raise UsdradError(f"basis {self.text!r} is not estimated from moments")
+
+    def from_moments(self, scene, el, vt, per, emission):
+        """The field from ``K`` independent estimates ``per`` (K, moment_size, 3) of the
+        moments of the reflected radiosity ``B - E``, the emission ``emission`` (E, 3)
+        added exactly; its standard error is the spread of the K solutions."""
+        raise UsdradError(f"basis {self.text!r} is not estimated from moments")
 
     def functions(self, scene, el, vt) -> Functions:
         """Its functions on ``el`` (:class:`Functions`); an element basis has one per

@@ -128,18 +128,47 @@ def field_from_nodal(samples: np.ndarray) -> VertexField:
     return VertexField(mean, err)
 
 
-class BilinearBasis(Basis):
+class _VertexBasis(Basis):
+    """What the vertex bases share: moments per welded vertex (``--method shoot``)."""
+
+    interpolation = "vertex"
+
+    def moment_size(self, el, vt) -> int:
+        return vt.n + 1   # the last row absorbs absent triangle corners
+
+    def moment_terms(self, scene, el, vt, rows, st):
+        ids = vt.corner_ids[rows]
+        phi = shape_functions.shape(scene.kind[el.patch[rows]] == QUAD, st[:, None, :])[:, 0]
+        return np.where(ids >= 0, ids, vt.n), phi
+
+    @staticmethod
+    def _with_emission(scene, el, vt, per, emission):
+        """A projector of ``per.shape[0]`` batches and the moments ``per`` with the
+        emission's exact moments added, (K, V + 1, 3)."""
+        proj = BilinearProjector(scene, el, vt, batches=per.shape[0])
+        ids = np.where(vt.corner_ids >= 0, vt.corner_ids, vt.n)
+        exact = np.zeros((vt.n + 1, 3))
+        np.add.at(exact, ids.ravel(),
+                  (proj.moments[..., None] * emission[:, None, :]).reshape(-1, 3))
+        return proj, per + exact[None]
+
+
+class BilinearBasis(_VertexBasis):
     """``bilinear``: the continuous (bi)linear L2 projection."""
 
     name = syntax = "bilinear"
     help = "bilinear: continuous L2 projection (vertex primvar)"
-    interpolation = "vertex"
 
     def projector(self, scene, el, vt):
         return BilinearProjector(scene, el, vt)
 
     def partial(self, scene, sub, st, w, values):
         return BilinearProjector.partial(scene, sub, st, w, values)
+
+    def from_moments(self, scene, el, vt, per, emission):
+        proj, b = self._with_emission(scene, el, vt, per, emission)
+        proj.b = b.transpose(1, 0, 2).copy()
+        return proj.finish()
 
     def functions(self, scene, el, vt) -> Functions:
         """One hat function per welded vertex (raw dof: the vertex), hanging ones
@@ -157,14 +186,26 @@ class BilinearBasis(Basis):
                          dofs, lambda values: values[home])
 
 
-class NodalBasis(Basis):
+class NodalBasis(_VertexBasis):
     """``bilinear-nodal``: B estimated at each vertex (:func:`nodal_targets`), no
     projection."""
 
     name = syntax = "bilinear-nodal"
     help = "bilinear-nodal: B evaluated at the vertices (vertex primvar)"
-    interpolation = "vertex"
     nodal = True
+
+    def from_moments(self, scene, el, vt, per, emission):
+        """Lumped mass, ``sum_v phi_v B / int phi_v`` on the free vertices (a hat-weighted
+        mean of the vertex's neighbourhood: never negative, as nodal values are not)."""
+        proj, b = self._with_emission(scene, el, vt, per, emission)
+        k = per.shape[0]
+        c = vt.constraint_matrix()
+        g = (c.T @ assemble_gram(scene, el, vt, proj.mass) @ c).tocsr()
+        lumped = np.asarray(g.sum(axis=1)).ravel()
+        rhs = np.asarray(c.T @ b[:, :-1].transpose(1, 0, 2).reshape(vt.n, -1))
+        free = rhs / np.maximum(lumped, 1e-300)[:, None]
+        allv = np.asarray(c @ free).reshape(vt.n, k, 3)
+        return VertexField(allv.mean(axis=1), allv.std(axis=1, ddof=1) / np.sqrt(k))
 
 
 BILINEAR = BilinearBasis("bilinear")

@@ -283,6 +283,20 @@ class LegendreBasis(Basis):
     def projector(self, scene, el, vt):
         return LegendreProjector(scene, el, vt, self.degree)
 
+    def moment_size(self, el, vt) -> int:
+        return len(el) * self.per_element
+
+    def moment_terms(self, scene, el, vt, rows, st):
+        m = self.per_element
+        phi = values(scene.kind[el.patch[rows]] == QUAD, st[:, None, :], self.degree)[:, 0]
+        return rows[:, None] * m + np.arange(m)[None], phi
+
+    def from_moments(self, scene, el, vt, per, emission):
+        k = per.shape[0]
+        proj = LegendreProjector(scene, el, vt, self.degree, batches=k)
+        proj.b = per.reshape(k, len(el), proj.m, 3).transpose(1, 2, 0, 3).copy()
+        return proj.finish()   # adds the emission to phi_0 = 1 exactly
+
     def functions(self, scene, el, vt) -> Functions:
         """Each element's ``m`` polynomials, raw dof ``m e + a``; the Gram matrix is block
         diagonal (each element's own, :func:`element_gram`)."""

@@ -31,11 +31,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import bases, mesh
-from ..bases import legendre, shape_functions
-from ..bases.bilinear import BilinearProjector, assemble_gram
 from ..color import LUMA
 from ..errors import UsdradError, raise_if_interrupted
-from ..scene import QUAD
 from ..trace import Engine, fused, particles
 from ..trace.engine import two_sided_triangles
 from ..trace.paths import MAX_BOUNCES
@@ -126,10 +123,8 @@ class Shooter:
         if basis.elementwise:
             self.dep.s1, self.dep.s2 = np.zeros((e, 3)), np.zeros((e, 3))
             self._work = (np.zeros((e, 3)), np.zeros(e, np.int64), np.zeros(e, bool))
-        elif isinstance(basis, bases.LegendreBasis):
-            self.dep.moments = np.zeros((batches, e * basis.per_element, 3))
-        elif isinstance(basis, (bases.BilinearBasis, bases.NodalBasis)):
-            self.dep.moments = np.zeros((batches, vt.n + 1, 3))
+        elif basis.moment_size(el, vt) is not None:
+            self.dep.moments = np.zeros((batches, basis.moment_size(el, vt), 3))
         else:
             raise UsdradError(f"--method shoot does not take --basis {basis} yet; use "
                               "--method pathtrace")
@@ -245,15 +240,7 @@ class Shooter:
         if d.s1 is not None:
             particles.fold_job(rows, w, *self._work, d.s1, d.s2)
             return
-        is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
-        if isinstance(self.basis, bases.LegendreBasis):
-            m = self.basis.per_element
-            phi = legendre.values(is_quad, st[:, None, :], self.basis.degree)[:, 0]   # (h, m)
-            ids = rows[:, None] * m + np.arange(m)[None]
-        else:
-            phi = shape_functions.shape(is_quad, st[:, None, :])[:, 0]       # (h, 4)
-            ids = self.vt.corner_ids[rows]
-            ids = np.where(ids >= 0, ids, self.vt.n)
+        ids, phi = self.basis.moment_terms(self.scene, self.el, self.vt, rows, st)   # (h, m)
         particles.deposit(ids.ravel(), (phi[..., None] * w[:, None, :]).reshape(-1, 3),
                           d.moments[k % self.k])
 
@@ -278,34 +265,10 @@ class Shooter:
             if np.any(per_batch == 0):
                 raise UsdradError(f"--method shoot with --basis {self.basis} needs at least "
                                   f"{self.k} jobs of particles; raise --samples")
-            f = self._project(d.moments / per_batch[:, None, None], emission)
+            f = self.basis.from_moments(scene, el, self.vt, d.moments / per_batch[:, None, None],
+                                        emission)
         f.info = self.info()
         return f
-
-    def _project(self, per: np.ndarray, emission: np.ndarray) -> bases.Field:
-        scene, el, vt, k = self.scene, self.el, self.vt, self.k
-        if isinstance(self.basis, bases.LegendreBasis):
-            proj = legendre.LegendreProjector(scene, el, vt, self.basis.degree, batches=k)
-            m = proj.m
-            proj.b = per.reshape(k, len(el), m, 3).transpose(1, 2, 0, 3).copy()
-            return proj.finish()   # adds the emission to phi_0 = 1 exactly
-        proj = BilinearProjector(scene, el, vt, batches=k)
-        ids = np.where(vt.corner_ids >= 0, vt.corner_ids, vt.n)
-        exact = np.zeros((vt.n + 1, 3))
-        np.add.at(exact, ids.ravel(),
-                  (proj.moments[..., None] * emission[:, None, :]).reshape(-1, 3))
-        b = per + exact[None]                                               # (K, V + 1, 3)
-        if not self.basis.nodal:
-            proj.b = b.transpose(1, 0, 2).copy()
-            return proj.finish()
-        # bilinear-nodal: lumped mass, sum_v phi_v B / int phi_v on the free vertices
-        c = vt.constraint_matrix()
-        g = (c.T @ assemble_gram(scene, el, vt, proj.mass) @ c).tocsr()
-        lumped = np.asarray(g.sum(axis=1)).ravel()
-        rhs = np.asarray(c.T @ b[:, :-1].transpose(1, 0, 2).reshape(vt.n, -1))
-        free = rhs / np.maximum(lumped, 1e-300)[:, None]
-        allv = np.asarray(c @ free).reshape(vt.n, k, 3)
-        return bases.VertexField(allv.mean(axis=1), allv.std(axis=1, ddof=1) / np.sqrt(k))
 
     def info(self) -> dict:
         d = self.dep
