@@ -67,10 +67,9 @@ STAGES = {
 #: a bake back (a key names a module or a package and everything below it).
 PXR_ROOMS = ("usdrad.usd", "usdrad.writer", "usdrad.bakelayer")
 #: Module names that more than one module may carry: the ones Python gives their meaning
-#: (``python -m usdrad`` and ``python -m usdrad.cli`` each need a ``__main__``), and
-#: ``shapes`` (``bases/shapes`` is renamed by issue 25's basis work; drop it from here then:
-#: a name listed here that is no longer shared fails).
-SHARED_NAMES = ("__init__", "__main__", "shapes")
+#: (``python -m usdrad`` and ``python -m usdrad.cli`` each need a ``__main__``); a name
+#: listed here that is no longer shared fails.
+SHARED_NAMES = ("__init__", "__main__")
 #: Modules where a late import of usdrad code is the rule, not a dodge (see the docstring).
 LATE_ALLOWED = ("usdrad.cli", TOP)
 #: Libraries whose import takes seconds: none of them for ``usdrad --help``.

@@ -15,7 +15,8 @@ import scipy.sparse.linalg as spla
 
 from .. import mesh
 from ..scene import QUAD, Scene
-from . import shapes
+from . import shape_functions
+from .basis import Basis, Functions
 from .batches import batch_index, matched_weights
 from .field import VertexField
 
@@ -27,7 +28,7 @@ def assemble_gram(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable,
     """Global Gram matrix over all vertices (hanging ones included): (V, V) sparse.
 
     ``mass`` (E, 4, 4) are the element mass matrices when already computed."""
-    m = shapes.element_mass(scene, el) if mass is None else mass
+    m = shape_functions.element_mass(scene, el) if mass is None else mass
     ids = vt.corner_ids
     ok = ids >= 0
     rows = np.broadcast_to(ids[:, :, None], m.shape)
@@ -43,7 +44,7 @@ class BilinearProjector:
                  batches: int = BATCHES):
         self.scene, self.el, self.vt = scene, el, vt
         self.k = batches
-        self.mass = shapes.element_mass(scene, el)   # (E, 4, 4), reused by finish()
+        self.mass = shape_functions.element_mass(scene, el)   # (E, 4, 4), reused by finish()
         self.moments = self.mass.sum(axis=2)        # int N_a dA: the exact test-weight sums
         self.b = np.zeros((vt.n + 1, batches, 3))  # last row absorbs absent triangle corners
 
@@ -66,9 +67,9 @@ class BilinearProjector:
         its samples alone (``moments`` (e, 4): ``int N_a dA``, computed when not given)."""
         n = w.shape[1]
         if moments is None:
-            moments = shapes.element_mass(scene, sub).sum(axis=2)
+            moments = shape_functions.element_mass(scene, sub).sum(axis=2)
         is_quad = scene.kind[sub.patch] == QUAD
-        raw = shapes.shape(is_quad, st) * w[..., None]
+        raw = shape_functions.shape(is_quad, st) * w[..., None]
         batch = batch_index(n, batches)
         per = np.bincount(batch, minlength=batches).astype(float)
         tw = raw * np.where(per > 0, n / np.maximum(per, 1.0), 0.0)[batch][None, :, None]
@@ -125,3 +126,86 @@ def field_from_nodal(samples: np.ndarray) -> VertexField:
     mean = samples.mean(axis=1)
     err = samples.std(axis=1, ddof=1) / np.sqrt(n) if n > 1 else np.full_like(mean, np.inf)
     return VertexField(mean, err)
+
+
+class _VertexBasis(Basis):
+    """What the vertex bases share: moments per welded vertex (``--method shoot``)."""
+
+    interpolation = "vertex"
+
+    def moment_size(self, el, vt) -> int:
+        return vt.n + 1   # the last row absorbs absent triangle corners
+
+    def moment_terms(self, scene, el, vt, rows, st):
+        ids = vt.corner_ids[rows]
+        phi = shape_functions.shape(scene.kind[el.patch[rows]] == QUAD, st[:, None, :])[:, 0]
+        return np.where(ids >= 0, ids, vt.n), phi
+
+    @staticmethod
+    def _with_emission(scene, el, vt, per, emission):
+        """A projector of ``per.shape[0]`` batches and the moments ``per`` with the
+        emission's exact moments added, (K, V + 1, 3)."""
+        proj = BilinearProjector(scene, el, vt, batches=per.shape[0])
+        ids = np.where(vt.corner_ids >= 0, vt.corner_ids, vt.n)
+        exact = np.zeros((vt.n + 1, 3))
+        np.add.at(exact, ids.ravel(),
+                  (proj.moments[..., None] * emission[:, None, :]).reshape(-1, 3))
+        return proj, per + exact[None]
+
+
+class BilinearBasis(_VertexBasis):
+    """``bilinear``: the continuous (bi)linear L2 projection."""
+
+    name = syntax = "bilinear"
+    help = "bilinear: continuous L2 projection (vertex primvar)"
+
+    def projector(self, scene, el, vt):
+        return BilinearProjector(scene, el, vt)
+
+    def partial(self, scene, sub, st, w, values):
+        return BilinearProjector.partial(scene, sub, st, w, values)
+
+    def from_moments(self, scene, el, vt, per, emission):
+        proj, b = self._with_emission(scene, el, vt, per, emission)
+        proj.b = b.transpose(1, 0, 2).copy()
+        return proj.finish()
+
+    def functions(self, scene, el, vt) -> Functions:
+        """One hat function per welded vertex (raw dof: the vertex), hanging ones
+        constrained to their edge's mean; an absent triangle corner is dof 0 with value 0."""
+        home = vt.home_element
+
+        def dofs(rows, st):
+            is_quad = scene.kind[el.patch[rows]] == QUAD
+            ids = vt.corner_ids[rows]
+            return np.where(ids >= 0, ids, 0), shape_functions.shape(is_quad, st) * \
+                (ids >= 0)[:, None, :]
+
+        return Functions(vt.n, vt.constraint_matrix().tocsr(), assemble_gram(scene, el, vt), 4,
+                         shape_functions.element_mass(scene, el).sum(axis=2),  # they sum to 1
+                         dofs, lambda values: values[home])
+
+
+class NodalBasis(_VertexBasis):
+    """``bilinear-nodal``: B estimated at each vertex (:func:`nodal_targets`), no
+    projection."""
+
+    name = syntax = "bilinear-nodal"
+    help = "bilinear-nodal: B evaluated at the vertices (vertex primvar)"
+    nodal = True
+
+    def from_moments(self, scene, el, vt, per, emission):
+        """Lumped mass, ``sum_v phi_v B / int phi_v`` on the free vertices (a hat-weighted
+        mean of the vertex's neighbourhood: never negative, as nodal values are not)."""
+        proj, b = self._with_emission(scene, el, vt, per, emission)
+        k = per.shape[0]
+        c = vt.constraint_matrix()
+        g = (c.T @ assemble_gram(scene, el, vt, proj.mass) @ c).tocsr()
+        lumped = np.asarray(g.sum(axis=1)).ravel()
+        rhs = np.asarray(c.T @ b[:, :-1].transpose(1, 0, 2).reshape(vt.n, -1))
+        free = rhs / np.maximum(lumped, 1e-300)[:, None]
+        allv = np.asarray(c @ free).reshape(vt.n, k, 3)
+        return VertexField(allv.mean(axis=1), allv.std(axis=1, ddof=1) / np.sqrt(k))
+
+
+BILINEAR = BilinearBasis("bilinear")

@@ -26,11 +26,13 @@ from functools import cache
 from typing import ClassVar
 
 import numpy as np
+import scipy.sparse as sp
 
 from .. import mesh
 from ..errors import UsdradError
 from ..mesh.lookup import reference_coords
 from ..scene import QUAD, Scene
+from .basis import Basis, Functions
 from .batches import batch_index, matched_weights
 from .field import Field
 
@@ -121,7 +123,9 @@ def element_gram(scene: Scene, el: mesh.Elements, k: int) -> tuple[np.ndarray, n
     return g, affine
 
 
-def _check_gram(scene: Scene, el: mesh.Elements, area: np.ndarray, k: int) -> None:
+def check_gram(scene: Scene, el: mesh.Elements, area: np.ndarray, k: int) -> None:
+    """Refuse elements of zero area (E,) (``area``: each element's ``G_00``): their Gram
+    matrix is singular."""
     bad = np.flatnonzero(~(area > 1e-14 * max(float(area.max(initial=0.0)), 1e-300)))
     if bad.size:
         p = int(el.patch[bad[0]])
@@ -200,7 +204,7 @@ class LegendreProjector:
         self.batches = batches
         self.gram, self.affine = element_gram(scene, el, k)
         self.area = self.gram[:, 0, 0].copy()
-        _check_gram(scene, el, self.area, k)
+        check_gram(scene, el, self.area, k)
         self.b = np.zeros((len(el), self.m, batches, 3))
 
     def add(self, rows: np.ndarray, st: np.ndarray, w: np.ndarray, vals: np.ndarray) -> None:
@@ -247,3 +251,71 @@ class LegendreProjector:
                  "radiosity:coeffs:stderr": (err.reshape(len(self.el), -1), "uniform")}
         return LegendreField(corner, corner_err, extra=extra, coeffs=mean, coeff_stderr=err,
                              degree=self.k)
+
+
+@dataclass(frozen=True)
+class LegendreBasis(Basis):
+    """``legendre:K``: per-element orthonormal polynomials of total degree <= K."""
+
+    degree: int = 0
+    name = "legendre"
+    syntax = f"legendre:K (K = 0..{MAX_DEGREE})"
+    help = (f"legendre:K (K = 0..{MAX_DEGREE}): per-element orthonormal polynomials "
+            "(faceVarying primvar plus primvars:radiosity:coeffs)")
+    interpolation = "faceVarying"
+
+    @classmethod
+    def read(cls, text: str, arg: str | None) -> LegendreBasis:
+        try:
+            k = int(arg or "")
+        except ValueError:
+            k = -1
+        if not 0 <= k <= MAX_DEGREE or (arg or "").strip() != str(k):
+            raise UsdradError(f"unknown basis {text!r}: legendre needs a degree "
+                              f"0..{MAX_DEGREE}, e.g. legendre:2")
+        return cls(text, k)
+
+    @property
+    def per_element(self) -> int:
+        """Basis functions per element."""
+        return n_functions(self.degree)
+
+    def projector(self, scene, el, vt):
+        return LegendreProjector(scene, el, vt, self.degree)
+
+    def moment_size(self, el, vt) -> int:
+        return len(el) * self.per_element
+
+    def moment_terms(self, scene, el, vt, rows, st):
+        m = self.per_element
+        phi = values(scene.kind[el.patch[rows]] == QUAD, st[:, None, :], self.degree)[:, 0]
+        return rows[:, None] * m + np.arange(m)[None], phi
+
+    def from_moments(self, scene, el, vt, per, emission):
+        k = per.shape[0]
+        proj = LegendreProjector(scene, el, vt, self.degree, batches=k)
+        proj.b = per.reshape(k, len(el), proj.m, 3).transpose(1, 2, 0, 3).copy()
+        return proj.finish()   # adds the emission to phi_0 = 1 exactly
+
+    def functions(self, scene, el, vt) -> Functions:
+        """Each element's ``m`` polynomials, raw dof ``m e + a``; the Gram matrix is block
+        diagonal (each element's own, :func:`element_gram`)."""
+        k, m, e = self.degree, self.per_element, len(el)
+        g, _ = element_gram(scene, el, k)
+        check_gram(scene, el, g[:, 0, 0], k)
+        rr = np.repeat(np.arange(e), m * m) * m
+        ii = np.tile(np.repeat(np.arange(m), m), e)
+        jj = np.tile(np.tile(np.arange(m), m), e)
+        gram = sp.csr_matrix((g.ravel(), (rr + ii, rr + jj)), shape=(e * m, e * m))
+
+        def dofs(rows, st):
+            is_quad = scene.kind[el.patch[rows]] == QUAD
+            return rows[:, None] * m + np.arange(m)[None], values(is_quad, st, k)
+
+        def of_constant(vals):
+            out = np.zeros((len(vals), m, 3))
+            out[:, 0] = vals       # phi_0 = 1
+            return out.reshape(-1, 3)
+
+        return Functions(e * m, sp.identity(e * m, format="csr"), gram, m, g[:, :, 0].copy(),
+                         dofs, of_constant)

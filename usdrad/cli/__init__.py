@@ -40,12 +40,13 @@ from . import (
     render_command,
     report_command,
 )
+from .parser import Parser, interrupts_held
 
 SUBCOMMANDS = (bake_command, compose_command, render_command, report_command, inspect_command)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="usdrad", description="USD-native Monte Carlo radiosity baker.")
     parser.add_argument("--version", action="version", version=f"usdrad {VERSION}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -106,21 +107,12 @@ def _name(signum: int) -> str:
 
 
 def load(args):
-    """Import the command's work and USD's diagnostics (seconds: numba, pxr, Embree).
-
-    A SIGINT meanwhile is held until the imports are done, then raised as KeyboardInterrupt
-    (for :func:`~usdrad.errors.starting`): raised inside a library's initialisation it can
-    come out as something else (numpy's C extension reports an ImportError)."""
-    held: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
-    try:
+    """Import the command's work and USD's diagnostics (seconds: numba, pxr, Embree), a
+    SIGINT meanwhile held (:func:`~usdrad.cli.parser.interrupts_held`)."""
+    with interrupts_held():
         from ..usd import diagnostics
 
         args.load()
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if held:
-        raise KeyboardInterrupt
     return diagnostics
 
 

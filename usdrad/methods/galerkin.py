@@ -29,93 +29,41 @@ from Howell's configuration factors (:func:`box_form_factors`, :func:`box_soluti
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from .. import bases, mesh
-from ..bases import legendre, shapes
+from ..bases import legendre
 from ..bases.batches import batch_index, matched_weights
-from ..bases.bilinear import assemble_gram, nodal_targets
-from ..bases.haar import haar_field
+from ..bases.bilinear import nodal_targets
 from ..errors import UsdradError
 from ..mesh.lookup import HitLookup
 from ..sampling import stratified_square
 from ..scene import QUAD, Scene
+from ..settings import Option
 from ..trace import Engine, element_streams, sample_streams, vertex_streams
 from .gather import direct_and_bounce
 
 BATCHES = 16
 
+SOLVERS = ("auto", "gauss-seidel", "jacobi")
+
+#: The settings ``--method galerkin`` takes (:class:`usdrad.settings.Option`).
+OPTIONS = (
+    Option("solver", "auto", "galerkin: iterative solver (auto: Gauss-Seidel where the Gram "
+           "matrix is diagonal, else Jacobi; default: %(default)s)", kind=str, choices=SOLVERS),
+    Option("solver_tolerance", 1e-6, "galerkin: relative residual the solver stops at",
+           keyword="tol", kind=float, lo=0, hi=1, open=True, flag=False),
+    Option("max_iterations", 10_000, "galerkin: most solver iterations", keyword="max_iter",
+           lo=1, flag=False),
+)
+#: Settings of every bake it reads too.
+READS = ()
+
 
 #: Sparse entries per chunk (bounds memory for high-order bases).
 ENTRIES_PER_CHUNK = 1 << 21
-
-
-@dataclass
-class Space:
-    """A trial space: ``raw`` coefficients per element-local dof, ``C`` to the free ones.
-
-    ``dofs(rows, st)`` gives ids (n, m) and values (n, q, m) of the functions of elements
-    ``rows`` (n,) at reference points ``st`` (n, q, 2).
-    """
-
-    name: str
-    n_raw: int
-    c: sp.csr_matrix          # (n_raw, n_free)
-    gram: sp.csr_matrix       # (n_raw, n_raw)
-    emission: np.ndarray      # (n_raw, 3) coefficients of E
-    albedo: np.ndarray        # (n_raw, 3) albedo of each dof's support
-    m: int
-    dofs: object
-    moments: np.ndarray       # (E, m) exact int phi_a |J| ds dt of each element's functions
-
-
-def make_space(scene: Scene, el: mesh.Elements, vt: mesh.VertexTable, basis: str) -> Space:
-    name, arg = bases.parse_basis(basis)
-    e = len(el)
-    ecol = scene.emission[el.patch]
-    rho = scene.albedo[el.patch]
-    if name in ("constant", "haar"):
-        area = mesh.areas(scene, el)
-
-        def dofs(rows, st):
-            return rows[:, None], np.ones(st.shape[:-1] + (1,))
-
-        return Space(name, e, sp.identity(e, format="csr"), sp.diags(area).tocsr(), ecol, rho,
-                     1, dofs, area[:, None])
-    if name == "legendre":
-        k = int(arg)
-        m = legendre.n_functions(k)
-        g, _ = legendre.element_gram(scene, el, k)
-        legendre._check_gram(scene, el, g[:, 0, 0], k)
-        rr = np.repeat(np.arange(e), m * m) * m
-        ii = np.tile(np.repeat(np.arange(m), m), e)
-        jj = np.tile(np.tile(np.arange(m), m), e)
-        gram = sp.csr_matrix((g.ravel(), (rr + ii, rr + jj)), shape=(e * m, e * m))
-        em = np.zeros((e, m, 3))
-        em[:, 0] = ecol
-        al = np.repeat(rho, m, axis=0)
-
-        def dofs(rows, st):
-            is_quad = scene.kind[el.patch[rows]] == QUAD
-            return rows[:, None] * m + np.arange(m)[None], legendre.values(is_quad, st, k)
-
-        return Space(name, e * m, sp.identity(e * m, format="csr"), gram, em.reshape(-1, 3),
-                     al, m, dofs, g[:, :, 0].copy())   # phi_0 = 1
-    # bilinear (and the trial space of bilinear-nodal collocation)
-    home = vt.home_element
-
-    def dofs(rows, st):
-        is_quad = scene.kind[el.patch[rows]] == QUAD
-        ids = vt.corner_ids[rows]
-        return np.where(ids >= 0, ids, 0), shapes.shape(is_quad, st) * (ids >= 0)[:, None, :]
-
-    return Space(name, vt.n, vt.constraint_matrix().tocsr(), assemble_gram(scene, el, vt),
-                 scene.emission[el.patch[home]], scene.albedo[el.patch[home]], 4, dofs,
-                 shapes.element_mass(scene, el).sum(axis=2))   # shape functions sum to 1
 
 
 class _Accumulator:
@@ -256,7 +204,7 @@ def solve(g: sp.spmatrix, k: sp.spmatrix, d: np.ndarray, solver: str = "auto",
     x = np.zeros(n) if x0 is None else x0.copy()
     if solver == "auto":
         solver = "gauss-seidel" if diag else "jacobi"
-    if solver not in ("gauss-seidel", "jacobi"):
+    if solver not in SOLVERS[1:]:
         raise UsdradError(f"unknown solver {solver!r} (auto, gauss-seidel, jacobi)")
     if solver == "gauss-seidel":
         a = (g - k).tocsr()
@@ -293,7 +241,8 @@ def _system_mesh(scene: Scene, el: mesh.Elements) -> mesh.Elements:
     return mesh.Elements.concat([el, mesh.uniform(scene, lev, patches=missing)])
 
 
-def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: str, samples,
+def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: bases.Basis,
+              samples,
               seed: int, batches: int = BATCHES, bar=None):
     """Estimate per-batch G (exact), K and d, and the space.
 
@@ -303,24 +252,24 @@ def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: st
 
     Returns
     -------
-    space : Space
+    space : bases.Functions
     g : list over batches of (nf, nf) sparse
     k : list over batches of 3 (nf, nf) sparse matrices
     d : (batches, nf, 3)
     """
     scene = engine.scene
-    name, _ = bases.parse_basis(basis)
-    space = make_space(scene, el, vt, "bilinear" if name == "bilinear-nodal" else basis)
+    # bilinear-nodal: collocation at the vertices, in the bilinear trial space
+    space = (bases.BILINEAR if basis.nodal else basis).functions(scene, el, vt)
     counts = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),))
     # every batch needs samples of every element, or its estimate is biased low
     batches = int(max(1, min(batches, int(counts.min()) if counts.size else 1)))
     lookup = HitLookup(scene, el, engine.tracer.patch)
     c = space.c
-    if name == "bilinear-nodal":
+    if basis.nodal:
         is_free = np.ones(vt.n, bool)
         is_free[vt.hanging] = False
         free = np.flatnonzero(is_free)
-        acc = _Accumulator(free.size, space.n_raw, batches)
+        acc = _Accumulator(free.size, space.n, batches)
         _sample_collocation(engine, el, vt, space, free, counts[vt.home_element], seed, acc,
                             lookup, scene, bar)
         g = [sp.identity(free.size, format="csr")] * batches
@@ -330,7 +279,7 @@ def transport(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, basis: st
         raise UsdradError(f"galerkin with --basis {basis} needs at least {2 * space.m} samples "
                           f"per element (twice its {space.m} functions per element), got "
                           f"{int(counts.min())}")
-    acc = _Accumulator(space.n_raw, space.n_raw, batches)
+    acc = _Accumulator(space.n, space.n, batches)
     _sample_galerkin(engine, el, space, counts, seed, acc, lookup, scene, bar)
     g = [(c.T @ space.gram @ c).tocsr()] * batches
     k = [[(c.T @ acc.k[b][ch] @ c).tocsr() for ch in range(3)] for b in range(batches)]
@@ -373,26 +322,26 @@ def form_factors(engine: Engine, el: mesh.Elements, samples: int, seed: int = 0)
     return f, err
 
 
-def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None, solver: str = "auto", tol: float = 1e-6,
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: bases.Basis,
+             samples: np.ndarray, seed: int, bar=None, solver: str = "auto", tol: float = 1e-6,
              max_iter: int = 10_000, batches: int = BATCHES) -> bases.Field:
     """Galerkin (or, for ``bilinear-nodal``, collocation) radiosity on ``basis`` over ``el``.
 
     Returns a field like the other methods', with ``info`` = solver, iterations, residual.
     """
     scene = engine.scene
-    name, arg = bases.parse_basis(basis)
     sys_el = _system_mesh(scene, el)
     sys_vt = vt if sys_el is el else mesh.vertices(scene, sys_el)
     space, g, k, d = transport(engine, sys_el, sys_vt, basis, samples, seed, batches, bar)
     c = space.c
-    if name == "bilinear-nodal":
+    emission = space.of_constant(scene.emission[sys_el.patch])   # (n, 3) coefficients of E
+    if basis.nodal:
         is_free = np.ones(sys_vt.n, bool)
         is_free[sys_vt.hanging] = False
-        e_free = space.emission[is_free]
+        e_free = emission[is_free]
     else:
         # coefficients of E in the free dofs: exact, E is constant on each smoothing group
-        e_free = space.emission[_free_rows(c)]
+        e_free = emission[_free_rows(c)]
     nf = g[0].shape[0]
     batches = len(k)
     k_mean = [sum(k[b][ch] for b in range(batches)) / batches for ch in range(3)]
@@ -422,7 +371,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: 
     resid = resid / max(float(np.max(np.abs(total), initial=0.0)), 1e-300)
     raw = np.asarray(c @ (total))
     raw_b = np.stack([np.asarray(c @ (batch_sol[b] + e_free)) for b in range(batches)])
-    fld = _to_field(scene, sys_el, sys_vt, el, vt, name, arg, raw, raw_b, space)
+    fld = _to_field(scene, sys_el, sys_vt, el, vt, basis, raw, raw_b, space)
     fld.info = {"solver": used, "iterations": int(iters), "residual": float(resid),
                 "tolerance": float(tol), "batches": int(batches),
                 "systemSize": int(nf)}
@@ -441,7 +390,7 @@ def _free_rows(c: sp.csr_matrix) -> np.ndarray:
     return out
 
 
-def _to_field(scene, sys_el, sys_vt, el, vt, name, arg, raw, raw_b, space) -> bases.Field:
+def _to_field(scene, sys_el, sys_vt, el, vt, basis, raw, raw_b, space) -> bases.Field:
     """Fields in the bake's own mesh from raw coefficients (n_raw, 3) and batch copies."""
     nb = raw_b.shape[0]
 
@@ -452,22 +401,20 @@ def _to_field(scene, sys_el, sys_vt, el, vt, name, arg, raw, raw_b, space) -> ba
         return np.sqrt((nb - 1) / nb * np.sum((a - a.mean(axis=0)) ** 2, axis=0))
 
     e = len(el)
-    if name in ("constant", "haar"):
-        vals, err = raw[:e], spread(raw_b[:, :e])
-        if name == "haar":
-            return haar_field(el, mesh.areas(scene, el), vals, err, float(arg))
-        return bases.ElementField(vals, err)
-    if name == "legendre":
+    if basis.elementwise:
+        return basis.element_field(scene, el, raw[:e], spread(raw_b[:, :e]))
+    if isinstance(basis, bases.LegendreBasis):
         m = space.m
         co = raw.reshape(-1, m, 3)[:e]
         co_b = raw_b.reshape(nb, -1, m, 3)[:, :e]
         rows, st = legendre.corner_reference(scene, el, vt)
-        phi = legendre.values(scene.kind[el.patch[rows]] == QUAD, st[:, None, :], int(arg))[:, 0]
+        phi = legendre.values(scene.kind[el.patch[rows]] == QUAD, st[:, None, :],
+                              basis.degree)[:, 0]
         corner_b = np.einsum("na,bnac->bnc", phi, co_b[:, rows])
         err_c = spread(co_b)
         return legendre.LegendreField(
             np.einsum("na,nac->nc", phi, co[rows]), spread(corner_b), "faceVarying",
-            coeffs=co, coeff_stderr=err_c, degree=int(arg),
+            coeffs=co, coeff_stderr=err_c, degree=basis.degree,
             extra={"radiosity:coeffs": (co.reshape(e, -1), "uniform"),
                    "radiosity:coeffs:stderr": (err_c.reshape(e, -1), "uniform")})
     # vertex fields: map the bake's vertices into the system mesh's by their keys

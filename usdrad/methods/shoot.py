@@ -31,16 +31,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import bases, mesh
-from ..bases import legendre, shapes
-from ..bases.bilinear import BilinearProjector, assemble_gram
-from ..bases.haar import haar_field
 from ..color import LUMA
 from ..errors import UsdradError, raise_if_interrupted
-from ..scene import QUAD
 from ..trace import Engine, fused, particles
 from ..trace.engine import two_sided_triangles
 from ..trace.paths import MAX_BOUNCES
 from .rounds import Budget
+
+#: ``--method shoot`` declares no option of its own (:class:`usdrad.settings.Option`) and
+#: reads these settings of every bake.
+OPTIONS = ()
+READS = ("target_error", "time_limit", "max_samples")
 
 #: Independent batches the moments of non-constant bases are kept in (each solved on its
 #: own: the spread of the solutions is the standard error, Gram inverse included).
@@ -99,18 +100,18 @@ class Shooter:
     el : mesh.Elements
     vt : mesh.VertexTable or None
         Needed by the vertex bases.
-    basis : str
+    basis : bases.Basis
     seed : int
     job : int
         Particles per job (:func:`job_size`).
     """
 
     def __init__(self, engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None,
-                 basis: str, seed: int, job: int = JOB_PARTICLES, batches: int = BATCHES):
+                 basis: bases.Basis, seed: int, job: int = JOB_PARTICLES,
+                 batches: int = BATCHES):
         self.engine, self.el, self.vt = engine, el, vt
         self.scene = engine.scene
-        self.name, arg = bases.parse_basis(basis)
-        self.basis, self.arg = basis, arg
+        self.basis = basis
         self.seed = int(seed)
         self.job = int(job)
         self.k = batches
@@ -119,13 +120,14 @@ class Shooter:
         self.leaf = particles.LeafTables(self.scene, el)
         e = len(el)
         self.dep = Deposits(0, np.zeros(e, np.int64))
-        if self.name in ("constant", "haar"):
+        if basis.elementwise:
             self.dep.s1, self.dep.s2 = np.zeros((e, 3)), np.zeros((e, 3))
             self._work = (np.zeros((e, 3)), np.zeros(e, np.int64), np.zeros(e, bool))
-        elif self.name == "legendre":
-            self.dep.moments = np.zeros((batches, e * legendre.n_functions(int(arg)), 3))
+        elif basis.moment_size(el, vt) is not None:
+            self.dep.moments = np.zeros((batches, basis.moment_size(el, vt), 3))
         else:
-            self.dep.moments = np.zeros((batches, vt.n + 1, 3))
+            raise UsdradError(f"--method shoot does not take --basis {basis} yet; use "
+                              "--method pathtrace")
         tr = engine.tracer
         if engine.surface is not None and np.any(engine.emitters.textured_rows() >= 0):
             raise UsdradError("--method shoot does not emit from textured emission yet; use "
@@ -238,16 +240,7 @@ class Shooter:
         if d.s1 is not None:
             particles.fold_job(rows, w, *self._work, d.s1, d.s2)
             return
-        is_quad = self.scene.kind[self.el.patch[rows]] == QUAD
-        if self.name == "legendre":
-            deg = int(self.arg)
-            m = legendre.n_functions(deg)
-            phi = legendre.values(is_quad, st[:, None, :], deg)[:, 0]        # (h, m)
-            ids = rows[:, None] * m + np.arange(m)[None]
-        else:
-            phi = shapes.shape(is_quad, st[:, None, :])[:, 0]                # (h, 4)
-            ids = self.vt.corner_ids[rows]
-            ids = np.where(ids >= 0, ids, self.vt.n)
+        ids, phi = self.basis.moment_terms(self.scene, self.el, self.vt, rows, st)   # (h, m)
         particles.deposit(ids.ravel(), (phi[..., None] * w[:, None, :]).reshape(-1, 3),
                           d.moments[k % self.k])
 
@@ -266,43 +259,16 @@ class Shooter:
             mean = emission + d.s1 / n / area
             var_t = np.maximum(d.s2 - d.s1**2 / kj, 0.0) / max(kj - 1, 1)   # of a job's sum
             err = np.sqrt(var_t * kj) / n / area if kj > 1 else np.full_like(mean, np.inf)
-            if self.name == "haar":
-                f = haar_field(el, area[:, 0], mean, err, float(self.arg))
-            else:
-                f = bases.ElementField(mean, err)
+            f = self.basis.element_field(scene, el, mean, err)
         else:
             per_batch = np.bincount(np.arange(d.jobs) % self.k, minlength=self.k) * self.job
             if np.any(per_batch == 0):
                 raise UsdradError(f"--method shoot with --basis {self.basis} needs at least "
                                   f"{self.k} jobs of particles; raise --samples")
-            f = self._project(d.moments / per_batch[:, None, None], emission)
+            f = self.basis.from_moments(scene, el, self.vt, d.moments / per_batch[:, None, None],
+                                        emission)
         f.info = self.info()
         return f
-
-    def _project(self, per: np.ndarray, emission: np.ndarray) -> bases.Field:
-        scene, el, vt, k = self.scene, self.el, self.vt, self.k
-        if self.name == "legendre":
-            proj = legendre.LegendreProjector(scene, el, vt, int(self.arg), batches=k)
-            m = proj.m
-            proj.b = per.reshape(k, len(el), m, 3).transpose(1, 2, 0, 3).copy()
-            return proj.finish()   # adds the emission to phi_0 = 1 exactly
-        proj = BilinearProjector(scene, el, vt, batches=k)
-        ids = np.where(vt.corner_ids >= 0, vt.corner_ids, vt.n)
-        exact = np.zeros((vt.n + 1, 3))
-        np.add.at(exact, ids.ravel(),
-                  (proj.moments[..., None] * emission[:, None, :]).reshape(-1, 3))
-        b = per + exact[None]                                               # (K, V + 1, 3)
-        if self.name == "bilinear":
-            proj.b = b.transpose(1, 0, 2).copy()
-            return proj.finish()
-        # bilinear-nodal: lumped mass, sum_v phi_v B / int phi_v on the free vertices
-        c = vt.constraint_matrix()
-        g = (c.T @ assemble_gram(scene, el, vt, proj.mass) @ c).tocsr()
-        lumped = np.asarray(g.sum(axis=1)).ravel()
-        rhs = np.asarray(c.T @ b[:, :-1].transpose(1, 0, 2).reshape(vt.n, -1))
-        free = rhs / np.maximum(lumped, 1e-300)[:, None]
-        allv = np.asarray(c @ free).reshape(vt.n, k, 3)
-        return bases.VertexField(allv.mean(axis=1), allv.std(axis=1, ddof=1) / np.sqrt(k))
 
     def info(self) -> dict:
         d = self.dep
@@ -363,8 +329,8 @@ def rounds_to_target(sh: Shooter, budget, bar=None) -> int:
     return r
 
 
-def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: str, samples,
-             seed: int, bar=None, target_error: float | None = None,
+def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, *, basis: bases.Basis,
+             samples: np.ndarray, seed: int, bar=None, target_error: float | None = None,
              time_limit: float | None = None, max_samples: int | None = None) -> bases.Field:
     """``--method shoot``: ``samples`` particles per element (their sum, shared by power
     among the emitters), in jobs of :func:`job_size`; then, with ``target_error``, rounds

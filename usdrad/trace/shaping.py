@@ -1,7 +1,7 @@
 """ShapingAPI on the emitters: the per-direction factor and the power it leaves.
 
 A shaped emitter's row of the kernels' table (:func:`tables`) is ``(on, cut, start, focus,
-tint (3), axis (3), ies angle scale, +X (3), profile)`` (:mod:`usdrad.usd.shaping` defines
+tint (3), axis (3), ies angle scale, +X (3), profile)`` (:mod:`usdrad.usd.shaping_api` defines
 the fields); ``on`` 0: unshaped; ``profile`` the emitter's IES grid in ``grids`` (G, 181,
 361) or -1. Analytic lights are reached by next-event estimation only, so scaling each
 sample's radiance by the factor is exact; selection uses the shaped power
