@@ -4,13 +4,15 @@
         [--cycles-samples 128 512] [--blender-python PATH] [--cycles-check SPP]
         [--cycles-shifts] [--no-mitsuba]
         [--threads 2] [--repeats 3] [--ref-cache /tmp/peer_ref.npz] [--ref-samples 32768]
+        [--allocations neyman element]
 
 The job (the issue's): radiosity averaged over each 16 x 16 cell (``--level 4``) of the
 Cornell box's floor, back, left and right walls, 1024 cells. usdrad bakes exactly those
 cells: a wrapper stage sublayers the box and marks every other prim ``usdrad:bake = false``
 (they still occlude and reflect), and the time is the wall time of ``usdrad.bake`` (reading,
 BVH, meshing, estimation, writing and validating the layer; warm: kernels compiled by a
-first bake), with its default method. Mitsuba (``llvm_ad_rgb``, ``path`` integrator,
+first bake), with its default method (``--allocations``: each of these ``--allocation``
+values in turn; the reference is always ``element``). Mitsuba (``llvm_ad_rgb``, ``path`` integrator,
 ``max_depth = -1``) renders the same quantity: rays from ``x + eps n`` along ``-n`` at
 stratified points of every cell, ``pi L_o`` per sample (its warm time: point generation,
 ``integrator.sample``, ``dr.eval`` and the reduction, compilation left out).
@@ -96,13 +98,15 @@ def wrapper_stage(stage: str, cells, tmp: str) -> str:
 
 
 def usdrad_bake(stage: str, level: int, n: int, seed: int, threads: int, tmp: str,
-                method: str | None = None):
+                method: str | None = None, allocation: str | None = None):
     """Cell means (E, 3) of a real bake, its wall seconds and its provenance."""
     import usdrad
 
     kw = dict(level=level, samples=n, seed=seed, threads=threads, progress=False)
     if method:
         kw["method"] = method
+    if allocation:
+        kw["allocation"] = allocation
     r = usdrad.bake(stage, os.path.join(tmp, "cells.radiosity.usda"), **kw)
     return r.field.values, r.field.stderr, r.seconds, r
 
@@ -114,7 +118,8 @@ def reference(stage: str, level: int, n: int, threads: int, cache: str | None):
         if int(d["n"]) == n and int(d["level"]) == level:
             return d["values"], d["stderr"]
     with tempfile.TemporaryDirectory() as tmp:
-        v, e, t, _ = usdrad_bake(stage, level, n, REF_SEED, threads, tmp, method="pathtrace")
+        v, e, t, _ = usdrad_bake(stage, level, n, REF_SEED, threads, tmp, method="pathtrace",
+                                 allocation="element")
     print(f"reference: {n} path samples per cell, {t:.0f} s ({load()})")
     if cache:
         np.savez(cache, values=v, stderr=e, n=n, level=level)
@@ -481,6 +486,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cycles-shifts", action="store_true",
                     help="each Cycles bake as four of a quarter of the samples, UVs moved by "
                          "+-1/4 texel (covers whole texels; see cut_cells)")
+    ap.add_argument("--allocations", nargs="+", default=[None],
+                    help="usdrad --allocation of each timed method (default: its default; "
+                    "several: each one, interleaved)")
     ap.add_argument("--no-mitsuba", action="store_true")
     args = ap.parse_args(argv)
     from usdrad import mesh
@@ -524,19 +532,23 @@ def main(argv=None) -> int:
         cycles_check(cy, args.cycles_check, scene, el, ref, ref_err, cut, args.cycles_shifts)
     # warm all: usdrad's kernels compile (and cache) in the first bake, DrJit per size;
     # Cycles' scene was synced and its BVH built by a first 1-sample bake
-    for m in args.methods:
-        usdrad_bake(stage, args.level, 8, 1, args.threads, tmp, method=m)
+    runs = [(m, a) for m in args.methods for a in args.allocations]
+    for m, a in runs:
+        usdrad_bake(stage, args.level, 64, 1, args.threads, tmp, method=m, allocation=a)
     for n in args.mitsuba_samples:
         mitsuba_run(mi, dr, ms, scene, el, eps, n, 1)
     rows = []
     for rep in range(args.repeats):   # interleaved: each repeat runs everything once
-        for m in args.methods:
+        for m, a in runs:
             for n in args.samples:
                 v, _, t, r = usdrad_bake(stage, args.level, n, 1000 * rep + n, args.threads,
-                                         tmp, method=m)
+                                         tmp, method=m, allocation=a)
                 e, dark = rms_error(v, ref)
-                rows.append((f"usdrad {m}", n, t, e, r.provenance.get("autoChoice", m),
-                             rms_error(v, ref, ~cut)[0]))
+                who = f"usdrad {m}" + (f" {a}" if a else "")
+                note = r.provenance.get("autoChoice", m)
+                if r.provenance.get("allocation"):
+                    note += f", {r.provenance['allocation']}"
+                rows.append((who, n, t, e, note, rms_error(v, ref, ~cut)[0]))
         for n in args.mitsuba_samples:
             v, _, t = mitsuba_run(mi, dr, ms, scene, el, eps, n, 1000 * rep + n + 7)
             e, dark = rms_error(v, ref)

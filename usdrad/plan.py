@@ -67,13 +67,14 @@ AREA_ORDER = 2
 def cluster_size(scene: Scene, settings: BakeSettings) -> float | None:
     """The face clusters' size for these settings, or None where clusters do not apply: they
     need ``--level auto`` (the element size), ``pathtrace`` (its samples pool per cluster),
-    no noise target (its rounds resample per element), the ``element`` allocation, and
+    no noise target (its rounds resample per element), the ``element`` or ``neyman``
+    allocation (multi-face clusters keep their own budgets), and
     ``clusters`` not ``off``, and no ``--per-light`` split (it projects per element on the
     reference tracer); ``--adaptive`` cuts clusters where the light asks. Other methods keep
     one element per face (their solvers and pilots are per element)."""
     if (settings.clusters == "off" or settings.level != "auto"
             or settings.method != "pathtrace" or settings.target_error is not None
-            or settings.allocation != "element" or settings.per_light):
+            or settings.allocation not in ("element", "neyman") or settings.per_light):
         return None
     return AUTO_ELEMENT_SIZE * scene.diagonal
 

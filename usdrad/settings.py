@@ -28,7 +28,7 @@ MAX_LEVEL = 22
 #: Most samples per element (or per vertex): beyond, a bake is a reference run for days.
 MAX_SAMPLES = 1 << 24
 NORMS = ("local", "mean")
-ALLOCATIONS = ("element", "area", "area-aware")
+ALLOCATIONS = ("neyman", "element", "area", "area-aware")
 CLUSTERS = ("smooth", "faces", "off")
 SOLVERS = ("auto", "gauss-seidel", "jacobi")
 MAX_THREADS = 1024
@@ -159,7 +159,9 @@ class BakeSettings:
         ``emission`` for emissive geometry), summing to the radiosity minus emission
         (``--method pathtrace`` only; docs/lights.md).
     allocation : str
-        Share of the sample budget per element: ``element``, ``area``, ``area-aware``.
+        Share of the sample budget per element: ``neyman`` (a pilot, then by relative
+        spread; path-traced constant bakes, else ``element``), ``element``, ``area``,
+        ``area-aware``.
     clusters : str
         Faces below the element size (``level="auto"``, ``pathtrace``, ``constant``; with
         ``adaptive`` cut where the light asks): grouped into face clusters written on the
@@ -194,7 +196,7 @@ class BakeSettings:
     expand_instancers: bool = False
     clamp: bool = False
     per_light: bool = False
-    allocation: str = "element"
+    allocation: str = "neyman"
     clusters: str = "smooth"
     adaptive: bool = False
     tolerance: float = 0.05
@@ -371,7 +373,7 @@ class BakeSettings:
                     out[key] = getattr(self, name)
         if self.clamp:
             out["clamp"] = True
-        if self.allocation != "element":
+        if self.allocation != "neyman":
             out["allocation"] = self.allocation
         if self.clusters != "smooth":
             out["clusters"] = self.clusters

@@ -69,7 +69,9 @@ def register(sub) -> None:
                    help="clamp the field to non-negative values where it is evaluated (a "
                    "remedy for the overshoot of bilinear and Legendre projections)")
     p.add_argument("--allocation", default=DEFAULT.allocation, choices=ALLOCATIONS,
-                   help="share of the sample budget per element: the same for each (element), "
+                   help="share of the sample budget per element: a pilot, then by each "
+                   "element's relative spread (neyman; pathtrace on the constant basis without "
+                   "--target-error, else element), the same for each (element), "
                    "proportional to area (area), or by area above a floor (area-aware). "
                    "Default: %(default)s")
     p.add_argument("--clusters", default=DEFAULT.clusters, choices=CLUSTERS,

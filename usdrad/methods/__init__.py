@@ -24,7 +24,7 @@ from ..bases import Field
 from ..errors import UsdradError
 from ..settings import METHODS, BakeSettings
 from ..trace import Engine
-from . import allocation, auto, galerkin, gather, pathtrace, rounds, shoot
+from . import allocation, auto, galerkin, gather, neyman, pathtrace, rounds, shoot
 
 REGISTRY = {"auto": auto.estimate, "pathtrace": pathtrace.estimate, "gather": gather.estimate,
             "galerkin": galerkin.estimate, "shoot": shoot.estimate}
@@ -42,14 +42,23 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
     if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes run --method pathtrace, not {settings.method!r}")
     method = "pathtrace" if executor is not None else settings.method
-    alloc = settings.allocation
-    if alloc != "element":
+    alloc = allocation.effective(settings)
+    if alloc in allocation.BY_AREA:
         samples = allocation.sample_counts(engine.scene, el, samples, alloc)
     options = settings.method_options()
     if executor is not None:
         options = {"executor": executor}
-    fld = REGISTRY[method](engine, el, vt, basis=settings.basis, samples=samples,
-                           seed=settings.seed, bar=bar, **options)
+    done = None
+    if alloc == "neyman":
+        def run(sub, counts, seed, chunk_paths=pathtrace.PATHS_PER_CHUNK):
+            return pathtrace.sampled_field(engine, sub, None, "constant", counts, seed, bar,
+                                           executor=executor, chunk_paths=chunk_paths)
+        done = neyman.estimate(run, engine, el, samples, settings.seed, bar, executor)
+    if done is not None:
+        fld, samples = done
+    else:
+        fld = REGISTRY[method](engine, el, vt, basis=settings.basis, samples=samples,
+                               seed=settings.seed, bar=bar, **options)
     if executor is not None and settings.method == "auto":
         small = int(np.sum(np.broadcast_to(samples, (len(el),)))) < auto.MIN_AUTO_PATHS
         fld.info = dict(fld.info, autoChoice="pathtrace",
@@ -58,7 +67,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
         fld = rounds.pathtrace_to_target(engine, el, fld, samples, settings.seed, settings.basis,
                                          rounds.Budget(settings.target_error, settings.time_limit,
                                                        settings.max_samples), bar)
-    if alloc != "element":
+    if alloc in allocation.BY_AREA:
         fld.info = dict(fld.info, allocation=alloc, samplesMin=int(np.min(samples)),
                         samplesMax=int(np.max(samples)))
     return fld.clamped() if settings.clamp else fld

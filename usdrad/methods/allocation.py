@@ -2,7 +2,10 @@
 
 The budget is ``sum(samples)`` over the elements (``samples`` per element by default).
 
-* ``element`` (default): every element gets its own count. The standard error of an element
+* ``neyman`` (default of path-traced constant bakes): a pilot, then samples in proportion
+  to each element's relative spread per sample (:mod:`~usdrad.methods.neyman`); elsewhere
+  it is ``element``.
+* ``element``: every element gets its own count. The standard error of an element
   does not depend on its size, but a 1 cm^2 patch meshed to the same depth as a 1 m^2 one
   costs as many rays.
 * ``area``: counts proportional to element area, what a sampler uniform over the scene's
@@ -23,7 +26,22 @@ from .. import mesh
 from ..errors import UsdradError
 from ..scene import Scene
 
-ALLOCATIONS = ("element", "area", "area-aware")
+ALLOCATIONS = ("neyman", "element", "area", "area-aware")
+#: The allocations shared out here before the method runs (``neyman`` needs a pilot:
+#: :mod:`~usdrad.methods.neyman`).
+BY_AREA = ("area", "area-aware")
+
+
+def effective(settings) -> str:
+    """The allocation a bake of ``settings`` (:class:`usdrad.settings.BakeSettings`) uses:
+    ``neyman`` (the default) applies to ``--method pathtrace`` on the constant basis without
+    a noise target (whose rounds allocate by the same errors) or ``--per-light``; elsewhere
+    it is ``element``."""
+    a = settings.allocation
+    if a == "neyman" and not (settings.method == "pathtrace" and settings.basis == "constant"
+                              and settings.target_error is None and not settings.per_light):
+        return "element"
+    return a
 
 
 FLOOR_DIVISOR = 8
@@ -35,7 +53,7 @@ def sample_counts(scene: Scene, el: mesh.Elements, samples, allocation: str = "e
     if allocation not in ALLOCATIONS:
         raise UsdradError(f"unknown allocation {allocation!r} ({', '.join(ALLOCATIONS)})")
     base = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),)).copy()
-    if allocation == "element" or len(el) == 0:
+    if allocation in ("element", "neyman") or len(el) == 0:
         return base
     budget = float(base.sum())
     area = mesh.areas(scene, el)
