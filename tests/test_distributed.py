@@ -70,6 +70,15 @@ def test_bilinear_with_per_element_counts_bit_identical(executor, small_chunks):
     _assert_identical(a, b)
 
 
+@pytest.mark.slow
+def test_neyman_default_bit_identical(executor, small_chunks):
+    # 64 samples: the default allocation runs its pilot and shares the main pass by it
+    a, b = _pair(executor, samples=64)
+    assert a.provenance["allocation"] == b.provenance["allocation"] == "neyman"
+    assert a.provenance["samplesMin"] < a.provenance["samplesMax"]
+    _assert_identical(a, b)
+
+
 def test_adaptive_bit_identical(executor, monkeypatch):
     monkeypatch.setattr(pathtrace, "PATHS_PER_CHUNK", 4096)   # each probe round in a few chunks
     a, b = _pair(executor, adaptive=True, min_level=1, max_level=3, tolerance=0.1)

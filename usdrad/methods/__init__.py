@@ -50,7 +50,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
         options = {"executor": executor}
     done = None
     if alloc == "neyman":
-        def run(sub, counts, seed, chunk_paths=pathtrace.PATHS_PER_CHUNK):
+        def run(sub, counts, seed, chunk_paths=None):
             return pathtrace.sampled_field(engine, sub, None, "constant", counts, seed, bar,
                                            executor=executor, chunk_paths=chunk_paths)
         done = neyman.estimate(run, engine, el, samples, settings.seed, bar, executor)

@@ -84,9 +84,12 @@ def main_counts(even: np.ndarray, lum: np.ndarray, err: np.ndarray, pilot: np.nd
 
     ``even`` (k,): each element's even share (its samples less the pilot); ``lum``, ``err``
     (k,): the pilot's luminance and its standard error from ``pilot`` (k,) samples. Lit
-    elements get ``clip(lambda r_i, floor_i, cap_i)`` with ``lambda`` set so the total is
-    met, in multiples of a quantum ``q`` (:func:`quantum`: the path tracer runs each distinct
-    count as its own chunks, so a few counts keep chunks full) rounded by largest remainders
+    elements get ``clip(lambda r_i sqrt(even_i), floor_i, cap_i)`` with ``lambda`` set so
+    the total is met (``sqrt(even_i)``: where per-prim settings ask more samples of some
+    elements, their ``r_i^2 / n_i`` weigh in proportion, ``sum even_i r_i^2 / n_i`` least;
+    under one count it is Neyman's ``n_i ~ r_i``), in multiples of a quantum ``q``
+    (:func:`quantum`: the path tracer runs each distinct count as its own chunks, so a few
+    counts keep chunks full) rounded by largest remainders
     (ties to the lower index), the last ``< q`` samples to the largest element with room;
     unlit ones keep their even share.
     """
@@ -95,7 +98,8 @@ def main_counts(even: np.ndarray, lum: np.ndarray, err: np.ndarray, pilot: np.nd
     lit = lit_values(lum, err) & np.isfinite(err)
     if not np.any(lit):
         return out
-    r = err[lit] * np.sqrt(pilot[lit]) / lum[lit]
+    # relative spread per sample, weighted by sqrt of the share asked (per-prim samples)
+    r = err[lit] * np.sqrt(pilot[lit]) / lum[lit] * np.sqrt(even[lit] / even[lit].mean())
     lo = np.maximum(1, even[lit] // FLOOR_DIVISOR)
     hi = CAP * even[lit]
     total = int(even[lit].sum())

@@ -144,7 +144,7 @@ def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int,
 def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
                    samples, seed: int, bar=None, estimator=None,
                    executor=None, cluster_counts: np.ndarray | None = None,
-                   cluster_pilot: bool = True, chunk_paths: int = PATHS_PER_CHUNK
+                   cluster_pilot: bool = True, chunk_paths: int | None = None
                    ) -> bases.Field:
     """Monte Carlo estimate of the radiosity projected onto ``basis``.
 
@@ -159,7 +159,8 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
     ``cluster_counts`` (C,): samples of each (compact) face cluster, in place of the pilot
     and budgets of :func:`cluster_allocation`; ``cluster_pilot=False``: the budgets without
     a pilot (``--adaptive``'s probes, whose quarters compare like with like).
-    ``chunk_paths``: paths per chunk (smaller for short passes, so they fill the threads).
+    ``chunk_paths``: paths per chunk (default ``PATHS_PER_CHUNK``; smaller for short passes,
+    so they fill the threads).
     """
     scene = engine.scene
     estimator = estimator or radiosity_at
@@ -206,7 +207,7 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
         if n == 0:   # faces of a cluster that its samples did not reach
             continue
         idx = np.flatnonzero(per_el == n)
-        step = max(1, chunk_paths // int(n))
+        step = max(1, (chunk_paths or PATHS_PER_CHUNK) // int(n))
         chunks += [(int(n), idx[lo:lo + step]) for lo in range(0, idx.size, step)]
     work = ((n, el.take(rows), streams[rows]) for n, rows in chunks)
     if executor is None:
