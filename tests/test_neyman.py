@@ -73,10 +73,11 @@ def test_bake_spends_exactly_the_budget_and_records_it():
     engine = Engine.build(scene, 1)
     el = mesh.uniform(scene, 3, np.flatnonzero(np.isin(scene.prim, np.arange(len(scene.prims)))))
 
-    def run(sub, counts, seed, chunk_paths=None):
+    def run(sub, counts, seed, chunk_paths=None, cluster_pilot_divisor=None):
         e_seen.append(np.broadcast_to(counts, (len(sub),)).copy())
         return pathtrace.sampled_field(engine, sub, None, "constant", counts, seed,
-                                       chunk_paths=chunk_paths)
+                                       chunk_paths=chunk_paths,
+                                       cluster_pilot_divisor=cluster_pilot_divisor)
 
     fld, counts = neyman.estimate(run, engine, el, settings.samples, settings.seed)
     pilot, main = e_seen
@@ -169,7 +170,7 @@ def test_pooling_stays_unbiased_where_counts_follow_the_pilot():
     zeros = np.zeros(k, np.int64)
     el = mesh.Elements(zeros, zeros, np.arange(k, dtype=np.int64), np.zeros((k, 2), np.int64))
 
-    def run(sub, counts, seed, chunk_paths=None):
+    def run(sub, counts, seed, chunk_paths=None, cluster_pilot_divisor=None):
         rng = np.random.default_rng(seed % (1 << 63))
         counts = np.broadcast_to(counts, (len(sub),))
         s = rng.binomial(counts, q[sub.code])
@@ -188,3 +189,44 @@ def test_pooling_stays_unbiased_where_counts_follow_the_pilot():
         x = v[:, kind::2]
         mu = q[kind]
         assert abs(x.mean() - mu) < 4 * x.std() / np.sqrt(x.size), (mu, x.mean())
+
+
+def test_face_clusters_get_their_pilot_and_stay_exact(tmp_path):
+    """A dense welded band of a sphere (faces far below the element size: face clusters)
+    under a uniform dome: every outward face sees the dome alone, B = rho pi L exactly. Under
+    the default allocation the clusters' own pilot runs (``CLUSTER_PILOT_DIVISOR``) and is
+    thrown away: every cluster stays within 4 sigma and the rays stay the budget's."""
+    from pxr import Gf, Usd, UsdGeom, UsdLux, Vt
+
+    seg, rings, rho = 192, 25, 0.5
+    th = np.linspace(0.35 * np.pi, 0.65 * np.pi, rings)
+    ph = np.linspace(0, 2 * np.pi, seg + 1)[:-1]
+    pts = np.stack([np.sin(th)[:, None] * np.cos(ph), np.sin(th)[:, None] * np.sin(ph),
+                    np.broadcast_to(-np.cos(th)[:, None], (rings, seg))], -1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(rings - 1), np.arange(seg), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    quads = np.stack([i * seg + j, i * seg + (j + 1) % seg, (i + 1) * seg + (j + 1) % seg,
+                      (i + 1) * seg + j], 1)
+    path = str(tmp_path / "band.usda")
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, "/World").GetPrim())
+    m = UsdGeom.Mesh.Define(stage, "/World/band")
+    m.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    m.CreateFaceVertexCountsAttr(Vt.IntArray([4] * len(quads)))
+    m.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(quads.ravel().astype(np.int32)))
+    m.CreateSubdivisionSchemeAttr("none")
+    m.CreateDisplayColorPrimvar().Set(Vt.Vec3fArray([Gf.Vec3f(rho, rho, rho)]))
+    UsdLux.DomeLight.Define(stage, "/World/dome").CreateIntensityAttr(1.0)
+    stage.GetRootLayer().Save()
+    kw = dict(write=False, samples=32, seed=4, progress=False)
+    a = usdrad.bake(path, **kw)
+    b = usdrad.bake(path, allocation="element", **kw)
+    assert a.elements.cluster is not None
+    assert len(np.unique(a.elements.cluster)) < len(quads) / 4
+    assert a.provenance["allocation"] == "neyman"
+    assert not np.array_equal(a.field.values, b.field.values)    # the pilot moved samples
+    r = mesh.clusters.value_rows(a.elements, a.field)
+    z = np.abs(a.field.values[r] - rho * np.pi) / a.field.stderr[r]
+    assert np.all(np.isfinite(z)) and z.max() < 4.0, z.max()
+    assert abs(a.rays / b.rays - 1) < 0.1, (a.rays, b.rays)

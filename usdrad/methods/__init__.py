@@ -50,9 +50,10 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
         options = {"executor": executor}
     done = None
     if alloc == "neyman":
-        def run(sub, counts, seed, chunk_paths=None):
+        def run(sub, counts, seed, chunk_paths=None, cluster_pilot_divisor=None):
             return pathtrace.sampled_field(engine, sub, None, "constant", counts, seed, bar,
-                                           executor=executor, chunk_paths=chunk_paths)
+                                           executor=executor, chunk_paths=chunk_paths,
+                                           cluster_pilot_divisor=cluster_pilot_divisor)
         done = neyman.estimate(run, engine, el, samples, settings.seed, bar, executor)
     if done is not None:
         fld, samples = done

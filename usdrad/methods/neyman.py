@@ -30,9 +30,11 @@ variance is ``f <r^2> + (1 - f) <r>^2`` (over ``N``) against ``<r^2>`` for the e
 
 Costs per sample are taken as equal (the kernels do not report rays per path per element).
 Budgets below ``MIN_SAMPLES`` per element keep the even split (a pilot of a few samples
-measures nothing). Face clusters of two or more faces keep their own budgets
-(:func:`usdrad.methods.pathtrace.cluster_allocation`); single elements beside them are
-allocated here.
+measures nothing). Face clusters of two or more faces keep their budgets as clusters
+(:func:`usdrad.methods.pathtrace.cluster_allocation`), shared between them by a pilot of
+their own (``CLUSTER_PILOT_DIVISOR``; :func:`usdrad.mesh.clusters.main_counts`, ``n ~
+r^(2/3)`` above a floor, the pilot thrown away; where every element asks at least
+``MIN_SAMPLES``); single elements beside them are allocated here.
 """
 
 from __future__ import annotations
@@ -51,6 +53,11 @@ PILOT_DIVISOR = 8
 FLOOR_DIVISOR = 4
 #: ... nor more than ``CAP`` times it.
 CAP = 4
+#: Face clusters of two or more faces: their own pilot takes ``1 / CLUSTER_PILOT_DIVISOR``
+#: of each one's budget and the rest is shared by its relative errors
+#: (:func:`usdrad.methods.pathtrace.cluster_allocation`; that pilot is used for nothing
+#: else, so unbiased).
+CLUSTER_PILOT_DIVISOR = 8
 #: Elements asking fewer samples than this keep them all in one pass.
 MIN_SAMPLES = 32
 
@@ -178,15 +185,26 @@ def mix_fields(fld: bases.Field, pilot: bases.Field, rows: np.ndarray, w: np.nda
 def estimate(run, engine, el: mesh.Elements, samples, seed: int, bar=None, executor=None):
     """A constant-basis bake of ``samples`` (one or (E,)) per element allocated by a pilot.
 
-    ``run(sub, counts, seed[, chunk_paths]) -> Field`` path-traces elements ``sub`` with
-    ``counts`` (k,) samples each (the caller's :func:`~usdrad.methods.pathtrace.sampled_field` with its
-    executor and progress bar). Returns the field, ``info`` recording the allocation, and
-    the per-element counts ``pilot + main`` (E,) int64 (their sum is the budget's).
+    ``run(sub, counts, seed[, chunk_paths, cluster_pilot_divisor]) -> Field`` path-traces
+    elements ``sub`` with ``counts`` (k,) samples each (the caller's
+    :func:`~usdrad.methods.pathtrace.sampled_field` with its executor and progress bar).
+    Returns the field, ``info`` recording the allocation, and the per-element counts
+    ``pilot + main`` (E,) int64 (their sum is the budget's; a multi-face cluster's faces keep
+    their nominal counts, the cluster's own pilot and main pass sum to its budget).
+    None where nothing is allocated here (no element eligible, no cluster pilot).
     """
     per_el = np.broadcast_to(np.asarray(samples, dtype=np.int64), (len(el),)).copy()
     rows = np.flatnonzero(eligible(el, per_el))
-    if rows.size == 0:
+    multi = (el.cluster is not None and len(el) > 0 and per_el.min() >= MIN_SAMPLES
+             and bool(np.any(sizes(mesh.clusters.compact(el.cluster)) > 1)))
+    # None: the clusters' own default (clusters.PILOT_DIVISOR)
+    divisor = CLUSTER_PILOT_DIVISOR if multi else None
+    if rows.size == 0 and not multi:
         return None
+    if rows.size == 0:
+        fld = run(el, per_el, seed, None, divisor)
+        fld.info = dict(fld.info, allocation="neyman", neymanPilot=0)
+        return fld, per_el
     p = np.maximum(1, per_el[rows] // PILOT_DIVISOR)
     sub = mesh.Elements(el.patch[rows], el.level[rows], el.code[rows], el.uvi[rows], None)
     pf = run(sub, p, pilot_seed(seed), PILOT_CHUNK_PATHS)
@@ -194,7 +212,7 @@ def estimate(run, engine, el: mesh.Elements, samples, seed: int, bar=None, execu
     m = main_counts(even, pf.values @ LUMA, pf.stderr @ LUMA, p)
     counts = per_el.copy()
     counts[rows] = m
-    fld = run(el, counts, seed)
+    fld = run(el, counts, seed, None, divisor)
     assert isinstance(fld, ElementField)
     mix_fields(fld, pf, rows, p / per_el[rows])
     counts[rows] += p

@@ -144,8 +144,8 @@ def sample_points(scene: Scene, sub: mesh.Elements, streams: np.ndarray, n: int,
 def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None, basis: str,
                    samples, seed: int, bar=None, estimator=None,
                    executor=None, cluster_counts: np.ndarray | None = None,
-                   cluster_pilot: bool = True, chunk_paths: int | None = None
-                   ) -> bases.Field:
+                   cluster_pilot: bool = True, chunk_paths: int | None = None,
+                   cluster_pilot_divisor: int | None = None) -> bases.Field:
     """Monte Carlo estimate of the radiosity projected onto ``basis``.
 
     ``samples`` is one count for every element or (E,) counts per element (per-prim
@@ -158,7 +158,9 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
     order, so the result is bit-identical to the default in-process loop.
     ``cluster_counts`` (C,): samples of each (compact) face cluster, in place of the pilot
     and budgets of :func:`cluster_allocation`; ``cluster_pilot=False``: the budgets without
-    a pilot (``--adaptive``'s probes, whose quarters compare like with like).
+    a pilot (``--adaptive``'s probes, whose quarters compare like with like);
+    ``cluster_pilot_divisor``: that pilot's share of a cluster's budget (default
+    ``clusters.PILOT_DIVISOR``, 0: none; ``--allocation neyman`` asks for one).
     ``chunk_paths``: paths per chunk (default ``PATHS_PER_CHUNK``; smaller for short passes,
     so they fill the threads).
     """
@@ -199,7 +201,7 @@ def sampled_field(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable | None
                                  estimator, executor, cluster_counts=counts)
         per_el = cluster_allocation(scene, el, per_el, streams,
                                     pilot=pilot if cluster_pilot else None,
-                                    counts=cluster_counts)
+                                    counts=cluster_counts, divisor=cluster_pilot_divisor)
     if engine.per_light and estimator is radiosity_at and executor is None:
         return _per_light_field(engine, el, vt, basis, per_el, streams, proj, proj_g, progress)
     chunks = []
@@ -290,16 +292,17 @@ def pilot_seed(seed: int) -> int:
 
 
 def cluster_allocation(scene: Scene, el: mesh.Elements, per_el: np.ndarray,
-                       streams: np.ndarray, pilot=None, counts: np.ndarray | None = None
-                       ) -> np.ndarray:
+                       streams: np.ndarray, pilot=None, counts: np.ndarray | None = None,
+                       divisor: int | None = None) -> np.ndarray:
     """Samples per element (E,) of clustered elements, each cluster's count stratified over
     its faces by area (:func:`usdrad.mesh.clusters.allocate`).
 
     A cluster's budget is :func:`usdrad.mesh.clusters.cluster_samples`; clusters of one face
     keep ``per_el``. With ``pilot(sub, counts) -> Field`` (a constant-basis estimate of the
     elements ``sub`` with ``counts`` per cluster), clusters of two or more faces spend
-    ``1 / PILOT_DIVISOR`` of their budget on it and share the rest by its relative errors
-    (:func:`usdrad.mesh.clusters.main_counts`). ``counts`` (C,) overrides it all."""
+    ``1 / divisor`` (default ``clusters.PILOT_DIVISOR``; 0: no pilot) of their budget on it
+    and share the rest by its relative errors (:func:`usdrad.mesh.clusters.main_counts`).
+    ``counts`` (C,) overrides it all."""
     cl = mesh.clusters
     cid = cl.compact(el.cluster)
     area = cl.face_areas(scene, el)
@@ -307,9 +310,10 @@ def cluster_allocation(scene: Scene, el: mesh.Elements, per_el: np.ndarray,
         return cl.allocate(cid, area, np.asarray(counts, np.int64), streams)
     n_c = cl.cluster_samples(cid, per_el)
     multi = cl.sizes(cid) > 1
-    if pilot is not None and cl.PILOT_DIVISOR and np.any(multi):
+    divisor = cl.PILOT_DIVISOR if divisor is None else divisor
+    if pilot is not None and divisor and np.any(multi):
         rows = np.flatnonzero(multi[cid])
-        n_p = np.maximum(2, n_c[multi] // cl.PILOT_DIVISOR)
+        n_p = np.maximum(2, n_c[multi] // divisor)
         sub_cid = cl.compact(cid[rows])            # j-th multi-face cluster in id order
         f = pilot(el.take(rows), n_p)
         first = np.unique(sub_cid, return_index=True)[1]
