@@ -30,7 +30,7 @@ from ..bases import Basis, Field
 from ..errors import UsdradError
 from ..settings import METHODS, BakeSettings, Option
 from ..trace import Engine
-from . import allocation, auto, galerkin, gather, pathtrace, rounds, shoot
+from . import allocation, auto, galerkin, gather, neyman, pathtrace, rounds, shoot
 
 
 @dataclass(frozen=True)
@@ -96,14 +96,24 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
     if executor is not None and settings.method not in ("pathtrace", "auto"):
         raise UsdradError(f"distributed bakes run --method pathtrace, not {settings.method!r}")
     method = "pathtrace" if executor is not None else settings.method
-    alloc = settings.allocation
-    if alloc != "element":
+    alloc = allocation.effective(settings, basis)
+    if alloc in allocation.BY_AREA:
         samples = allocation.sample_counts(engine.scene, el, samples, alloc)
     options = keywords(settings)
     if executor is not None:
         options = {"executor": executor}
-    fld = REGISTRY[method].estimate(engine, el, vt, basis=basis, samples=samples,
-                                    seed=settings.seed, bar=bar, **options)
+    done = None
+    if alloc == "neyman":
+        def run(sub, counts, seed, chunk_paths=None, cluster_pilot_divisor=None):
+            return pathtrace.sampled_field(engine, sub, None, basis, counts, seed, bar,
+                                           executor=executor, chunk_paths=chunk_paths,
+                                           cluster_pilot_divisor=cluster_pilot_divisor)
+        done = neyman.estimate(run, engine, el, samples, settings.seed, bar, executor)
+    if done is not None:
+        fld, samples = done
+    else:
+        fld = REGISTRY[method].estimate(engine, el, vt, basis=basis, samples=samples,
+                                        seed=settings.seed, bar=bar, **options)
     if executor is not None and settings.method == "auto":
         small = int(np.sum(samples)) < auto.MIN_AUTO_PATHS
         fld.info = dict(fld.info, autoChoice="pathtrace",
@@ -112,7 +122,7 @@ def estimate(engine: Engine, el: mesh.Elements, vt: mesh.VertexTable, settings: 
         fld = rounds.pathtrace_to_target(engine, el, fld, samples, settings.seed, basis,
                                          rounds.Budget(settings.target_error, settings.time_limit,
                                                        settings.max_samples), bar)
-    if alloc != "element":
+    if alloc in allocation.BY_AREA:
         fld.info = dict(fld.info, allocation=alloc, samplesMin=int(np.min(samples)),
                         samplesMax=int(np.max(samples)))
     return fld.clamped() if settings.clamp else fld
