@@ -268,3 +268,25 @@ def test_per_light_groups_follow_the_emitter_each_exact_sample_lands_on(tmp_path
     for grp in mine:
         assert abs(a[grp] - b_[grp]) < Z * np.hypot(sa[grp], sb[grp]), (em.group_names[grp],
                                                                        a, b_)
+
+
+def test_the_switch_is_a_bake_setting_the_layer_records_and_workers_receive():
+    """``--exact-lights`` reaches the engine (the bake differs from the default one), the
+    layer says so, a non-bool is refused, and a Dask recipe carries it."""
+    import usdrad
+    from usdrad import cli, distributed
+    from usdrad.errors import UsdradError
+    from usdrad.settings import BakeSettings
+
+    stage = os.path.join(STAGES, "cornell_box.usda")
+    args = cli.build_parser().parse_args(["bake", stage, "--exact-lights"])
+    assert cli.bake_command.settings_from(args).exact_lights is True
+    kw = dict(write=False, level=2, samples=16, seed=5, progress=False)
+    on = usdrad.bake(stage, exact_lights=True, **kw)
+    off = usdrad.bake(stage, **kw)
+    assert on.provenance.get("exactLights") is True and "exactLights" not in off.provenance
+    assert not np.array_equal(on.field.values, off.field.values)
+    with pytest.raises(UsdradError, match="--exact-lights is a switch"):
+        BakeSettings(exact_lights="yes")
+    rec = distributed.recipe_for(stage, exact_lights=True)
+    assert rec.exact_lights and not distributed.recipe_for(stage).exact_lights

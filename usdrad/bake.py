@@ -409,7 +409,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
         scene.warnings.append(usd_validate.pre_existing_warning(stage_path, source_errors))
     phases.done("plan")
     threads = settings.threads or os.cpu_count() or 1
-    engine = Engine.build(scene, threads)
+    engine = Engine.build(scene, threads, exact=settings.exact_lights)
     if settings.per_light:   # the numpy reference tracer splits paths by emitter
         engine = _replace(engine, per_light=True, compiled=False, packets=None)
     phases.done("bvh")

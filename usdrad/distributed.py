@@ -72,6 +72,8 @@ class StageRecipe:
         SHA-256 of the root layer's bytes on the client.
     time : float or None
     expand_instancers : bool
+    exact_lights : bool
+        The engine's emitter sampling (:meth:`usdrad.trace.Engine.build`'s ``exact``).
     threads : int or None
         Tracing threads per worker process (None: the worker's own thread count).
     """
@@ -81,6 +83,7 @@ class StageRecipe:
     time: float | None = None
     expand_instancers: bool = False
     threads: int | None = None
+    exact_lights: bool = False
 
 
 class _Cached:
@@ -140,7 +143,8 @@ def worker_engine(recipe: StageRecipe) -> _Cached:
                               file=recipe.stage)
         scene = read_stage(recipe.stage, time=recipe.time,
                            expand_instancers=recipe.expand_instancers)
-        hit = _Cached(Engine.build(scene, recipe.threads or _worker_threads()))
+        hit = _Cached(Engine.build(scene, recipe.threads or _worker_threads(),
+                                   exact=recipe.exact_lights))
         _builds[0] += 1
         _cache[recipe] = hit
         while len(_cache) > CACHE_SIZE:
@@ -249,11 +253,11 @@ class DaskExecutor:
 
 
 def recipe_for(stage_path: str, time: float | None = None, expand_instancers: bool = False,
-               threads: int | None = None) -> StageRecipe:
+               threads: int | None = None, exact_lights: bool = False) -> StageRecipe:
     if not os.path.exists(stage_path):
         raise UsdradError("no such file", file=stage_path)
     return StageRecipe(os.path.abspath(stage_path), file_hash(stage_path), time,
-                       bool(expand_instancers), threads)
+                       bool(expand_instancers), threads, bool(exact_lights))
 
 
 @contextmanager
@@ -308,7 +312,8 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                           f"not {settings.method!r}")
     # the workers read the stage at the time the bake chooses (an animated stage's start)
     settings = settings.replace(time=bake_time(stage_path, settings)[0])
-    recipe = recipe_for(stage_path, settings.time, settings.expand_instancers)
+    recipe = recipe_for(stage_path, settings.time, settings.expand_instancers,
+                        exact_lights=settings.exact_lights)
     with cluster(scheduler, workers, threads_per_worker) as client:
         ex = DaskExecutor(client, recipe)
         ex.warm()

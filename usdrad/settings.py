@@ -197,6 +197,11 @@ class BakeSettings:
         Also write one ``primvars:radiosity:light:<name>`` (and its stderr) per light (and
         ``emission`` for emissive geometry), summing to the radiosity minus emission
         (``--method pathtrace`` only; docs/lights.md).
+    exact_lights : bool
+        Next-event estimation samples untextured planar emitters (at most 16 triangles) in
+        proportion to their exact unoccluded light (Lambert's polygon formula): no direct-light
+        noise outside penumbrae, about twice the cost per vertex; pays where direct light
+        is most of the noise (docs/lights.md).
     allocation : str
         Share of the sample budget per element: ``neyman`` (a pilot, then by relative
         spread; path-traced constant bakes, else ``element``), ``element``, ``area``,
@@ -239,6 +244,7 @@ class BakeSettings:
     expand_instancers: bool = False
     clamp: bool = False
     per_light: bool = False
+    exact_lights: bool = False
     allocation: str = "neyman"
     clusters: str = "smooth"
     adaptive: bool = False
@@ -316,7 +322,7 @@ class BakeSettings:
         if self.time is not None and not (_is_real(self.time) and math.isfinite(self.time)):
             raise UsdradError(f"--time must be a finite time code, got {self.time!r}")
         for name in ("validate", "preview", "expand_instancers", "clamp", "adaptive",
-                     "per_light"):
+                     "per_light", "exact_lights"):
             if not isinstance(getattr(self, name), bool):
                 raise UsdradError(f"{_flag(name)} is a switch (True or False), "
                                   f"got {getattr(self, name)!r}")
@@ -389,6 +395,8 @@ class BakeSettings:
                    adaptive=self.adaptive)
         if self.per_light:
             out.update(perLight=True)
+        if self.exact_lights:
+            out.update(exactLights=True)
         if self.adaptive:
             out.update(tolerance=self.tolerance, minLevel=self.min_level,
                        maxLevel=self.max_level, norm=self.norm,

@@ -104,6 +104,11 @@ def register(sub) -> None:
                    help="also write primvars:radiosity:light:<name> per light (and 'emission' "
                    "for emissive geometry), summing to the radiosity minus emission: relight "
                    "by scaling them (--method pathtrace; docs/lights.md)")
+    p.add_argument("--exact-lights", action="store_true",
+                   help="sample untextured planar emitters (at most 16 triangles) by their exact "
+                   "unoccluded light: no direct-light noise outside penumbrae, about twice "
+                   "the cost per path vertex; pays where direct light is most of the noise "
+                   "(docs/lights.md)")
     p.add_argument("--expand-instancers", action="store_true",
                    help="bake each PointInstancer instance as its own geometry (default: "
                    "instances only occlude and reflect light)")
@@ -237,7 +242,8 @@ def settings_from(args) -> BakeSettings:
         seed=args.seed, threads=args.threads, time=args.time, validate=not args.no_validate,
         preview=args.preview or args.compose_preview, compose=args.compose,
         compose_preview=args.compose_preview, expand_instancers=args.expand_instancers, clamp=args.clamp,
-        per_light=args.per_light, allocation=args.allocation, clusters=args.clusters,
+        per_light=args.per_light, exact_lights=args.exact_lights, allocation=args.allocation,
+        clusters=args.clusters,
         adaptive=args.adaptive, tolerance=args.tolerance,
         min_level=args.min_level, max_level=args.max_level, max_elements=args.max_elements,
         norm=args.norm, max_samples_factor=args.max_samples_factor,

@@ -28,14 +28,6 @@ def two_sided_triangles(scene: Scene, patch: np.ndarray) -> np.ndarray:
     return sided[scene.prim[patch]] if patch.size else np.zeros(0, bool)
 
 
-def use_exact() -> bool:
-    """Whether engines sample planar emitters by their exact unoccluded light
-    (``USDRAD_EXACT_LIGHTS=1``; off by default: on the Cornell box's cells it removes almost
-    all of the direct light's noise outside penumbrae, which is a tenth of the variance there,
-    and costs twice the bake time; docs/lights.md)."""
-    return os.environ.get("USDRAD_EXACT_LIGHTS", "") not in ("", "0")
-
-
 @dataclass
 class Engine:
     """A scene ready for queries: the BVH and the emitter distribution, built once."""
@@ -61,14 +53,14 @@ class Engine:
     per_light: bool = False
 
     @classmethod
-    def build(cls, scene: Scene, threads: int = 1, exact: bool | None = None) -> Engine:
+    def build(cls, scene: Scene, threads: int = 1, exact: bool = False) -> Engine:
         """The engine of ``scene`` in its tracing frame (:func:`usdrad.trace.frame.tracing_scene`:
         ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are).
         ``exact``: the path tracer samples planar emitters in proportion to their exact
-        unoccluded light (:meth:`usdrad.trace.lights.Emitters._exact`); default
-        :func:`use_exact` (off: by area, shared with bounce hits)."""
-        if exact is None:
-            exact = use_exact()
+        unoccluded light (:meth:`usdrad.trace.lights.Emitters._exact`; ``--exact-lights``,
+        off by default: on the Cornell box's cells it removes almost all of the direct
+        light's noise outside penumbrae, a tenth of the variance there, and costs twice the
+        bake time; docs/lights.md); else by area, shared with bounce hits."""
         scene = tracing_scene(scene)
         tracer = Tracer(scene, threads=1)
         surface = Surface.build(scene, tracer.patch, tracer.uv)

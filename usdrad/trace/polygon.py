@@ -21,7 +21,7 @@ rejection on the cosine under a bound of it over the triangle). Every sample the
 same weight, the exact unoccluded light (for emitters of one colour), so the estimate is
 ``E_unoccluded * V``: no variance where the light is in full view nor where it is hidden, only
 in penumbrae. Emitters are triangles here (a rectangle is two). Engines use it only when
-asked (``USDRAD_EXACT_LIGHTS=1``, :func:`usdrad.trace.engine.use_exact`): on the Cornell box
+asked (``usdrad bake --exact-lights``, ``Engine.build(exact=True)``): on the Cornell box
 it costs more time than the variance it saves (docs/lights.md).
 
 Polygon rows (:meth:`usdrad.trace.lights.Emitters.exact_tables`), (Q, 20) float64: up to four
