@@ -161,7 +161,8 @@ def bake_mix(engine, el, samples: int, seed: int) -> tuple[int, int]:
     """Closest-hit and occlusion rays of one estimation (counting wrappers, untimed)."""
     tr = engine.tracer
     counts = [0, 0]
-    names = {"intersect": 0, "intersect32": 0, "occluded": 1, "occluded32": 1}
+    names = {"intersect": 0, "intersect32": 0, "intersect_uv": 0, "occluded": 1,
+             "occluded32": 1}
 
     def counting(name):
         inner = getattr(tr, name)
