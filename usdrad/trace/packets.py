@@ -154,7 +154,9 @@ class PacketScene:
     def buffers(self) -> tuple:
         """Scratch packets for one thread: RTCRayHitN and RTCRayN (N = :attr:`width`) as
         float32 and uint32 views of 64-byte aligned memory, and the ``valid`` mask (N,)
-        int32, 64-byte aligned as Embree asks.
+        int32, 64-byte aligned as Embree asks. The ray fields the compiled queries do not
+        write are set here, once: tnear and time 0, mask all ones, id and flags 0 (so
+        :func:`intersect` and :func:`occluded` take packets from here only).
 
         The RTCRayN view lies at the start of a whole RTCRayHitN: where the CPU has no
         native path of that width, Embree 4's ``rtcOccludedN`` reads each valid lane as a
@@ -171,6 +173,8 @@ class PacketScene:
         w = self.width
         hit = aligned(RAYHIT_FIELDS * w)
         ray = aligned(RAYHIT_FIELDS * w)[:RAY_FIELDS * w]
+        for p in (hit, ray):   # the fields the kernels never write (zero: tnear, time, id, flags)
+            p[F_MASK * w:(F_MASK + 1) * w] = INVALID
         valid = aligned(w).view(np.int32)
         return (hit.view(np.float32), hit, ray.view(np.float32), ray, valid)
 
@@ -192,7 +196,9 @@ class PacketScene:
 def _load(f, i, base, org, dirs, far, valid, n):
     """Rays ``base..base+W-1`` (those below ``n``; ``W`` = ``valid.shape[0]``) into the SoA
     packet (``f`` float32 and ``i`` uint32 views of it), the other lanes masked off: how
-    many are live."""
+    many are live. Only origin, direction and ``tfar`` are written: the packet's other ray
+    fields (tnear, time, mask, id, flags), which Embree reads but never writes, were set
+    once by :meth:`PacketScene.buffers`."""
     W = valid.shape[0]
     cnt = min(W, n - base)
     for j in range(W):
@@ -208,11 +214,6 @@ def _load(f, i, base, org, dirs, far, valid, n):
             f[F_TFAR * W + j] = far[r]
         else:
             valid[j] = 0
-        f[F_TNEAR * W + j] = 0.0
-        f[F_TIME * W + j] = 0.0
-        i[F_MASK * W + j] = INVALID
-        i[F_ID * W + j] = 0
-        i[F_FLAGS * W + j] = 0
     return cnt
 
 
