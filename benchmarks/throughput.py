@@ -200,9 +200,9 @@ def timed_estimate(engine, el, samples: int, seed: int) -> tuple[float, int, flo
     return sec, tr.rays - r0, sum(clock.seconds) if clock is not None else float("nan")
 
 
-def stages_of_bake(stage: str, level: int, samples: int, threads: int) -> dict:
+def stages_of_bake(stage: str, level: int, samples: int, threads: int) -> tuple[dict, int]:
     """Wall time of each part of a bake: read, BVH, mesh, estimate (one run) and the whole
-    ``usdrad.bake`` with writing and validation."""
+    ``usdrad.bake`` with writing and validation; and the rays that bake traced."""
     t = {}
     t0 = time.perf_counter()
     scene = read_stage(stage)
@@ -219,10 +219,10 @@ def stages_of_bake(stage: str, level: int, samples: int, threads: int) -> dict:
     engine.close()
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        usdrad.bake(stage, os.path.join(tmp, "b.usda"), level=level, samples=samples,
-                    threads=threads, progress=False)
+        res = usdrad.bake(stage, os.path.join(tmp, "b.usda"), level=level, samples=samples,
+                          threads=threads, progress=False)
         t["whole bake (write, validate)"] = time.perf_counter() - t0
-    return t
+    return t, res.rays
 
 
 def profile(engine, el, samples: int, seed: int, top: int) -> None:
@@ -288,6 +288,7 @@ def main(argv=None) -> int:
     print("| threads | raw volume | raw surface | raw shadow | raw mix | bake | bake / raw mix "
           "| bake / raw volume | in embreex | packets mix | bake / packets mix |\n"
           "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    medians = {}
     for th in args.threads:
         engine = Engine.build(scene, th)
         sampled_field(engine, el.take(np.arange(min(len(el), 64))), None, "constant",
@@ -308,6 +309,7 @@ def main(argv=None) -> int:
                              emb / (th * sec), pmix, rays / sec / pmix))
         engine.close()
         m = np.median(np.array(rows), axis=0)
+        medians[th] = m
         print(f"| {th} | {m[0] / 1e6:.2f} M | {m[1] / 1e6:.2f} M | {m[2] / 1e6:.2f} M | "
               f"{m[3] / 1e6:.2f} M | {m[4] / 1e6:.2f} M ({m[5]:.2f} s) | {100 * m[6]:.1f} % | "
               f"{100 * m[7]:.1f} % | {100 * m[8]:.0f} % | {m[9] / 1e6:.2f} M | "
@@ -319,8 +321,16 @@ def main(argv=None) -> int:
           "USDRAD_NO_PACKETS=1 measures the embreex loops).")
     print("\n### Parts of a bake (one run each, threads "
           f"{max(args.threads)})\n\n| part | s |\n|---|---:|")
-    for k, v in stages_of_bake(args.stage, args.level, args.samples, max(args.threads)).items():
+    th = max(args.threads)
+    parts, bake_rays = stages_of_bake(args.stage, args.level, args.samples, th)
+    for k, v in parts.items():
         print(f"| {k} | {v:.3f} |")
+    whole = bake_rays / parts["whole bake (write, validate)"]
+    m = medians[th]
+    print(f"\nCounted over the whole `usdrad.bake` (reading, BVH, meshing, writing and "
+          f"validation included; one run, {th} threads): {bake_rays:,} rays, "
+          f"{whole / 1e6:.2f} M rays/s = {100 * whole / m[3]:.1f} % of the raw mix, "
+          f"{100 * whole / m[0]:.1f} % of raw volume rays (the medians above)")
     if args.profile:
         engine = Engine.build(scene, 1)
         profile(engine, el, args.samples, args.seed, args.profile)

@@ -16,9 +16,15 @@ from numba import njit
 from . import kernels, packets, particles
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+#: The hot loops' options: no reference counting (``_nrt=False``). They allocate nothing, and
+#: numba's counting of the arrays they hand to inlined helpers inside branches (table lookups,
+#: textures, the dome) was not pruned: atomic increments and decrements on every iteration,
+#: measured at 36-76 ns a hit in the particles' hit -> element lookup. Results are unchanged
+#: (the same arithmetic); a kernel that must allocate fails to compile with this, loudly.
+_HOT = dict(_JIT, _nrt=False)
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def paths_loop(i16, o16, scene, pk, n, limit, rr_depth, points, vertex, lights, rays, occ,
                prim, tfar, hu, hv, shade, shade_tail):
     """The path tracer's vertex loop for points ``0..n-1``.
@@ -54,7 +60,7 @@ def paths_loop(i16, o16, scene, pk, n, limit, rr_depth, points, vertex, lights, 
     return count
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def particles_loop(i16, scene, pk, m, j, last, key, sobol, limit, spawn, state, emit_args,
                    org32, dir32, far32, prim, tfar, hu, hv, collide_args, hits, h):
     """One job's particles ``j..last-1`` (``m`` slots already in flight): emit into free

@@ -47,9 +47,15 @@ PI = math.pi
 TRI, RECT, DISK, SPHERE, DISTANT, DOME = range(6)
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+#: The hot loops' options: no reference counting (``_nrt=False``). They allocate nothing, and
+#: numba's counting of the arrays they hand to inlined helpers inside branches (table lookups,
+#: textures, the dome) was not pruned: atomic increments and decrements on every iteration,
+#: measured at 36-76 ns a hit in the particles' hit -> element lookup. Results are unchanged
+#: (the same arithmetic); a kernel that must allocate fails to compile with this, loudly.
+_HOT = dict(_JIT, _nrt=False)
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def admit(first, m, x, normal, rho, emit, gather, stream, spawn, rr_threshold,
           out, live, depth, keys, rr_scale, thr, pos, nrm):
     """Start the paths of points ``first, first + 1, ...`` in the free slots ``m..W-1``.
@@ -90,7 +96,7 @@ def admit(first, m, x, normal, rho, emit, gather, stream, spawn, rr_threshold,
     return m, i
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, planar, cone,
                  floor, far,
                  s_row, s_org, s_dir, s_dist, s_w, b_org, b_dir, b_dir32, b_far, cos_b, u_rr,
@@ -285,7 +291,7 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
     return k
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, cos_b, u_rr,
                live, depth, thr, rr_scale, keys, pos, nrm, out,
                tri_normal, tri_albedo, tri_emission, tri_glows,

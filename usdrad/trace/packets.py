@@ -36,6 +36,12 @@ from numba import njit
 from .offsets import spawn_distances
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+#: The hot loops' options: no reference counting (``_nrt=False``). They allocate nothing, and
+#: numba's counting of the arrays they hand to inlined helpers inside branches (table lookups,
+#: textures, the dome) was not pruned: atomic increments and decrements on every iteration,
+#: measured at 36-76 ns a hit in the particles' hit -> element lookup. Results are unchanged
+#: (the same arithmetic); a kernel that must allocate fails to compile with this, loudly.
+_HOT = dict(_JIT, _nrt=False)
 
 #: Packet widths Embree offers from 8 up (``rtcIntersect8``, ``rtcIntersect16``).
 WIDTHS = (8, 16)
@@ -217,7 +223,7 @@ def _load(f, i, base, org, dirs, far, valid, n):
     return cnt
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def intersect(fn, scene, n, org, dirs, far, prim, tfar, u, v, hf, hi, valid):
     """Closest hits of rays ``0..n-1`` (float32 ``org``/``dirs`` (n, 3), ``far`` (n,)) in
     packets of ``valid.shape[0]``: ``prim`` (n,) int32 (-1: miss), ``tfar``, ``u``, ``v``
@@ -240,7 +246,7 @@ def intersect(fn, scene, n, org, dirs, far, prim, tfar, u, v, hf, hi, valid):
             v[i] = hf[F_V * W + j]
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def occluded(fn, scene, n, org, dirs, far, out, rf, ri, valid):
     """Occlusion of rays ``0..n-1`` within ``far`` in packets of ``valid.shape[0]``:
     ``out`` (n,) int32, 0 where blocked and -1 where free (embreex's

@@ -42,6 +42,12 @@ from .offsets import on_plane_1, point_distance_1, spawn_distance_1
 from .surface import MAX_LAYERS, TEX_ALBEDO, hit_value_1, passes_1
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+#: The hot loops' options: no reference counting (``_nrt=False``). They allocate nothing, and
+#: numba's counting of the arrays they hand to inlined helpers inside branches (table lookups,
+#: textures, the dome) was not pruned: atomic increments and decrements on every iteration,
+#: measured at 36-76 ns a hit in the particles' hit -> element lookup. Results are unchanged
+#: (the same arithmetic); a kernel that must allocate fails to compile with this, loudly.
+_HOT = dict(_JIT, _nrt=False)
 PI = math.pi
 
 #: Source kinds (column ``kind`` of :class:`Sources`).
@@ -172,7 +178,7 @@ def _disc_start(w0, w1, w2, centre, radius, a, b):
             centre[2] + radius * (w2 + a * t[2] + b * s[2]))
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def emit(first, last, m, key, sobol, depth, keys, org, dirs, weight, index,
          kind, table, cdf, prob, centre, radius, floor, dome):
     """Start particles ``first .. last - 1`` of one batch in the free slots ``m..W-1``.
@@ -436,7 +442,7 @@ def _locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level
     return row, (ru * bv - rv * bu) / det, (au * rv - av * ru) / det
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level, hi_level,
            grid_off, grid_rows, uvi, res):
     """:func:`_locate` on its own (the kernels inline it)."""
@@ -444,7 +450,7 @@ def locate(p, y0, y1, y2, kind, corners, inverse, codes, order, start, lo_level,
                    hi_level, grid_off, grid_rows, uvi, res)
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def collide(m, prim, tfar, hu, hv, limit, spawn, depth, keys, org, dirs, weight, index,
             tri_normal, tri_albedo, tri_patch, tri_two_sided, surf, kind, corners, inverse, codes, order,
             start, lo_level, hi_level, grid_off, grid_rows, uvi, res, hit_row, hit_st, hit_w,
@@ -532,7 +538,7 @@ def collide(m, prim, tfar, hu, hv, limit, spawn, depth, keys, org, dirs, weight,
     return w, h
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def to_float32(m, org, dirs, org32, dir32, far32):
     """The slots' rays as Embree's float32 buffers (``far32`` reset: embreex writes hit
     distances into it)."""
