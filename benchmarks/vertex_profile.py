@@ -247,8 +247,8 @@ def main(argv=None) -> int:
         print(f"| {k} | {x:.1f} | {100 * x / m[len(PARTS)]:.1f} |")
     print(f"| **loop** | {m[len(PARTS)]:.1f} | 100 |")
     print(f"| outside the loop (sample points, projection) | {m[len(PARTS) + 1]:.1f} | |")
-    print(f"\nEmbree: {m[-2]:.1f} ns a shadow ray, {m[-1]:.1f} ns a bounce ray (packing "
-          "included)")
+    shadow = f"{m[-2]:.1f} ns a shadow ray, " if s else "no shadow rays, "
+    print(f"\nEmbree: {shadow}{m[-1]:.1f} ns a bounce ray (packing included)")
     if args.particles:
         profile_particles(engine, el, args.samples, args.repeats)
     engine.close()

@@ -22,6 +22,8 @@ from ..texture import BF_THRESHOLD, TextureTable, lookup_1, patch_st_1
 from .offsets import spawn_distances
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+#: Loops over points and hits: no reference counting (as :data:`usdrad.trace.kernels._HOT`).
+_HOT = dict(_JIT, _nrt=False)
 
 #: Bits of :attr:`Surface.tri_tex`: the triangle's albedo, emission, opacity is textured.
 TEX_ALBEDO, TEX_EMISSION, TEX_OPACITY = 1, 2, 4
@@ -55,20 +57,20 @@ def passes_1(surf, tri, hu, hv):
     return o < bind_f[texture[tri_patch[tri], 2], BF_THRESHOLD]
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def _hit_values(surf, col, tri, hu, hv, out):
     for k in range(tri.shape[0]):
         out[k, 0], out[k, 1], out[k, 2] = hit_value_1(surf, col, tri[k], np.float64(hu[k]),
                                                       np.float64(hv[k]))
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def _passes(surf, tri, hu, hv, out):
     for k in range(tri.shape[0]):
         out[k] = tri[k] >= 0 and passes_1(surf, tri[k], np.float64(hu[k]), np.float64(hv[k]))
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def _point_values(quad, st, texture, texels, levels, images, bind_i, bind_f, udim, col, patch,
                   uv, out):
     for k in range(patch.shape[0]):
