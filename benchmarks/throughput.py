@@ -44,6 +44,9 @@ from usdrad.usd.read import read_stage
 HERE = os.path.dirname(os.path.abspath(__file__))
 STAGE = os.path.join(os.path.dirname(HERE), "stages", "cornell_box.usda")
 BATCH = 1 << 16
+#: The clock of the rates: wall time, or with ``--cpu-time`` the process's CPU time (rays per
+#: CPU second: far steadier on a shared, loaded machine; the same clock for raw and bake).
+CLOCK = [time.perf_counter]
 
 
 class RawEmbree:
@@ -108,9 +111,9 @@ def raw_rates(raw: RawEmbree, sets: dict, pool) -> dict:
     out = {}
     for name, (o, d, t) in sets.items():
         t = t.copy()   # embreex writes hit distances into ``dists``: every pass starts fresh
-        t0 = time.perf_counter()
+        t0 = CLOCK[0]()
         raw.run(o, d, t, name == "shadow", pool)
-        out[name] = o.shape[0] / (time.perf_counter() - t0)
+        out[name] = o.shape[0] / (CLOCK[0]() - t0)
     return out
 
 
@@ -135,10 +138,10 @@ def packet_rates(ps, sets: dict, threads: int) -> dict:
                                   np.empty(m, np.float32), np.empty(m, np.float32),
                                   pk[0], pk[1], pk[4])
 
-        t0 = time.perf_counter()
+        t0 = CLOCK[0]()
         with ThreadPoolExecutor(threads) as pool:
             list(pool.map(job, range(threads)))
-        out[name] = n / (time.perf_counter() - t0)
+        out[name] = n / (CLOCK[0]() - t0)
     return out
 
 
@@ -150,11 +153,11 @@ class EmbreeClock:
         self.seconds = []
 
     def run(self, *a, **k):
-        t0 = time.perf_counter()
+        t0 = CLOCK[0]()
         try:
             return self.scene.run(*a, **k)
         finally:
-            self.seconds.append(time.perf_counter() - t0)   # list.append is atomic
+            self.seconds.append(CLOCK[0]() - t0)   # list.append is atomic
 
 
 def bake_mix(engine, el, samples: int, seed: int) -> tuple[int, int]:
@@ -191,9 +194,9 @@ def timed_estimate(engine, el, samples: int, seed: int) -> tuple[float, int, flo
         tr._scene = clock
     try:
         r0 = tr.rays
-        t0 = time.perf_counter()
+        t0 = CLOCK[0]()
         sampled_field(engine, el, None, "constant", samples, seed)
-        sec = time.perf_counter() - t0
+        sec = CLOCK[0]() - t0
     finally:
         if clock is not None:
             tr._scene = clock.scene
@@ -204,24 +207,24 @@ def stages_of_bake(stage: str, level: int, samples: int, threads: int) -> tuple[
     """Wall time of each part of a bake: read, BVH, mesh, estimate (one run) and the whole
     ``usdrad.bake`` with writing and validation; and the rays that bake traced."""
     t = {}
-    t0 = time.perf_counter()
+    t0 = CLOCK[0]()
     scene = read_stage(stage)
-    t["read"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t["read"] = CLOCK[0]() - t0
+    t0 = CLOCK[0]()
     engine = Engine.build(scene, threads)
-    t["bvh+emitters"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t["bvh+emitters"] = CLOCK[0]() - t0
+    t0 = CLOCK[0]()
     el = mesh.uniform(scene, level)
-    t["mesh"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t["mesh"] = CLOCK[0]() - t0
+    t0 = CLOCK[0]()
     sampled_field(engine, el, None, "constant", samples, 0)
-    t["estimate"] = time.perf_counter() - t0
+    t["estimate"] = CLOCK[0]() - t0
     engine.close()
     with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
+        t0 = CLOCK[0]()
         res = usdrad.bake(stage, os.path.join(tmp, "b.usda"), level=level, samples=samples,
                           threads=threads, progress=False)
-        t["whole bake (write, validate)"] = time.perf_counter() - t0
+        t["whole bake (write, validate)"] = CLOCK[0]() - t0
     return t, res.rays
 
 
@@ -268,9 +271,13 @@ def main(argv=None) -> int:
     ap.add_argument("--rays", type=int, default=1 << 20)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cpu-time", action="store_true",
+                    help="rates per CPU second of the process instead of per wall second")
     ap.add_argument("--profile", type=int, default=25, metavar="N",
                     help="profile one estimation and print the top N lines (0: no profile)")
     args = ap.parse_args(argv)
+    if args.cpu_time:
+        CLOCK[0] = time.process_time
 
     scene = read_stage(args.stage)
     probe = Engine.build(scene, 1)
@@ -283,7 +290,8 @@ def main(argv=None) -> int:
     load = os.getloadavg()[0]
     print(f"# Throughput: {os.path.basename(args.stage)}, {len(probe.tracer.triangles)} triangles, "
           f"level {args.level} ({len(el)} elements) x {args.samples} samples\n")
-    print(f"load average at start {load:.2f} on {os.cpu_count()} cores; medians of "
+    print(f"clock: {'process CPU time' if args.cpu_time else 'wall time'}; "
+          f"load average at start {load:.2f} on {os.cpu_count()} cores; medians of "
           f"{args.repeats}; bake rays: {n_hit:,} closest-hit + {n_occ:,} occlusion\n")
     print("| threads | raw volume | raw surface | raw shadow | raw mix | bake | bake / raw mix "
           "| bake / raw volume | in embreex | packets mix | bake / packets mix |\n"
@@ -319,7 +327,8 @@ def main(argv=None) -> int:
           "is the time inside embreex run calls over threads x wall of the estimation (the "
           "bake traces in packets from compiled code now, so little of it is left there; "
           "USDRAD_NO_PACKETS=1 measures the embreex loops).")
-    print("\n### Parts of a bake (one run each, threads "
+    print(f"\n### Parts of a bake ({'CPU' if args.cpu_time else 'wall'} seconds, one run each, "
+          "threads "
           f"{max(args.threads)})\n\n| part | s |\n|---|---:|")
     th = max(args.threads)
     parts, bake_rays = stages_of_bake(args.stage, args.level, args.samples, th)
