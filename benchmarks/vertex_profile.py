@@ -24,6 +24,12 @@ and the hit -> element lookup that ``collide`` makes for every front hit
 (:func:`usdrad.trace.particles.locate`: patch inverse, quadtree leaf, reference point) timed
 apart by a second pass over the same hits.
 
+Each compiled call from Python costs the twin some microseconds of argument checks that the
+real loop (one compiled function) does not pay: measured on empty calls and subtracted. When
+the kernels load from numba's cache, the twin's ``admit`` and "outside the loop" figures
+still come out several ns a vertex too high (measured: 5.2 / 41.5 against 1.5 / 15.4 with the
+kernels compiled in the process, the real loop's cProfile agreeing with the latter); the
+other parts do not move.
 Everything else of the estimation (sample points, their albedo and emission, the projection
 onto the basis) is reported as "outside the loop". Figures are ns per path vertex (one
 bounce ray each) and per ray; medians of ``--repeats``. The twin mirrors ``paths_loop``
@@ -73,12 +79,27 @@ def timed_loop(clock):
         out, rr_scale, thr = points[-8], points[-4], points[-3]
         dark = (lights[0][:0],) + lights[1:]   # no emitter: uniforms and bounce only
         c = clock
+        if "dispatch" not in c.t:
+            # each compiled call's own cost from Python (argument checks), with nothing to do
+            reps = 20
+            t = time.thread_time()
+            for _ in range(reps):
+                kernels.begin_vertex(0, depth, keys, strat, live, pos, nrm, *lights)
+                packets.occluded(o16, scene, 0, s_org, s_dir, s_dist, occ, rf, ri, valid)
+                packets.intersect(i16, scene, 0, b_org, b_dir32, b_far, prim, tfar, hu, hv, hf,
+                                  hi, valid)
+                kernels.end_vertex(0, 0, rr_depth, limit, occ, s_row, s_w, prim, tfar, b_dir,
+                                   cos_b, u_rr, live, depth, thr, rr_scale, keys, pos, nrm, out,
+                                   *shade, hu, hv, *shade_tail)
+                kernels.admit(n, 0, *points)
+            c.t["dispatch"] = (time.thread_time() - t) / (5 * reps)
         count = 0
         t = time.thread_time()
         m, first = kernels.admit(0, 0, *points)
         t = c.add("admit (regeneration)", t)
         while m > 0:
             c.t["vertices"] = c.t.get("vertices", 0) + m
+            c.t["batches"] = c.t.get("batches", 0) + 1
             kernels.begin_vertex(m, depth, keys, strat, live, pos, nrm, *dark)
             t = c.add("begin: uniforms + bounce", t)
             k = kernels.begin_vertex(m, depth, keys, strat, live, pos, nrm, *lights)
@@ -228,10 +249,18 @@ def main(argv=None) -> int:
             total = time.thread_time() - t0
             c = clock.t
             v, s = c.pop("vertices"), c.pop("shadow rays")
+            # the twin's Python calls: one dispatch per part and batch, not in the real loop
+            batches, per = c.pop("batches"), c.pop("dispatch")
+            c["begin: whole"] -= batches * per
+            for k in PARTS:
+                if k != "begin: emitter sampling":
+                    c[k] -= batches * per
             c["begin: emitter sampling"] = c.pop("begin: whole") - c["begin: uniforms + bounce"]
             loop = sum(c[k] for k in PARTS)
+            twin = 7 * batches * per
             rows.append([1e9 * c[k] / v for k in PARTS]
-                        + [1e9 * loop / v, 1e9 * (total - c["begin: uniforms + bounce"] - loop) / v,
+                        + [1e9 * loop / v,
+                           1e9 * (total - c["begin: uniforms + bounce"] - loop - twin) / v,
                            1e9 * c["Embree occlusion packets"] / max(s, 1),
                            1e9 * c["Embree closest-hit packets"] / v])
     finally:
@@ -247,6 +276,8 @@ def main(argv=None) -> int:
         print(f"| {k} | {x:.1f} | {100 * x / m[len(PARTS)]:.1f} |")
     print(f"| **loop** | {m[len(PARTS)]:.1f} | 100 |")
     print(f"| outside the loop (sample points, projection) | {m[len(PARTS) + 1]:.1f} | |")
+    print(f"\n(The twin's own calls from Python, {1e6 * per:.1f} us each, {int(batches):,} batches "
+          "x 7, are subtracted.)")
     shadow = f"{m[-2]:.1f} ns a shadow ray, " if s else "no shadow rays, "
     print(f"\nEmbree: {shadow}{m[-1]:.1f} ns a bounce ray (packing included)")
     if args.particles:
