@@ -51,7 +51,10 @@ _JIT = dict(cache=True, nogil=True, error_model="numpy")
 #: numba's counting of the arrays they hand to inlined helpers inside branches (table lookups,
 #: textures, the dome) was not pruned: atomic increments and decrements on every iteration,
 #: measured at 36-76 ns a hit in the particles' hit -> element lookup. Results are unchanged
-#: (the same arithmetic); a kernel that must allocate fails to compile with this, loudly.
+#: (the same arithmetic). The option reaches the helpers they call (numba compiles callees
+#: with the caller's setting), so a kernel that allocates, or calls a helper that does (e.g.
+#: ``np.argsort`` in ``stratified_square_1``, ``np.empty`` in ``surface.shapes.world_point``),
+#: fails to compile with it, loudly: such loops keep :data:`_JIT`.
 _HOT = dict(_JIT, _nrt=False)
 
 

@@ -36,11 +36,7 @@ from numba import njit
 from .offsets import spawn_distances
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
-#: The hot loops' options: no reference counting (``_nrt=False``). They allocate nothing, and
-#: numba's counting of the arrays they hand to inlined helpers inside branches (table lookups,
-#: textures, the dome) was not pruned: atomic increments and decrements on every iteration,
-#: measured at 36-76 ns a hit in the particles' hit -> element lookup. Results are unchanged
-#: (the same arithmetic); a kernel that must allocate fails to compile with this, loudly.
+#: The hot loops' options: no reference counting (as :data:`usdrad.trace.kernels._HOT`).
 _HOT = dict(_JIT, _nrt=False)
 
 #: Packet widths Embree offers from 8 up (``rtcIntersect8``, ``rtcIntersect16``).

@@ -42,11 +42,7 @@ from .offsets import on_plane_1, point_distance_1, spawn_distance_1
 from .surface import MAX_LAYERS, TEX_ALBEDO, hit_value_1, passes_1
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
-#: The hot loops' options: no reference counting (``_nrt=False``). They allocate nothing, and
-#: numba's counting of the arrays they hand to inlined helpers inside branches (table lookups,
-#: textures, the dome) was not pruned: atomic increments and decrements on every iteration,
-#: measured at 36-76 ns a hit in the particles' hit -> element lookup. Results are unchanged
-#: (the same arithmetic); a kernel that must allocate fails to compile with this, loudly.
+#: The hot loops' options: no reference counting (as :data:`usdrad.trace.kernels._HOT`).
 _HOT = dict(_JIT, _nrt=False)
 PI = math.pi
 
