@@ -16,9 +16,11 @@ from numba import njit
 from . import kernels, packets, particles
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+#: The hot loops' options: no reference counting (as :data:`usdrad.trace.kernels._HOT`).
+_HOT = dict(_JIT, _nrt=False)
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def paths_loop(i16, o16, scene, pk, n, limit, rr_depth, points, vertex, lights, rays, occ,
                prim, tfar, hu, hv, shade, shade_tail):
     """The path tracer's vertex loop for points ``0..n-1``.
@@ -54,7 +56,7 @@ def paths_loop(i16, o16, scene, pk, n, limit, rr_depth, points, vertex, lights, 
     return count
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def particles_loop(i16, scene, pk, m, j, last, key, sobol, limit, spawn, state, emit_args,
                    org32, dir32, far32, prim, tfar, hu, hv, collide_args, hits, h):
     """One job's particles ``j..last-1`` (``m`` slots already in flight): emit into free

@@ -36,6 +36,8 @@ from numba import njit
 from .offsets import spawn_distances
 
 _JIT = dict(cache=True, nogil=True, error_model="numpy")
+#: The hot loops' options: no reference counting (as :data:`usdrad.trace.kernels._HOT`).
+_HOT = dict(_JIT, _nrt=False)
 
 #: Packet widths Embree offers from 8 up (``rtcIntersect8``, ``rtcIntersect16``).
 WIDTHS = (8, 16)
@@ -154,7 +156,9 @@ class PacketScene:
     def buffers(self) -> tuple:
         """Scratch packets for one thread: RTCRayHitN and RTCRayN (N = :attr:`width`) as
         float32 and uint32 views of 64-byte aligned memory, and the ``valid`` mask (N,)
-        int32, 64-byte aligned as Embree asks.
+        int32, 64-byte aligned as Embree asks. The ray fields the compiled queries do not
+        write are set here, once: tnear and time 0, mask all ones, id and flags 0 (so
+        :func:`intersect` and :func:`occluded` take packets from here only).
 
         The RTCRayN view lies at the start of a whole RTCRayHitN: where the CPU has no
         native path of that width, Embree 4's ``rtcOccludedN`` reads each valid lane as a
@@ -171,6 +175,8 @@ class PacketScene:
         w = self.width
         hit = aligned(RAYHIT_FIELDS * w)
         ray = aligned(RAYHIT_FIELDS * w)[:RAY_FIELDS * w]
+        for p in (hit, ray):   # the fields the kernels never write (zero: tnear, time, id, flags)
+            p[F_MASK * w:(F_MASK + 1) * w] = INVALID
         valid = aligned(w).view(np.int32)
         return (hit.view(np.float32), hit, ray.view(np.float32), ray, valid)
 
@@ -192,7 +198,9 @@ class PacketScene:
 def _load(f, i, base, org, dirs, far, valid, n):
     """Rays ``base..base+W-1`` (those below ``n``; ``W`` = ``valid.shape[0]``) into the SoA
     packet (``f`` float32 and ``i`` uint32 views of it), the other lanes masked off: how
-    many are live."""
+    many are live. Only origin, direction and ``tfar`` are written: the packet's other ray
+    fields (tnear, time, mask, id, flags), which Embree reads but never writes, were set
+    once by :meth:`PacketScene.buffers`."""
     W = valid.shape[0]
     cnt = min(W, n - base)
     for j in range(W):
@@ -208,15 +216,10 @@ def _load(f, i, base, org, dirs, far, valid, n):
             f[F_TFAR * W + j] = far[r]
         else:
             valid[j] = 0
-        f[F_TNEAR * W + j] = 0.0
-        f[F_TIME * W + j] = 0.0
-        i[F_MASK * W + j] = INVALID
-        i[F_ID * W + j] = 0
-        i[F_FLAGS * W + j] = 0
     return cnt
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def intersect(fn, scene, n, org, dirs, far, prim, tfar, u, v, hf, hi, valid):
     """Closest hits of rays ``0..n-1`` (float32 ``org``/``dirs`` (n, 3), ``far`` (n,)) in
     packets of ``valid.shape[0]``: ``prim`` (n,) int32 (-1: miss), ``tfar``, ``u``, ``v``
@@ -239,7 +242,7 @@ def intersect(fn, scene, n, org, dirs, far, prim, tfar, u, v, hf, hi, valid):
             v[i] = hf[F_V * W + j]
 
 
-@njit(**_JIT)
+@njit(**_HOT)
 def occluded(fn, scene, n, org, dirs, far, out, rf, ri, valid):
     """Occlusion of rays ``0..n-1`` within ``far`` in packets of ``valid.shape[0]``:
     ``out`` (n,) int32, 0 where blocked and -1 where free (embreex's
