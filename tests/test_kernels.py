@@ -90,11 +90,11 @@ def test_compiled_paths_equal_the_numpy_reference(tmp_path, truncate, exact):
                 assert np.all(np.isfinite(b))
                 np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12, err_msg=path)
         again = trace_paths_compiled(eng, x, nrm, patch, streams, truncate)
-        if exact and path.endswith("furnace.usda"):
-            # every emitter in full view from every vertex: each vertex's next-event sample
-            # weighs the exact emitters' unoccluded light whatever its draw (to the cosine
-            # rejection's rare misses, polygon.TRIES); only roulette, which the stratified
-            # uniforms leave alone, varies
+        if exact and path.endswith("furnace.usda") and truncate in (0, 1):
+            # every emitter in full view, paths of one vertex: its next-event sample (the only
+            # one that samples them exactly, polygon.EXACT_DEPTH) weighs the exact
+            # emitters' unoccluded light whatever its draw (to the cosine rejection's rare
+            # misses, polygon.TRIES)
             np.testing.assert_allclose(again, b, rtol=1e-6)
         elif truncate != 0:   # the stratified first vertex is a different (equally valid) draw
             assert not np.allclose(again, b)

@@ -12,6 +12,7 @@ from ..scene import Scene
 from . import packets
 from .frame import tracing_scene
 from .lights import Emitters
+from .polygon import EXACT_DEPTH, NEVER
 from .surface import TEX_EMISSION, Surface, through_cutouts, visible
 from .tracer import Tracer
 
@@ -68,7 +69,10 @@ class Engine:
                             tracer.floor, surface, exact)
         tri_emission = np.ascontiguousarray(scene.emission[tracer.patch])
         glows = (max3(tri_emission) > 0) | ((surface.tri_tex & TEX_EMISSION) > 0)
-        glows[emitters.exact_tri] = False   # next-event estimation counts all their light
+        # the first vertex whose bounce hits count a triangle's emission: next-event
+        # estimation counts all the light of exact emitters at the first vertices
+        glows = np.where(glows, 0, NEVER).astype(np.int64)
+        glows[emitters.exact_tri] = EXACT_DEPTH
         tables = dict(
             emitters=emitters.tables(),
             em_tri=np.ascontiguousarray(emitters.textured_rows(), np.int64),

@@ -37,7 +37,7 @@ from ..surface.evaluate import spline_point
 from ..surface.shapes import world_point
 from .dome import dome_lookup_1, dome_sample_1
 from .offsets import end_distance_1, on_plane_1, spawn_distance_1
-from .polygon import exact_sample_1
+from .polygon import EXACT_DEPTH, exact_sample_1
 from .shaping import shape_factor_1
 from .surface import hit_value_1
 
@@ -128,8 +128,10 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
         (:func:`usdrad.trace.polygon.exact_sample_1`,
         :meth:`usdrad.trace.lights.Emitters.exact_tables`). A pick of any of them samples
         them all (their shared selection probability ``exact_prob``), with the rest of
-        ``u_pick`` choosing the triangle; those samples are not shared with bounce hits
-        (whose emission on exact emitters the caller's ``tri_glows`` leaves out).
+        ``u_pick`` choosing the triangle, at vertices ``depth < EXACT_DEPTH``
+        (:data:`usdrad.trace.polygon.EXACT_DEPTH`); those samples are not shared with bounce
+        hits (``tri_glows`` of exact triangles is ``EXACT_DEPTH``). Deeper vertices sample
+        them by area as the others.
 
     Outputs (first ``k`` rows of the ``s_*`` arrays, first ``m`` of the others)
     -------
@@ -164,8 +166,8 @@ def begin_vertex(m, depth, keys, strat, live, pos, nrm, cdf, prob, bounds, plana
             dist = 0.0
             w0 = w1 = w2 = l0 = l1 = l2 = 0.0
             sd0 = sd1 = sd2 = 0.0
-            if flags[pick]:
-                # the exact emitters, in proportion to their unoccluded light
+            if flags[pick] and d_i < EXACT_DEPTH:
+                # the exact emitters, in proportion to their unoccluded light (first vertices)
                 lo = cdf[pick - 1] if pick > 0 else 0.0
                 u_x = min(max((u_pick - lo) / prob[pick], 0.0), 1.0)
                 seed = ((np.uint64(u_l1 * 4294967296.0) << np.uint64(32))
@@ -322,7 +324,9 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
     (m,) float32 the bounce hits. Path state (``live`` (m,) rows of ``out``, ``depth``,
     ``thr`` (m, 3), ``rr_scale``, ``keys``, ``pos``, ``nrm``) is compacted in place; per
     triangle: ``tri_normal``/``tri_albedo``/``tri_emission`` (T, 3),
-    ``tri_glows`` (T,) bool, ``sel_over_area`` (T,), ``tri_two_sided`` (T,) bool (a hit on the
+    ``tri_glows`` (T,) int64 (the first vertex whose bounce hits count the triangle's
+    emission: 0, :data:`usdrad.trace.polygon.EXACT_DEPTH` for exact emitters, ``NEVER`` for
+    those that emit nothing), ``sel_over_area`` (T,), ``tri_two_sided`` (T,) bool (a hit on the
     back of a double-sided triangle reflects from its back, which emits nothing). ``env``
     (3,) constant dome radiance (zero: none); ``dome`` the textured dome's tables (as
     :func:`begin_vertex`), seen by escaping rays with the power-heuristic weight. A surviving
@@ -373,7 +377,7 @@ def end_vertex(m, k, rr_depth, limit, occluded, s_row, s_w, prim, tfar, b_dir, c
         t = np.float64(tfar[i])
         tex = surf[5][tri]
         d_i = depth[i]
-        glow = tri_glows[tri] and side > 0
+        glow = d_i >= tri_glows[tri] and side > 0
         e0, e1, e2 = tri_emission[tri, 0], tri_emission[tri, 1], tri_emission[tri, 2]
         r0, r1, r2 = tri_albedo[tri, 0], tri_albedo[tri, 1], tri_albedo[tri, 2]
         read_e = glow and tex & 2 != 0

@@ -20,6 +20,7 @@ from . import fused, kernels
 from .engine import Engine
 from .linking import triangle_prims, unshadowed
 from .offsets import on_plane, spawn_distances
+from .polygon import EXACT_DEPTH
 from .surface import through_cutouts, visible
 
 #: Russian roulette: from bounce ``RR_DEPTH`` on, a path whose throughput beyond the
@@ -232,7 +233,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
         if depth < depths:
             u_pick, u_l1, u_l2, u_b1, u_b2 = strat[live, depth].T
         # next-event estimation
-        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2, vprim, exact=True)
+        ls = em.sample(pos, nrm, u_pick, u_l1, u_l2, vprim, exact=depth < EXACT_DEPTH)
         if ls.rows.size:
             lit = (unshadowed(engine, pos[ls.rows], ls) if linked else
                    engine.unoccluded(pos[ls.rows], ls.direction, ls.dist))
@@ -274,7 +275,7 @@ def trace_paths_numpy(engine: Engine, x: np.ndarray, normal: np.ndarray, patch: 
             if groups is not None:
                 groups[live[gone], em.dome_group] += c
         if tri_glows is not None:
-            g = np.flatnonzero(front & tri_glows[tri_h])
+            g = np.flatnonzero(front & (depth >= tri_glows[tri_h]))
             if g.size:
                 p_b = cos_x[g] / np.pi
                 p_l = em.bounce_pdf(tri[g], t[g], cos_y[g])

@@ -44,6 +44,14 @@ WIDTH = 20
 #: Most cosine rejections per sample (the sample's weight divides by the chance that one of
 #: them is accepted, so a rare miss costs variance, never bias).
 TRIES = 32
+#: Path vertices ``0 .. EXACT_DEPTH - 1`` sample the exact emitters this way; deeper ones
+#: sample them by area and share them with bounce hits (balance heuristic) as the other
+#: emissive triangles: an element's own direct light is what its average sees, while a
+#: deeper vertex's direct light is averaged over the bounce anyway, and costs the polygon
+#: work at every vertex for little.
+EXACT_DEPTH = 1
+#: ``tri_glows`` of a triangle that emits nothing (no path gets this deep).
+NEVER = 1 << 62
 _SCALE32 = 1.0 / 4294967296.0
 
 
@@ -200,8 +208,12 @@ def exact_sample_1(poly, phi, x0, x1, x2, n0, n1, n2, u_pick, u1, u2, seed):
     b0, b1, b2 = _unit(poly[q, 3] - x0, poly[q, 4] - x1, poly[q, 5] - x2)
     c0, c1, c2 = _unit(poly[q, 6] - x0, poly[q, 7] - x1, poly[q, 8] - x2)
     alpha = _angle(a0, a1, a2, b0, b1, b2, c0, c1, c2)
-    area = (alpha + _angle(b0, b1, b2, c0, c1, c2, a0, a1, a2)
-            + _angle(c0, c1, c2, a0, a1, a2, b0, b1, b2) - math.pi)
+    # the solid angle by Van Oosterom and Strackee's formula (one arctangent, not the
+    # angle sum's three): tan(area / 2) = |a . (b x c)| / (1 + a.b + b.c + c.a)
+    e0, e1, e2 = _cross(b0, b1, b2, c0, c1, c2)
+    area = 2.0 * math.atan2(abs(a0 * e0 + a1 * e1 + a2 * e2),
+                            1.0 + (a0 * b0 + a1 * b1 + a2 * b2) + (b0 * c0 + b1 * c1 + b2 * c2)
+                            + (c0 * a0 + c1 * a1 + c2 * a2))
     # a bound of the cosine over the triangle: its corners, its edges' tops, 1 if n is inside
     top = max(max(a0 * n0 + a1 * n1 + a2 * n2, b0 * n0 + b1 * n1 + b2 * n2),
               c0 * n0 + c1 * n1 + c2 * n2)
