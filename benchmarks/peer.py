@@ -4,7 +4,7 @@
         [--cycles-samples 128 512] [--blender-python PATH] [--cycles-check SPP]
         [--cycles-shifts] [--no-mitsuba] [--whole]
         [--threads 2] [--repeats 3] [--ref-cache /tmp/peer_ref.npz] [--ref-samples 32768]
-        [--allocations neyman element]
+        [--allocations neyman element] [--exact-lights off|on|both]
 
 The job (the issue's): radiosity averaged over each 16 x 16 cell (``--level 4``) of the
 Cornell box's floor, back, left and right walls, 1024 cells. usdrad bakes exactly those
@@ -12,7 +12,9 @@ cells: a wrapper stage sublayers the box and marks every other prim ``usdrad:bak
 (they still occlude and reflect), and the time is the wall time of ``usdrad.bake`` (reading,
 BVH, meshing, estimation, writing and validating the layer; warm: kernels compiled by a
 first bake), with its default method (``--allocations``: each of these ``--allocation``
-values in turn; the reference is always ``element``). ``--whole`` also bakes the whole box as
+values in turn; the reference is always ``element``; ``--exact-lights both``: each with
+exact-light sampling off and on, interleaved; ``on``/``off``: that only, stated by the
+settings; the default leaves the bake's own default). ``--whole`` also bakes the whole box as
 a user would (every prim, ``usdrad bake cornell_box.usda``) and scales its wall time to the
 scored cells (seconds x 1024 / all elements): the issue's other way of counting. Mitsuba
 (``llvm_ad_rgb``, ``path`` integrator, ``max_depth = -1``) renders the same quantity: rays
@@ -101,7 +103,8 @@ def wrapper_stage(stage: str, cells, tmp: str) -> str:
 
 
 def usdrad_bake(stage: str, level: int, n: int, seed: int, threads: int, tmp: str,
-                method: str | None = None, allocation: str | None = None):
+                method: str | None = None, allocation: str | None = None,
+                exact: bool | None = None):
     """Cell means (E, 3) of a real bake, its wall seconds and its provenance."""
     import usdrad
 
@@ -110,12 +113,15 @@ def usdrad_bake(stage: str, level: int, n: int, seed: int, threads: int, tmp: st
         kw["method"] = method
     if allocation:
         kw["allocation"] = allocation
+    if exact is not None:
+        kw["exact_lights"] = exact
     r = usdrad.bake(stage, os.path.join(tmp, "cells.radiosity.usda"), **kw)
     return r.field.values, r.field.stderr, r.seconds, r
 
 
 def usdrad_whole(stage: str, cells, el, level: int, n: int, seed: int, threads: int, tmp: str,
-                 method: str | None = None, allocation: str | None = None):
+                 method: str | None = None, allocation: str | None = None,
+                 exact: bool | None = None):
     """The whole box baked (every prim, as a user bakes it): the scored cells' means (E, 3)
     and the wall time scaled to them (seconds x scored / baked elements)."""
     import usdrad
@@ -125,6 +131,8 @@ def usdrad_whole(stage: str, cells, el, level: int, n: int, seed: int, threads: 
         kw["method"] = method
     if allocation:
         kw["allocation"] = allocation
+    if exact is not None:
+        kw["exact_lights"] = exact
     r = usdrad.bake(stage, os.path.join(tmp, "whole.radiosity.usda"), **kw)
     names = [p.path.rsplit("/", 1)[-1] for p in r.scene.prims]
     rows = np.flatnonzero(np.isin([names[r.scene.prim[p]] for p in r.elements.patch], cells))
@@ -512,6 +520,8 @@ def main(argv=None) -> int:
     ap.add_argument("--allocations", nargs="+", default=[None],
                     help="usdrad --allocation of each timed method (default: its default; "
                     "several: each one, interleaved)")
+    ap.add_argument("--exact-lights", choices=["default", "off", "on", "both"], default="default",
+                    help="usdrad's exact-light sampling (both: off and on, interleaved)")
     ap.add_argument("--no-mitsuba", action="store_true")
     ap.add_argument("--whole", action="store_true",
                     help="also time usdrad baking the whole box, its wall time scaled to the "
@@ -558,29 +568,34 @@ def main(argv=None) -> int:
         cycles_check(cy, args.cycles_check, scene, el, ref, ref_err, cut, args.cycles_shifts)
     # warm all: usdrad's kernels compile (and cache) in the first bake, DrJit per size;
     # Cycles' scene was synced and its BVH built by a first 1-sample bake
-    runs = [(m, a) for m in args.methods for a in args.allocations]
-    for m, a in runs:
-        usdrad_bake(stage, args.level, 64, 1, args.threads, tmp, method=m, allocation=a)
+    exacts = {"default": [None], "off": [False], "on": [True],
+              "both": [False, True]}[args.exact_lights]
+    runs = [(m, a, x) for m in args.methods for a in args.allocations for x in exacts]
+    for m, a, x in runs:
+        usdrad_bake(stage, args.level, 64, 1, args.threads, tmp, method=m, allocation=a,
+                    exact=x)
         if args.whole:
             usdrad_whole(args.stage, CELLS, el, args.level, 64, 1, args.threads, tmp, method=m,
-                         allocation=a)
+                         allocation=a, exact=x)
     for n in args.mitsuba_samples:
         mitsuba_run(mi, dr, ms, scene, el, eps, n, 1)
     rows = []
     for rep in range(args.repeats):   # interleaved: each repeat runs everything once
-        for m, a in runs:
+        for m, a, x in runs:
             for n in args.samples:
                 v, _, t, r = usdrad_bake(stage, args.level, n, 1000 * rep + n, args.threads,
-                                         tmp, method=m, allocation=a)
+                                         tmp, method=m, allocation=a, exact=x)
                 e, dark = rms_error(v, ref)
-                who = f"usdrad {m}" + (f" {a}" if a else "")
+                who = f"usdrad {m}" + (f" {a}" if a else "") + (
+                    "" if x is None else " exact" if x else " area")
                 note = r.provenance.get("autoChoice", m)
                 if r.provenance.get("allocation"):
                     note += f", {r.provenance['allocation']}"
                 rows.append((who, n, t, e, note, rms_error(v, ref, ~cut)[0]))
                 if args.whole:
                     v, t, r = usdrad_whole(args.stage, CELLS, el, args.level, n, 1000 * rep + n,
-                                           args.threads, tmp, method=m, allocation=a)
+                                           args.threads, tmp, method=m, allocation=a,
+                                           exact=x)
                     rows.append((f"{who} whole", n, t, rms_error(v, ref)[0],
                                  note + ", whole box, time scaled", rms_error(v, ref, ~cut)[0]))
         for n in args.mitsuba_samples:
