@@ -63,6 +63,7 @@ def test_white_furnace_every_element():
 def test_furnace_truncated_paths_lose_the_predicted_energy(bounces, exact):
     from usdrad.sampling import combine
     from usdrad.trace import Engine, trace_paths
+    from usdrad.trace.polygon import EXACT_DEPTH
     from usdrad.usd import read as usdread
 
     s = usdread.read_stage(f"{STAGES}/furnace.usda")
@@ -74,11 +75,13 @@ def test_furnace_truncated_paths_lose_the_predicted_energy(bounces, exact):
                     combine(np.arange(n, dtype=np.uint64), 99), max_bounces=bounces)[:, 0]
     rho = 0.75
     truth = (1 - rho ** (bounces + 1)) / (1 - rho)
-    if not exact:
+    if not exact or bounces > EXACT_DEPTH:
+        # (deeper vertices sample the walls by area, shared with bounce hits)
         assert abs(b.mean() - truth) < Z * b.std() / math.sqrt(n)
         return
-    # every emitter is in full view and no path meets roulette this early: each vertex's
-    # next-event sample weighs the walls' exact unoccluded light (lights.Emitters._exact)
+    # every emitter is in full view and no path meets roulette this early: each of the
+    # first vertices' next-event samples weighs the walls' exact unoccluded light
+    # (lights.Emitters._exact), and the paths end there
     assert b.std() < 1e-6 * truth
     # the paths start a ray offset above the floor, which hides the walls' bands below it:
     # about 4e-8 of the light, which the estimate no longer buries in noise

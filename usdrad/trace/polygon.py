@@ -77,6 +77,16 @@ def projected_solid_angle_1(poly, q, x0, x1, x2, n0, n1, n2):
     e0, e1, e2 = poly[q, NORMAL], poly[q, NORMAL + 1], poly[q, NORMAL + 2]
     if not ((x0 - poly[q, 0]) * e0 + (x1 - poly[q, 1]) * e1 + (x2 - poly[q, 2]) * e2) > 0:
         return 0.0
+    if k == 3:
+        # a triangle wholly in front of the tangent plane (the usual case): no clipping
+        a0, a1, a2 = poly[q, 0] - x0, poly[q, 1] - x1, poly[q, 2] - x2
+        b0, b1, b2 = poly[q, 3] - x0, poly[q, 4] - x1, poly[q, 5] - x2
+        c0, c1, c2 = poly[q, 6] - x0, poly[q, 7] - x1, poly[q, 8] - x2
+        if (a0 * n0 + a1 * n1 + a2 * n2 >= 0 and b0 * n0 + b1 * n1 + b2 * n2 >= 0
+                and c0 * n0 + c1 * n1 + c2 * n2 >= 0):
+            return 0.5 * abs(_edge(a0, a1, a2, b0, b1, b2, n0, n1, n2)
+                             + _edge(b0, b1, b2, c0, c1, c2, n0, n1, n2)
+                             + _edge(c0, c1, c2, a0, a1, a2, n0, n1, n2))
     # Sutherland-Hodgman against n . r >= 0, streamed: each kept or cut corner closes the
     # edge from the previous one, so no corner list is ever stored
     total = 0.0
@@ -146,34 +156,26 @@ def _cross(a0, a1, a2, b0, b1, b2):
 
 
 @njit(inline="always")
-def _arc_top(a0, a1, a2, b0, b1, b2, n0, n1, n2):
-    """Largest ``n . w`` inside the great-circle arc from unit ``a`` to unit ``b`` (shorter
-    than pi), or -1 where it lies at an end."""
+def _side(a0, a1, a2, b0, b1, b2, n0, n1, n2):
+    """``n . (a x b)``."""
     c0, c1, c2 = _cross(a0, a1, a2, b0, b1, b2)
-    s = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
-    if not s > 0:
-        return -1.0
-    c0, c1, c2 = c0 / s, c1 / s, c2 / s
-    d = n0 * c0 + n1 * c1 + n2 * c2
-    p0, p1, p2 = n0 - d * c0, n1 - d * c1, n2 - d * c2
-    pl = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-    if not pl > 0:
-        return -1.0
-    t0, t1, t2 = p0 / pl, p1 / pl, p2 / pl
-    g0, g1, g2 = _cross(a0, a1, a2, t0, t1, t2)
-    h0, h1, h2 = _cross(t0, t1, t2, b0, b1, b2)
-    if g0 * c0 + g1 * c1 + g2 * c2 >= 0 and h0 * c0 + h1 * c1 + h2 * c2 >= 0:
-        return pl
-    return -1.0
+    return n0 * c0 + n1 * c1 + n2 * c2
 
 
 @njit(inline="always")
-def _angle(a0, a1, a2, b0, b1, b2, c0, c1, c2):
-    """Interior angle at unit ``a`` of the spherical triangle ``a b c``."""
-    p0, p1, p2 = _cross(a0, a1, a2, b0, b1, b2)
-    q0, q1, q2 = _cross(a0, a1, a2, c0, c1, c2)
-    r0, r1, r2 = _cross(p0, p1, p2, q0, q1, q2)
-    return math.atan2(math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), p0 * q0 + p1 * q1 + p2 * q2)
+def _arc_top2(na, nb, ab, nc):
+    """Largest ``n . w`` inside the great-circle arc from unit ``a`` to unit ``b`` (shorter
+    than pi), or -1 where it lies at an end, from ``n . a``, ``n . b``, ``a . b`` and
+    ``n . (a x b)``: the top is the unit projection ``t`` of ``n`` on the arc's plane, with
+    ``n . t = sqrt(1 - (n . c)^2 / |a x b|^2)``; it lies inside where
+    ``(a x t) . c >= 0`` and ``(t x b) . c >= 0``, that is (with ``c = a x b``)
+    ``n.b - (a.b)(n.a) >= 0`` and ``n.a - (a.b)(n.b) >= 0``."""
+    s2 = 1.0 - ab * ab
+    if not s2 > 0:
+        return -1.0
+    if nb - ab * na >= 0 and na - ab * nb >= 0:
+        return math.sqrt(max(0.0, 1.0 - nc * nc / s2))
+    return -1.0
 
 
 @njit(inline="always")
@@ -207,25 +209,33 @@ def exact_sample_1(poly, phi, x0, x1, x2, n0, n1, n2, u_pick, u1, u2, seed):
     a0, a1, a2 = _unit(poly[q, 0] - x0, poly[q, 1] - x1, poly[q, 2] - x2)
     b0, b1, b2 = _unit(poly[q, 3] - x0, poly[q, 4] - x1, poly[q, 5] - x2)
     c0, c1, c2 = _unit(poly[q, 6] - x0, poly[q, 7] - x1, poly[q, 8] - x2)
-    alpha = _angle(a0, a1, a2, b0, b1, b2, c0, c1, c2)
+    ab = a0 * b0 + a1 * b1 + a2 * b2
+    bc = b0 * c0 + b1 * c1 + b2 * c2
+    ac = c0 * a0 + c1 * a1 + c2 * a2
+    na = a0 * n0 + a1 * n1 + a2 * n2
+    nb = b0 * n0 + b1 * n1 + b2 * n2
+    nc = c0 * n0 + c1 * n1 + c2 * n2
+    # the interior angle alpha at a, as its cosine ca and sine sa (the map needs no more): from
+    # the planes (a, b) and (a, c), |a x b| |a x c| cos = b.c - (a.b)(a.c) and
+    # |a x b| |a x c| sin = |a . (b x c)|
+    e0, e1, e2 = _cross(b0, b1, b2, c0, c1, c2)
+    vol = abs(a0 * e0 + a1 * e1 + a2 * e2)
+    cs = bc - ab * ac
+    hyp = math.sqrt(cs * cs + vol * vol)
+    if not hyp > 0:
+        return False, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    ca, sa = cs / hyp, vol / hyp
     # the solid angle by Van Oosterom and Strackee's formula (one arctangent, not the
     # angle sum's three): tan(area / 2) = |a . (b x c)| / (1 + a.b + b.c + c.a)
-    e0, e1, e2 = _cross(b0, b1, b2, c0, c1, c2)
-    area = 2.0 * math.atan2(abs(a0 * e0 + a1 * e1 + a2 * e2),
-                            1.0 + (a0 * b0 + a1 * b1 + a2 * b2) + (b0 * c0 + b1 * c1 + b2 * c2)
-                            + (c0 * a0 + c1 * a1 + c2 * a2))
+    area = 2.0 * math.atan2(vol, 1.0 + ab + bc + ac)
     # a bound of the cosine over the triangle: its corners, its edges' tops, 1 if n is inside
-    top = max(max(a0 * n0 + a1 * n1 + a2 * n2, b0 * n0 + b1 * n1 + b2 * n2),
-              c0 * n0 + c1 * n1 + c2 * n2)
-    top = max(top, _arc_top(a0, a1, a2, b0, b1, b2, n0, n1, n2))
-    top = max(top, _arc_top(b0, b1, b2, c0, c1, c2, n0, n1, n2))
-    top = max(top, _arc_top(c0, c1, c2, a0, a1, a2, n0, n1, n2))
-    e0, e1, e2 = _cross(a0, a1, a2, b0, b1, b2)
-    s_ab = n0 * e0 + n1 * e1 + n2 * e2
-    e0, e1, e2 = _cross(b0, b1, b2, c0, c1, c2)
-    s_bc = n0 * e0 + n1 * e1 + n2 * e2
-    e0, e1, e2 = _cross(c0, c1, c2, a0, a1, a2)
-    s_ca = n0 * e0 + n1 * e1 + n2 * e2
+    top = max(max(na, nb), nc)
+    s_ab = _side(a0, a1, a2, b0, b1, b2, n0, n1, n2)
+    s_bc = _side(b0, b1, b2, c0, c1, c2, n0, n1, n2)
+    s_ca = _side(c0, c1, c2, a0, a1, a2, n0, n1, n2)
+    top = max(top, _arc_top2(na, nb, ab, s_ab))
+    top = max(top, _arc_top2(nb, nc, bc, s_bc))
+    top = max(top, _arc_top2(nc, na, ac, s_ca))
     if (s_ab >= 0 and s_bc >= 0 and s_ca >= 0) or (s_ab <= 0 and s_bc <= 0 and s_ca <= 0):
         top = 1.0
     top = min(top, 1.0)
@@ -233,10 +243,7 @@ def exact_sample_1(poly, phi, x0, x1, x2, n0, n1, n2, u_pick, u1, u2, seed):
         return False, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     # Arvo's map: C' on arc AC cuts a sub-triangle ABC' of area u1 * area; then a point on
     # arc BC' by the cosine u2 leaves uniform density over the triangle
-    cos_c = a0 * b0 + a1 * b1 + a2 * b2
-    ca, sa = math.cos(alpha), math.sin(alpha)
-    d = c0 * a0 + c1 * a1 + c2 * a2
-    o0, o1, o2 = _unit(c0 - d * a0, c1 - d * a1, c2 - d * a2)
+    o0, o1, o2 = _unit(c0 - ac * a0, c1 - ac * a1, c2 - ac * a2)
     v1, v2 = u1, u2
     h = seed
     ok = False
@@ -256,16 +263,16 @@ def exact_sample_1(poly, phi, x0, x1, x2, n0, n1, n2, u_pick, u1, u2, seed):
         v3 = np.float64(h >> np.uint64(32)) * _SCALE32
         tries += 1
         sub = v1 * area
-        ss, ts = math.sin(sub - alpha), math.cos(sub - alpha)
+        sn, cn = math.sin(sub), math.cos(sub)
+        ss, ts = sn * ca - cn * sa, cn * ca + sn * sa
         uu = ts - ca
-        vv = ss + sa * cos_c
+        vv = ss + sa * ab
         qq = ((vv * ts - uu * ss) * ca - vv) / ((vv * ss + uu * ts) * sa)
         qq = min(max(qq, -1.0), 1.0)
         rq = math.sqrt(max(0.0, 1.0 - qq * qq))
         k0, k1, k2 = qq * a0 + rq * o0, qq * a1 + rq * o1, qq * a2 + rq * o2
-        z = 1.0 - v2 * (1.0 - (k0 * b0 + k1 * b1 + k2 * b2))
-        z = min(max(z, -1.0), 1.0)
         d = k0 * b0 + k1 * b1 + k2 * b2
+        z = min(max(1.0 - v2 * (1.0 - d), -1.0), 1.0)
         p0, p1, p2 = k0 - d * b0, k1 - d * b1, k2 - d * b2
         pl = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
         rz = math.sqrt(max(0.0, 1.0 - z * z))
