@@ -198,10 +198,11 @@ class BakeSettings:
         ``emission`` for emissive geometry), summing to the radiosity minus emission
         (``--method pathtrace`` only; docs/lights.md).
     exact_lights : bool
-        Next-event estimation samples untextured planar emitters (at most 16 triangles) in
-        proportion to their exact unoccluded light (Lambert's polygon formula): no direct-light
-        noise outside penumbrae, about twice the cost per vertex; pays where direct light
-        is most of the noise (docs/lights.md).
+        Next-event estimation at each path's first vertex samples untextured planar emitters
+        (at most 16 triangles) in proportion to their exact unoccluded light (Lambert's
+        polygon formula): no first-vertex direct-light noise outside penumbrae, about 1.3x
+        the bake time; pays where direct light is most of the noise (the Howell box: 0.83x
+        the time to equal noise; the Cornell box: 1.1-1.2x; docs/lights.md).
     allocation : str
         Share of the sample budget per element: ``neyman`` (a pilot, then by relative
         spread; path-traced constant bakes, else ``element``), ``element``, ``area``,

@@ -106,9 +106,9 @@ def register(sub) -> None:
                    "by scaling them (--method pathtrace; docs/lights.md)")
     p.add_argument("--exact-lights", action="store_true",
                    help="sample untextured planar emitters (at most 16 triangles) by their exact "
-                   "unoccluded light: no direct-light noise outside penumbrae, about twice "
-                   "the cost per path vertex; pays where direct light is most of the noise "
-                   "(docs/lights.md)")
+                   "unoccluded light at each path's first vertex: no direct-light noise there "
+                   "outside penumbrae, about 1.3x the bake time; pays where direct light is "
+                   "most of the noise (docs/lights.md)")
     p.add_argument("--expand-instancers", action="store_true",
                    help="bake each PointInstancer instance as its own geometry (default: "
                    "instances only occlude and reflect light)")

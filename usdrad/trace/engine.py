@@ -57,11 +57,12 @@ class Engine:
     def build(cls, scene: Scene, threads: int = 1, exact: bool = False) -> Engine:
         """The engine of ``scene`` in its tracing frame (:func:`usdrad.trace.frame.tracing_scene`:
         ``engine.scene`` is a moved and scaled copy for scenes float32 cannot trace as they are).
-        ``exact``: the path tracer samples planar emitters in proportion to their exact
-        unoccluded light (:meth:`usdrad.trace.lights.Emitters._exact`; ``--exact-lights``,
-        off by default: on the Cornell box's cells it removes almost all of the direct
-        light's noise outside penumbrae, a tenth of the variance there, and costs twice the
-        bake time; docs/lights.md); else by area, shared with bounce hits."""
+        ``exact``: the path tracer samples planar emitters at each path's first vertex in
+        proportion to their exact unoccluded light (:meth:`usdrad.trace.lights.Emitters._exact`,
+        :data:`usdrad.trace.polygon.EXACT_DEPTH`; ``--exact-lights``, off by default: on the
+        Cornell box's cells it removes a few per cent of the variance for about 1.26x the
+        bake time; docs/lights.md); else, and at deeper vertices, by area, shared with
+        bounce hits."""
         scene = tracing_scene(scene)
         tracer = Tracer(scene, threads=1)
         surface = Surface.build(scene, tracer.patch, tracer.uv)

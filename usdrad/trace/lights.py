@@ -51,8 +51,8 @@ class LightSample:
         return LightSample(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 3)))
 
 
-#: Most emitters whose unoccluded light every path vertex adds exactly (each costs a polygon
-#: evaluation per vertex, about as much as a few shadow-ray set-ups).
+#: Most emitters whose unoccluded light a path's first vertex adds exactly (each costs a
+#: polygon evaluation per vertex, about as much as a few shadow-ray set-ups).
 MAX_EXACT = 16
 
 
@@ -395,8 +395,8 @@ class Emitters:
 
         Emissive-triangle samples carry the balance-heuristic weight against cosine sampling,
         so that bounce rays hitting the same triangles count the rest; analytic lights are not
-        in the BVH and take the full estimate here. With ``exact`` (the path tracer, which
-        counts no bounce hit on them), a pick of an exact emitter (:meth:`_exact`) samples
+        in the BVH and take the full estimate here. With ``exact`` (the path tracer at its first
+        vertices, whose bounces count no hit on them: ``polygon.EXACT_DEPTH``), a pick of an exact emitter (:meth:`_exact`) samples
         them all in proportion to their unoccluded light, and ``source`` says which one
         each sample landed on. With linking (``linked``), ``prim``
         (m,) int64 gives each point's prim: samples of lights that do not light it are

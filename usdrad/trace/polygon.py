@@ -20,9 +20,11 @@ solid angle by Arvo's map, "Stratified Sampling of Spherical Triangles", SIGGRAP
 rejection on the cosine under a bound of it over the triangle). Every sample then carries the
 same weight, the exact unoccluded light (for emitters of one colour), so the estimate is
 ``E_unoccluded * V``: no variance where the light is in full view nor where it is hidden, only
-in penumbrae. Emitters are triangles here (a rectangle is two). Engines use it only when
-asked (``usdrad bake --exact-lights``, ``Engine.build(exact=True)``): on the Cornell box
-it costs more time than the variance it saves (docs/lights.md).
+in penumbrae. Emitters are triangles here (a rectangle is two). Only a path's first
+:data:`EXACT_DEPTH` vertices sample them so (deeper ones by area, shared with bounce hits:
+their direct light is averaged over the bounce anyway). Engines use it only when asked
+(``usdrad bake --exact-lights``, ``Engine.build(exact=True)``): on the Cornell box's cells
+it still costs more time than the variance it saves (docs/lights.md).
 
 Polygon rows (:meth:`usdrad.trace.lights.Emitters.exact_tables`), (Q, 20) float64: up to four
 corners (0:12, in order around the polygon), the emitting side's unit normal (12:15), the
