@@ -396,9 +396,9 @@ class Emitters:
         Emissive-triangle samples carry the balance-heuristic weight against cosine sampling,
         so that bounce rays hitting the same triangles count the rest; analytic lights are not
         in the BVH and take the full estimate here. With ``exact`` (the path tracer at its first
-        vertices, whose bounces count no hit on them: ``polygon.EXACT_DEPTH``), a pick of an exact emitter (:meth:`_exact`) samples
-        them all in proportion to their unoccluded light, and ``source`` says which one
-        each sample landed on. With linking (``linked``), ``prim``
+        vertices, whose bounces count no hit on them: ``polygon.EXACT_DEPTH``), a pick of
+        an exact emitter (:meth:`_exact`) samples them all in proportion to their unoccluded
+        light, and ``source`` says which one each sample landed on. With linking (``linked``), ``prim``
         (m,) int64 gives each point's prim: samples of lights that do not light it are
         dropped, and the rest carry their emitter in ``light`` (for shadow linking).
         """
