@@ -102,38 +102,31 @@ def wrapper_stage(stage: str, cells, tmp: str) -> str:
     return out
 
 
-def usdrad_bake(stage: str, level: int, n: int, seed: int, threads: int, tmp: str,
-                method: str | None = None, allocation: str | None = None,
-                exact: bool | None = None):
-    """Cell means (E, 3) of a real bake, its wall seconds and its provenance."""
+def bake_keywords(level: int, n: int, seed: int, threads: int, method: str | None = None,
+                  allocation: str | None = None, exact: bool | None = None) -> dict:
+    """``usdrad.bake`` keywords: the given ones, every other setting at its default."""
+    kw = dict(level=level, samples=n, seed=seed, threads=threads, progress=False,
+              method=method, allocation=allocation, exact_lights=exact)
+    return {k: v for k, v in kw.items() if v is not None}
+
+
+def usdrad_bake(stage: str, tmp: str, *args, **keywords):
+    """Cell means (E, 3) of a real bake, its wall seconds and its provenance
+    (:func:`bake_keywords` takes the rest)."""
     import usdrad
 
-    kw = dict(level=level, samples=n, seed=seed, threads=threads, progress=False)
-    if method:
-        kw["method"] = method
-    if allocation:
-        kw["allocation"] = allocation
-    if exact is not None:
-        kw["exact_lights"] = exact
-    r = usdrad.bake(stage, os.path.join(tmp, "cells.radiosity.usda"), **kw)
+    r = usdrad.bake(stage, os.path.join(tmp, "cells.radiosity.usda"),
+                    **bake_keywords(*args, **keywords))
     return r.field.values, r.field.stderr, r.seconds, r
 
 
-def usdrad_whole(stage: str, cells, el, level: int, n: int, seed: int, threads: int, tmp: str,
-                 method: str | None = None, allocation: str | None = None,
-                 exact: bool | None = None):
+def usdrad_whole(stage: str, cells, el, tmp: str, *args, **keywords):
     """The whole box baked (every prim, as a user bakes it): the scored cells' means (E, 3)
     and the wall time scaled to them (seconds x scored / baked elements)."""
     import usdrad
 
-    kw = dict(level=level, samples=n, seed=seed, threads=threads, progress=False)
-    if method:
-        kw["method"] = method
-    if allocation:
-        kw["allocation"] = allocation
-    if exact is not None:
-        kw["exact_lights"] = exact
-    r = usdrad.bake(stage, os.path.join(tmp, "whole.radiosity.usda"), **kw)
+    r = usdrad.bake(stage, os.path.join(tmp, "whole.radiosity.usda"),
+                    **bake_keywords(*args, **keywords))
     names = [p.path.rsplit("/", 1)[-1] for p in r.scene.prims]
     rows = np.flatnonzero(np.isin([names[r.scene.prim[p]] for p in r.elements.patch], cells))
     got = r.elements.take(rows)
@@ -149,7 +142,7 @@ def reference(stage: str, level: int, n: int, threads: int, cache: str | None):
         if int(d["n"]) == n and int(d["level"]) == level:
             return d["values"], d["stderr"]
     with tempfile.TemporaryDirectory() as tmp:
-        v, e, t, _ = usdrad_bake(stage, level, n, REF_SEED, threads, tmp, method="pathtrace",
+        v, e, t, _ = usdrad_bake(stage, tmp, level, n, REF_SEED, threads, method="pathtrace",
                                  allocation="element")
     print(f"reference: {n} path samples per cell, {t:.0f} s ({load()})")
     if cache:
@@ -572,10 +565,10 @@ def main(argv=None) -> int:
               "both": [False, True]}[args.exact_lights]
     runs = [(m, a, x) for m in args.methods for a in args.allocations for x in exacts]
     for m, a, x in runs:
-        usdrad_bake(stage, args.level, 64, 1, args.threads, tmp, method=m, allocation=a,
+        usdrad_bake(stage, tmp, args.level, 64, 1, args.threads, method=m, allocation=a,
                     exact=x)
         if args.whole:
-            usdrad_whole(args.stage, CELLS, el, args.level, 64, 1, args.threads, tmp, method=m,
+            usdrad_whole(args.stage, CELLS, el, tmp, args.level, 64, 1, args.threads, method=m,
                          allocation=a, exact=x)
     for n in args.mitsuba_samples:
         mitsuba_run(mi, dr, ms, scene, el, eps, n, 1)
@@ -583,8 +576,8 @@ def main(argv=None) -> int:
     for rep in range(args.repeats):   # interleaved: each repeat runs everything once
         for m, a, x in runs:
             for n in args.samples:
-                v, _, t, r = usdrad_bake(stage, args.level, n, 1000 * rep + n, args.threads,
-                                         tmp, method=m, allocation=a, exact=x)
+                v, _, t, r = usdrad_bake(stage, tmp, args.level, n, 1000 * rep + n,
+                                         args.threads, method=m, allocation=a, exact=x)
                 e, dark = rms_error(v, ref)
                 who = f"usdrad {m}" + (f" {a}" if a else "") + (
                     "" if x is None else " exact" if x else " area")
@@ -593,9 +586,9 @@ def main(argv=None) -> int:
                     note += f", {r.provenance['allocation']}"
                 rows.append((who, n, t, e, note, rms_error(v, ref, ~cut)[0]))
                 if args.whole:
-                    v, t, r = usdrad_whole(args.stage, CELLS, el, args.level, n, 1000 * rep + n,
-                                           args.threads, tmp, method=m, allocation=a,
-                                           exact=x)
+                    v, t, r = usdrad_whole(args.stage, CELLS, el, tmp, args.level, n,
+                                           1000 * rep + n, args.threads, method=m,
+                                           allocation=a, exact=x)
                     rows.append((f"{who} whole", n, t, rms_error(v, ref)[0],
                                  note + ", whole box, time scaled", rms_error(v, ref, ~cut)[0]))
         for n in args.mitsuba_samples:
