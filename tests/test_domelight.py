@@ -8,6 +8,7 @@ import math
 import numpy as np
 import OpenImageIO as oiio
 import pytest
+from support.stages import prim_means as means
 from support.stages import square, write_stage
 
 import usdrad
@@ -69,16 +70,6 @@ def dome_stage(tmp_path, image_path, name="s.usda", rotate=None, kind="DomeLight
     meshes = [dict(name=f, faces=[FACES[f]], albedo=(RHO, RHO, RHO)) for f in faces]
     return write_stage(tmp_path / name, meshes, [dome, *extra], up=up)
 
-
-def means(r, names):
-    """Area-mean B (channel 0) and its standard error of each named quad."""
-    out = {}
-    prims = [i.path for i in r.scene.prims]
-    for n in names:
-        rows = np.flatnonzero(r.scene.prim[r.elements.patch] == prims.index(f"/World/{n}"))
-        v, e = r.field.values[rows, 0], r.field.stderr[rows, 0]
-        out[n] = (v.mean(), math.sqrt(np.sum(e**2)) / rows.size)
-    return out
 
 
 def check(got, exact, rel=0.05):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
+from support.stages import prim_means as means
 from support.stages import square, write_stage
 
 import usdrad
@@ -59,15 +59,6 @@ def _dome(intensity, lit):
             col.GetIncludesRel().AddTarget(p)
     return make
 
-
-def means(r, names):
-    out = {}
-    prims = [i.path for i in r.scene.prims]
-    for n in names:
-        rows = np.flatnonzero(r.scene.prim[r.elements.patch] == prims.index(f"/World/{n}"))
-        v, e = r.field.values[rows, 0], r.field.stderr[rows, 0]
-        out[n] = (v.mean(), math.sqrt(np.sum(e**2)) / rows.size)
-    return out
 
 
 def check(got, exact):

@@ -171,12 +171,7 @@ def test_two_cubes_sharing_an_edge():
                 np.testing.assert_allclose(x, [p[a], (p[a] + p[b]) / 2, p[b]], atol=1e-14)
                 seen += 1
     assert seen == 4
-    ref = uniform_limit(m, p, 4)
-    iu, iv = np.meshgrid(np.arange(17), np.arange(17), indexing="ij")
-    uv = np.stack([iu.ravel() / 16, iv.ravel() / 16], 1)
-    for patch in range(tree.n_patches):
-        np.testing.assert_allclose(_eval(tree, ctrl, patch, uv), ref[patch].reshape(-1, 3),
-                                   atol=1e-12)
+    _assert_uniform_limit(m, p, tree, ctrl)
 
 
 def test_fins_agree_with_uniform_refinement():
@@ -186,12 +181,7 @@ def test_fins_agree_with_uniform_refinement():
     m = _tagged(faces, len(p))
     tree = build(m)
     ctrl = tree.control_points(p)
-    ref = uniform_limit(m, p, 4)
-    iu, iv = np.meshgrid(np.arange(17), np.arange(17), indexing="ij")
-    uv = np.stack([iu.ravel() / 16, iv.ravel() / 16], 1)
-    for patch in range(tree.n_patches):
-        np.testing.assert_allclose(_eval(tree, ctrl, patch, uv), ref[patch].reshape(-1, 3),
-                                   atol=1e-12)
+    _assert_uniform_limit(m, p, tree, ctrl)
     # every face is one B-spline patch: each fan along the crease is a regular boundary of
     # valence 3, each face at a sharpened end a regular corner
     assert tree.end_caps == 0 and tree.n_leaves == 18
@@ -320,12 +310,7 @@ def test_faces_using_a_point_twice_are_refined_as_opensubdiv_does():
         q = p[faces[f]]
         bil = (1 - u) * (1 - v) * q[0] + u * (1 - v) * q[1] + u * v * q[2] + (1 - u) * v * q[3]
         np.testing.assert_allclose(_eval(tree, ctrl, f, uv), bil, atol=1e-13)
-    ref = uniform_limit(m, p, 4)
-    iu, iv = np.meshgrid(np.arange(17), np.arange(17), indexing="ij")
-    grid = np.stack([iu.ravel() / 16, iv.ravel() / 16], 1)
-    for patch in range(tree.n_patches):
-        np.testing.assert_allclose(_eval(tree, ctrl, patch, grid), ref[patch].reshape(-1, 3),
-                                   atol=1e-12)
+    _assert_uniform_limit(m, p, tree, ctrl)
 
 
 def test_a_non_manifold_stage_bakes_and_writes_its_limit_points(tmp_path):
@@ -367,6 +352,12 @@ def test_a_fan_that_leaves_and_returns_along_one_non_manifold_edge_is_isolated()
     assert m.vert_sharp[1] == 0 and m.edge_faces[m.edge[m.verts == 1]].max() == 4
     tree = build(m)
     ctrl = tree.control_points(p)
+    _assert_uniform_limit(m, p, tree, ctrl)
+
+
+def _assert_uniform_limit(m, p, tree, ctrl):
+    """Every patch of ``tree`` equals uniform refinement's limit (depth 4) at the 17 x 17
+    dyadic points of its domain."""
     ref = uniform_limit(m, p, 4)
     iu, iv = np.meshgrid(np.arange(17), np.arange(17), indexing="ij")
     uv = np.stack([iu.ravel() / 16, iv.ravel() / 16], 1)

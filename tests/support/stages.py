@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
 import os
+
+import numpy as np
 
 STAGES = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
                       "stages")
@@ -129,7 +132,6 @@ def _texture(stage, surface, root, name, tex):
 def write_image(path, pixels, bits=8):
     """Write ``pixels`` (H, W, C) in [0, 1] (row 0 = top) with OpenImageIO: 8-bit PNG by
     default, float for ``bits=32`` (EXR)."""
-    import numpy as np
     import OpenImageIO as oiio
 
     pixels = np.asarray(pixels, np.float32)
@@ -174,3 +176,15 @@ def composed(bake, source):
     root = Sdf.Layer.CreateAnonymous("compose.usda")
     root.subLayerPaths = [str(bake), str(source)]
     return Usd.Stage.Open(root)
+
+
+def prim_means(r, names, root="/World"):
+    """Plain (unweighted) mean B (channel 0) of each named prim's elements in a bake result ``r``, with
+    the standard error of that mean: ``{name: (mean, stderr)}``."""
+    out = {}
+    prims = [i.path for i in r.scene.prims]
+    for n in names:
+        rows = np.flatnonzero(r.scene.prim[r.elements.patch] == prims.index(f"{root}/{n}"))
+        v, e = r.field.values[rows, 0], r.field.stderr[rows, 0]
+        out[n] = (v.mean(), math.sqrt(np.sum(e**2)) / rows.size)
+    return out
