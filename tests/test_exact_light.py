@@ -288,5 +288,5 @@ def test_the_switch_is_a_bake_setting_the_layer_records_and_workers_receive():
     assert not np.array_equal(on.field.values, off.field.values)
     with pytest.raises(UsdradError, match="--exact-lights is a switch"):
         BakeSettings(exact_lights="yes")
-    rec = distributed.recipe_for(stage, exact_lights=True)
+    rec = distributed.recipe_for(stage, BakeSettings(exact_lights=True))
     assert rec.exact_lights and not distributed.recipe_for(stage).exact_lights

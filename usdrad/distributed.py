@@ -80,10 +80,10 @@ class StageRecipe:
 
     stage: str
     source_hash: str
-    time: float | None = None
-    expand_instancers: bool = False
-    threads: int | None = None
-    exact_lights: bool = False
+    time: float | None
+    expand_instancers: bool
+    threads: int | None
+    exact_lights: bool
 
 
 class _Cached:
@@ -252,12 +252,15 @@ class DaskExecutor:
                 fut.cancel()
 
 
-def recipe_for(stage_path: str, time: float | None = None, expand_instancers: bool = False,
-               threads: int | None = None, exact_lights: bool = False) -> StageRecipe:
+def recipe_for(stage_path: str, settings: BakeSettings | None = None,
+               threads: int | None = None) -> StageRecipe:
+    """The recipe of ``stage_path`` read and traced as ``settings`` (default: the defaults)
+    ask: its time, instancers and emitter sampling."""
     if not os.path.exists(stage_path):
         raise UsdradError("no such file", file=stage_path)
-    return StageRecipe(os.path.abspath(stage_path), file_hash(stage_path), time,
-                       bool(expand_instancers), threads, bool(exact_lights))
+    s = settings or BakeSettings()
+    return StageRecipe(os.path.abspath(stage_path), file_hash(stage_path), s.time,
+                       s.expand_instancers, threads, s.exact_lights)
 
 
 @contextmanager
@@ -312,8 +315,7 @@ def bake(stage_path: str, output: str | None = None, settings: BakeSettings | No
                           f"not {settings.method!r}")
     # the workers read the stage at the time the bake chooses (an animated stage's start)
     settings = settings.replace(time=bake_time(stage_path, settings)[0])
-    recipe = recipe_for(stage_path, settings.time, settings.expand_instancers,
-                        exact_lights=settings.exact_lights)
+    recipe = recipe_for(stage_path, settings)
     with cluster(scheduler, workers, threads_per_worker) as client:
         ex = DaskExecutor(client, recipe)
         ex.warm()
